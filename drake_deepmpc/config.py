@@ -1,0 +1,169 @@
+"""Typed configuration, loaded with `pydrake.common.yaml.yaml_load_typed`.
+
+Every number of the paper's §6 experiment is a default here and is spelled
+out in the packaged ``configs/paper.yaml``. Paper symbols map to fields:
+
+=================  ==============================================
+paper              field
+=================  ==============================================
+u_max              ``SkidSteerConfig.force_max`` (model.u_max)
+u^a_max            ``ControllerConfig.learning_authority``
+N                  ``TrackingMpcConfig.horizon``
+Q, R, Q_f          ``TrackingMpcConfig.{state,input,terminal}_weights``
+N (eq. 8)          ``ReferenceGovernorConfig.horizon``
+X_r, U_r factor    ``ReferenceGovernorConfig.tightening``
+T                  ``ExperimentConfig.steps``
+=================  ==============================================
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+from pydrake.common.yaml import yaml_load_typed
+
+from drake_deepmpc.trajectory_program import NLP_SOLVERS
+
+
+@dataclass
+class SkidSteerConfig:
+    """The robot of §6 (eq. 18)."""
+
+    mass: float = 15.0
+    inertia: float = 0.1
+    wheel_distance: float = 0.1
+    reference_speed: float = 0.8
+    time_step: float = 0.05
+    force_max: float = 10.0
+    state_lower: list[float] = field(
+        default_factory=lambda: [-2.0, -0.5, -math.pi / 2, -1.5, -3.0]
+    )
+    state_upper: list[float] = field(
+        default_factory=lambda: [1.0, 0.5, math.pi / 2, 1.5, 3.0]
+    )
+    initial_state: list[float] = field(
+        default_factory=lambda: [-1.0, -0.25, math.pi / 4, 0.0, -math.pi / 8]
+    )
+
+
+@dataclass
+class TrackingMpcConfig:
+    """The online tracking MPC, eqs. (9)–(13)."""
+
+    horizon: int = 10
+    state_weights: list[float] = field(default_factory=lambda: [0.5, 2, 1, 0.5, 5])
+    input_weights: list[float] = field(default_factory=lambda: [1.0, 1.0])
+    terminal_weights: list[float] = field(default_factory=lambda: [1e5] * 5)
+    solver: str = "snopt"
+    max_iterations: int = 500
+
+
+@dataclass
+class ReferenceGovernorConfig:
+    """The offline reference governor, eq. (8) and Algorithm 2."""
+
+    horizon: int = 100
+    tightening: float = 0.9
+    solver: str = "snopt"
+    max_iterations: int = 3000
+
+
+@dataclass
+class ControllerConfig:
+    """Everything a Deep MPC (or tube MPC) controller needs."""
+
+    learning_authority: float = 0.6
+    mpc: TrackingMpcConfig = field(default_factory=TrackingMpcConfig)
+    governor: ReferenceGovernorConfig = field(default_factory=ReferenceGovernorConfig)
+
+
+@dataclass
+class ExperimentConfig:
+    """The paper's numerical experiment (§6)."""
+
+    steps: int = 100
+    model: SkidSteerConfig = field(default_factory=SkidSteerConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+
+
+PAPER_CONFIG = "paper.yaml"
+
+
+def load_config(path: str | Path | None = None) -> ExperimentConfig:
+    """Loads an :class:`ExperimentConfig` from YAML (the packaged paper one if
+    ``path`` is None) and validates it."""
+    if path is None:
+        text = resources.files("drake_deepmpc.configs").joinpath(PAPER_CONFIG)
+        config = yaml_load_typed(schema=ExperimentConfig, data=text.read_text())
+    else:
+        config = yaml_load_typed(schema=ExperimentConfig, filename=str(path))
+    validate_experiment_config(config)
+    return config
+
+
+def replace(config, **changes):
+    """A deep copy of a config dataclass with some fields changed."""
+    return dataclasses.replace(copy.deepcopy(config), **changes)
+
+
+def validate_experiment_config(config: ExperimentConfig):
+    _require(config.steps > 0, "steps", config.steps, "an integer >= 1")
+    model = config.model
+    for name in ("mass", "inertia", "wheel_distance", "time_step", "force_max"):
+        value = getattr(model, name)
+        _require(value > 0, f"model.{name}", value, "(0, inf)")
+    for name in ("state_lower", "state_upper", "initial_state"):
+        _require_length(f"model.{name}", getattr(model, name), 5)
+
+
+def validate_controller_config(config: ControllerConfig, model):
+    """Checks a controller config against the model it will control."""
+    n, m = model.num_states, model.num_inputs
+    ua = config.learning_authority
+    _require(
+        0 <= ua < model.u_max, "learning_authority", ua, f"[0, u_max={model.u_max})"
+    )
+    mpc = config.mpc
+    _require(mpc.horizon >= 1, "mpc.horizon", mpc.horizon, "an integer >= 1")
+    _require_length("mpc.state_weights", mpc.state_weights, n)
+    _require_length("mpc.input_weights", mpc.input_weights, m)
+    _require_length("mpc.terminal_weights", mpc.terminal_weights, n)
+    for name in ("state_weights", "terminal_weights"):
+        w = np.asarray(getattr(mpc, name))
+        _require(np.all(w >= 0), f"mpc.{name}", list(w), "entries >= 0 (Q ⪰ 0)")
+    w = np.asarray(mpc.input_weights)
+    _require(np.all(w > 0), "mpc.input_weights", list(w), "entries > 0 (R ≻ 0)")
+    for section in (mpc, config.governor):
+        prefix = "mpc" if section is mpc else "governor"
+        _require(
+            section.solver in NLP_SOLVERS,
+            f"{prefix}.solver",
+            section.solver,
+            f"one of {NLP_SOLVERS}",
+        )
+        _require(
+            section.max_iterations >= 1,
+            f"{prefix}.max_iterations",
+            section.max_iterations,
+            "an integer >= 1",
+        )
+    gov = config.governor
+    _require(gov.horizon >= 1, "governor.horizon", gov.horizon, "an integer >= 1")
+    _require(
+        0 < gov.tightening <= 1, "governor.tightening", gov.tightening, "(0, 1]"
+    )
+
+
+def _require(ok, name, value, allowed):
+    if not ok:
+        raise ValueError(f"{name}={value!r} is invalid; allowed: {allowed}")
+
+
+def _require_length(name, value, length):
+    _require(len(value) == length, name, list(value), f"a list of {length} numbers")

@@ -1,0 +1,181 @@
+"""The control-affine model abstraction of the paper, eq. (1).
+
+    x_{t+1} = f(x_t) + g(x_t) (u_t + h(x_t))
+
+``f`` and ``g`` are known; ``h`` is the unknown matched uncertainty and is used
+only by the simulated plant. The controller sees only the nominal dynamics
+f̄(x, u) = f(x) + g(x) u.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+
+
+class ControlAffineModel:
+    """Base class for a discrete-time model x+ = f(x) + g(x) (u + h(x)).
+
+    Subclasses implement :meth:`f`, :meth:`g` and :meth:`h` for one state and
+    call ``super().__init__(...)`` once their own parameters are set. ``f`` and
+    ``g`` must accept ``float`` arrays and ``AutoDiffXd`` arrays (write them
+    with ``numpy`` functions; ``np.cos`` works on both), because the default
+    :meth:`nominal_jacobians` differentiates them with Drake's autodiff.
+    Override :meth:`nominal_jacobians` with analytic Jacobians where speed
+    matters, and the ``*_batch`` methods with vectorized versions.
+
+    Args:
+        time_step: Sampling time Ts [s] of the discrete model.
+        state_lower: Lower corner of the state box X.
+        state_upper: Upper corner of the state box X.
+        u_max: Input bound, U = {u : ||u||_inf <= u_max}.
+        initial_state: x_0.
+        state_setpoint: x^s.
+        input_setpoint: u^s; computed as g(x^s)^† (x^s - f(x^s)) if omitted.
+        state_names: Optional names of the state coordinates (for plots).
+        input_names: Optional names of the input coordinates (for plots).
+
+    Raises:
+        ValueError: when a shape is wrong, X is empty, ``u_max`` is not
+            positive, g(x) is not left-invertible, or (x^s, u^s) is not an
+            equilibrium of the nominal dynamics.
+    """
+
+    def __init__(
+        self,
+        *,
+        time_step: float,
+        state_lower,
+        state_upper,
+        u_max: float,
+        initial_state,
+        state_setpoint,
+        input_setpoint=None,
+        state_names=None,
+        input_names=None,
+    ):
+        self.state_lower = np.asarray(state_lower, dtype=float)
+        self.state_upper = np.asarray(state_upper, dtype=float)
+        self.num_states = self.state_lower.size
+        self.time_step = float(time_step)
+        self.u_max = float(u_max)
+        self.initial_state = np.asarray(initial_state, dtype=float)
+        self.state_setpoint = np.asarray(state_setpoint, dtype=float)
+        n = self.num_states
+        if self.time_step <= 0:
+            raise ValueError(f"time_step={time_step} must be > 0")
+        if self.u_max <= 0:
+            raise ValueError(f"u_max={u_max} must be > 0")
+        _check_shape("state_upper", self.state_upper, (n,))
+        _check_shape("initial_state", self.initial_state, (n,))
+        _check_shape("state_setpoint", self.state_setpoint, (n,))
+        if np.any(self.state_lower >= self.state_upper):
+            raise ValueError(
+                f"state box X is empty: state_lower={self.state_lower} must be "
+                f"< state_upper={self.state_upper} elementwise"
+            )
+        g0 = np.asarray(self.g(self.state_setpoint), dtype=float)
+        if g0.ndim != 2 or g0.shape[0] != n:
+            raise ValueError(f"g(x) has shape {g0.shape}; expected ({n}, m)")
+        self.num_inputs = g0.shape[1]
+        self.state_names = list(state_names or [f"x{i}" for i in range(n)])
+        self.input_names = list(
+            input_names or [f"u{i}" for i in range(self.num_inputs)]
+        )
+        self._check_left_invertible()
+        if input_setpoint is None:
+            input_setpoint = self.equilibrium_input(self.state_setpoint)
+        self.input_setpoint = np.asarray(input_setpoint, dtype=float)
+        _check_shape("input_setpoint", self.input_setpoint, (self.num_inputs,))
+        residual = self.state_setpoint - self.nominal_dynamics(
+            self.state_setpoint, self.input_setpoint
+        )
+        if np.max(np.abs(residual)) > 1e-8:
+            raise ValueError(
+                "(state_setpoint, input_setpoint) is not an equilibrium of the "
+                f"nominal dynamics: x^s - f̄(x^s, u^s) = {residual}"
+            )
+
+    # The model, as the subclass defines it.
+    def f(self, x):
+        """Known drift f(x): an n-vector."""
+        raise NotImplementedError
+
+    def g(self, x):
+        """Known input matrix g(x): an n x m array, left-invertible on X."""
+        raise NotImplementedError
+
+    def h(self, x):
+        """True matched uncertainty h(x) (m-vector); only the plant uses it."""
+        raise NotImplementedError
+
+    # Derived quantities.
+    def nominal_dynamics(self, x, u):
+        """f̄(x, u) = f(x) + g(x) u, the controller's model."""
+        return self.f(x) + self.g(x) @ u
+
+    def true_dynamics(self, x, u):
+        """Eq. (1): f(x) + g(x) (u + h(x)), the plant."""
+        return self.f(x) + self.g(x) @ (u + self.h(x))
+
+    def g_pinv(self, x):
+        """Left inverse g(x)^† = (g^T g)^{-1} g^T."""
+        g = np.asarray(self.g(x), dtype=float)
+        return np.linalg.solve(g.T @ g, g.T)
+
+    def equilibrium_input(self, x):
+        """The u with f̄(x, u) = x in the least-squares sense: g^†(x - f(x))."""
+        return self.g_pinv(x) @ (np.asarray(x, dtype=float) - self.f(x))
+
+    def nominal_jacobians(self, x, u):
+        """(A, B) = (∂f̄/∂x, ∂f̄/∂u) at (x, u), by autodiff unless overridden."""
+        n = self.num_states
+        z = InitializeAutoDiff(np.concatenate([x, u])).ravel()
+        J = ExtractGradient(self.nominal_dynamics(z[:n], z[n:]))
+        return J[:, :n], J[:, n:]
+
+    def nominal_dynamics_batch(self, X, U):
+        """f̄ applied row by row: X is (K, n), U is (K, m); returns (K, n)."""
+        return np.array([self.nominal_dynamics(x, u) for x, u in zip(X, U)])
+
+    def nominal_jacobians_batch(self, X, U):
+        """Row-by-row Jacobians: returns A (K, n, n) and B (K, n, m)."""
+        pairs = [self.nominal_jacobians(x, u) for x, u in zip(X, U)]
+        return np.array([a for a, _ in pairs]), np.array([b for _, b in pairs])
+
+    def state_violation(self, x):
+        """Largest excursion of x outside X (0 when x is inside)."""
+        x = np.asarray(x, dtype=float)
+        return float(
+            np.max(
+                np.maximum(
+                    np.maximum(self.state_lower - x, x - self.state_upper), 0.0
+                )
+            )
+        )
+
+    def _check_left_invertible(self):
+        # g must be left-invertible on all of X (assumption 1-f); check it at
+        # the set-point, x_0 and a seeded sample of X.
+        rng = np.random.default_rng(0)
+        samples = rng.uniform(
+            self.state_lower, self.state_upper, size=(32, self.num_states)
+        )
+        for x in [self.state_setpoint, self.initial_state, *samples]:
+            g = np.asarray(self.g(x), dtype=float)
+            s = np.linalg.svd(g, compute_uv=False)
+            if s[-1] <= 1e-12 * max(s[0], 1.0):
+                raise ValueError(
+                    f"g(x) is not left-invertible at x={x}: singular values {s}"
+                )
+
+
+def _check_shape(name, value, shape):
+    if value.shape != shape:
+        raise ValueError(f"{name} has shape {value.shape}; expected {shape}")
+
+
+def as_float_array(x):
+    """Values of a float or AutoDiffXd array as floats."""
+    x = np.asarray(x)
+    return x if x.dtype == float else ExtractValue(x).reshape(x.shape)

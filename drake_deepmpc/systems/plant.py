@@ -1,0 +1,51 @@
+"""The simulated plant: eq. (1) with the true uncertainty h."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+
+class ControlAffinePlant(LeafSystem):
+    """x_{t+1} = f(x_t) + g(x_t) (u_t + h(x_t)) (eq. 1), sampled every Ts.
+
+    .. pydrake_system::
+
+        name: ControlAffinePlant
+        input_ports:
+        - control
+        output_ports:
+        - state
+        - disturbance
+
+    ``state`` is the discrete state x_t (no direct feedthrough from
+    ``control``); ``disturbance`` is h(x_t), for logging only.
+
+    Args:
+        model: A :class:`~drake_deepmpc.models.ControlAffineModel`; the plant
+            starts at ``model.initial_state`` unless the context is changed.
+    """
+
+    def __init__(self, model):
+        super().__init__()
+        self.model = model
+        n, m = model.num_states, model.num_inputs
+        self.DeclareVectorInputPort("control", m)
+        state = self.DeclareDiscreteState(BasicVector(model.initial_state))
+        self.DeclarePeriodicDiscreteUpdateEvent(model.time_step, 0.0, self._update)
+        self.DeclareStateOutputPort("state", state)
+        self.DeclareVectorOutputPort(
+            "disturbance",
+            m,
+            self._calc_disturbance,
+            prerequisites_of_calc={self.xd_ticket()},
+        )
+
+    def _update(self, context, discrete_state):
+        x = context.get_discrete_state_vector().CopyToVector()
+        u = self.get_input_port(0).Eval(context)
+        discrete_state.set_value(self.model.true_dynamics(x, u))
+
+    def _calc_disturbance(self, context, output):
+        x = context.get_discrete_state_vector().CopyToVector()
+        output.SetFromVector(np.asarray(self.model.h(x), dtype=float))

@@ -1,0 +1,250 @@
+"""The reference governor: Algorithm 2, eq. (8), on tightened constraints."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+
+from drake_deepmpc.trajectory_program import TrajectoryProgram
+
+
+class ReferenceGovernorInfeasible(RuntimeError):
+    """Eq. (8) has no solution; the message says which set to relax."""
+
+
+@dataclass
+class ReferencePlan:
+    """A reference trajectory (x^r_i, u^r_i), i = 0..N_ref.
+
+    ``inputs[N_ref]`` is the set-point input u^s, so that holding the final
+    row past the end holds the equilibrium (x^s, u^s).
+    """
+
+    states: np.ndarray  # (N_ref+1, n)
+    inputs: np.ndarray  # (N_ref+1, m)
+    cost: float  # eq. (8) as written: Σ_{i<N} ||x_i − x^s||²_Q + ||u_i − u^s||²_R
+
+
+def tightened_sets(model, config):
+    """(x_lower, x_upper, u_bound) of X_r and U_r (§4 heuristic).
+
+    X_r is the box X with its bounds multiplied by ``governor.tightening``
+    (the paper's 0.9), which shrinks X about the origin; U_r is Ū =
+    {||u||_inf <= u_max − u^a_max} scaled by the same factor.
+    """
+    factor = config.governor.tightening
+    u_bar = model.u_max - config.learning_authority
+    return factor * model.state_lower, factor * model.state_upper, factor * u_bar
+
+
+def check_tightened_sets(model, config):
+    """ValueError unless the origin lies in X (so scaling tightens) and the
+    set-point lies in X_r."""
+    if np.any(model.state_lower > 0) or np.any(model.state_upper < 0):
+        raise ValueError(
+            "governor.tightening scales the box X about the origin, so X must "
+            f"contain it: state_lower={model.state_lower}, "
+            f"state_upper={model.state_upper}"
+        )
+    lo, hi, _ = tightened_sets(model, config)
+    xs = model.state_setpoint
+    if np.any(xs < lo) or np.any(xs > hi):
+        raise ValueError(
+            f"state_setpoint={xs} lies outside the tightened X_r=[{lo}, {hi}]; "
+            "allowed: inside X_r (raise governor.tightening towards 1)"
+        )
+
+
+class ReferenceGovernor(LeafSystem):
+    """Plans (x^r, u^r) once by Algorithm 2 and outputs its preview each step.
+
+    .. pydrake_system::
+
+        name: ReferenceGovernor
+        input_ports:
+        - state
+        - target (optional)
+        output_ports:
+        - state_reference
+        - input_reference
+
+    At initialization it reads ``state`` (the plant's x_0) and solves eq. (8):
+    min Σ_{i<N} ||x_i − x^s||²_Q + ||u_i − u^s||²_R over the nominal dynamics
+    f̄, with x_0 given, x_N = x^s, x_{i+1} ∈ X_r and u_i ∈ U_r. When the
+    optional ``target`` input (a new x^s) changes, it re-plans from the next
+    reference point (the paper's tracking case). ``state`` and ``target``
+    have no direct feedthrough: the outputs depend only on the plan and the
+    step counter in the discrete state.
+
+    ``state_reference`` stacks x^r_{t..t+N} ((N+1)·n) and ``input_reference``
+    stacks u^r_{t..t+N−1} (N·m), holding the final point past the plan's end.
+
+    Args:
+        model: The :class:`ControlAffineModel` (its f̄, X, u_max, x^s, u^s).
+        config: A :class:`ControllerConfig` (governor horizon and tightening,
+            the MPC's Q and R, and u^a_max for Ū).
+    """
+
+    def __init__(self, model, config):
+        super().__init__()
+        check_tightened_sets(model, config)
+        self.model = model
+        self.preview_horizon = config.mpc.horizon
+        self._Q = np.diag(config.mpc.state_weights)
+        self._R = np.diag(config.mpc.input_weights)
+        gov = config.governor
+        self._program = TrajectoryProgram(
+            model,
+            gov.horizon,
+            self._Q,
+            self._R,
+            np.zeros((model.num_states,) * 2),
+            solver=gov.solver,
+            max_iterations=gov.max_iterations,
+        )
+        self._sets = tightened_sets(model, config)
+        lo, hi, u_bound = self._sets
+        for i in range(1, gov.horizon):
+            self._program.set_state_bounds(i, lo, hi)
+        bound = np.full(model.num_inputs, u_bound)
+        for i in range(gov.horizon):
+            self._program.set_input_bounds(i, -bound, bound)
+
+        n, m, N = model.num_states, model.num_inputs, self.preview_horizon
+        self._default_plan = self.plan(model.initial_state, model.state_setpoint)
+        self._plan_states = self.DeclareDiscreteState(
+            BasicVector(self._default_plan.states.ravel())
+        )
+        self._plan_inputs = self.DeclareDiscreteState(
+            BasicVector(self._default_plan.inputs.ravel())
+        )
+        # [step t, step at which the plan starts, failed re-plans, plan cost]
+        self._book = self.DeclareDiscreteState(
+            BasicVector([0.0, 0.0, 0.0, self._default_plan.cost])
+        )
+        self._target = self.DeclareDiscreteState(BasicVector(model.state_setpoint))
+        self._state_port = self.DeclareVectorInputPort("state", n)
+        self._target_port = self.DeclareVectorInputPort("target", n)
+        self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
+        self.DeclarePeriodicDiscreteUpdateEvent(model.time_step, 0.0, self._advance)
+        deps = {self.xd_ticket()}
+        self.DeclareVectorOutputPort(
+            "state_reference", (N + 1) * n, self._calc_states, prerequisites_of_calc=deps
+        )
+        self.DeclareVectorOutputPort(
+            "input_reference", N * m, self._calc_inputs, prerequisites_of_calc=deps
+        )
+
+    def plan(self, x0, target) -> ReferencePlan:
+        """Algorithm 2 from ``x0`` to the set-point ``target``.
+
+        Raises:
+            ReferenceGovernorInfeasible: if eq. (8) has no solution.
+        """
+        x0 = np.asarray(x0, dtype=float)
+        xs = np.asarray(target, dtype=float)
+        us = self.model.equilibrium_input(xs)
+        program = self._program
+        N = program.horizon
+        program.set_state_bounds(0, x0, x0)
+        program.set_state_bounds(N, xs, xs)
+        program.set_reference(np.tile(xs, (N + 1, 1)), np.tile(us, (N, 1)))
+        guess = np.linspace(x0, xs, N + 1)
+        solution = program.solve(guess, np.tile(us, (N, 1)))
+        if not solution.success:
+            lo, hi, u_bound = self._sets
+            raise ReferenceGovernorInfeasible(
+                f"the reference governor (eq. 8) found no trajectory from "
+                f"x0={x0} to x^s={xs} in {N} steps ({solution.status}) within "
+                f"X_r=[{lo}, {hi}] and U_r=[-{u_bound:g}, {u_bound:g}]. Relax "
+                "X_r/U_r (governor.tightening closer to 1), leave the MPC more "
+                "authority (lower learning_authority, which enlarges Ū ⊃ U_r), "
+                "or lengthen governor.horizon."
+            )
+        inputs = np.vstack([solution.inputs, us])
+        dx = solution.states[:N] - xs
+        du = solution.inputs - us
+        cost = float(
+            np.einsum("ij,jk,ik->", dx, self._Q, dx)
+            + np.einsum("ij,jk,ik->", du, self._R, du)
+        )
+        return ReferencePlan(solution.states, inputs, cost)
+
+    def get_plan(self, context) -> ReferencePlan:
+        """The plan held in ``context`` (the current one after any re-plan)."""
+        n, m = self.model.num_states, self.model.num_inputs
+        return ReferencePlan(
+            context.get_discrete_state(self._plan_states).CopyToVector().reshape(-1, n),
+            context.get_discrete_state(self._plan_inputs).CopyToVector().reshape(-1, m),
+            float(context.get_discrete_state(self._book).GetAtIndex(3)),
+        )
+
+    def _store_plan(self, discrete_state, plan):
+        discrete_state.get_mutable_vector(self._plan_states).SetFromVector(
+            plan.states.ravel()
+        )
+        discrete_state.get_mutable_vector(self._plan_inputs).SetFromVector(
+            plan.inputs.ravel()
+        )
+
+    def _target_value(self, context):
+        if self._target_port.HasValue(context):
+            return self._target_port.Eval(context)
+        return context.get_discrete_state(self._target).CopyToVector()
+
+    def _initialize(self, context, discrete_state):
+        x0 = self._state_port.Eval(context)
+        target = self._target_value(context)
+        if np.array_equal(x0, self.model.initial_state) and np.array_equal(
+            target, self.model.state_setpoint
+        ):
+            plan = self._default_plan
+        else:
+            plan = self.plan(x0, target)
+        self._store_plan(discrete_state, plan)
+        discrete_state.get_mutable_vector(self._book).SetFromVector(
+            [0.0, 0.0, 0.0, plan.cost]
+        )
+        discrete_state.get_mutable_vector(self._target).SetFromVector(target)
+        return EventStatus.Succeeded()
+
+    def _advance(self, context, discrete_state):
+        step, start, failures, cost = context.get_discrete_state(self._book).value()
+        step += 1
+        target = self._target_value(context)
+        if not np.array_equal(target, context.get_discrete_state(self._target).value()):
+            # Re-plan from the reference point the MPC would track next.
+            x_next = self._preview(context, step)[0][0]
+            try:
+                plan = self.plan(x_next, target)
+            except ReferenceGovernorInfeasible:
+                failures += 1  # keep following the old plan
+            else:
+                self._store_plan(discrete_state, plan)
+                start, cost = step, plan.cost
+            discrete_state.get_mutable_vector(self._target).SetFromVector(target)
+        discrete_state.get_mutable_vector(self._book).SetFromVector(
+            [step, start, failures, cost]
+        )
+
+    def _preview(self, context, step=None):
+        book = context.get_discrete_state(self._book).value()
+        step = book[0] if step is None else step
+        return reference_preview(
+            self.get_plan(context), int(round(step - book[1])), self.preview_horizon
+        )
+
+    def _calc_states(self, context, output):
+        output.SetFromVector(self._preview(context)[0].ravel())
+
+    def _calc_inputs(self, context, output):
+        output.SetFromVector(self._preview(context)[1].ravel())
+
+
+def reference_preview(plan: ReferencePlan, step: int, horizon: int):
+    """(x^r_{t..t+N}, u^r_{t..t+N−1}) of ``plan`` at step t, held at the end."""
+    last = plan.states.shape[0] - 1
+    rows = np.minimum(np.arange(step, step + horizon + 1), last)
+    return plan.states[rows], plan.inputs[rows[:-1]]

@@ -1,0 +1,228 @@
+"""The online tracking MPC of Deep MPC, eqs. (9)–(13)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+
+from drake_deepmpc.trajectory_program import TrajectoryProgram
+
+#: Layout of the ``mpc_diagnostics`` output port.
+DIAGNOSTICS = ("solved", "fallback", "solve_time_ms", "cost")
+
+
+@dataclass
+class MpcStep:
+    """One sample of the tracking MPC."""
+
+    control: np.ndarray  # u^m_t, (m,)
+    states: np.ndarray  # predicted x_{t..t+N|t}, (N+1, n)
+    inputs: np.ndarray  # predicted u_{t..t+N−1|t}, (N, m)
+    solved: bool  # the solver reported success
+    solve_time: float  # wall time [s] of the whole sample, set-up included
+    cost: float  # V_m (eq. 9); NaN when the solve failed
+
+    def diagnostics(self):
+        return np.array(
+            [float(self.solved), float(not self.solved), 1e3 * self.solve_time, self.cost]
+        )
+
+
+class TrackingMPC(LeafSystem):
+    """Tracks the governor's reference with the learning control's authority
+    removed from the first input (eq. 10).
+
+    .. pydrake_system::
+
+        name: TrackingMPC
+        input_ports:
+        - state
+        - learning_control (optional, zero if unconnected)
+        - state_reference
+        - input_reference
+        output_ports:
+        - mpc_control
+        - mpc_diagnostics
+        - predicted_states
+
+    Each sample solves eq. (13): minimize eq. (9),
+    Σ_{i<N} ||x_{t+i|t} − x^r_{t+i}||²_Q + ||u_{t+i|t} − u^r_{t+i}||²_R +
+    (x_{t+N|t} − x^r_{t+N})ᵀ Q_f (x_{t+N|t} − x^r_{t+N}), subject to
+    x_{t|t} = x_t (eq. 10a), u_{t|t} + u^a_t ∈ U (eq. 10), the nominal dynamics
+    (eq. 11) and u_{t+i|t} ∈ Ū for i ≥ 1 (eq. 12). The
+    ``MathematicalProgram`` is built once; a sample changes only the bounds of
+    x_{t|t} and u_{t|t}, the cost's reference and the initial guess (the
+    previous plan shifted by one step, rolled out from x_t).
+
+    Outputs are direct feedthrough of ``state``, ``learning_control`` and the
+    references (no extra sample of delay). If the solver fails, u^m is the
+    next input of the previous plan (or u^r_t before any plan), clipped into
+    eq. (10), and ``mpc_diagnostics`` = [solved, fallback, solve_time_ms,
+    cost] says so.
+
+    Args:
+        model: The :class:`ControlAffineModel`.
+        config: A :class:`ControllerConfig` (``mpc`` section and u^a_max).
+    """
+
+    def __init__(self, model, config):
+        super().__init__()
+        self.model = model
+        mpc = config.mpc
+        self.horizon = N = mpc.horizon
+        n, m = model.num_states, model.num_inputs
+        self.u_bar = model.u_max - config.learning_authority
+        self._program = TrajectoryProgram(
+            model,
+            N,
+            np.diag(mpc.state_weights),
+            np.diag(mpc.input_weights),
+            np.diag(mpc.terminal_weights),
+            solver=mpc.solver,
+            max_iterations=mpc.max_iterations,
+        )
+        bound = np.full(m, self.u_bar)
+        for i in range(1, N):
+            self._program.set_input_bounds(i, -bound, bound)
+
+        self._state_port = self.DeclareVectorInputPort("state", n)
+        self._learning_port = self.DeclareVectorInputPort("learning_control", m)
+        self._xref_port = self.DeclareVectorInputPort("state_reference", (N + 1) * n)
+        self._uref_port = self.DeclareVectorInputPort("input_reference", N * m)
+        self._plan_states = self.DeclareDiscreteState((N + 1) * n)
+        self._plan_inputs = self.DeclareDiscreteState(N * m)
+        # [a previous plan exists, number of failed solves so far]
+        self._book = self.DeclareDiscreteState(BasicVector([0.0, 0.0]))
+        self.DeclarePeriodicDiscreteUpdateEvent(model.time_step, 0.0, self._update)
+
+        inputs = [self._state_port, self._learning_port, self._xref_port, self._uref_port]
+        self._step_cache = self.DeclareCacheEntry(
+            description="tracking MPC solve",
+            value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make(object()),
+                calc=self._calc_step,
+            ),
+            prerequisites_of_calc={p.ticket() for p in inputs} | {self.xd_ticket()},
+        )
+        deps = {self._step_cache.ticket()}
+        self.DeclareVectorOutputPort(
+            "mpc_control",
+            m,
+            lambda c, out: out.SetFromVector(self._step(c).control),
+            prerequisites_of_calc=deps,
+        )
+        self.DeclareVectorOutputPort(
+            "mpc_diagnostics",
+            len(DIAGNOSTICS),
+            lambda c, out: out.SetFromVector(self._step(c).diagnostics()),
+            prerequisites_of_calc=deps,
+        )
+        self.DeclareVectorOutputPort(
+            "predicted_states",
+            (N + 1) * n,
+            lambda c, out: out.SetFromVector(self._step(c).states.ravel()),
+            prerequisites_of_calc=deps,
+        )
+
+    def first_input_bounds(self, learning_control):
+        """Eq. (10): u_{t|t} ∈ U − u^a_t, i.e. [−u_max − u^a, u_max − u^a]."""
+        u_max = self.model.u_max
+        return -u_max - learning_control, u_max - learning_control
+
+    def solve(self, x, learning_control, state_reference, input_reference, previous=None):
+        """One MPC sample as a pure function of its arguments.
+
+        Args:
+            x: Measured state x_t.
+            learning_control: u^a_t.
+            state_reference: x^r_{t..t+N}, (N+1, n).
+            input_reference: u^r_{t..t+N−1}, (N, m).
+            previous: The previous sample's plan ``(states, inputs)``, or None.
+
+        Returns:
+            An :class:`MpcStep`.
+        """
+        start = time.perf_counter()
+        lower0, upper0 = self.first_input_bounds(learning_control)
+        if previous is None:
+            guess_u = np.array(input_reference, dtype=float)
+        else:
+            guess_u = np.vstack([previous[1][1:], previous[1][-1:]])
+        guess_u[0] = np.clip(guess_u[0], lower0, upper0)
+        guess_u[1:] = np.clip(guess_u[1:], -self.u_bar, self.u_bar)
+        guess_x = self._rollout(x, guess_u)
+        program = self._program
+        program.set_state_bounds(0, x, x)
+        program.set_input_bounds(0, lower0, upper0)
+        program.set_reference(state_reference, input_reference)
+        solution = program.solve(guess_x, guess_u)
+        if solution.success:
+            return MpcStep(
+                solution.inputs[0].copy(),
+                solution.states,
+                solution.inputs,
+                True,
+                time.perf_counter() - start,
+                solution.cost,
+            )
+        # Fall back to the shifted previous plan, which already satisfies
+        # eq. (10) and Ū after the clipping above.
+        return MpcStep(
+            guess_u[0].copy(), guess_x, guess_u, False, time.perf_counter() - start, np.nan
+        )
+
+    def _rollout(self, x, inputs):
+        states = [np.asarray(x, dtype=float)]
+        for u in inputs:
+            states.append(self.model.nominal_dynamics(states[-1], u))
+        return np.array(states)
+
+    def previous_plan(self, context):
+        """The plan stored in ``context`` as ``(states, inputs)``, or None."""
+        if context.get_discrete_state(self._book).GetAtIndex(0) == 0.0:
+            return None
+        n, m = self.model.num_states, self.model.num_inputs
+        return (
+            context.get_discrete_state(self._plan_states).CopyToVector().reshape(-1, n),
+            context.get_discrete_state(self._plan_inputs).CopyToVector().reshape(-1, m),
+        )
+
+    def failure_count(self, context):
+        """Number of failed solves so far in this context."""
+        return int(context.get_discrete_state(self._book).GetAtIndex(1))
+
+    def _learning_control(self, context):
+        if self._learning_port.HasValue(context):
+            return self._learning_port.Eval(context)
+        return np.zeros(self.model.num_inputs)
+
+    def _calc_step(self, context, value):
+        N, n, m = self.horizon, self.model.num_states, self.model.num_inputs
+        step = self.solve(
+            self._state_port.Eval(context),
+            self._learning_control(context),
+            self._xref_port.Eval(context).reshape(N + 1, n),
+            self._uref_port.Eval(context).reshape(N, m),
+            self.previous_plan(context),
+        )
+        value.set_value(step)
+
+    def _step(self, context) -> MpcStep:
+        return self._step_cache.Eval(context)
+
+    def _update(self, context, discrete_state):
+        step = self._step(context)
+        discrete_state.get_mutable_vector(self._plan_states).SetFromVector(
+            step.states.ravel()
+        )
+        discrete_state.get_mutable_vector(self._plan_inputs).SetFromVector(
+            step.inputs.ravel()
+        )
+        failures = self.failure_count(context) + (0 if step.solved else 1)
+        discrete_state.get_mutable_vector(self._book).SetFromVector(
+            [1.0, float(failures)]
+        )

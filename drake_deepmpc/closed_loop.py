@@ -45,9 +45,7 @@ def build_closed_loop(model, controller, plant=None):
     plant = builder.AddNamedSystem("plant", plant or ControlAffinePlant(model))
     controller = builder.AddNamedSystem(controller.get_name(), controller)
     builder.Connect(plant.GetOutputPort("state"), controller.GetInputPort("state"))
-    builder.Connect(
-        controller.GetOutputPort("control"), plant.GetInputPort("control")
-    )
+    builder.Connect(controller.GetOutputPort("control"), plant.GetInputPort("control"))
     Ts = model.time_step
     loggers = {
         "state": LogVectorOutput(plant.GetOutputPort("state"), builder, Ts),
@@ -68,12 +66,14 @@ def build_closed_loop(model, controller, plant=None):
 class SimulationLog:
     """Samples t = 0..T−1 of every logged signal, plus the final state x_T.
 
-    ``signals[name]`` is a (T, size) array; ``states`` is (T+1, n).
+    ``signals[name]`` is a (T, size) array; ``states`` is (T+1, n);
+    ``context`` is the root context at the end of the run.
     """
 
     times: np.ndarray
     states: np.ndarray
     signals: dict
+    context: object = None
 
     def __getitem__(self, name):
         return self.signals[name]
@@ -105,4 +105,4 @@ def simulate(loop: ClosedLoop, steps: int, context=None) -> SimulationLog:
     plant_context = loop.plant.GetMyContextFromRoot(context)
     final = plant_context.get_discrete_state_vector().CopyToVector()
     states = np.vstack([signals.pop("state"), final])
-    return SimulationLog(times.copy(), states, signals)
+    return SimulationLog(times.copy(), states, signals, context)

@@ -16,8 +16,6 @@ T                  ``ExperimentConfig.steps``
 =================  ==============================================
 """
 
-from __future__ import annotations
-
 import copy
 import dataclasses
 import math
@@ -155,9 +153,7 @@ def validate_controller_config(config: ControllerConfig, model):
         )
     gov = config.governor
     _require(gov.horizon >= 1, "governor.horizon", gov.horizon, "an integer >= 1")
-    _require(
-        0 < gov.tightening <= 1, "governor.tightening", gov.tightening, "(0, 1]"
-    )
+    _require(0 < gov.tightening <= 1, "governor.tightening", gov.tightening, "(0, 1]")
 
 
 def _require(ok, name, value, allowed):
@@ -167,3 +163,20 @@ def _require(ok, name, value, allowed):
 
 def _require_length(name, value, length):
     _require(len(value) == length, name, list(value), f"a list of {length} numbers")
+
+
+def make_skid_steer(config: SkidSteerConfig):
+    """The :class:`SkidSteerRobot` a :class:`SkidSteerConfig` describes."""
+    from drake_deepmpc.models.skid_steer import SkidSteerRobot
+
+    return SkidSteerRobot(
+        mass=config.mass,
+        inertia=config.inertia,
+        wheel_distance=config.wheel_distance,
+        reference_speed=config.reference_speed,
+        time_step=config.time_step,
+        force_max=config.force_max,
+        state_lower=config.state_lower,
+        state_upper=config.state_upper,
+        initial_state=config.initial_state,
+    )

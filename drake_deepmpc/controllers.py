@@ -30,7 +30,7 @@ def build_tube_mpc_controller(model, config):
 
     Raises:
         ValueError: for an invalid config.
-        ReferenceGovernorInfeasible: if eq. (8) has no solution from x_0.
+        InfeasibleReferenceError: if eq. (8) has no solution from x_0.
     """
     validate_controller_config(config, model)
     builder = DiagramBuilder()
@@ -64,3 +64,7 @@ def _export_diagnostics(builder, governor, mpc):
         builder.ExportOutput(mpc.GetOutputPort(name), name)
     for name in ("state_reference", "input_reference"):
         builder.ExportOutput(governor.GetOutputPort(name), name)
+
+
+#: Controller builders by the name the experiment and CLI use.
+CONTROLLERS = {"tube": build_tube_mpc_controller}

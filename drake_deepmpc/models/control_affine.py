@@ -148,9 +148,7 @@ class ControlAffineModel:
         x = np.asarray(x, dtype=float)
         return float(
             np.max(
-                np.maximum(
-                    np.maximum(self.state_lower - x, x - self.state_upper), 0.0
-                )
+                np.maximum(np.maximum(self.state_lower - x, x - self.state_upper), 0.0)
             )
         )
 

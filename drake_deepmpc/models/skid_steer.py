@@ -61,7 +61,10 @@ class SkidSteerRobot(ControlAffineModel):
                 [0.0, 0.0],
                 [0.0, 0.0],
                 [1.0 / self.mass, 1.0 / self.mass],
-                [-self.wheel_distance / self.inertia, self.wheel_distance / self.inertia],
+                [
+                    -self.wheel_distance / self.inertia,
+                    self.wheel_distance / self.inertia,
+                ],
             ]
         )
         self._g = time_step * self._B

@@ -29,7 +29,7 @@ class ControlAffinePlant(LeafSystem):
     def __init__(self, model):
         super().__init__()
         self.model = model
-        n, m = model.num_states, model.num_inputs
+        m = model.num_inputs
         self.DeclareVectorInputPort("control", m)
         state = self.DeclareDiscreteState(BasicVector(model.initial_state))
         self.DeclarePeriodicDiscreteUpdateEvent(model.time_step, 0.0, self._update)

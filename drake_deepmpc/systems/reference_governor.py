@@ -10,7 +10,7 @@ from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 from drake_deepmpc.trajectory_program import TrajectoryProgram
 
 
-class ReferenceGovernorInfeasible(RuntimeError):
+class InfeasibleReferenceError(RuntimeError):
     """Eq. (8) has no solution; the message says which set to relax."""
 
 
@@ -131,7 +131,10 @@ class ReferenceGovernor(LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(model.time_step, 0.0, self._advance)
         deps = {self.xd_ticket()}
         self.DeclareVectorOutputPort(
-            "state_reference", (N + 1) * n, self._calc_states, prerequisites_of_calc=deps
+            "state_reference",
+            (N + 1) * n,
+            self._calc_states,
+            prerequisites_of_calc=deps,
         )
         self.DeclareVectorOutputPort(
             "input_reference", N * m, self._calc_inputs, prerequisites_of_calc=deps
@@ -141,7 +144,7 @@ class ReferenceGovernor(LeafSystem):
         """Algorithm 2 from ``x0`` to the set-point ``target``.
 
         Raises:
-            ReferenceGovernorInfeasible: if eq. (8) has no solution.
+            InfeasibleReferenceError: if eq. (8) has no solution.
         """
         x0 = np.asarray(x0, dtype=float)
         xs = np.asarray(target, dtype=float)
@@ -155,7 +158,7 @@ class ReferenceGovernor(LeafSystem):
         solution = program.solve(guess, np.tile(us, (N, 1)))
         if not solution.success:
             lo, hi, u_bound = self._sets
-            raise ReferenceGovernorInfeasible(
+            raise InfeasibleReferenceError(
                 f"the reference governor (eq. 8) found no trajectory from "
                 f"x0={x0} to x^s={xs} in {N} steps ({solution.status}) within "
                 f"X_r=[{lo}, {hi}] and U_r=[-{u_bound:g}, {u_bound:g}]. Relax "
@@ -219,7 +222,7 @@ class ReferenceGovernor(LeafSystem):
             x_next = self._preview(context, step)[0][0]
             try:
                 plan = self.plan(x_next, target)
-            except ReferenceGovernorInfeasible:
+            except InfeasibleReferenceError:
                 failures += 1  # keep following the old plan
             else:
                 self._store_plan(discrete_state, plan)
@@ -229,6 +232,10 @@ class ReferenceGovernor(LeafSystem):
             [step, start, failures, cost]
         )
 
+    def preview(self, context):
+        """(x^r_{t..t+N}, u^r_{t..t+N−1}) at the context's step t."""
+        return self._preview(context)
+
     def _preview(self, context, step=None):
         book = context.get_discrete_state(self._book).value()
         step = book[0] if step is None else step
@@ -237,10 +244,10 @@ class ReferenceGovernor(LeafSystem):
         )
 
     def _calc_states(self, context, output):
-        output.SetFromVector(self._preview(context)[0].ravel())
+        output.SetFromVector(self.preview(context)[0].ravel())
 
     def _calc_inputs(self, context, output):
-        output.SetFromVector(self._preview(context)[1].ravel())
+        output.SetFromVector(self.preview(context)[1].ravel())
 
 
 def reference_preview(plan: ReferencePlan, step: int, horizon: int):

@@ -28,7 +28,12 @@ class MpcStep:
 
     def diagnostics(self):
         return np.array(
-            [float(self.solved), float(not self.solved), 1e3 * self.solve_time, self.cost]
+            [
+                float(self.solved),
+                float(not self.solved),
+                1e3 * self.solve_time,
+                self.cost,
+            ]
         )
 
 
@@ -99,7 +104,12 @@ class TrackingMPC(LeafSystem):
         self._book = self.DeclareDiscreteState(BasicVector([0.0, 0.0]))
         self.DeclarePeriodicDiscreteUpdateEvent(model.time_step, 0.0, self._update)
 
-        inputs = [self._state_port, self._learning_port, self._xref_port, self._uref_port]
+        inputs = [
+            self._state_port,
+            self._learning_port,
+            self._xref_port,
+            self._uref_port,
+        ]
         self._step_cache = self.DeclareCacheEntry(
             description="tracking MPC solve",
             value_producer=ValueProducer(
@@ -133,7 +143,9 @@ class TrackingMPC(LeafSystem):
         u_max = self.model.u_max
         return -u_max - learning_control, u_max - learning_control
 
-    def solve(self, x, learning_control, state_reference, input_reference, previous=None):
+    def solve(
+        self, x, learning_control, state_reference, input_reference, previous=None
+    ):
         """One MPC sample as a pure function of its arguments.
 
         Args:
@@ -172,7 +184,12 @@ class TrackingMPC(LeafSystem):
         # Fall back to the shifted previous plan, which already satisfies
         # eq. (10) and Ū after the clipping above.
         return MpcStep(
-            guess_u[0].copy(), guess_x, guess_u, False, time.perf_counter() - start, np.nan
+            guess_u[0].copy(),
+            guess_x,
+            guess_u,
+            False,
+            time.perf_counter() - start,
+            np.nan,
         )
 
     def _rollout(self, x, inputs):

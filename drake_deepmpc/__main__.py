@@ -1,0 +1,56 @@
+"""Command line: ``python -m drake_deepmpc run [CONFIG] [options]``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from drake_deepmpc.config import load_config, replace
+
+
+def _parser():
+    parser = argparse.ArgumentParser(prog="python -m drake_deepmpc")
+    commands = parser.add_subparsers(dest="command", required=True)
+    run = commands.add_parser(
+        "run", help="run the paper's experiment for every controller"
+    )
+    run.add_argument("config", nargs="?", help="YAML config (default: the paper's)")
+    run.add_argument("--ua-max", help="learning authority u^a_max")
+    run.add_argument("--solver", help="NLP solver of the tracking MPC")
+    run.add_argument("--steps", type=int, help="number of control steps T")
+    run.add_argument("--out", default="results", help="output folder")
+    return parser
+
+
+def _configure(args):
+    config = load_config(args.config)
+    controller = config.controller
+    if args.ua_max is not None:
+        controller = replace(controller, learning_authority=float(args.ua_max))
+    if args.solver is not None:
+        controller = replace(
+            controller, mpc=replace(controller.mpc, solver=args.solver)
+        )
+    config = replace(config, controller=controller)
+    if args.steps is not None:
+        config = replace(config, steps=args.steps)
+    return config
+
+
+def main(argv=None):
+    args = _parser().parse_args(argv)
+    from drake_deepmpc.experiments.paper import format_table, run_experiment
+
+    try:
+        config = _configure(args)
+        results = run_experiment(config, out_dir=args.out)
+    except (ValueError, RuntimeError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    print(format_table(results))
+    print(f"wrote {args.out}/metrics.json, logs and figures")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,28 @@
+# The numerical experiment of §6 of Mishra, Gasparino & Chowdhary,
+# "Algorithmic design and implementation considerations of deep MPC".
+steps: 100                      # T, control steps
+model:                          # eq. (18), forward Euler with Ts
+  mass: 15.0                    # M
+  inertia: 0.1                  # I
+  wheel_distance: 0.1           # b
+  reference_speed: 0.8          # v_r
+  time_step: 0.05               # Ts [s]
+  force_max: 10.0               # u_max: F_L, F_R in [-10, 10]
+  #              x     y     θ                     v     ω
+  state_lower: [-2.0, -0.5, -1.5707963267948966, -1.5, -3.0]
+  state_upper: [1.0, 0.5, 1.5707963267948966, 1.5, 3.0]
+  initial_state: [-1.0, -0.25, 0.7853981633974483, 0.0, -0.39269908169872414]
+controller:
+  learning_authority: 0.6       # u^a_max
+  mpc:                          # eqs. (9)-(13)
+    horizon: 10                 # N
+    state_weights: [0.5, 2.0, 1.0, 0.5, 5.0]        # Q = diag(...)
+    input_weights: [1.0, 1.0]                       # R = I
+    terminal_weights: [1.0e5, 1.0e5, 1.0e5, 1.0e5, 1.0e5]  # Q_f = 1e5 I
+    solver: snopt
+    max_iterations: 500
+  governor:                     # eq. (8), Algorithm 2
+    horizon: 100                # N_ref
+    tightening: 0.9             # X_r = 0.9 X, U_r = 0.9 Ū
+    solver: snopt
+    max_iterations: 3000

@@ -1,0 +1,91 @@
+"""The paper's §6 experiment: every controller on the same reference."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from drake_deepmpc.closed_loop import SimulationLog, build_closed_loop, simulate
+from drake_deepmpc.config import (
+    ExperimentConfig,
+    make_skid_steer,
+    validate_experiment_config,
+)
+from drake_deepmpc.controllers import CONTROLLERS
+from drake_deepmpc.metrics import closed_loop_metrics
+
+
+@dataclass
+class RunResult:
+    """One controller's run: its log, metrics and reference x^r_0..x^r_T."""
+
+    name: str
+    log: SimulationLog
+    metrics: dict
+    reference_states: np.ndarray
+
+
+def run_controller(name, model, controller_config, steps) -> RunResult:
+    """Builds controller ``name`` ("tube" or "deep"), closes the loop on
+    ``model``'s plant and runs ``steps`` samples with the Simulator."""
+    controller = CONTROLLERS[name](model, controller_config)
+    loop = build_closed_loop(model, controller)
+    log = simulate(loop, steps)
+    governor = loop.controller.GetSubsystemByName("reference_governor")
+    governor_context = governor.GetMyContextFromRoot(log.context)
+    n = model.num_states
+    final_reference = governor.preview(governor_context)[0][0]
+    reference = np.vstack([log["state_reference"][:, :n], final_reference])
+    plan = governor.get_plan(governor_context)
+    metrics = closed_loop_metrics(model, log, reference, plan.cost)
+    return RunResult(name, log, metrics, reference)
+
+
+def run_experiment(config: ExperimentConfig, controllers=None, out_dir=None):
+    """Runs each controller (default: all of :data:`CONTROLLERS`) and, if
+    ``out_dir`` is given, writes ``metrics.json``, one ``<name>.npz`` log per
+    controller and the figures there.
+
+    Returns:
+        A dict name -> :class:`RunResult`.
+    """
+    validate_experiment_config(config)
+    model = make_skid_steer(config.model)
+    results = {
+        name: run_controller(name, model, config.controller, config.steps)
+        for name in (controllers or CONTROLLERS)
+    }
+    if out_dir is not None:
+        write_results(model, results, Path(out_dir))
+    return results
+
+
+def write_results(model, results, out_dir: Path):
+    from drake_deepmpc.plotting import save_figures
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    metrics = {name: r.metrics for name, r in results.items()}
+    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    for name, r in results.items():
+        r.log.save(out_dir / f"{name}.npz")
+    save_figures(model, results, out_dir)
+
+
+def format_table(results) -> str:
+    """The metrics of each controller side by side, as plain text."""
+    names = list(results)
+    keys = list(results[names[0]].metrics)
+    for name in names[1:]:
+        keys += [k for k in results[name].metrics if k not in keys]
+    width = max(len(k) for k in keys)
+    lines = [f"{'metric':<{width}}" + "".join(f"{n:>14}" for n in names)]
+    for key in keys:
+        cells = []
+        for name in names:
+            value = results[name].metrics.get(key)
+            cells.append(f"{'-':>14}" if value is None else f"{value:>14.6g}")
+        lines.append(f"{key:<{width}}" + "".join(cells))
+    return "\n".join(lines)

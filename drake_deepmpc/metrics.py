@@ -1,0 +1,49 @@
+"""Closed-loop metrics of one run (the names ``metrics.json`` uses)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from drake_deepmpc.systems.tracking_mpc import DIAGNOSTICS
+
+
+def closed_loop_metrics(model, log, reference_states, reference_cost):
+    """Metrics of a run of T steps (u_0..u_{T−1}, x_0..x_T).
+
+    Args:
+        model: The controlled model (X, x^s).
+        log: A :class:`~drake_deepmpc.closed_loop.SimulationLog`.
+        reference_states: x^r_0..x^r_T, (T+1, n).
+        reference_cost: The optimal value of eq. (8).
+
+    Returns:
+        A dict: ``tracking_rms`` = sqrt(mean_t ||x_t − x^r_t||²) over t=0..T;
+        ``final_error`` = ||x_T − x^s||; ``max_abs_u`` = max_t ||u_t||_inf;
+        ``max_state_violation`` = the largest excursion of any x_t outside X;
+        ``mpc_failures`` = samples whose solve did not succeed;
+        ``controller_step_ms_median`` = median wall time to compute u_t;
+        ``reference_cost``.
+    """
+    x = log.states
+    u = log["control"]
+    diagnostics = log["mpc_diagnostics"]
+    step_ms = diagnostics[:, DIAGNOSTICS.index("solve_time_ms")]
+    if "learning_diagnostics" in log.signals:
+        from drake_deepmpc.systems.adaptive_output_layer import LEARNING_DIAGNOSTICS
+
+        step_ms = (
+            step_ms
+            + log["learning_diagnostics"][
+                :, LEARNING_DIAGNOSTICS.index("compute_time_ms")
+            ]
+        )
+    errors = np.sum((x - reference_states) ** 2, axis=1)
+    return {
+        "tracking_rms": float(np.sqrt(np.mean(errors))),
+        "final_error": float(np.linalg.norm(x[-1] - model.state_setpoint)),
+        "max_abs_u": float(np.max(np.abs(u))),
+        "max_state_violation": max(model.state_violation(xt) for xt in x),
+        "mpc_failures": int(np.sum(diagnostics[:, DIAGNOSTICS.index("solved")] == 0)),
+        "controller_step_ms_median": float(np.median(step_ms)),
+        "reference_cost": float(reference_cost),
+    }

@@ -1,0 +1,112 @@
+"""Figures of a run: the paper's Fig. 3 (states) and Fig. 4 (h, u^a, ũ)."""
+
+from __future__ import annotations
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+#: One colour per signal, the same in every figure.
+COLORS = {"reference": "black", "tube": "tab:blue", "deep": "tab:red"}
+LABELS = {"reference": "reference $x^r$", "tube": "tube MPC", "deep": "Deep MPC"}
+
+
+def plot_states(model, results):
+    """Fig. 3: each state of every controller against the reference."""
+    n = model.num_states
+    fig, axes = plt.subplots(n, 1, figsize=(7, 1.6 * n + 0.6), sharex=True)
+    first = next(iter(results.values()))
+    t = np.arange(first.log.states.shape[0]) * model.time_step
+    axes[0].set_title("States against the reference")
+    for i, ax in enumerate(axes):
+        ax.plot(
+            t,
+            first.reference_states[:, i],
+            "--",
+            color=COLORS["reference"],
+            label=LABELS["reference"],
+        )
+        for name, r in results.items():
+            ax.plot(
+                t,
+                r.log.states[:, i],
+                color=COLORS.get(name),
+                label=LABELS.get(name, name),
+            )
+        ax.axhline(model.state_lower[i], color="gray", lw=0.6, ls=":")
+        ax.axhline(model.state_upper[i], color="gray", lw=0.6, ls=":")
+        ax.set_ylabel(model.state_names[i])
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="best", fontsize=8)
+    axes[-1].set_xlabel("time [s]")
+    fig.tight_layout()
+    return fig
+
+
+def plot_inputs(model, results):
+    """u_t of every controller with the bound ±u_max."""
+    m = model.num_inputs
+    fig, axes = plt.subplots(m, 1, figsize=(7, 1.8 * m + 0.6), sharex=True)
+    axes = np.atleast_1d(axes)
+    axes[0].set_title(r"Inputs $u_t = u^a_t + u^m_t$")
+    for i, ax in enumerate(axes):
+        for name, r in results.items():
+            u = r.log["control"]
+            t = np.arange(u.shape[0]) * model.time_step
+            ax.step(
+                t,
+                u[:, i],
+                where="post",
+                color=COLORS.get(name),
+                label=LABELS.get(name, name),
+            )
+        for bound in (-model.u_max, model.u_max):
+            ax.axhline(bound, color="gray", lw=0.8, ls=":")
+        ax.set_ylabel(model.input_names[i])
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="best", fontsize=8)
+    axes[-1].set_xlabel("time [s]")
+    fig.tight_layout()
+    return fig
+
+
+def plot_learning(model, result, ua_max):
+    """Fig. 4: h(x_t), u^a_t and ũ_t = u^a_t + h(x_t) of a Deep MPC run."""
+    h = result.log["disturbance"]
+    ua = result.log["learning_control"]
+    t = np.arange(h.shape[0]) * model.time_step
+    m = model.num_inputs
+    fig, axes = plt.subplots(m, 1, figsize=(7, 2.0 * m + 0.6), sharex=True)
+    axes = np.atleast_1d(axes)
+    axes[0].set_title(
+        rf"Learning: $h$, $u^a$ and $\tilde u = u^a + h$ ($u^a_{{max}}$ = {ua_max:g})"
+    )
+    for i, ax in enumerate(axes):
+        ax.plot(t, h[:, i], color="tab:green", label=r"$h(x_t)$")
+        ax.plot(t, ua[:, i], color=COLORS["deep"], label=r"$u^a_t$")
+        ax.plot(t, ua[:, i] + h[:, i], color="tab:purple", label=r"$\tilde u_t$")
+        for bound in (-ua_max, ua_max):
+            ax.axhline(bound, color="gray", lw=0.8, ls=":")
+        ax.set_ylabel(f"{model.input_names[i]}")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="best", fontsize=8, ncol=3)
+    axes[-1].set_xlabel("time [s]")
+    fig.tight_layout()
+    return fig
+
+
+def save_figures(model, results, out_dir, ua_max=None):
+    """Writes ``states.png``, ``inputs.png`` and, with a Deep MPC run,
+    ``learning.png`` into ``out_dir``; returns the paths."""
+    paths = []
+    figures = [
+        ("states.png", plot_states(model, results)),
+        ("inputs.png", plot_inputs(model, results)),
+    ]
+    if "deep" in results and "learning_control" in results["deep"].log.signals:
+        figures.append(("learning.png", plot_learning(model, results["deep"], ua_max)))
+    for name, fig in figures:
+        path = out_dir / name
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        paths.append(path)
+    return paths

@@ -1,0 +1,32 @@
+import numpy as np
+import pytest
+
+from drake_deepmpc.config import ControllerConfig
+from drake_deepmpc.models.skid_steer import SkidSteerRobot
+
+
+@pytest.fixture(scope="session")
+def robot():
+    return SkidSteerRobot()
+
+
+@pytest.fixture(scope="session")
+def controller_config():
+    return ControllerConfig()
+
+
+@pytest.fixture(scope="session")
+def governor(robot, controller_config):
+    from drake_deepmpc.systems.reference_governor import ReferenceGovernor
+
+    return ReferenceGovernor(robot, controller_config)
+
+
+@pytest.fixture(scope="session")
+def paper_plan(governor, robot):
+    return governor.plan(robot.initial_state, robot.state_setpoint)
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(1234)

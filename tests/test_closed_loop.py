@@ -1,0 +1,75 @@
+import numpy as np
+import pytest
+
+from drake_deepmpc.closed_loop import build_closed_loop, simulate
+from drake_deepmpc.controllers import build_tube_mpc_controller
+from drake_deepmpc.systems.reference_governor import reference_preview
+from drake_deepmpc.systems.tracking_mpc import TrackingMPC
+
+STEPS = 30
+
+
+@pytest.fixture(scope="module")
+def tube_loop(robot, controller_config):
+    return build_closed_loop(robot, build_tube_mpc_controller(robot, controller_config))
+
+
+@pytest.fixture(scope="module")
+def tube_log(tube_loop):
+    return simulate(tube_loop, STEPS)
+
+
+def test_controller_is_one_block_with_state_in_and_control_out(robot, tube_loop):
+    controller = tube_loop.controller
+    state = controller.GetInputPort("state").get_index()
+    control = controller.GetOutputPort("control").get_index()
+    # u_t is computed from x_t in the same sample: real feedthrough ...
+    assert controller.HasDirectFeedthrough(state, control)
+    # ... and the governor's reference does not depend on x_t.
+    reference = controller.GetOutputPort("state_reference").get_index()
+    assert not controller.HasDirectFeedthrough(state, reference)
+    assert not tube_loop.plant.HasAnyDirectFeedthrough()
+
+
+def test_diagram_equals_a_plain_python_loop(
+    robot, controller_config, governor, tube_log
+):
+    """No extra sample of delay: u_t = MPC(x_t) and x_{t+1} = eq. (1)."""
+    mpc = TrackingMPC(robot, controller_config)
+    plan = governor.plan(robot.initial_state, robot.state_setpoint)
+    x, previous = robot.initial_state.copy(), None
+    states, controls = [x], []
+    for t in range(STEPS):
+        xr, ur = reference_preview(plan, t, mpc.horizon)
+        step = mpc.solve(x, np.zeros(2), xr, ur, previous)
+        previous = (step.states, step.inputs)
+        controls.append(step.control)
+        x = robot.true_dynamics(x, step.control)
+        states.append(x)
+    np.testing.assert_allclose(tube_log.states, np.array(states), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(
+        tube_log["control"], np.array(controls), rtol=0, atol=1e-9
+    )
+
+
+def test_logs_hold_every_signal_per_sample(robot, tube_log):
+    assert tube_log.states.shape == (STEPS + 1, 5)
+    np.testing.assert_allclose(tube_log.times, np.arange(STEPS) * robot.time_step)
+    for name, size in [
+        ("control", 2),
+        ("mpc_control", 2),
+        ("disturbance", 2),
+        ("state_reference", 55),
+        ("mpc_diagnostics", 4),
+    ]:
+        assert tube_log[name].shape == (STEPS, size)
+    np.testing.assert_array_equal(tube_log["control"], tube_log["mpc_control"])
+    np.testing.assert_allclose(
+        tube_log["disturbance"], [robot.h(x) for x in tube_log.states[:-1]]
+    )
+
+
+def test_fresh_context_reproduces_the_run_bit_for_bit(tube_loop, tube_log):
+    again = simulate(tube_loop, STEPS)
+    np.testing.assert_array_equal(again.states, tube_log.states)
+    np.testing.assert_array_equal(again["control"], tube_log["control"])

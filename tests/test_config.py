@@ -1,0 +1,38 @@
+import pytest
+
+from drake_deepmpc.config import (
+    ControllerConfig,
+    ExperimentConfig,
+    TrackingMpcConfig,
+    load_config,
+    replace,
+    validate_controller_config,
+)
+
+
+def test_packaged_paper_config_is_the_default():
+    assert load_config() == ExperimentConfig()
+
+
+def test_unknown_yaml_key_is_refused(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("steps: 10\nstepz: 3\n")
+    with pytest.raises(RuntimeError, match="stepz"):
+        load_config(path)
+
+
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        (dict(learning_authority=10.0), "learning_authority"),
+        (dict(learning_authority=-0.1), "learning_authority"),
+        (dict(mpc=TrackingMpcConfig(horizon=0)), "mpc.horizon"),
+        (dict(mpc=TrackingMpcConfig(input_weights=[1.0, 0.0])), "mpc.input_weights"),
+        (dict(mpc=TrackingMpcConfig(state_weights=[1.0] * 4)), "mpc.state_weights"),
+        (dict(mpc=TrackingMpcConfig(solver="magic")), "mpc.solver"),
+    ],
+)
+def test_invalid_controller_config_names_the_field(robot, change, field):
+    config = replace(ControllerConfig(), **change)
+    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+        validate_controller_config(config, robot)

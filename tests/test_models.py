@@ -1,0 +1,115 @@
+import numpy as np
+import pytest
+
+from drake_deepmpc.models.control_affine import ControlAffineModel
+from drake_deepmpc.models.skid_steer import SkidSteerRobot
+
+
+def test_one_step_matches_eq18_by_hand(robot):
+    s = np.array([-1.0, -0.25, np.pi / 4, 0.0, -np.pi / 8])
+    u = np.array([3.0, -2.0])
+    M, inertia, b, vr, Ts = 15.0, 0.1, 0.1, 0.8, 0.05
+    x, y, th, v, om = s
+    R = np.array(
+        [
+            -2 * np.cos(th) + om * y - v * th + om,
+            2 * (1 - np.sin(th)) + x * v - y - 0.5 * y**2,
+        ]
+    )
+    F = u - R  # u + h with h = -R
+    expected = s + Ts * np.array(
+        [
+            (v + vr) * np.cos(th),
+            (v + vr) * np.sin(th),
+            om,
+            (F[0] + F[1]) / M,
+            (-F[0] + F[1]) * b / inertia,
+        ]
+    )
+    np.testing.assert_allclose(robot.true_dynamics(s, u), expected, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(robot.h(s), -R)
+
+
+def test_paper_constants(robot):
+    assert robot.num_states == 5 and robot.num_inputs == 2
+    assert robot.u_max == 10.0 and robot.time_step == 0.05
+    np.testing.assert_allclose(robot.state_lower, [-2, -0.5, -np.pi / 2, -1.5, -3])
+    np.testing.assert_allclose(robot.state_upper, [1, 0.5, np.pi / 2, 1.5, 3])
+    np.testing.assert_allclose(robot.state_setpoint, [0, 0, 0, -0.8, 0])
+    np.testing.assert_allclose(robot.input_setpoint, [0, 0])
+    np.testing.assert_allclose(
+        robot.g(robot.initial_state),
+        0.05 * np.array([[0, 0], [0, 0], [0, 0], [1 / 15, 1 / 15], [-1, 1]]),
+    )
+
+
+def test_analytic_jacobians_match_autodiff(robot, rng):
+    X = rng.uniform(robot.state_lower, robot.state_upper, size=(8, 5))
+    U = rng.uniform(-10, 10, size=(8, 2))
+    A, B = robot.nominal_jacobians_batch(X, U)
+    for k in range(8):
+        A_ad, B_ad = ControlAffineModel.nominal_jacobians(robot, X[k], U[k])
+        np.testing.assert_allclose(A[k], A_ad, atol=1e-14)
+        np.testing.assert_allclose(B[k], B_ad, atol=1e-14)
+    np.testing.assert_allclose(
+        robot.nominal_dynamics_batch(X, U),
+        [robot.nominal_dynamics(x, u) for x, u in zip(X, U)],
+        atol=1e-14,
+    )
+
+
+def test_pseudo_inverse_recovers_matched_input(robot, rng):
+    x = rng.uniform(robot.state_lower, robot.state_upper)
+    w = rng.normal(size=2)
+    np.testing.assert_allclose(robot.g_pinv(x) @ (robot.g(x) @ w), w, atol=1e-12)
+
+
+class _Pendulum(ControlAffineModel):
+    def __init__(self, g_matrix):
+        self._gm = np.asarray(g_matrix, float)
+        super().__init__(
+            time_step=0.1,
+            state_lower=[-1, -1],
+            state_upper=[1, 1],
+            u_max=1.0,
+            initial_state=[0.5, 0],
+            state_setpoint=[0, 0],
+        )
+
+    def f(self, x):
+        return np.array([x[0] + 0.1 * x[1], x[1] - 0.1 * np.sin(x[0])])
+
+    def g(self, x):
+        return self._gm
+
+    def h(self, x):
+        return np.array([0.1 * x[0]])
+
+
+def test_user_model_gets_autodiff_jacobians_and_equilibrium_input():
+    model = _Pendulum([[0.0], [0.1]])
+    A, B = model.nominal_jacobians(np.array([0.2, 0.0]), np.array([0.0]))
+    np.testing.assert_allclose(A, [[1, 0.1], [-0.1 * np.cos(0.2), 1]])
+    np.testing.assert_allclose(B, [[0], [0.1]])
+    np.testing.assert_allclose(model.input_setpoint, [0.0])
+
+
+def test_not_left_invertible_is_rejected():
+    with pytest.raises(ValueError, match="not left-invertible"):
+        _Pendulum([[0.0], [0.0]])
+
+
+def test_bad_model_parameters_are_rejected():
+    with pytest.raises(ValueError, match="mass"):
+        SkidSteerRobot(mass=0.0)
+    with pytest.raises(ValueError, match="initial_state"):
+        SkidSteerRobot(initial_state=[0, 0, 0])
+    with pytest.raises(ValueError, match="box X is empty"):
+        SkidSteerRobot(state_lower=[1, 0, 0, 0, 0], state_upper=[0, 1, 1, 1, 1])
+
+
+def test_state_violation(robot):
+    assert robot.state_violation(robot.initial_state) == 0.0
+    x = robot.state_setpoint.copy()
+    x[1] = 0.75
+    assert robot.state_violation(x) == pytest.approx(0.25)

@@ -1,0 +1,98 @@
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from drake_deepmpc.config import ControllerConfig, ReferenceGovernorConfig, replace
+from drake_deepmpc.systems.reference_governor import (
+    InfeasibleReferenceError,
+    ReferenceGovernor,
+    tightened_sets,
+)
+
+
+def test_plan_satisfies_every_constraint_of_eq8(robot, controller_config, paper_plan):
+    X, U = paper_plan.states, paper_plan.inputs
+    N = controller_config.governor.horizon
+    assert X.shape == (N + 1, 5) and U.shape == (N + 1, 2)
+    np.testing.assert_array_equal(X[0], robot.initial_state)
+    np.testing.assert_allclose(X[N], robot.state_setpoint, atol=1e-9)
+    np.testing.assert_allclose(
+        X[1:], robot.nominal_dynamics_batch(X[:-1], U[:-1]), atol=1e-8
+    )
+    lo, hi, u_bound = tightened_sets(robot, controller_config)
+    np.testing.assert_allclose(lo, 0.9 * robot.state_lower)
+    assert u_bound == pytest.approx(0.9 * (10 - 0.6))
+    assert np.all(X[1:] >= lo - 1e-9) and np.all(X[1:] <= hi + 1e-9)
+    assert np.all(np.abs(U[:-1]) <= u_bound + 1e-9)
+    np.testing.assert_array_equal(U[N], robot.input_setpoint)
+    Q = np.diag(controller_config.mpc.state_weights)
+    dx = X[:N] - robot.state_setpoint
+    expected = np.einsum("ij,jk,ik->", dx, Q, dx) + np.sum(U[:N] ** 2)
+    assert paper_plan.cost == pytest.approx(expected)
+
+
+def test_ports_and_no_feedthrough(governor):
+    assert [governor.get_input_port(i).get_name() for i in range(2)] == [
+        "state",
+        "target",
+    ]
+    assert governor.GetOutputPort("state_reference").size() == 11 * 5
+    assert governor.GetOutputPort("input_reference").size() == 10 * 2
+    assert not governor.HasAnyDirectFeedthrough()
+
+
+def test_preview_advances_and_holds_the_final_point(robot, governor, paper_plan):
+    context = governor.CreateDefaultContext()
+    governor.GetInputPort("state").FixValue(context, robot.initial_state)
+    simulator = Simulator(governor, context)
+    simulator.Initialize()
+    xr = governor.GetOutputPort("state_reference").Eval(context).reshape(11, 5)
+    np.testing.assert_array_equal(xr, paper_plan.states[:11])
+    simulator.AdvanceTo(95.5 * robot.time_step)  # step t = 96
+    xr = governor.GetOutputPort("state_reference").Eval(context).reshape(11, 5)
+    ur = governor.GetOutputPort("input_reference").Eval(context).reshape(10, 2)
+    np.testing.assert_array_equal(xr[:5], paper_plan.states[96:101])
+    np.testing.assert_array_equal(xr[5:], np.tile(paper_plan.states[100], (6, 1)))
+    np.testing.assert_array_equal(ur[:4], paper_plan.inputs[96:100])
+    np.testing.assert_array_equal(ur[4:], np.tile(robot.input_setpoint, (6, 1)))
+
+
+def test_plans_from_the_state_read_at_initialization(robot, governor):
+    x0 = robot.initial_state + np.array([0.1, 0.05, -0.1, 0.0, 0.0])
+    context = governor.CreateDefaultContext()
+    governor.GetInputPort("state").FixValue(context, x0)
+    Simulator(governor, context).Initialize()
+    np.testing.assert_array_equal(governor.get_plan(context).states[0], x0)
+
+
+def test_replans_from_the_next_reference_point_when_the_target_changes(
+    robot, governor, paper_plan
+):
+    context = governor.CreateDefaultContext()
+    governor.GetInputPort("state").FixValue(context, robot.initial_state)
+    target = governor.GetInputPort("target").FixValue(context, robot.state_setpoint)
+    simulator = Simulator(governor, context)
+    simulator.Initialize()
+    simulator.AdvanceTo(9.5 * robot.time_step)  # t = 10, original plan
+    new_target = robot.state_setpoint + np.array([0.0, 0.2, 0.0, 0.0, 0.0])
+    target.GetMutableData().set_value(new_target)
+    simulator.AdvanceTo(10.5 * robot.time_step)  # update at t = 10 re-plans
+    plan = governor.get_plan(context)
+    np.testing.assert_allclose(plan.states[0], paper_plan.states[11])
+    np.testing.assert_allclose(plan.states[-1], new_target, atol=1e-9)
+    xr = governor.GetOutputPort("state_reference").Eval(context).reshape(11, 5)
+    np.testing.assert_allclose(xr[0], paper_plan.states[11])
+
+
+def test_infeasible_program_names_the_sets_to_relax(robot):
+    config = replace(ControllerConfig(), governor=ReferenceGovernorConfig(horizon=3))
+    with pytest.raises(InfeasibleReferenceError, match="Relax X_r/U_r"):
+        ReferenceGovernor(robot, config)
+
+
+def test_setpoint_outside_tightened_set_is_rejected(robot):
+    config = replace(
+        ControllerConfig(), governor=ReferenceGovernorConfig(tightening=0.5)
+    )
+    with pytest.raises(ValueError, match="outside the tightened X_r"):
+        ReferenceGovernor(robot, config)

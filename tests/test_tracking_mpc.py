@@ -1,0 +1,92 @@
+import numpy as np
+import pytest
+
+from drake_deepmpc.config import ControllerConfig, TrackingMpcConfig, replace
+from drake_deepmpc.systems.reference_governor import reference_preview
+from drake_deepmpc.systems.tracking_mpc import DIAGNOSTICS, TrackingMPC
+
+
+@pytest.fixture(scope="module")
+def mpc(robot, controller_config):
+    return TrackingMPC(robot, controller_config)
+
+
+def test_ports_and_feedthrough(mpc):
+    names = [mpc.get_input_port(i).get_name() for i in range(4)]
+    assert names == ["state", "learning_control", "state_reference", "input_reference"]
+    control = mpc.GetOutputPort("mpc_control").get_index()
+    for i in range(4):
+        assert mpc.HasDirectFeedthrough(i, control)
+    assert mpc.GetOutputPort("mpc_diagnostics").size() == len(DIAGNOSTICS)
+    assert mpc.GetOutputPort("predicted_states").size() == 11 * 5
+
+
+def test_tracks_the_reference_exactly_when_started_on_it(robot, mpc, paper_plan):
+    xr, ur = reference_preview(paper_plan, 0, 10)
+    step = mpc.solve(robot.initial_state, np.zeros(2), xr, ur)
+    assert step.solved
+    np.testing.assert_allclose(step.control, ur[0], atol=1e-5)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_eq10_and_eq12_hold_for_adversarial_learning_control(
+    robot, mpc, paper_plan, seed
+):
+    rng = np.random.default_rng(seed)
+    t = int(rng.integers(0, 60))
+    xr, ur = reference_preview(paper_plan, t, 10)
+    x = xr[0] + rng.normal(scale=[0.05, 0.05, 0.1, 0.1, 0.3])
+    # Adversarial u^a: at ±u^a_max, pushing u^m towards the edge of U.
+    ua = 0.6 * rng.choice([-1.0, 1.0], size=2)
+    step = mpc.solve(x, ua, xr, ur)
+    assert step.solved
+    assert np.max(np.abs(step.inputs[0] + ua)) <= robot.u_max + 1e-6
+    assert np.max(np.abs(step.inputs[1:])) <= mpc.u_bar + 1e-6
+    np.testing.assert_array_equal(step.states[0], x)
+    np.testing.assert_allclose(
+        step.states[1:],
+        robot.nominal_dynamics_batch(step.states[:-1], step.inputs),
+        atol=1e-6,
+    )
+
+
+def test_first_input_uses_only_the_authority_learning_leaves(robot, paper_plan):
+    # Only the input reference is weighted and it asks for more than u_max:
+    # the first input saturates at u_max − u^a (eq. 10), the later ones at Ū.
+    weights = TrackingMpcConfig(
+        state_weights=[0.0] * 5, terminal_weights=[0.0] * 5, input_weights=[1.0, 1.0]
+    )
+    mpc = TrackingMPC(robot, replace(ControllerConfig(), mpc=weights))
+    xr, ur = reference_preview(paper_plan, 0, 10)
+    ur = np.full_like(ur, 50.0)
+    ua = np.array([0.6, -0.6])
+    step = mpc.solve(xr[0], ua, xr, ur)
+    assert step.solved
+    np.testing.assert_allclose(step.inputs[0], robot.u_max - ua, atol=1e-6)
+    np.testing.assert_allclose(step.inputs[1:], mpc.u_bar, atol=1e-6)
+
+
+def test_failed_solve_falls_back_to_the_previous_plan_within_bounds(robot, paper_plan):
+    config = replace(ControllerConfig(), mpc=TrackingMpcConfig(max_iterations=1))
+    mpc = TrackingMPC(robot, config)
+    xr, ur = reference_preview(paper_plan, 5, 10)
+    previous_inputs = np.full((10, 2), 9.9)
+    previous = (np.zeros((11, 5)), previous_inputs)
+    x = xr[0] + np.array([0.3, -0.2, 0.4, 0.5, -1.0])
+    ua = np.array([0.6, 0.6])
+    step = mpc.solve(x, ua, xr, ur, previous)
+    assert not step.solved
+    np.testing.assert_allclose(step.control, robot.u_max - ua)  # 9.9 clipped
+    assert np.all(np.isfinite(step.control))
+    assert step.diagnostics()[DIAGNOSTICS.index("fallback")] == 1.0
+
+
+def test_unconnected_learning_control_reads_as_zero(robot, mpc, paper_plan):
+    context = mpc.CreateDefaultContext()
+    xr, ur = reference_preview(paper_plan, 0, 10)
+    mpc.GetInputPort("state").FixValue(context, robot.initial_state)
+    mpc.GetInputPort("state_reference").FixValue(context, xr.ravel())
+    mpc.GetInputPort("input_reference").FixValue(context, ur.ravel())
+    u = mpc.GetOutputPort("mpc_control").Eval(context)
+    expected = mpc.solve(robot.initial_state, np.zeros(2), xr, ur).control
+    np.testing.assert_array_equal(u, expected)

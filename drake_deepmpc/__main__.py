@@ -15,7 +15,10 @@ def _parser():
         "run", help="run the paper's experiment for every controller"
     )
     run.add_argument("config", nargs="?", help="YAML config (default: the paper's)")
-    run.add_argument("--ua-max", help="learning authority u^a_max")
+    run.add_argument(
+        "--ua-max",
+        help="learning authority u^a_max: a number, or 'auto' for Algorithm 1",
+    )
     run.add_argument("--solver", help="NLP solver of the tracking MPC")
     run.add_argument("--steps", type=int, help="number of control steps T")
     run.add_argument("--out", default="results", help="output folder")
@@ -25,8 +28,14 @@ def _parser():
 def _configure(args):
     config = load_config(args.config)
     controller = config.controller
-    if args.ua_max is not None:
-        controller = replace(controller, learning_authority=float(args.ua_max))
+    if args.ua_max not in (None, "auto"):
+        try:
+            ua_max = float(args.ua_max)
+        except ValueError:
+            raise ValueError(
+                f"--ua-max={args.ua_max!r} is invalid; allowed: a number or 'auto'"
+            ) from None
+        controller = replace(controller, learning_authority=ua_max)
     if args.solver is not None:
         controller = replace(
             controller, mpc=replace(controller.mpc, solver=args.solver)
@@ -39,10 +48,23 @@ def _configure(args):
 
 def main(argv=None):
     args = _parser().parse_args(argv)
-    from drake_deepmpc.experiments.paper import format_table, run_experiment
+    from drake_deepmpc.experiments.paper import (
+        format_table,
+        run_experiment,
+        with_estimated_authority,
+    )
 
     try:
         config = _configure(args)
+        if args.ua_max == "auto":
+            config, w_max = with_estimated_authority(config)
+            print(
+                f"Algorithm 1: w_max = {w_max:.4f}, u^a_max = "
+                f"{config.controller.learning_authority:.4f} (margin "
+                f"{config.authority_estimation.margin:g}), used for Deep MPC"
+            )
+        else:
+            print(f"u^a_max = {config.controller.learning_authority:g}")
         results = run_experiment(config, out_dir=args.out)
     except (ValueError, RuntimeError) as error:
         print(f"error: {error}", file=sys.stderr)

@@ -73,12 +73,45 @@ class ReferenceGovernorConfig:
 
 
 @dataclass
+class LearningConfig:
+    """The network in the loop: Algorithms 3 and 4, eqs. (14)–(16)."""
+
+    enabled: bool = True
+    adaptation_rate: float = 0.5  # θ of eq. (14)
+    hidden_sizes: list[int] = field(default_factory=lambda: [8, 12, 4])
+    training_period: int = 20  # T_{k+1} − T_k [steps]
+    transfer_delay: int = 1  # t_j − T_k [steps]
+    sgd_learning_rate: float = 0.01
+    sgd_iterations: int = 200
+    batch_size: int = 16
+    buffer_capacity: int = 40  # p̄
+    novelty_threshold: float = 1e-3  # ε
+    background_training: bool = False
+    seed: int = 0
+
+
+@dataclass
 class ControllerConfig:
     """Everything a Deep MPC (or tube MPC) controller needs."""
 
     learning_authority: float = 0.6
     mpc: TrackingMpcConfig = field(default_factory=TrackingMpcConfig)
     governor: ReferenceGovernorConfig = field(default_factory=ReferenceGovernorConfig)
+    learning: LearningConfig = field(default_factory=LearningConfig)
+
+
+@dataclass
+class AuthorityEstimationConfig:
+    """``--ua-max auto``: Algorithm 1 on M tube-MPC runs of the true plant."""
+
+    trajectories: int = 4  # M
+    steps: int = 100
+    # Initial states x_0 + U(−spread, spread), kept inside X_r.
+    initial_state_spread: list[float] = field(
+        default_factory=lambda: [0.1, 0.05, 0.1, 0.1, 0.2]
+    )
+    margin: float = 1.0
+    seed: int = 0
 
 
 @dataclass
@@ -88,6 +121,9 @@ class ExperimentConfig:
     steps: int = 100
     model: SkidSteerConfig = field(default_factory=SkidSteerConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
+    authority_estimation: AuthorityEstimationConfig = field(
+        default_factory=AuthorityEstimationConfig
+    )
 
 
 PAPER_CONFIG = "paper.yaml"
@@ -118,6 +154,7 @@ def validate_experiment_config(config: ExperimentConfig):
         _require(value > 0, f"model.{name}", value, "(0, inf)")
     for name in ("state_lower", "state_upper", "initial_state"):
         _require_length(f"model.{name}", getattr(model, name), 5)
+    validate_authority_estimation(config.authority_estimation)
 
 
 def validate_controller_config(config: ControllerConfig, model):
@@ -151,9 +188,64 @@ def validate_controller_config(config: ControllerConfig, model):
             section.max_iterations,
             "an integer >= 1",
         )
+    _validate_learning(config.learning)
     gov = config.governor
     _require(gov.horizon >= 1, "governor.horizon", gov.horizon, "an integer >= 1")
     _require(0 < gov.tightening <= 1, "governor.tightening", gov.tightening, "(0, 1]")
+
+
+def _validate_learning(learning: LearningConfig):
+    _require(
+        0 < learning.adaptation_rate < 1,
+        "learning.adaptation_rate",
+        learning.adaptation_rate,
+        "(0, 1)",
+    )
+    _require(
+        len(learning.hidden_sizes) >= 1 and min(learning.hidden_sizes) >= 1,
+        "learning.hidden_sizes",
+        list(learning.hidden_sizes),
+        "a non-empty list of positive layer sizes",
+    )
+    for name in ("training_period", "sgd_iterations", "batch_size", "buffer_capacity"):
+        value = getattr(learning, name)
+        _require(value >= 1, f"learning.{name}", value, "an integer >= 1")
+    _require(
+        1 <= learning.transfer_delay <= learning.training_period,
+        "learning.transfer_delay",
+        learning.transfer_delay,
+        f"[1, training_period={learning.training_period}]",
+    )
+    _require(
+        learning.sgd_learning_rate > 0,
+        "learning.sgd_learning_rate",
+        learning.sgd_learning_rate,
+        "(0, inf)",
+    )
+    _require(
+        learning.novelty_threshold >= 0,
+        "learning.novelty_threshold",
+        learning.novelty_threshold,
+        "[0, inf)",
+    )
+
+
+def validate_authority_estimation(config: AuthorityEstimationConfig):
+    _require(
+        config.trajectories >= 1,
+        "authority_estimation.trajectories",
+        config.trajectories,
+        "an integer >= 1",
+    )
+    _require(
+        config.steps >= 1, "authority_estimation.steps", config.steps, "an integer >= 1"
+    )
+    _require(
+        config.margin >= 1, "authority_estimation.margin", config.margin, "[1, inf)"
+    )
+    _require_length(
+        "authority_estimation.initial_state_spread", config.initial_state_spread, 5
+    )
 
 
 def _require(ok, name, value, allowed):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from drake_deepmpc.systems.adaptive_output_layer import LEARNING_DIAGNOSTICS
 from drake_deepmpc.systems.tracking_mpc import DIAGNOSTICS
 
 
@@ -29,8 +30,6 @@ def closed_loop_metrics(model, log, reference_states, reference_cost):
     diagnostics = log["mpc_diagnostics"]
     step_ms = diagnostics[:, DIAGNOSTICS.index("solve_time_ms")]
     if "learning_diagnostics" in log.signals:
-        from drake_deepmpc.systems.adaptive_output_layer import LEARNING_DIAGNOSTICS
-
         step_ms = (
             step_ms
             + log["learning_diagnostics"][
@@ -46,4 +45,24 @@ def closed_loop_metrics(model, log, reference_states, reference_cost):
         "mpc_failures": int(np.sum(diagnostics[:, DIAGNOSTICS.index("solved")] == 0)),
         "controller_step_ms_median": float(np.median(step_ms)),
         "reference_cost": float(reference_cost),
+    }
+
+
+def learning_metrics(log, ua_max):
+    """Metrics of the learning in a Deep MPC run.
+
+    Returns:
+        A dict: ``utilde_rms`` = sqrt(mean ||u^a_t + h(x_t)||²) over the last
+        half of the run; ``projection_active_fraction`` = share of samples
+        where eq. (15) scaled a column; ``ua_max`` = u^a_max used.
+    """
+    utilde = log["learning_control"] + log["disturbance"]
+    half = utilde[utilde.shape[0] // 2 :]
+    active = log["learning_diagnostics"][
+        :, LEARNING_DIAGNOSTICS.index("projection_active")
+    ]
+    return {
+        "utilde_rms": float(np.sqrt(np.mean(np.sum(half**2, axis=1)))),
+        "projection_active_fraction": float(np.mean(active)),
+        "ua_max": float(ua_max),
     }

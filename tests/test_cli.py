@@ -24,7 +24,15 @@ def test_run_writes_metrics_logs_and_figures(tmp_path, capsys):
         }
         log = np.load(tmp_path / f"{name}.npz")
         assert log["states"].shape == (9, 5)
-    assert (tmp_path / "states.png").stat().st_size > 0
+    assert set(metrics) == {"tube", "deep"}
+    assert set(metrics["deep"]) >= {
+        "utilde_rms",
+        "projection_active_fraction",
+        "ua_max",
+    }
+    assert metrics["deep"]["ua_max"] == 0.6
+    for figure in ("states.png", "inputs.png", "learning.png"):
+        assert (tmp_path / figure).stat().st_size > 0
 
 
 def test_bad_argument_exits_nonzero_with_one_line():

@@ -12,10 +12,12 @@ from drake_deepmpc.closed_loop import SimulationLog, build_closed_loop, simulate
 from drake_deepmpc.config import (
     ExperimentConfig,
     make_skid_steer,
+    replace,
     validate_experiment_config,
 )
 from drake_deepmpc.controllers import CONTROLLERS
-from drake_deepmpc.metrics import closed_loop_metrics
+from drake_deepmpc.experiments.authority import estimate_learning_authority
+from drake_deepmpc.metrics import closed_loop_metrics, learning_metrics
 
 
 @dataclass
@@ -41,6 +43,8 @@ def run_controller(name, model, controller_config, steps) -> RunResult:
     reference = np.vstack([log["state_reference"][:, :n], final_reference])
     plan = governor.get_plan(governor_context)
     metrics = closed_loop_metrics(model, log, reference, plan.cost)
+    if "learning_control" in log.signals:
+        metrics |= learning_metrics(log, controller_config.learning_authority)
     return RunResult(name, log, metrics, reference)
 
 
@@ -59,11 +63,28 @@ def run_experiment(config: ExperimentConfig, controllers=None, out_dir=None):
         for name in (controllers or CONTROLLERS)
     }
     if out_dir is not None:
-        write_results(model, results, Path(out_dir))
+        write_results(
+            model, results, Path(out_dir), config.controller.learning_authority
+        )
     return results
 
 
-def write_results(model, results, out_dir: Path):
+def with_estimated_authority(config: ExperimentConfig):
+    """``config`` with u^a_max from Algorithm 1 (see
+    :func:`~drake_deepmpc.experiments.authority.estimate_learning_authority`).
+
+    Returns:
+        (new config, w_max).
+    """
+    model = make_skid_steer(config.model)
+    w_max, ua_max = estimate_learning_authority(
+        model, config.controller, config.authority_estimation
+    )
+    controller = replace(config.controller, learning_authority=ua_max)
+    return replace(config, controller=controller), w_max
+
+
+def write_results(model, results, out_dir: Path, ua_max):
     from drake_deepmpc.plotting import save_figures
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -71,7 +92,7 @@ def write_results(model, results, out_dir: Path):
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     for name, r in results.items():
         r.log.save(out_dir / f"{name}.npz")
-    save_figures(model, results, out_dir)
+    save_figures(model, results, out_dir, ua_max)
 
 
 def format_table(results) -> str:

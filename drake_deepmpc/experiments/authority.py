@@ -1,0 +1,52 @@
+"""``--ua-max auto``: data for Algorithm 1 from tube-MPC runs of the plant."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from drake_deepmpc.closed_loop import build_closed_loop, simulate
+from drake_deepmpc.config import replace
+from drake_deepmpc.controllers import build_tube_mpc_controller
+from drake_deepmpc.learning.disturbance_bounds import estimate_disturbance_bounds
+from drake_deepmpc.systems.reference_governor import tightened_sets
+
+
+def sample_initial_states(model, controller_config, estimation):
+    """M initial states x_0 + U(−spread, spread) from ``estimation.seed``,
+    clipped into the tightened X_r of a u^a_max = 0 controller."""
+    rng = np.random.default_rng(estimation.seed)
+    spread = np.asarray(estimation.initial_state_spread, dtype=float)
+    lo, hi, _ = tightened_sets(
+        model, replace(controller_config, learning_authority=0.0)
+    )
+    offsets = rng.uniform(-spread, spread, size=(estimation.trajectories, spread.size))
+    return np.clip(model.initial_state + offsets, lo, hi)
+
+
+def collect_tube_trajectories(model, controller_config, estimation):
+    """Runs the tube-MPC closed loop with u^a_max = 0 (all authority to the
+    MPC) on the true plant from each sampled initial state.
+
+    Returns:
+        A list of (states, inputs) pairs.
+    """
+    config = replace(controller_config, learning_authority=0.0)
+    loop = build_closed_loop(model, build_tube_mpc_controller(model, config))
+    trajectories = []
+    for x0 in sample_initial_states(model, controller_config, estimation):
+        context = loop.diagram.CreateDefaultContext()
+        loop.plant.GetMyMutableContextFromRoot(context).SetDiscreteState(x0)
+        log = simulate(loop, estimation.steps, context)
+        trajectories.append((log.states, log["control"]))
+    return trajectories
+
+
+def estimate_learning_authority(model, controller_config, estimation):
+    """Algorithm 1 on tube-MPC data, times ``estimation.margin``.
+
+    Returns:
+        (w_max, u^a_max·margin).
+    """
+    trajectories = collect_tube_trajectories(model, controller_config, estimation)
+    w_max, ua_max = estimate_disturbance_bounds(trajectories, model)
+    return w_max, ua_max * estimation.margin

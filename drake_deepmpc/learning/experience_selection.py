@@ -1,0 +1,39 @@
+"""Singular-value-maximizing experience selection (Chowdhary & Johnson, 2011).
+
+The buffer's data matrix Z = [z_1 … z_p] has one column per recorded point.
+Here z is the network input, the state x_t: the buffer exists to give the
+feature trainer inputs that span the region the robot visits, and x (unlike
+φ(x)) does not change meaning when the hidden layers are replaced.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def is_novel(z, z_last, threshold):
+    """Record z when ||z − z_last||² / ||z|| >= ε (or nothing is recorded yet)."""
+    if z_last is None:
+        return True
+    return float(np.sum((z - z_last) ** 2)) >= threshold * max(np.linalg.norm(z), 1e-12)
+
+
+def min_singular_value(Z):
+    """σ_min of the data matrix whose columns are the rows of ``Z``."""
+    return float(np.linalg.svd(Z.T, compute_uv=False)[-1])
+
+
+def best_replacement(Z, z):
+    """The slot whose replacement by z most increases σ_min, or None when no
+    replacement increases it (the point is then dropped).
+
+    Args:
+        Z: The full buffer's points, (p, d), one per row.
+        z: The candidate point, (d,).
+    """
+    p = Z.shape[0]
+    candidates = np.repeat(Z[None], p, axis=0)
+    candidates[np.arange(p), np.arange(p)] = z
+    sigma = np.linalg.svd(np.swapaxes(candidates, 1, 2), compute_uv=False)[:, -1]
+    best = int(np.argmax(sigma))
+    return best if sigma[best] > min_singular_value(Z) else None

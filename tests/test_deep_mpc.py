@@ -1,0 +1,202 @@
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from drake_deepmpc.closed_loop import build_closed_loop, simulate
+from drake_deepmpc.config import ControllerConfig, LearningConfig, replace
+from drake_deepmpc.controllers import (
+    build_deep_mpc_controller,
+    build_tube_mpc_controller,
+)
+from drake_deepmpc.learning.features import FeatureNetwork
+from drake_deepmpc.systems.adaptive_output_layer import (
+    LEARNING_DIAGNOSTICS,
+    AdaptiveOutputLayer,
+    LearningMemory,
+)
+from drake_deepmpc.systems.feature_trainer import FeatureTrainer
+from drake_deepmpc.systems.reference_governor import (
+    ReferenceGovernor,
+    reference_preview,
+)
+from drake_deepmpc.systems.replay_buffer import BufferContents, ReplayBuffer, record
+from drake_deepmpc.systems.tracking_mpc import TrackingMPC
+
+STEPS = 45  # trainings at T_1 = 20 and T_2 = 40
+LEARNING = LearningConfig(sgd_iterations=40, buffer_capacity=20)
+
+
+@pytest.fixture(scope="module")
+def deep_config():
+    return replace(ControllerConfig(), learning_authority=3.0, learning=LEARNING)
+
+
+@pytest.fixture(scope="module")
+def deep_loop(robot, deep_config):
+    return build_closed_loop(robot, build_deep_mpc_controller(robot, deep_config))
+
+
+@pytest.fixture(scope="module")
+def deep_log(deep_loop):
+    return simulate(deep_loop, STEPS)
+
+
+def _version(log):
+    return log["learning_diagnostics"][:, LEARNING_DIAGNOSTICS.index("feature_version")]
+
+
+def test_ports_and_feedthrough(robot, deep_config, deep_loop):
+    network = FeatureNetwork(5)
+    theta = network.initial_parameters(0)
+    layer = AdaptiveOutputLayer(robot, deep_config, network, theta)
+    ua = layer.GetOutputPort("learning_control").get_index()
+    assert layer.HasDirectFeedthrough(layer.GetInputPort("state").get_index(), ua)
+    assert not layer.HasDirectFeedthrough(
+        layer.GetInputPort("mpc_control").get_index(), ua
+    )
+    assert not ReplayBuffer(robot, deep_config).HasAnyDirectFeedthrough()
+    assert not FeatureTrainer(
+        robot, deep_config, network, theta
+    ).HasAnyDirectFeedthrough()
+    controller = deep_loop.controller
+    assert controller.HasDirectFeedthrough(
+        controller.GetInputPort("state").get_index(),
+        controller.GetOutputPort("control").get_index(),
+    )
+
+
+def test_learning_control_starts_at_zero_and_sums_into_control(deep_log):
+    np.testing.assert_array_equal(deep_log["learning_control"][0], 0.0)
+    np.testing.assert_allclose(
+        deep_log["control"], deep_log["learning_control"] + deep_log["mpc_control"]
+    )
+
+
+def test_new_hidden_layers_reach_the_loop_at_t_j(deep_log):
+    version = _version(deep_log)
+    # T_1 = 20, delay 1: φ_1 is used from t_1 = 21, φ_2 from t_2 = 41.
+    np.testing.assert_array_equal(version[:21], 0)
+    np.testing.assert_array_equal(version[21:41], 1)
+    np.testing.assert_array_equal(version[41:], 2)
+
+
+def test_transfer_delay_is_configurable(robot):
+    config = replace(
+        ControllerConfig(),
+        learning_authority=3.0,
+        learning=replace(LEARNING, transfer_delay=3),
+    )
+    loop = build_closed_loop(robot, build_deep_mpc_controller(robot, config))
+    version = _version(simulate(loop, 26))
+    np.testing.assert_array_equal(version[:23], 0)
+    np.testing.assert_array_equal(version[23:], 1)
+
+
+def test_diagram_equals_a_plain_python_algorithm3_loop(robot, deep_config, deep_log):
+    learning = deep_config.learning
+    network = FeatureNetwork(5, learning.hidden_sizes)
+    theta0 = network.initial_parameters(learning.seed)
+    layer = AdaptiveOutputLayer(robot, deep_config, network, theta0)
+    trainer = FeatureTrainer(robot, deep_config, network, theta0)
+    mpc = TrackingMPC(robot, deep_config)
+    governor = ReferenceGovernor(robot, deep_config)  # U_r depends on u^a_max
+    plan = governor.plan(robot.initial_state, robot.state_setpoint)
+
+    x = robot.initial_state.copy()
+    memory = LearningMemory(np.zeros((5, 2)), theta0, 0, None)
+    buffer = BufferContents(np.zeros((0, 5)), np.zeros((0, 2)), None)
+    trainer_theta, version, pending, release = theta0, 0, None, 0
+    previous, states, controls = None, [x], []
+    for t in range(STEPS):
+        offer = (version + 1, pending) if pending is not None and t >= release else None
+        step = layer.step(memory, x, offer)
+        xr, ur = reference_preview(plan, t, mpc.horizon)
+        ms = mpc.solve(x, step.learning_control, xr, ur, previous)
+        u = step.learning_control + ms.control
+        # Algorithm 3's bookkeeping at the end of sample t.
+        if pending is not None and t >= release:
+            trainer_theta, version, pending = pending, version + 1, None
+        if t > 0 and t % learning.training_period == 0:
+            pending = trainer.train(
+                trainer_theta,
+                step.K,
+                buffer.states,
+                buffer.labels,
+                t // learning.training_period,
+            )
+            release = t + learning.transfer_delay
+        buffer = record(
+            buffer,
+            x,
+            -step.learning_control,
+            learning.buffer_capacity,
+            learning.novelty_threshold,
+        )
+        memory = LearningMemory(
+            step.K, step.theta, step.feature_version, (x, ms.control, step.phi)
+        )
+        previous = (ms.states, ms.inputs)
+        controls.append(u)
+        x = robot.true_dynamics(x, u)
+        states.append(x)
+    np.testing.assert_allclose(deep_log.states, np.array(states), rtol=0, atol=1e-8)
+    np.testing.assert_allclose(
+        deep_log["control"], np.array(controls), rtol=0, atol=1e-8
+    )
+
+
+def test_two_contexts_interleaved_equal_separate_runs(deep_loop, deep_log):
+    diagram = deep_loop.diagram
+    contexts = [diagram.CreateDefaultContext() for _ in range(2)]
+    simulators = [Simulator(diagram, c) for c in contexts]
+    x0 = deep_loop.plant.GetMyContextFromRoot(contexts[1])
+    x0 = x0.get_discrete_state_vector().CopyToVector()
+    other = x0 + np.array([0.05, 0.05, -0.05, 0.0, 0.1])
+    deep_loop.plant.GetMyMutableContextFromRoot(contexts[1]).SetDiscreteState(other)
+    for s in simulators:
+        s.Initialize()
+    Ts = deep_loop.time_step
+    for k in range(STEPS):
+        for s in simulators:  # interleave the two runs sample by sample
+            s.AdvanceTo((k + 0.5) * Ts)
+    log0 = deep_loop.loggers["control"].FindLog(contexts[0]).data().T
+    np.testing.assert_array_equal(log0, deep_log["control"])
+    separate = diagram.CreateDefaultContext()
+    deep_loop.plant.GetMyMutableContextFromRoot(separate).SetDiscreteState(other)
+    alone = simulate(deep_loop, STEPS, separate)
+    log1 = deep_loop.loggers["control"].FindLog(contexts[1]).data().T
+    np.testing.assert_array_equal(log1, alone["control"])
+
+
+def test_fresh_context_reproduces_bit_for_bit(deep_loop, deep_log):
+    again = simulate(deep_loop, STEPS)
+    np.testing.assert_array_equal(again.states, deep_log.states)
+    np.testing.assert_array_equal(
+        again["learning_control"], deep_log["learning_control"]
+    )
+
+
+def test_background_training_gives_identical_results(robot, deep_config, deep_log):
+    config = replace(deep_config, learning=replace(LEARNING, background_training=True))
+    loop = build_closed_loop(robot, build_deep_mpc_controller(robot, config))
+    log = simulate(loop, STEPS)
+    np.testing.assert_array_equal(log.states, deep_log.states)
+
+
+def test_zero_authority_deep_mpc_is_exactly_tube_mpc(robot):
+    config = replace(ControllerConfig(), learning_authority=0.0, learning=LEARNING)
+    deep = simulate(
+        build_closed_loop(robot, build_deep_mpc_controller(robot, config)), 25
+    )
+    tube = simulate(
+        build_closed_loop(robot, build_tube_mpc_controller(robot, config)), 25
+    )
+    np.testing.assert_array_equal(deep["learning_control"], 0.0)
+    np.testing.assert_array_equal(deep.states, tube.states)
+    np.testing.assert_array_equal(deep["control"], tube["control"])
+
+
+def test_learning_disabled_builds_the_tube_controller(robot):
+    config = replace(ControllerConfig(), learning=replace(LEARNING, enabled=False))
+    controller = build_deep_mpc_controller(robot, config)
+    assert controller.get_name() == "tube_mpc_controller"

@@ -1,0 +1,160 @@
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from drake_deepmpc.learning.adaptation import (
+    learning_control_bound,
+    project_columns,
+    projection_bound,
+    update_output_layer,
+)
+from drake_deepmpc.learning.disturbance_bounds import estimate_disturbance_bounds
+from drake_deepmpc.learning.experience_selection import min_singular_value
+from drake_deepmpc.learning.features import FeatureNetwork
+from drake_deepmpc.learning.training import feature_loss, train_hidden_layers
+from drake_deepmpc.systems.replay_buffer import BufferContents, record
+
+
+def test_update_law_matches_a_hand_computation():
+    K = np.array([[0.1, -0.2], [0.0, 0.3], [0.5, 0.0]])
+    phi = np.array([1.0, 0.5, -0.5])  # ||φ||² = 1.5
+    utilde = np.array([2.0, -1.0])
+    theta = 0.5
+    expected = K + (0.5 / 1.5) * np.array([[2.0, -1.0], [1.0, -0.5], [-1.0, 0.5]])
+    np.testing.assert_allclose(update_output_layer(K, phi, utilde, theta), expected)
+
+
+def test_update_law_moves_the_learning_control_towards_minus_h():
+    # On the same features, −K_tᵀφ = (1 − θ)·u^a_{t−1} − θ·h: ũ shrinks by (1 − θ).
+    rng = np.random.default_rng(0)
+    K = rng.normal(size=(5, 2))
+    phi = np.concatenate([[1.0], np.tanh(rng.normal(size=4))])
+    h = rng.normal(size=2)
+    ua = -K.T @ phi
+    K_new = update_output_layer(K, phi, ua + h, 0.5)
+    np.testing.assert_allclose(-K_new.T @ phi + h, 0.5 * (ua + h))
+
+
+def test_projection_bound_eq16_for_the_paper():
+    assert projection_bound(0.6, 2, 4) == pytest.approx(0.6 / np.sqrt(2 * 2))
+    assert learning_control_bound(0.6, 2, 4) == pytest.approx(0.3 * np.sqrt(5))
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(st.floats(-10, 10), min_size=10, max_size=10),
+    st.floats(0.01, 5.0),
+)
+def test_projection_keeps_columns_within_the_bound(values, bound):
+    K_bar = np.array(values).reshape(5, 2)
+    K, active = project_columns(K_bar, bound)
+    norms = np.linalg.norm(K, axis=0)
+    assert np.all(norms <= bound * (1 + 1e-12))
+    inside = np.linalg.norm(K_bar, axis=0) <= bound
+    np.testing.assert_array_equal(K[:, inside], K_bar[:, inside])  # identity inside
+    np.testing.assert_array_equal(active, ~inside)
+    # A scaled column keeps its direction and lands on the bound.
+    for i in np.flatnonzero(active):
+        expected = K_bar[:, i] * bound / np.linalg.norm(K_bar[:, i])
+        np.testing.assert_allclose(K[:, i], expected)
+
+
+def test_buffer_selection_never_decreases_sigma_min_and_respects_capacity():
+    rng = np.random.default_rng(3)
+    capacity = 8
+    contents = BufferContents(np.zeros((0, 5)), np.zeros((0, 2)), None)
+    sigma = []
+    for _ in range(200):
+        x = rng.normal(size=5)
+        contents = record(contents, x, rng.normal(size=2), capacity, 1e-3)
+        assert contents.states.shape[0] <= capacity
+        assert contents.labels.shape[0] == contents.states.shape[0]
+        if contents.states.shape[0] == capacity:
+            sigma.append(min_singular_value(contents.states))
+    assert len(sigma) > 100
+    assert np.all(np.diff(sigma) >= -1e-12)
+    assert sigma[-1] > sigma[0]
+
+
+def test_buffer_skips_points_that_are_not_novel():
+    contents = BufferContents(np.zeros((0, 2)), np.zeros((0, 1)), None)
+    contents = record(contents, np.array([1.0, 0.0]), [0.5], 4, 0.1)
+    contents = record(contents, np.array([1.01, 0.0]), [0.5], 4, 0.1)  # 1e-4/1.01 < ε
+    assert contents.states.shape[0] == 1
+    contents = record(contents, np.array([1.5, 0.0]), [0.7], 4, 0.1)
+    assert contents.states.shape[0] == 2
+    np.testing.assert_array_equal(contents.labels[:, 0], [0.5, 0.7])
+
+
+def test_features_start_with_one_and_are_bounded():
+    network = FeatureNetwork(5, (8, 12, 4))
+    assert network.num_parameters == 5 * 8 + 8 + 8 * 12 + 12 + 12 * 4 + 4
+    theta = network.initial_parameters(0)
+    X = np.random.default_rng(0).normal(scale=3, size=(20, 5))
+    phi = network.features_batch(theta, X)
+    assert phi.shape == (20, 5)
+    np.testing.assert_array_equal(phi[:, 0], 1.0)
+    assert np.all(np.abs(phi[:, 1:]) <= 1)
+    np.testing.assert_array_equal(network.initial_parameters(0), theta)
+    assert not np.array_equal(network.initial_parameters(1), theta)
+
+
+def test_trainer_with_frozen_output_layer_reduces_the_loss():
+    network = FeatureNetwork(5, (8, 12, 4))
+    rng = np.random.default_rng(7)
+    theta = network.initial_parameters(0)
+    K = rng.normal(size=(5, 2))
+    X = rng.uniform(-1, 1, size=(40, 5))
+    labels = np.stack([np.sin(2 * X[:, 0]), np.cos(X[:, 2]) - X[:, 1]], axis=1)
+    before = feature_loss(network, theta, K, X, labels)
+    trained = train_hidden_layers(
+        network,
+        theta,
+        K,
+        X,
+        labels,
+        iterations=300,
+        batch_size=16,
+        learning_rate=0.01,
+        seed=(0, 1),
+    )
+    after = feature_loss(network, trained, K, X, labels)
+    assert after < 0.8 * before
+    again = train_hidden_layers(
+        network,
+        theta,
+        K,
+        X,
+        labels,
+        iterations=300,
+        batch_size=16,
+        learning_rate=0.01,
+        seed=(0, 1),
+    )
+    np.testing.assert_array_equal(trained, again)  # seeded minibatches
+
+
+def test_algorithm1_recovers_a_known_bound(robot):
+    rng = np.random.default_rng(5)
+    trajectories = []
+    largest_wa, largest_w = 0.0, 0.0
+    for _ in range(3):
+        states = [rng.uniform(robot.state_lower, robot.state_upper)]
+        inputs = []
+        for _ in range(20):
+            x, u = states[-1], rng.uniform(-5, 5, size=2)
+            wa = rng.uniform(-1.5, 1.5, size=2)  # a matched disturbance, known
+            largest_wa = max(largest_wa, np.max(np.abs(wa)))
+            largest_w = max(largest_w, np.linalg.norm(robot.g(x) @ wa))
+            states.append(robot.nominal_dynamics(x, u) + robot.g(x) @ wa)
+            inputs.append(u)
+        trajectories.append((np.array(states), np.array(inputs)))
+    w_max, ua_max = estimate_disturbance_bounds(trajectories, robot)
+    assert ua_max == pytest.approx(largest_wa, abs=1e-9)
+    assert w_max == pytest.approx(largest_w, abs=1e-12)
+
+
+def test_algorithm1_rejects_mismatched_lengths(robot):
+    with pytest.raises(ValueError, match="one more state"):
+        estimate_disturbance_bounds([(np.zeros((3, 5)), np.zeros((3, 2)))], robot)

@@ -59,8 +59,8 @@ def plot_inputs(model, results):
                 color=COLORS.get(name),
                 label=LABELS.get(name, name),
             )
-        for bound in (-model.u_max, model.u_max):
-            ax.axhline(bound, color="gray", lw=0.8, ls=":")
+        ax.axhline(model.u_max, color="gray", lw=0.8, ls=":", label=r"$\pm u_{max}$")
+        ax.axhline(-model.u_max, color="gray", lw=0.8, ls=":")
         ax.set_ylabel(model.input_names[i])
         ax.grid(alpha=0.3)
     axes[0].legend(loc="best", fontsize=8)
@@ -84,11 +84,11 @@ def plot_learning(model, result, ua_max):
         ax.plot(t, h[:, i], color="tab:green", label=r"$h(x_t)$")
         ax.plot(t, ua[:, i], color=COLORS["deep"], label=r"$u^a_t$")
         ax.plot(t, ua[:, i] + h[:, i], color="tab:purple", label=r"$\tilde u_t$")
-        for bound in (-ua_max, ua_max):
-            ax.axhline(bound, color="gray", lw=0.8, ls=":")
-        ax.set_ylabel(f"{model.input_names[i]}")
+        ax.axhline(ua_max, color="gray", lw=0.8, ls=":", label=r"$\pm u^a_{max}$")
+        ax.axhline(-ua_max, color="gray", lw=0.8, ls=":")
+        ax.set_ylabel(model.input_names[i])
         ax.grid(alpha=0.3)
-    axes[0].legend(loc="best", fontsize=8, ncol=3)
+    axes[0].legend(loc="best", fontsize=8, ncol=4)
     axes[-1].set_xlabel("time [s]")
     fig.tight_layout()
     return fig

@@ -1,0 +1,17 @@
+"""Deep MPC (learning-augmented tube MPC) as a Drake systems-framework diagram.
+
+Start with :func:`drake_deepmpc.controllers.build_deep_mpc_controller` and
+:mod:`drake_deepmpc.closed_loop`; the paper's experiment is in
+:mod:`drake_deepmpc.experiments.paper`.
+"""
+
+import os
+
+#: Set to "1" by the notebook tests: notebooks then shorten themselves
+#: (see :func:`short_mode`).
+TEST_MODE_VARIABLE = "DRAKE_DEEPMPC_TEST_MODE"
+
+
+def short_mode() -> bool:
+    """True when notebooks should run a short version of themselves."""
+    return os.environ.get(TEST_MODE_VARIABLE, "") == "1"

@@ -22,7 +22,37 @@ def _parser():
     run.add_argument("--solver", help="NLP solver of the tracking MPC")
     run.add_argument("--steps", type=int, help="number of control steps T")
     run.add_argument("--out", default="results", help="output folder")
+    run.add_argument(
+        "--meshcat-html", metavar="FILE", help="save a Meshcat animation as HTML"
+    )
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    diagram = commands.add_parser(
+        "diagram", help="render the controller and closed-loop diagrams (Graphviz)"
+    )
+    diagram.add_argument("config", nargs="?", help="YAML config (default: the paper's)")
+    diagram.add_argument("--out", default="docs/images", help="output folder")
     return parser
+
+
+def _render_diagrams(args):
+    from drake_deepmpc.closed_loop import build_closed_loop
+    from drake_deepmpc.config import make_skid_steer
+    from drake_deepmpc.controllers import build_deep_mpc_controller
+    from drake_deepmpc.visualization import render_diagram
+
+    config = load_config(args.config)
+    model = make_skid_steer(config.model)
+    controller = build_deep_mpc_controller(model, config.controller)
+    loop = build_closed_loop(model, controller)
+    for name, diagram, depth in [
+        ("deep_mpc_controller", controller, 1),
+        ("closed_loop", loop.diagram, 1),
+    ]:
+        path = render_diagram(diagram, f"{args.out}/{name}.svg", max_depth=depth)
+        if path is not None:
+            render_diagram(diagram, f"{args.out}/{name}.png", max_depth=depth)
+            print(f"wrote {path} and .png")
+    return 0
 
 
 def _configure(args):
@@ -47,7 +77,14 @@ def _configure(args):
 
 
 def main(argv=None):
+    """Runs the command line; returns the exit status (2 for a bad input)."""
     args = _parser().parse_args(argv)
+    if args.command == "diagram":
+        try:
+            return _render_diagrams(args)
+        except (ValueError, RuntimeError) as error:
+            print(f"error: {error}", file=sys.stderr)
+            return 2
     from drake_deepmpc.experiments.paper import (
         format_table,
         run_experiment,
@@ -65,12 +102,20 @@ def main(argv=None):
             )
         else:
             print(f"u^a_max = {config.controller.learning_authority:g}")
-        results = run_experiment(config, out_dir=args.out)
+        results = run_experiment(config, out_dir=args.out, progress=not args.quiet)
     except (ValueError, RuntimeError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     print(format_table(results))
     print(f"wrote {args.out}/metrics.json, logs and figures")
+    if args.meshcat_html:
+        from drake_deepmpc.config import make_skid_steer
+        from drake_deepmpc.visualization import save_meshcat_html
+
+        path = save_meshcat_html(
+            make_skid_steer(config.model), results, args.meshcat_html
+        )
+        print(f"wrote the Meshcat animation {path}")
     return 0
 
 

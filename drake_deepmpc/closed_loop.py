@@ -3,11 +3,12 @@
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, EventStatus
 from pydrake.systems.primitives import LogVectorOutput
 
 from drake_deepmpc.systems.plant import ControlAffinePlant
@@ -79,15 +80,25 @@ class SimulationLog:
         return self.signals[name]
 
     def save(self, path):
+        """Writes the log as an ``.npz`` file (times, states, every signal)."""
         np.savez(path, times=self.times, states=self.states, **self.signals)
 
 
-def simulate(loop: ClosedLoop, steps: int, context=None) -> SimulationLog:
+def simulate(
+    loop: ClosedLoop, steps: int, context=None, progress=None
+) -> SimulationLog:
     """Runs ``steps`` samples with the `Simulator` from ``context`` (a fresh
-    default context if None) and returns the logs."""
+    default context if None) and returns the logs.
+
+    Args:
+        progress: A label; if given, a progress bar on stderr is drawn by the
+            Simulator's monitor.
+    """
     if context is None:
         context = loop.diagram.CreateDefaultContext()
     simulator = Simulator(loop.diagram, context)
+    if progress is not None:
+        simulator.set_monitor(ProgressBar(progress, steps, loop.time_step))
     simulator.Initialize()
     # Stop half a sample after the last update: samples 0..T−1 are logged and
     # the plant holds x_T, whatever the rounding of T·Ts.
@@ -102,7 +113,32 @@ def simulate(loop: ClosedLoop, steps: int, context=None) -> SimulationLog:
         raise RuntimeError(
             f"expected {steps} logged samples, got {signals['state'].shape[0]}"
         )
+    if progress is not None:
+        sys.stderr.write("\n")
     plant_context = loop.plant.GetMyContextFromRoot(context)
-    final = plant_context.get_discrete_state_vector().CopyToVector()
+    final = loop.plant.GetOutputPort("state").Eval(plant_context).copy()
     states = np.vstack([signals.pop("state"), final])
     return SimulationLog(times.copy(), states, signals, context)
+
+
+class ProgressBar:
+    """A Simulator monitor that draws ``label [####....] t/T`` on stderr."""
+
+    def __init__(self, label, steps, time_step, width=30):
+        self.label, self.steps, self.time_step, self.width = (
+            label,
+            steps,
+            time_step,
+            width,
+        )
+        self._shown = -1
+
+    def __call__(self, context):
+        step = min(int(context.get_time() / self.time_step + 0.5) + 1, self.steps)
+        if step != self._shown:
+            self._shown = step
+            filled = self.width * step // self.steps
+            bar = "#" * filled + "." * (self.width - filled)
+            sys.stderr.write(f"\r{self.label:>6} [{bar}] {step}/{self.steps}")
+            sys.stderr.flush()
+        return EventStatus.Succeeded()

@@ -147,6 +147,7 @@ def replace(config, **changes):
 
 
 def validate_experiment_config(config: ExperimentConfig):
+    """ValueError naming the field unless ``config`` is usable."""
     _require(config.steps > 0, "steps", config.steps, "an integer >= 1")
     model = config.model
     for name in ("mass", "inertia", "wheel_distance", "time_step", "force_max"):
@@ -231,6 +232,7 @@ def _validate_learning(learning: LearningConfig):
 
 
 def validate_authority_estimation(config: AuthorityEstimationConfig):
+    """ValueError naming the field unless ``config`` is usable."""
     _require(
         config.trajectories >= 1,
         "authority_estimation.trajectories",

@@ -123,9 +123,11 @@ class TrajectoryProgram:
         ]
 
     def set_state_bounds(self, i, lower, upper):
+        """Box bounds on x_i."""
         self.state_bounds[i].evaluator().set_bounds(lower, upper)
 
     def set_input_bounds(self, i, lower, upper):
+        """Box bounds on u_i."""
         self.input_bounds[i].evaluator().set_bounds(lower, upper)
 
     def set_reference(self, state_reference, input_reference):
@@ -136,6 +138,7 @@ class TrajectoryProgram:
             _set_tracking_target(cost, self._input_hessian, r)
 
     def solve(self, states_guess, inputs_guess) -> TrajectorySolution:
+        """Solves from the initial guess (x (N+1, n), u (N, m))."""
         guess = np.concatenate([np.ravel(states_guess), np.ravel(inputs_guess)])
         start = time.perf_counter()
         result = self._solver.Solve(self.prog, guess, self._options)

@@ -8,8 +8,13 @@ from drake_deepmpc.__main__ import main
 
 
 def test_run_writes_metrics_logs_and_figures(tmp_path, capsys):
-    assert main(["run", "--steps", "8", "--out", str(tmp_path)]) == 0
-    table = capsys.readouterr().out
+    html = tmp_path / "run.html"
+    args = ["run", "--steps", "8", "--out", str(tmp_path), "--quiet"]
+    assert main([*args, "--meshcat-html", str(html)]) == 0
+    captured = capsys.readouterr()
+    assert "[####" not in captured.err  # --quiet: no progress bar
+    assert html.read_text().startswith("<!DOCTYPE html>")
+    table = captured.out
     assert "tracking_rms" in table and "tube" in table
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     for name in metrics:
@@ -44,3 +49,17 @@ def test_bad_argument_exits_nonzero_with_one_line():
     assert result.returncode != 0
     assert "learning_authority" in result.stderr
     assert "Traceback" not in result.stderr
+
+
+def test_progress_bar_draws_on_stderr(capsys):
+    from pydrake.systems.framework import LeafSystem
+
+    from drake_deepmpc.closed_loop import ProgressBar
+
+    context = LeafSystem().CreateDefaultContext()
+    bar = ProgressBar("deep", steps=4, time_step=0.5, width=8)
+    for t in (0.0, 0.5, 1.0, 1.5):
+        context.SetTime(t)
+        bar(context)
+    err = capsys.readouterr().err
+    assert "deep [##......] 1/4" in err and "deep [########] 4/4" in err

@@ -1,0 +1,1 @@
+"""Packaged YAML configs (``paper.yaml``: the experiment of §6)."""

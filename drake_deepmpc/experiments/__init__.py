@@ -1,0 +1,1 @@
+"""Experiments: the paper's §6 run and the Algorithm 1 authority estimate."""

@@ -30,12 +30,13 @@ class RunResult:
     reference_states: np.ndarray
 
 
-def run_controller(name, model, controller_config, steps) -> RunResult:
+def run_controller(name, model, controller_config, steps, progress=False) -> RunResult:
     """Builds controller ``name`` ("tube" or "deep"), closes the loop on
-    ``model``'s plant and runs ``steps`` samples with the Simulator."""
+    ``model``'s plant and runs ``steps`` samples with the Simulator (with a
+    progress bar on stderr if ``progress``)."""
     controller = CONTROLLERS[name](model, controller_config)
     loop = build_closed_loop(model, controller)
-    log = simulate(loop, steps)
+    log = simulate(loop, steps, progress=name if progress else None)
     governor = loop.controller.GetSubsystemByName("reference_governor")
     governor_context = governor.GetMyContextFromRoot(log.context)
     n = model.num_states
@@ -48,7 +49,9 @@ def run_controller(name, model, controller_config, steps) -> RunResult:
     return RunResult(name, log, metrics, reference)
 
 
-def run_experiment(config: ExperimentConfig, controllers=None, out_dir=None):
+def run_experiment(
+    config: ExperimentConfig, controllers=None, out_dir=None, progress=False
+):
     """Runs each controller (default: all of :data:`CONTROLLERS`) and, if
     ``out_dir`` is given, writes ``metrics.json``, one ``<name>.npz`` log per
     controller and the figures there.
@@ -59,7 +62,7 @@ def run_experiment(config: ExperimentConfig, controllers=None, out_dir=None):
     validate_experiment_config(config)
     model = make_skid_steer(config.model)
     results = {
-        name: run_controller(name, model, config.controller, config.steps)
+        name: run_controller(name, model, config.controller, config.steps, progress)
         for name in (controllers or CONTROLLERS)
     }
     if out_dir is not None:
@@ -85,6 +88,7 @@ def with_estimated_authority(config: ExperimentConfig):
 
 
 def write_results(model, results, out_dir: Path, ua_max):
+    """Writes ``metrics.json``, ``<name>.npz`` logs and the PNG figures."""
     from drake_deepmpc.plotting import save_figures
 
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -109,6 +109,7 @@ class SkidSteerRobot(ControlAffineModel):
         return -self.rolling_resistance(x)
 
     def nominal_dynamics_batch(self, X, U):
+        """Vectorized f̄ over the rows of X and U."""
         theta, v = X[:, 2], X[:, 3]
         speed = v + self.reference_speed
         drift = np.zeros_like(X)
@@ -118,10 +119,12 @@ class SkidSteerRobot(ControlAffineModel):
         return X + self.time_step * drift + U @ self._g.T
 
     def nominal_jacobians(self, x, u):
+        """Analytic (A, B) of the Euler step."""
         A, B = self.nominal_jacobians_batch(np.atleast_2d(x), np.atleast_2d(u))
         return A[0], B[0]
 
     def nominal_jacobians_batch(self, X, U):
+        """Analytic A (K, 5, 5) and B (K, 5, 2) over the rows of X and U."""
         K = X.shape[0]
         theta, v = X[:, 2], X[:, 3]
         speed = v + self.reference_speed

@@ -1,0 +1,1 @@
+"""One Drake LeafSystem per module."""

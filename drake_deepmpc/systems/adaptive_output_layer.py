@@ -34,6 +34,7 @@ class LearningStep:
     compute_time: float  # [s]
 
     def diagnostics(self):
+        """The ``learning_diagnostics`` vector."""
         return np.concatenate(
             [
                 [

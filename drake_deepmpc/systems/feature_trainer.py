@@ -27,6 +27,7 @@ class TrainingJob:
         self._result = result
 
     def result(self) -> np.ndarray:
+        """The trained parameters (waits for the thread if needed)."""
         if self._result is None:
             self._result = self._future.result()
             self._future = None
@@ -126,6 +127,7 @@ class FeatureTrainer(LeafSystem):
         )
 
     def trainer_state(self, context) -> TrainerState:
+        """The :class:`TrainerState` held in ``context``."""
         return context.get_abstract_state(self._state).get_value()
 
     def _step_index(self, context):

@@ -27,6 +27,7 @@ class MpcStep:
     cost: float  # V_m (eq. 9); NaN when the solve failed
 
     def diagnostics(self):
+        """The ``mpc_diagnostics`` vector (see :data:`DIAGNOSTICS`)."""
         return np.array(
             [
                 float(self.solved),

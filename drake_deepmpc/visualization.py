@@ -1,0 +1,119 @@
+"""Pictures of the system: diagram renderings and a Meshcat animation of the
+robot driving between two crop rows."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+from pydrake.geometry import Box, Meshcat, MeshcatParams, Rgba
+from pydrake.math import RigidTransform, RotationMatrix
+
+#: Lateral position of the crop rows [m]: just outside the lane y ∈ [−0.5, 0.5].
+CROP_ROW_Y = 0.6
+ROBOT_SIZE = (0.5, 0.35, 0.2)  # length, width, height [m]
+RUN_COLORS = {"tube": Rgba(0.12, 0.47, 0.71, 1), "deep": Rgba(0.84, 0.15, 0.16, 1)}
+
+
+def render_diagram(diagram, path, max_depth=1):
+    """Renders ``diagram.GetGraphvizString()`` with Graphviz's ``dot`` into
+    ``path`` (the format from its suffix, e.g. .svg or .png).
+
+    Returns:
+        The path written, or None (with a message on stdout) when ``dot`` is
+        not installed.
+    """
+    dot = shutil.which("dot")
+    if dot is None:
+        print("Graphviz 'dot' is not installed; skipped the diagram picture")
+        return None
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    subprocess.run(
+        [dot, f"-T{path.suffix.lstrip('.')}", "-o", str(path)],
+        input=diagram.GetGraphvizString(max_depth=max_depth).encode(),
+        check=True,
+    )
+    return path
+
+
+def start_meshcat():
+    """A Meshcat server bound to localhost."""
+    params = MeshcatParams()
+    params.host = "localhost"
+    return Meshcat(params)
+
+
+def _pose(state):
+    x, y, theta = state[:3]
+    return RigidTransform(
+        RotationMatrix.MakeZRotation(theta), [x, y, ROBOT_SIZE[2] / 2]
+    )
+
+
+def draw_lane(meshcat, model, reference_states):
+    """The two crop rows along the lane and the reference path x^r."""
+    x_lo, x_hi = model.state_lower[0], model.state_upper[0]
+    length = x_hi - x_lo + 1.0
+    for side in (-1, 1):
+        path = f"lane/crop_row_{'left' if side > 0 else 'right'}"
+        meshcat.SetObject(path, Box(length, 0.12, 0.35), Rgba(0.2, 0.6, 0.2, 1))
+        meshcat.SetTransform(
+            path, RigidTransform([(x_lo + x_hi) / 2, side * CROP_ROW_Y, 0.175])
+        )
+    meshcat.SetObject(
+        "lane/ground", Box(length, 2 * CROP_ROW_Y, 0.01), Rgba(0.55, 0.42, 0.3, 1)
+    )
+    meshcat.SetTransform("lane/ground", RigidTransform([(x_lo + x_hi) / 2, 0, -0.005]))
+    points = np.vstack(
+        [
+            reference_states[:, 0],
+            reference_states[:, 1],
+            np.full(len(reference_states), 0.02),
+        ]
+    )
+    meshcat.SetLine("lane/reference", points, 3.0, Rgba(0, 0, 0, 1))
+
+
+def animate_runs(meshcat, model, results):
+    """Records every run's robot (body and heading) driving its logged states
+    and publishes the recording (play it in the Meshcat page)."""
+    first = next(iter(results.values()))
+    draw_lane(meshcat, model, first.reference_states)
+    fps = 1.0 / model.time_step
+    meshcat.StartRecording(
+        frames_per_second=fps, set_visualizations_while_recording=False
+    )
+    for name, result in results.items():
+        body = f"robots/{name}/body"
+        color = RUN_COLORS.get(name, Rgba(0.5, 0.5, 0.5, 1))
+        meshcat.SetObject(body, Box(*ROBOT_SIZE), color)
+        meshcat.SetObject(
+            f"robots/{name}/body/heading", Box(0.25, 0.05, 0.05), Rgba(1, 1, 1, 1)
+        )
+        meshcat.SetTransform(
+            f"robots/{name}/body/heading", RigidTransform([0.15, 0, ROBOT_SIZE[2] / 2])
+        )
+        trail = result.log.states[:, :2].T
+        meshcat.SetLine(
+            f"robots/{name}/trail",
+            np.vstack([trail, np.full(trail.shape[1], 0.03)]),
+            2.0,
+            color,
+        )
+        for k, state in enumerate(result.log.states):
+            meshcat.SetTransform(body, _pose(state), k * model.time_step)
+    meshcat.StopRecording()
+    meshcat.PublishRecording()
+
+
+def save_meshcat_html(model, results, path, meshcat=None):
+    """Writes the animation of :func:`animate_runs` as a standalone HTML file."""
+    meshcat = meshcat or start_meshcat()
+    animate_runs(meshcat, model, results)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(meshcat.StaticHtml())
+    return path

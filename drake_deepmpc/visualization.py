@@ -59,9 +59,9 @@ def draw_lane(meshcat, model, reference_states):
     length = x_hi - x_lo + 1.0
     for side in (-1, 1):
         path = f"lane/crop_row_{'left' if side > 0 else 'right'}"
-        meshcat.SetObject(path, Box(length, 0.12, 0.35), Rgba(0.2, 0.6, 0.2, 1))
+        meshcat.SetObject(path, Box(length, 0.1, 0.25), Rgba(0.2, 0.6, 0.2, 1))
         meshcat.SetTransform(
-            path, RigidTransform([(x_lo + x_hi) / 2, side * CROP_ROW_Y, 0.175])
+            path, RigidTransform([(x_lo + x_hi) / 2, side * CROP_ROW_Y, 0.125])
         )
     meshcat.SetObject(
         "lane/ground", Box(length, 2 * CROP_ROW_Y, 0.01), Rgba(0.55, 0.42, 0.3, 1)
@@ -75,6 +75,8 @@ def draw_lane(meshcat, model, reference_states):
         ]
     )
     meshcat.SetLine("lane/reference", points, 3.0, Rgba(0, 0, 0, 1))
+    center = (x_lo + x_hi) / 2
+    meshcat.SetCameraPose([center - 1.0, -2.2, 2.4], [center, 0.0, 0.0])
 
 
 def animate_runs(meshcat, model, results):

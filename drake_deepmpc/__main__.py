@@ -19,7 +19,11 @@ def _parser():
         "--ua-max",
         help="learning authority u^a_max: a number, or 'auto' for Algorithm 1",
     )
-    run.add_argument("--solver", help="NLP solver of the tracking MPC")
+    run.add_argument(
+        "--solver",
+        help="tracking-MPC solver: snopt or ipopt (exact NLP), osqp or clarabel "
+        "(real-time QP)",
+    )
     run.add_argument("--steps", type=int, help="number of control steps T")
     run.add_argument("--out", default="results", help="output folder")
     run.add_argument(

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 from pydrake.common.yaml import yaml_load_typed
 
-from drake_deepmpc.trajectory_program import NLP_SOLVERS
+from drake_deepmpc.trajectory_program import NLP_SOLVERS, QP_SOLVERS
 
 
 @dataclass
@@ -58,8 +58,10 @@ class TrackingMpcConfig:
     state_weights: list[float] = field(default_factory=lambda: [0.5, 2, 1, 0.5, 5])
     input_weights: list[float] = field(default_factory=lambda: [1.0, 1.0])
     terminal_weights: list[float] = field(default_factory=lambda: [1e5] * 5)
-    solver: str = "snopt"
-    max_iterations: int = 500
+    solver: str = "snopt"  # NLP: snopt, ipopt; real-time QP: osqp, clarabel
+    max_iterations: int = 500  # NLP solver iterations
+    qp_max_iterations: int = 10000  # QP solver iterations (real-time mode)
+    sqp_iterations: int = 1  # QPs per sample in the real-time mode
 
 
 @dataclass
@@ -175,14 +177,23 @@ def validate_controller_config(config: ControllerConfig, model):
         _require(np.all(w >= 0), f"mpc.{name}", list(w), "entries >= 0 (Q ⪰ 0)")
     w = np.asarray(mpc.input_weights)
     _require(np.all(w > 0), "mpc.input_weights", list(w), "entries > 0 (R ≻ 0)")
+    _require(
+        mpc.solver in NLP_SOLVERS + QP_SOLVERS,
+        "mpc.solver",
+        mpc.solver,
+        f"one of {NLP_SOLVERS + QP_SOLVERS}",
+    )
+    for name in ("qp_max_iterations", "sqp_iterations"):
+        value = getattr(mpc, name)
+        _require(value >= 1, f"mpc.{name}", value, "an integer >= 1")
+    _require(
+        config.governor.solver in NLP_SOLVERS,
+        "governor.solver",
+        config.governor.solver,
+        f"one of {NLP_SOLVERS}",
+    )
     for section in (mpc, config.governor):
         prefix = "mpc" if section is mpc else "governor"
-        _require(
-            section.solver in NLP_SOLVERS,
-            f"{prefix}.solver",
-            section.solver,
-            f"one of {NLP_SOLVERS}",
-        )
         _require(
             section.max_iterations >= 1,
             f"{prefix}.max_iterations",

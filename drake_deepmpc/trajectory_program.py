@@ -1,11 +1,19 @@
-"""A trajectory-optimization `MathematicalProgram` over the nominal dynamics.
+"""Trajectory-optimization `MathematicalProgram`s over the nominal dynamics.
 
 Shared by the reference governor (eq. 8) and the tracking MPC (eqs. 9–13):
-decision variables x_0..x_N and u_0..u_{N-1}, the dynamics
-x_{i+1} = f̄(x_i, u_i) as one vectorized constraint with analytic (or model
-autodiff) Jacobians and a declared sparsity pattern, box bounds on each knot,
-and a tracking cost. The program is built once; later solves change only
-bounds, cost coefficients and the initial guess.
+decision variables x_0..x_N and u_0..u_{N-1}, box bounds on each knot and a
+tracking cost, plus the dynamics x_{i+1} = f̄(x_i, u_i), either
+
+- exactly (:class:`TrajectoryProgram`, an NLP for SNOPT or IPOPT): one
+  vectorized constraint with analytic (or model autodiff) Jacobians and a
+  declared sparsity pattern; or
+- linearized (:class:`LinearizedTrajectoryProgram`, a sparse QP for OSQP or
+  Clarabel): x_{i+1} = A_i x_i + B_i u_i + c_i about a given trajectory, one
+  QP per real-time iteration, k iterations for sequential quadratic
+  programming.
+
+Each program is built once; later solves change only bounds, coefficients and
+the initial guess.
 """
 
 from __future__ import annotations
@@ -16,13 +24,16 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 from pydrake.solvers import (
+    ClarabelSolver,
     IpoptSolver,
     MathematicalProgram,
+    OsqpSolver,
     SnoptSolver,
     SolverOptions,
 )
 
-NLP_SOLVERS = ("ipopt", "snopt")
+NLP_SOLVERS = ("snopt", "ipopt")
+QP_SOLVERS = ("osqp", "clarabel")
 
 
 @dataclass
@@ -44,10 +55,6 @@ def make_nlp_solver(name: str, max_iterations: int):
         solver = IpoptSolver()
         options.SetOption(solver.id(), "print_level", 0)
         options.SetOption(solver.id(), "max_iter", int(max_iterations))
-        options.SetOption(solver.id(), "tol", 1e-8)
-        # The first-step coupling (eq. 10) moves the input box every sample;
-        # keeping iterates strictly inside it costs nothing and helps IPOPT.
-        options.SetOption(solver.id(), "bound_push", 1e-6)
     elif name == "snopt":
         solver = SnoptSolver()
         options.SetOption(solver.id(), "Major iterations limit", int(max_iterations))
@@ -59,45 +66,39 @@ def make_nlp_solver(name: str, max_iterations: int):
     return solver, options
 
 
-class TrajectoryProgram:
-    """min Σ ||x_i − x^r_i||²_Q + ||u_i − u^r_i||²_R + ||x_N − x^r_N||²_{Q_f}
-    subject to x_{i+1} = f̄(x_i, u_i) and box bounds on every x_i and u_i.
+def make_qp_solver(name: str, max_iterations: int):
+    """A Drake QP solver and its options, by name ("osqp" or "clarabel")."""
+    options = SolverOptions()
+    if name == "osqp":
+        solver = OsqpSolver()
+        # Q_f = 1e5 I makes OSQP's default 1e-3 tolerances visibly inexact.
+        for key in ("eps_abs", "eps_rel"):
+            options.SetOption(solver.id(), key, 1e-8)
+        options.SetOption(solver.id(), "max_iter", int(max_iterations))
+        options.SetOption(solver.id(), "polishing", 1)
+    elif name == "clarabel":
+        solver = ClarabelSolver()
+        options.SetOption(solver.id(), "max_iter", int(max_iterations))
+    else:
+        raise ValueError(f"solver={name!r} is unknown; choose one of {QP_SOLVERS}")
+    return solver, options
 
-    Args:
-        model: A :class:`ControlAffineModel`.
-        horizon: N.
-        Q: Stage state weight (n x n).
-        R: Stage input weight (m x m).
-        Qf: Terminal weight (n x n); zeros for none.
-        solver: "ipopt" or "snopt".
-        max_iterations: Solver iteration limit.
-    """
 
-    def __init__(self, model, horizon, Q, R, Qf, solver="ipopt", max_iterations=200):
+class _TrajectoryProgramBase:
+    """Variables, box bounds and the tracking cost
+    Σ ||x_i − x^r_i||²_Q + ||u_i − u^r_i||²_R + ||x_N − x^r_N||²_{Q_f}."""
+
+    def __init__(self, model, horizon, Q, R, Qf):
         self.model = model
         self.horizon = N = int(horizon)
         n, m = model.num_states, model.num_inputs
         self._n, self._m = n, m
-        self._solver, self._options = make_nlp_solver(solver, max_iterations)
         self.prog = prog = MathematicalProgram()
         self.x = prog.NewContinuousVariables(N + 1, n, "x")
         self.u = prog.NewContinuousVariables(N, m, "u")
         self._vars = np.concatenate([self.x.ravel(), self.u.ravel()])
         self._nx = (N + 1) * n
-
-        rows, cols = self._jacobian_pattern()
-        self._jac_rows, self._jac_cols = rows, cols
-        self._identity = np.eye(self._vars.size)
-        self.dynamics = prog.AddConstraint(
-            self._dynamics_residual,
-            lb=np.zeros(N * n),
-            ub=np.zeros(N * n),
-            vars=self._vars,
-            description="nominal_dynamics",
-        )
-        self.dynamics.evaluator().SetGradientSparsityPattern(
-            list(zip(rows.tolist(), cols.tolist()))
-        )
+        self._jac_rows, self._jac_cols = self._jacobian_pattern()
         inf = np.full(n, np.inf)
         self.state_bounds = [
             prog.AddBoundingBoxConstraint(-inf, inf, self.x[i]) for i in range(N + 1)
@@ -106,21 +107,22 @@ class TrajectoryProgram:
         self.input_bounds = [
             prog.AddBoundingBoxConstraint(-infu, infu, self.u[i]) for i in range(N)
         ]
-        # One small cost per knot: Drake evaluates each with gradients over its
-        # own few variables, far cheaper than one dense cost over all of them.
+        # ||z − r||²_W = zᵀWz − 2(Wr)ᵀz + rᵀWr: fixed quadratic costs, one per
+        # knot (sparse for the QP solvers, small gradients for the NLP ones),
+        # and one linear cost that carries the reference, so a new reference
+        # is a single coefficient update.
         state_weights = [np.asarray(Q, float)] * N + [np.asarray(Qf, float)]
-        self._state_hessians = [2.0 * W for W in state_weights]
-        self._input_hessian = 2.0 * np.asarray(R, float)
-        self.state_costs = [
-            prog.AddQuadraticCost(H, np.zeros(n), 0.0, self.x[i], is_convex=True)
-            for i, H in enumerate(self._state_hessians)
-        ]
-        self.input_costs = [
+        self._state_weights = np.array(state_weights)
+        self._input_weight = np.asarray(R, float)
+        for i, W in enumerate(state_weights):
+            prog.AddQuadraticCost(2.0 * W, np.zeros(n), 0.0, self.x[i], is_convex=True)
+        for i in range(N):
             prog.AddQuadraticCost(
-                self._input_hessian, np.zeros(m), 0.0, self.u[i], is_convex=True
+                2.0 * self._input_weight, np.zeros(m), 0.0, self.u[i], is_convex=True
             )
-            for i in range(N)
-        ]
+        self.reference_cost = prog.AddLinearCost(
+            np.zeros(self._vars.size), 0.0, self._vars
+        )
 
     def set_state_bounds(self, i, lower, upper):
         """Box bounds on x_i."""
@@ -132,22 +134,24 @@ class TrajectoryProgram:
 
     def set_reference(self, state_reference, input_reference):
         """The tracked trajectory: x^r (N+1, n) and u^r (N, m)."""
-        for cost, H, r in zip(self.state_costs, self._state_hessians, state_reference):
-            _set_tracking_target(cost, H, r)
-        for cost, r in zip(self.input_costs, input_reference):
-            _set_tracking_target(cost, self._input_hessian, r)
+        xr = np.asarray(state_reference, float)
+        ur = np.asarray(input_reference, float)
+        Wx = np.einsum("kij,kj->ki", self._state_weights, xr)
+        Wu = ur @ self._input_weight.T
+        constant = float(np.sum(Wx * xr) + np.sum(Wu * ur))
+        self.reference_cost.evaluator().UpdateCoefficients(
+            -2.0 * np.concatenate([Wx.ravel(), Wu.ravel()]), constant
+        )
 
-    def solve(self, states_guess, inputs_guess) -> TrajectorySolution:
-        """Solves from the initial guess (x (N+1, n), u (N, m))."""
-        guess = np.concatenate([np.ravel(states_guess), np.ravel(inputs_guess)])
+    def _solve_once(self, solver, options, guess) -> TrajectorySolution:
         start = time.perf_counter()
-        result = self._solver.Solve(self.prog, guess, self._options)
+        result = solver.Solve(self.prog, guess, options)
         elapsed = time.perf_counter() - start
         z = result.GetSolution(self._vars)
-        N, n, m = self.horizon, self._n, self._m
+        X, U = self._unpack(z)
         return TrajectorySolution(
-            states=z[: self._nx].reshape(N + 1, n).copy(),
-            inputs=z[self._nx :].reshape(N, m).copy(),
+            states=X.copy(),
+            inputs=U.copy(),
             success=bool(result.is_success()) and bool(np.all(np.isfinite(z))),
             status=str(result.get_solution_result()),
             cost=float(result.get_optimal_cost()),
@@ -157,25 +161,6 @@ class TrajectoryProgram:
     def _unpack(self, z):
         N, n, m = self.horizon, self._n, self._m
         return z[: self._nx].reshape(N + 1, n), z[self._nx :].reshape(N, m)
-
-    def _dynamics_residual(self, z):
-        if z.dtype != object:
-            X, U = self._unpack(z)
-            return (X[1:] - self.model.nominal_dynamics_batch(X[:-1], U)).ravel()
-        values = ExtractValue(z).ravel()
-        X, U = self._unpack(values)
-        residual = (X[1:] - self.model.nominal_dynamics_batch(X[:-1], U)).ravel()
-        A, B = self.model.nominal_jacobians_batch(X[:-1], U)
-        J = np.zeros((residual.size, z.size))
-        J[self._jac_rows, self._jac_cols] = self._jacobian_values(A, B)
-        gradient = ExtractGradient(z)
-        # Drake's NLP wrappers seed the variables with the identity; skip the
-        # (costly, dense) chain rule in that case.
-        if gradient.shape != self._identity.shape or not np.array_equal(
-            gradient, self._identity
-        ):
-            J = J @ gradient
-        return InitializeAutoDiff(residual, J)
 
     def _jacobian_pattern(self):
         # Residual block i is x_{i+1} - f̄(x_i, u_i): nonzeros in x_{i+1} (the
@@ -202,8 +187,132 @@ class TrajectoryProgram:
             [np.ones((N, n)), -A.reshape(N, -1), -B.reshape(N, -1)], axis=1
         ).ravel()
 
+    def _dynamics_jacobian(self, A, B):
+        J = np.zeros((self.horizon * self._n, self._vars.size))
+        J[self._jac_rows, self._jac_cols] = self._jacobian_values(A, B)
+        return J
 
-def _set_tracking_target(cost, H, target):
-    # ½ zᵀHz − (Hr)ᵀz + ½ rᵀHr = ½ (z − r)ᵀ H (z − r).
-    Hr = H @ target
-    cost.evaluator().UpdateCoefficients(H, -Hr, 0.5 * target @ Hr, is_convex=True)
+
+class TrajectoryProgram(_TrajectoryProgramBase):
+    """The NLP: the tracking cost subject to x_{i+1} = f̄(x_i, u_i) exactly and
+    box bounds on every x_i and u_i.
+
+    Args:
+        model: A :class:`ControlAffineModel`.
+        horizon: N.
+        Q: Stage state weight (n x n).
+        R: Stage input weight (m x m).
+        Qf: Terminal weight (n x n); zeros for none.
+        solver: "snopt" or "ipopt".
+        max_iterations: Solver iteration limit.
+    """
+
+    def __init__(self, model, horizon, Q, R, Qf, solver="snopt", max_iterations=200):
+        super().__init__(model, horizon, Q, R, Qf)
+        self._solver, self._options = make_nlp_solver(solver, max_iterations)
+        N, n = self.horizon, self._n
+        self._identity = np.eye(self._vars.size)
+        self.dynamics = self.prog.AddConstraint(
+            self._dynamics_residual,
+            lb=np.zeros(N * n),
+            ub=np.zeros(N * n),
+            vars=self._vars,
+            description="nominal_dynamics",
+        )
+        self.dynamics.evaluator().SetGradientSparsityPattern(
+            list(zip(self._jac_rows.tolist(), self._jac_cols.tolist()))
+        )
+
+    def solve(self, states_guess, inputs_guess) -> TrajectorySolution:
+        """Solves from the initial guess (x (N+1, n), u (N, m))."""
+        guess = np.concatenate([np.ravel(states_guess), np.ravel(inputs_guess)])
+        return self._solve_once(self._solver, self._options, guess)
+
+    def _dynamics_residual(self, z):
+        if z.dtype != object:
+            X, U = self._unpack(z)
+            return (X[1:] - self.model.nominal_dynamics_batch(X[:-1], U)).ravel()
+        values = ExtractValue(z).ravel()
+        X, U = self._unpack(values)
+        residual = (X[1:] - self.model.nominal_dynamics_batch(X[:-1], U)).ravel()
+        A, B = self.model.nominal_jacobians_batch(X[:-1], U)
+        J = self._dynamics_jacobian(A, B)
+        gradient = ExtractGradient(z)
+        # Drake's NLP wrappers seed the variables with the identity; skip the
+        # (costly, dense) chain rule in that case.
+        if gradient.shape != self._identity.shape or not np.array_equal(
+            gradient, self._identity
+        ):
+            J = J @ gradient
+        return InitializeAutoDiff(residual, J)
+
+
+class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
+    """The real-time QP: the tracking cost subject to the dynamics linearized
+    about a trajectory (x̄, ū),
+    x_{i+1} = A_i x_i + B_i u_i + c_i, c_i = f̄(x̄_i, ū_i) − A_i x̄_i − B_i ū_i,
+    and the same box bounds.
+
+    :meth:`solve` linearizes about the initial guess and solves one QP (a
+    real-time iteration); with ``iterations`` = k > 1 it re-linearizes about
+    each QP solution (sequential quadratic programming with the cost's exact
+    Hessian; the fixed point is a KKT point of the NLP).
+
+    Args:
+        model, horizon, Q, R, Qf: As for :class:`TrajectoryProgram`.
+        solver: "osqp" or "clarabel".
+        max_iterations: QP solver iteration limit.
+        iterations: k, QPs per solve.
+    """
+
+    def __init__(
+        self, model, horizon, Q, R, Qf, solver="osqp", max_iterations=4000, iterations=1
+    ):
+        super().__init__(model, horizon, Q, R, Qf)
+        self._solver, self._options = make_qp_solver(solver, max_iterations)
+        self.iterations = int(iterations)
+        N, n, m = self.horizon, self._n, self._m
+        A = np.broadcast_to(np.eye(n), (N, n, n))
+        B = np.zeros((N, n, m))
+        self.dynamics = self.prog.AddLinearEqualityConstraint(
+            self._dynamics_jacobian(A, B), np.zeros(N * n), self._vars
+        )
+
+    def linearize(self, states, inputs):
+        """Sets the dynamics' linearization about x̄ (N+1, n), ū (N, m)."""
+        X, U = np.asarray(states), np.asarray(inputs)
+        A, B = self.model.nominal_jacobians_batch(X[:-1], U)
+        c = (
+            self.model.nominal_dynamics_batch(X[:-1], U)
+            - np.einsum("kij,kj->ki", A, X[:-1])
+            - np.einsum("kij,kj->ki", B, U)
+        )
+        self.dynamics.evaluator().UpdateCoefficients(
+            self._dynamics_jacobian(A, B), c.ravel()
+        )
+
+    def solve(self, states_guess, inputs_guess) -> TrajectorySolution:
+        """k real-time iterations from the guess (x (N+1, n), u (N, m))."""
+        X, U = np.asarray(states_guess, float), np.asarray(inputs_guess, float)
+        total = 0.0
+        for _ in range(self.iterations):
+            self.linearize(X, U)
+            guess = np.concatenate([X.ravel(), U.ravel()])
+            solution = self._solve_once(self._solver, self._options, guess)
+            total += solution.solve_time
+            if not solution.success:
+                break
+            X, U = solution.states, solution.inputs
+        solution.solve_time = total
+        return solution
+
+
+def make_trajectory_program(
+    model, horizon, Q, R, Qf, solver, max_iterations, iterations=1
+):
+    """An NLP program for "snopt"/"ipopt", a linearized one for "osqp"/"clarabel"."""
+    if solver in QP_SOLVERS:
+        return LinearizedTrajectoryProgram(
+            model, horizon, Q, R, Qf, solver, max_iterations, iterations
+        )
+    return TrajectoryProgram(model, horizon, Q, R, Qf, solver, max_iterations)

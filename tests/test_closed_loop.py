@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 
 from drake_deepmpc.closed_loop import build_closed_loop, simulate
+from drake_deepmpc.config import ControllerConfig, TrackingMpcConfig, replace
 from drake_deepmpc.controllers import build_tube_mpc_controller
-from drake_deepmpc.systems.reference_governor import reference_preview
-from drake_deepmpc.systems.tracking_mpc import TrackingMPC
+from drake_deepmpc.experiments.plain_loop import run_plain_loop
 
 STEPS = 30
 
@@ -31,25 +31,21 @@ def test_controller_is_one_block_with_state_in_and_control_out(robot, tube_loop)
     assert not tube_loop.plant.HasAnyDirectFeedthrough()
 
 
-def test_diagram_equals_a_plain_python_loop(
-    robot, controller_config, governor, tube_log
-):
+def test_diagram_equals_a_plain_python_loop(robot, controller_config, tube_log):
     """No extra sample of delay: u_t = MPC(x_t) and x_{t+1} = eq. (1)."""
-    mpc = TrackingMPC(robot, controller_config)
-    plan = governor.plan(robot.initial_state, robot.state_setpoint)
-    x, previous = robot.initial_state.copy(), None
-    states, controls = [x], []
-    for t in range(STEPS):
-        xr, ur = reference_preview(plan, t, mpc.horizon)
-        step = mpc.solve(x, np.zeros(2), xr, ur, previous)
-        previous = (step.states, step.inputs)
-        controls.append(step.control)
-        x = robot.true_dynamics(x, step.control)
-        states.append(x)
-    np.testing.assert_allclose(tube_log.states, np.array(states), rtol=0, atol=1e-9)
-    np.testing.assert_allclose(
-        tube_log["control"], np.array(controls), rtol=0, atol=1e-9
-    )
+    plain = run_plain_loop(robot, controller_config, STEPS, learning=False)
+    np.testing.assert_allclose(tube_log.states, plain.states, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(tube_log["control"], plain.controls, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("solver", ["clarabel", "osqp"])
+def test_real_time_mode_diagram_equals_its_plain_loop(robot, solver):
+    config = replace(ControllerConfig(), mpc=TrackingMpcConfig(solver=solver))
+    loop = build_closed_loop(robot, build_tube_mpc_controller(robot, config))
+    log = simulate(loop, 15)
+    plain = run_plain_loop(robot, config, 15, learning=False)
+    np.testing.assert_allclose(log.states, plain.states, rtol=0, atol=1e-9)
+    assert np.all(log["mpc_diagnostics"][:, 0] == 1)
 
 
 def test_logs_hold_every_signal_per_sample(robot, tube_log):

@@ -8,19 +8,14 @@ from drake_deepmpc.controllers import (
     build_deep_mpc_controller,
     build_tube_mpc_controller,
 )
+from drake_deepmpc.experiments.plain_loop import run_plain_loop
 from drake_deepmpc.learning.features import FeatureNetwork
 from drake_deepmpc.systems.adaptive_output_layer import (
     LEARNING_DIAGNOSTICS,
     AdaptiveOutputLayer,
-    LearningMemory,
 )
 from drake_deepmpc.systems.feature_trainer import FeatureTrainer
-from drake_deepmpc.systems.reference_governor import (
-    ReferenceGovernor,
-    reference_preview,
-)
-from drake_deepmpc.systems.replay_buffer import BufferContents, ReplayBuffer, record
-from drake_deepmpc.systems.tracking_mpc import TrackingMPC
+from drake_deepmpc.systems.replay_buffer import ReplayBuffer
 
 STEPS = 45  # trainings at T_1 = 20 and T_2 = 40
 LEARNING = LearningConfig(sgd_iterations=40, buffer_capacity=20)
@@ -93,56 +88,10 @@ def test_transfer_delay_is_configurable(robot):
 
 
 def test_diagram_equals_a_plain_python_algorithm3_loop(robot, deep_config, deep_log):
-    learning = deep_config.learning
-    network = FeatureNetwork(5, learning.hidden_sizes)
-    theta0 = network.initial_parameters(learning.seed)
-    layer = AdaptiveOutputLayer(robot, deep_config, network, theta0)
-    trainer = FeatureTrainer(robot, deep_config, network, theta0)
-    mpc = TrackingMPC(robot, deep_config)
-    governor = ReferenceGovernor(robot, deep_config)  # U_r depends on u^a_max
-    plan = governor.plan(robot.initial_state, robot.state_setpoint)
-
-    x = robot.initial_state.copy()
-    memory = LearningMemory(np.zeros((5, 2)), theta0, 0, None)
-    buffer = BufferContents(np.zeros((0, 5)), np.zeros((0, 2)), None)
-    trainer_theta, version, pending, release = theta0, 0, None, 0
-    previous, states, controls = None, [x], []
-    for t in range(STEPS):
-        offer = (version + 1, pending) if pending is not None and t >= release else None
-        step = layer.step(memory, x, offer)
-        xr, ur = reference_preview(plan, t, mpc.horizon)
-        ms = mpc.solve(x, step.learning_control, xr, ur, previous)
-        u = step.learning_control + ms.control
-        # Algorithm 3's bookkeeping at the end of sample t.
-        if pending is not None and t >= release:
-            trainer_theta, version, pending = pending, version + 1, None
-        if t > 0 and t % learning.training_period == 0:
-            pending = trainer.train(
-                trainer_theta,
-                step.K,
-                buffer.states,
-                buffer.labels,
-                t // learning.training_period,
-            )
-            release = t + learning.transfer_delay
-        buffer = record(
-            buffer,
-            x,
-            -step.learning_control,
-            learning.buffer_capacity,
-            learning.novelty_threshold,
-        )
-        memory = LearningMemory(
-            step.K, step.theta, step.feature_version, (x, ms.control, step.phi)
-        )
-        previous = (ms.states, ms.inputs)
-        controls.append(u)
-        x = robot.true_dynamics(x, u)
-        states.append(x)
-    np.testing.assert_allclose(deep_log.states, np.array(states), rtol=0, atol=1e-8)
-    np.testing.assert_allclose(
-        deep_log["control"], np.array(controls), rtol=0, atol=1e-8
-    )
+    plain = run_plain_loop(robot, deep_config, STEPS)
+    np.testing.assert_allclose(deep_log.states, plain.states, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(deep_log["control"], plain.controls, rtol=0, atol=1e-8)
+    assert plain.mpc_failures == 0
 
 
 def test_two_contexts_interleaved_equal_separate_runs(deep_loop, deep_log):

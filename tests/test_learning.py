@@ -158,3 +158,14 @@ def test_algorithm1_recovers_a_known_bound(robot):
 def test_algorithm1_rejects_mismatched_lengths(robot):
     with pytest.raises(ValueError, match="one more state"):
         estimate_disturbance_bounds([(np.zeros((3, 5)), np.zeros((3, 2)))], robot)
+
+
+def test_numpy_features_equal_the_torch_network():
+    network = FeatureNetwork(5, (8, 12, 4))
+    rng = np.random.default_rng(11)
+    for seed in range(3):
+        theta = network.initial_parameters(seed) + rng.normal(scale=0.3, size=208)
+        X = rng.normal(scale=2, size=(10, 5))
+        torch_phi = network.features_batch(theta, X)
+        numpy_phi = np.array([network.features(theta, x) for x in X])
+        np.testing.assert_allclose(numpy_phi, torch_phi, rtol=0, atol=1e-14)

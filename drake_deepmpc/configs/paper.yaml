@@ -19,8 +19,10 @@ controller:
     state_weights: [0.5, 2.0, 1.0, 0.5, 5.0]        # Q = diag(...)
     input_weights: [1.0, 1.0]                       # R = I
     terminal_weights: [1.0e5, 1.0e5, 1.0e5, 1.0e5, 1.0e5]  # Q_f = 1e5 I
-    solver: snopt
+    solver: snopt               # exact NLP; osqp/clarabel: the real-time QP mode
     max_iterations: 500
+    qp_max_iterations: 10000
+    sqp_iterations: 1           # QPs per sample in the real-time mode
   governor:                     # eq. (8), Algorithm 2
     horizon: 100                # N_ref
     tightening: 0.9             # X_r = 0.9 X, U_r = 0.9 Ū

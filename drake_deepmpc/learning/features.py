@@ -74,8 +74,22 @@ class FeatureNetwork:
         return torch.cat([torch.ones(X.shape[0], 1, dtype=X.dtype), hidden], dim=1)
 
     def features(self, theta, x) -> np.ndarray:
-        """φ_θ(x) for one state: an (n_2+1,) float64 array with φ[0] = 1."""
-        return self.features_batch(theta, np.atleast_2d(x))[0]
+        """φ_θ(x) for one state: an (n_2+1,) float64 array with φ[0] = 1.
+
+        This is the main loop's hot path, so it evaluates the same layers with
+        numpy (torch's per-operation overhead is ~10x the arithmetic here);
+        the tests hold it equal to :meth:`features_batch` (torch).
+        """
+        h = np.asarray(x, dtype=float)
+        k, layers = 0, len(self._shapes) // 2
+        for i in range(layers):
+            (rows, cols), size_w = self._shapes[2 * i], self._sizes[2 * i]
+            W = theta[k : k + size_w].reshape(rows, cols)
+            b = theta[k + size_w : k + size_w + rows]
+            k += size_w + rows
+            h = W @ h + b
+            h = np.tanh(h) if i == layers - 1 else np.maximum(h, 0.0)
+        return np.concatenate([[1.0], h])
 
     def features_batch(self, theta, X) -> np.ndarray:
         """φ_θ for each row of X: a (K, n_2+1) array."""

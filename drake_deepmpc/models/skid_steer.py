@@ -68,6 +68,7 @@ class SkidSteerRobot(ControlAffineModel):
             ]
         )
         self._g = time_step * self._B
+        self._g_pinv = np.linalg.pinv(self._g)
         super().__init__(
             time_step=time_step,
             state_lower=state_lower,
@@ -94,6 +95,10 @@ class SkidSteerRobot(ControlAffineModel):
 
     def g(self, x):
         return self._g
+
+    def g_pinv(self, x):
+        """g is constant: its left inverse is computed once."""
+        return self._g_pinv
 
     def rolling_resistance(self, s):
         """R(s) of §6."""

@@ -9,7 +9,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from drake_deepmpc.trajectory_program import TrajectoryProgram
+from drake_deepmpc.trajectory_program import QP_SOLVERS, make_trajectory_program
 
 #: Layout of the ``mpc_diagnostics`` output port.
 DIAGNOSTICS = ("solved", "fallback", "solve_time_ms", "cost")
@@ -64,6 +64,11 @@ class TrackingMPC(LeafSystem):
     x_{t|t} and u_{t|t}, the cost's reference and the initial guess (the
     previous plan shifted by one step, rolled out from x_t).
 
+    With ``mpc.solver`` "snopt" or "ipopt" the dynamics are exact (an NLP);
+    with "osqp" or "clarabel" (the real-time mode) they are linearized about
+    that initial guess and one sparse QP is solved, or ``mpc.sqp_iterations``
+    QPs, each re-linearized about the last solution.
+
     Outputs are direct feedthrough of ``state``, ``learning_control`` and the
     references (no extra sample of delay). If the solver fails, u^m is the
     next input of the previous plan (or u^r_t before any plan), clipped into
@@ -82,14 +87,16 @@ class TrackingMPC(LeafSystem):
         self.horizon = N = mpc.horizon
         n, m = model.num_states, model.num_inputs
         self.u_bar = model.u_max - config.learning_authority
-        self._program = TrajectoryProgram(
+        qp = mpc.solver in QP_SOLVERS
+        self._program = make_trajectory_program(
             model,
             N,
             np.diag(mpc.state_weights),
             np.diag(mpc.input_weights),
             np.diag(mpc.terminal_weights),
             solver=mpc.solver,
-            max_iterations=mpc.max_iterations,
+            max_iterations=mpc.qp_max_iterations if qp else mpc.max_iterations,
+            iterations=mpc.sqp_iterations,
         )
         bound = np.full(m, self.u_bar)
         for i in range(1, N):

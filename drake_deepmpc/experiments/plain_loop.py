@@ -1,0 +1,113 @@
+"""Algorithm 3 as a plain Python loop over the systems' pure functions.
+
+The Drake diagram is the implementation users run; this loop exists to check
+it (the tests hold the Simulator's logs equal to it) and to time each part of
+a controller step without the Simulator's overhead (``make bench``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from drake_deepmpc.learning.features import FeatureNetwork
+from drake_deepmpc.systems.adaptive_output_layer import (
+    AdaptiveOutputLayer,
+    LearningMemory,
+)
+from drake_deepmpc.systems.feature_trainer import FeatureTrainer
+from drake_deepmpc.systems.reference_governor import (
+    ReferenceGovernor,
+    reference_preview,
+)
+from drake_deepmpc.systems.replay_buffer import BufferContents, record
+from drake_deepmpc.systems.tracking_mpc import TrackingMPC
+
+
+@dataclass
+class PlainLoopResult:
+    """States x_0..x_T, inputs u_0..u_{T−1}, the reference, and per-step wall
+    times [s] of each part of the controller."""
+
+    states: np.ndarray
+    controls: np.ndarray
+    reference_states: np.ndarray
+    mpc_failures: int
+    times: dict = field(default_factory=dict)
+
+    def controller_step_times(self):
+        """Per-step time of everything that computes u_t and its bookkeeping:
+        adaptation + buffer + MPC (training excluded: it runs at T_k only)."""
+        return sum(np.asarray(t) for t in self.times.values())
+
+
+def run_plain_loop(model, config, steps, learning=True, x0=None):
+    """Runs Algorithm 3 (``learning``) or tube MPC for ``steps`` samples on
+    the true plant, with the same systems (and so the same programs) the
+    diagram uses.
+
+    Returns:
+        A :class:`PlainLoopResult`.
+    """
+    governor = ReferenceGovernor(model, config)
+    mpc = TrackingMPC(model, config)
+    x = np.array(model.initial_state if x0 is None else x0, dtype=float)
+    plan = governor.plan(x, model.state_setpoint)
+    lc = config.learning
+    if learning:
+        network = FeatureNetwork(model.num_states, lc.hidden_sizes)
+        theta0 = network.initial_parameters(lc.seed)
+        layer = AdaptiveOutputLayer(model, config, network, theta0)
+        trainer = FeatureTrainer(model, config, network, theta0)
+        memory = LearningMemory(
+            np.zeros((network.num_features, model.num_inputs)), theta0, 0, None
+        )
+        buffer = BufferContents(
+            np.zeros((0, model.num_states)), np.zeros((0, model.num_inputs)), None
+        )
+        trainer_theta, version, pending, release = theta0, 0, None, 0
+    times = {"adaptation": [], "buffer": [], "mpc": []}
+    previous, states, controls, failures = None, [x], [], 0
+    for t in range(steps):
+        ua = np.zeros(model.num_inputs)
+        start = time.perf_counter()
+        if learning:
+            ready = pending is not None and t >= release
+            step = layer.step(memory, x, (version + 1, pending) if ready else None)
+            ua = step.learning_control
+        times["adaptation"].append(time.perf_counter() - start)
+        xr, ur = reference_preview(plan, t, mpc.horizon)
+        start = time.perf_counter()
+        ms = mpc.solve(x, ua, xr, ur, previous)
+        times["mpc"].append(time.perf_counter() - start)
+        failures += not ms.solved
+        u = ua + ms.control
+        if learning:
+            # Algorithm 3's bookkeeping at the end of sample t.
+            if ready:
+                trainer_theta, version, pending = pending, version + 1, None
+            if t > 0 and t % lc.training_period == 0:
+                round_index = t // lc.training_period
+                pending = trainer.train(
+                    trainer_theta, step.K, buffer.states, buffer.labels, round_index
+                )
+                release = t + lc.transfer_delay
+            buffer_start = time.perf_counter()
+            buffer = record(buffer, x, -ua, lc.buffer_capacity, lc.novelty_threshold)
+            times["buffer"].append(time.perf_counter() - buffer_start)
+            memory = LearningMemory(
+                step.K, step.theta, step.feature_version, (x, ms.control, step.phi)
+            )
+        else:
+            times["buffer"].append(0.0)
+        previous = (ms.states, ms.inputs)
+        controls.append(u)
+        x = model.true_dynamics(x, u)
+        states.append(x)
+    last = plan.states.shape[0] - 1
+    reference = plan.states[np.minimum(np.arange(steps + 1), last)]
+    return PlainLoopResult(
+        np.array(states), np.array(controls), reference, failures, times
+    )

@@ -2,6 +2,8 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
+BENCH_STAMP := $(VENV)/.installed-bench
+
 .PHONY: demo test lint bench clean
 
 # torch==2.13.0 first: the CPU wheel on this machine's disk. A bare "torch"
@@ -21,6 +23,14 @@ test: $(STAMP)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
+
+$(BENCH_STAMP): $(STAMP)
+	$(PY) -m pip install --quiet -e '.[test,bench]'
+	touch $(BENCH_STAMP)
+
+# A benchmark, not a test: prints medians and p95, writes docs/benchmarks.md.
+bench: $(BENCH_STAMP)
+	$(PY) benchmarks/bench.py --write docs/benchmarks.md
 
 clean:
 	rm -rf results .pytest_cache

@@ -61,7 +61,8 @@ class TrackingMpcConfig:
     solver: str = "snopt"  # NLP: snopt, ipopt; real-time QP: osqp, clarabel
     max_iterations: int = 500  # NLP solver iterations
     qp_max_iterations: int = 10000  # QP solver iterations (real-time mode)
-    sqp_iterations: int = 1  # QPs per sample in the real-time mode
+    sqp_iterations: int = 1  # most QPs per sample in the real-time mode
+    sqp_tolerance: float = 0.0  # stop once a step is this small (0: always k QPs)
 
 
 @dataclass
@@ -186,6 +187,7 @@ def validate_controller_config(config: ControllerConfig, model):
     for name in ("qp_max_iterations", "sqp_iterations"):
         value = getattr(mpc, name)
         _require(value >= 1, f"mpc.{name}", value, "an integer >= 1")
+    _require(mpc.sqp_tolerance >= 0, "mpc.sqp_tolerance", mpc.sqp_tolerance, "[0, inf)")
     _require(
         config.governor.solver in NLP_SOLVERS,
         "governor.solver",

@@ -256,21 +256,35 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
     :meth:`solve` linearizes about the initial guess and solves one QP (a
     real-time iteration); with ``iterations`` = k > 1 it re-linearizes about
     each QP solution (sequential quadratic programming with the cost's exact
-    Hessian; the fixed point is a KKT point of the NLP).
+    Hessian and the constraints' exact Jacobians: its fixed point is a KKT
+    point of the NLP). With ``tolerance`` > 0 it stops as soon as a step
+    changes no variable by more than ``tolerance``; with k large, that is an
+    exact NLP solve.
 
     Args:
         model, horizon, Q, R, Qf: As for :class:`TrajectoryProgram`.
         solver: "osqp" or "clarabel".
         max_iterations: QP solver iteration limit.
-        iterations: k, QPs per solve.
+        iterations: k, the most QPs per solve.
+        tolerance: Convergence threshold on the step (0: always k QPs).
     """
 
     def __init__(
-        self, model, horizon, Q, R, Qf, solver="osqp", max_iterations=4000, iterations=1
+        self,
+        model,
+        horizon,
+        Q,
+        R,
+        Qf,
+        solver="osqp",
+        max_iterations=4000,
+        iterations=1,
+        tolerance=0.0,
     ):
         super().__init__(model, horizon, Q, R, Qf)
         self._solver, self._options = make_qp_solver(solver, max_iterations)
         self.iterations = int(iterations)
+        self.tolerance = float(tolerance)
         N, n, m = self.horizon, self._n, self._m
         A = np.broadcast_to(np.eye(n), (N, n, n))
         B = np.zeros((N, n, m))
@@ -302,17 +316,22 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
             total += solution.solve_time
             if not solution.success:
                 break
+            step = max(
+                np.max(np.abs(solution.states - X)), np.max(np.abs(solution.inputs - U))
+            )
             X, U = solution.states, solution.inputs
+            if step <= self.tolerance:
+                break
         solution.solve_time = total
         return solution
 
 
 def make_trajectory_program(
-    model, horizon, Q, R, Qf, solver, max_iterations, iterations=1
+    model, horizon, Q, R, Qf, solver, max_iterations, iterations=1, tolerance=0.0
 ):
     """An NLP program for "snopt"/"ipopt", a linearized one for "osqp"/"clarabel"."""
     if solver in QP_SOLVERS:
         return LinearizedTrajectoryProgram(
-            model, horizon, Q, R, Qf, solver, max_iterations, iterations
+            model, horizon, Q, R, Qf, solver, max_iterations, iterations, tolerance
         )
     return TrajectoryProgram(model, horizon, Q, R, Qf, solver, max_iterations)

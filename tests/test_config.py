@@ -3,6 +3,8 @@ import pytest
 from drake_deepmpc.config import (
     ControllerConfig,
     ExperimentConfig,
+    LearningConfig,
+    ReferenceGovernorConfig,
     TrackingMpcConfig,
     load_config,
     replace,
@@ -30,6 +32,16 @@ def test_unknown_yaml_key_is_refused(tmp_path):
         (dict(mpc=TrackingMpcConfig(input_weights=[1.0, 0.0])), "mpc.input_weights"),
         (dict(mpc=TrackingMpcConfig(state_weights=[1.0] * 4)), "mpc.state_weights"),
         (dict(mpc=TrackingMpcConfig(solver="magic")), "mpc.solver"),
+        (dict(mpc=TrackingMpcConfig(sqp_iterations=0)), "mpc.sqp_iterations"),
+        (dict(mpc=TrackingMpcConfig(sqp_tolerance=-1.0)), "mpc.sqp_tolerance"),
+        (dict(governor=ReferenceGovernorConfig(solver="osqp")), "governor.solver"),
+        (dict(governor=ReferenceGovernorConfig(tightening=1.5)), "governor.tightening"),
+        (
+            dict(learning=LearningConfig(adaptation_rate=1.0)),
+            "learning.adaptation_rate",
+        ),
+        (dict(learning=LearningConfig(transfer_delay=0)), "learning.transfer_delay"),
+        (dict(learning=LearningConfig(buffer_capacity=0)), "learning.buffer_capacity"),
     ],
 )
 def test_invalid_controller_config_names_the_field(robot, change, field):

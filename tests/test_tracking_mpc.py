@@ -90,3 +90,45 @@ def test_unconnected_learning_control_reads_as_zero(robot, mpc, paper_plan):
     u = mpc.GetOutputPort("mpc_control").Eval(context)
     expected = mpc.solve(robot.initial_state, np.zeros(2), xr, ur).control
     np.testing.assert_array_equal(u, expected)
+
+
+@pytest.fixture(scope="module", params=["clarabel", "osqp"])
+def real_time_mpc(robot, request):
+    config = replace(ControllerConfig(), mpc=TrackingMpcConfig(solver=request.param))
+    return TrackingMPC(robot, config)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_real_time_mode_keeps_eq10_and_eq12(robot, real_time_mpc, paper_plan, seed):
+    rng = np.random.default_rng(seed)
+    xr, ur = reference_preview(paper_plan, int(rng.integers(0, 60)), 10)
+    x = xr[0] + rng.normal(scale=[0.05, 0.05, 0.1, 0.1, 0.3])
+    ua = 0.6 * rng.choice([-1.0, 1.0], size=2)
+    step = real_time_mpc.solve(x, ua, xr, ur)
+    assert step.solved
+    assert np.max(np.abs(step.inputs[0] + ua)) <= robot.u_max + 1e-6
+    assert np.max(np.abs(step.inputs[1:])) <= real_time_mpc.u_bar + 1e-6
+    np.testing.assert_allclose(step.states[0], x, atol=1e-7)
+
+
+def test_sqp_to_convergence_solves_the_exact_nlp(robot, mpc, paper_plan):
+    config = replace(
+        ControllerConfig(),
+        mpc=TrackingMpcConfig(
+            solver="clarabel", sqp_iterations=30, sqp_tolerance=1e-10
+        ),
+    )
+    sqp = TrackingMPC(robot, config)
+    xr, ur = reference_preview(paper_plan, 20, 10)
+    x = xr[0] + np.array([0.05, -0.04, 0.1, 0.05, 0.2])
+    exact = mpc.solve(x, np.array([0.3, -0.3]), xr, ur)
+    converged = sqp.solve(x, np.array([0.3, -0.3]), xr, ur)
+    assert exact.solved and converged.solved
+    np.testing.assert_allclose(converged.inputs, exact.inputs, atol=1e-4)
+    # The SQP fixed point satisfies the nonlinear dynamics, not just their
+    # linearization.
+    np.testing.assert_allclose(
+        converged.states[1:],
+        robot.nominal_dynamics_batch(converged.states[:-1], converged.inputs),
+        atol=1e-8,
+    )

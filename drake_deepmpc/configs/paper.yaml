@@ -22,7 +22,8 @@ controller:
     solver: snopt               # exact NLP; osqp/clarabel: the real-time QP mode
     max_iterations: 500
     qp_max_iterations: 10000
-    sqp_iterations: 1           # QPs per sample in the real-time mode
+    sqp_iterations: 1           # most QPs per sample in the real-time mode
+    sqp_tolerance: 0.0          # > 0: stop once a step is this small (exact SQP)
   governor:                     # eq. (8), Algorithm 2
     horizon: 100                # N_ref
     tightening: 0.9             # X_r = 0.9 X, U_r = 0.9 Ū

@@ -66,8 +66,10 @@ class TrackingMPC(LeafSystem):
 
     With ``mpc.solver`` "snopt" or "ipopt" the dynamics are exact (an NLP);
     with "osqp" or "clarabel" (the real-time mode) they are linearized about
-    that initial guess and one sparse QP is solved, or ``mpc.sqp_iterations``
-    QPs, each re-linearized about the last solution.
+    that initial guess and one sparse QP is solved, or up to
+    ``mpc.sqp_iterations`` QPs, each re-linearized about the last solution,
+    stopping early once a step is below ``mpc.sqp_tolerance`` (so many
+    iterations and a small tolerance solve the exact NLP by SQP).
 
     Outputs are direct feedthrough of ``state``, ``learning_control`` and the
     references (no extra sample of delay). If the solver fails, u^m is the
@@ -97,6 +99,7 @@ class TrackingMPC(LeafSystem):
             solver=mpc.solver,
             max_iterations=mpc.qp_max_iterations if qp else mpc.max_iterations,
             iterations=mpc.sqp_iterations,
+            tolerance=mpc.sqp_tolerance,
         )
         bound = np.full(m, self.u_bar)
         for i in range(1, N):

@@ -1,0 +1,85 @@
+"""The tracking OCP of eqs. (9)–(13) written directly on CasADi + IPOPT (the
+stack MPCTools is built on), for a side-by-side timing peer."""
+
+from __future__ import annotations
+
+import time
+
+import casadi as ca
+import numpy as np
+
+
+class CasadiTrackingMpc:
+    """Same cost, constraints and warm start as ``TrackingMPC``; IPOPT with
+    CasADi's exact Hessian.
+
+    Args:
+        model: The :class:`SkidSteerRobot`.
+        horizon: N.
+        Q, R, Qf: Weights (n x n, m x m, n x n).
+        u_bar: Ū's bound u_max − u^a_max.
+    """
+
+    def __init__(self, model, horizon, Q, R, Qf, u_bar):
+        self.model, self.N, self.u_bar = model, horizon, u_bar
+        n, m, N = model.num_states, model.num_inputs, horizon
+        self.n, self.m = n, m
+        X = ca.SX.sym("X", n, N + 1)
+        U = ca.SX.sym("U", m, N)
+        XR = ca.SX.sym("XR", n, N + 1)
+        UR = ca.SX.sym("UR", m, N)
+        Ts, vr, G = model.time_step, model.reference_speed, model.g(model.initial_state)
+        cost, residuals = 0, []
+        for i in range(N):
+            x, u = X[:, i], U[:, i]
+            speed = x[3] + vr
+            drift = ca.vertcat(speed * ca.cos(x[2]), speed * ca.sin(x[2]), x[4], 0, 0)
+            residuals.append(X[:, i + 1] - (x + Ts * drift + ca.mtimes(G, u)))
+            dx, du = x - XR[:, i], u - UR[:, i]
+            cost += ca.mtimes([dx.T, Q, dx]) + ca.mtimes([du.T, R, du])
+        dN = X[:, N] - XR[:, N]
+        cost += ca.mtimes([dN.T, Qf, dN])
+        z = ca.vertcat(ca.reshape(X, -1, 1), ca.reshape(U, -1, 1))
+        p = ca.vertcat(ca.reshape(XR, -1, 1), ca.reshape(UR, -1, 1))
+        nlp = {"x": z, "f": cost, "g": ca.vertcat(*residuals), "p": p}
+        self.solver = ca.nlpsol(
+            "tracking_mpc",
+            "ipopt",
+            nlp,
+            {"print_time": False, "ipopt": {"print_level": 0, "sb": "yes"}},
+        )
+        self.num_constraints = N * n
+
+    def solve(self, x, ua, xr, ur, previous=None):
+        """One sample; returns (u^m_t, (states, inputs), success, seconds)."""
+        n, m, N = self.n, self.m, self.N
+        if previous is None:
+            guess_u = np.array(ur, dtype=float)
+        else:
+            guess_u = np.vstack([previous[1][1:], previous[1][-1:]])
+        u_max = self.model.u_max
+        guess_u[0] = np.clip(guess_u[0], -u_max - ua, u_max - ua)
+        guess_u[1:] = np.clip(guess_u[1:], -self.u_bar, self.u_bar)
+        guess_x = [np.asarray(x, dtype=float)]
+        for u in guess_u:
+            guess_x.append(self.model.nominal_dynamics(guess_x[-1], u))
+        guess_x = np.array(guess_x)
+        lbx = np.concatenate(
+            [np.full((N + 1) * n, -np.inf), np.full(N * m, -self.u_bar)]
+        )
+        ubx = np.concatenate([np.full((N + 1) * n, np.inf), np.full(N * m, self.u_bar)])
+        lbx[:n] = ubx[:n] = x
+        first = (N + 1) * n
+        lbx[first : first + m] = -u_max - ua
+        ubx[first : first + m] = u_max - ua
+        # CasADi reshapes column-major: X[:, i] is contiguous.
+        z0 = np.concatenate([guess_x.ravel(), guess_u.ravel()])
+        p = np.concatenate([np.asarray(xr).ravel(), np.asarray(ur).ravel()])
+        start = time.perf_counter()
+        result = self.solver(x0=z0, p=p, lbx=lbx, ubx=ubx, lbg=0, ubg=0)
+        elapsed = time.perf_counter() - start
+        z = np.asarray(result["x"]).ravel()
+        states = z[:first].reshape(N + 1, n)
+        inputs = z[first:].reshape(N, m)
+        success = bool(self.solver.stats()["success"])
+        return inputs[0].copy(), (states, inputs), success, elapsed

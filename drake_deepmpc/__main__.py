@@ -30,6 +30,12 @@ def _parser():
         "--meshcat-html", metavar="FILE", help="save a Meshcat animation as HTML"
     )
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument(
+        "--load-network", metavar="FILE", help="start Deep MPC from a saved network"
+    )
+    run.add_argument(
+        "--save-network", metavar="FILE", help="save Deep MPC's learned network"
+    )
     diagram = commands.add_parser(
         "diagram", help="render the controller and closed-loop diagrams (Graphviz)"
     )
@@ -106,7 +112,13 @@ def main(argv=None):
             )
         else:
             print(f"u^a_max = {config.controller.learning_authority:g}")
-        results = run_experiment(config, out_dir=args.out, progress=not args.quiet)
+        results = run_experiment(
+            config,
+            out_dir=args.out,
+            progress=not args.quiet,
+            load_network_from=args.load_network,
+            save_network_to=args.save_network,
+        )
     except (ValueError, RuntimeError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

@@ -90,6 +90,8 @@ class LearningConfig:
     buffer_capacity: int = 40  # p̄
     novelty_threshold: float = 1e-3  # ε
     background_training: bool = False
+    # A trained parameter larger than this (or not finite) rejects the round.
+    max_parameter_magnitude: float = 1e3
     seed: int = 0
 
 
@@ -134,12 +136,24 @@ PAPER_CONFIG = "paper.yaml"
 
 def load_config(path: str | Path | None = None) -> ExperimentConfig:
     """Loads an :class:`ExperimentConfig` from YAML (the packaged paper one if
-    ``path`` is None) and validates it."""
+    ``path`` is None) and validates it.
+
+    Raises:
+        ValueError: for a missing file, bad YAML, an unknown key (Drake's
+            typed loader refuses it) or an invalid value.
+    """
     if path is None:
         text = resources.files("drake_deepmpc.configs").joinpath(PAPER_CONFIG)
         config = yaml_load_typed(schema=ExperimentConfig, data=text.read_text())
     else:
-        config = yaml_load_typed(schema=ExperimentConfig, filename=str(path))
+        path = Path(path)
+        if not path.is_file():
+            raise ValueError(f"config file {str(path)!r} does not exist")
+        try:
+            config = yaml_load_typed(schema=ExperimentConfig, filename=str(path))
+        except Exception as error:  # yaml's and Drake's schema errors alike
+            message = " ".join(str(error).split())
+            raise ValueError(f"config file {str(path)!r}: {message}") from error
     validate_experiment_config(config)
     return config
 
@@ -234,6 +248,12 @@ def _validate_learning(learning: LearningConfig):
         learning.sgd_learning_rate > 0,
         "learning.sgd_learning_rate",
         learning.sgd_learning_rate,
+        "(0, inf)",
+    )
+    _require(
+        learning.max_parameter_magnitude > 0,
+        "learning.max_parameter_magnitude",
+        learning.max_parameter_magnitude,
         "(0, inf)",
     )
     _require(

@@ -78,9 +78,10 @@ def build_deep_mpc_controller(model, config):
     :class:`AdaptiveOutputLayer` (u^a_t, wired to the MPC's
     ``learning_control``), the :class:`ReplayBuffer` and the
     :class:`FeatureTrainer`, and an adder. Ports are those of the tube
-    controller plus the outputs ``learning_control``, ``output_layer`` (K_t)
-    and ``learning_diagnostics``. With ``config.learning.enabled`` false this
-    returns the tube-MPC controller itself.
+    controller plus the outputs ``learning_control``, ``output_layer`` (K_t),
+    ``learning_diagnostics`` and ``training_diagnostics``. With
+    ``config.learning.enabled`` false this returns the tube-MPC controller
+    itself.
 
     Args:
         model: A :class:`~drake_deepmpc.models.ControlAffineModel`.
@@ -127,6 +128,9 @@ def build_deep_mpc_controller(model, config):
     _export_diagnostics(builder, governor, mpc)
     for name in ("learning_control", "output_layer", "learning_diagnostics"):
         builder.ExportOutput(layer.GetOutputPort(name), name)
+    builder.ExportOutput(
+        trainer.GetOutputPort("training_diagnostics"), "training_diagnostics"
+    )
     diagram = builder.Build()
     diagram.set_name("deep_mpc_controller")
     return diagram

@@ -19,8 +19,13 @@ def test_packaged_paper_config_is_the_default():
 def test_unknown_yaml_key_is_refused(tmp_path):
     path = tmp_path / "bad.yaml"
     path.write_text("steps: 10\nstepz: 3\n")
-    with pytest.raises(RuntimeError, match="stepz"):
+    with pytest.raises(ValueError, match="stepz"):
         load_config(path)
+
+
+def test_missing_config_file_is_a_clear_error(tmp_path):
+    with pytest.raises(ValueError, match="does not exist"):
+        load_config(tmp_path / "nope.yaml")
 
 
 @pytest.mark.parametrize(

@@ -29,3 +29,23 @@ controller:
     tightening: 0.9             # X_r = 0.9 X, U_r = 0.9 Ū
     solver: snopt
     max_iterations: 3000
+  learning:                     # Algorithms 3 and 4, eqs. (14)-(16)
+    enabled: true
+    adaptation_rate: 0.5        # θ of eq. (14)
+    hidden_sizes: [8, 12, 4]    # ReLU, ReLU, tanh (n_2 = 4)
+    training_period: 20         # T_{k+1} - T_k [steps]
+    transfer_delay: 1           # t_j - T_k [steps]
+    sgd_learning_rate: 0.01
+    sgd_iterations: 200
+    batch_size: 16
+    buffer_capacity: 40         # p̄
+    novelty_threshold: 0.001    # ε
+    background_training: false  # true: train in a worker thread (same results)
+    max_parameter_magnitude: 1000.0
+    seed: 0
+authority_estimation:           # --ua-max auto: Algorithm 1 on tube-MPC runs
+  trajectories: 4               # M
+  steps: 100
+  initial_state_spread: [0.1, 0.05, 0.1, 0.1, 0.2]
+  margin: 1.0
+  seed: 0

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_deepmpc.checkpoint import load_network, save_network
 from drake_deepmpc.closed_loop import SimulationLog, build_closed_loop, simulate
 from drake_deepmpc.config import (
     ExperimentConfig,
@@ -30,13 +31,27 @@ class RunResult:
     reference_states: np.ndarray
 
 
-def run_controller(name, model, controller_config, steps, progress=False) -> RunResult:
+def run_controller(
+    name, model, controller_config, steps, progress=False, network=None
+) -> RunResult:
     """Builds controller ``name`` ("tube" or "deep"), closes the loop on
     ``model``'s plant and runs ``steps`` samples with the Simulator (with a
-    progress bar on stderr if ``progress``)."""
+    progress bar on stderr if ``progress``).
+
+    Args:
+        network: Optional (load_path, save_path) for Deep MPC: start from a
+            network saved by :func:`~drake_deepmpc.checkpoint.save_network`
+            and/or save the learned one after the run (either may be None).
+    """
     controller = CONTROLLERS[name](model, controller_config)
     loop = build_closed_loop(model, controller)
-    log = simulate(loop, steps, progress=name if progress else None)
+    context = loop.diagram.CreateDefaultContext()
+    load_path, save_path = network or (None, None)
+    if load_path is not None:
+        load_network(load_path, loop.controller, context)
+    log = simulate(loop, steps, context, progress=name if progress else None)
+    if save_path is not None:
+        save_network(save_path, loop.controller, log.context)
     governor = loop.controller.GetSubsystemByName("reference_governor")
     governor_context = governor.GetMyContextFromRoot(log.context)
     n = model.num_states
@@ -50,11 +65,18 @@ def run_controller(name, model, controller_config, steps, progress=False) -> Run
 
 
 def run_experiment(
-    config: ExperimentConfig, controllers=None, out_dir=None, progress=False
+    config: ExperimentConfig,
+    controllers=None,
+    out_dir=None,
+    progress=False,
+    load_network_from=None,
+    save_network_to=None,
 ):
     """Runs each controller (default: all of :data:`CONTROLLERS`) and, if
     ``out_dir`` is given, writes ``metrics.json``, one ``<name>.npz`` log per
-    controller and the figures there.
+    controller and the figures there. Deep MPC starts from the network file
+    ``load_network_from`` and saves its learned network to
+    ``save_network_to`` when given.
 
     Returns:
         A dict name -> :class:`RunResult`.
@@ -62,7 +84,14 @@ def run_experiment(
     validate_experiment_config(config)
     model = make_skid_steer(config.model)
     results = {
-        name: run_controller(name, model, config.controller, config.steps, progress)
+        name: run_controller(
+            name,
+            model,
+            config.controller,
+            config.steps,
+            progress,
+            (load_network_from, save_network_to) if name == "deep" else None,
+        )
         for name in (controllers or CONTROLLERS)
     }
     if out_dir is not None:

@@ -69,11 +69,28 @@ class ControlAffineModel:
         _check_shape("state_upper", self.state_upper, (n,))
         _check_shape("initial_state", self.initial_state, (n,))
         _check_shape("state_setpoint", self.state_setpoint, (n,))
+        for name, value in [
+            ("state_lower", self.state_lower),
+            ("state_upper", self.state_upper),
+            ("initial_state", self.initial_state),
+            ("state_setpoint", self.state_setpoint),
+        ]:
+            if not np.all(np.isfinite(value)):
+                raise ValueError(f"{name}={value} must be finite")
         if np.any(self.state_lower >= self.state_upper):
             raise ValueError(
                 f"state box X is empty: state_lower={self.state_lower} must be "
                 f"< state_upper={self.state_upper} elementwise"
             )
+        for name, x in [
+            ("initial_state", self.initial_state),
+            ("state_setpoint", self.state_setpoint),
+        ]:
+            if np.any(x < self.state_lower) or np.any(x > self.state_upper):
+                raise ValueError(
+                    f"{name}={x} lies outside X; allowed: inside "
+                    f"[{self.state_lower}, {self.state_upper}]"
+                )
         g0 = np.asarray(self.g(self.state_setpoint), dtype=float)
         if g0.ndim != 2 or g0.shape[0] != n:
             raise ValueError(f"g(x) has shape {g0.shape}; expected ({n}, m)")

@@ -17,7 +17,12 @@ from drake_deepmpc.learning.adaptation import (
 )
 
 #: Layout of the ``learning_diagnostics`` output port (then ũ_{t−1}, m values).
-LEARNING_DIAGNOSTICS = ("projection_active", "compute_time_ms", "feature_version")
+LEARNING_DIAGNOSTICS = (
+    "projection_active",
+    "compute_time_ms",
+    "feature_version",
+    "state_fault",
+)
 
 
 @dataclass
@@ -32,6 +37,7 @@ class LearningStep:
     projection_active: bool  # eq. (15) scaled a column of K̄_t
     apparent_disturbance: np.ndarray  # ũ_{t−1} (zeros at t = 0)
     compute_time: float  # [s]
+    state_fault: bool = False  # x_t was not finite: u^a_t = 0, K kept
 
     def diagnostics(self):
         """The ``learning_diagnostics`` vector."""
@@ -41,6 +47,7 @@ class LearningStep:
                     float(self.projection_active),
                     1e3 * self.compute_time,
                     float(self.feature_version),
+                    float(self.state_fault),
                 ],
                 self.apparent_disturbance,
             ]
@@ -84,7 +91,8 @@ class AdaptiveOutputLayer(LeafSystem):
     of delay); ``mpc_control`` (u^m_t) is only stored for the next sample, so
     it has no feedthrough and closes no algebraic loop with the MPC.
     ``output_layer`` is K_t flattened row by row; ``learning_diagnostics`` is
-    [projection_active, compute_time_ms, feature_version, ũ_{t−1}].
+    [projection_active, compute_time_ms, feature_version, state_fault,
+    ũ_{t−1}]. A non-finite x_t gives u^a_t = 0, keeps K and sets state_fault.
 
     Args:
         model: The :class:`ControlAffineModel` (f̄, g^†).
@@ -155,6 +163,19 @@ class AdaptiveOutputLayer(LeafSystem):
         start = time.perf_counter()
         K, active = memory.K, False
         utilde = np.zeros(self.model.num_inputs)
+        if not np.all(np.isfinite(x)):
+            # A corrupt measurement: no adaptation, no learning control.
+            return LearningStep(
+                np.zeros(self.model.num_inputs),
+                K,
+                memory.theta,
+                memory.feature_version,
+                np.full(self.network.num_features, np.nan),
+                False,
+                utilde,
+                time.perf_counter() - start,
+                state_fault=True,
+            )
         if memory.previous is not None:
             x_prev, um_prev, phi_prev = memory.previous
             residual = x - self.model.nominal_dynamics(x_prev, um_prev)
@@ -191,6 +212,18 @@ class AdaptiveOutputLayer(LeafSystem):
             previous,
         )
 
+    def set_memory(self, context, memory: LearningMemory):
+        """Stores ``memory`` in ``context`` (e.g. a saved network)."""
+        n, m = self.model.num_states, self.model.num_inputs
+        context.SetDiscreteState(self._K, np.ravel(memory.K))
+        context.SetDiscreteState(self._theta, memory.theta)
+        previous = np.zeros(2 + n + m + self.network.num_features)
+        previous[1] = memory.feature_version
+        if memory.previous is not None:
+            previous[0] = 1.0
+            previous[2:] = np.concatenate(memory.previous)
+        context.SetDiscreteState(self._previous, previous)
+
     def _hidden_parameters(self, context):
         if not self._params_port.HasValue(context):
             return None
@@ -215,6 +248,11 @@ class AdaptiveOutputLayer(LeafSystem):
         um = self._mpc_port.Eval(context)
         discrete_state.get_mutable_vector(self._K).SetFromVector(step.K.ravel())
         discrete_state.get_mutable_vector(self._theta).SetFromVector(step.theta)
+        # After a corrupt sample the next one starts afresh (no update law).
+        has_previous = float(not step.state_fault and np.all(np.isfinite(um)))
+        previous = np.concatenate(
+            [[has_previous, step.feature_version], x, um, step.phi]
+        )
         discrete_state.get_mutable_vector(self._previous).SetFromVector(
-            np.concatenate([[1.0, step.feature_version], x, um, step.phi])
+            np.nan_to_num(previous)
         )

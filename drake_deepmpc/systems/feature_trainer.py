@@ -37,6 +37,11 @@ class TrainingJob:
         return TrainingJob(result=self.result().copy())
 
 
+def acceptable(theta, limit):
+    """A trained θ is accepted when finite and no entry exceeds ``limit``."""
+    return bool(np.all(np.isfinite(theta)) and np.max(np.abs(theta)) <= limit)
+
+
 @dataclass
 class TrainerState:
     """Everything the trainer carries between samples (lives in a Context)."""
@@ -46,11 +51,14 @@ class TrainerState:
     released: np.ndarray  # θ_j on offer
     pending: TrainingJob | None = None
     release_step: int = 0  # t_j of the pending job
+    rejected: int = 0  # rounds whose result was not finite or exploded
 
-    def offer(self, step):
+    def offer(self, step, limit):
         """(j, θ_j) on offer to the main loop at sample ``step``."""
         if self.pending is not None and step >= self.release_step:
-            return self.released_version + 1, self.pending.result()
+            result = self.pending.result()
+            if acceptable(result, limit):
+                return self.released_version + 1, result
         return self.released_version, self.released
 
 
@@ -74,8 +82,11 @@ class FeatureTrainer(LeafSystem):
     on; the trainer's parameters persist to the next round. With
     ``background_training`` the round runs in a worker thread between T_k
     and t_j (the paper's remote training thread); the result is the same.
-    The output depends only on the trainer's state and the time: no
-    feedthrough.
+    A round whose parameters are not finite or exceed
+    ``learning.max_parameter_magnitude`` is rejected: the previous features
+    stay, and ``training_diagnostics`` = [rounds released, rounds rejected]
+    counts it. The outputs depend only on the trainer's state and the time:
+    no feedthrough.
 
     Args:
         model: The :class:`ControlAffineModel` (Ts, n, m).
@@ -105,11 +116,18 @@ class FeatureTrainer(LeafSystem):
         self._buffer_port = self.DeclareVectorInputPort("replay_buffer", width)
         self._K_port = self.DeclareVectorInputPort("output_layer", p * self._m)
         self.DeclarePeriodicUnrestrictedUpdateEvent(model.time_step, 0.0, self._update)
+        deps = {self.time_ticket(), self.all_state_ticket()}
         self.DeclareVectorOutputPort(
             "hidden_parameters",
             1 + network.num_parameters,
             self._calc_output,
-            prerequisites_of_calc={self.time_ticket(), self.all_state_ticket()},
+            prerequisites_of_calc=deps,
+        )
+        self.DeclareVectorOutputPort(
+            "training_diagnostics",
+            2,
+            self._calc_diagnostics,
+            prerequisites_of_calc=deps,
         )
 
     def train(self, theta, K, states, labels, round_index) -> np.ndarray:
@@ -130,21 +148,41 @@ class FeatureTrainer(LeafSystem):
         """The :class:`TrainerState` held in ``context``."""
         return context.get_abstract_state(self._state).get_value()
 
+    def set_trainer_state(self, context, state: TrainerState):
+        """Stores ``state`` in ``context`` (e.g. a saved network)."""
+        context.get_mutable_abstract_state(self._state).set_value(state)
+
     def _step_index(self, context):
         return int(round(context.get_time() / self.time_step))
 
     def _calc_output(self, context, output):
-        version, theta = self.trainer_state(context).offer(self._step_index(context))
+        version, theta = self.trainer_state(context).offer(
+            self._step_index(context), self.learning.max_parameter_magnitude
+        )
         output.SetFromVector(np.concatenate([[float(version)], theta]))
+
+    def _calc_diagnostics(self, context, output):
+        state = self.trainer_state(context)
+        output.SetFromVector([float(state.released_version), float(state.rejected)])
 
     def _update(self, context, state):
         step = self._step_index(context)
         current = self.trainer_state(context)
-        new = TrainerState(current.theta, current.released_version, current.released)
-        new.pending, new.release_step = current.pending, current.release_step
+        new = TrainerState(
+            current.theta,
+            current.released_version,
+            current.released,
+            current.pending,
+            current.release_step,
+            current.rejected,
+        )
         if new.pending is not None and step >= new.release_step:
             result = new.pending.result()
-            new = TrainerState(result, current.released_version + 1, result)
+            if acceptable(result, self.learning.max_parameter_magnitude):
+                new = TrainerState(result, new.released_version + 1, result)
+                new.rejected = current.rejected
+            else:
+                new.pending, new.rejected = None, current.rejected + 1
         period = self.learning.training_period
         if step > 0 and step % period == 0:
             K = self._K_port.Eval(context).reshape(self.network.num_features, self._m)

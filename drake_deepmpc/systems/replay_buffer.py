@@ -22,12 +22,14 @@ class BufferContents:
 def record(contents: BufferContents, x, label, capacity, threshold) -> BufferContents:
     """Offers (x_t, label_t) to the buffer; returns the new contents.
 
-    The point is recorded when novel (||z − z_last||²/||z|| >= ε, z = x_t);
-    into a free slot while count < p̄, else into the slot that most increases
-    the minimum singular value of the data matrix [z_1 … z_p̄], and it is
-    dropped when no slot does.
+    Non-finite pairs are never recorded. The point is recorded when novel
+    (||z − z_last||²/||z|| >= ε, z = x_t): into a free slot while count < p̄,
+    else into the slot that most increases the minimum singular value of the
+    data matrix [z_1 … z_p̄]; it is dropped when no slot does.
     """
     z = np.asarray(x, dtype=float)
+    if not (np.all(np.isfinite(z)) and np.all(np.isfinite(label))):
+        return contents
     if not is_novel(z, contents.last, threshold):
         return contents
     states, labels = contents.states, contents.labels
@@ -88,6 +90,10 @@ class ReplayBuffer(LeafSystem):
         return unpack_buffer(
             context.get_discrete_state(self._data).CopyToVector(), self._n, self._m
         )
+
+    def set_contents(self, context, contents: BufferContents):
+        """Stores ``contents`` in ``context`` (e.g. a saved buffer)."""
+        context.SetDiscreteState(self._data, self._pack(contents))
 
     def _update(self, context, discrete_state):
         label = -self._ua_port.Eval(context)

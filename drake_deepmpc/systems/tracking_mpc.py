@@ -72,10 +72,10 @@ class TrackingMPC(LeafSystem):
     iterations and a small tolerance solve the exact NLP by SQP).
 
     Outputs are direct feedthrough of ``state``, ``learning_control`` and the
-    references (no extra sample of delay). If the solver fails, u^m is the
-    next input of the previous plan (or u^r_t before any plan), clipped into
-    eq. (10), and ``mpc_diagnostics`` = [solved, fallback, solve_time_ms,
-    cost] says so.
+    references (no extra sample of delay). If the solver fails or raises, or
+    x_t is not finite, u^m is the next input of the previous plan (or u^r_t
+    before any plan), clipped into eq. (10), and ``mpc_diagnostics`` =
+    [solved, fallback, solve_time_ms, cost] says so; the loop goes on.
 
     Args:
         model: The :class:`ControlAffineModel`.
@@ -170,30 +170,46 @@ class TrackingMPC(LeafSystem):
             An :class:`MpcStep`.
         """
         start = time.perf_counter()
-        lower0, upper0 = self.first_input_bounds(learning_control)
+        u_max = self.model.u_max
+        # A non-finite u^a never enters the bounds; the layer outputs zero then.
+        ua = np.clip(
+            np.nan_to_num(learning_control, nan=0.0, posinf=0.0, neginf=0.0),
+            -u_max,
+            u_max,
+        )
+        lower0, upper0 = self.first_input_bounds(ua)
         if previous is None:
             guess_u = np.array(input_reference, dtype=float)
         else:
             guess_u = np.vstack([previous[1][1:], previous[1][-1:]])
         guess_u[0] = np.clip(guess_u[0], lower0, upper0)
         guess_u[1:] = np.clip(guess_u[1:], -self.u_bar, self.u_bar)
-        guess_x = self._rollout(x, guess_u)
-        program = self._program
-        program.set_state_bounds(0, x, x)
-        program.set_input_bounds(0, lower0, upper0)
-        program.set_reference(state_reference, input_reference)
-        solution = program.solve(guess_x, guess_u)
-        if solution.success:
+        measured = bool(np.all(np.isfinite(x)))
+        x_guess = x if measured else np.asarray(state_reference[0], dtype=float)
+        guess_x = self._rollout(x_guess, guess_u)
+        solution = None
+        if measured:
+            program = self._program
+            program.set_state_bounds(0, x, x)
+            program.set_input_bounds(0, lower0, upper0)
+            program.set_reference(state_reference, input_reference)
+            try:
+                solution = program.solve(guess_x, guess_u)
+            except RuntimeError:  # a solver error is a failed sample, not a crash
+                solution = None
+        if solution is not None and solution.success:
+            # Clip away the solver's constraint tolerance: u ∈ U exactly.
+            control = np.clip(solution.inputs[0], lower0, upper0)
             return MpcStep(
-                solution.inputs[0].copy(),
+                control,
                 solution.states,
                 solution.inputs,
                 True,
                 time.perf_counter() - start,
                 solution.cost,
             )
-        # Fall back to the shifted previous plan, which already satisfies
-        # eq. (10) and Ū after the clipping above.
+        # Fall back to the shifted previous plan (or u^r_t), which the
+        # clipping above already put inside eq. (10) and Ū.
         return MpcStep(
             guess_u[0].copy(),
             guess_x,

@@ -1,0 +1,128 @@
+"""Saving the learned network (hidden layers, K, replay buffer) and starting a
+new run from it: data gathered in operation fine-tunes the network."""
+
+from __future__ import annotations
+
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from drake_deepmpc.systems.adaptive_output_layer import LearningMemory
+from drake_deepmpc.systems.feature_trainer import TrainerState
+from drake_deepmpc.systems.replay_buffer import BufferContents
+
+FORMAT_VERSION = 1
+
+
+def _systems(controller):
+    return (
+        controller.GetSubsystemByName("adaptive_output_layer"),
+        controller.GetSubsystemByName("feature_trainer"),
+        controller.GetSubsystemByName("replay_buffer"),
+    )
+
+
+def save_network(path, controller, root_context):
+    """Writes the learning state of a Deep MPC ``controller`` at
+    ``root_context`` (a context of the controller or of a diagram holding
+    it) to ``path`` (.npz): K_t, θ_j and j of the main loop, the trainer's θ
+    and the replay buffer."""
+    layer, trainer, buffer = _systems(controller)
+    memory = layer.memory(layer.GetMyContextFromRoot(root_context))
+    trained = trainer.trainer_state(trainer.GetMyContextFromRoot(root_context))
+    contents = buffer.contents(buffer.GetMyContextFromRoot(root_context))
+    np.savez(
+        path,
+        format_version=FORMAT_VERSION,
+        K=memory.K,
+        theta=memory.theta,
+        feature_version=memory.feature_version,
+        trainer_theta=trained.theta,
+        buffer_states=contents.states,
+        buffer_labels=contents.labels,
+    )
+    return Path(path)
+
+
+def load_network(path, controller, root_context):
+    """Sets the learning state saved by :func:`save_network` into
+    ``root_context``, so that a simulation from it starts with the learned
+    network and buffer.
+
+    Raises:
+        ValueError: if the file is missing, truncated or not a network file,
+            or if an array's shape does not fit ``controller``.
+    """
+    layer, trainer, buffer = _systems(controller)
+    data = _read(path)
+    p, m = layer.network.num_features, layer.model.num_inputs
+    P, n = layer.network.num_parameters, layer.model.num_states
+    count = data["buffer_states"].shape[0] if data["buffer_states"].ndim == 2 else -1
+    expected = {
+        "K": (p, m),
+        "theta": (P,),
+        "trainer_theta": (P,),
+        "buffer_states": (count, n),
+        "buffer_labels": (count, m),
+    }
+    for name, shape in expected.items():
+        if data[name].shape != shape:
+            raise ValueError(
+                f"network file {str(path)!r}: {name} has shape {data[name].shape}; "
+                f"this controller expects {shape}"
+            )
+    if not 0 <= count <= buffer.capacity:
+        raise ValueError(
+            f"network file {str(path)!r}: the buffer holds {count} points; this "
+            f"controller's capacity is {buffer.capacity}"
+        )
+    version = int(data["feature_version"])
+    layer.set_memory(
+        layer.GetMyMutableContextFromRoot(root_context),
+        LearningMemory(data["K"], data["theta"], version, None),
+    )
+    trainer.set_trainer_state(
+        trainer.GetMyMutableContextFromRoot(root_context),
+        TrainerState(data["trainer_theta"], version, data["theta"].copy()),
+    )
+    last = data["buffer_states"][-1].copy() if count else None
+    buffer.set_contents(
+        buffer.GetMyMutableContextFromRoot(root_context),
+        BufferContents(data["buffer_states"], data["buffer_labels"], last),
+    )
+
+
+def _read(path):
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"network file {str(path)!r} does not exist")
+    names = (
+        "format_version",
+        "K",
+        "theta",
+        "feature_version",
+        "trainer_theta",
+        "buffer_states",
+        "buffer_labels",
+    )
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            data = {name: np.array(archive[name]) for name in names}
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError) as error:
+        raise ValueError(
+            f"network file {str(path)!r} is truncated or not a network file ({error})"
+        ) from error
+    except KeyError as error:
+        raise ValueError(
+            f"network file {str(path)!r} lacks the array {error}; not a network file"
+        ) from error
+    if int(data["format_version"]) != FORMAT_VERSION:
+        raise ValueError(
+            f"network file {str(path)!r} has format {int(data['format_version'])}; "
+            f"this version reads format {FORMAT_VERSION}"
+        )
+    for name in ("K", "theta", "trainer_theta", "buffer_states", "buffer_labels"):
+        if not np.all(np.isfinite(data[name])):
+            raise ValueError(f"network file {str(path)!r}: {name} is not finite")
+    return data

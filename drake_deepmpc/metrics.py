@@ -54,15 +54,20 @@ def learning_metrics(log, ua_max):
     Returns:
         A dict: ``utilde_rms`` = sqrt(mean ||u^a_t + h(x_t)||²) over the last
         half of the run; ``projection_active_fraction`` = share of samples
-        where eq. (15) scaled a column; ``ua_max`` = u^a_max used.
+        where eq. (15) scaled a column; ``ua_max`` = u^a_max used;
+        ``state_faults`` = samples with a non-finite measured state;
+        ``training_rejections`` = training rounds rejected as non-finite or
+        exploding.
     """
     utilde = log["learning_control"] + log["disturbance"]
     half = utilde[utilde.shape[0] // 2 :]
-    active = log["learning_diagnostics"][
-        :, LEARNING_DIAGNOSTICS.index("projection_active")
-    ]
+    diagnostics = log["learning_diagnostics"]
+    active = diagnostics[:, LEARNING_DIAGNOSTICS.index("projection_active")]
+    faults = diagnostics[:, LEARNING_DIAGNOSTICS.index("state_fault")]
     return {
         "utilde_rms": float(np.sqrt(np.mean(np.sum(half**2, axis=1)))),
         "projection_active_fraction": float(np.mean(active)),
         "ua_max": float(ua_max),
+        "state_faults": int(np.sum(faults)),
+        "training_rejections": int(log["training_diagnostics"][-1, 1]),
     }

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import EventStatus, LeafSystem
 
 from drake_deepmpc.learning.training import train_hidden_layers
 from drake_deepmpc.systems.replay_buffer import buffer_pairs
@@ -168,6 +168,12 @@ class FeatureTrainer(LeafSystem):
     def _update(self, context, state):
         step = self._step_index(context)
         current = self.trainer_state(context)
+        releasing = current.pending is not None and step >= current.release_step
+        training = step > 0 and step % self.learning.training_period == 0
+        if not (releasing or training):
+            # Leave the state untouched, so that Drake keeps every cached
+            # output of this sample (the MPC solve among them).
+            return EventStatus.DidNothing()
         new = TrainerState(
             current.theta,
             current.released_version,
@@ -198,3 +204,4 @@ class FeatureTrainer(LeafSystem):
                 )
             new.release_step = step + self.learning.transfer_delay
         state.get_mutable_abstract_state(self._state).set_value(new)
+        return EventStatus.Succeeded()

@@ -15,3 +15,10 @@ TEST_MODE_VARIABLE = "DRAKE_DEEPMPC_TEST_MODE"
 def short_mode() -> bool:
     """True when notebooks should run a short version of themselves."""
     return os.environ.get(TEST_MODE_VARIABLE, "") == "1"
+
+
+def sweep(*args, **kwargs):
+    """The learning-authority sweep (:func:`drake_deepmpc.experiments.sweep.sweep`)."""
+    from drake_deepmpc.experiments.sweep import sweep as run_sweep
+
+    return run_sweep(*args, **kwargs)

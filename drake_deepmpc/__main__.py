@@ -36,6 +36,29 @@ def _parser():
     run.add_argument(
         "--save-network", metavar="FILE", help="save Deep MPC's learned network"
     )
+    grid = commands.add_parser(
+        "sweep", help="tube vs Deep MPC over a grid of u^a_max and seeds"
+    )
+    grid.add_argument("config", nargs="?", help="YAML config (default: the paper's)")
+    grid.add_argument(
+        "--ua-values",
+        type=float,
+        nargs="+",
+        help="u^a_max values (default: 0 to 0.9 u_max with 0.6 and Algorithm 1's)",
+    )
+    grid.add_argument("--seeds", type=int, default=3, help="seeds per u^a_max value")
+    grid.add_argument("--steps", type=int, help="number of control steps T")
+    grid.add_argument(
+        "--solver",
+        default="clarabel",
+        help="tracking-MPC solver (default: the real-time clarabel mode)",
+    )
+    grid.add_argument(
+        "--jobs", type=int, default=2, help="worker processes (1: serial)"
+    )
+    grid.add_argument("--scheduler", metavar="ADDRESS", help="a Dask scheduler")
+    grid.add_argument("--out", default="results", help="output folder")
+    grid.add_argument("--quiet", action="store_true", help="no progress bar")
     diagram = commands.add_parser(
         "diagram", help="render the controller and closed-loop diagrams (Graphviz)"
     )
@@ -86,9 +109,55 @@ def _configure(args):
     return config
 
 
+def _run_sweep(args):
+    from pathlib import Path
+
+    from drake_deepmpc.experiments import sweep as grid
+
+    config = load_config(args.config)
+    controller = config.controller
+    controller = replace(controller, mpc=replace(controller.mpc, solver=args.solver))
+    config = replace(config, controller=controller)
+    if args.steps is not None:
+        config = replace(config, steps=args.steps)
+    if args.seeds < 1 or args.jobs < 1:
+        raise ValueError(
+            f"--seeds={args.seeds} / --jobs={args.jobs} is invalid; allowed: >= 1"
+        )
+    seeds = tuple(range(args.seeds))
+    if args.scheduler:
+        from distributed import Client
+
+        with Client(args.scheduler) as client:
+            result = grid.sweep(
+                config, args.ua_values, seeds, client.get_executor(), not args.quiet
+            )
+    elif args.jobs > 1:
+        with grid.default_executor(args.jobs) as executor:
+            result = grid.sweep(config, args.ua_values, seeds, executor, not args.quiet)
+    else:
+        result = grid.sweep(config, args.ua_values, seeds, None, not args.quiet)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    grid.write_csv(result, out / "sweep.csv")
+    grid.plot_sweep(result, config.steps).savefig(out / "sweep.png", dpi=120)
+    print(grid.format_summary(result, config.steps))
+    print(
+        f"{len(result.rows)} runs in {result.wall_time:.1f} s; wrote "
+        f"{out}/sweep.csv and {out}/sweep.png"
+    )
+    return 0
+
+
 def main(argv=None):
     """Runs the command line; returns the exit status (2 for a bad input)."""
     args = _parser().parse_args(argv)
+    if args.command == "sweep":
+        try:
+            return _run_sweep(args)
+        except (ValueError, RuntimeError, OSError) as error:
+            print(f"error: {error}", file=sys.stderr)
+            return 2
     if args.command == "diagram":
         try:
             return _render_diagrams(args)
@@ -123,6 +192,19 @@ def main(argv=None):
         print(f"error: {error}", file=sys.stderr)
         return 2
     print(format_table(results))
+    if "deep" in results:
+        from drake_deepmpc.config import make_skid_steer
+        from drake_deepmpc.experiments.diagnostics import authority_report
+
+        deep = results["deep"]
+        print(
+            authority_report(
+                make_skid_steer(config.model),
+                deep.log,
+                config.controller.learning_authority,
+                deep.metrics["mpc_failures"],
+            ).text()
+        )
     print(f"wrote {args.out}/metrics.json, logs and figures")
     if args.meshcat_html:
         from drake_deepmpc.config import make_skid_steer

@@ -1,0 +1,87 @@
+"""The learning-authority report printed after every run: is learning
+starved, or did the MPC lose the authority it needs?"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from drake_deepmpc.learning.disturbance_bounds import estimate_disturbance_bounds
+from drake_deepmpc.systems.adaptive_output_layer import LEARNING_DIAGNOSTICS
+
+#: Above this share of samples with an active projection, learning is starved.
+STARVED_PROJECTION_SHARE = 0.5
+
+
+@dataclass
+class AuthorityReport:
+    """What one run says about its learning authority u^a_max."""
+
+    ua_max: float
+    projection_active_fraction: float
+    estimated_ua_max: float  # Algorithm 1 on the run's own (x_t, u_t) data
+    mpc_failures: int
+    warnings: list = field(default_factory=list)
+
+    @property
+    def starved(self):
+        """Learning lacked authority (the paper's 0.6 case)."""
+        return any(w.startswith("learning is starved") for w in self.warnings)
+
+    @property
+    def mpc_short_of_authority(self):
+        """The MPC failed with too little of u_max left to it."""
+        return any(w.startswith("the MPC failed") for w in self.warnings)
+
+    def text(self):
+        """The report in plain words, warnings last."""
+        lines = [
+            f"learning authority u^a_max = {self.ua_max:.4g}: projection active in "
+            f"{100 * self.projection_active_fraction:.0f} % of the samples; "
+            "Algorithm 1 on this run's data gives u^a_max = "
+            f"{self.estimated_ua_max:.4g}"
+        ]
+        lines += [f"warning: {w}" for w in self.warnings]
+        return "\n".join(lines)
+
+
+def authority_report(model, log, ua_max, mpc_failures) -> AuthorityReport:
+    """Builds the report of a Deep MPC run from its log.
+
+    Learning is *starved* when the projection (eq. 15) was active in more than
+    half the samples and the run's own data ask for more authority than it
+    had: u^a saturates and the buffer's labels lose their relation to x (the
+    paper's 0.6 case). The MPC is *short of authority* when it failed while
+    u^a_max took more than the run's data need, leaving Ū too small.
+    """
+    active = log["learning_diagnostics"][
+        :, LEARNING_DIAGNOSTICS.index("projection_active")
+    ]
+    share = float(active.mean())
+    _, estimate = estimate_disturbance_bounds([(log.states, log["control"])], model)
+    report = AuthorityReport(ua_max, share, estimate, int(mpc_failures))
+    if share > STARVED_PROJECTION_SHARE and ua_max < estimate:
+        report.warnings.append(
+            f"learning is starved: u^a saturated in {100 * share:.0f} % of the "
+            f"samples. Raise the learning authority to at least {estimate:.3g} "
+            f"(now {ua_max:.3g}), e.g. with --ua-max auto."
+        )
+    if mpc_failures > 0 and ua_max > estimate:
+        u_bar = model.u_max - ua_max
+        report.warnings.append(
+            f"the MPC failed in {mpc_failures} samples with only Ū = "
+            f"{u_bar:.3g} of u_max = {model.u_max:.3g} left to it. Lower the "
+            f"learning authority towards {estimate:.3g} (now {ua_max:.3g})."
+        )
+    return report
+
+
+def infeasible_report(model, ua_max, error) -> AuthorityReport:
+    """The report of a run the reference governor refused (eq. 8 infeasible
+    in the tightened U_r ⊂ Ū): the MPC had too little authority left."""
+    report = AuthorityReport(ua_max, float("nan"), float("nan"), 0)
+    report.warnings.append(
+        f"the MPC failed before it started: with u^a_max = {ua_max:.3g} only Ū = "
+        f"{model.u_max - ua_max:.3g} is left and the reference governor found no "
+        f"trajectory. Lower the learning authority. ({error})"
+    )
+    return report

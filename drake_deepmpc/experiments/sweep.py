@@ -1,0 +1,279 @@
+"""The learning-authority study: tube and Deep MPC over a grid of u^a_max,
+seeds and initial states, on any `concurrent.futures.Executor`.
+
+Each run is a pure function of (config, u^a_max, seed): its initial state and
+every random draw come from the seed, so results do not depend on where or in
+what order the runs execute (a process pool, a Dask cluster, or in turn).
+"""
+
+from __future__ import annotations
+
+import csv
+import multiprocessing
+import sys
+import time
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from drake_deepmpc.config import ExperimentConfig, make_skid_steer, replace
+from drake_deepmpc.experiments.authority import estimate_learning_authority
+from drake_deepmpc.experiments.diagnostics import authority_report, infeasible_report
+from drake_deepmpc.systems.reference_governor import (
+    InfeasibleReferenceError,
+    tightened_sets,
+)
+
+#: The metrics kept per controller in the sweep's table.
+METRICS = ("tracking_rms", "final_error", "max_abs_u", "mpc_failures")
+DEEP_METRICS = ("utilde_rms", "projection_active_fraction")
+
+
+@dataclass(frozen=True)
+class SweepPoint:
+    """One run of the grid."""
+
+    ua_max: float
+    seed: int
+
+
+@dataclass
+class SweepResult:
+    """All runs, sorted by (u^a_max, seed), and the Algorithm 1 value."""
+
+    rows: list
+    algorithm1_ua_max: float
+    wall_time: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+    def column(self, name):
+        """One column of the rows as a float array."""
+        return np.array([row[name] for row in self.rows], dtype=float)
+
+
+def default_ua_grid(model, algorithm1_value, count=7):
+    """0 to 0.9·u_max, with the paper's 0.6 and the Algorithm 1 value."""
+    grid = set(np.round(np.linspace(0.0, 0.9 * model.u_max, count), 6).tolist())
+    grid |= {0.6, round(float(algorithm1_value), 6)}
+    return sorted(v for v in grid if v < model.u_max)
+
+
+def initial_state(model, controller_config, seed, spread):
+    """x_0 + U(−spread, spread) from ``seed``, clipped into X_r."""
+    lo, hi, _ = tightened_sets(model, controller_config)
+    rng = np.random.default_rng([seed, 7])
+    x0 = model.initial_state + rng.uniform(-spread, spread)
+    return np.clip(x0, lo, hi)
+
+
+def run_point(config: ExperimentConfig, point: SweepPoint) -> dict:
+    """Tube and Deep MPC at ``point``: a pure function of its arguments."""
+    from drake_deepmpc.experiments.paper import run_controller
+
+    base = make_skid_steer(config.model)
+    controller = replace(
+        config.controller,
+        learning_authority=point.ua_max,
+        learning=replace(config.controller.learning, seed=point.seed),
+    )
+    spread = np.asarray(config.authority_estimation.initial_state_spread, dtype=float)
+    x0 = initial_state(base, controller, point.seed, spread)
+    model = make_skid_steer(replace(config.model, initial_state=x0.tolist()))
+    row = {"ua_max": point.ua_max, "seed": point.seed}
+    row |= {f"x0_{i}": float(v) for i, v in enumerate(x0)}
+    try:
+        tube = run_controller("tube", model, controller, config.steps)
+        deep = run_controller("deep", model, controller, config.steps)
+    except InfeasibleReferenceError as error:
+        report = infeasible_report(model, point.ua_max, error)
+        row |= {f"{c}_{k}": np.nan for c in ("tube", "deep") for k in METRICS}
+        row |= {f"deep_{k}": np.nan for k in DEEP_METRICS}
+        row |= {
+            "feasible": 0,
+            "tube_mpc_failures": config.steps,
+            "deep_mpc_failures": config.steps,
+        }
+    else:
+        report = authority_report(
+            model, deep.log, point.ua_max, deep.metrics["mpc_failures"]
+        )
+        row["feasible"] = 1
+        for name, result in (("tube", tube), ("deep", deep)):
+            row |= {f"{name}_{k}": float(result.metrics[k]) for k in METRICS}
+        row |= {f"deep_{k}": float(deep.metrics[k]) for k in DEEP_METRICS}
+    row |= {
+        "run_ua_max_estimate": report.estimated_ua_max,
+        "learning_starved": int(report.starved),
+        "mpc_short_of_authority": int(report.mpc_short_of_authority),
+        "report": report.text(),
+    }
+    return row
+
+
+def default_executor(jobs):
+    """A process pool of ``jobs`` workers (spawned: torch and Drake do not
+    survive a fork with their threads)."""
+    return ProcessPoolExecutor(
+        max_workers=jobs, mp_context=multiprocessing.get_context("spawn")
+    )
+
+
+def sweep(
+    config: ExperimentConfig,
+    ua_values=None,
+    seeds=(0, 1, 2),
+    executor: Executor | None = None,
+    progress=True,
+) -> SweepResult:
+    """Runs the grid ``ua_values`` × ``seeds`` (default u^a_max grid:
+    :func:`default_ua_grid`) on ``executor`` (None: one run after another
+    in this process).
+
+    Returns:
+        A :class:`SweepResult` sorted by (u^a_max, seed).
+    """
+    start = time.perf_counter()
+    model = make_skid_steer(config.model)
+    _, ua_auto = estimate_learning_authority(
+        model, config.controller, config.authority_estimation
+    )
+    if ua_values is None:
+        ua_values = default_ua_grid(model, ua_auto)
+    points = [SweepPoint(float(ua), int(seed)) for ua in ua_values for seed in seeds]
+    bar = _Progress(len(points)) if progress else None
+    rows = []
+    if executor is None:
+        for point in points:
+            rows.append(run_point(config, point))
+            bar and bar.advance()
+    else:
+        futures = [executor.submit(run_point, config, point) for point in points]
+        for future in as_completed(futures):
+            rows.append(future.result())
+            bar and bar.advance()
+    rows.sort(key=lambda r: (r["ua_max"], r["seed"]))
+    return SweepResult(rows, ua_auto, time.perf_counter() - start)
+
+
+class _Progress:
+    def __init__(self, total):
+        self.total, self.done = total, 0
+        self.advance(0)
+
+    def advance(self, count=1):
+        self.done += count
+        filled = 30 * self.done // self.total
+        bar = "#" * filled + "." * (30 - filled)
+        sys.stderr.write(f"\rsweep [{bar}] {self.done}/{self.total} runs")
+        if self.done == self.total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def write_csv(result: SweepResult, path):
+    """One row per run (the per-run report text included)."""
+    path = Path(path)
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(result.rows[0]))
+        writer.writeheader()
+        writer.writerows(result.rows)
+    return path
+
+
+def summarize(result: SweepResult):
+    """Per u^a_max: mean and standard deviation over seeds, and rates."""
+    table = []
+    ua = result.column("ua_max")
+    for value in np.unique(ua):
+        rows = [r for r in result.rows if r["ua_max"] == value]
+
+        def stat(name, rows=rows):
+            v = np.array([r[name] for r in rows], dtype=float)
+            v = v[np.isfinite(v)]
+            return (float(v.mean()), float(v.std())) if v.size else (np.nan, np.nan)
+
+        table.append(
+            {
+                "ua_max": float(value),
+                "runs": len(rows),
+                "feasible": int(sum(r["feasible"] for r in rows)),
+                "tube_tracking_rms": stat("tube_tracking_rms"),
+                "deep_tracking_rms": stat("deep_tracking_rms"),
+                "deep_utilde_rms": stat("deep_utilde_rms"),
+                "projection_active": stat("deep_projection_active_fraction"),
+                "mpc_failures_per_run": float(
+                    np.mean([r["deep_mpc_failures"] for r in rows])
+                ),
+                "starved": int(sum(r["learning_starved"] for r in rows)),
+            }
+        )
+    return table
+
+
+def format_summary(result: SweepResult, steps):
+    """The summary table as plain text."""
+    lines = [
+        f"Algorithm 1: u^a_max = {result.algorithm1_ua_max:.4f}",
+        f"{'u^a_max':>8} {'runs':>5} {'ok':>3} {'tube rms':>17} {'deep rms':>17} "
+        f"{'deep ũ rms':>17} {'proj. active':>12} {'MPC fail/run':>12} {'starved':>7}",
+    ]
+    for s in summarize(result):
+
+        def pm(pair):
+            return f"{pair[0]:8.4f} ± {pair[1]:6.4f}"
+
+        lines.append(
+            f"{s['ua_max']:8.3f} {s['runs']:5d} {s['feasible']:3d} "
+            f"{pm(s['tube_tracking_rms'])} {pm(s['deep_tracking_rms'])} "
+            f"{pm(s['deep_utilde_rms'])} {s['projection_active'][0]:12.2f} "
+            f"{s['mpc_failures_per_run']:12.2f} {s['starved']:7d}"
+        )
+    lines.append(
+        f"(MPC fail/run: failed samples per run of {steps}; an infeasible "
+        "reference counts all of them)"
+    )
+    return "\n".join(lines)
+
+
+def plot_sweep(result: SweepResult, steps):
+    """tracking_rms and utilde_rms against u^a_max (mean ± std over seeds),
+    the tube-MPC line, and the MPC failure rate on a second axis."""
+    import matplotlib.pyplot as plt
+
+    from drake_deepmpc.plotting import COLORS
+
+    table = summarize(result)
+    ua = np.array([s["ua_max"] for s in table])
+    fig, ax = plt.subplots(figsize=(7.5, 4))
+    for key, label, color, style in [
+        ("tube_tracking_rms", "tube MPC tracking_rms", COLORS["tube"], "--"),
+        ("deep_tracking_rms", "Deep MPC tracking_rms", COLORS["deep"], "-"),
+        ("deep_utilde_rms", r"Deep MPC $\tilde u$ rms", "tab:purple", "-."),
+    ]:
+        mean = np.array([s[key][0] for s in table])
+        std = np.array([s[key][1] for s in table])
+        ax.plot(ua, mean, style, marker="o", color=color, label=label)
+        ax.fill_between(ua, mean - std, mean + std, color=color, alpha=0.15)
+    ax.axvline(result.algorithm1_ua_max, color="gray", ls=":", label="Algorithm 1")
+    ax.set_xlabel(r"learning authority $u^a_{max}$ [N]")
+    ax.set_ylabel("RMS")
+    ax.set_yscale("log")
+    ax.grid(alpha=0.3)
+    rate = ax.twinx()
+    rate.plot(
+        ua,
+        [s["mpc_failures_per_run"] / steps for s in table],
+        "s-",
+        color="tab:orange",
+        label="MPC failure rate",
+    )
+    rate.set_ylabel("MPC failure rate (share of samples)")
+    rate.set_ylim(-0.02, 1.02)
+    lines, labels = ax.get_legend_handles_labels()
+    more, more_labels = rate.get_legend_handles_labels()
+    ax.legend(lines + more, labels + more_labels, fontsize=8, loc="upper center")
+    ax.set_title("The learning-authority trade-off")
+    fig.tight_layout()
+    return fig

@@ -296,14 +296,5 @@ def make_skid_steer(config: SkidSteerConfig):
     """The :class:`SkidSteerRobot` a :class:`SkidSteerConfig` describes."""
     from drake_deepmpc.models.skid_steer import SkidSteerRobot
 
-    return SkidSteerRobot(
-        mass=config.mass,
-        inertia=config.inertia,
-        wheel_distance=config.wheel_distance,
-        reference_speed=config.reference_speed,
-        time_step=config.time_step,
-        force_max=config.force_max,
-        state_lower=config.state_lower,
-        state_upper=config.state_upper,
-        initial_state=config.initial_state,
-    )
+    # The config's fields are the robot's keyword arguments, one for one.
+    return SkidSteerRobot(**dataclasses.asdict(config))

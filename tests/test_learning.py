@@ -107,32 +107,17 @@ def test_trainer_with_frozen_output_layer_reduces_the_loss():
     K = rng.normal(size=(5, 2))
     X = rng.uniform(-1, 1, size=(40, 5))
     labels = np.stack([np.sin(2 * X[:, 0]), np.cos(X[:, 2]) - X[:, 1]], axis=1)
+
+    def train():
+        return train_hidden_layers(
+            network, theta, K, X, labels,
+            iterations=300, batch_size=16, learning_rate=0.01, seed=(0, 1),
+        )  # fmt: skip
+
     before = feature_loss(network, theta, K, X, labels)
-    trained = train_hidden_layers(
-        network,
-        theta,
-        K,
-        X,
-        labels,
-        iterations=300,
-        batch_size=16,
-        learning_rate=0.01,
-        seed=(0, 1),
-    )
-    after = feature_loss(network, trained, K, X, labels)
-    assert after < 0.8 * before
-    again = train_hidden_layers(
-        network,
-        theta,
-        K,
-        X,
-        labels,
-        iterations=300,
-        batch_size=16,
-        learning_rate=0.01,
-        seed=(0, 1),
-    )
-    np.testing.assert_array_equal(trained, again)  # seeded minibatches
+    trained = train()
+    assert feature_loss(network, trained, K, X, labels) < 0.8 * before
+    np.testing.assert_array_equal(trained, train())  # seeded minibatches
 
 
 def test_algorithm1_recovers_a_known_bound(robot):

@@ -13,7 +13,7 @@ import multiprocessing
 import sys
 import time
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -46,7 +46,6 @@ class SweepResult:
     rows: list
     algorithm1_ua_max: float
     wall_time: float = 0.0
-    extra: dict = field(default_factory=dict)
 
     def column(self, name):
         """One column of the rows as a float array."""

@@ -10,7 +10,7 @@ f̄(x, u) = f(x) + g(x) u.
 from __future__ import annotations
 
 import numpy as np
-from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+from pydrake.autodiffutils import ExtractGradient, InitializeAutoDiff
 
 
 class ControlAffineModel:
@@ -189,8 +189,3 @@ def _check_shape(name, value, shape):
     if value.shape != shape:
         raise ValueError(f"{name} has shape {value.shape}; expected {shape}")
 
-
-def as_float_array(x):
-    """Values of a float or AutoDiffXd array as floats."""
-    x = np.asarray(x)
-    return x if x.dtype == float else ExtractValue(x).reshape(x.shape)

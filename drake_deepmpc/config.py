@@ -189,9 +189,9 @@ def validate_controller_config(config: ControllerConfig, model):
     _require_length("mpc.terminal_weights", mpc.terminal_weights, n)
     for name in ("state_weights", "terminal_weights"):
         w = np.asarray(getattr(mpc, name))
-        _require(np.all(w >= 0), f"mpc.{name}", list(w), "entries >= 0 (Q ⪰ 0)")
+        _require(np.all(w >= 0), f"mpc.{name}", w.tolist(), "entries >= 0 (Q ⪰ 0)")
     w = np.asarray(mpc.input_weights)
-    _require(np.all(w > 0), "mpc.input_weights", list(w), "entries > 0 (R ≻ 0)")
+    _require(np.all(w > 0), "mpc.input_weights", w.tolist(), "entries > 0 (R ≻ 0)")
     _require(
         mpc.solver in NLP_SOLVERS + QP_SOLVERS,
         "mpc.solver",

@@ -88,8 +88,8 @@ class ControlAffineModel:
         ]:
             if np.any(x < self.state_lower) or np.any(x > self.state_upper):
                 raise ValueError(
-                    f"{name}={x} lies outside X; allowed: inside "
-                    f"[{self.state_lower}, {self.state_upper}]"
+                    f"{name}={x.tolist()} lies outside X; allowed: inside "
+                    f"[{self.state_lower.tolist()}, {self.state_upper.tolist()}]"
                 )
         g0 = np.asarray(self.g(self.state_setpoint), dtype=float)
         if g0.ndim != 2 or g0.shape[0] != n:
@@ -188,4 +188,3 @@ class ControlAffineModel:
 def _check_shape(name, value, shape):
     if value.shape != shape:
         raise ValueError(f"{name} has shape {value.shape}; expected {shape}")
-

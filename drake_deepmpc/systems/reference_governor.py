@@ -52,8 +52,9 @@ def check_tightened_sets(model, config):
     xs = model.state_setpoint
     if np.any(xs < lo) or np.any(xs > hi):
         raise ValueError(
-            f"state_setpoint={xs} lies outside the tightened X_r=[{lo}, {hi}]; "
-            "allowed: inside X_r (raise governor.tightening towards 1)"
+            f"state_setpoint={xs.tolist()} lies outside the tightened "
+            f"X_r=[{lo.tolist()}, {hi.tolist()}]; allowed: inside X_r (raise "
+            "governor.tightening towards 1)"
         )
 
 
@@ -160,9 +161,10 @@ class ReferenceGovernor(LeafSystem):
             lo, hi, u_bound = self._sets
             raise InfeasibleReferenceError(
                 f"the reference governor (eq. 8) found no trajectory from "
-                f"x0={x0} to x^s={xs} in {N} steps ({solution.status}) within "
-                f"X_r=[{lo}, {hi}] and U_r=[-{u_bound:g}, {u_bound:g}]. Relax "
-                "X_r/U_r (governor.tightening closer to 1), leave the MPC more "
+                f"x0={np.round(x0, 4).tolist()} to x^s={xs.tolist()} in {N} steps "
+                f"({solution.status}) within X_r=[{np.round(lo, 4).tolist()}, "
+                f"{np.round(hi, 4).tolist()}] and U_r=[-{u_bound:g}, {u_bound:g}]. "
+                "Relax X_r/U_r (governor.tightening closer to 1), leave the MPC more "
                 "authority (lower learning_authority, which enlarges Ū ⊃ U_r), "
                 "or lengthen governor.horizon."
             )

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_deepmpc.learning.adaptation import project_columns
 from drake_deepmpc.systems.adaptive_output_layer import LearningMemory
 from drake_deepmpc.systems.feature_trainer import TrainerState
 from drake_deepmpc.systems.replay_buffer import BufferContents
@@ -78,9 +79,12 @@ def load_network(path, controller, root_context):
             f"controller's capacity is {buffer.capacity}"
         )
     version = int(data["feature_version"])
+    # A K learned under a larger u^a_max is projected onto this controller's
+    # bound, so that ||K_0^(i)|| <= W̄ holds as the paper requires.
+    K, _ = project_columns(data["K"], layer.bound)
     layer.set_memory(
         layer.GetMyMutableContextFromRoot(root_context),
-        LearningMemory(data["K"], data["theta"], version, None),
+        LearningMemory(K, data["theta"], version, None),
     )
     trainer.set_trainer_state(
         trainer.GetMyMutableContextFromRoot(root_context),

@@ -238,6 +238,9 @@ def _validate_learning(learning: LearningConfig):
     for name in ("training_period", "sgd_iterations", "batch_size", "buffer_capacity"):
         value = getattr(learning, name)
         _require(value >= 1, f"learning.{name}", value, "an integer >= 1")
+    # t_j > T_k is what keeps the trainer's unrestricted update at T_k (which
+    # Drake runs before the discrete updates of that sample) from changing
+    # what the main loop sees at T_k.
     _require(
         1 <= learning.transfer_delay <= learning.training_period,
         "learning.transfer_delay",

@@ -125,6 +125,27 @@ def test_fresh_context_reproduces_bit_for_bit(deep_loop, deep_log):
     )
 
 
+def test_copying_a_running_training_job_does_not_wait_for_it():
+    import copy
+    import threading
+    from concurrent.futures import Future
+
+    from drake_deepmpc.systems.feature_trainer import TrainingJob
+
+    running = Future()  # not finished: a copy that waited for it would block
+    copies = []
+    worker = threading.Thread(
+        target=lambda: copies.append(copy.deepcopy(TrainingJob(future=running)))
+    )
+    worker.start()
+    worker.join(timeout=30)
+    blocked = worker.is_alive()
+    running.set_result(np.ones(3))  # releases a blocked copy either way
+    worker.join()
+    assert not blocked, "deepcopy waited for the training thread"
+    np.testing.assert_array_equal(copies[0].result(), np.ones(3))
+
+
 def test_background_training_gives_identical_results(robot, deep_config, deep_log):
     config = replace(deep_config, learning=replace(LEARNING, background_training=True))
     loop = build_closed_loop(robot, build_deep_mpc_controller(robot, config))
@@ -149,3 +170,21 @@ def test_learning_disabled_builds_the_tube_controller(robot):
     config = replace(ControllerConfig(), learning=replace(LEARNING, enabled=False))
     controller = build_deep_mpc_controller(robot, config)
     assert controller.get_name() == "tube_mpc_controller"
+
+
+def test_update_law_uses_the_previous_sample(robot, deep_config, deep_log):
+    """Eq. (14) from the logs: ũ_{t−1} = g†(x_t − f̄(x_{t−1}, u^m_{t−1})) equals
+    u^a_{t−1} + h(x_{t−1}), and K_t = Proj(K_{t−1} + θ/||φ||² φ ũᵀ) with
+    φ = φ_{j−1}(x_{t−1}), the features in use at t−1, also at t_1 = 21."""
+    utilde = deep_log["learning_diagnostics"][:, len(LEARNING_DIAGNOSTICS) :]
+    expected = deep_log["learning_control"][:-1] + deep_log["disturbance"][:-1]
+    np.testing.assert_allclose(utilde[1:], expected, atol=1e-12)
+    network = FeatureNetwork(5, deep_config.learning.hidden_sizes)
+    theta0 = network.initial_parameters(deep_config.learning.seed)
+    layer = AdaptiveOutputLayer(robot, deep_config, network, theta0)
+    K = deep_log["output_layer"].reshape(-1, 5, 2)
+    for t in (5, 21):  # an ordinary sample, and the first transfer t_1
+        phi = network.features(theta0, deep_log.states[t - 1])
+        K_bar = K[t - 1] + 0.5 / (phi @ phi) * np.outer(phi, utilde[t])
+        scale = np.minimum(1.0, layer.bound / np.linalg.norm(K_bar, axis=0))
+        np.testing.assert_allclose(K[t], K_bar * scale, atol=1e-12)

@@ -251,7 +251,7 @@ def test_a_run_starts_from_a_saved_network(learned):
     layer = loop.controller.GetSubsystemByName("adaptive_output_layer")
     memory = layer.memory(layer.GetMyContextFromRoot(context))
     saved = layer.memory(layer.GetMyContextFromRoot(log.context))
-    np.testing.assert_array_equal(memory.K, saved.K)
+    np.testing.assert_allclose(memory.K, saved.K, rtol=1e-12)  # already within W̄
     np.testing.assert_array_equal(memory.theta, saved.theta)
     assert memory.feature_version == saved.feature_version == 2
     buffer = loop.controller.GetSubsystemByName("replay_buffer")
@@ -263,6 +263,16 @@ def test_a_run_starts_from_a_saved_network(learned):
     # The learned K acts from the first sample: u^a_0 is already far from zero.
     assert np.linalg.norm(again["learning_control"][0]) > 0.5
     np.testing.assert_array_equal(log["learning_control"][0], 0.0)
+
+
+def test_a_network_loaded_under_less_authority_is_projected(learned, robot):
+    _, _, path = learned
+    smaller = build_deep_mpc_controller(robot, _real_time(1.0, 0))
+    context = smaller.CreateDefaultContext()
+    load_network(path, smaller, context)
+    layer = smaller.GetSubsystemByName("adaptive_output_layer")
+    K = layer.memory(layer.GetMyContextFromRoot(context)).K
+    assert np.all(np.linalg.norm(K, axis=0) <= layer.bound * (1 + 1e-12))
 
 
 def test_bad_network_files_are_clear_errors(learned, robot, tmp_path):

@@ -132,3 +132,13 @@ def test_sqp_to_convergence_solves_the_exact_nlp(robot, mpc, paper_plan):
         robot.nominal_dynamics_batch(converged.states[:-1], converged.inputs),
         atol=1e-8,
     )
+
+
+def test_eq10_holds_even_when_learning_control_exceeds_u_max(robot, paper_plan):
+    # Eq. (16) bounds |u^a_i| by 1.118 u^a_max only, above u_max when
+    # u^a_max > 0.89 u_max: u^a + u^m must stay in U all the same.
+    mpc = TrackingMPC(robot, replace(ControllerConfig(), learning_authority=9.0))
+    xr, ur = reference_preview(paper_plan, 10, 10)
+    ua = np.array([10.05, -10.05])
+    step = mpc.solve(xr[0], ua, xr, ur)
+    assert np.max(np.abs(ua + step.control)) <= robot.u_max

@@ -17,7 +17,7 @@ from drake_deepmpc.systems.adaptive_output_layer import (
     AdaptiveOutputLayer,
     LearningMemory,
 )
-from drake_deepmpc.systems.feature_trainer import FeatureTrainer
+from drake_deepmpc.systems.feature_trainer import FeatureTrainer, acceptable
 from drake_deepmpc.systems.reference_governor import (
     ReferenceGovernor,
     reference_preview,
@@ -75,7 +75,8 @@ def run_plain_loop(model, config, steps, learning=True, x0=None):
         start = time.perf_counter()
         if learning:
             ready = pending is not None and t >= release
-            step = layer.step(memory, x, (version + 1, pending) if ready else None)
+            accepted = ready and acceptable(pending, lc.max_parameter_magnitude)
+            step = layer.step(memory, x, (version + 1, pending) if accepted else None)
             ua = step.learning_control
         times["adaptation"].append(time.perf_counter() - start)
         xr, ur = reference_preview(plan, t, mpc.horizon)
@@ -86,8 +87,10 @@ def run_plain_loop(model, config, steps, learning=True, x0=None):
         u = ua + ms.control
         if learning:
             # Algorithm 3's bookkeeping at the end of sample t.
+            if accepted:
+                trainer_theta, version = pending, version + 1
             if ready:
-                trainer_theta, version, pending = pending, version + 1, None
+                pending = None
             if t > 0 and t % lc.training_period == 0:
                 round_index = t // lc.training_period
                 pending = trainer.train(

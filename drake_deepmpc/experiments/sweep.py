@@ -20,7 +20,11 @@ import numpy as np
 
 from drake_deepmpc.config import ExperimentConfig, make_skid_steer, replace
 from drake_deepmpc.experiments.authority import estimate_learning_authority
-from drake_deepmpc.experiments.diagnostics import authority_report, infeasible_report
+from drake_deepmpc.experiments.diagnostics import (
+    AuthorityReport,
+    authority_report,
+    infeasible_report,
+)
 from drake_deepmpc.systems.reference_governor import (
     InfeasibleReferenceError,
     tightened_sets,
@@ -85,8 +89,13 @@ def run_point(config: ExperimentConfig, point: SweepPoint) -> dict:
     try:
         tube = run_controller("tube", model, controller, config.steps)
         deep = run_controller("deep", model, controller, config.steps)
-    except InfeasibleReferenceError as error:
-        report = infeasible_report(model, point.ua_max, error)
+    except (InfeasibleReferenceError, RuntimeError, ValueError) as error:
+        # A run that fails is recorded, not raised: the sweep goes on.
+        if isinstance(error, InfeasibleReferenceError):
+            report = infeasible_report(model, point.ua_max, error)
+        else:
+            report = AuthorityReport(point.ua_max, np.nan, np.nan, 0)
+            report.warnings.append(f"the run raised {type(error).__name__}: {error}")
         row |= {f"{c}_{k}": np.nan for c in ("tube", "deep") for k in METRICS}
         row |= {f"deep_{k}": np.nan for k in DEEP_METRICS}
         row |= {

@@ -18,8 +18,9 @@ from drake_deepmpc.systems.replay_buffer import buffer_pairs
 class TrainingJob:
     """A training round, finished (synchronous mode) or running in a thread.
 
-    Copying a job (as Drake does when it clones a Context) waits for its
-    result, so every copy holds the same finished parameters.
+    Drake deep-copies abstract state on every unrestricted update; copies
+    share the same future (its result is deterministic and never mutated), so
+    copying never waits for the thread.
     """
 
     def __init__(self, future=None, result=None):
@@ -34,7 +35,7 @@ class TrainingJob:
         return self._result
 
     def __deepcopy__(self, memo):
-        return TrainingJob(result=self.result().copy())
+        return TrainingJob(self._future, self._result)
 
 
 def acceptable(theta, limit):
@@ -52,6 +53,7 @@ class TrainerState:
     pending: TrainingJob | None = None
     release_step: int = 0  # t_j of the pending job
     rejected: int = 0  # rounds whose result was not finite or exploded
+    start_time: float = 0.0  # the Simulator's initial time: sample 0
 
     def offer(self, step, limit):
         """(j, θ_j) on offer to the main loop at sample ``step``."""
@@ -115,6 +117,7 @@ class FeatureTrainer(LeafSystem):
         p = network.num_features
         self._buffer_port = self.DeclareVectorInputPort("replay_buffer", width)
         self._K_port = self.DeclareVectorInputPort("output_layer", p * self._m)
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
         self.DeclarePeriodicUnrestrictedUpdateEvent(model.time_step, 0.0, self._update)
         deps = {self.time_ticket(), self.all_state_ticket()}
         self.DeclareVectorOutputPort(
@@ -131,18 +134,22 @@ class FeatureTrainer(LeafSystem):
         )
 
     def train(self, theta, K, states, labels, round_index) -> np.ndarray:
-        """One training round k as a pure function (see the class doc)."""
-        return train_hidden_layers(
-            self.network,
-            theta,
-            K,
-            states,
-            labels,
-            iterations=self.learning.sgd_iterations,
-            batch_size=self.learning.batch_size,
-            learning_rate=self.learning.sgd_learning_rate,
-            seed=(self.learning.seed, round_index),
-        )
+        """One training round k as a pure function (see the class doc); a
+        round that raises returns NaN parameters, which the trainer rejects."""
+        try:
+            return train_hidden_layers(
+                self.network,
+                theta,
+                K,
+                states,
+                labels,
+                iterations=self.learning.sgd_iterations,
+                batch_size=self.learning.batch_size,
+                learning_rate=self.learning.sgd_learning_rate,
+                seed=(self.learning.seed, round_index),
+            )
+        except (RuntimeError, ValueError, FloatingPointError):
+            return np.full_like(np.asarray(theta, dtype=float), np.nan)
 
     def trainer_state(self, context) -> TrainerState:
         """The :class:`TrainerState` held in ``context``."""
@@ -153,7 +160,15 @@ class FeatureTrainer(LeafSystem):
         context.get_mutable_abstract_state(self._state).set_value(state)
 
     def _step_index(self, context):
-        return int(round(context.get_time() / self.time_step))
+        start = self.trainer_state(context).start_time
+        return int(round((context.get_time() - start) / self.time_step))
+
+    def _initialize(self, context, state):
+        # Count samples from the Simulator's initial time, as the governor does.
+        current = copy.copy(self.trainer_state(context))
+        current.start_time = context.get_time()
+        state.get_mutable_abstract_state(self._state).set_value(current)
+        return EventStatus.Succeeded()
 
     def _calc_output(self, context, output):
         version, theta = self.trainer_state(context).offer(
@@ -174,21 +189,15 @@ class FeatureTrainer(LeafSystem):
             # Leave the state untouched, so that Drake keeps every cached
             # output of this sample (the MPC solve among them).
             return EventStatus.DidNothing()
-        new = TrainerState(
-            current.theta,
-            current.released_version,
-            current.released,
-            current.pending,
-            current.release_step,
-            current.rejected,
-        )
+        new = copy.copy(current)
         if new.pending is not None and step >= new.release_step:
             result = new.pending.result()
             if acceptable(result, self.learning.max_parameter_magnitude):
-                new = TrainerState(result, new.released_version + 1, result)
-                new.rejected = current.rejected
+                new.theta, new.released = result, result
+                new.released_version += 1
             else:
-                new.pending, new.rejected = None, current.rejected + 1
+                new.rejected += 1
+            new.pending = None
         period = self.learning.training_period
         if step > 0 and step % period == 0:
             K = self._K_port.Eval(context).reshape(self.network.num_features, self._m)

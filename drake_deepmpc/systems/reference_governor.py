@@ -224,7 +224,7 @@ class ReferenceGovernor(LeafSystem):
             x_next = self._preview(context, step)[0][0]
             try:
                 plan = self.plan(x_next, target)
-            except InfeasibleReferenceError:
+            except (InfeasibleReferenceError, RuntimeError, ValueError):
                 failures += 1  # keep following the old plan
             else:
                 self._store_plan(discrete_state, plan)

@@ -170,13 +170,11 @@ class TrackingMPC(LeafSystem):
             An :class:`MpcStep`.
         """
         start = time.perf_counter()
-        u_max = self.model.u_max
-        # A non-finite u^a never enters the bounds; the layer outputs zero then.
-        ua = np.clip(
-            np.nan_to_num(learning_control, nan=0.0, posinf=0.0, neginf=0.0),
-            -u_max,
-            u_max,
-        )
+        # A non-finite u^a never enters the bounds (the layer outputs zero
+        # then). No clipping: U − u^a always has width 2 u_max, and the adder
+        # applies u^a as it is, so u^a + u^m ∈ U needs the bounds of the very
+        # u^a the plant gets.
+        ua = np.nan_to_num(learning_control, nan=0.0, posinf=0.0, neginf=0.0)
         lower0, upper0 = self.first_input_bounds(ua)
         if previous is None:
             guess_u = np.array(input_reference, dtype=float)
@@ -195,7 +193,7 @@ class TrackingMPC(LeafSystem):
             program.set_reference(state_reference, input_reference)
             try:
                 solution = program.solve(guess_x, guess_u)
-            except RuntimeError:  # a solver error is a failed sample, not a crash
+            except (RuntimeError, ValueError):  # a failed sample, not a crash
                 solution = None
         if solution is not None and solution.success:
             # Clip away the solver's constraint tolerance: u ∈ U exactly.

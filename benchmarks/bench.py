@@ -232,7 +232,49 @@ def report(steps, scaling_steps):
             f"| {label} | {median:.3f} | {p95:.3f} | {median / peer_median:.3f} | {distance:.2e} |"
         )
     lines.append(f"\nCasADi/IPOPT failures: {peer_failures}")
+    lines += ["", *targets(rows, table, horizons, walls, peer_median, ours)]
     return "\n".join(lines)
+
+
+def targets(rows, table, horizons, walls, peer_median, ours):
+    """The real-time issue's targets, each judged on this run's numbers."""
+    by_mode = {r["mode"]: r for r in rows}
+    rt, nlp = by_mode["rt-clarabel"], by_mode["nlp-snopt"]
+    rms_change = 100 * (rt["tracking_rms"] - nlp["tracking_rms"]) / nlp["tracking_rms"]
+    ratio = {label: median / peer_median for label, ((median, _), _) in ours.items()}
+    growth = {
+        label: table[(label, horizons[-1])][0] / table[(label, horizons[0])][0]
+        for label, *_ in MODES
+    }
+    n_ratio = horizons[-1] / horizons[0]
+
+    def verdict(ok):
+        return "met" if ok else "missed"
+
+    linear = [m for m, g in growth.items() if g <= n_ratio]
+    return [
+        "## Targets, judged on this run",
+        "",
+        f"- Real-time step median <= 1 ms at N = 10: {rt['step'][0]:.3f} ms, "
+        f"{verdict(rt['step'][0] <= 1.0)}.",
+        f"- Real-time MPC <= 1/3 of CasADi/IPOPT: ratio {ratio['rt-clarabel']:.3f}, "
+        f"{verdict(ratio['rt-clarabel'] <= 1 / 3)}.",
+        f"- Real-time tracking_rms within 1 % of the exact NLP: {rms_change:+.3f} %, "
+        f"{verdict(abs(rms_change) <= 1.0)}.",
+        f"- Exact NLP no slower than CasADi/IPOPT: SNOPT {ratio['nlp-snopt']:.2f}x, "
+        f"SQP to convergence {ratio['nlp-sqp-clarabel']:.2f}x, "
+        f"{verdict(min(ratio['nlp-snopt'], ratio['nlp-sqp-clarabel']) <= 1.0)}. "
+        "SNOPT builds a dense quasi-Newton Hessian and calls the Python dynamics "
+        "about 50 times per sample (Drake passes it no exact Hessian); the SQP's "
+        "Hessian is the cost's alone, and with Q_f = 1e5 the large multipliers make "
+        "it converge linearly (about a dozen QPs per sample).",
+        f"- Step time no faster than linear in N (x{n_ratio:g} from N = "
+        f"{horizons[0]} to {horizons[-1]}): "
+        + ", ".join(f"{m} x{g:.2f}" for m, g in growth.items())
+        + f"; linear or better: {', '.join(linear) or 'none'}.",
+        f"- Paper experiment under 3 s: real-time {walls['rt-clarabel']:.2f} s "
+        f"({verdict(walls['rt-clarabel'] < 3)}), SNOPT {walls['nlp-snopt']:.2f} s.",
+    ]
 
 
 def main():

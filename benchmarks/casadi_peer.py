@@ -8,6 +8,8 @@ import time
 import casadi as ca
 import numpy as np
 
+from drake_deepmpc.systems.tracking_mpc import shifted_guess
+
 
 class CasadiTrackingMpc:
     """Same cost, constraints and warm start as ``TrackingMPC``; IPOPT with
@@ -53,17 +55,8 @@ class CasadiTrackingMpc:
     def solve(self, x, ua, xr, ur, previous=None):
         """One sample; returns (u^m_t, (states, inputs), success, seconds)."""
         n, m, N = self.n, self.m, self.N
-        if previous is None:
-            guess_u = np.array(ur, dtype=float)
-        else:
-            guess_u = np.vstack([previous[1][1:], previous[1][-1:]])
+        guess_x, guess_u = shifted_guess(self.model, x, ua, ur, previous, self.u_bar)
         u_max = self.model.u_max
-        guess_u[0] = np.clip(guess_u[0], -u_max - ua, u_max - ua)
-        guess_u[1:] = np.clip(guess_u[1:], -self.u_bar, self.u_bar)
-        guess_x = [np.asarray(x, dtype=float)]
-        for u in guess_u:
-            guess_x.append(self.model.nominal_dynamics(guess_x[-1], u))
-        guess_x = np.array(guess_x)
         lbx = np.concatenate(
             [np.full((N + 1) * n, -np.inf), np.full(N * m, -self.u_bar)]
         )

@@ -11,16 +11,25 @@ from drake_deepmpc.learning.disturbance_bounds import estimate_disturbance_bound
 from drake_deepmpc.systems.reference_governor import tightened_sets
 
 
-def sample_initial_states(model, controller_config, estimation):
-    """M initial states x_0 + U(−spread, spread) from ``estimation.seed``,
-    clipped into the tightened X_r of a u^a_max = 0 controller."""
-    rng = np.random.default_rng(estimation.seed)
-    spread = np.asarray(estimation.initial_state_spread, dtype=float)
-    lo, hi, _ = tightened_sets(
-        model, replace(controller_config, learning_authority=0.0)
-    )
-    offsets = rng.uniform(-spread, spread, size=(estimation.trajectories, spread.size))
+def perturbed_initial_states(model, controller_config, rng, spread, count):
+    """``count`` initial states x_0 + U(−spread, spread) drawn from ``rng``,
+    clipped into the tightened X_r of ``controller_config``."""
+    lo, hi, _ = tightened_sets(model, controller_config)
+    spread = np.asarray(spread, dtype=float)
+    offsets = rng.uniform(-spread, spread, size=(count, spread.size))
     return np.clip(model.initial_state + offsets, lo, hi)
+
+
+def sample_initial_states(model, controller_config, estimation):
+    """M initial states from ``estimation.seed``, inside the X_r of a
+    u^a_max = 0 controller."""
+    return perturbed_initial_states(
+        model,
+        replace(controller_config, learning_authority=0.0),
+        np.random.default_rng(estimation.seed),
+        estimation.initial_state_spread,
+        estimation.trajectories,
+    )
 
 
 def collect_tube_trajectories(model, controller_config, estimation):

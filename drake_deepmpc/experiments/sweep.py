@@ -19,16 +19,16 @@ from pathlib import Path
 import numpy as np
 
 from drake_deepmpc.config import ExperimentConfig, make_skid_steer, replace
-from drake_deepmpc.experiments.authority import estimate_learning_authority
+from drake_deepmpc.experiments.authority import (
+    estimate_learning_authority,
+    perturbed_initial_states,
+)
 from drake_deepmpc.experiments.diagnostics import (
     AuthorityReport,
     authority_report,
     infeasible_report,
 )
-from drake_deepmpc.systems.reference_governor import (
-    InfeasibleReferenceError,
-    tightened_sets,
-)
+from drake_deepmpc.systems.reference_governor import InfeasibleReferenceError
 
 #: The metrics kept per controller in the sweep's table.
 METRICS = ("tracking_rms", "final_error", "max_abs_u", "mpc_failures")
@@ -65,10 +65,8 @@ def default_ua_grid(model, algorithm1_value, count=7):
 
 def initial_state(model, controller_config, seed, spread):
     """x_0 + U(−spread, spread) from ``seed``, clipped into X_r."""
-    lo, hi, _ = tightened_sets(model, controller_config)
     rng = np.random.default_rng([seed, 7])
-    x0 = model.initial_state + rng.uniform(-spread, spread)
-    return np.clip(x0, lo, hi)
+    return perturbed_initial_states(model, controller_config, rng, spread, 1)[0]
 
 
 def run_point(config: ExperimentConfig, point: SweepPoint) -> dict:

@@ -38,6 +38,30 @@ class MpcStep:
         )
 
 
+def first_input_bounds(model, learning_control):
+    """Eq. (10): u_{t|t} ∈ U − u^a_t, i.e. [−u_max − u^a, u_max − u^a]."""
+    return -model.u_max - learning_control, model.u_max - learning_control
+
+
+def shifted_guess(model, x, learning_control, input_reference, previous, u_bar):
+    """The warm start: the previous plan's inputs shifted by one step (u^r
+    before any plan), clipped into eq. (10) and Ū, rolled out from x with f̄.
+
+    Returns:
+        (states (N+1, n), inputs (N, m)).
+    """
+    if previous is None:
+        inputs = np.array(input_reference, dtype=float)
+    else:
+        inputs = np.vstack([previous[1][1:], previous[1][-1:]])
+    inputs[0] = np.clip(inputs[0], *first_input_bounds(model, learning_control))
+    inputs[1:] = np.clip(inputs[1:], -u_bar, u_bar)
+    states = [np.asarray(x, dtype=float)]
+    for u in inputs:
+        states.append(model.nominal_dynamics(states[-1], u))
+    return np.array(states), inputs
+
+
 class TrackingMPC(LeafSystem):
     """Tracks the governor's reference with the learning control's authority
     removed from the first input (eq. 10).
@@ -149,11 +173,6 @@ class TrackingMPC(LeafSystem):
             prerequisites_of_calc=deps,
         )
 
-    def first_input_bounds(self, learning_control):
-        """Eq. (10): u_{t|t} ∈ U − u^a_t, i.e. [−u_max − u^a, u_max − u^a]."""
-        u_max = self.model.u_max
-        return -u_max - learning_control, u_max - learning_control
-
     def solve(
         self, x, learning_control, state_reference, input_reference, previous=None
     ):
@@ -175,16 +194,12 @@ class TrackingMPC(LeafSystem):
         # applies u^a as it is, so u^a + u^m ∈ U needs the bounds of the very
         # u^a the plant gets.
         ua = np.nan_to_num(learning_control, nan=0.0, posinf=0.0, neginf=0.0)
-        lower0, upper0 = self.first_input_bounds(ua)
-        if previous is None:
-            guess_u = np.array(input_reference, dtype=float)
-        else:
-            guess_u = np.vstack([previous[1][1:], previous[1][-1:]])
-        guess_u[0] = np.clip(guess_u[0], lower0, upper0)
-        guess_u[1:] = np.clip(guess_u[1:], -self.u_bar, self.u_bar)
+        lower0, upper0 = first_input_bounds(self.model, ua)
         measured = bool(np.all(np.isfinite(x)))
         x_guess = x if measured else np.asarray(state_reference[0], dtype=float)
-        guess_x = self._rollout(x_guess, guess_u)
+        guess_x, guess_u = shifted_guess(
+            self.model, x_guess, ua, input_reference, previous, self.u_bar
+        )
         solution = None
         if measured:
             program = self._program
@@ -216,12 +231,6 @@ class TrackingMPC(LeafSystem):
             time.perf_counter() - start,
             np.nan,
         )
-
-    def _rollout(self, x, inputs):
-        states = [np.asarray(x, dtype=float)]
-        for u in inputs:
-            states.append(self.model.nominal_dynamics(states[-1], u))
-        return np.array(states)
 
     def previous_plan(self, context):
         """The plan stored in ``context`` as ``(states, inputs)``, or None."""

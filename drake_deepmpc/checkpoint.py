@@ -13,22 +13,21 @@ from drake_deepmpc.systems.adaptive_output_layer import LearningMemory
 from drake_deepmpc.systems.feature_trainer import TrainerState
 from drake_deepmpc.systems.replay_buffer import BufferContents
 
-FORMAT_VERSION = 1
+#: 2: the parameters are named ``params`` (format 1 said ``theta``).
+FORMAT_VERSION = 2
+_ARRAYS = ("K", "params", "trainer_params", "buffer_states", "buffer_labels")
 
 
 def _systems(controller):
-    return (
-        controller.GetSubsystemByName("adaptive_output_layer"),
-        controller.GetSubsystemByName("feature_trainer"),
-        controller.GetSubsystemByName("replay_buffer"),
-    )
+    return controller.layer(), controller.trainer(), controller.buffer()
 
 
 def save_network(path, controller, root_context):
-    """Writes the learning state of a Deep MPC ``controller`` at
-    ``root_context`` (a context of the controller or of a diagram holding
-    it) to ``path`` (.npz): K_t, θ_j and j of the main loop, the trainer's θ
-    and the replay buffer."""
+    """Writes the learning state of a
+    :class:`~drake_deepmpc.controllers.DeepMpcController` at ``root_context``
+    (a context of the controller or of a diagram holding it) to ``path``
+    (.npz): K_t, the parameters of φ_j and j of the main loop, the trainer's
+    parameters and the replay buffer."""
     layer, trainer, buffer = _systems(controller)
     memory = layer.memory(layer.GetMyContextFromRoot(root_context))
     trained = trainer.trainer_state(trainer.GetMyContextFromRoot(root_context))
@@ -37,9 +36,9 @@ def save_network(path, controller, root_context):
         path,
         format_version=FORMAT_VERSION,
         K=memory.K,
-        theta=memory.theta,
+        params=memory.params,
         feature_version=memory.feature_version,
-        trainer_theta=trained.theta,
+        trainer_params=trained.params,
         buffer_states=contents.states,
         buffer_labels=contents.labels,
     )
@@ -62,8 +61,8 @@ def load_network(path, controller, root_context):
     count = data["buffer_states"].shape[0] if data["buffer_states"].ndim == 2 else -1
     expected = {
         "K": (p, m),
-        "theta": (P,),
-        "trainer_theta": (P,),
+        "params": (P,),
+        "trainer_params": (P,),
         "buffer_states": (count, n),
         "buffer_labels": (count, m),
     }
@@ -84,11 +83,11 @@ def load_network(path, controller, root_context):
     K, _ = project_columns(data["K"], layer.bound)
     layer.set_memory(
         layer.GetMyMutableContextFromRoot(root_context),
-        LearningMemory(K, data["theta"], version, None),
+        LearningMemory(K, data["params"], version, None),
     )
     trainer.set_trainer_state(
         trainer.GetMyMutableContextFromRoot(root_context),
-        TrainerState(data["trainer_theta"], version, data["theta"].copy()),
+        TrainerState(data["trainer_params"], version, data["params"].copy()),
     )
     last = data["buffer_states"][-1].copy() if count else None
     buffer.set_contents(
@@ -101,17 +100,10 @@ def _read(path):
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"network file {str(path)!r} does not exist")
-    names = (
-        "format_version",
-        "K",
-        "theta",
-        "feature_version",
-        "trainer_theta",
-        "buffer_states",
-        "buffer_labels",
-    )
     try:
         with np.load(path, allow_pickle=False) as archive:
+            version = int(archive["format_version"])
+            names = ("feature_version", *_ARRAYS) if version == FORMAT_VERSION else ()
             data = {name: np.array(archive[name]) for name in names}
     except (zipfile.BadZipFile, EOFError, OSError, ValueError) as error:
         raise ValueError(
@@ -121,12 +113,12 @@ def _read(path):
         raise ValueError(
             f"network file {str(path)!r} lacks the array {error}; not a network file"
         ) from error
-    if int(data["format_version"]) != FORMAT_VERSION:
+    if version != FORMAT_VERSION:
         raise ValueError(
-            f"network file {str(path)!r} has format {int(data['format_version'])}; "
-            f"this version reads format {FORMAT_VERSION}"
+            f"network file {str(path)!r} has format {version}; this version "
+            f"reads format {FORMAT_VERSION}"
         )
-    for name in ("K", "theta", "trainer_theta", "buffer_states", "buffer_labels"):
+    for name in _ARRAYS:
         if not np.all(np.isfinite(data[name])):
             raise ValueError(f"network file {str(path)!r}: {name} is not finite")
     return data

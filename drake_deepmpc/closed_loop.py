@@ -8,12 +8,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder, EventStatus
+from pydrake.systems.framework import DiagramBuilder, EventStatus, PortDataType
 from pydrake.systems.primitives import LogVectorOutput
+from tqdm import tqdm
 
 from drake_deepmpc.systems.plant import ControlAffinePlant
 
-# Controller outputs too large to log every sample by default.
+# Previews of the whole horizon that no metric or figure reads; logging them
+# would store N+1 points per sample. (``state_reference`` is logged: its first
+# N-vector is x^r_t.)
 _NOT_LOGGED = ("predicted_states", "input_reference")
 
 
@@ -31,8 +34,9 @@ class ClosedLoop:
 def build_closed_loop(model, controller, plant=None):
     """Wires ``controller`` (ports ``state`` → ``control``) to a plant and
     logs, once per sample, x (``state``), u (``control``), h
-    (``disturbance``) and every controller output (x^r, u^m, MPC and
-    learning diagnostics …) but the predicted trajectory and input preview.
+    (``disturbance``) and every vector output of the controller (x^r, u^m,
+    MPC and learning diagnostics …) but the predicted trajectory and input
+    preview. A controller without a name is named "controller".
 
     Args:
         model: The model; the plant is ``ControlAffinePlant(model)`` unless
@@ -44,7 +48,9 @@ def build_closed_loop(model, controller, plant=None):
     """
     builder = DiagramBuilder()
     plant = builder.AddNamedSystem("plant", plant or ControlAffinePlant(model))
-    controller = builder.AddNamedSystem(controller.get_name(), controller)
+    if not controller.get_name():
+        controller.set_name("controller")
+    controller = builder.AddSystem(controller)
     builder.Connect(plant.GetOutputPort("state"), controller.GetInputPort("state"))
     builder.Connect(controller.GetOutputPort("control"), plant.GetInputPort("control"))
     Ts = model.time_step
@@ -54,7 +60,8 @@ def build_closed_loop(model, controller, plant=None):
     }
     for i in range(controller.num_output_ports()):
         port = controller.get_output_port(i)
-        if port.get_name() not in _NOT_LOGGED:
+        vector = port.get_data_type() == PortDataType.kVectorValued
+        if vector and port.get_name() not in _NOT_LOGGED:
             loggers[port.get_name()] = LogVectorOutput(port, builder, Ts)
     for name, logger in loggers.items():
         logger.set_name(f"log_{name}")
@@ -91,18 +98,22 @@ def simulate(
     default context if None) and returns the logs.
 
     Args:
-        progress: A label; if given, a progress bar on stderr is drawn by the
-            Simulator's monitor.
+        progress: A label; if given, the Simulator's monitor draws a progress
+            bar on stderr when it is a terminal.
     """
     if context is None:
         context = loop.diagram.CreateDefaultContext()
     simulator = Simulator(loop.diagram, context)
+    bar = None
     if progress is not None:
-        simulator.set_monitor(ProgressBar(progress, steps, loop.time_step))
+        bar = ProgressBar(progress, steps, loop.time_step)
+        simulator.set_monitor(bar)
     simulator.Initialize()
     # Stop half a sample after the last update: samples 0..T−1 are logged and
     # the plant holds x_T, whatever the rounding of T·Ts.
     simulator.AdvanceTo((steps - 0.5) * loop.time_step)
+    if bar is not None:
+        bar.close()
     signals = {}
     times = None
     for name, logger in loop.loggers.items():
@@ -113,8 +124,6 @@ def simulate(
         raise RuntimeError(
             f"expected {steps} logged samples, got {signals['state'].shape[0]}"
         )
-    if progress is not None:
-        sys.stderr.write("\n")
     plant_context = loop.plant.GetMyContextFromRoot(context)
     final = loop.plant.GetOutputPort("state").Eval(plant_context).copy()
     states = np.vstack([signals.pop("state"), final])
@@ -122,23 +131,26 @@ def simulate(
 
 
 class ProgressBar:
-    """A Simulator monitor that draws ``label [####....] t/T`` on stderr."""
+    """A Simulator monitor that advances a `tqdm` bar ``label: t/T samples``
+    (drawn only when ``file``, by default stderr, is a terminal)."""
 
-    def __init__(self, label, steps, time_step, width=30):
-        self.label, self.steps, self.time_step, self.width = (
-            label,
-            steps,
-            time_step,
-            width,
+    def __init__(self, label, steps, time_step, file=None):
+        self.time_step = time_step
+        self.bar = tqdm(
+            total=steps,
+            desc=label,
+            unit="sample",
+            file=file or sys.stderr,
+            disable=None,
+            leave=True,
         )
-        self._shown = -1
 
     def __call__(self, context):
-        step = min(int(context.get_time() / self.time_step + 0.5) + 1, self.steps)
-        if step != self._shown:
-            self._shown = step
-            filled = self.width * step // self.steps
-            bar = "#" * filled + "." * (self.width - filled)
-            sys.stderr.write(f"\r{self.label:>6} [{bar}] {step}/{self.steps}")
-            sys.stderr.flush()
+        step = min(int(context.get_time() / self.time_step + 0.5) + 1, self.bar.total)
+        if step > self.bar.n:
+            self.bar.update(step - self.bar.n)
         return EventStatus.Succeeded()
+
+    def close(self):
+        """Ends the bar's line."""
+        self.bar.close()

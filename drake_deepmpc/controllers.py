@@ -1,13 +1,12 @@
-"""Controller diagrams: each is one block with input ``state`` and output
+"""The controllers: each is one `Diagram` with input ``state`` and output
 ``control``, to drop into any `DiagramBuilder`."""
 
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Adder, ConstantVectorSource
 
-from drake_deepmpc.config import validate_controller_config
 from drake_deepmpc.learning.features import FeatureNetwork
 from drake_deepmpc.systems.adaptive_output_layer import AdaptiveOutputLayer
 from drake_deepmpc.systems.feature_trainer import FeatureTrainer
@@ -15,125 +14,287 @@ from drake_deepmpc.systems.reference_governor import ReferenceGovernor
 from drake_deepmpc.systems.replay_buffer import ReplayBuffer
 from drake_deepmpc.systems.tracking_mpc import TrackingMPC
 
+# Outputs of the governor and the MPC that every controller exports.
+_MPC_OUTPUTS = ("mpc_control", "mpc_diagnostics", "predicted_states")
+_GOVERNOR_OUTPUTS = ("state_reference", "input_reference", "governor_diagnostics")
 
-def build_tube_mpc_controller(model, config):
+
+class _GovernedMpc(Diagram):
+    """The reference governor and tracking MPC every controller has, and the
+    accessors for them and their ports."""
+
+    def _add_governor_and_mpc(self, builder, model, config):
+        config.validate(model)
+        self._governor = builder.AddNamedSystem(
+            "reference_governor", ReferenceGovernor(model, config)
+        )
+        self._mpc = builder.AddNamedSystem("tracking_mpc", TrackingMPC(model, config))
+        builder.ExportInput(self._governor.GetInputPort("state"), "state")
+        builder.ConnectInput("state", self._mpc.GetInputPort("state"))
+        builder.ExportInput(self._governor.GetInputPort("target"), "target")
+        for name in ("state_reference", "input_reference"):
+            builder.Connect(
+                self._governor.GetOutputPort(name), self._mpc.GetInputPort(name)
+            )
+
+    def _export_diagnostics(self, builder):
+        for name in _MPC_OUTPUTS:
+            builder.ExportOutput(self._mpc.GetOutputPort(name), name)
+        for name in _GOVERNOR_OUTPUTS:
+            builder.ExportOutput(self._governor.GetOutputPort(name), name)
+
+    def _build(self, builder, name):
+        builder.BuildInto(self)
+        if name:
+            self.set_name(name)
+
+    def governor(self) -> ReferenceGovernor:
+        """The :class:`ReferenceGovernor`."""
+        return self._governor
+
+    def mpc(self) -> TrackingMPC:
+        """The :class:`TrackingMPC`."""
+        return self._mpc
+
+    def get_input_port_state(self):
+        """x_t."""
+        return self.GetInputPort("state")
+
+    def get_input_port_target(self):
+        """An optional new set-point x^s: the governor re-plans when it changes."""
+        return self.GetInputPort("target")
+
+    def get_output_port_control(self):
+        """u_t, direct feedthrough of ``state``."""
+        return self.GetOutputPort("control")
+
+    def get_output_port_mpc_control(self):
+        """u^m_t."""
+        return self.GetOutputPort("mpc_control")
+
+    def get_output_port_mpc_diagnostics(self):
+        """The MPC's :data:`~drake_deepmpc.systems.tracking_mpc.MpcDiagnostics`."""
+        return self.GetOutputPort("mpc_diagnostics")
+
+    def get_output_port_predicted_states(self):
+        """x_{t..t+N|t}, stacked."""
+        return self.GetOutputPort("predicted_states")
+
+    def get_output_port_state_reference(self):
+        """x^r_{t..t+N}, stacked."""
+        return self.GetOutputPort("state_reference")
+
+    def get_output_port_input_reference(self):
+        """u^r_{t..t+N−1}, stacked."""
+        return self.GetOutputPort("input_reference")
+
+    def get_output_port_governor_diagnostics(self):
+        """The governor's
+        :data:`~drake_deepmpc.systems.reference_governor.GovernorDiagnostics`."""
+        return self.GetOutputPort("governor_diagnostics")
+
+
+class TubeMpcController(_GovernedMpc):
     """Tube MPC: the reference governor and the tracking MPC with u^a = 0.
 
-    The returned `Diagram` has input ports ``state`` (x_t) and ``target``
-    (optional: a new set-point x^s makes the governor re-plan) and output
-    ports ``control`` (u_t = u^m_t), ``mpc_control``, ``mpc_diagnostics``,
-    ``predicted_states``, ``state_reference`` and ``input_reference``.
-    ``control`` is direct feedthrough of ``state``: u_t is computed from x_t
-    in the same sample.
+    .. pydrake_system::
+
+        name: TubeMpcController
+        input_ports:
+        - state
+        - target (optional)
+        output_ports:
+        - control
+        - mpc_control
+        - mpc_diagnostics
+        - predicted_states
+        - state_reference
+        - input_reference
+        - governor_diagnostics
+
+    ``control`` = u^m_t is direct feedthrough of ``state``: u_t is computed
+    from x_t in the same sample. The other outputs are those of the
+    :class:`TrackingMPC` and the :class:`ReferenceGovernor`, whose docs give
+    their layouts.
 
     Args:
         model: A :class:`~drake_deepmpc.models.ControlAffineModel`.
         config: A :class:`~drake_deepmpc.config.ControllerConfig`; its
             ``learning_authority`` sets Ū = {||u||_inf <= u_max − u^a_max}, so
             a tube baseline can share Deep MPC's reference and Ū.
+        name: The diagram's name (none: Drake names it when it is added).
 
     Raises:
         ValueError: for an invalid config.
         InfeasibleReferenceError: if eq. (8) has no solution from x_0.
     """
-    validate_controller_config(config, model)
-    builder = DiagramBuilder()
-    governor, mpc = _add_governor_and_mpc(builder, model, config)
-    zero = builder.AddNamedSystem(
-        "zero_learning_control", ConstantVectorSource(np.zeros(model.num_inputs))
-    )
-    builder.Connect(zero.get_output_port(), mpc.GetInputPort("learning_control"))
-    builder.ExportOutput(mpc.GetOutputPort("mpc_control"), "control")
-    _export_diagnostics(builder, governor, mpc)
-    diagram = builder.Build()
-    diagram.set_name("tube_mpc_controller")
-    return diagram
+
+    def __init__(self, model, config, name=None):
+        super().__init__()
+        builder = DiagramBuilder()
+        self._add_governor_and_mpc(builder, model, config)
+        zero = builder.AddNamedSystem(
+            "zero_learning_control", ConstantVectorSource(np.zeros(model.num_inputs))
+        )
+        builder.Connect(
+            zero.get_output_port(), self._mpc.GetInputPort("learning_control")
+        )
+        builder.ExportOutput(self._mpc.GetOutputPort("mpc_control"), "control")
+        self._export_diagnostics(builder)
+        self._build(builder, name)
 
 
-def _add_governor_and_mpc(builder, model, config):
-    governor = builder.AddNamedSystem(
-        "reference_governor", ReferenceGovernor(model, config)
-    )
-    mpc = builder.AddNamedSystem("tracking_mpc", TrackingMPC(model, config))
-    builder.ExportInput(governor.GetInputPort("state"), "state")
-    builder.ConnectInput("state", mpc.GetInputPort("state"))
-    builder.ExportInput(governor.GetInputPort("target"), "target")
-    for name in ("state_reference", "input_reference"):
-        builder.Connect(governor.GetOutputPort(name), mpc.GetInputPort(name))
-    return governor, mpc
-
-
-def _export_diagnostics(builder, governor, mpc):
-    for name in ("mpc_control", "mpc_diagnostics", "predicted_states"):
-        builder.ExportOutput(mpc.GetOutputPort(name), name)
-    for name in ("state_reference", "input_reference"):
-        builder.ExportOutput(governor.GetOutputPort(name), name)
-
-
-def build_deep_mpc_controller(model, config):
+class DeepMpcController(_GovernedMpc):
     """Deep MPC (Algorithm 3): u_t = u^a_t + u^m_t.
 
-    The reference governor and tracking MPC of
-    :func:`build_tube_mpc_controller`, plus the
-    :class:`AdaptiveOutputLayer` (u^a_t, wired to the MPC's
-    ``learning_control``), the :class:`ReplayBuffer` and the
-    :class:`FeatureTrainer`, and an adder. Ports are those of the tube
-    controller plus the outputs ``learning_control``, ``output_layer`` (K_t),
-    ``learning_diagnostics`` and ``training_diagnostics``. With
-    ``config.learning.enabled`` false this returns the tube-MPC controller
-    itself.
+    .. pydrake_system::
+
+        name: DeepMpcController
+        input_ports:
+        - state
+        - target (optional)
+        output_ports:
+        - control
+        - mpc_control
+        - mpc_diagnostics
+        - predicted_states
+        - state_reference
+        - input_reference
+        - governor_diagnostics
+        - learning_control
+        - output_layer
+        - learning_diagnostics
+        - apparent_disturbance
+        - training_diagnostics
+
+    The reference governor and tracking MPC of :class:`TubeMpcController`,
+    plus the :class:`AdaptiveOutputLayer` (u^a_t, wired to the MPC's
+    ``learning_control``), the :class:`ReplayBuffer`, the
+    :class:`FeatureTrainer` and an adder. The outputs beyond the tube
+    controller's are the layer's and the trainer's (their docs give the
+    layouts).
 
     Args:
         model: A :class:`~drake_deepmpc.models.ControlAffineModel`.
-        config: A :class:`~drake_deepmpc.config.ControllerConfig`.
+        config: A :class:`~drake_deepmpc.config.ControllerConfig` with
+            ``learning.enabled``.
+        name: The diagram's name (none: Drake names it when it is added).
     """
+
+    def __init__(self, model, config, name=None):
+        super().__init__()
+        if not config.learning.enabled:
+            raise ValueError(
+                "learning.enabled=False is invalid for a DeepMpcController; "
+                "allowed: True (build_deep_mpc_controller gives tube MPC then)"
+            )
+        builder = DiagramBuilder()
+        self._add_governor_and_mpc(builder, model, config)
+        learning = config.learning
+        network = FeatureNetwork(model.num_states, learning.hidden_sizes)
+        params0 = network.initial_parameters(learning.seed)
+        self._layer = builder.AddNamedSystem(
+            "adaptive_output_layer",
+            AdaptiveOutputLayer(model, config, network, params0),
+        )
+        self._buffer = builder.AddNamedSystem(
+            "replay_buffer", ReplayBuffer(model, config)
+        )
+        self._trainer = builder.AddNamedSystem(
+            "feature_trainer", FeatureTrainer(model, config, network, params0)
+        )
+        self._wire(builder, model)
+        self._export_diagnostics(builder)
+        for name_ in (
+            "learning_control",
+            "output_layer",
+            "learning_diagnostics",
+            "apparent_disturbance",
+        ):
+            builder.ExportOutput(self._layer.GetOutputPort(name_), name_)
+        builder.ExportOutput(
+            self._trainer.GetOutputPort("training_diagnostics"), "training_diagnostics"
+        )
+        self._build(builder, name)
+
+    def _wire(self, builder, model):
+        layer, buffer, trainer, mpc = (
+            self._layer,
+            self._buffer,
+            self._trainer,
+            self._mpc,
+        )
+        adder = builder.AddNamedSystem("control_sum", Adder(2, model.num_inputs))
+        builder.ConnectInput("state", layer.GetInputPort("state"))
+        builder.ConnectInput("state", buffer.GetInputPort("state"))
+        ua = layer.GetOutputPort("learning_control")
+        um = mpc.GetOutputPort("mpc_control")
+        for port in (
+            mpc.GetInputPort("learning_control"),
+            buffer.GetInputPort("learning_control"),
+            adder.get_input_port(0),
+        ):
+            builder.Connect(ua, port)
+        builder.Connect(um, adder.get_input_port(1))
+        builder.Connect(um, layer.GetInputPort("mpc_control"))
+        builder.Connect(
+            buffer.GetOutputPort("replay_buffer"), trainer.GetInputPort("replay_buffer")
+        )
+        builder.Connect(
+            layer.GetOutputPort("output_layer"), trainer.GetInputPort("output_layer")
+        )
+        builder.Connect(
+            trainer.GetOutputPort("hidden_parameters"),
+            layer.GetInputPort("hidden_parameters"),
+        )
+        builder.ExportOutput(adder.get_output_port(), "control")
+
+    def layer(self) -> AdaptiveOutputLayer:
+        """The :class:`AdaptiveOutputLayer`."""
+        return self._layer
+
+    def buffer(self) -> ReplayBuffer:
+        """The :class:`ReplayBuffer`."""
+        return self._buffer
+
+    def trainer(self) -> FeatureTrainer:
+        """The :class:`FeatureTrainer`."""
+        return self._trainer
+
+    def get_output_port_learning_control(self):
+        """u^a_t."""
+        return self.GetOutputPort("learning_control")
+
+    def get_output_port_output_layer(self):
+        """K_t, flattened row by row."""
+        return self.GetOutputPort("output_layer")
+
+    def get_output_port_learning_diagnostics(self):
+        """The layer's
+        :data:`~drake_deepmpc.systems.adaptive_output_layer.LearningDiagnostics`."""
+        return self.GetOutputPort("learning_diagnostics")
+
+    def get_output_port_apparent_disturbance(self):
+        """ũ_{t−1} = g^†(x_t − f̄(x_{t−1}, u^m_{t−1}))."""
+        return self.GetOutputPort("apparent_disturbance")
+
+    def get_output_port_training_diagnostics(self):
+        """The trainer's
+        :data:`~drake_deepmpc.systems.feature_trainer.TrainingDiagnostics`."""
+        return self.GetOutputPort("training_diagnostics")
+
+
+def build_tube_mpc_controller(model, config, name=None) -> TubeMpcController:
+    """A :class:`TubeMpcController` (ports ``state`` → ``control``)."""
+    return TubeMpcController(model, config, name)
+
+
+def build_deep_mpc_controller(model, config, name=None):
+    """A :class:`DeepMpcController`, or with ``config.learning.enabled``
+    false the :class:`TubeMpcController` (ports ``state`` → ``control``)."""
     if not config.learning.enabled:
-        return build_tube_mpc_controller(model, config)
-    validate_controller_config(config, model)
-    builder = DiagramBuilder()
-    governor, mpc = _add_governor_and_mpc(builder, model, config)
-    network = FeatureNetwork(model.num_states, config.learning.hidden_sizes)
-    theta0 = network.initial_parameters(config.learning.seed)
-    layer = builder.AddNamedSystem(
-        "adaptive_output_layer", AdaptiveOutputLayer(model, config, network, theta0)
-    )
-    buffer = builder.AddNamedSystem("replay_buffer", ReplayBuffer(model, config))
-    trainer = builder.AddNamedSystem(
-        "feature_trainer", FeatureTrainer(model, config, network, theta0)
-    )
-    adder = builder.AddNamedSystem("control_sum", Adder(2, model.num_inputs))
-    builder.ConnectInput("state", layer.GetInputPort("state"))
-    builder.ConnectInput("state", buffer.GetInputPort("state"))
-    ua = layer.GetOutputPort("learning_control")
-    um = mpc.GetOutputPort("mpc_control")
-    for port in (
-        mpc.GetInputPort("learning_control"),
-        buffer.GetInputPort("learning_control"),
-        adder.get_input_port(0),
-    ):
-        builder.Connect(ua, port)
-    builder.Connect(um, adder.get_input_port(1))
-    builder.Connect(um, layer.GetInputPort("mpc_control"))
-    builder.Connect(
-        buffer.GetOutputPort("replay_buffer"), trainer.GetInputPort("replay_buffer")
-    )
-    builder.Connect(
-        layer.GetOutputPort("output_layer"), trainer.GetInputPort("output_layer")
-    )
-    builder.Connect(
-        trainer.GetOutputPort("hidden_parameters"),
-        layer.GetInputPort("hidden_parameters"),
-    )
-    builder.ExportOutput(adder.get_output_port(), "control")
-    _export_diagnostics(builder, governor, mpc)
-    for name in ("learning_control", "output_layer", "learning_diagnostics"):
-        builder.ExportOutput(layer.GetOutputPort(name), name)
-    builder.ExportOutput(
-        trainer.GetOutputPort("training_diagnostics"), "training_diagnostics"
-    )
-    diagram = builder.Build()
-    diagram.set_name("deep_mpc_controller")
-    return diagram
+        return TubeMpcController(model, config, name)
+    return DeepMpcController(model, config, name)
 
 
 #: Controller builders by the name the experiment and CLI use.

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from drake_deepmpc.systems.adaptive_output_layer import LEARNING_DIAGNOSTICS
-from drake_deepmpc.systems.tracking_mpc import DIAGNOSTICS
+from drake_deepmpc.systems.adaptive_output_layer import LearningDiagnostics
+from drake_deepmpc.systems.feature_trainer import TrainingDiagnostics
+from drake_deepmpc.systems.tracking_mpc import MpcDiagnostics
 
 
 def closed_loop_metrics(model, log, reference_states, reference_cost):
@@ -26,23 +27,19 @@ def closed_loop_metrics(model, log, reference_states, reference_cost):
         ``reference_cost``.
     """
     x = log.states
-    u = log["control"]
-    diagnostics = log["mpc_diagnostics"]
-    step_ms = diagnostics[:, DIAGNOSTICS.index("solve_time_ms")]
+    mpc = MpcDiagnostics(log["mpc_diagnostics"].T)
+    step_ms = mpc.solve_time_ms
     if "learning_diagnostics" in log.signals:
         step_ms = (
-            step_ms
-            + log["learning_diagnostics"][
-                :, LEARNING_DIAGNOSTICS.index("compute_time_ms")
-            ]
+            step_ms + LearningDiagnostics(log["learning_diagnostics"].T).compute_time_ms
         )
     errors = np.sum((x - reference_states) ** 2, axis=1)
     return {
         "tracking_rms": float(np.sqrt(np.mean(errors))),
         "final_error": float(np.linalg.norm(x[-1] - model.state_setpoint)),
-        "max_abs_u": float(np.max(np.abs(u))),
+        "max_abs_u": float(np.max(np.abs(log["control"]))),
         "max_state_violation": max(model.state_violation(xt) for xt in x),
-        "mpc_failures": int(np.sum(diagnostics[:, DIAGNOSTICS.index("solved")] == 0)),
+        "mpc_failures": int(np.sum(mpc.solved == 0)),
         "controller_step_ms_median": float(np.median(step_ms)),
         "reference_cost": float(reference_cost),
     }
@@ -61,13 +58,12 @@ def learning_metrics(log, ua_max):
     """
     utilde = log["learning_control"] + log["disturbance"]
     half = utilde[utilde.shape[0] // 2 :]
-    diagnostics = log["learning_diagnostics"]
-    active = diagnostics[:, LEARNING_DIAGNOSTICS.index("projection_active")]
-    faults = diagnostics[:, LEARNING_DIAGNOSTICS.index("state_fault")]
+    learning = LearningDiagnostics(log["learning_diagnostics"].T)
+    training = TrainingDiagnostics(log["training_diagnostics"][-1])
     return {
         "utilde_rms": float(np.sqrt(np.mean(np.sum(half**2, axis=1)))),
-        "projection_active_fraction": float(np.mean(active)),
+        "projection_active_fraction": float(np.mean(learning.projection_active)),
         "ua_max": float(ua_max),
-        "state_faults": int(np.sum(faults)),
-        "training_rejections": int(log["training_diagnostics"][-1, 1]),
+        "state_faults": int(np.sum(learning.state_fault)),
+        "training_rejections": int(training.rejected),
     }

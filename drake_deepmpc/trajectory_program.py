@@ -29,6 +29,7 @@ from pydrake.solvers import (
     MathematicalProgram,
     OsqpSolver,
     SnoptSolver,
+    SolutionResult,
     SolverOptions,
 )
 
@@ -43,7 +44,7 @@ class TrajectorySolution:
     states: np.ndarray  # (N+1, n)
     inputs: np.ndarray  # (N, m)
     success: bool
-    status: str
+    status: SolutionResult
     cost: float
     solve_time: float  # wall time [s] of the solver call
 
@@ -81,6 +82,8 @@ def make_qp_solver(name: str, max_iterations: int):
         options.SetOption(solver.id(), "max_iter", int(max_iterations))
     else:
         raise ValueError(f"solver={name!r} is unknown; choose one of {QP_SOLVERS}")
+    if not solver.available():
+        raise ValueError(f"solver={name!r} is not available in this Drake build")
     return solver, options
 
 
@@ -153,7 +156,7 @@ class _TrajectoryProgramBase:
             states=X.copy(),
             inputs=U.copy(),
             success=bool(result.is_success()) and bool(np.all(np.isfinite(z))),
-            status=str(result.get_solution_result()),
+            status=result.get_solution_result(),
             cost=float(result.get_optimal_cost()),
             solve_time=elapsed,
         )

@@ -1,3 +1,4 @@
+import io
 import json
 import subprocess
 import sys
@@ -12,7 +13,7 @@ def test_run_writes_metrics_logs_and_figures(tmp_path, capsys):
     args = ["run", "--steps", "8", "--out", str(tmp_path), "--quiet"]
     assert main([*args, "--meshcat-html", str(html)]) == 0
     captured = capsys.readouterr()
-    assert "[####" not in captured.err  # --quiet: no progress bar
+    assert "sample" not in captured.err  # --quiet: no progress bar
     assert html.read_text().startswith("<!DOCTYPE html>")
     table = captured.out
     assert "tracking_rms" in table and "tube" in table
@@ -51,15 +52,46 @@ def test_bad_argument_exits_nonzero_with_one_line():
     assert "Traceback" not in result.stderr
 
 
-def test_progress_bar_draws_on_stderr(capsys):
+class _Terminal(io.StringIO):
+    def isatty(self):
+        return True
+
+
+def _drive(bar, times):
     from pydrake.systems.framework import LeafSystem
 
-    from drake_deepmpc.closed_loop import ProgressBar
-
     context = LeafSystem().CreateDefaultContext()
-    bar = ProgressBar("deep", steps=4, time_step=0.5, width=8)
-    for t in (0.0, 0.5, 1.0, 1.5):
+    for t in times:
         context.SetTime(t)
         bar(context)
-    err = capsys.readouterr().err
-    assert "deep [##......] 1/4" in err and "deep [########] 4/4" in err
+    bar.close()
+
+
+def test_progress_bar_draws_on_a_terminal():
+    from drake_deepmpc.closed_loop import ProgressBar
+
+    terminal = _Terminal()
+    _drive(ProgressBar("deep", steps=4, time_step=0.5, file=terminal), (0, 0.5, 1.5))
+    text = terminal.getvalue()
+    assert "deep" in text and "4/4" in text
+
+
+def test_progress_bar_is_silent_when_not_a_terminal():
+    from drake_deepmpc.closed_loop import ProgressBar
+
+    log = io.StringIO()  # e.g. `make demo > log`: no bar redraws in it
+    _drive(ProgressBar("deep", steps=4, time_step=0.5, file=log), (0, 0.5, 1.5))
+    assert log.getvalue() == ""
+
+
+def test_config_command_prints_every_field(capsys):
+    assert main(["config"]) == 0
+    out = capsys.readouterr().out
+    for field in ("steps: 100", "mass: 15.0", "horizon: 100", "buffer_capacity: 40"):
+        assert field in out
+
+
+def test_unknown_solver_is_refused_with_the_choices(capsys):
+    assert main(["run", "--solver", "cplex"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--solver" in err[0] and "clarabel" in err[0]

@@ -5,6 +5,7 @@ from drake_deepmpc.closed_loop import build_closed_loop, simulate
 from drake_deepmpc.config import ControllerConfig, TrackingMpcConfig, replace
 from drake_deepmpc.controllers import build_tube_mpc_controller
 from drake_deepmpc.experiments.plain_loop import run_plain_loop
+from drake_deepmpc.systems.tracking_mpc import MpcDiagnostics
 
 STEPS = 30
 
@@ -45,7 +46,7 @@ def test_real_time_mode_diagram_equals_its_plain_loop(robot, solver):
     log = simulate(loop, 15)
     plain = run_plain_loop(robot, config, 15, learning=False)
     np.testing.assert_allclose(log.states, plain.states, rtol=0, atol=1e-9)
-    assert np.all(log["mpc_diagnostics"][:, 0] == 1)
+    assert np.all(MpcDiagnostics(log["mpc_diagnostics"].T).solved == 1)
 
 
 def test_logs_hold_every_signal_per_sample(robot, tube_log):
@@ -56,7 +57,8 @@ def test_logs_hold_every_signal_per_sample(robot, tube_log):
         ("mpc_control", 2),
         ("disturbance", 2),
         ("state_reference", 55),
-        ("mpc_diagnostics", 4),
+        ("mpc_diagnostics", 5),
+        ("governor_diagnostics", 4),
     ]:
         assert tube_log[name].shape == (STEPS, size)
     np.testing.assert_array_equal(tube_log["control"], tube_log["mpc_control"])

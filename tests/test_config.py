@@ -1,19 +1,57 @@
+import numpy as np
 import pytest
+from pydrake.common.yaml import yaml_load_typed
 
 from drake_deepmpc.config import (
     ControllerConfig,
-    ExperimentConfig,
     LearningConfig,
     ReferenceGovernorConfig,
     TrackingMpcConfig,
-    load_config,
     replace,
-    validate_controller_config,
+)
+from drake_deepmpc.experiments.config import (
+    ExperimentConfig,
+    dump_config,
+    load_config,
 )
 
 
 def test_packaged_paper_config_is_the_default():
     assert load_config() == ExperimentConfig()
+
+
+def test_the_paper_numbers_have_one_source(robot):
+    config = ExperimentConfig()
+    assert config.model.mass == robot.mass == 15.0
+    np.testing.assert_array_equal(config.model.initial_state, robot.initial_state)
+    assert config.controller.mpc.terminal_weights == [1e5] * 5
+    assert config.controller.learning.hidden_sizes == [8, 12, 4]
+
+
+def test_dumped_config_loads_back_equal():
+    config = replace(ExperimentConfig(), steps=7)
+    assert yaml_load_typed(schema=ExperimentConfig, data=dump_config(config)) == config
+
+
+def test_old_imports_still_work():
+    from drake_deepmpc import config as old
+
+    assert old.ExperimentConfig is ExperimentConfig
+    assert old.load_config is load_config
+    assert old.make_skid_steer(old.SkidSteerConfig()).mass == 15.0
+    with pytest.raises(AttributeError):
+        old.NoSuchName  # noqa: B018
+
+
+def test_spread_length_follows_the_model():
+    config = replace(
+        ExperimentConfig(),
+        authority_estimation=replace(
+            ExperimentConfig().authority_estimation, initial_state_spread=[0.1] * 4
+        ),
+    )
+    with pytest.raises(ValueError, match="a list of 5 numbers"):
+        config.validate()
 
 
 def test_unknown_yaml_key_is_refused(tmp_path):
@@ -52,4 +90,4 @@ def test_missing_config_file_is_a_clear_error(tmp_path):
 def test_invalid_controller_config_names_the_field(robot, change, field):
     config = replace(ControllerConfig(), **change)
     with pytest.raises(ValueError, match=field.replace(".", r"\.")):
-        validate_controller_config(config, robot)
+        config.validate(robot)

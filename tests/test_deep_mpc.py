@@ -5,17 +5,16 @@ from pydrake.systems.analysis import Simulator
 from drake_deepmpc.closed_loop import build_closed_loop, simulate
 from drake_deepmpc.config import ControllerConfig, LearningConfig, replace
 from drake_deepmpc.controllers import (
+    TubeMpcController,
     build_deep_mpc_controller,
     build_tube_mpc_controller,
 )
 from drake_deepmpc.experiments.plain_loop import run_plain_loop
 from drake_deepmpc.learning.features import FeatureNetwork
 from drake_deepmpc.systems.adaptive_output_layer import (
-    LEARNING_DIAGNOSTICS,
     AdaptiveOutputLayer,
+    LearningDiagnostics,
 )
-from drake_deepmpc.systems.feature_trainer import FeatureTrainer
-from drake_deepmpc.systems.replay_buffer import ReplayBuffer
 
 STEPS = 45  # trainings at T_1 = 20 and T_2 = 40
 LEARNING = LearningConfig(sgd_iterations=40, buffer_capacity=20)
@@ -37,22 +36,10 @@ def deep_log(deep_loop):
 
 
 def _version(log):
-    return log["learning_diagnostics"][:, LEARNING_DIAGNOSTICS.index("feature_version")]
+    return LearningDiagnostics(log["learning_diagnostics"].T).feature_version
 
 
-def test_ports_and_feedthrough(robot, deep_config, deep_loop):
-    network = FeatureNetwork(5)
-    theta = network.initial_parameters(0)
-    layer = AdaptiveOutputLayer(robot, deep_config, network, theta)
-    ua = layer.GetOutputPort("learning_control").get_index()
-    assert layer.HasDirectFeedthrough(layer.GetInputPort("state").get_index(), ua)
-    assert not layer.HasDirectFeedthrough(
-        layer.GetInputPort("mpc_control").get_index(), ua
-    )
-    assert not ReplayBuffer(robot, deep_config).HasAnyDirectFeedthrough()
-    assert not FeatureTrainer(
-        robot, deep_config, network, theta
-    ).HasAnyDirectFeedthrough()
+def test_control_is_direct_feedthrough_of_state(deep_loop):
     controller = deep_loop.controller
     assert controller.HasDirectFeedthrough(
         controller.GetInputPort("state").get_index(),
@@ -125,27 +112,6 @@ def test_fresh_context_reproduces_bit_for_bit(deep_loop, deep_log):
     )
 
 
-def test_copying_a_running_training_job_does_not_wait_for_it():
-    import copy
-    import threading
-    from concurrent.futures import Future
-
-    from drake_deepmpc.systems.feature_trainer import TrainingJob
-
-    running = Future()  # not finished: a copy that waited for it would block
-    copies = []
-    worker = threading.Thread(
-        target=lambda: copies.append(copy.deepcopy(TrainingJob(future=running)))
-    )
-    worker.start()
-    worker.join(timeout=30)
-    blocked = worker.is_alive()
-    running.set_result(np.ones(3))  # releases a blocked copy either way
-    worker.join()
-    assert not blocked, "deepcopy waited for the training thread"
-    np.testing.assert_array_equal(copies[0].result(), np.ones(3))
-
-
 def test_background_training_gives_identical_results(robot, deep_config, deep_log):
     config = replace(deep_config, learning=replace(LEARNING, background_training=True))
     loop = build_closed_loop(robot, build_deep_mpc_controller(robot, config))
@@ -169,22 +135,22 @@ def test_zero_authority_deep_mpc_is_exactly_tube_mpc(robot):
 def test_learning_disabled_builds_the_tube_controller(robot):
     config = replace(ControllerConfig(), learning=replace(LEARNING, enabled=False))
     controller = build_deep_mpc_controller(robot, config)
-    assert controller.get_name() == "tube_mpc_controller"
+    assert isinstance(controller, TubeMpcController)
 
 
 def test_update_law_uses_the_previous_sample(robot, deep_config, deep_log):
     """Eq. (14) from the logs: ũ_{t−1} = g†(x_t − f̄(x_{t−1}, u^m_{t−1})) equals
     u^a_{t−1} + h(x_{t−1}), and K_t = Proj(K_{t−1} + θ/||φ||² φ ũᵀ) with
     φ = φ_{j−1}(x_{t−1}), the features in use at t−1, also at t_1 = 21."""
-    utilde = deep_log["learning_diagnostics"][:, len(LEARNING_DIAGNOSTICS) :]
+    utilde = deep_log["apparent_disturbance"]
     expected = deep_log["learning_control"][:-1] + deep_log["disturbance"][:-1]
     np.testing.assert_allclose(utilde[1:], expected, atol=1e-12)
     network = FeatureNetwork(5, deep_config.learning.hidden_sizes)
-    theta0 = network.initial_parameters(deep_config.learning.seed)
-    layer = AdaptiveOutputLayer(robot, deep_config, network, theta0)
+    params0 = network.initial_parameters(deep_config.learning.seed)
+    layer = AdaptiveOutputLayer(robot, deep_config, network, params0)
     K = deep_log["output_layer"].reshape(-1, 5, 2)
     for t in (5, 21):  # an ordinary sample, and the first transfer t_1
-        phi = network.features(theta0, deep_log.states[t - 1])
+        phi = network.features(params0, deep_log.states[t - 1])
         K_bar = K[t - 1] + 0.5 / (phi @ phi) * np.outer(phi, utilde[t])
         scale = np.minimum(1.0, layer.bound / np.linalg.norm(K_bar, axis=0))
         np.testing.assert_allclose(K[t], K_bar * scale, atol=1e-12)

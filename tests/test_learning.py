@@ -10,19 +10,17 @@ from drake_deepmpc.learning.adaptation import (
     update_output_layer,
 )
 from drake_deepmpc.learning.disturbance_bounds import estimate_disturbance_bounds
-from drake_deepmpc.learning.experience_selection import min_singular_value
 from drake_deepmpc.learning.features import FeatureNetwork
 from drake_deepmpc.learning.training import feature_loss, train_hidden_layers
-from drake_deepmpc.systems.replay_buffer import BufferContents, record
 
 
 def test_update_law_matches_a_hand_computation():
     K = np.array([[0.1, -0.2], [0.0, 0.3], [0.5, 0.0]])
     phi = np.array([1.0, 0.5, -0.5])  # ||φ||² = 1.5
     utilde = np.array([2.0, -1.0])
-    theta = 0.5
+    params = 0.5
     expected = K + (0.5 / 1.5) * np.array([[2.0, -1.0], [1.0, -0.5], [-1.0, 0.5]])
-    np.testing.assert_allclose(update_output_layer(K, phi, utilde, theta), expected)
+    np.testing.assert_allclose(update_output_layer(K, phi, utilde, params), expected)
 
 
 def test_update_law_moves_the_learning_control_towards_minus_h():
@@ -60,61 +58,34 @@ def test_projection_keeps_columns_within_the_bound(values, bound):
         np.testing.assert_allclose(K[:, i], expected)
 
 
-def test_buffer_selection_never_decreases_sigma_min_and_respects_capacity():
-    rng = np.random.default_rng(3)
-    capacity = 8
-    contents = BufferContents(np.zeros((0, 5)), np.zeros((0, 2)), None)
-    sigma = []
-    for _ in range(200):
-        x = rng.normal(size=5)
-        contents = record(contents, x, rng.normal(size=2), capacity, 1e-3)
-        assert contents.states.shape[0] <= capacity
-        assert contents.labels.shape[0] == contents.states.shape[0]
-        if contents.states.shape[0] == capacity:
-            sigma.append(min_singular_value(contents.states))
-    assert len(sigma) > 100
-    assert np.all(np.diff(sigma) >= -1e-12)
-    assert sigma[-1] > sigma[0]
-
-
-def test_buffer_skips_points_that_are_not_novel():
-    contents = BufferContents(np.zeros((0, 2)), np.zeros((0, 1)), None)
-    contents = record(contents, np.array([1.0, 0.0]), [0.5], 4, 0.1)
-    contents = record(contents, np.array([1.01, 0.0]), [0.5], 4, 0.1)  # 1e-4/1.01 < ε
-    assert contents.states.shape[0] == 1
-    contents = record(contents, np.array([1.5, 0.0]), [0.7], 4, 0.1)
-    assert contents.states.shape[0] == 2
-    np.testing.assert_array_equal(contents.labels[:, 0], [0.5, 0.7])
-
-
 def test_features_start_with_one_and_are_bounded():
     network = FeatureNetwork(5, (8, 12, 4))
     assert network.num_parameters == 5 * 8 + 8 + 8 * 12 + 12 + 12 * 4 + 4
-    theta = network.initial_parameters(0)
+    params = network.initial_parameters(0)
     X = np.random.default_rng(0).normal(scale=3, size=(20, 5))
-    phi = network.features_batch(theta, X)
+    phi = network.features_batch(params, X)
     assert phi.shape == (20, 5)
     np.testing.assert_array_equal(phi[:, 0], 1.0)
     assert np.all(np.abs(phi[:, 1:]) <= 1)
-    np.testing.assert_array_equal(network.initial_parameters(0), theta)
-    assert not np.array_equal(network.initial_parameters(1), theta)
+    np.testing.assert_array_equal(network.initial_parameters(0), params)
+    assert not np.array_equal(network.initial_parameters(1), params)
 
 
 def test_trainer_with_frozen_output_layer_reduces_the_loss():
     network = FeatureNetwork(5, (8, 12, 4))
     rng = np.random.default_rng(7)
-    theta = network.initial_parameters(0)
+    params = network.initial_parameters(0)
     K = rng.normal(size=(5, 2))
     X = rng.uniform(-1, 1, size=(40, 5))
     labels = np.stack([np.sin(2 * X[:, 0]), np.cos(X[:, 2]) - X[:, 1]], axis=1)
 
     def train():
         return train_hidden_layers(
-            network, theta, K, X, labels,
+            network, params, K, X, labels,
             iterations=300, batch_size=16, learning_rate=0.01, seed=(0, 1),
         )  # fmt: skip
 
-    before = feature_loss(network, theta, K, X, labels)
+    before = feature_loss(network, params, K, X, labels)
     trained = train()
     assert feature_loss(network, trained, K, X, labels) < 0.8 * before
     np.testing.assert_array_equal(trained, train())  # seeded minibatches
@@ -149,8 +120,8 @@ def test_numpy_features_equal_the_torch_network():
     network = FeatureNetwork(5, (8, 12, 4))
     rng = np.random.default_rng(11)
     for seed in range(3):
-        theta = network.initial_parameters(seed) + rng.normal(scale=0.3, size=208)
+        params = network.initial_parameters(seed) + rng.normal(scale=0.3, size=208)
         X = rng.normal(scale=2, size=(10, 5))
-        torch_phi = network.features_batch(theta, X)
-        numpy_phi = np.array([network.features(theta, x) for x in X])
+        torch_phi = network.features_batch(params, X)
+        numpy_phi = np.array([network.features(params, x) for x in X])
         np.testing.assert_allclose(numpy_phi, torch_phi, rtol=0, atol=1e-14)

@@ -4,6 +4,7 @@ from pydrake.systems.analysis import Simulator
 
 from drake_deepmpc.config import ControllerConfig, ReferenceGovernorConfig, replace
 from drake_deepmpc.systems.reference_governor import (
+    GovernorDiagnostics,
     InfeasibleReferenceError,
     ReferenceGovernor,
     tightened_sets,
@@ -38,6 +39,7 @@ def test_ports_and_no_feedthrough(governor):
     ]
     assert governor.GetOutputPort("state_reference").size() == 11 * 5
     assert governor.GetOutputPort("input_reference").size() == 10 * 2
+    assert governor.GetOutputPort("governor_diagnostics").size() == 4
     assert not governor.HasAnyDirectFeedthrough()
 
 
@@ -82,6 +84,28 @@ def test_replans_from_the_next_reference_point_when_the_target_changes(
     np.testing.assert_allclose(plan.states[-1], new_target, atol=1e-9)
     xr = governor.GetOutputPort("state_reference").Eval(context).reshape(11, 5)
     np.testing.assert_allclose(xr[0], paper_plan.states[11])
+    book = GovernorDiagnostics(
+        governor.GetOutputPort("governor_diagnostics").Eval(context)
+    )
+    assert (book.step, book.plan_start, book.failed_replans) == (11, 11, 0)
+    assert book.plan_cost == pytest.approx(governor.get_plan(context).cost)
+
+
+def test_a_failed_replan_keeps_the_plan_and_is_counted(robot, governor, paper_plan):
+    context = governor.CreateDefaultContext()
+    governor.GetInputPort("state").FixValue(context, robot.initial_state)
+    target = governor.GetInputPort("target").FixValue(context, robot.state_setpoint)
+    simulator = Simulator(governor, context)
+    simulator.Initialize()
+    # Out of reach: x^s with a cross-track error outside X_r.
+    target.GetMutableData().set_value(robot.state_setpoint + [0.0, 0.49, 0, 0, 0])
+    simulator.AdvanceTo(3.5 * robot.time_step)
+    assert governor.failed_replans(context) == 1  # one change, one attempt
+    np.testing.assert_array_equal(governor.get_plan(context).states, paper_plan.states)
+    book = GovernorDiagnostics(
+        governor.GetOutputPort("governor_diagnostics").Eval(context)
+    )
+    assert book.failed_replans == 1 and book.plan_start == 0
 
 
 def test_infeasible_program_names_the_sets_to_relax(robot):

@@ -22,13 +22,13 @@ from drake_deepmpc.config import (
 from drake_deepmpc.controllers import build_deep_mpc_controller
 from drake_deepmpc.learning.adaptation import learning_control_bound
 from drake_deepmpc.models import SkidSteerRobot
-from drake_deepmpc.systems.adaptive_output_layer import LEARNING_DIAGNOSTICS
+from drake_deepmpc.systems.adaptive_output_layer import LearningDiagnostics
 from drake_deepmpc.systems.plant import ControlAffinePlant
 from drake_deepmpc.systems.reference_governor import (
     InfeasibleReferenceError,
     tightened_sets,
 )
-from drake_deepmpc.systems.tracking_mpc import DIAGNOSTICS
+from drake_deepmpc.systems.tracking_mpc import SOLVER_RAISED, MpcDiagnostics
 
 #: (CLI arguments or YAML text, the field the one-line message must name).
 BAD_INPUTS = [
@@ -36,7 +36,7 @@ BAD_INPUTS = [
     (["--ua-max", "-0.5"], "learning_authority"),
     (["--ua-max", "lots"], "--ua-max"),
     (["--steps", "0"], "steps"),
-    (["--solver", "cplex"], "mpc.solver"),
+    (["--solver", "cplex"], "--solver"),
     ("controller: {mpc: {horizon: 0}}", "mpc.horizon"),
     ("model: {time_step: 0.0}", "model.time_step"),
     ("controller: {learning: {buffer_capacity: 0}}", "learning.buffer_capacity"),
@@ -136,10 +136,12 @@ def _random_scenario(start, ua_fraction, scale, offset, seed):
     assert np.all(np.isfinite(u)) and np.all(np.isfinite(ua))
     assert np.max(np.abs(u)) <= nominal.u_max + 1e-9
     assert np.max(np.abs(ua)) <= learning_control_bound(ua_max, 2, 4) + 1e-9
-    failures = log["mpc_diagnostics"][:, DIAGNOSTICS.index("solved")] == 0
-    np.testing.assert_array_equal(
-        failures, log["mpc_diagnostics"][:, DIAGNOSTICS.index("fallback")] == 1
-    )
+    mpc = MpcDiagnostics(log["mpc_diagnostics"].T)
+    failures = mpc.solved == 0
+    # A sample counts as failed exactly when the solver's status says so, and
+    # the running count adds them up.
+    np.testing.assert_array_equal(failures, mpc.status != 0)
+    np.testing.assert_array_equal(mpc.failures, np.cumsum(failures))
     SCENARIOS["run"] += 1
     SCENARIOS["steps"] += u.shape[0]
     SCENARIOS["mpc_failures"] += int(np.sum(failures))
@@ -173,34 +175,17 @@ class CorruptSensor(LeafSystem):
 def test_injected_faults_are_survived_and_reported(robot):
     config = _real_time(3.0, 0)
     controller = build_deep_mpc_controller(robot, config)
-    # The solver fails at samples 3, 4 and 17, told apart by the reference
-    # x^r_t that the MPC's linear cost carries (-2 Q x^r_t) ...
-    plan = controller.GetSubsystemByName("reference_governor").plan(
-        robot.initial_state, robot.state_setpoint
-    )
-    Q = np.array(config.mpc.state_weights)
-    program = controller.GetSubsystemByName("tracking_mpc")._program
-    real_solve = program.solve
-
-    def failing_solve(states, inputs):
-        x_ref = -program.reference_cost.evaluator().a()[:5] / (2 * Q)
-        t = int(np.argmin(np.linalg.norm(plan.states - x_ref, axis=1)))
-        if t in (3, 4, 17):
-            raise RuntimeError("injected solver failure")
-        return real_solve(states, inputs)
-
-    program.solve = failing_solve
     # ... the trainer emits NaN ...
-    trainer = controller.GetSubsystemByName("feature_trainer")
-    trainer.train = lambda theta, *args: np.full_like(theta, np.nan)
+    trainer = controller.trainer()
+    trainer.train = lambda params, *args: np.full_like(params, np.nan)
     # ... and the measured state is NaN at samples 8 and 9.
     builder = DiagramBuilder()
     plant = builder.AddSystem(ControlAffinePlant(robot))
     sensor = builder.AddSystem(CorruptSensor(robot.time_step, (8, 9)))
     builder.AddSystem(controller)
     builder.Connect(plant.GetOutputPort("state"), sensor.get_input_port(0))
-    builder.Connect(sensor.get_output_port(0), controller.GetInputPort("state"))
-    builder.Connect(controller.GetOutputPort("control"), plant.GetInputPort("control"))
+    builder.Connect(sensor.get_output_port(0), controller.get_input_port_state())
+    builder.Connect(controller.get_output_port_control(), plant.GetInputPort("control"))
     Ts = robot.time_step
     logs = {
         name: LogVectorOutput(controller.GetOutputPort(name), builder, Ts)
@@ -211,24 +196,38 @@ def test_injected_faults_are_survived_and_reported(robot):
             "training_diagnostics",
         )
     }
-    u_plant = LogVectorOutput(controller.GetOutputPort("control"), builder, Ts)
     diagram = builder.Build()
     simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    # The solver raises at samples 3, 4 and 17 of this context's program ...
+    mpc = controller.mpc()
+    program = mpc.get_program(mpc.GetMyContextFromRoot(context))
+    real_solve = program.solve
+
+    def failing_solve(states, inputs):
+        if round(context.get_time() / Ts) in (3, 4, 17):
+            raise RuntimeError("injected solver failure")
+        return real_solve(states, inputs)
+
+    program.solve = failing_solve
     simulator.AdvanceTo(34.5 * Ts)  # 35 samples; T_1 = 10, T_2 = 20, T_3 = 30
-    context = simulator.get_context()
     data = {name: log.FindLog(context).data().T for name, log in logs.items()}
-    u = u_plant.FindLog(context).data().T
+    u = data["control"]
     assert u.shape == (35, 2)
     assert np.all(np.isfinite(u)) and np.max(np.abs(u)) <= robot.u_max
-    solved = data["mpc_diagnostics"][:, DIAGNOSTICS.index("solved")]
+    mpc_diagnostics = MpcDiagnostics(data["mpc_diagnostics"].T)
     # 3, 4 and 17 failed; 8 and 9 had no state to solve from.
-    np.testing.assert_array_equal(np.flatnonzero(solved == 0), [3, 4, 8, 9, 17])
-    faults = data["learning_diagnostics"][:, LEARNING_DIAGNOSTICS.index("state_fault")]
-    np.testing.assert_array_equal(np.flatnonzero(faults), [8, 9])
-    version = data["learning_diagnostics"][
-        :, LEARNING_DIAGNOSTICS.index("feature_version")
-    ]
-    np.testing.assert_array_equal(version, 0)  # NaN features never reached the loop
+    np.testing.assert_array_equal(
+        np.flatnonzero(mpc_diagnostics.solved == 0), [3, 4, 8, 9, 17]
+    )
+    np.testing.assert_array_equal(
+        mpc_diagnostics.status[[3, 4, 17]], float(SOLVER_RAISED)
+    )
+    assert mpc_diagnostics.failures[-1] == 5
+    learning = LearningDiagnostics(data["learning_diagnostics"].T)
+    np.testing.assert_array_equal(np.flatnonzero(learning.state_fault), [8, 9])
+    # NaN features never reached the loop.
+    np.testing.assert_array_equal(learning.feature_version, 0)
     np.testing.assert_array_equal(data["training_diagnostics"][-1], [0, 3])
     state = plant.GetMyContextFromRoot(context).get_discrete_state_vector()
     assert np.all(np.isfinite(state.CopyToVector()))
@@ -248,13 +247,13 @@ def test_a_run_starts_from_a_saved_network(learned):
     loop, log, path = learned
     context = loop.diagram.CreateDefaultContext()
     load_network(path, loop.controller, context)
-    layer = loop.controller.GetSubsystemByName("adaptive_output_layer")
+    layer = loop.controller.layer()
     memory = layer.memory(layer.GetMyContextFromRoot(context))
     saved = layer.memory(layer.GetMyContextFromRoot(log.context))
     np.testing.assert_allclose(memory.K, saved.K, rtol=1e-12)  # already within W̄
-    np.testing.assert_array_equal(memory.theta, saved.theta)
+    np.testing.assert_array_equal(memory.params, saved.params)
     assert memory.feature_version == saved.feature_version == 2
-    buffer = loop.controller.GetSubsystemByName("replay_buffer")
+    buffer = loop.controller.buffer()
     np.testing.assert_array_equal(
         buffer.contents(buffer.GetMyContextFromRoot(context)).states,
         buffer.contents(buffer.GetMyContextFromRoot(log.context)).states,
@@ -270,7 +269,7 @@ def test_a_network_loaded_under_less_authority_is_projected(learned, robot):
     smaller = build_deep_mpc_controller(robot, _real_time(1.0, 0))
     context = smaller.CreateDefaultContext()
     load_network(path, smaller, context)
-    layer = smaller.GetSubsystemByName("adaptive_output_layer")
+    layer = smaller.layer()
     K = layer.memory(layer.GetMyContextFromRoot(context)).K
     assert np.all(np.linalg.norm(K, axis=0) <= layer.bound * (1 + 1e-12))
 

@@ -3,7 +3,12 @@ import pytest
 
 from drake_deepmpc.config import ControllerConfig, TrackingMpcConfig, replace
 from drake_deepmpc.systems.reference_governor import reference_preview
-from drake_deepmpc.systems.tracking_mpc import DIAGNOSTICS, TrackingMPC
+from drake_deepmpc.systems.tracking_mpc import (
+    STATE_NOT_FINITE,
+    MpcDiagnostics,
+    TrackingMPC,
+    status_name,
+)
 
 
 @pytest.fixture(scope="module")
@@ -17,7 +22,9 @@ def test_ports_and_feedthrough(mpc):
     control = mpc.GetOutputPort("mpc_control").get_index()
     for i in range(4):
         assert mpc.HasDirectFeedthrough(i, control)
-    assert mpc.GetOutputPort("mpc_diagnostics").size() == len(DIAGNOSTICS)
+    assert mpc.GetOutputPort("mpc_diagnostics").size() == len(
+        MpcDiagnostics.get_fields()
+    )
     assert mpc.GetOutputPort("predicted_states").size() == 11 * 5
 
 
@@ -76,9 +83,44 @@ def test_failed_solve_falls_back_to_the_previous_plan_within_bounds(robot, paper
     ua = np.array([0.6, 0.6])
     step = mpc.solve(x, ua, xr, ur, previous)
     assert not step.solved
+    assert status_name(step.status) == "IterationLimit"
     np.testing.assert_allclose(step.control, robot.u_max - ua)  # 9.9 clipped
     assert np.all(np.isfinite(step.control))
-    assert step.diagnostics()[DIAGNOSTICS.index("fallback")] == 1.0
+
+
+def test_a_state_that_is_not_finite_falls_back_without_a_solve(robot, paper_plan):
+    mpc = TrackingMPC(robot, ControllerConfig())
+    xr, ur = reference_preview(paper_plan, 0, 10)
+    step = mpc.solve(np.full(5, np.nan), np.zeros(2), xr, ur)
+    assert not step.solved and step.status == STATE_NOT_FINITE
+    assert status_name(step.status) == "StateNotFinite"
+    np.testing.assert_array_equal(step.control, np.clip(ur[0], -9.4, 9.4))
+
+
+def test_diagnostics_port_counts_failures_in_the_context(robot, paper_plan):
+    mpc = TrackingMPC(robot, replace(ControllerConfig(), mpc=TrackingMpcConfig()))
+    context = mpc.CreateDefaultContext()
+    xr, ur = reference_preview(paper_plan, 0, 10)
+    state = mpc.GetInputPort("state").FixValue(context, robot.initial_state)
+    mpc.GetInputPort("state_reference").FixValue(context, xr.ravel())
+    mpc.GetInputPort("input_reference").FixValue(context, ur.ravel())
+    port = mpc.GetOutputPort("mpc_diagnostics")
+    ok = MpcDiagnostics(port.Eval(context))
+    assert (ok.solved, ok.status, ok.failures) == (1, 0, 0)
+    assert ok.cost == pytest.approx(0.0, abs=1e-6) and ok.solve_time_ms > 0
+    state.GetMutableData().set_value(np.full(5, np.nan))
+    failed = MpcDiagnostics(port.Eval(context))
+    assert (failed.solved, failed.status, failed.failures) == (0, STATE_NOT_FINITE, 1)
+    assert np.isnan(failed.cost)
+    context.SetDiscreteState(mpc.EvalUniquePeriodicDiscreteUpdate(context))
+    assert mpc.failure_count(context) == 1
+
+
+def test_each_context_solves_its_own_program(robot, mpc):
+    a, b = mpc.CreateDefaultContext(), mpc.CreateDefaultContext()
+    assert mpc.get_program(a) is mpc.get_program(a)
+    assert mpc.get_program(a) is not mpc.get_program(b)
+    assert mpc.get_program(a.Clone()) is not mpc.get_program(a)
 
 
 def test_unconnected_learning_control_reads_as_zero(robot, mpc, paper_plan):

@@ -10,14 +10,10 @@ import numpy as np
 
 from drake_deepmpc.checkpoint import load_network, save_network
 from drake_deepmpc.closed_loop import SimulationLog, build_closed_loop, simulate
-from drake_deepmpc.config import (
-    ExperimentConfig,
-    make_skid_steer,
-    replace,
-    validate_experiment_config,
-)
+from drake_deepmpc.config import replace
 from drake_deepmpc.controllers import CONTROLLERS
 from drake_deepmpc.experiments.authority import estimate_learning_authority
+from drake_deepmpc.experiments.config import ExperimentConfig, make_skid_steer
 from drake_deepmpc.metrics import closed_loop_metrics, learning_metrics
 
 
@@ -32,27 +28,34 @@ class RunResult:
 
 
 def run_controller(
-    name, model, controller_config, steps, progress=False, network=None
+    name,
+    model,
+    controller_config,
+    steps,
+    progress=False,
+    load_from=None,
+    save_to=None,
 ) -> RunResult:
     """Builds controller ``name`` ("tube" or "deep"), closes the loop on
     ``model``'s plant and runs ``steps`` samples with the Simulator (with a
     progress bar on stderr if ``progress``).
 
     Args:
-        network: Optional (load_path, save_path) for Deep MPC: start from a
-            network saved by :func:`~drake_deepmpc.checkpoint.save_network`
-            and/or save the learned one after the run (either may be None).
+        load_from: Deep MPC only: start from a network saved by
+            :func:`~drake_deepmpc.checkpoint.save_network` in this file.
+        save_to: Deep MPC only: save the learned network to this file.
     """
-    controller = CONTROLLERS[name](model, controller_config)
+    controller = CONTROLLERS[name](
+        model, controller_config, name=f"{name}_mpc_controller"
+    )
     loop = build_closed_loop(model, controller)
     context = loop.diagram.CreateDefaultContext()
-    load_path, save_path = network or (None, None)
-    if load_path is not None:
-        load_network(load_path, loop.controller, context)
+    if load_from is not None:
+        load_network(load_from, loop.controller, context)
     log = simulate(loop, steps, context, progress=name if progress else None)
-    if save_path is not None:
-        save_network(save_path, loop.controller, log.context)
-    governor = loop.controller.GetSubsystemByName("reference_governor")
+    if save_to is not None:
+        save_network(save_to, loop.controller, log.context)
+    governor = loop.controller.governor()
     governor_context = governor.GetMyContextFromRoot(log.context)
     n = model.num_states
     final_reference = governor.preview(governor_context)[0][0]
@@ -81,19 +84,16 @@ def run_experiment(
     Returns:
         A dict name -> :class:`RunResult`.
     """
-    validate_experiment_config(config)
+    config.validate()
     model = make_skid_steer(config.model)
-    results = {
-        name: run_controller(
-            name,
-            model,
-            config.controller,
-            config.steps,
-            progress,
-            (load_network_from, save_network_to) if name == "deep" else None,
+    results = {}
+    for name in controllers or CONTROLLERS:
+        network = {}
+        if name == "deep":
+            network = {"load_from": load_network_from, "save_to": save_network_to}
+        results[name] = run_controller(
+            name, model, config.controller, config.steps, progress, **network
         )
-        for name in (controllers or CONTROLLERS)
-    }
     if out_dir is not None:
         write_results(
             model, results, Path(out_dir), config.controller.learning_authority

@@ -17,7 +17,7 @@ from drake_deepmpc.systems.adaptive_output_layer import (
     AdaptiveOutputLayer,
     LearningMemory,
 )
-from drake_deepmpc.systems.feature_trainer import FeatureTrainer, acceptable
+from drake_deepmpc.systems.feature_trainer import FeatureTrainer
 from drake_deepmpc.systems.reference_governor import (
     ReferenceGovernor,
     reference_preview,
@@ -45,63 +45,57 @@ class PlainLoopResult:
 
 def run_plain_loop(model, config, steps, learning=True, x0=None):
     """Runs Algorithm 3 (``learning``) or tube MPC for ``steps`` samples on
-    the true plant, with the same systems (and so the same programs) the
-    diagram uses.
+    the true plant, with the same systems' pure functions (and the same
+    programs) the diagram uses.
 
     Returns:
         A :class:`PlainLoopResult`.
     """
     governor = ReferenceGovernor(model, config)
     mpc = TrackingMPC(model, config)
+    program = mpc.make_program()
     x = np.array(model.initial_state if x0 is None else x0, dtype=float)
     plan = governor.plan(x, model.state_setpoint)
     lc = config.learning
     if learning:
         network = FeatureNetwork(model.num_states, lc.hidden_sizes)
-        theta0 = network.initial_parameters(lc.seed)
-        layer = AdaptiveOutputLayer(model, config, network, theta0)
-        trainer = FeatureTrainer(model, config, network, theta0)
+        params0 = network.initial_parameters(lc.seed)
+        layer = AdaptiveOutputLayer(model, config, network, params0)
+        trainer = FeatureTrainer(model, config, network, params0)
         memory = LearningMemory(
-            np.zeros((network.num_features, model.num_inputs)), theta0, 0, None
+            np.zeros((network.num_features, model.num_inputs)), params0, 0, None
         )
         buffer = BufferContents(
             np.zeros((0, model.num_states)), np.zeros((0, model.num_inputs)), None
         )
-        trainer_theta, version, pending, release = theta0, 0, None, 0
+        trainer_state = trainer.initial_state(params0)
     times = {"adaptation": [], "buffer": [], "mpc": []}
     previous, states, controls, failures = None, [x], [], 0
     for t in range(steps):
         ua = np.zeros(model.num_inputs)
         start = time.perf_counter()
         if learning:
-            ready = pending is not None and t >= release
-            accepted = ready and acceptable(pending, lc.max_parameter_magnitude)
-            step = layer.step(memory, x, (version + 1, pending) if accepted else None)
+            offer = trainer_state.offer(t, lc.max_parameter_magnitude)
+            step = layer.step(memory, x, offer)
             ua = step.learning_control
         times["adaptation"].append(time.perf_counter() - start)
         xr, ur = reference_preview(plan, t, mpc.horizon)
         start = time.perf_counter()
-        ms = mpc.solve(x, ua, xr, ur, previous)
+        ms = mpc.solve(x, ua, xr, ur, previous, program)
         times["mpc"].append(time.perf_counter() - start)
         failures += not ms.solved
         u = ua + ms.control
         if learning:
             # Algorithm 3's bookkeeping at the end of sample t.
-            if accepted:
-                trainer_theta, version = pending, version + 1
-            if ready:
-                pending = None
-            if t > 0 and t % lc.training_period == 0:
-                round_index = t // lc.training_period
-                pending = trainer.train(
-                    trainer_theta, step.K, buffer.states, buffer.labels, round_index
-                )
-                release = t + lc.transfer_delay
+            new_state = trainer.advance(
+                trainer_state, t, lambda inputs=(step.K, buffer): inputs
+            )
+            trainer_state = new_state or trainer_state
             buffer_start = time.perf_counter()
             buffer = record(buffer, x, -ua, lc.buffer_capacity, lc.novelty_threshold)
             times["buffer"].append(time.perf_counter() - buffer_start)
             memory = LearningMemory(
-                step.K, step.theta, step.feature_version, (x, ms.control, step.phi)
+                step.K, step.params, step.feature_version, (x, ms.control, step.phi)
             )
         else:
             times["buffer"].append(0.0)

@@ -10,24 +10,25 @@ from __future__ import annotations
 
 import csv
 import multiprocessing
-import sys
 import time
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
-from drake_deepmpc.config import ExperimentConfig, make_skid_steer, replace
+from drake_deepmpc.config import replace
 from drake_deepmpc.experiments.authority import (
     estimate_learning_authority,
     perturbed_initial_states,
 )
-from drake_deepmpc.experiments.diagnostics import (
+from drake_deepmpc.experiments.authority_report import (
     AuthorityReport,
     authority_report,
     infeasible_report,
 )
+from drake_deepmpc.experiments.config import ExperimentConfig, make_skid_steer
 from drake_deepmpc.systems.reference_governor import InfeasibleReferenceError
 
 #: The metrics kept per controller in the sweep's table.
@@ -87,7 +88,7 @@ def run_point(config: ExperimentConfig, point: SweepPoint) -> dict:
     try:
         tube = run_controller("tube", model, controller, config.steps)
         deep = run_controller("deep", model, controller, config.steps)
-    except (InfeasibleReferenceError, RuntimeError, ValueError) as error:
+    except (RuntimeError, ValueError) as error:
         # A run that fails is recorded, not raised: the sweep goes on.
         if isinstance(error, InfeasibleReferenceError):
             report = infeasible_report(model, point.ua_max, error)
@@ -148,34 +149,21 @@ def sweep(
     if ua_values is None:
         ua_values = default_ua_grid(model, ua_auto)
     points = [SweepPoint(float(ua), int(seed)) for ua in ua_values for seed in seeds]
-    bar = _Progress(len(points)) if progress else None
-    rows = []
     if executor is None:
-        for point in points:
-            rows.append(run_point(config, point))
-            bar and bar.advance()
+        runs = (run_point(config, point) for point in points)
     else:
         futures = [executor.submit(run_point, config, point) for point in points]
-        for future in as_completed(futures):
-            rows.append(future.result())
-            bar and bar.advance()
+        runs = (future.result() for future in as_completed(futures))
+    bar = tqdm(
+        runs,
+        total=len(points),
+        desc="sweep",
+        unit="run",
+        disable=None if progress else True,
+    )
+    rows = list(bar)
     rows.sort(key=lambda r: (r["ua_max"], r["seed"]))
     return SweepResult(rows, ua_auto, time.perf_counter() - start)
-
-
-class _Progress:
-    def __init__(self, total):
-        self.total, self.done = total, 0
-        self.advance(0)
-
-    def advance(self, count=1):
-        self.done += count
-        filled = 30 * self.done // self.total
-        bar = "#" * filled + "." * (30 - filled)
-        sys.stderr.write(f"\rsweep [{bar}] {self.done}/{self.total} runs")
-        if self.done == self.total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
 
 
 def write_csv(result: SweepResult, path):

@@ -21,7 +21,7 @@ def learning_control_bound(ua_max, num_inputs, num_tanh):
     return projection_bound(ua_max, num_inputs, num_tanh) * np.sqrt(1.0 + num_tanh)
 
 
-def update_output_layer(K, phi, apparent_disturbance, learning_rate):
+def update_output_layer(K, phi, apparent_disturbance, adaptation_rate):
     """Eq. (14): K̄_t = K_{t−1} + θ/||φ||² φ ũᵀ.
 
     Args:
@@ -30,9 +30,9 @@ def update_output_layer(K, phi, apparent_disturbance, learning_rate):
         apparent_disturbance: ũ_{t−1} = g(x_{t−1})^† (x_t − f̄(x_{t−1},
             u^m_{t−1})), which equals u^a_{t−1} + h(x_{t−1}) on the plant
             of eq. (1).
-        learning_rate: θ in (0, 1).
+        adaptation_rate: θ of eq. (14), in (0, 1).
     """
-    return K + (learning_rate / (phi @ phi)) * np.outer(phi, apparent_disturbance)
+    return K + (adaptation_rate / (phi @ phi)) * np.outer(phi, apparent_disturbance)
 
 
 def project_columns(K_bar, bound):

@@ -4,21 +4,23 @@ Hidden layers: ReLU, ReLU, …, then n_2 tanh units (the bounded activation the
 projection bound of eq. (16) relies on). The linear output layer K is not part
 of this module: the adaptive output layer keeps it, and u^a = −Kᵀφ(x).
 
-The module's weights are never stored on it between calls: every function here
-takes the flattened hidden-layer parameters ``theta`` (a state in some
-Context) and evaluates the network with ``torch.func.functional_call``.
+The network holds no weights: every function here takes the flattened
+hidden-layer parameters ``params`` (a state in some Context) and evaluates
+the layers with them, in torch (for training) or numpy (in the loop). No
+torch module is shared either, since ``torch.func.functional_call`` swaps a
+module's parameters in place and two contexts may evaluate at once.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import torch
-from torch import nn
-from torch.func import functional_call
+from torch.nn import functional
 
 
 class FeatureNetwork:
-    """φ_θ: R^n → R^{n_2+1}, with θ a flat float64 vector.
+    """φ: R^n → R^{n_2+1} of hidden-layer parameters ``params``, a flat float64
+    vector: for each layer its weights (row-major) then its biases.
 
     Args:
         num_states: n, the input size.
@@ -32,67 +34,62 @@ class FeatureNetwork:
                 f"hidden_sizes={list(hidden_sizes)} is invalid; allowed: a "
                 "non-empty list of positive layer sizes"
             )
-        layers = []
         sizes = [num_states, *hidden_sizes]
-        for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
-            layers.append(nn.Linear(a, b, dtype=torch.float64))
-            last = i == len(hidden_sizes) - 1
-            layers.append(nn.Tanh() if last else nn.ReLU())
-        self.module = nn.Sequential(*layers)
+        # (rows, columns) of each layer's weight matrix.
+        self._layers = list(zip(sizes[1:], sizes[:-1]))
         self.num_states = num_states
         self.num_features = hidden_sizes[-1] + 1  # the constant 1 first
-        self._names = [name for name, _ in self.module.named_parameters()]
-        self._shapes = [p.shape for _, p in self.module.named_parameters()]
-        self._sizes = [int(np.prod(s)) for s in self._shapes]
-        self.num_parameters = sum(self._sizes)
+        self.num_parameters = sum(rows * cols + rows for rows, cols in self._layers)
 
     def initial_parameters(self, seed: int) -> np.ndarray:
-        """θ_0 from ``seed``, with the bounds of torch's default `nn.Linear`
-        initialization: weights and biases uniform in ±1/sqrt(fan_in)."""
+        """The initial hidden-layer parameters from ``seed``, with the bounds
+        of torch's default `nn.Linear` initialization: weights and biases
+        uniform in ±1/sqrt(fan_in)."""
         generator = torch.Generator().manual_seed(int(seed))
         pieces = []
-        for layer in self.module:
-            if isinstance(layer, nn.Linear):
-                bound = 1.0 / np.sqrt(layer.in_features)
-                for p in (layer.weight, layer.bias):
-                    u = torch.rand(p.shape, generator=generator, dtype=torch.float64)
-                    pieces.append(((2 * u - 1) * bound).reshape(-1))
+        for rows, cols in self._layers:
+            bound = 1.0 / np.sqrt(cols)
+            for shape in ((rows, cols), (rows,)):
+                u = torch.rand(shape, generator=generator, dtype=torch.float64)
+                pieces.append(((2 * u - 1) * bound).reshape(-1))
         return torch.cat(pieces).numpy().copy()
 
-    def parameters_dict(self, theta):
-        """θ (numpy or torch) as the module's named parameters (torch)."""
-        theta = torch.as_tensor(theta, dtype=torch.float64)
-        out, k = {}, 0
-        for name, shape, size in zip(self._names, self._shapes, self._sizes):
-            out[name] = theta[k : k + size].reshape(shape)
-            k += size
-        return out
+    def _unflatten(self, params):
+        k = 0
+        for rows, cols in self._layers:
+            yield (
+                params[k : k + rows * cols].reshape(rows, cols),
+                params[k + rows * cols : k + rows * cols + rows],
+            )
+            k += rows * cols + rows
 
     def features_torch(self, params, X):
-        """φ for a (K, n) tensor X with named parameters ``params``: (K, n_2+1)."""
-        hidden = functional_call(self.module, params, (X,))
-        return torch.cat([torch.ones(X.shape[0], 1, dtype=X.dtype), hidden], dim=1)
+        """φ for a (K, n) tensor X with parameters ``params`` (a torch tensor,
+        differentiable): a (K, n_2+1) tensor."""
+        h = X
+        last = len(self._layers) - 1
+        for i, (W, b) in enumerate(self._unflatten(params)):
+            h = functional.linear(h, W, b)
+            h = torch.tanh(h) if i == last else torch.relu(h)
+        return torch.cat([torch.ones(X.shape[0], 1, dtype=X.dtype), h], dim=1)
 
-    def features(self, theta, x) -> np.ndarray:
-        """φ_θ(x) for one state: an (n_2+1,) float64 array with φ[0] = 1.
+    def features(self, params, x) -> np.ndarray:
+        """φ(x) for one state: an (n_2+1,) float64 array with φ[0] = 1.
 
         This is the main loop's hot path, so it evaluates the same layers with
         numpy (torch's per-operation overhead is ~10x the arithmetic here);
         the tests hold it equal to :meth:`features_batch` (torch).
         """
         h = np.asarray(x, dtype=float)
-        k, layers = 0, len(self._shapes) // 2
-        for i in range(layers):
-            (rows, cols), size_w = self._shapes[2 * i], self._sizes[2 * i]
-            W = theta[k : k + size_w].reshape(rows, cols)
-            b = theta[k + size_w : k + size_w + rows]
-            k += size_w + rows
+        last = len(self._layers) - 1
+        for i, (W, b) in enumerate(self._unflatten(np.asarray(params))):
             h = W @ h + b
-            h = np.tanh(h) if i == layers - 1 else np.maximum(h, 0.0)
+            h = np.tanh(h) if i == last else np.maximum(h, 0.0)
         return np.concatenate([[1.0], h])
 
-    def features_batch(self, theta, X) -> np.ndarray:
-        """φ_θ for each row of X: a (K, n_2+1) array."""
+    def features_batch(self, params, X) -> np.ndarray:
+        """φ for each row of X: a (K, n_2+1) array."""
         with torch.no_grad():
             X = torch.as_tensor(np.asarray(X, dtype=float))
-            return self.features_torch(self.parameters_dict(theta), X).numpy()
+            params = torch.as_tensor(params, dtype=torch.float64)
+            return self.features_torch(params, X).numpy()

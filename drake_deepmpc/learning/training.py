@@ -6,24 +6,24 @@ import numpy as np
 import torch
 
 
-def feature_loss(network, theta, K, states, labels):
-    """Mean over the points of ||Kᵀ φ_θ(x) − label||² (float)."""
+def feature_loss(network, params, K, states, labels):
+    """Mean over the points of ||Kᵀ φ(x) − label||² (float)."""
     with torch.no_grad():
-        return float(_loss(network, _tensor(theta), K, states, labels))
+        return float(_loss(network, _tensor(params), K, states, labels))
 
 
 def train_hidden_layers(
-    network, theta, K, states, labels, *, iterations, batch_size, learning_rate, seed
+    network, params, K, states, labels, *, iterations, batch_size, learning_rate, seed
 ):
-    """SGD on the hidden layers θ of the second network (Algorithm 3, T_k).
+    """SGD on the hidden-layer parameters of the second network (Algorithm 3, T_k).
 
     The output layer is frozen at K = K_{T_k}; each iteration draws a
     minibatch of the buffer with ``numpy.random.default_rng(seed)`` and takes
-    one plain SGD step on mean ||Kᵀ φ_θ(x) − label||².
+    one plain SGD step on mean ||Kᵀ φ(x) − label||².
 
     Args:
         network: The :class:`FeatureNetwork`.
-        theta: Starting hidden-layer parameters (the trainer's own, which
+        params: Starting hidden-layer parameters (the trainer's own, which
             persist between trainings).
         K: Frozen output layer, (n_2+1, m).
         states: Buffer inputs x, (p, n).
@@ -32,26 +32,26 @@ def train_hidden_layers(
         seed: Minibatch RNG seed (a sequence of ints works too).
 
     Returns:
-        The trained θ as a new float64 array.
+        The trained parameters as a new float64 array.
     """
     rng = np.random.default_rng(seed)
     count = states.shape[0]
     if count == 0:
-        return np.array(theta, dtype=float)
+        return np.array(params, dtype=float)
     X, Y, K = _tensor(states), _tensor(labels), _tensor(K)
-    params = torch.tensor(theta, dtype=torch.float64, requires_grad=True)
-    optimizer = torch.optim.SGD([params], lr=learning_rate)
+    weights = torch.tensor(params, dtype=torch.float64, requires_grad=True)
+    optimizer = torch.optim.SGD([weights], lr=learning_rate)
     size = min(batch_size, count)
     for _ in range(iterations):
         batch = torch.as_tensor(rng.choice(count, size=size, replace=False))
         optimizer.zero_grad()
-        _loss(network, params, K, X[batch], Y[batch]).backward()
+        _loss(network, weights, K, X[batch], Y[batch]).backward()
         optimizer.step()
-    return params.detach().numpy().copy()
+    return weights.detach().numpy().copy()
 
 
 def _loss(network, params, K, X, Y):
-    phi = network.features_torch(network.parameters_dict(params), _tensor(X))
+    phi = network.features_torch(params, _tensor(X))
     return torch.mean(torch.sum((phi @ _tensor(K) - _tensor(Y)) ** 2, dim=1))
 
 

@@ -6,15 +6,69 @@ Input u = [F_L, F_R], the left and right wheel forces.
 Forward Euler keeps the form of eq. (1): f(s) = s + Ts·a(s) and g = Ts·B.
 """
 
-from __future__ import annotations
+import dataclasses
+import math
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from drake_deepmpc.models.control_affine import ControlAffineModel
 
+STATE_NAMES = ["x [m]", "y [m]", "θ [rad]", "v [m/s]", "ω [rad/s]"]
+INPUT_NAMES = ["F_L [N]", "F_R [N]"]
+
+
+@dataclass
+class SkidSteerConfig:
+    """The robot of §6 (eq. 18); the defaults are the paper's values."""
+
+    mass: float = 15.0  # M [kg]
+    inertia: float = 0.1  # I [kg m²]
+    wheel_distance: float = 0.1  # b [m]
+    reference_speed: float = 0.8  # v_r [m/s]
+    time_step: float = 0.05  # Ts [s]
+    force_max: float = 10.0  # u_max: F_L, F_R in [−10, 10] N
+    #                                      x     y     θ         v     ω
+    state_lower: list[float] = field(
+        default_factory=lambda: [-2.0, -0.5, -math.pi / 2, -1.5, -3.0]
+    )
+    state_upper: list[float] = field(
+        default_factory=lambda: [1.0, 0.5, math.pi / 2, 1.5, 3.0]
+    )
+    initial_state: list[float] = field(
+        default_factory=lambda: [-1.0, -0.25, math.pi / 4, 0.0, -math.pi / 8]
+    )
+
+    def validate(self, prefix="model."):
+        """ValueError naming the field unless the robot can be built."""
+        for name in ("mass", "inertia", "wheel_distance", "time_step", "force_max"):
+            value = getattr(self, name)
+            if not value > 0:
+                raise ValueError(
+                    f"{prefix}{name}={value!r} is invalid; allowed: (0, inf)"
+                )
+        for name in ("state_lower", "state_upper", "initial_state"):
+            value = list(getattr(self, name))
+            if len(value) != len(STATE_NAMES):
+                raise ValueError(
+                    f"{prefix}{name}={value!r} is invalid; allowed: a list of "
+                    f"{len(STATE_NAMES)} numbers"
+                )
+
+
+def make_skid_steer(config: SkidSteerConfig):
+    """The :class:`SkidSteerRobot` a :class:`SkidSteerConfig` describes."""
+    # The config's fields are the robot's keyword arguments, one for one.
+    return SkidSteerRobot(**dataclasses.asdict(config))
+
+
+_PAPER = SkidSteerConfig()
+
 
 class SkidSteerRobot(ControlAffineModel):
     """Eq. (18) of the paper, discretized with forward Euler.
+
+    The defaults are :class:`SkidSteerConfig`'s, the paper's values.
 
     Args:
         mass: M [kg].
@@ -34,23 +88,27 @@ class SkidSteerRobot(ControlAffineModel):
     def __init__(
         self,
         *,
-        mass=15.0,
-        inertia=0.1,
-        wheel_distance=0.1,
-        reference_speed=0.8,
-        time_step=0.05,
-        force_max=10.0,
-        state_lower=(-2.0, -0.5, -np.pi / 2, -1.5, -3.0),
-        state_upper=(1.0, 0.5, np.pi / 2, 1.5, 3.0),
-        initial_state=(-1.0, -0.25, np.pi / 4, 0.0, -np.pi / 8),
+        mass=_PAPER.mass,
+        inertia=_PAPER.inertia,
+        wheel_distance=_PAPER.wheel_distance,
+        reference_speed=_PAPER.reference_speed,
+        time_step=_PAPER.time_step,
+        force_max=_PAPER.force_max,
+        state_lower=tuple(_PAPER.state_lower),
+        state_upper=tuple(_PAPER.state_upper),
+        initial_state=tuple(_PAPER.initial_state),
     ):
-        for name, value in [
-            ("mass", mass),
-            ("inertia", inertia),
-            ("wheel_distance", wheel_distance),
-        ]:
-            if value <= 0:
-                raise ValueError(f"{name}={value} must be > 0")
+        SkidSteerConfig(
+            mass,
+            inertia,
+            wheel_distance,
+            reference_speed,
+            time_step,
+            force_max,
+            list(state_lower),
+            list(state_upper),
+            list(initial_state),
+        ).validate(prefix="")
         self.mass = float(mass)
         self.inertia = float(inertia)
         self.wheel_distance = float(wheel_distance)
@@ -77,8 +135,8 @@ class SkidSteerRobot(ControlAffineModel):
             initial_state=initial_state,
             state_setpoint=[0.0, 0.0, 0.0, -self.reference_speed, 0.0],
             input_setpoint=[0.0, 0.0],
-            state_names=["x [m]", "y [m]", "θ [rad]", "v [m/s]", "ω [rad/s]"],
-            input_names=["F_L [N]", "F_R [N]"],
+            state_names=STATE_NAMES,
+            input_names=INPUT_NAMES,
         )
 
     def drift(self, s):

@@ -7,6 +7,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
@@ -16,13 +17,25 @@ from drake_deepmpc.learning.adaptation import (
     update_output_layer,
 )
 
-#: Layout of the ``learning_diagnostics`` output port (then ũ_{t−1}, m values).
-LEARNING_DIAGNOSTICS = (
-    "projection_active",
-    "compute_time_ms",
-    "feature_version",
-    "state_fault",
+#: The ``learning_diagnostics`` output port: ``projection_active`` (eq. 15
+#: scaled a column of K̄_t), ``compute_time_ms``, ``feature_version`` (j of
+#: the features φ_j in use) and ``state_fault`` (x_t was not finite).
+LearningDiagnostics = namedview(
+    "LearningDiagnostics",
+    ["projection_active", "compute_time_ms", "feature_version", "state_fault"],
 )
+
+# What the layer remembers of the previous sample, beside x, u^m and φ.
+_Book = namedview("Book", ["has_previous", "feature_version"])
+
+
+@dataclass
+class HiddenParameters:
+    """The hidden-layer parameters of the features φ_j, as the trainer offers
+    them on its ``hidden_parameters`` port."""
+
+    version: int  # j
+    params: np.ndarray  # flat, as FeatureNetwork.features takes them
 
 
 @dataclass
@@ -31,7 +44,7 @@ class LearningStep:
 
     learning_control: np.ndarray  # u^a_t = −K_tᵀ φ_j(x_t)
     K: np.ndarray  # K_t, (n_2+1, m)
-    theta: np.ndarray  # hidden-layer parameters of φ_j
+    params: np.ndarray  # hidden-layer parameters of φ_j
     feature_version: int  # j
     phi: np.ndarray  # φ_j(x_t)
     projection_active: bool  # eq. (15) scaled a column of K̄_t
@@ -40,18 +53,13 @@ class LearningStep:
     state_fault: bool = False  # x_t was not finite: u^a_t = 0, K kept
 
     def diagnostics(self):
-        """The ``learning_diagnostics`` vector."""
-        return np.concatenate(
-            [
-                [
-                    float(self.projection_active),
-                    1e3 * self.compute_time,
-                    float(self.feature_version),
-                    float(self.state_fault),
-                ],
-                self.apparent_disturbance,
-            ]
-        )
+        """The ``learning_diagnostics`` vector (a :data:`LearningDiagnostics`)."""
+        view = LearningDiagnostics(np.zeros(len(LearningDiagnostics.get_fields())))
+        view.projection_active = float(self.projection_active)
+        view.compute_time_ms = 1e3 * self.compute_time
+        view.feature_version = float(self.feature_version)
+        view.state_fault = float(self.state_fault)
+        return view[:]
 
 
 @dataclass
@@ -59,7 +67,7 @@ class LearningMemory:
     """What Algorithm 4 carries from t−1 to t (all of it lives in a Context)."""
 
     K: np.ndarray
-    theta: np.ndarray
+    params: np.ndarray
     feature_version: int
     previous: tuple | None  # (x_{t−1}, u^m_{t−1}, φ_j(x_{t−1})) or None at t = 0
 
@@ -73,32 +81,36 @@ class AdaptiveOutputLayer(LeafSystem):
         input_ports:
         - state
         - mpc_control
-        - hidden_parameters
+        - hidden_parameters (optional)
         output_ports:
         - learning_control
         - output_layer
         - learning_diagnostics
+        - apparent_disturbance
 
     Each sample t: ũ_{t−1} = g(x_{t−1})^† (x_t − f̄(x_{t−1}, u^m_{t−1})), the
     update law eq. (14) with rate θ, the projection eq. (15) of each column of
     K̄_t onto the ball of radius W̄ (eq. 16), K_0 = 0. When
-    ``hidden_parameters`` (= [j, θ_j], from the
+    ``hidden_parameters`` (an abstract :class:`HiddenParameters`, from the
     :class:`~drake_deepmpc.systems.feature_trainer.FeatureTrainer`) carries a
     newer j, the features switch to φ_j at that sample (time t_j), after the
-    update of K_t, as in Algorithm 3. Then u^a_t = −K_tᵀ φ_j(x_t).
+    update of K_t, as in Algorithm 3; unconnected, φ_0 stays. Then
+    u^a_t = −K_tᵀ φ_j(x_t).
 
     ``learning_control`` is direct feedthrough of ``state`` (no extra sample
     of delay); ``mpc_control`` (u^m_t) is only stored for the next sample, so
     it has no feedthrough and closes no algebraic loop with the MPC.
-    ``output_layer`` is K_t flattened row by row; ``learning_diagnostics`` is
-    [projection_active, compute_time_ms, feature_version, state_fault,
-    ũ_{t−1}]. A non-finite x_t gives u^a_t = 0, keeps K and sets state_fault.
+    ``output_layer`` is K_t flattened row by row (row k: the weights of
+    feature φ_k); ``learning_diagnostics`` is a :data:`LearningDiagnostics`
+    [projection_active, compute_time_ms, feature_version, state_fault];
+    ``apparent_disturbance`` is ũ_{t−1}. A non-finite x_t gives u^a_t = 0,
+    keeps K and sets state_fault.
 
     Args:
         model: The :class:`ControlAffineModel` (f̄, g^†).
         config: A :class:`ControllerConfig` (``learning`` and u^a_max).
         network: The :class:`~drake_deepmpc.learning.FeatureNetwork`.
-        initial_parameters: θ_0 of the hidden layers.
+        initial_parameters: The hidden-layer parameters of φ_0.
     """
 
     def __init__(self, model, config, network, initial_parameters):
@@ -107,19 +119,24 @@ class AdaptiveOutputLayer(LeafSystem):
         self.network = network
         self.adaptation_rate = config.learning.adaptation_rate
         n, m = model.num_states, model.num_inputs
-        p, P = network.num_features, network.num_parameters
+        p = network.num_features
         self.bound = projection_bound(config.learning_authority, m, p - 1)
         self._K_shape = (p, m)
 
         self._K = self.DeclareDiscreteState(p * m)
-        self._theta = self.DeclareDiscreteState(BasicVector(initial_parameters))
-        # [has previous sample, feature version j, x_{t−1}, u^m_{t−1}, φ(x_{t−1})]
-        self._previous = self.DeclareDiscreteState(2 + n + m + p)
+        self._params = self.DeclareDiscreteState(BasicVector(initial_parameters))
+        self._book = self.DeclareDiscreteState(len(_Book.get_fields()))
+        self._previous_state = self.DeclareDiscreteState(n)
+        self._previous_mpc_control = self.DeclareDiscreteState(m)
+        self._previous_features = self.DeclareDiscreteState(p)
         self.DeclarePeriodicDiscreteUpdateEvent(model.time_step, 0.0, self._update)
 
         self._state_port = self.DeclareVectorInputPort("state", n)
         self._mpc_port = self.DeclareVectorInputPort("mpc_control", m)
-        self._params_port = self.DeclareVectorInputPort("hidden_parameters", 1 + P)
+        self._params_port = self.DeclareAbstractInputPort(
+            "hidden_parameters",
+            AbstractValue.Make(HiddenParameters(0, np.array(initial_parameters))),
+        )
         self._step_cache = self.DeclareCacheEntry(
             description="adaptive output layer step",
             value_producer=ValueProducer(
@@ -131,34 +148,33 @@ class AdaptiveOutputLayer(LeafSystem):
                 self.xd_ticket(),
             },
         )
-        deps = {self._step_cache.ticket()}
-        self.DeclareVectorOutputPort(
-            "learning_control",
-            m,
-            lambda c, out: out.SetFromVector(self._step(c).learning_control),
-            prerequisites_of_calc=deps,
-        )
-        self.DeclareVectorOutputPort(
-            "output_layer",
-            p * m,
-            lambda c, out: out.SetFromVector(self._step(c).K.ravel()),
-            prerequisites_of_calc=deps,
-        )
-        self.DeclareVectorOutputPort(
-            "learning_diagnostics",
-            len(LEARNING_DIAGNOSTICS) + m,
-            lambda c, out: out.SetFromVector(self._step(c).diagnostics()),
-            prerequisites_of_calc=deps,
-        )
+        outputs = {
+            "learning_control": (m, lambda step: step.learning_control),
+            "output_layer": (p * m, lambda step: step.K.ravel()),
+            "learning_diagnostics": (
+                len(LearningDiagnostics.get_fields()),
+                LearningStep.diagnostics,
+            ),
+            "apparent_disturbance": (m, lambda step: step.apparent_disturbance),
+        }
+        for name, (size, value) in outputs.items():
+            self.DeclareVectorOutputPort(
+                name,
+                size,
+                lambda c, out, value=value: out.SetFromVector(value(self._step(c))),
+                prerequisites_of_calc={self._step_cache.ticket()},
+            )
 
-    def step(self, memory: LearningMemory, x, hidden_parameters=None) -> LearningStep:
+    def step(
+        self, memory: LearningMemory, x, hidden_parameters: HiddenParameters = None
+    ) -> LearningStep:
         """Algorithm 4 and the learning control for one sample, as a pure
         function.
 
         Args:
-            memory: K_{t−1}, θ_j, j and the previous sample.
+            memory: K_{t−1}, the parameters of φ_j, j and the previous sample.
             x: x_t.
-            hidden_parameters: (j', θ_{j'}) offered by the trainer, or None.
+            hidden_parameters: The trainer's offer, or None.
         """
         start = time.perf_counter()
         K, active = memory.K, False
@@ -168,7 +184,7 @@ class AdaptiveOutputLayer(LeafSystem):
             return LearningStep(
                 np.zeros(self.model.num_inputs),
                 K,
-                memory.theta,
+                memory.params,
                 memory.feature_version,
                 np.full(self.network.num_features, np.nan),
                 False,
@@ -183,14 +199,14 @@ class AdaptiveOutputLayer(LeafSystem):
             K_bar = update_output_layer(K, phi_prev, utilde, self.adaptation_rate)
             K, columns = project_columns(K_bar, self.bound)
             active = bool(np.any(columns))
-        theta, version = memory.theta, memory.feature_version
-        if hidden_parameters is not None and hidden_parameters[0] > version:
-            version, theta = hidden_parameters
-        phi = self.network.features(theta, x)
+        params, version = memory.params, memory.feature_version
+        if hidden_parameters is not None and hidden_parameters.version > version:
+            version, params = hidden_parameters.version, hidden_parameters.params
+        phi = self.network.features(params, x)
         return LearningStep(
             -K.T @ phi,
             K,
-            theta,
+            params,
             version,
             phi,
             active,
@@ -200,35 +216,55 @@ class AdaptiveOutputLayer(LeafSystem):
 
     def memory(self, context) -> LearningMemory:
         """The :class:`LearningMemory` held in ``context``."""
-        n, m = self.model.num_states, self.model.num_inputs
-        prev = context.get_discrete_state(self._previous).CopyToVector()
+        book = _Book(context.get_discrete_state(self._book).CopyToVector())
         previous = None
-        if prev[0] != 0.0:
-            previous = (prev[2 : 2 + n], prev[2 + n : 2 + n + m], prev[2 + n + m :])
+        if book.has_previous:
+            previous = tuple(
+                context.get_discrete_state(group).CopyToVector()
+                for group in self._previous_groups()
+            )
         return LearningMemory(
             context.get_discrete_state(self._K).CopyToVector().reshape(self._K_shape),
-            context.get_discrete_state(self._theta).CopyToVector(),
-            int(prev[1]),
+            context.get_discrete_state(self._params).CopyToVector(),
+            int(book.feature_version),
             previous,
         )
 
     def set_memory(self, context, memory: LearningMemory):
         """Stores ``memory`` in ``context`` (e.g. a saved network)."""
-        n, m = self.model.num_states, self.model.num_inputs
         context.SetDiscreteState(self._K, np.ravel(memory.K))
-        context.SetDiscreteState(self._theta, memory.theta)
-        previous = np.zeros(2 + n + m + self.network.num_features)
-        previous[1] = memory.feature_version
-        if memory.previous is not None:
-            previous[0] = 1.0
-            previous[2:] = np.concatenate(memory.previous)
-        context.SetDiscreteState(self._previous, previous)
+        context.SetDiscreteState(self._params, memory.params)
+        has_previous = memory.previous is not None
+        context.SetDiscreteState(
+            self._book, self._book_vector(has_previous, memory.feature_version)
+        )
+        for group, value in zip(
+            self._previous_groups(), memory.previous or self._no_previous()
+        ):
+            context.SetDiscreteState(group, value)
+
+    def _previous_groups(self):
+        return (
+            self._previous_state,
+            self._previous_mpc_control,
+            self._previous_features,
+        )
+
+    def _no_previous(self):
+        n, m = self.model.num_states, self.model.num_inputs
+        return np.zeros(n), np.zeros(m), np.zeros(self.network.num_features)
+
+    @staticmethod
+    def _book_vector(has_previous, feature_version):
+        book = _Book(np.zeros(len(_Book.get_fields())))
+        book.has_previous = float(has_previous)
+        book.feature_version = float(feature_version)
+        return book[:]
 
     def _hidden_parameters(self, context):
         if not self._params_port.HasValue(context):
             return None
-        value = self._params_port.Eval(context)
-        return int(value[0]), value[1:]
+        return self._params_port.Eval(context)
 
     def _calc_step(self, context, value):
         value.set_value(
@@ -247,12 +283,11 @@ class AdaptiveOutputLayer(LeafSystem):
         x = self._state_port.Eval(context)
         um = self._mpc_port.Eval(context)
         discrete_state.get_mutable_vector(self._K).SetFromVector(step.K.ravel())
-        discrete_state.get_mutable_vector(self._theta).SetFromVector(step.theta)
+        discrete_state.get_mutable_vector(self._params).SetFromVector(step.params)
         # After a corrupt sample the next one starts afresh (no update law).
-        has_previous = float(not step.state_fault and np.all(np.isfinite(um)))
-        previous = np.concatenate(
-            [[has_previous, step.feature_version], x, um, step.phi]
+        has_previous = not step.state_fault and bool(np.all(np.isfinite(um)))
+        discrete_state.get_mutable_vector(self._book).SetFromVector(
+            self._book_vector(has_previous, step.feature_version)
         )
-        discrete_state.get_mutable_vector(self._previous).SetFromVector(
-            np.nan_to_num(previous)
-        )
+        for group, value in zip(self._previous_groups(), (x, um, step.phi)):
+            discrete_state.get_mutable_vector(group).SetFromVector(np.nan_to_num(value))

@@ -8,11 +8,13 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from drake_deepmpc.learning.training import train_hidden_layers
-from drake_deepmpc.systems.replay_buffer import buffer_pairs
+from drake_deepmpc.systems.adaptive_output_layer import HiddenParameters
+from drake_deepmpc.systems.replay_buffer import BufferContents
 
 
 class TrainingJob:
@@ -38,30 +40,40 @@ class TrainingJob:
         return TrainingJob(self._future, self._result)
 
 
-def acceptable(theta, limit):
-    """A trained θ is accepted when finite and no entry exceeds ``limit``."""
-    return bool(np.all(np.isfinite(theta)) and np.max(np.abs(theta)) <= limit)
+def acceptable(params, limit):
+    """Trained parameters are accepted when finite and no entry exceeds ``limit``."""
+    return bool(np.all(np.isfinite(params)) and np.max(np.abs(params)) <= limit)
+
+
+#: The ``training_diagnostics`` output port: rounds ``released`` to the main
+#: loop and rounds ``rejected`` (not finite, or an entry above
+#: ``learning.max_parameter_magnitude``).
+TrainingDiagnostics = namedview("TrainingDiagnostics", ["released", "rejected"])
 
 
 @dataclass
 class TrainerState:
     """Everything the trainer carries between samples (lives in a Context)."""
 
-    theta: np.ndarray  # the second network's hidden layers; persist
+    params: np.ndarray  # the second network's hidden layers; persist
     released_version: int  # j of the parameters on offer
-    released: np.ndarray  # θ_j on offer
+    released: np.ndarray  # the parameters of φ_j on offer
     pending: TrainingJob | None = None
-    release_step: int = 0  # t_j of the pending job
+    release_step: int = 0  # t_j of the pending round
     rejected: int = 0  # rounds whose result was not finite or exploded
     start_time: float = 0.0  # the Simulator's initial time: sample 0
 
-    def offer(self, step, limit):
-        """(j, θ_j) on offer to the main loop at sample ``step``."""
-        if self.pending is not None and step >= self.release_step:
+    def due(self, step):
+        """The pending round is handed over at sample ``step`` (t_j)."""
+        return self.pending is not None and step >= self.release_step
+
+    def offer(self, step, limit) -> HiddenParameters:
+        """The parameters on offer to the main loop at sample ``step``."""
+        if self.due(step):
             result = self.pending.result()
             if acceptable(result, limit):
-                return self.released_version + 1, result
-        return self.released_version, self.released
+                return HiddenParameters(self.released_version + 1, result)
+        return HiddenParameters(self.released_version, self.released)
 
 
 class FeatureTrainer(LeafSystem):
@@ -75,26 +87,29 @@ class FeatureTrainer(LeafSystem):
         - output_layer
         output_ports:
         - hidden_parameters
+        - training_diagnostics
 
     At T_k = k·``training_period`` (k >= 1) it trains its own copy of the
     hidden layers by SGD (:func:`train_hidden_layers`; minibatches from the
-    seed (``learning.seed``, k)) on the buffer's pairs with the output layer
-    frozen at K_{T_k} (``output_layer``). The result is offered on
-    ``hidden_parameters`` = [j, θ_j] from t_j = T_k + ``transfer_delay``
-    on; the trainer's parameters persist to the next round. With
-    ``background_training`` the round runs in a worker thread between T_k
-    and t_j (the paper's remote training thread); the result is the same.
-    A round whose parameters are not finite or exceed
+    seed (``learning.seed``, k)) on the buffer's pairs (``replay_buffer``, an
+    abstract :class:`~drake_deepmpc.systems.replay_buffer.BufferContents`)
+    with the output layer frozen at K_{T_k} (``output_layer``). The result is
+    offered on ``hidden_parameters`` (an abstract
+    :class:`~drake_deepmpc.systems.adaptive_output_layer.HiddenParameters`)
+    from t_j = T_k + ``transfer_delay`` on; the trainer's parameters persist
+    to the next round. With ``background_training`` the round runs in a
+    worker thread between T_k and t_j (the paper's remote training thread);
+    the result is the same. A round whose parameters are not finite or exceed
     ``learning.max_parameter_magnitude`` is rejected: the previous features
-    stay, and ``training_diagnostics`` = [rounds released, rounds rejected]
-    counts it. The outputs depend only on the trainer's state and the time:
-    no feedthrough.
+    stay. ``training_diagnostics`` is a :data:`TrainingDiagnostics`
+    [released, rejected]. The outputs depend only on the trainer's state and
+    the time: no feedthrough.
 
     Args:
         model: The :class:`ControlAffineModel` (Ts, n, m).
         config: A :class:`ControllerConfig` (``learning`` section).
         network: The :class:`~drake_deepmpc.learning.FeatureNetwork`.
-        initial_parameters: θ_0, shared with the main loop's network.
+        initial_parameters: The parameters of φ_0, shared with the main loop.
     """
 
     def __init__(self, model, config, network, initial_parameters):
@@ -103,43 +118,51 @@ class FeatureTrainer(LeafSystem):
         self.network = network
         self.learning = copy.deepcopy(learning)
         self.time_step = model.time_step
-        self._n, self._m = model.num_states, model.num_inputs
+        self._m = model.num_inputs
         self._executor = (
             ThreadPoolExecutor(max_workers=1, thread_name_prefix="feature_trainer")
             if learning.background_training
             else None
         )
-        theta0 = np.asarray(initial_parameters, dtype=float).copy()
+        params0 = np.asarray(initial_parameters, dtype=float).copy()
         self._state = self.DeclareAbstractState(
-            AbstractValue.Make(TrainerState(theta0, 0, theta0.copy()))
+            AbstractValue.Make(self.initial_state(params0))
         )
-        width = 1 + learning.buffer_capacity * (self._n + self._m)
-        p = network.num_features
-        self._buffer_port = self.DeclareVectorInputPort("replay_buffer", width)
+        n, p = model.num_states, network.num_features
+        empty = BufferContents(np.zeros((0, n)), np.zeros((0, self._m)), None)
+        self._buffer_port = self.DeclareAbstractInputPort(
+            "replay_buffer", AbstractValue.Make(empty)
+        )
         self._K_port = self.DeclareVectorInputPort("output_layer", p * self._m)
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
         self.DeclarePeriodicUnrestrictedUpdateEvent(model.time_step, 0.0, self._update)
         deps = {self.time_ticket(), self.all_state_ticket()}
-        self.DeclareVectorOutputPort(
+        self.DeclareAbstractOutputPort(
             "hidden_parameters",
-            1 + network.num_parameters,
+            lambda: AbstractValue.Make(HiddenParameters(0, params0)),
             self._calc_output,
             prerequisites_of_calc=deps,
         )
         self.DeclareVectorOutputPort(
             "training_diagnostics",
-            2,
+            len(TrainingDiagnostics.get_fields()),
             self._calc_diagnostics,
             prerequisites_of_calc=deps,
         )
 
-    def train(self, theta, K, states, labels, round_index) -> np.ndarray:
+    @staticmethod
+    def initial_state(initial_parameters) -> TrainerState:
+        """The trainer's state before any round."""
+        params = np.asarray(initial_parameters, dtype=float)
+        return TrainerState(params.copy(), 0, params.copy())
+
+    def train(self, params, K, states, labels, round_index) -> np.ndarray:
         """One training round k as a pure function (see the class doc); a
         round that raises returns NaN parameters, which the trainer rejects."""
         try:
             return train_hidden_layers(
                 self.network,
-                theta,
+                params,
                 K,
                 states,
                 labels,
@@ -149,7 +172,49 @@ class FeatureTrainer(LeafSystem):
                 seed=(self.learning.seed, round_index),
             )
         except (RuntimeError, ValueError, FloatingPointError):
-            return np.full_like(np.asarray(theta, dtype=float), np.nan)
+            return np.full_like(np.asarray(params, dtype=float), np.nan)
+
+    def is_training_step(self, step):
+        """Sample ``step`` is some T_k, k >= 1."""
+        return step > 0 and step % self.learning.training_period == 0
+
+    def advance(self, state: TrainerState, step, read_inputs) -> TrainerState | None:
+        """Algorithm 3's trainer at the end of sample ``step``, as a pure
+        function: at t_j the pending round is released (or rejected), at T_k
+        a new round starts on ``read_inputs()`` = (K_{T_k}, buffer contents).
+
+        Returns:
+            The new state, or None when the sample changes nothing.
+        """
+        releasing, training = state.due(step), self.is_training_step(step)
+        if not (releasing or training):
+            return None
+        new = copy.copy(state)
+        if releasing:
+            result = new.pending.result()
+            if acceptable(result, self.learning.max_parameter_magnitude):
+                new.params, new.released = result, result
+                new.released_version += 1
+            else:
+                new.rejected += 1
+            new.pending = None
+        if training:
+            K, contents = read_inputs()
+            args = (
+                new.params,
+                K,
+                contents.states.copy(),
+                contents.labels.copy(),
+                step // self.learning.training_period,
+            )
+            if self._executor is None:
+                new.pending = TrainingJob(result=self.train(*args))
+            else:
+                new.pending = TrainingJob(
+                    future=self._executor.submit(self.train, *args)
+                )
+            new.release_step = step + self.learning.transfer_delay
+        return new
 
     def trainer_state(self, context) -> TrainerState:
         """The :class:`TrainerState` held in ``context``."""
@@ -171,46 +236,31 @@ class FeatureTrainer(LeafSystem):
         return EventStatus.Succeeded()
 
     def _calc_output(self, context, output):
-        version, theta = self.trainer_state(context).offer(
-            self._step_index(context), self.learning.max_parameter_magnitude
+        output.set_value(
+            self.trainer_state(context).offer(
+                self._step_index(context), self.learning.max_parameter_magnitude
+            )
         )
-        output.SetFromVector(np.concatenate([[float(version)], theta]))
 
     def _calc_diagnostics(self, context, output):
         state = self.trainer_state(context)
-        output.SetFromVector([float(state.released_version), float(state.rejected)])
+        view = TrainingDiagnostics(np.zeros(len(TrainingDiagnostics.get_fields())))
+        view.released, view.rejected = state.released_version, state.rejected
+        output.SetFromVector(view[:])
+
+    def _read_inputs(self, context):
+        K = self._K_port.Eval(context).reshape(self.network.num_features, self._m)
+        return K, self._buffer_port.Eval(context)
 
     def _update(self, context, state):
-        step = self._step_index(context)
-        current = self.trainer_state(context)
-        releasing = current.pending is not None and step >= current.release_step
-        training = step > 0 and step % self.learning.training_period == 0
-        if not (releasing or training):
+        new = self.advance(
+            self.trainer_state(context),
+            self._step_index(context),
+            lambda: self._read_inputs(context),
+        )
+        if new is None:
             # Leave the state untouched, so that Drake keeps every cached
             # output of this sample (the MPC solve among them).
             return EventStatus.DidNothing()
-        new = copy.copy(current)
-        if new.pending is not None and step >= new.release_step:
-            result = new.pending.result()
-            if acceptable(result, self.learning.max_parameter_magnitude):
-                new.theta, new.released = result, result
-                new.released_version += 1
-            else:
-                new.rejected += 1
-            new.pending = None
-        period = self.learning.training_period
-        if step > 0 and step % period == 0:
-            K = self._K_port.Eval(context).reshape(self.network.num_features, self._m)
-            states, labels = buffer_pairs(
-                self._buffer_port.Eval(context), self._n, self._m
-            )
-            args = (new.theta, K, states.copy(), labels.copy(), step // period)
-            if self._executor is None:
-                new.pending = TrainingJob(result=self.train(*args))
-            else:
-                new.pending = TrainingJob(
-                    future=self._executor.submit(self.train, *args)
-                )
-            new.release_step = step + self.learning.transfer_delay
         state.get_mutable_abstract_state(self._state).set_value(new)
         return EventStatus.Succeeded()

@@ -5,9 +5,19 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake.common.containers import namedview
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
+from drake_deepmpc.systems.program_scratch import declare_program_scratch
 from drake_deepmpc.trajectory_program import TrajectoryProgram
+
+#: The ``governor_diagnostics`` output port (and the governor's bookkeeping):
+#: the sample ``step`` t, the step ``plan_start`` at which the current plan
+#: starts (0, or that of the last re-plan), ``failed_replans`` (re-plans that
+#: found no trajectory: the old plan was kept) and ``plan_cost`` (eq. 8).
+GovernorDiagnostics = namedview(
+    "GovernorDiagnostics", ["step", "plan_start", "failed_replans", "plan_cost"]
+)
 
 
 class InfeasibleReferenceError(RuntimeError):
@@ -70,6 +80,7 @@ class ReferenceGovernor(LeafSystem):
         output_ports:
         - state_reference
         - input_reference
+        - governor_diagnostics
 
     At initialization it reads ``state`` (the plant's x_0) and solves eq. (8):
     min Σ_{i<N} ||x_i − x^s||²_Q + ||u_i − u^s||²_R over the nominal dynamics
@@ -80,7 +91,10 @@ class ReferenceGovernor(LeafSystem):
     step counter in the discrete state.
 
     ``state_reference`` stacks x^r_{t..t+N} ((N+1)·n) and ``input_reference``
-    stacks u^r_{t..t+N−1} (N·m), holding the final point past the plan's end.
+    stacks u^r_{t..t+N−1} (N·m), holding the final point past the plan's end;
+    ``governor_diagnostics`` is a :data:`GovernorDiagnostics` [step,
+    plan_start, failed_replans, plan_cost]. Each Context has its own
+    ``MathematicalProgram`` for re-plans.
 
     Args:
         model: The :class:`ControlAffineModel` (its f̄, X, u_max, x^s, u^s).
@@ -92,28 +106,14 @@ class ReferenceGovernor(LeafSystem):
         super().__init__()
         check_tightened_sets(model, config)
         self.model = model
-        self.preview_horizon = config.mpc.horizon
+        self.preview_horizon = N = config.mpc.horizon
         self._Q = np.diag(config.mpc.state_weights)
         self._R = np.diag(config.mpc.input_weights)
-        gov = config.governor
-        self._program = TrajectoryProgram(
-            model,
-            gov.horizon,
-            self._Q,
-            self._R,
-            np.zeros((model.num_states,) * 2),
-            solver=gov.solver,
-            max_iterations=gov.max_iterations,
-        )
+        self._governor_config = config.governor
         self._sets = tightened_sets(model, config)
-        lo, hi, u_bound = self._sets
-        for i in range(1, gov.horizon):
-            self._program.set_state_bounds(i, lo, hi)
-        bound = np.full(model.num_inputs, u_bound)
-        for i in range(gov.horizon):
-            self._program.set_input_bounds(i, -bound, bound)
+        self._program = declare_program_scratch(self, self.make_program)
 
-        n, m, N = model.num_states, model.num_inputs, self.preview_horizon
+        n, m = model.num_states, model.num_inputs
         self._default_plan = self.plan(model.initial_state, model.state_setpoint)
         self._plan_states = self.DeclareDiscreteState(
             BasicVector(self._default_plan.states.ravel())
@@ -121,9 +121,8 @@ class ReferenceGovernor(LeafSystem):
         self._plan_inputs = self.DeclareDiscreteState(
             BasicVector(self._default_plan.inputs.ravel())
         )
-        # [step t, step at which the plan starts, failed re-plans, plan cost]
         self._book = self.DeclareDiscreteState(
-            BasicVector([0.0, 0.0, 0.0, self._default_plan.cost])
+            BasicVector(self._initial_book(self._default_plan)[:])
         )
         self._target = self.DeclareDiscreteState(BasicVector(model.state_setpoint))
         self._state_port = self.DeclareVectorInputPort("state", n)
@@ -140,9 +139,39 @@ class ReferenceGovernor(LeafSystem):
         self.DeclareVectorOutputPort(
             "input_reference", N * m, self._calc_inputs, prerequisites_of_calc=deps
         )
+        self.DeclareVectorOutputPort(
+            "governor_diagnostics",
+            len(GovernorDiagnostics.get_fields()),
+            lambda c, out: out.SetFromVector(self._book_value(c)[:]),
+            prerequisites_of_calc=deps,
+        )
 
-    def plan(self, x0, target) -> ReferencePlan:
+    def make_program(self):
+        """A new program of eq. (8) on X_r and U_r (x_0 and x_N set per plan)."""
+        gov = self._governor_config
+        program = TrajectoryProgram(
+            self.model,
+            gov.horizon,
+            self._Q,
+            self._R,
+            np.zeros((self.model.num_states,) * 2),
+            solver=gov.solver,
+            max_iterations=gov.max_iterations,
+        )
+        lo, hi, u_bound = self._sets
+        for i in range(1, gov.horizon):
+            program.set_state_bounds(i, lo, hi)
+        bound = np.full(self.model.num_inputs, u_bound)
+        for i in range(gov.horizon):
+            program.set_input_bounds(i, -bound, bound)
+        return program
+
+    def plan(self, x0, target, program=None) -> ReferencePlan:
         """Algorithm 2 from ``x0`` to the set-point ``target``.
+
+        Args:
+            program: The program to solve (from :meth:`make_program`); a new
+                one when None.
 
         Raises:
             InfeasibleReferenceError: if eq. (8) has no solution.
@@ -150,7 +179,7 @@ class ReferenceGovernor(LeafSystem):
         x0 = np.asarray(x0, dtype=float)
         xs = np.asarray(target, dtype=float)
         us = self.model.equilibrium_input(xs)
-        program = self._program
+        program = program or self.make_program()
         N = program.horizon
         program.set_state_bounds(0, x0, x0)
         program.set_state_bounds(N, xs, xs)
@@ -162,8 +191,9 @@ class ReferenceGovernor(LeafSystem):
             raise InfeasibleReferenceError(
                 f"the reference governor (eq. 8) found no trajectory from "
                 f"x0={np.round(x0, 4).tolist()} to x^s={xs.tolist()} in {N} steps "
-                f"({solution.status}) within X_r=[{np.round(lo, 4).tolist()}, "
-                f"{np.round(hi, 4).tolist()}] and U_r=[-{u_bound:g}, {u_bound:g}]. "
+                f"({solution.status.name.removeprefix('k')}) within "
+                f"X_r=[{np.round(lo, 4).tolist()}, {np.round(hi, 4).tolist()}] and "
+                f"U_r=[-{u_bound:g}, {u_bound:g}]. "
                 "Relax X_r/U_r (governor.tightening closer to 1), leave the MPC more "
                 "authority (lower learning_authority, which enlarges Ū ⊃ U_r), "
                 "or lengthen governor.horizon."
@@ -177,13 +207,28 @@ class ReferenceGovernor(LeafSystem):
         )
         return ReferencePlan(solution.states, inputs, cost)
 
+    @staticmethod
+    def _initial_book(plan):
+        book = GovernorDiagnostics(np.zeros(len(GovernorDiagnostics.get_fields())))
+        book.plan_cost = plan.cost
+        return book
+
+    def _book_value(self, context):
+        return GovernorDiagnostics(
+            context.get_discrete_state(self._book).CopyToVector()
+        )
+
+    def failed_replans(self, context):
+        """Re-plans in ``context`` that found no trajectory (the old plan was kept)."""
+        return int(self._book_value(context).failed_replans)
+
     def get_plan(self, context) -> ReferencePlan:
         """The plan held in ``context`` (the current one after any re-plan)."""
         n, m = self.model.num_states, self.model.num_inputs
         return ReferencePlan(
             context.get_discrete_state(self._plan_states).CopyToVector().reshape(-1, n),
             context.get_discrete_state(self._plan_inputs).CopyToVector().reshape(-1, m),
-            float(context.get_discrete_state(self._book).GetAtIndex(3)),
+            float(self._book_value(context).plan_cost),
         )
 
     def _store_plan(self, discrete_state, plan):
@@ -207,42 +252,42 @@ class ReferenceGovernor(LeafSystem):
         ):
             plan = self._default_plan
         else:
-            plan = self.plan(x0, target)
+            plan = self.plan(x0, target, self._program(context))
         self._store_plan(discrete_state, plan)
         discrete_state.get_mutable_vector(self._book).SetFromVector(
-            [0.0, 0.0, 0.0, plan.cost]
+            self._initial_book(plan)[:]
         )
         discrete_state.get_mutable_vector(self._target).SetFromVector(target)
         return EventStatus.Succeeded()
 
     def _advance(self, context, discrete_state):
-        step, start, failures, cost = context.get_discrete_state(self._book).value()
-        step += 1
+        book = self._book_value(context)
+        book.step += 1
         target = self._target_value(context)
         if not np.array_equal(target, context.get_discrete_state(self._target).value()):
             # Re-plan from the reference point the MPC would track next.
-            x_next = self._preview(context, step)[0][0]
+            x_next = self._preview(context, book.step)[0][0]
             try:
-                plan = self.plan(x_next, target)
-            except (InfeasibleReferenceError, RuntimeError, ValueError):
-                failures += 1  # keep following the old plan
+                plan = self.plan(x_next, target, self._program(context))
+            except (RuntimeError, ValueError):  # infeasible, or the solver raised
+                book.failed_replans += 1  # keep following the old plan
             else:
                 self._store_plan(discrete_state, plan)
-                start, cost = step, plan.cost
+                book.plan_start, book.plan_cost = book.step, plan.cost
             discrete_state.get_mutable_vector(self._target).SetFromVector(target)
-        discrete_state.get_mutable_vector(self._book).SetFromVector(
-            [step, start, failures, cost]
-        )
+        discrete_state.get_mutable_vector(self._book).SetFromVector(book[:])
 
     def preview(self, context):
         """(x^r_{t..t+N}, u^r_{t..t+N−1}) at the context's step t."""
         return self._preview(context)
 
     def _preview(self, context, step=None):
-        book = context.get_discrete_state(self._book).value()
-        step = book[0] if step is None else step
+        book = self._book_value(context)
+        step = book.step if step is None else step
         return reference_preview(
-            self.get_plan(context), int(round(step - book[1])), self.preview_horizon
+            self.get_plan(context),
+            int(round(step - book.plan_start)),
+            self.preview_horizon,
         )
 
     def _calc_states(self, context, output):

@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake.common.containers import namedview
+from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
 from drake_deepmpc.learning.experience_selection import best_replacement, is_novel
@@ -43,6 +45,10 @@ def record(contents: BufferContents, x, label, capacity, threshold) -> BufferCon
     return BufferContents(states, labels, z)
 
 
+# The buffer's bookkeeping in its discrete state, beside z_last and the slots.
+_Book = namedview("Book", ["count", "has_last"])
+
+
 class ReplayBuffer(LeafSystem):
     """Stores (x_t, label_t), label_t = −u^a_t = K_tᵀ φ_j(x_t), the main
     network's output, for the feature trainer.
@@ -57,9 +63,11 @@ class ReplayBuffer(LeafSystem):
         - replay_buffer
 
     Each sample offers the pair to :func:`record` (capacity p̄, novelty
-    threshold ε). ``replay_buffer`` = [count, x_1, label_1, …, x_p̄,
-    label_p̄] (unused slots zero) depends only on the stored points: no
-    feedthrough.
+    threshold ε). ``replay_buffer`` is the abstract :class:`BufferContents`;
+    it depends only on the stored points (no feedthrough). The points are
+    discrete state, updated with the main loop's: an unrestricted update
+    would run before the discrete updates of the sample and, applied
+    together with the trainer's, make Drake recompute the sample's outputs.
 
     Args:
         model: The :class:`ControlAffineModel` (for n and m).
@@ -69,68 +77,58 @@ class ReplayBuffer(LeafSystem):
 
     def __init__(self, model, config):
         super().__init__()
-        self._n, self._m = model.num_states, model.num_inputs
+        self._n, self._m = n, m = model.num_states, model.num_inputs
         self.capacity = config.learning.buffer_capacity
         self.threshold = config.learning.novelty_threshold
-        width = self._n + self._m
-        # [count, has last, z_last (n), slots (p̄ · (n + m))]
-        self._data = self.DeclareDiscreteState(2 + self._n + self.capacity * width)
+        self._book = self.DeclareDiscreteState(len(_Book.get_fields()))
+        self._last = self.DeclareDiscreteState(n)
+        self._slots = self.DeclareDiscreteState(self.capacity * (n + m))
         self.DeclarePeriodicDiscreteUpdateEvent(model.time_step, 0.0, self._update)
-        self._state_port = self.DeclareVectorInputPort("state", self._n)
-        self._ua_port = self.DeclareVectorInputPort("learning_control", self._m)
-        self.DeclareVectorOutputPort(
+        self._state_port = self.DeclareVectorInputPort("state", n)
+        self._ua_port = self.DeclareVectorInputPort("learning_control", m)
+        empty = BufferContents(np.zeros((0, n)), np.zeros((0, m)), None)
+        self.DeclareAbstractOutputPort(
             "replay_buffer",
-            1 + self.capacity * width,
-            self._calc_output,
+            lambda: AbstractValue.Make(empty),
+            lambda context, output: output.set_value(self.contents(context)),
             prerequisites_of_calc={self.xd_ticket()},
         )
 
     def contents(self, context) -> BufferContents:
         """The pairs held in ``context``."""
-        return unpack_buffer(
-            context.get_discrete_state(self._data).CopyToVector(), self._n, self._m
-        )
+        book = _Book(context.get_discrete_state(self._book).CopyToVector())
+        count = int(book.count)
+        slots = context.get_discrete_state(self._slots).CopyToVector()
+        slots = slots.reshape(self.capacity, self._n + self._m)[:count]
+        last = None
+        if book.has_last:
+            last = context.get_discrete_state(self._last).CopyToVector()
+        return BufferContents(slots[:, : self._n], slots[:, self._n :], last)
 
     def set_contents(self, context, contents: BufferContents):
         """Stores ``contents`` in ``context`` (e.g. a saved buffer)."""
-        context.SetDiscreteState(self._data, self._pack(contents))
+        for group, value in zip(self._groups(), self._vectors(contents)):
+            context.SetDiscreteState(group, value)
+
+    def _groups(self):
+        return self._book, self._last, self._slots
+
+    def _vectors(self, contents):
+        count = contents.states.shape[0]
+        book = _Book(np.zeros(len(_Book.get_fields())))
+        book.count, book.has_last = count, float(contents.last is not None)
+        last = np.zeros(self._n) if contents.last is None else contents.last
+        slots = np.zeros((self.capacity, self._n + self._m))
+        slots[:count] = np.hstack([contents.states, contents.labels])
+        return book[:], last, slots.ravel()
 
     def _update(self, context, discrete_state):
-        label = -self._ua_port.Eval(context)
         contents = record(
             self.contents(context),
             self._state_port.Eval(context),
-            label,
+            -self._ua_port.Eval(context),
             self.capacity,
             self.threshold,
         )
-        discrete_state.get_mutable_vector(self._data).SetFromVector(
-            self._pack(contents)
-        )
-
-    def _pack(self, contents):
-        count = contents.states.shape[0]
-        slots = np.zeros((self.capacity, self._n + self._m))
-        slots[:count] = np.hstack([contents.states, contents.labels])
-        has_last = contents.last is not None
-        last = contents.last if has_last else np.zeros(self._n)
-        return np.concatenate([[count, float(has_last)], last, slots.ravel()])
-
-    def _calc_output(self, context, output):
-        data = context.get_discrete_state(self._data).CopyToVector()
-        output.SetFromVector(np.concatenate([data[:1], data[2 + self._n :]]))
-
-
-def unpack_buffer(data, n, m):
-    """:class:`BufferContents` from the buffer's state vector."""
-    count = int(data[0])
-    last = data[2 : 2 + n].copy() if data[1] else None
-    slots = data[2 + n :].reshape(-1, n + m)[:count]
-    return BufferContents(slots[:, :n].copy(), slots[:, n:].copy(), last)
-
-
-def buffer_pairs(port_value, n, m):
-    """(states, labels) from a ``replay_buffer`` output value."""
-    count = int(port_value[0])
-    slots = np.asarray(port_value[1:]).reshape(-1, n + m)[:count]
-    return slots[:, :n], slots[:, n:]
+        for group, value in zip(self._groups(), self._vectors(contents)):
+            discrete_state.get_mutable_vector(group).SetFromVector(value)

@@ -6,13 +6,44 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+from pydrake.solvers import SolutionResult
+from pydrake.systems.framework import LeafSystem, ValueProducer
 
+from drake_deepmpc.systems.program_scratch import declare_program_scratch
 from drake_deepmpc.trajectory_program import QP_SOLVERS, make_trajectory_program
 
-#: Layout of the ``mpc_diagnostics`` output port.
-DIAGNOSTICS = ("solved", "fallback", "solve_time_ms", "cost")
+#: The ``mpc_diagnostics`` output port: ``solved`` (1 when the solver reported
+#: success, 0 when u^m_t is the fallback), ``status`` (see :func:`status_name`),
+#: ``solve_time_ms`` (the whole sample, set-up included), ``cost`` (V_m of
+#: eq. 9, NaN on a fallback) and ``failures`` (failed samples so far,
+#: this one included).
+MpcDiagnostics = namedview(
+    "MpcDiagnostics", ["solved", "status", "solve_time_ms", "cost", "failures"]
+)
+
+#: ``status`` codes beside Drake's `SolutionResult` values (which are <= 0).
+SOLVER_RAISED = 1
+STATE_NOT_FINITE = 2
+SOLUTION_NOT_FINITE = 3
+_OWN_STATUS_NAMES = {
+    SOLVER_RAISED: "SolverRaised",
+    STATE_NOT_FINITE: "StateNotFinite",
+    SOLUTION_NOT_FINITE: "SolutionNotFinite",
+}
+
+# The previous plan's bookkeeping in the discrete state.
+_PlanBook = namedview("PlanBook", ["has_plan", "failures"])
+
+
+def status_name(code) -> str:
+    """The name of a ``status`` code: a `SolutionResult` without its ``k``
+    (e.g. "IterationLimit"), or one of this module's own."""
+    code = int(code)
+    if code in _OWN_STATUS_NAMES:
+        return _OWN_STATUS_NAMES[code]
+    return SolutionResult(code).name.removeprefix("k")
 
 
 @dataclass
@@ -23,19 +54,9 @@ class MpcStep:
     states: np.ndarray  # predicted x_{t..t+N|t}, (N+1, n)
     inputs: np.ndarray  # predicted u_{t..t+N−1|t}, (N, m)
     solved: bool  # the solver reported success
+    status: int  # see status_name()
     solve_time: float  # wall time [s] of the whole sample, set-up included
     cost: float  # V_m (eq. 9); NaN when the solve failed
-
-    def diagnostics(self):
-        """The ``mpc_diagnostics`` vector (see :data:`DIAGNOSTICS`)."""
-        return np.array(
-            [
-                float(self.solved),
-                float(not self.solved),
-                1e3 * self.solve_time,
-                self.cost,
-            ]
-        )
 
 
 def first_input_bounds(model, learning_control):
@@ -71,7 +92,7 @@ class TrackingMPC(LeafSystem):
         name: TrackingMPC
         input_ports:
         - state
-        - learning_control (optional, zero if unconnected)
+        - learning_control (optional)
         - state_reference
         - input_reference
         output_ports:
@@ -83,10 +104,11 @@ class TrackingMPC(LeafSystem):
     Σ_{i<N} ||x_{t+i|t} − x^r_{t+i}||²_Q + ||u_{t+i|t} − u^r_{t+i}||²_R +
     (x_{t+N|t} − x^r_{t+N})ᵀ Q_f (x_{t+N|t} − x^r_{t+N}), subject to
     x_{t|t} = x_t (eq. 10a), u_{t|t} + u^a_t ∈ U (eq. 10), the nominal dynamics
-    (eq. 11) and u_{t+i|t} ∈ Ū for i ≥ 1 (eq. 12). The
-    ``MathematicalProgram`` is built once; a sample changes only the bounds of
-    x_{t|t} and u_{t|t}, the cost's reference and the initial guess (the
-    previous plan shifted by one step, rolled out from x_t).
+    (eq. 11) and u_{t+i|t} ∈ Ū for i ≥ 1 (eq. 12). Each Context has its own
+    ``MathematicalProgram`` (:meth:`get_program`), built once; a sample
+    changes only the bounds of x_{t|t} and u_{t|t}, the cost's reference and
+    the initial guess (the previous plan shifted by one step, rolled out from
+    x_t).
 
     With ``mpc.solver`` "snopt" or "ipopt" the dynamics are exact (an NLP);
     with "osqp" or "clarabel" (the real-time mode) they are linearized about
@@ -95,11 +117,15 @@ class TrackingMPC(LeafSystem):
     stopping early once a step is below ``mpc.sqp_tolerance`` (so many
     iterations and a small tolerance solve the exact NLP by SQP).
 
-    Outputs are direct feedthrough of ``state``, ``learning_control`` and the
-    references (no extra sample of delay). If the solver fails or raises, or
-    x_t is not finite, u^m is the next input of the previous plan (or u^r_t
-    before any plan), clipped into eq. (10), and ``mpc_diagnostics`` =
-    [solved, fallback, solve_time_ms, cost] says so; the loop goes on.
+    Ports: ``learning_control`` (u^a_t) reads as zero when unconnected;
+    ``state_reference`` stacks x^r_{t..t+N} ((N+1)·n) and
+    ``input_reference`` u^r_{t..t+N−1} (N·m); ``predicted_states`` stacks
+    x_{t..t+N|t}; ``mpc_diagnostics`` is an :data:`MpcDiagnostics`
+    [solved, status, solve_time_ms, cost, failures]. Outputs are direct
+    feedthrough of ``state``, ``learning_control`` and the references (no
+    extra sample of delay). If the solver fails or raises, or x_t is not
+    finite, u^m is the next input of the previous plan (or u^r_t before any
+    plan), clipped into eq. (10), and ``solved`` = 0 says so; the loop goes on.
 
     Args:
         model: The :class:`ControlAffineModel`.
@@ -109,25 +135,11 @@ class TrackingMPC(LeafSystem):
     def __init__(self, model, config):
         super().__init__()
         self.model = model
-        mpc = config.mpc
-        self.horizon = N = mpc.horizon
+        self.horizon = N = config.mpc.horizon
+        self._mpc_config = config.mpc
         n, m = model.num_states, model.num_inputs
         self.u_bar = model.u_max - config.learning_authority
-        qp = mpc.solver in QP_SOLVERS
-        self._program = make_trajectory_program(
-            model,
-            N,
-            np.diag(mpc.state_weights),
-            np.diag(mpc.input_weights),
-            np.diag(mpc.terminal_weights),
-            solver=mpc.solver,
-            max_iterations=mpc.qp_max_iterations if qp else mpc.max_iterations,
-            iterations=mpc.sqp_iterations,
-            tolerance=mpc.sqp_tolerance,
-        )
-        bound = np.full(m, self.u_bar)
-        for i in range(1, N):
-            self._program.set_input_bounds(i, -bound, bound)
+        self._program = declare_program_scratch(self, self.make_program)
 
         self._state_port = self.DeclareVectorInputPort("state", n)
         self._learning_port = self.DeclareVectorInputPort("learning_control", m)
@@ -135,8 +147,7 @@ class TrackingMPC(LeafSystem):
         self._uref_port = self.DeclareVectorInputPort("input_reference", N * m)
         self._plan_states = self.DeclareDiscreteState((N + 1) * n)
         self._plan_inputs = self.DeclareDiscreteState(N * m)
-        # [a previous plan exists, number of failed solves so far]
-        self._book = self.DeclareDiscreteState(BasicVector([0.0, 0.0]))
+        self._book = self.DeclareDiscreteState(len(_PlanBook.get_fields()))
         self.DeclarePeriodicDiscreteUpdateEvent(model.time_step, 0.0, self._update)
 
         inputs = [
@@ -162,8 +173,8 @@ class TrackingMPC(LeafSystem):
         )
         self.DeclareVectorOutputPort(
             "mpc_diagnostics",
-            len(DIAGNOSTICS),
-            lambda c, out: out.SetFromVector(self._step(c).diagnostics()),
+            len(MpcDiagnostics.get_fields()),
+            lambda c, out: out.SetFromVector(self._diagnostics(c)),
             prerequisites_of_calc=deps,
         )
         self.DeclareVectorOutputPort(
@@ -173,8 +184,40 @@ class TrackingMPC(LeafSystem):
             prerequisites_of_calc=deps,
         )
 
+    def make_program(self):
+        """A new trajectory program of eq. (13), with Ū on u_{t+i|t}, i >= 1."""
+        mpc = self._mpc_config
+        qp = mpc.solver in QP_SOLVERS
+        program = make_trajectory_program(
+            self.model,
+            self.horizon,
+            np.diag(mpc.state_weights),
+            np.diag(mpc.input_weights),
+            np.diag(mpc.terminal_weights),
+            solver=mpc.solver,
+            max_iterations=mpc.qp_max_iterations if qp else mpc.max_iterations,
+            iterations=mpc.sqp_iterations,
+            tolerance=mpc.sqp_tolerance,
+        )
+        bound = np.full(self.model.num_inputs, self.u_bar)
+        for i in range(1, self.horizon):
+            program.set_input_bounds(i, -bound, bound)
+        return program
+
+    def get_program(self, context):
+        """The program that ``context``'s samples solve (its own; see
+        :meth:`make_program`). Change it to extend the MPC, e.g. with a
+        constraint: every later sample of that Context solves the change."""
+        return self._program(context)
+
     def solve(
-        self, x, learning_control, state_reference, input_reference, previous=None
+        self,
+        x,
+        learning_control,
+        state_reference,
+        input_reference,
+        previous=None,
+        program=None,
     ):
         """One MPC sample as a pure function of its arguments.
 
@@ -184,6 +227,8 @@ class TrackingMPC(LeafSystem):
             state_reference: x^r_{t..t+N}, (N+1, n).
             input_reference: u^r_{t..t+N−1}, (N, m).
             previous: The previous sample's plan ``(states, inputs)``, or None.
+            program: The program to solve (from :meth:`make_program`); a new
+                one when None.
 
         Returns:
             An :class:`MpcStep`.
@@ -200,16 +245,20 @@ class TrackingMPC(LeafSystem):
         guess_x, guess_u = shifted_guess(
             self.model, x_guess, ua, input_reference, previous, self.u_bar
         )
-        solution = None
+        solution, status = None, STATE_NOT_FINITE
         if measured:
-            program = self._program
+            program = program or self.make_program()
             program.set_state_bounds(0, x, x)
             program.set_input_bounds(0, lower0, upper0)
             program.set_reference(state_reference, input_reference)
             try:
                 solution = program.solve(guess_x, guess_u)
             except (RuntimeError, ValueError):  # a failed sample, not a crash
-                solution = None
+                status = SOLVER_RAISED
+            else:
+                status = solution.status
+                if status == SolutionResult.kSolutionFound and not solution.success:
+                    status = SOLUTION_NOT_FINITE
         if solution is not None and solution.success:
             # Clip away the solver's constraint tolerance: u ∈ U exactly.
             control = np.clip(solution.inputs[0], lower0, upper0)
@@ -218,6 +267,7 @@ class TrackingMPC(LeafSystem):
                 solution.states,
                 solution.inputs,
                 True,
+                status,
                 time.perf_counter() - start,
                 solution.cost,
             )
@@ -228,13 +278,14 @@ class TrackingMPC(LeafSystem):
             guess_x,
             guess_u,
             False,
+            status,
             time.perf_counter() - start,
             np.nan,
         )
 
     def previous_plan(self, context):
         """The plan stored in ``context`` as ``(states, inputs)``, or None."""
-        if context.get_discrete_state(self._book).GetAtIndex(0) == 0.0:
+        if not self._plan_book(context).has_plan:
             return None
         n, m = self.model.num_states, self.model.num_inputs
         return (
@@ -243,8 +294,11 @@ class TrackingMPC(LeafSystem):
         )
 
     def failure_count(self, context):
-        """Number of failed solves so far in this context."""
-        return int(context.get_discrete_state(self._book).GetAtIndex(1))
+        """Number of failed samples before the context's current one."""
+        return int(self._plan_book(context).failures)
+
+    def _plan_book(self, context):
+        return _PlanBook(context.get_discrete_state(self._book).get_value())
 
     def _learning_control(self, context):
         if self._learning_port.HasValue(context):
@@ -259,11 +313,22 @@ class TrackingMPC(LeafSystem):
             self._xref_port.Eval(context).reshape(N + 1, n),
             self._uref_port.Eval(context).reshape(N, m),
             self.previous_plan(context),
+            self.get_program(context),
         )
         value.set_value(step)
 
     def _step(self, context) -> MpcStep:
         return self._step_cache.Eval(context)
+
+    def _diagnostics(self, context):
+        step = self._step(context)
+        diagnostics = MpcDiagnostics(np.zeros(len(MpcDiagnostics.get_fields())))
+        diagnostics.solved = float(step.solved)
+        diagnostics.status = float(int(step.status))
+        diagnostics.solve_time_ms = 1e3 * step.solve_time
+        diagnostics.cost = step.cost
+        diagnostics.failures = self.failure_count(context) + (not step.solved)
+        return diagnostics[:]
 
     def _update(self, context, discrete_state):
         step = self._step(context)
@@ -273,7 +338,7 @@ class TrackingMPC(LeafSystem):
         discrete_state.get_mutable_vector(self._plan_inputs).SetFromVector(
             step.inputs.ravel()
         )
-        failures = self.failure_count(context) + (0 if step.solved else 1)
-        discrete_state.get_mutable_vector(self._book).SetFromVector(
-            [1.0, float(failures)]
-        )
+        book = _PlanBook(np.zeros(len(_PlanBook.get_fields())))
+        book.has_plan = 1.0
+        book.failures = self.failure_count(context) + (not step.solved)
+        discrete_state.get_mutable_vector(self._book).SetFromVector(book[:])

@@ -5,8 +5,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from drake_deepmpc.learning.disturbance_bounds import estimate_disturbance_bounds
-from drake_deepmpc.systems.adaptive_output_layer import LEARNING_DIAGNOSTICS
+from drake_deepmpc.systems.adaptive_output_layer import LearningDiagnostics
 
 #: Above this share of samples with an active projection, learning is starved.
 STARVED_PROJECTION_SHARE = 0.5
@@ -53,10 +55,8 @@ def authority_report(model, log, ua_max, mpc_failures) -> AuthorityReport:
     paper's 0.6 case). The MPC is *short of authority* when it failed while
     u^a_max took more than the run's data need, leaving Ū too small.
     """
-    active = log["learning_diagnostics"][
-        :, LEARNING_DIAGNOSTICS.index("projection_active")
-    ]
-    share = float(active.mean())
+    active = LearningDiagnostics(log["learning_diagnostics"].T).projection_active
+    share = float(np.mean(active))
     _, estimate = estimate_disturbance_bounds([(log.states, log["control"])], model)
     report = AuthorityReport(ua_max, share, estimate, int(mpc_failures))
     if share > STARVED_PROJECTION_SHARE and ua_max < estimate:

@@ -1,0 +1,102 @@
+"""The configuration of the paper's §6 experiment: the skid-steer robot, the
+controller, T, and Algorithm 1's data runs (``--ua-max auto``).
+
+The defaults are the paper's values; ``python -m drake_deepmpc config``
+prints them all as YAML. The packaged ``configs/paper.yaml`` is the
+experiment with every field at its default.
+"""
+
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
+
+from drake_deepmpc.config import ControllerConfig, require, require_length
+from drake_deepmpc.models.skid_steer import SkidSteerConfig, make_skid_steer
+
+__all__ = [
+    "PAPER_CONFIG",
+    "AuthorityEstimationConfig",
+    "ExperimentConfig",
+    "SkidSteerConfig",
+    "dump_config",
+    "load_config",
+    "make_skid_steer",
+]
+
+
+@dataclass
+class AuthorityEstimationConfig:
+    """``--ua-max auto``: Algorithm 1 on M tube-MPC runs of the true plant."""
+
+    trajectories: int = 4  # M
+    steps: int = 100
+    # Initial states x_0 + U(−spread, spread), kept inside X_r.
+    initial_state_spread: list[float] = field(
+        default_factory=lambda: [0.1, 0.05, 0.1, 0.1, 0.2]
+    )
+    margin: float = 1.0
+    seed: int = 0
+
+    def validate(self, num_states):
+        """ValueError naming the field unless usable with n = ``num_states``."""
+        prefix = "authority_estimation"
+        for name in ("trajectories", "steps"):
+            value = getattr(self, name)
+            require(value >= 1, f"{prefix}.{name}", value, "an integer >= 1")
+        require(self.margin >= 1, f"{prefix}.margin", self.margin, "[1, inf)")
+        require_length(
+            f"{prefix}.initial_state_spread", self.initial_state_spread, num_states
+        )
+
+
+@dataclass
+class ExperimentConfig:
+    """The paper's numerical experiment (§6)."""
+
+    steps: int = 100  # T
+    model: SkidSteerConfig = field(default_factory=SkidSteerConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    authority_estimation: AuthorityEstimationConfig = field(
+        default_factory=AuthorityEstimationConfig
+    )
+
+    def validate(self):
+        """ValueError naming the field unless the experiment can run (the
+        controller section is checked against the robot when it is built)."""
+        require(self.steps > 0, "steps", self.steps, "an integer >= 1")
+        self.model.validate()
+        self.authority_estimation.validate(len(self.model.state_lower))
+
+
+PAPER_CONFIG = "paper.yaml"
+
+
+def load_config(path: str | Path | None = None) -> ExperimentConfig:
+    """Loads an :class:`ExperimentConfig` from YAML (the packaged paper one if
+    ``path`` is None) and validates it.
+
+    Raises:
+        ValueError: for a missing file, bad YAML, an unknown key (Drake's
+            typed loader refuses it) or an invalid value.
+    """
+    if path is None:
+        text = resources.files("drake_deepmpc.configs").joinpath(PAPER_CONFIG)
+        config = yaml_load_typed(schema=ExperimentConfig, data=text.read_text())
+    else:
+        path = Path(path)
+        if not path.is_file():
+            raise ValueError(f"config file {str(path)!r} does not exist")
+        try:
+            config = yaml_load_typed(schema=ExperimentConfig, filename=str(path))
+        except Exception as error:  # yaml's and Drake's schema errors alike
+            message = " ".join(str(error).split())
+            raise ValueError(f"config file {str(path)!r}: {message}") from error
+    config.validate()
+    return config
+
+
+def dump_config(config: ExperimentConfig) -> str:
+    """``config`` as YAML, every field spelled out (``load_config`` reads it)."""
+    return yaml_dump_typed(config)

@@ -1,0 +1,165 @@
+"""The controller diagrams: typed, with accessors, composable twice in one
+builder, and safe to run from two threads on two contexts."""
+
+import threading
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput
+
+from drake_deepmpc.closed_loop import build_closed_loop, simulate
+from drake_deepmpc.config import (
+    ControllerConfig,
+    LearningConfig,
+    TrackingMpcConfig,
+    replace,
+)
+from drake_deepmpc.controllers import (
+    DeepMpcController,
+    TubeMpcController,
+    build_deep_mpc_controller,
+    build_tube_mpc_controller,
+)
+from drake_deepmpc.systems.adaptive_output_layer import AdaptiveOutputLayer
+from drake_deepmpc.systems.feature_trainer import FeatureTrainer
+from drake_deepmpc.systems.plant import ControlAffinePlant
+from drake_deepmpc.systems.reference_governor import ReferenceGovernor
+from drake_deepmpc.systems.replay_buffer import ReplayBuffer
+from drake_deepmpc.systems.tracking_mpc import TrackingMPC
+
+LEARNING = LearningConfig(training_period=8, sgd_iterations=20, buffer_capacity=20)
+
+
+def _config(solver="clarabel"):
+    return replace(
+        ControllerConfig(),
+        learning_authority=3.0,
+        mpc=TrackingMpcConfig(solver=solver),
+        learning=LEARNING,
+    )
+
+
+@pytest.fixture(scope="module")
+def deep(robot):
+    return build_deep_mpc_controller(robot, _config(), name="deep")
+
+
+def test_deep_controller_is_typed_with_its_parts(deep):
+    assert isinstance(deep, DeepMpcController) and deep.get_name() == "deep"
+    parts = {
+        "reference_governor": (deep.governor(), ReferenceGovernor),
+        "tracking_mpc": (deep.mpc(), TrackingMPC),
+        "adaptive_output_layer": (deep.layer(), AdaptiveOutputLayer),
+        "replay_buffer": (deep.buffer(), ReplayBuffer),
+        "feature_trainer": (deep.trainer(), FeatureTrainer),
+    }
+    for name, (part, kind) in parts.items():
+        assert isinstance(part, kind)
+        assert deep.GetSubsystemByName(name) is part
+
+
+def test_port_accessors_name_the_ports(deep):
+    assert deep.get_input_port_state().get_name() == "state"
+    assert deep.get_input_port_target().get_name() == "target"
+    names = [
+        "control",
+        "mpc_control",
+        "mpc_diagnostics",
+        "predicted_states",
+        "state_reference",
+        "input_reference",
+        "governor_diagnostics",
+        "learning_control",
+        "output_layer",
+        "learning_diagnostics",
+        "apparent_disturbance",
+        "training_diagnostics",
+    ]
+    for name in names:
+        assert getattr(deep, f"get_output_port_{name}")().get_name() == name
+    exported = {
+        deep.get_output_port(i).get_name() for i in range(deep.num_output_ports())
+    }
+    assert exported == set(names)
+
+
+def test_tube_controller_and_learning_disabled(robot):
+    tube = build_tube_mpc_controller(robot, _config())
+    assert isinstance(tube, TubeMpcController) and tube.get_name() == ""
+    off = replace(_config(), learning=replace(LEARNING, enabled=False))
+    assert isinstance(build_deep_mpc_controller(robot, off), TubeMpcController)
+    with pytest.raises(ValueError, match="learning.enabled"):
+        DeepMpcController(robot, off)
+
+
+def test_two_controllers_in_one_builder(robot):
+    """Two unnamed controllers added with plain AddSystem build and run."""
+    builder = DiagramBuilder()
+    logs = []
+    for make in (build_tube_mpc_controller, build_deep_mpc_controller):
+        plant = builder.AddSystem(ControlAffinePlant(robot))
+        controller = builder.AddSystem(make(robot, _config()))
+        builder.Connect(plant.GetOutputPort("state"), controller.get_input_port_state())
+        builder.Connect(
+            controller.get_output_port_control(), plant.GetInputPort("control")
+        )
+        logs.append(
+            LogVectorOutput(controller.get_output_port_control(), builder, 0.05)
+        )
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    simulator.AdvanceTo(4.5 * robot.time_step)
+    context = simulator.get_context()
+    tube, deep = (log.FindLog(context).data() for log in logs)
+    assert tube.shape == deep.shape == (2, 5)
+    np.testing.assert_array_equal(tube[:, 0], deep[:, 0])  # u^a_0 = 0
+    assert not np.array_equal(tube, deep)
+
+
+def test_two_contexts_in_two_threads_equal_the_serial_runs(robot):
+    """Every solver program is per context: two contexts of one diagram
+    simulated at once from two threads give the serial results bit for bit."""
+    loop = build_closed_loop(
+        robot, build_deep_mpc_controller(robot, _config("snopt"), name="deep")
+    )
+    starts = [robot.initial_state, robot.initial_state + [0.05, 0.05, -0.05, 0, 0.1]]
+    steps = 18  # a training round at T_1 = 8, handed over at t_1 = 9
+
+    def context_from(x0):
+        context = loop.diagram.CreateDefaultContext()
+        loop.plant.GetMyMutableContextFromRoot(context).SetDiscreteState(x0)
+        return context
+
+    serial = [simulate(loop, steps, context_from(x0)) for x0 in starts]
+    contexts = [context_from(x0) for x0 in starts]
+    barrier = threading.Barrier(2)
+    errors = []
+
+    def run(context):
+        try:
+            simulator = Simulator(loop.diagram, context)
+            simulator.Initialize()
+            barrier.wait()
+            for k in range(steps):  # sample by sample, so the threads interleave
+                simulator.AdvanceTo((k + 0.5) * robot.time_step)
+        except Exception as error:  # reported below, not lost in the thread
+            errors.append(error)
+
+    threads = [threading.Thread(target=run, args=(c,)) for c in contexts]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert not errors
+    for context, alone in zip(contexts, serial):
+        for name in ("control", "learning_control", "mpc_diagnostics"):
+            data = loop.loggers[name].FindLog(context).data().T
+            if name == "mpc_diagnostics":  # all but the wall time
+                data, expected = np.delete(data, 2, 1), np.delete(alone[name], 2, 1)
+            else:
+                expected = alone[name]
+            np.testing.assert_array_equal(data, expected)
+        state = loop.plant.GetMyContextFromRoot(context).get_discrete_state_vector()
+        np.testing.assert_array_equal(state.CopyToVector(), alone.states[-1])

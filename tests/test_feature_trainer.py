@@ -1,0 +1,126 @@
+"""The feature trainer on a fixed buffer and output layer: when rounds start
+and hand over, what is rejected, and the background thread."""
+
+import copy
+import threading
+from concurrent.futures import Future
+
+import numpy as np
+import pytest
+from pydrake.common.value import AbstractValue
+from pydrake.systems.analysis import Simulator
+
+from drake_deepmpc.config import ControllerConfig, LearningConfig, replace
+from drake_deepmpc.learning.features import FeatureNetwork
+from drake_deepmpc.systems.adaptive_output_layer import HiddenParameters
+from drake_deepmpc.systems.feature_trainer import (
+    FeatureTrainer,
+    TrainingDiagnostics,
+    TrainingJob,
+)
+from drake_deepmpc.systems.replay_buffer import BufferContents
+
+LEARNING = LearningConfig(training_period=5, transfer_delay=2, sgd_iterations=20)
+
+
+@pytest.fixture(scope="module")
+def network():
+    return FeatureNetwork(5, LEARNING.hidden_sizes)
+
+
+@pytest.fixture(scope="module")
+def inputs():
+    rng = np.random.default_rng(4)
+    states = rng.uniform(-1, 1, size=(12, 5))
+    contents = BufferContents(states, rng.normal(size=(12, 2)), states[-1])
+    return contents, rng.normal(scale=0.3, size=(5, 2))
+
+
+def _run(robot, network, inputs, steps, learning=LEARNING, patch=None):
+    """Simulates the trainer alone on fixed inputs; returns the offers and
+    diagnostics of samples 0..steps−1."""
+    trainer = FeatureTrainer(
+        robot,
+        replace(ControllerConfig(), learning=learning),
+        network,
+        network.initial_parameters(0),
+    )
+    if patch is not None:
+        trainer.train = patch
+    contents, K = inputs
+    context = trainer.CreateDefaultContext()
+    trainer.GetInputPort("replay_buffer").FixValue(
+        context, AbstractValue.Make(contents)
+    )
+    trainer.GetInputPort("output_layer").FixValue(context, K.ravel())
+    simulator = Simulator(trainer, context)
+    offers, diagnostics = [], []
+    for t in range(steps):
+        simulator.AdvanceTo(t * robot.time_step)
+        offers.append(trainer.GetOutputPort("hidden_parameters").Eval(context))
+        diagnostics.append(
+            TrainingDiagnostics(
+                trainer.GetOutputPort("training_diagnostics").Eval(context)
+            )
+        )
+    return trainer, offers, diagnostics
+
+
+def test_no_feedthrough(robot, network):
+    params = network.initial_parameters(0)
+    trainer = FeatureTrainer(robot, ControllerConfig(), network, params)
+    assert not trainer.HasAnyDirectFeedthrough()
+
+
+def test_rounds_start_at_each_t_k_and_reach_the_loop_at_t_j(robot, network, inputs):
+    trainer, offers, diagnostics = _run(robot, network, inputs, 13)
+    versions = [offer.version for offer in offers]
+    # T_k: 5 and 10; t_j: 7 and 12.
+    assert versions == [0] * 7 + [1] * 5 + [2]
+    contents, K = inputs
+    first = trainer.train(
+        network.initial_parameters(0), K, contents.states, contents.labels, 1
+    )
+    np.testing.assert_array_equal(offers[7].params, first)
+    second = trainer.train(first, K, contents.states, contents.labels, 2)
+    np.testing.assert_array_equal(
+        offers[12].params, second
+    )  # the trainer's own persist
+    assert [d.released for d in diagnostics] == [0] * 8 + [1] * 5
+    assert all(d.rejected == 0 for d in diagnostics)
+
+
+def test_a_round_that_is_not_finite_is_rejected_and_counted(robot, network, inputs):
+    def diverged(params, *args):
+        return np.full_like(params, np.nan)
+
+    _, offers, diagnostics = _run(robot, network, inputs, 14, patch=diverged)
+    assert all(offer.version == 0 for offer in offers)
+    np.testing.assert_array_equal(offers[-1].params, network.initial_parameters(0))
+    # Counted by the update at t_j, so seen from the next sample on.
+    assert [d.rejected for d in diagnostics] == [0] * 8 + [1] * 5 + [2]
+    assert all(d.released == 0 for d in diagnostics)
+
+
+def test_background_training_offers_the_same_parameters(robot, network, inputs):
+    _, serial, _ = _run(robot, network, inputs, 13)
+    background = replace(LEARNING, background_training=True)
+    _, threaded, _ = _run(robot, network, inputs, 13, learning=background)
+    for a, b in zip(serial, threaded):
+        assert isinstance(b, HiddenParameters) and a.version == b.version
+        np.testing.assert_array_equal(a.params, b.params)
+
+
+def test_copying_a_running_training_job_does_not_wait_for_it():
+    running = Future()  # not finished: a copy that waited for it would block
+    copies = []
+    worker = threading.Thread(
+        target=lambda: copies.append(copy.deepcopy(TrainingJob(future=running)))
+    )
+    worker.start()
+    worker.join(timeout=30)
+    blocked = worker.is_alive()
+    running.set_result(np.ones(3))  # releases a blocked copy either way
+    worker.join()
+    assert not blocked, "deepcopy waited for the training thread"
+    np.testing.assert_array_equal(copies[0].result(), np.ones(3))

@@ -19,6 +19,19 @@ _MPC_OUTPUTS = ("mpc_control", "mpc_diagnostics", "predicted_states")
 _GOVERNOR_OUTPUTS = ("state_reference", "input_reference", "governor_diagnostics")
 
 
+def _port_accessor(kind, name, doc):
+    """A ``get_{kind}_port_{name}()`` method, as Drake's controllers have."""
+
+    def accessor(self):
+        if kind == "input":
+            return self.GetInputPort(name)
+        return self.GetOutputPort(name)
+
+    accessor.__doc__ = doc
+    accessor.__name__ = f"get_{kind}_port_{name}"
+    return accessor
+
+
 class _GovernedMpc(Diagram):
     """The reference governor and tracking MPC every controller has, and the
     accessors for them and their ports."""
@@ -56,42 +69,31 @@ class _GovernedMpc(Diagram):
         """The :class:`TrackingMPC`."""
         return self._mpc
 
-    def get_input_port_state(self):
-        """x_t."""
-        return self.GetInputPort("state")
-
-    def get_input_port_target(self):
-        """An optional new set-point x^s: the governor re-plans when it changes."""
-        return self.GetInputPort("target")
-
-    def get_output_port_control(self):
-        """u_t, direct feedthrough of ``state``."""
-        return self.GetOutputPort("control")
-
-    def get_output_port_mpc_control(self):
-        """u^m_t."""
-        return self.GetOutputPort("mpc_control")
-
-    def get_output_port_mpc_diagnostics(self):
-        """The MPC's :data:`~drake_deepmpc.systems.tracking_mpc.MpcDiagnostics`."""
-        return self.GetOutputPort("mpc_diagnostics")
-
-    def get_output_port_predicted_states(self):
-        """x_{t..t+N|t}, stacked."""
-        return self.GetOutputPort("predicted_states")
-
-    def get_output_port_state_reference(self):
-        """x^r_{t..t+N}, stacked."""
-        return self.GetOutputPort("state_reference")
-
-    def get_output_port_input_reference(self):
-        """u^r_{t..t+N−1}, stacked."""
-        return self.GetOutputPort("input_reference")
-
-    def get_output_port_governor_diagnostics(self):
-        """The governor's
-        :data:`~drake_deepmpc.systems.reference_governor.GovernorDiagnostics`."""
-        return self.GetOutputPort("governor_diagnostics")
+    get_input_port_state = _port_accessor("input", "state", "x_t.")
+    get_input_port_target = _port_accessor(
+        "input",
+        "target",
+        "An optional new set-point x^s: the governor re-plans when it changes.",
+    )
+    get_output_port_control = _port_accessor(
+        "output", "control", "u_t, direct feedthrough of ``state``."
+    )
+    get_output_port_mpc_control = _port_accessor("output", "mpc_control", "u^m_t.")
+    get_output_port_mpc_diagnostics = _port_accessor(
+        "output", "mpc_diagnostics", "The MPC's ``MpcDiagnostics``."
+    )
+    get_output_port_predicted_states = _port_accessor(
+        "output", "predicted_states", "x_{t..t+N|t}, stacked."
+    )
+    get_output_port_state_reference = _port_accessor(
+        "output", "state_reference", "x^r_{t..t+N}, stacked."
+    )
+    get_output_port_input_reference = _port_accessor(
+        "output", "input_reference", "u^r_{t..t+N−1}, stacked."
+    )
+    get_output_port_governor_diagnostics = _port_accessor(
+        "output", "governor_diagnostics", "The governor's ``GovernorDiagnostics``."
+    )
 
 
 class TubeMpcController(_GovernedMpc):
@@ -261,27 +263,23 @@ class DeepMpcController(_GovernedMpc):
         """The :class:`FeatureTrainer`."""
         return self._trainer
 
-    def get_output_port_learning_control(self):
-        """u^a_t."""
-        return self.GetOutputPort("learning_control")
-
-    def get_output_port_output_layer(self):
-        """K_t, flattened row by row."""
-        return self.GetOutputPort("output_layer")
-
-    def get_output_port_learning_diagnostics(self):
-        """The layer's
-        :data:`~drake_deepmpc.systems.adaptive_output_layer.LearningDiagnostics`."""
-        return self.GetOutputPort("learning_diagnostics")
-
-    def get_output_port_apparent_disturbance(self):
-        """ũ_{t−1} = g^†(x_t − f̄(x_{t−1}, u^m_{t−1}))."""
-        return self.GetOutputPort("apparent_disturbance")
-
-    def get_output_port_training_diagnostics(self):
-        """The trainer's
-        :data:`~drake_deepmpc.systems.feature_trainer.TrainingDiagnostics`."""
-        return self.GetOutputPort("training_diagnostics")
+    get_output_port_learning_control = _port_accessor(
+        "output", "learning_control", "u^a_t."
+    )
+    get_output_port_output_layer = _port_accessor(
+        "output", "output_layer", "K_t, flattened row by row."
+    )
+    get_output_port_learning_diagnostics = _port_accessor(
+        "output", "learning_diagnostics", "The layer's ``LearningDiagnostics``."
+    )
+    get_output_port_apparent_disturbance = _port_accessor(
+        "output",
+        "apparent_disturbance",
+        "ũ_{t−1} = g^†(x_t − f̄(x_{t−1}, u^m_{t−1})).",
+    )
+    get_output_port_training_diagnostics = _port_accessor(
+        "output", "training_diagnostics", "The trainer's ``TrainingDiagnostics``."
+    )
 
 
 def build_tube_mpc_controller(model, config, name=None) -> TubeMpcController:

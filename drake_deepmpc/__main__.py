@@ -175,6 +175,7 @@ def _run(args):
         run_experiment,
         with_estimated_authority,
     )
+    from drake_deepmpc.experiments.solver_report import solver_warning
 
     config = _configure(args)
     if args.ua_max == "auto":
@@ -194,14 +195,15 @@ def _run(args):
         save_network_to=args.save_network,
     )
     print(format_table(results))
+    solver = config.controller.mpc.solver
+    for name, result in results.items():
+        warning = solver_warning(name, solver, result.log, config.mpc_failure_warning)
+        if warning is not None:
+            print(f"warning: {warning}")
     model = make_skid_steer(config.model)
     if "deep" in results:
-        deep = results["deep"]
         report = authority_report(
-            model,
-            deep.log,
-            config.controller.learning_authority,
-            deep.metrics["mpc_failures"],
+            model, results["deep"].log, config.controller.learning_authority
         )
         print(report.text())
     print(f"wrote {args.out}/metrics.json, logs and figures")

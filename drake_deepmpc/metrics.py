@@ -2,11 +2,27 @@
 
 from __future__ import annotations
 
+from collections import Counter
+
 import numpy as np
 
 from drake_deepmpc.systems.adaptive_output_layer import LearningDiagnostics
 from drake_deepmpc.systems.feature_trainer import TrainingDiagnostics
-from drake_deepmpc.systems.tracking_mpc import MpcDiagnostics
+from drake_deepmpc.systems.tracking_mpc import MpcDiagnostics, status_name
+
+
+def status_counts(log, failed_only=False) -> dict:
+    """{solver status: samples} of a run's ``mpc_diagnostics`` log, most
+    common first (e.g. {"SolutionFound": 91, "IterationLimit": 9}); with
+    ``failed_only``, the failed samples' statuses only."""
+    mpc = MpcDiagnostics(log["mpc_diagnostics"].T)
+    codes = mpc.status[mpc.solved == 0] if failed_only else mpc.status
+    return dict(Counter(status_name(code) for code in codes).most_common())
+
+
+def failure_counts(log) -> dict:
+    """The failed samples' solver statuses and their counts."""
+    return status_counts(log, failed_only=True)
 
 
 def closed_loop_metrics(model, log, reference_states, reference_cost):
@@ -23,6 +39,7 @@ def closed_loop_metrics(model, log, reference_states, reference_cost):
         ``final_error`` = ||x_T − x^s||; ``max_abs_u`` = max_t ||u_t||_inf;
         ``max_state_violation`` = the largest excursion of any x_t outside X;
         ``mpc_failures`` = samples whose solve did not succeed;
+        ``mpc_statuses`` = {solver status: samples} (:func:`status_counts`);
         ``controller_step_ms_median`` = median wall time to compute u_t;
         ``reference_cost``.
     """
@@ -40,6 +57,7 @@ def closed_loop_metrics(model, log, reference_states, reference_cost):
         "max_abs_u": float(np.max(np.abs(log["control"]))),
         "max_state_violation": max(model.state_violation(xt) for xt in x),
         "mpc_failures": int(np.sum(mpc.solved == 0)),
+        "mpc_statuses": status_counts(log),
         "controller_step_ms_median": float(np.median(step_ms)),
         "reference_cost": float(reference_cost),
     }

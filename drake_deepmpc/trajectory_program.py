@@ -49,13 +49,18 @@ class TrajectorySolution:
     solve_time: float  # wall time [s] of the solver call
 
 
-def make_nlp_solver(name: str, max_iterations: int):
-    """A Drake NLP solver and its options, by name ("ipopt" or "snopt")."""
+def make_nlp_solver(name: str, max_iterations: int, degrees_of_freedom: int = 0):
+    """A Drake NLP solver and its options, by name ("ipopt" or "snopt").
+
+    Args:
+        degrees_of_freedom: The free inputs N·m of the trajectory program,
+            which IPOPT's quasi-Newton memory must cover.
+    """
     options = SolverOptions()
     if name == "ipopt":
         solver = IpoptSolver()
-        options.SetOption(solver.id(), "print_level", 0)
-        options.SetOption(solver.id(), "max_iter", int(max_iterations))
+        for key, value in _ipopt_options(max_iterations, degrees_of_freedom).items():
+            options.SetOption(solver.id(), key, value)
     elif name == "snopt":
         solver = SnoptSolver()
         options.SetOption(solver.id(), "Major iterations limit", int(max_iterations))
@@ -65,6 +70,24 @@ def make_nlp_solver(name: str, max_iterations: int):
     if not solver.available():
         raise ValueError(f"solver={name!r} is not available in this Drake build")
     return solver, options
+
+
+def _ipopt_options(max_iterations, degrees_of_freedom):
+    # Drake gives IPOPT no Hessian, so it runs limited-memory BFGS. Its default
+    # memory of 6 pairs cannot represent the curvature of N·m = 20 free inputs
+    # under Q_f = 1e5·I: it stalls at a dual infeasibility near 1e-3 and hits
+    # max_iter (8 of 10 paper samples failed). A memory of at least N·m solves
+    # every sample. The SPRAL settings (Drake's only linear solver) and tol
+    # 1e-7 only make it faster: ~44 ms per sample against SNOPT's ~53 ms, the
+    # inputs within 1e-5 of a tol-1e-10 solve.
+    return {
+        "print_level": 0,
+        "max_iter": int(max_iterations),
+        "limited_memory_max_history": max(30, int(degrees_of_freedom)),
+        "spral_scaling": "none",
+        "spral_nemin": 8,
+        "tol": 1e-7,
+    }
 
 
 def make_qp_solver(name: str, max_iterations: int):
@@ -212,7 +235,9 @@ class TrajectoryProgram(_TrajectoryProgramBase):
 
     def __init__(self, model, horizon, Q, R, Qf, solver="snopt", max_iterations=200):
         super().__init__(model, horizon, Q, R, Qf)
-        self._solver, self._options = make_nlp_solver(solver, max_iterations)
+        self._solver, self._options = make_nlp_solver(
+            solver, max_iterations, self.horizon * self._m
+        )
         N, n = self.horizon, self._n
         self._identity = np.eye(self._vars.size)
         self.dynamics = self.prog.AddConstraint(

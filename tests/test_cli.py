@@ -95,3 +95,29 @@ def test_unknown_solver_is_refused_with_the_choices(capsys):
     assert main(["run", "--solver", "cplex"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--solver" in err[0] and "clarabel" in err[0]
+
+
+def test_a_run_whose_solver_fails_warns_and_records_the_statuses(tmp_path, capsys):
+    config = tmp_path / "config.yaml"
+    config.write_text("controller: {mpc: {max_iterations: 1}}\n")
+    args = ["run", str(config), "--steps", "6", "--ua-max", "3", "--quiet"]
+    assert main([*args, "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    warnings = [line for line in out.splitlines() if "solver snopt failed" in line]
+    assert len(warnings) == 2  # tube and deep
+    assert "IterationLimit ×" in warnings[0] and "of 6 samples" in warnings[0]
+    # The authority is not blamed for the solver's failures.
+    assert "Lower the learning authority" not in out
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    for name in ("tube", "deep"):
+        statuses = metrics[name]["mpc_statuses"]
+        assert sum(statuses.values()) == 6
+        assert statuses.get("IterationLimit", 0) == metrics[name]["mpc_failures"] > 0
+
+
+def test_a_clean_run_gives_no_solver_warning(tmp_path, capsys):
+    args = ["run", "--steps", "3", "--solver", "clarabel", "--quiet"]
+    assert main([*args, "--out", str(tmp_path)]) == 0
+    assert "failed in" not in capsys.readouterr().out
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["deep"]["mpc_statuses"] == {"SolutionFound": 3}

@@ -55,6 +55,7 @@ BAD_INPUTS = [
     ("controller: {governor: {solver: osqp}}", "governor.solver"),
     ("controller: {governor: {horizon: 3}}", "governor.tightening"),
     ("stepz: 3", "stepz"),
+    ("mpc_failure_warning: 1.5", "mpc_failure_warning"),
     ("steps: [1, 2", "config file"),
     ("model: {mass: -15.0}", "model.mass"),
 ]

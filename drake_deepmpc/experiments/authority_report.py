@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from drake_deepmpc.experiments.solver_report import infeasible_failures
 from drake_deepmpc.learning.disturbance_bounds import estimate_disturbance_bounds
 from drake_deepmpc.systems.adaptive_output_layer import LearningDiagnostics
 
@@ -21,7 +22,7 @@ class AuthorityReport:
     ua_max: float
     projection_active_fraction: float
     estimated_ua_max: float  # Algorithm 1 on the run's own (x_t, u_t) data
-    mpc_failures: int
+    mpc_failures: int  # samples in which eq. (13) was infeasible
     warnings: list = field(default_factory=list)
 
     @property
@@ -46,15 +47,18 @@ class AuthorityReport:
         return "\n".join(lines)
 
 
-def authority_report(model, log, ua_max, mpc_failures) -> AuthorityReport:
+def authority_report(model, log, ua_max) -> AuthorityReport:
     """Builds the report of a Deep MPC run from its log.
 
     Learning is *starved* when the projection (eq. 15) was active in more than
     half the samples and the run's own data ask for more authority than it
     had: u^a saturates and the buffer's labels lose their relation to x (the
-    paper's 0.6 case). The MPC is *short of authority* when it failed while
-    u^a_max took more than the run's data need, leaving Ū too small.
+    paper's 0.6 case). The MPC is *short of authority* when eq. (13) was
+    infeasible while u^a_max took more than the run's data need, leaving Ū
+    too small. Other solver failures are the solver's, not the authority's
+    (:mod:`~drake_deepmpc.experiments.solver_report` reports them).
     """
+    mpc_failures = infeasible_failures(log)
     active = LearningDiagnostics(log["learning_diagnostics"].T).projection_active
     share = float(np.mean(active))
     _, estimate = estimate_disturbance_bounds([(log.states, log["control"])], model)
@@ -68,7 +72,7 @@ def authority_report(model, log, ua_max, mpc_failures) -> AuthorityReport:
     if mpc_failures > 0 and ua_max > estimate:
         u_bar = model.u_max - ua_max
         report.warnings.append(
-            f"the MPC failed in {mpc_failures} samples with only Ū = "
+            f"the MPC failed in {mpc_failures} samples (infeasible) with only Ū = "
             f"{u_bar:.3g} of u_max = {model.u_max:.3g} left to it. Lower the "
             f"learning authority towards {estimate:.3g} (now {ua_max:.3g})."
         )

@@ -61,11 +61,20 @@ class ExperimentConfig:
     authority_estimation: AuthorityEstimationConfig = field(
         default_factory=AuthorityEstimationConfig
     )
+    # A run whose MPC falls back in more than this share of its samples ends
+    # with a warning naming the solver and its statuses.
+    mpc_failure_warning: float = 0.05
 
     def validate(self):
         """ValueError naming the field unless the experiment can run (the
         controller section is checked against the robot when it is built)."""
         require(self.steps > 0, "steps", self.steps, "an integer >= 1")
+        require(
+            0 <= self.mpc_failure_warning <= 1,
+            "mpc_failure_warning",
+            self.mpc_failure_warning,
+            "[0, 1]",
+        )
         self.model.validate()
         self.authority_estimation.validate(len(self.model.state_lower))
 

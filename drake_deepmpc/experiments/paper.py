@@ -129,11 +129,16 @@ def write_results(model, results, out_dir: Path, ua_max):
 
 
 def format_table(results) -> str:
-    """The metrics of each controller side by side, as plain text."""
+    """The numeric metrics of each controller side by side, as plain text,
+    then each controller's solver statuses."""
     names = list(results)
-    keys = list(results[names[0]].metrics)
-    for name in names[1:]:
-        keys += [k for k in results[name].metrics if k not in keys]
+    keys = []
+    for name in names:
+        keys += [
+            k
+            for k, v in results[name].metrics.items()
+            if k not in keys and not isinstance(v, dict)
+        ]
     width = max(len(k) for k in keys)
     lines = [f"{'metric':<{width}}" + "".join(f"{n:>14}" for n in names)]
     for key in keys:
@@ -142,4 +147,8 @@ def format_table(results) -> str:
             value = results[name].metrics.get(key)
             cells.append(f"{'-':>14}" if value is None else f"{value:>14.6g}")
         lines.append(f"{key:<{width}}" + "".join(cells))
+    for name in names:
+        statuses = results[name].metrics.get("mpc_statuses", {})
+        counts = ", ".join(f"{status} ×{n}" for status, n in statuses.items())
+        lines.append(f"{name} MPC solver statuses: {counts}")
     return "\n".join(lines)

@@ -103,9 +103,7 @@ def run_point(config: ExperimentConfig, point: SweepPoint) -> dict:
             "deep_mpc_failures": config.steps,
         }
     else:
-        report = authority_report(
-            model, deep.log, point.ua_max, deep.metrics["mpc_failures"]
-        )
+        report = authority_report(model, deep.log, point.ua_max)
         row["feasible"] = 1
         for name, result in (("tube", tube), ("deep", deep)):
             row |= {f"{name}_{k}": float(result.metrics[k]) for k in METRICS}

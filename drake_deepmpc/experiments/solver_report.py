@@ -1,0 +1,40 @@
+"""What the tracking MPC's solver did in a run: its statuses, and a warning
+when it fell back in more than a few percent of the samples."""
+
+from __future__ import annotations
+
+from drake_deepmpc.metrics import failure_counts
+
+#: Statuses that mean eq. (13) had no solution within the constraints, which
+#: a learning authority that leaves Ū too small can cause; any other failure
+#: is the solver's.
+INFEASIBLE_STATUSES = ("InfeasibleConstraints", "InfeasibleOrUnbounded")
+
+
+def infeasible_failures(log) -> int:
+    """Failed samples whose status says eq. (13) was infeasible."""
+    return sum(failure_counts(log).get(name, 0) for name in INFEASIBLE_STATUSES)
+
+
+def solver_warning(controller, solver, log, threshold):
+    """A warning when the MPC fell back in more than ``threshold`` (a share)
+    of the samples of ``controller``'s run, or None.
+
+    It names the solver, the failures and their statuses and says what to try.
+    """
+    samples = log["mpc_diagnostics"].shape[0]
+    failures = failure_counts(log)
+    count = sum(failures.values())
+    if samples == 0 or count <= threshold * samples:
+        return None
+    statuses = ", ".join(f"{name} ×{n}" for name, n in failures.items())
+    advice = (
+        "try --solver snopt (the exact NLP) or clarabel (the real-time QP)"
+        if solver not in ("snopt", "clarabel")
+        else "raise mpc.max_iterations, or try another --solver"
+    )
+    return (
+        f"the tracking MPC's solver {solver} failed in {count} of {samples} "
+        f"samples of {controller} ({100 * count / samples:.0f} %: {statuses}); "
+        f"those samples fell back to the previous plan. To fix it, {advice}."
+    )

@@ -38,6 +38,11 @@ def _parser():
     run.add_argument(
         "--save-network", metavar="FILE", help="save Deep MPC's learned network"
     )
+    run.add_argument(
+        "--realtime",
+        action="store_true",
+        help="pace the simulation at the wall clock, as on a robot",
+    )
     run.set_defaults(handler=_run)
     grid = commands.add_parser(
         "sweep", help="tube vs Deep MPC over a grid of u^a_max and seeds"
@@ -193,6 +198,7 @@ def _run(args):
         progress=not args.quiet,
         load_network_from=args.load_network,
         save_network_to=args.save_network,
+        realtime=args.realtime,
     )
     print(format_table(results))
     solver = config.controller.mpc.solver

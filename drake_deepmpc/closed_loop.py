@@ -4,11 +4,12 @@
 from __future__ import annotations
 
 import sys
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder, EventStatus, PortDataType
+from pydrake.systems.framework import DiagramBuilder, PortDataType
 from pydrake.systems.primitives import LogVectorOutput
 from tqdm import tqdm
 
@@ -75,43 +76,75 @@ class SimulationLog:
     """Samples t = 0..T−1 of every logged signal, plus the final state x_T.
 
     ``signals[name]`` is a (T, size) array; ``states`` is (T+1, n);
-    ``context`` is the root context at the end of the run.
+    ``context`` is the root context at the end of the run. ``step_ms`` (T,)
+    is each sample's computation time and ``training_wait_ms`` (T,) the time
+    it waited for a training round to be handed over (see :func:`simulate`).
     """
 
     times: np.ndarray
     states: np.ndarray
     signals: dict
     context: object = None
+    step_ms: np.ndarray = None
+    training_wait_ms: np.ndarray = None
 
     def __getitem__(self, name):
         return self.signals[name]
 
     def save(self, path):
-        """Writes the log as an ``.npz`` file (times, states, every signal)."""
-        np.savez(path, times=self.times, states=self.states, **self.signals)
+        """Writes the log as an ``.npz`` file (times, states, every signal,
+        the step times)."""
+        np.savez(
+            path,
+            times=self.times,
+            states=self.states,
+            step_ms=self.step_ms,
+            training_wait_ms=self.training_wait_ms,
+            **self.signals,
+        )
 
 
 def simulate(
-    loop: ClosedLoop, steps: int, context=None, progress=None
+    loop: ClosedLoop, steps: int, context=None, progress=None, realtime=False
 ) -> SimulationLog:
     """Runs ``steps`` samples with the `Simulator` from ``context`` (a fresh
     default context if None) and returns the logs.
 
+    The Simulator advances one sample at a time: the call that crosses t_k
+    computes u_k and the bookkeeping of sample k (training at T_k in
+    synchronous mode), what a controller on a robot does in that sample; its
+    wall time less any wait for a background training round to be handed
+    over is ``step_ms``, the wait ``training_wait_ms``.
+
     Args:
-        progress: A label; if given, the Simulator's monitor draws a progress
-            bar on stderr when it is a terminal.
+        progress: A label; if given, a progress bar is drawn on stderr when it
+            is a terminal.
+        realtime: Pace the samples at the wall clock, as a loop on a robot
+            runs: sample k starts k·Ts after sample 0 (or as soon as the one
+            before it ends, when that overran), and a background training
+            round has the time in between.
     """
     if context is None:
         context = loop.diagram.CreateDefaultContext()
     simulator = Simulator(loop.diagram, context)
-    bar = None
-    if progress is not None:
-        bar = ProgressBar(progress, steps, loop.time_step)
-        simulator.set_monitor(bar)
+    bar = None if progress is None else ProgressBar(progress, steps)
+    trainer = getattr(loop.controller, "trainer", None)
+    waits = _TrainingWaits(trainer() if trainer else None, context)
     simulator.Initialize()
-    # Stop half a sample after the last update: samples 0..T−1 are logged and
-    # the plant holds x_T, whatever the rounding of T·Ts.
-    simulator.AdvanceTo((steps - 0.5) * loop.time_step)
+    Ts = loop.time_step
+    step_ms, wait_ms = np.zeros(steps), np.zeros(steps)
+    origin = time.perf_counter()
+    for k in range(steps):
+        if realtime:
+            time.sleep(max(0.0, origin + k * Ts - time.perf_counter()))
+        start, waited = time.perf_counter(), waits.total()
+        # Half a sample past t_k: sample k's outputs and updates are done and
+        # the plant holds x_{k+1}, whatever the rounding of k·Ts.
+        simulator.AdvanceTo((k + 0.5) * Ts)
+        wait_ms[k] = 1e3 * (waits.total() - waited)
+        step_ms[k] = 1e3 * (time.perf_counter() - start) - wait_ms[k]
+        if bar is not None:
+            bar.update()
     if bar is not None:
         bar.close()
     signals = {}
@@ -127,15 +160,28 @@ def simulate(
     plant_context = loop.plant.GetMyContextFromRoot(context)
     final = loop.plant.GetOutputPort("state").Eval(plant_context).copy()
     states = np.vstack([signals.pop("state"), final])
-    return SimulationLog(times.copy(), states, signals, context)
+    return SimulationLog(times.copy(), states, signals, context, step_ms, wait_ms)
+
+
+class _TrainingWaits:
+    """How long a Deep MPC controller's hand-overs of training rounds have
+    blocked so far, read from the trainer's state in the root context."""
+
+    def __init__(self, trainer, root_context):
+        self.trainer, self.root_context = trainer, root_context
+
+    def total(self):
+        if self.trainer is None:
+            return 0.0
+        context = self.trainer.GetMyContextFromRoot(self.root_context)
+        return self.trainer.trainer_state(context).wait_so_far()
 
 
 class ProgressBar:
-    """A Simulator monitor that advances a `tqdm` bar ``label: t/T samples``
-    (drawn only when ``file``, by default stderr, is a terminal)."""
+    """A `tqdm` bar ``label: k/T samples`` on ``file`` (default stderr), drawn
+    only when that is a terminal."""
 
-    def __init__(self, label, steps, time_step, file=None):
-        self.time_step = time_step
+    def __init__(self, label, steps, file=None):
         self.bar = tqdm(
             total=steps,
             desc=label,
@@ -145,11 +191,9 @@ class ProgressBar:
             leave=True,
         )
 
-    def __call__(self, context):
-        step = min(int(context.get_time() / self.time_step + 0.5) + 1, self.bar.total)
-        if step > self.bar.n:
-            self.bar.update(step - self.bar.n)
-        return EventStatus.Succeeded()
+    def update(self):
+        """One more sample done."""
+        self.bar.update(1)
 
     def close(self):
         """Ends the bar's line."""

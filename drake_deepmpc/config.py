@@ -122,7 +122,9 @@ class LearningConfig:
     batch_size: int = 16
     buffer_capacity: int = 40  # p̄
     novelty_threshold: float = 1e-3  # ε
-    background_training: bool = False
+    # Train in a worker thread between T_k and t_j (the paper's "remote
+    # training thread"); the results are the same as training in the sample.
+    background_training: bool = True
     # A trained parameter larger than this (or not finite) rejects the round.
     max_parameter_magnitude: float = 1e3
     seed: int = 0

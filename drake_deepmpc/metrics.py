@@ -25,7 +25,7 @@ def failure_counts(log) -> dict:
     return status_counts(log, failed_only=True)
 
 
-def closed_loop_metrics(model, log, reference_states, reference_cost):
+def closed_loop_metrics(model, log, reference_states, reference_cost, deadline=None):
     """Metrics of a run of T steps (u_0..u_{T−1}, x_0..x_T).
 
     Args:
@@ -33,6 +33,7 @@ def closed_loop_metrics(model, log, reference_states, reference_cost):
         log: A :class:`~drake_deepmpc.closed_loop.SimulationLog`.
         reference_states: x^r_0..x^r_T, (T+1, n).
         reference_cost: The optimal value of eq. (8).
+        deadline: The budget [s] of one sample's computation (None: Ts).
 
     Returns:
         A dict: ``tracking_rms`` = sqrt(mean_t ||x_t − x^r_t||²) over t=0..T;
@@ -40,16 +41,16 @@ def closed_loop_metrics(model, log, reference_states, reference_cost):
         ``max_state_violation`` = the largest excursion of any x_t outside X;
         ``mpc_failures`` = samples whose solve did not succeed;
         ``mpc_statuses`` = {solver status: samples} (:func:`status_counts`);
-        ``controller_step_ms_median`` = median wall time to compute u_t;
+        ``controller_step_ms_median``, ``_p99``, ``_max`` = the wall time of
+        one control period's computation (``log.step_ms``, waits for training
+        excluded); ``deadline_misses`` = periods longer than ``deadline``;
+        ``training_wait_ms_max`` = the longest wait for a training round;
         ``reference_cost``.
     """
     x = log.states
     mpc = MpcDiagnostics(log["mpc_diagnostics"].T)
-    step_ms = mpc.solve_time_ms
-    if "learning_diagnostics" in log.signals:
-        step_ms = (
-            step_ms + LearningDiagnostics(log["learning_diagnostics"].T).compute_time_ms
-        )
+    step_ms = log.step_ms
+    budget_ms = 1e3 * (model.time_step if deadline is None else deadline)
     errors = np.sum((x - reference_states) ** 2, axis=1)
     return {
         "tracking_rms": float(np.sqrt(np.mean(errors))),
@@ -59,6 +60,10 @@ def closed_loop_metrics(model, log, reference_states, reference_cost):
         "mpc_failures": int(np.sum(mpc.solved == 0)),
         "mpc_statuses": status_counts(log),
         "controller_step_ms_median": float(np.median(step_ms)),
+        "controller_step_ms_p99": float(np.percentile(step_ms, 99)),
+        "controller_step_ms_max": float(np.max(step_ms)),
+        "deadline_misses": int(np.sum(step_ms > budget_ms)),
+        "training_wait_ms_max": float(np.max(log.training_wait_ms)),
         "reference_cost": float(reference_cost),
     }
 
@@ -72,7 +77,9 @@ def learning_metrics(log, ua_max):
         where eq. (15) scaled a column; ``ua_max`` = u^a_max used;
         ``state_faults`` = samples with a non-finite measured state;
         ``training_rejections`` = training rounds rejected as non-finite or
-        exploding.
+        exploding; ``training_round_ms_max`` = the longest round's wall time;
+        ``training_overruns`` = rounds longer than their window
+        transfer_delay·Ts (counted when handed over).
     """
     utilde = log["learning_control"] + log["disturbance"]
     half = utilde[utilde.shape[0] // 2 :]
@@ -84,4 +91,6 @@ def learning_metrics(log, ua_max):
         "ua_max": float(ua_max),
         "state_faults": int(np.sum(learning.state_fault)),
         "training_rejections": int(training.rejected),
+        "training_round_ms_max": float(training.round_ms_max),
+        "training_overruns": int(training.overruns),
     }

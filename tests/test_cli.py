@@ -26,6 +26,11 @@ def test_run_writes_metrics_logs_and_figures(tmp_path, capsys):
             "max_state_violation",
             "mpc_failures",
             "controller_step_ms_median",
+            "controller_step_ms_p99",
+            "controller_step_ms_max",
+            "deadline_misses",
+            "training_wait_ms_max",
+            "mpc_statuses",
             "reference_cost",
         }
         log = np.load(tmp_path / f"{name}.npz")
@@ -35,6 +40,8 @@ def test_run_writes_metrics_logs_and_figures(tmp_path, capsys):
         "utilde_rms",
         "projection_active_fraction",
         "ua_max",
+        "training_round_ms_max",
+        "training_overruns",
     }
     assert metrics["deep"]["ua_max"] == 0.6
     for figure in ("states.png", "inputs.png", "learning.png"):
@@ -57,13 +64,9 @@ class _Terminal(io.StringIO):
         return True
 
 
-def _drive(bar, times):
-    from pydrake.systems.framework import LeafSystem
-
-    context = LeafSystem().CreateDefaultContext()
-    for t in times:
-        context.SetTime(t)
-        bar(context)
+def _drive(bar, samples):
+    for _ in range(samples):
+        bar.update()
     bar.close()
 
 
@@ -71,7 +74,7 @@ def test_progress_bar_draws_on_a_terminal():
     from drake_deepmpc.closed_loop import ProgressBar
 
     terminal = _Terminal()
-    _drive(ProgressBar("deep", steps=4, time_step=0.5, file=terminal), (0, 0.5, 1.5))
+    _drive(ProgressBar("deep", steps=4, file=terminal), 4)
     text = terminal.getvalue()
     assert "deep" in text and "4/4" in text
 
@@ -80,7 +83,7 @@ def test_progress_bar_is_silent_when_not_a_terminal():
     from drake_deepmpc.closed_loop import ProgressBar
 
     log = io.StringIO()  # e.g. `make demo > log`: no bar redraws in it
-    _drive(ProgressBar("deep", steps=4, time_step=0.5, file=log), (0, 0.5, 1.5))
+    _drive(ProgressBar("deep", steps=4, file=log), 4)
     assert log.getvalue() == ""
 
 

@@ -71,3 +71,19 @@ def test_fresh_context_reproduces_the_run_bit_for_bit(tube_loop, tube_log):
     again = simulate(tube_loop, STEPS)
     np.testing.assert_array_equal(again.states, tube_log.states)
     np.testing.assert_array_equal(again["control"], tube_log["control"])
+
+
+def test_every_sample_is_timed(tube_log):
+    assert tube_log.step_ms.shape == tube_log.training_wait_ms.shape == (STEPS,)
+    assert np.all(tube_log.step_ms > 0)
+    np.testing.assert_array_equal(tube_log.training_wait_ms, 0.0)
+
+
+def test_realtime_paces_the_samples_at_the_wall_clock(robot, tube_loop, tube_log):
+    import time
+
+    start = time.perf_counter()
+    log = simulate(tube_loop, 6, realtime=True)
+    # Sample k starts k·Ts after sample 0: six samples span at least 5·Ts.
+    assert time.perf_counter() - start >= 5 * robot.time_step
+    np.testing.assert_array_equal(log.states, tube_log.states[:7])

@@ -112,8 +112,9 @@ def test_fresh_context_reproduces_bit_for_bit(deep_loop, deep_log):
     )
 
 
-def test_background_training_gives_identical_results(robot, deep_config, deep_log):
-    config = replace(deep_config, learning=replace(LEARNING, background_training=True))
+def test_synchronous_training_gives_identical_results(robot, deep_config, deep_log):
+    assert deep_config.learning.background_training  # the default
+    config = replace(deep_config, learning=replace(LEARNING, background_training=False))
     loop = build_closed_loop(robot, build_deep_mpc_controller(robot, config))
     log = simulate(loop, STEPS)
     np.testing.assert_array_equal(log.states, deep_log.states)

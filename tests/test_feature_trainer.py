@@ -20,7 +20,9 @@ from drake_deepmpc.systems.feature_trainer import (
 )
 from drake_deepmpc.systems.replay_buffer import BufferContents
 
-LEARNING = LearningConfig(training_period=5, transfer_delay=2, sgd_iterations=20)
+LEARNING = LearningConfig(
+    training_period=5, transfer_delay=2, sgd_iterations=20, background_training=False
+)
 
 
 @pytest.fixture(scope="module")
@@ -120,7 +122,41 @@ def test_copying_a_running_training_job_does_not_wait_for_it():
     worker.start()
     worker.join(timeout=30)
     blocked = worker.is_alive()
-    running.set_result(np.ones(3))  # releases a blocked copy either way
+    running.set_result((np.ones(3), 0.01))  # (params, duration); frees a blocked copy
     worker.join()
     assert not blocked, "deepcopy waited for the training thread"
     np.testing.assert_array_equal(copies[0].result(), np.ones(3))
+
+
+def test_a_slow_round_is_counted_and_its_wait_reported_apart(robot):
+    """A round longer than its window (transfer_delay·Ts = 50 ms) is an
+    overrun; the loop's wait for it at t_j is reported, not counted as the
+    controller's computation."""
+    import time
+
+    from drake_deepmpc.closed_loop import build_closed_loop, simulate
+    from drake_deepmpc.config import TrackingMpcConfig
+    from drake_deepmpc.controllers import build_deep_mpc_controller
+    from drake_deepmpc.systems.feature_trainer import TrainingDiagnostics
+
+    config = replace(
+        ControllerConfig(),
+        learning_authority=3.0,
+        mpc=TrackingMpcConfig(solver="clarabel"),
+        learning=LearningConfig(training_period=5, sgd_iterations=5),
+    )
+    controller = build_deep_mpc_controller(robot, config)
+    real_train = controller.trainer().train
+
+    def slow_train(*args):
+        time.sleep(0.2)
+        return real_train(*args)
+
+    controller.trainer().train = slow_train
+    log = simulate(build_closed_loop(robot, controller), 8)
+    # T_1 = 5, t_1 = 6: the hand-over at sample 6 waited for the thread.
+    assert log.training_wait_ms[6] >= 150
+    np.testing.assert_array_equal(np.delete(log.training_wait_ms, 6), 0.0)
+    assert np.all(log.step_ms > 0)
+    diagnostics = TrainingDiagnostics(log["training_diagnostics"][-1])
+    assert diagnostics.overruns == 1 and diagnostics.round_ms_max >= 200

@@ -11,7 +11,11 @@ from drake_deepmpc.learning.adaptation import (
 )
 from drake_deepmpc.learning.disturbance_bounds import estimate_disturbance_bounds
 from drake_deepmpc.learning.features import FeatureNetwork
-from drake_deepmpc.learning.training import feature_loss, train_hidden_layers
+from drake_deepmpc.learning.training import (
+    feature_loss,
+    loss_and_gradient,
+    train_hidden_layers,
+)
 
 
 def test_update_law_matches_a_hand_computation():
@@ -125,3 +129,46 @@ def test_numpy_features_equal_the_torch_network():
         torch_phi = network.features_batch(params, X)
         numpy_phi = np.array([network.features(params, x) for x in X])
         np.testing.assert_allclose(numpy_phi, torch_phi, rtol=0, atol=1e-14)
+
+
+def test_loss_gradient_equals_torch_autograd():
+    import torch
+
+    network = FeatureNetwork(5, (8, 12, 4))
+    rng = np.random.default_rng(11)
+    params = network.initial_parameters(3)
+    K = rng.normal(size=(5, 2))
+    X, labels = rng.uniform(-2, 2, size=(16, 5)), rng.normal(size=(16, 2))
+    loss, gradient = loss_and_gradient(network, params, K, X, labels)
+    weights = torch.tensor(params, requires_grad=True)
+    phi = network.features_torch(weights, torch.tensor(X))
+    reference = torch.mean(
+        torch.sum((phi @ torch.tensor(K) - torch.tensor(labels)) ** 2, 1)
+    )
+    reference.backward()
+    assert loss == pytest.approx(reference.item(), rel=1e-14)
+    np.testing.assert_allclose(gradient, weights.grad.numpy(), rtol=0, atol=1e-14)
+
+
+def test_training_equals_torch_sgd_on_autograd():
+    import torch
+
+    network = FeatureNetwork(5, (8, 12, 4))
+    rng = np.random.default_rng(12)
+    params, K = network.initial_parameters(0), rng.normal(size=(5, 2))
+    X, labels = rng.uniform(-1, 1, size=(30, 5)), rng.normal(size=(30, 2))
+    trained = train_hidden_layers(
+        network, params, K, X, labels,
+        iterations=50, batch_size=8, learning_rate=0.05, seed=(1, 2),
+    )  # fmt: skip
+    weights = torch.tensor(params, requires_grad=True)
+    optimizer = torch.optim.SGD([weights], lr=0.05)
+    draws = np.random.default_rng((1, 2))
+    for _ in range(50):
+        batch = draws.choice(30, size=8, replace=False)
+        optimizer.zero_grad()
+        phi = network.features_torch(weights, torch.tensor(X[batch]))
+        error = phi @ torch.tensor(K) - torch.tensor(labels[batch])
+        torch.mean(torch.sum(error**2, 1)).backward()
+        optimizer.step()
+    np.testing.assert_allclose(trained, weights.detach().numpy(), rtol=0, atol=1e-12)

@@ -64,11 +64,20 @@ class ExperimentConfig:
     # A run whose MPC falls back in more than this share of its samples ends
     # with a warning naming the solver and its statuses.
     mpc_failure_warning: float = 0.05
+    # The budget [s] of one sample's computation: a longer sample is a
+    # deadline miss. None: the model's Ts.
+    deadline: float | None = None
 
     def validate(self):
         """ValueError naming the field unless the experiment can run (the
         controller section is checked against the robot when it is built)."""
         require(self.steps > 0, "steps", self.steps, "an integer >= 1")
+        require(
+            self.deadline is None or self.deadline > 0,
+            "deadline",
+            self.deadline,
+            "None (Ts) or (0, inf) seconds",
+        )
         require(
             0 <= self.mpc_failure_warning <= 1,
             "mpc_failure_warning",

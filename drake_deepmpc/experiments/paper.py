@@ -35,6 +35,8 @@ def run_controller(
     progress=False,
     load_from=None,
     save_to=None,
+    realtime=False,
+    deadline=None,
 ) -> RunResult:
     """Builds controller ``name`` ("tube" or "deep"), closes the loop on
     ``model``'s plant and runs ``steps`` samples with the Simulator (with a
@@ -44,6 +46,8 @@ def run_controller(
         load_from: Deep MPC only: start from a network saved by
             :func:`~drake_deepmpc.checkpoint.save_network` in this file.
         save_to: Deep MPC only: save the learned network to this file.
+        realtime: Pace the simulation at the wall clock.
+        deadline: The budget [s] of a sample's computation (None: Ts).
     """
     controller = CONTROLLERS[name](
         model, controller_config, name=f"{name}_mpc_controller"
@@ -52,7 +56,9 @@ def run_controller(
     context = loop.diagram.CreateDefaultContext()
     if load_from is not None:
         load_network(load_from, loop.controller, context)
-    log = simulate(loop, steps, context, progress=name if progress else None)
+    log = simulate(
+        loop, steps, context, progress=name if progress else None, realtime=realtime
+    )
     if save_to is not None:
         save_network(save_to, loop.controller, log.context)
     governor = loop.controller.governor()
@@ -61,7 +67,7 @@ def run_controller(
     final_reference = governor.preview(governor_context)[0][0]
     reference = np.vstack([log["state_reference"][:, :n], final_reference])
     plan = governor.get_plan(governor_context)
-    metrics = closed_loop_metrics(model, log, reference, plan.cost)
+    metrics = closed_loop_metrics(model, log, reference, plan.cost, deadline)
     if "learning_control" in log.signals:
         metrics |= learning_metrics(log, controller_config.learning_authority)
     return RunResult(name, log, metrics, reference)
@@ -74,12 +80,14 @@ def run_experiment(
     progress=False,
     load_network_from=None,
     save_network_to=None,
+    realtime=False,
 ):
     """Runs each controller (default: all of :data:`CONTROLLERS`) and, if
     ``out_dir`` is given, writes ``metrics.json``, one ``<name>.npz`` log per
     controller and the figures there. Deep MPC starts from the network file
     ``load_network_from`` and saves its learned network to
-    ``save_network_to`` when given.
+    ``save_network_to`` when given. With ``realtime`` the runs are paced at
+    the wall clock.
 
     Returns:
         A dict name -> :class:`RunResult`.
@@ -92,7 +100,14 @@ def run_experiment(
         if name == "deep":
             network = {"load_from": load_network_from, "save_to": save_network_to}
         results[name] = run_controller(
-            name, model, config.controller, config.steps, progress, **network
+            name,
+            model,
+            config.controller,
+            config.steps,
+            progress,
+            realtime=realtime,
+            deadline=config.deadline,
+            **network,
         )
     if out_dir is not None:
         write_results(

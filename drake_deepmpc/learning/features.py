@@ -6,9 +6,11 @@ of this module: the adaptive output layer keeps it, and u^a = −Kᵀφ(x).
 
 The network holds no weights: every function here takes the flattened
 hidden-layer parameters ``params`` (a state in some Context) and evaluates
-the layers with them, in torch (for training) or numpy (in the loop). No
-torch module is shared either, since ``torch.func.functional_call`` swaps a
-module's parameters in place and two contexts may evaluate at once.
+the layers with them, in numpy (in the loop and for training,
+:mod:`drake_deepmpc.learning.training`) or torch (differentiable, the
+reference the tests hold both to). No torch module is shared either, since
+``torch.func.functional_call`` swaps a module's parameters in place and two
+contexts may evaluate at once.
 """
 
 from __future__ import annotations
@@ -54,7 +56,8 @@ class FeatureNetwork:
                 pieces.append(((2 * u - 1) * bound).reshape(-1))
         return torch.cat(pieces).numpy().copy()
 
-    def _unflatten(self, params):
+    def layers(self, params):
+        """(W, b) of each hidden layer, as views of the flat ``params``."""
         k = 0
         for rows, cols in self._layers:
             yield (
@@ -68,7 +71,7 @@ class FeatureNetwork:
         differentiable): a (K, n_2+1) tensor."""
         h = X
         last = len(self._layers) - 1
-        for i, (W, b) in enumerate(self._unflatten(params)):
+        for i, (W, b) in enumerate(self.layers(params)):
             h = functional.linear(h, W, b)
             h = torch.tanh(h) if i == last else torch.relu(h)
         return torch.cat([torch.ones(X.shape[0], 1, dtype=X.dtype), h], dim=1)
@@ -82,7 +85,7 @@ class FeatureNetwork:
         """
         h = np.asarray(x, dtype=float)
         last = len(self._layers) - 1
-        for i, (W, b) in enumerate(self._unflatten(np.asarray(params))):
+        for i, (W, b) in enumerate(self.layers(np.asarray(params))):
             h = W @ h + b
             h = np.tanh(h) if i == last else np.maximum(h, 0.0)
         return np.concatenate([[1.0], h])

@@ -4,6 +4,7 @@ T_k and hands them to the main loop at t_j (Algorithm 3)."""
 from __future__ import annotations
 
 import copy
+import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -22,22 +23,30 @@ class TrainingJob:
 
     Drake deep-copies abstract state on every unrestricted update; copies
     share the same future (its result is deterministic and never mutated), so
-    copying never waits for the thread.
+    copying never waits for the thread. The wall-clock figures (``duration``
+    of the round, once done, and ``waited``, how long :meth:`result` blocked)
+    are measurements only: nothing computed from them reaches the loop.
     """
 
-    def __init__(self, future=None, result=None):
+    def __init__(self, future=None, result=None, duration=0.0):
         self._future = future
         self._result = result
+        self.duration = duration
+        self.waited = 0.0
 
     def result(self) -> np.ndarray:
         """The trained parameters (waits for the thread if needed)."""
         if self._result is None:
-            self._result = self._future.result()
+            start = time.perf_counter()
+            self._result, self.duration = self._future.result()
+            self.waited = time.perf_counter() - start
             self._future = None
         return self._result
 
     def __deepcopy__(self, memo):
-        return TrainingJob(self._future, self._result)
+        copied = TrainingJob(self._future, self._result, self.duration)
+        copied.waited = self.waited
+        return copied
 
 
 def acceptable(params, limit):
@@ -46,9 +55,13 @@ def acceptable(params, limit):
 
 
 #: The ``training_diagnostics`` output port: rounds ``released`` to the main
-#: loop and rounds ``rejected`` (not finite, or an entry above
-#: ``learning.max_parameter_magnitude``).
-TrainingDiagnostics = namedview("TrainingDiagnostics", ["released", "rejected"])
+#: loop, rounds ``rejected`` (not finite, or an entry above
+#: ``learning.max_parameter_magnitude``), the longest round's wall time
+#: ``round_ms_max`` and ``overruns``, the rounds that took longer than their
+#: window transfer_delay·Ts (counted when handed over).
+TrainingDiagnostics = namedview(
+    "TrainingDiagnostics", ["released", "rejected", "round_ms_max", "overruns"]
+)
 
 
 @dataclass
@@ -62,6 +75,14 @@ class TrainerState:
     release_step: int = 0  # t_j of the pending round
     rejected: int = 0  # rounds whose result was not finite or exploded
     start_time: float = 0.0  # the Simulator's initial time: sample 0
+    # Wall-clock measurements (see TrainingJob), not inputs to anything.
+    round_time_max: float = 0.0  # [s]
+    overruns: int = 0  # rounds longer than transfer_delay·Ts
+    waited: float = 0.0  # [s] the hand-overs so far blocked for
+
+    def wait_so_far(self):
+        """[s] the hand-overs blocked for, the pending round's included."""
+        return self.waited + (self.pending.waited if self.pending else 0.0)
 
     def due(self, step):
         """The pending round is handed over at sample ``step`` (t_j)."""
@@ -174,6 +195,10 @@ class FeatureTrainer(LeafSystem):
         except (RuntimeError, ValueError, FloatingPointError):
             return np.full_like(np.asarray(params, dtype=float), np.nan)
 
+    def _timed_train(self, *args):
+        start = time.perf_counter()
+        return self.train(*args), time.perf_counter() - start
+
     def is_training_step(self, step):
         """Sample ``step`` is some T_k, k >= 1."""
         return step > 0 and step % self.learning.training_period == 0
@@ -191,7 +216,12 @@ class FeatureTrainer(LeafSystem):
             return None
         new = copy.copy(state)
         if releasing:
-            result = new.pending.result()
+            job = new.pending
+            result = job.result()
+            window = self.learning.transfer_delay * self.time_step
+            new.round_time_max = max(new.round_time_max, job.duration)
+            new.overruns += job.duration > window
+            new.waited += job.waited
             if acceptable(result, self.learning.max_parameter_magnitude):
                 new.params, new.released = result, result
                 new.released_version += 1
@@ -208,10 +238,11 @@ class FeatureTrainer(LeafSystem):
                 step // self.learning.training_period,
             )
             if self._executor is None:
-                new.pending = TrainingJob(result=self.train(*args))
+                params, duration = self._timed_train(*args)
+                new.pending = TrainingJob(result=params, duration=duration)
             else:
                 new.pending = TrainingJob(
-                    future=self._executor.submit(self.train, *args)
+                    future=self._executor.submit(self._timed_train, *args)
                 )
             new.release_step = step + self.learning.transfer_delay
         return new
@@ -246,6 +277,8 @@ class FeatureTrainer(LeafSystem):
         state = self.trainer_state(context)
         view = TrainingDiagnostics(np.zeros(len(TrainingDiagnostics.get_fields())))
         view.released, view.rejected = state.released_version, state.rejected
+        view.round_ms_max = 1e3 * state.round_time_max
+        view.overruns = state.overruns
         output.SetFromVector(view[:])
 
     def _read_inputs(self, context):

@@ -4,7 +4,7 @@ STAMP := $(VENV)/.installed
 
 BENCH_STAMP := $(VENV)/.installed-bench
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint bench soak clean
 
 # torch==2.13.0 first: the CPU wheel on this machine's disk. A bare "torch"
 # requirement in a fresh venv would download a CUDA build of several GB.
@@ -31,6 +31,10 @@ $(BENCH_STAMP): $(STAMP)
 # A benchmark, not a test: prints medians and p95, writes docs/benchmarks.md.
 bench: $(BENCH_STAMP)
 	$(PY) benchmarks/bench.py --write docs/benchmarks.md
+
+# 20,000 samples with set-point changes and faults: memory and step-time drift.
+soak: $(STAMP)
+	$(PY) benchmarks/soak.py --write docs/soak.md
 
 clean:
 	rm -rf results .pytest_cache

@@ -87,3 +87,23 @@ def test_realtime_paces_the_samples_at_the_wall_clock(robot, tube_loop, tube_log
     # Sample k starts k·Ts after sample 0: six samples span at least 5·Ts.
     assert time.perf_counter() - start >= 5 * robot.time_step
     np.testing.assert_array_equal(log.states, tube_log.states[:7])
+
+
+def test_a_short_soak_streams_its_logs_and_survives(robot):
+    from drake_deepmpc.experiments.soak import run_soak
+
+    config = replace(
+        ControllerConfig(),
+        learning_authority=3.0,
+        mpc=TrackingMpcConfig(solver="clarabel"),
+    )
+    result = run_soak(
+        robot, config, samples=240, target_period=100, fault_period=37, chunk=60
+    )
+    assert result.step_ms.shape == (240,) and len(result.memory_mb) == 4
+    # The set-point changed at samples 100 and 200: two re-plans.
+    assert result.counts["replans"] == 2 and result.counts["failed_replans"] == 0
+    # NaN states at 37, 74, ..., 222: six faults, each a fallback sample.
+    assert result.counts["state_faults"] == 6
+    assert result.counts["mpc_failures"] == 6
+    assert result.max_abs_u <= robot.u_max and result.counts["final_state_finite"]

@@ -23,6 +23,7 @@ from drake_deepmpc.controllers import build_deep_mpc_controller
 from drake_deepmpc.learning.adaptation import learning_control_bound
 from drake_deepmpc.models import SkidSteerRobot
 from drake_deepmpc.systems.adaptive_output_layer import LearningDiagnostics
+from drake_deepmpc.systems.feature_trainer import TrainingDiagnostics
 from drake_deepmpc.systems.plant import ControlAffinePlant
 from drake_deepmpc.systems.reference_governor import (
     InfeasibleReferenceError,
@@ -229,7 +230,8 @@ def test_injected_faults_are_survived_and_reported(robot):
     np.testing.assert_array_equal(np.flatnonzero(learning.state_fault), [8, 9])
     # NaN features never reached the loop.
     np.testing.assert_array_equal(learning.feature_version, 0)
-    np.testing.assert_array_equal(data["training_diagnostics"][-1], [0, 3])
+    training = TrainingDiagnostics(data["training_diagnostics"][-1])
+    assert (training.released, training.rejected) == (0, 3)
     state = plant.GetMyContextFromRoot(context).get_discrete_state_vector()
     assert np.all(np.isfinite(state.CopyToVector()))
 

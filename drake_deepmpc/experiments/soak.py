@@ -1,0 +1,160 @@
+"""The soak run: Deep MPC for many samples, with the set-point changing and
+faults injected, watching memory and the step time for drift.
+
+The logs are streamed: every ``chunk`` samples they are summarized and
+cleared, so a run of any length holds at most one chunk of them.
+"""
+
+from __future__ import annotations
+
+import resource
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import LogVectorOutput
+
+from drake_deepmpc.controllers import build_deep_mpc_controller
+from drake_deepmpc.systems.adaptive_output_layer import LearningDiagnostics
+from drake_deepmpc.systems.plant import ControlAffinePlant
+from drake_deepmpc.systems.reference_governor import GovernorDiagnostics
+from drake_deepmpc.systems.tracking_mpc import MpcDiagnostics
+
+
+class AlternatingTarget(LeafSystem):
+    """Outputs x^s, then x^s + ``offset``, switching every ``period`` samples."""
+
+    def __init__(self, model, offset, period):
+        super().__init__()
+        self._targets = (model.state_setpoint, model.state_setpoint + offset)
+        self._period = period * model.time_step
+        self.DeclareVectorOutputPort(
+            "target",
+            model.num_states,
+            self._calc,
+            prerequisites_of_calc={self.time_ticket()},
+        )
+
+    def _calc(self, context, output):
+        index = int(context.get_time() / self._period + 1e-9) % 2
+        output.SetFromVector(self._targets[index])
+
+
+class FaultySensor(LeafSystem):
+    """Passes the state through, but NaN every ``period`` samples."""
+
+    def __init__(self, model, period):
+        super().__init__()
+        self._time_step, self._period = model.time_step, period
+        n = model.num_states
+        self._input = self.DeclareVectorInputPort("state", n)
+        self.DeclareVectorOutputPort("measured_state", n, self._calc)
+
+    def _calc(self, context, output):
+        step = int(round(context.get_time() / self._time_step))
+        faulty = step > 0 and step % self._period == 0
+        value = self._input.Eval(context)
+        output.SetFromVector(np.full(value.size, np.nan) if faulty else value)
+
+
+@dataclass
+class SoakResult:
+    """What the soak run measured."""
+
+    samples: int
+    step_ms: np.ndarray  # each sample's wall time
+    memory_mb: list = field(default_factory=list)  # (sample, resident MB)
+    counts: dict = field(default_factory=dict)
+    max_abs_u: float = 0.0
+    wall_time: float = 0.0
+
+    def window_p99(self, first, last):
+        """p99 step time [ms] of samples first..last−1."""
+        return float(np.percentile(self.step_ms[first:last], 99))
+
+
+def resident_memory_mb():
+    """The process's resident memory now [MB] (peak where /proc is missing)."""
+    status = Path("/proc/self/status")
+    if status.exists():
+        for line in status.read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return float(line.split()[1]) / 1024.0
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def run_soak(
+    model, controller_config, samples, target_period=1000, fault_period=997, chunk=1000
+) -> SoakResult:
+    """Deep MPC on ``model``'s plant for ``samples`` samples.
+
+    Args:
+        target_period: The set-point switches every this many samples, so the
+            governor re-plans.
+        fault_period: The measured state is NaN every this many samples.
+        chunk: Logs are summarized and cleared every this many samples.
+    """
+    builder = DiagramBuilder()
+    plant = builder.AddNamedSystem("plant", ControlAffinePlant(model))
+    sensor = builder.AddNamedSystem("sensor", FaultySensor(model, fault_period))
+    offset = np.zeros(model.num_states)
+    offset[1] = 0.2 * model.state_upper[1]  # a cross-track set-point change
+    target = builder.AddNamedSystem(
+        "target", AlternatingTarget(model, offset, target_period)
+    )
+    controller = builder.AddSystem(
+        build_deep_mpc_controller(model, controller_config, name="deep_mpc")
+    )
+    builder.Connect(plant.GetOutputPort("state"), sensor.get_input_port())
+    builder.Connect(sensor.get_output_port(), controller.get_input_port_state())
+    builder.Connect(target.get_output_port(), controller.get_input_port_target())
+    builder.Connect(controller.get_output_port_control(), plant.GetInputPort("control"))
+    Ts = model.time_step
+    loggers = {
+        name: LogVectorOutput(controller.GetOutputPort(name), builder, Ts)
+        for name in (
+            "control",
+            "mpc_diagnostics",
+            "learning_diagnostics",
+            "governor_diagnostics",
+        )
+    }
+    simulator = Simulator(builder.Build())
+    context = simulator.get_mutable_context()
+    simulator.Initialize()
+    result = SoakResult(samples, np.zeros(samples))
+    counts = {"mpc_failures": 0, "state_faults": 0}
+    plan_starts = set()
+    start = time.perf_counter()
+    for k in range(samples):
+        begin = time.perf_counter()
+        simulator.AdvanceTo((k + 0.5) * Ts)
+        result.step_ms[k] = 1e3 * (time.perf_counter() - begin)
+        if (k + 1) % chunk == 0 or k + 1 == samples:
+            data = {}
+            for name, logger in loggers.items():
+                log = logger.FindMutableLog(context)
+                data[name] = log.data().copy()
+                log.Clear()
+            result.max_abs_u = max(
+                result.max_abs_u, float(np.max(np.abs(data["control"])))
+            )
+            counts["mpc_failures"] += int(
+                np.sum(MpcDiagnostics(data["mpc_diagnostics"]).solved == 0)
+            )
+            counts["state_faults"] += int(
+                np.sum(LearningDiagnostics(data["learning_diagnostics"]).state_fault)
+            )
+            governor = GovernorDiagnostics(data["governor_diagnostics"])
+            plan_starts |= set(governor.plan_start[governor.plan_start > 0].tolist())
+            counts["replans"] = len(plan_starts)
+            counts["failed_replans"] = int(governor.failed_replans[-1])
+            result.memory_mb.append((k + 1, resident_memory_mb()))
+    result.counts = counts
+    result.wall_time = time.perf_counter() - start
+    state = plant.GetMyContextFromRoot(context).get_discrete_state_vector()
+    counts["final_state_finite"] = bool(np.all(np.isfinite(state.CopyToVector())))
+    return result

@@ -1,8 +1,12 @@
 """``make bench``: controller step times, horizon scaling, accuracy, the whole
-paper experiment, and a CasADi + IPOPT peer, measured in one run.
+paper experiment, a CasADi + IPOPT peer, per-sample deadlines in the diagram,
+user-model Jacobians, start-up, the governor, the sweep and the soak, measured
+in one run.
 
-Prints medians and p95 and writes the tables to ``docs/benchmarks.md``
-(``--write``). This is a benchmark: nothing here asserts a time.
+Prints medians, p99 and maxima and writes the tables to
+``docs/benchmarks.md`` (``--write``) and the step-time histograms to
+``docs/images/step_times.png``. This is a benchmark: nothing here asserts a
+time.
 """
 
 from __future__ import annotations
@@ -10,15 +14,21 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-from drake_deepmpc.config import load_config, make_skid_steer, replace
+from drake_deepmpc.config import replace
+from drake_deepmpc.experiments.config import load_config, make_skid_steer
 from drake_deepmpc.experiments.paper import run_experiment
 from drake_deepmpc.experiments.plain_loop import run_plain_loop
+from drake_deepmpc.experiments.soak import run_soak
+from drake_deepmpc.models.control_affine import ControlAffineModel
+from drake_deepmpc.models.skid_steer import SkidSteerRobot
 from drake_deepmpc.systems.reference_governor import (
     ReferenceGovernor,
     reference_preview,
@@ -39,6 +49,10 @@ MODES = [
 ]
 
 
+HISTOGRAMS = Path(__file__).resolve().parents[1] / "docs" / "images" / "step_times.png"
+SOAK_SAMPLES = 20000
+
+
 def _config(solver, iterations, tolerance=0.0, horizon=10):
     config = load_config()
     mpc = replace(
@@ -52,8 +66,9 @@ def _config(solver, iterations, tolerance=0.0, horizon=10):
 
 
 def _stats(seconds):
+    """(median, p99, max) in ms."""
     ms = 1e3 * np.asarray(seconds)
-    return float(np.median(ms)), float(np.percentile(ms, 95))
+    return float(np.median(ms)), float(np.percentile(ms, 99)), float(np.max(ms))
 
 
 def controller_steps(steps):
@@ -145,6 +160,128 @@ def casadi_peer(steps):
     return _stats(seconds), failures, ours, peer_states
 
 
+def diagram_deadlines(steps):
+    """6: every sample of a Deep MPC run in the Drake diagram (the Simulator,
+    training in its background thread), per mode: p50/p99/max and misses of
+    the Ts = 50 ms deadline; training rounds and the hand-over waits."""
+    rows, samples = {}, {}
+    for label, *mode in MODES:
+        result = run_experiment(_config(*mode), controllers=["deep"])["deep"]
+        m = result.metrics
+        rows[label] = {
+            "p50": m["controller_step_ms_median"],
+            "p99": m["controller_step_ms_p99"],
+            "max": m["controller_step_ms_max"],
+            "misses": m["deadline_misses"],
+            "round_max": m["training_round_ms_max"],
+            "overruns": m["training_overruns"],
+            "wait_max": m["training_wait_ms_max"],
+        }
+        samples[label] = result.log.step_ms
+    return rows, samples
+
+
+def plot_histograms(samples, path, deadline_ms):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(samples), 1, figsize=(7, 1.5 * len(samples) + 0.8))
+    every = np.concatenate(list(samples.values()))
+    bins = np.geomspace(max(every.min(), 1e-2), every.max() * 1.05, 60)
+    for ax, (label, ms) in zip(axes, samples.items()):
+        ax.hist(ms, bins=bins, color="tab:blue")
+        ax.axvline(deadline_ms, color="tab:red", ls="--", lw=1)
+        ax.set_xscale("log")
+        ax.set_ylabel(label, rotation=0, ha="right", fontsize=8)
+        ax.tick_params(labelsize=8)
+    axes[0].set_title("Deep MPC sample times in the diagram (the red line: Ts)")
+    axes[-1].set_xlabel("wall time per sample [ms]")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+class AutodiffSkidSteer(SkidSteerRobot):
+    """The paper's robot as a user would write it: f and g only, Jacobians
+    and batches from the base class (Drake autodiff, knot by knot)."""
+
+    nominal_jacobians = ControlAffineModel.nominal_jacobians
+    nominal_jacobians_batch = ControlAffineModel.nominal_jacobians_batch
+    nominal_dynamics_batch = ControlAffineModel.nominal_dynamics_batch
+
+
+def autodiff_ratio(steps):
+    """7: the controller step of a user model (autodiff Jacobians) against
+    the analytic one, per mode (plain loop, Deep MPC)."""
+    out = {}
+    for label, *mode in MODES:
+        controller = _config(*mode).controller
+        medians = [
+            float(
+                np.median(run_plain_loop(m, controller, steps).controller_step_times())
+            )
+            for m in (SkidSteerRobot(), AutodiffSkidSteer())
+        ]
+        out[label] = (1e3 * medians[0], 1e3 * medians[1], medians[1] / medians[0])
+    return out
+
+
+def startup_wall_time(repeats=3):
+    """8: ``python -m drake_deepmpc run --solver clarabel`` as a whole process:
+    imports, both runs, metrics and figures (median of ``repeats``)."""
+    walls = []
+    with tempfile.TemporaryDirectory() as out:
+        for _ in range(repeats):
+            start = time.perf_counter()
+            subprocess.run(
+                [sys.executable, "-m", "drake_deepmpc", "run", "--solver", "clarabel",
+                 "--quiet", "--out", out],
+                check=True, capture_output=True, env={**os.environ, "MPLBACKEND": "Agg"},
+            )  # fmt: skip
+            walls.append(time.perf_counter() - start)
+    return float(np.median(walls)), float(np.max(walls))
+
+
+def governor_times(repeats=3):
+    """9: one eq. (8) plan, N = 100, per governor solver (median)."""
+    config = load_config()
+    model = make_skid_steer(config.model)
+    out = {}
+    for solver in ("snopt", "ipopt"):
+        controller = replace(
+            config.controller,
+            governor=replace(config.controller.governor, solver=solver),
+        )
+        governor = ReferenceGovernor(model, controller)
+        walls = []
+        for _ in range(repeats):
+            start = time.perf_counter()
+            plan = governor.plan(model.initial_state, model.state_setpoint)
+            walls.append(time.perf_counter() - start)
+        out[solver] = (1e3 * float(np.median(walls)), plan.cost)
+    return out
+
+
+def sweep_rate():
+    """9: runs per second of the u^a_max sweep (real-time mode, 2 workers)."""
+    from drake_deepmpc.experiments.sweep import default_executor, sweep
+
+    config = _config("clarabel", 1)
+    with default_executor(2) as executor:
+        result = sweep(config, (0.6, 3.0), (0, 1), executor=executor, progress=False)
+    return len(result.rows) / result.wall_time, result.wall_time
+
+
+def soak(samples):
+    """10: the soak run (``make soak`` alone runs it too)."""
+    config = _config("clarabel", 1)
+    controller = replace(config.controller, learning_authority=3.0)
+    return run_soak(make_skid_steer(config.model), controller, samples)
+
+
 def machine():
     cpu = "unknown CPU"
     try:
@@ -166,19 +303,21 @@ def machine():
     )
 
 
-def report(steps, scaling_steps):
+def report(steps, scaling_steps, soak_samples):
     lines = [f"Machine: {machine()}", ""]
     rows = controller_steps(steps)
     lines += [
         f"## 1, 3. Deep MPC controller step, N = 10, {steps} samples (u^a_max = 0.6)",
         "",
-        "| mode | step median [ms] | step p95 [ms] | MPC median | adaptation median |"
+        "Plain-loop computation (adaptation + buffer + MPC; training is off the loop):",
+        "",
+        "| mode | step median [ms] | p99 | max | MPC median | adaptation median |"
         " buffer median | tracking_rms | RMS distance to NLP | MPC failures |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for r in rows:
         lines.append(
-            f"| {r['mode']} | {r['step'][0]:.3f} | {r['step'][1]:.3f} | {r['mpc'][0]:.3f} "
+            f"| {r['mode']} | {r['step'][0]:.3f} | {r['step'][1]:.3f} | {r['step'][2]:.3f} | {r['mpc'][0]:.3f} "
             f"| {r['adaptation'][0]:.3f} | {r['buffer'][0]:.3f} | {r['tracking_rms']:.6f} "
             f"| {r['distance_to_nlp']:.2e} | {r['failures']} |"
         )
@@ -218,30 +357,114 @@ def report(steps, scaling_steps):
     lines += [f"| {label} | {wall:.2f} |" for label, wall in walls.items()]
     lines.append("")
 
-    (peer_median, peer_p95), peer_failures, ours, peer_states = casadi_peer(steps)
+    (peer_median, peer_p99, peer_max), peer_failures, ours, peer_states = casadi_peer(
+        steps
+    )
     lines += [
         f"## 5. Peer: the same tracking OCP on CasADi + IPOPT (exact Hessian), tube MPC, {steps} samples",
         "",
-        "| solver | MPC step median [ms] | p95 [ms] | ratio to CasADi/IPOPT | RMS distance to CasADi trajectory |",
-        "| --- | ---: | ---: | ---: | ---: |",
-        f"| CasADi + IPOPT | {peer_median:.3f} | {peer_p95:.3f} | 1.00 | 0 |",
+        "| solver | MPC step median [ms] | p99 [ms] | max [ms] | ratio to CasADi/IPOPT | RMS distance to CasADi trajectory |",
+        "| --- | ---: | ---: | ---: | ---: | ---: |",
+        f"| CasADi + IPOPT | {peer_median:.3f} | {peer_p99:.3f} | {peer_max:.3f} | 1.00 | 0 |",
     ]
-    for label, ((median, p95), states) in ours.items():
+    for label, ((median, p99, worst), states) in ours.items():
         distance = np.sqrt(np.mean(np.sum((states - peer_states) ** 2, axis=1)))
         lines.append(
-            f"| {label} | {median:.3f} | {p95:.3f} | {median / peer_median:.3f} | {distance:.2e} |"
+            f"| {label} | {median:.3f} | {p99:.3f} | {worst:.3f} | {median / peer_median:.3f} | {distance:.2e} |"
         )
     lines.append(f"\nCasADi/IPOPT failures: {peer_failures}")
-    lines += ["", *targets(rows, table, horizons, walls, peer_median, ours)]
+    lines.append("")
+
+    deadlines, samples = diagram_deadlines(steps)
+    plot_histograms(samples, HISTOGRAMS, 50.0)
+    lines += [
+        f"## 6. Deep MPC in the Drake diagram: every sample against Ts = 50 ms, {steps} samples",
+        "",
+        "Each sample's wall time in the Simulator (u_t, the bookkeeping, the simulated "
+        "plant and logging; a wait for the training thread's hand-over is listed apart). "
+        f"Histograms: `{HISTOGRAMS.relative_to(HISTOGRAMS.parents[2])}`.",
+        "",
+        "| mode | p50 [ms] | p99 [ms] | max [ms] | deadline misses | training round max [ms] | training overruns | hand-over wait max [ms] |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for label, r in deadlines.items():
+        lines.append(
+            f"| {label} | {r['p50']:.3f} | {r['p99']:.3f} | {r['max']:.3f} | {r['misses']} "
+            f"| {r['round_max']:.1f} | {r['overruns']} | {r['wait_max']:.1f} |"
+        )
+    lines.append("")
+
+    ratios = autodiff_ratio(30)
+    lines += [
+        "## 7. A user model (autodiff Jacobians) against the analytic skid-steer, Deep MPC plain loop, 30 samples",
+        "",
+        "| mode | analytic median [ms] | autodiff median [ms] | ratio |",
+        "| --- | ---: | ---: | ---: |",
+    ]
+    lines += [
+        f"| {label} | {a:.3f} | {b:.3f} | {r:.2f} |"
+        for label, (a, b, r) in ratios.items()
+    ]
+    lines.append("")
+
+    startup = startup_wall_time()
+    governor = governor_times()
+    rate, sweep_wall = sweep_rate()
+    lines += [
+        "## 8, 9. Start-up, the governor, the sweep",
+        "",
+        f"- `python -m drake_deepmpc run --solver clarabel` (a whole process: imports, "
+        f"two 100-sample runs, metrics, figures): median {startup[0]:.2f} s, max "
+        f"{startup[1]:.2f} s (3 runs).",
+    ]
+    lines += [
+        f"- Reference governor, eq. (8), N = 100, {solver}: {ms:.0f} ms (cost {cost:.6f})."
+        for solver, (ms, cost) in governor.items()
+    ]
+    lines += [
+        f"- Sweep, real-time mode, 2 workers, 4 runs of 100 samples: {rate:.2f} runs/s "
+        f"({sweep_wall:.1f} s with Algorithm 1's data runs).",
+        "",
+    ]
+
+    soaked = soak(soak_samples)
+    first_mb, last_mb = soaked.memory_mb[0][1], soaked.memory_mb[-1][1]
+    p99_first = soaked.window_p99(0, 1000)
+    p99_last = soaked.window_p99(soak_samples - 1000, soak_samples)
+    soak_figures = {
+        "growth": 100 * (last_mb / first_mb - 1),
+        "drift": 100 * (p99_last / p99_first - 1),
+    }
+    lines += [
+        f"## 10. Soak: {soak_samples} samples, real-time mode, u^a_max = 3, set-point change every 1,000, NaN state every 997",
+        "",
+        f"- Resident memory after 1,000 samples {first_mb:.1f} MB, at the end {last_mb:.1f} MB "
+        f"({soak_figures['growth']:+.1f} %).",
+        f"- p99 sample time, first 1,000: {p99_first:.3f} ms, last 1,000: {p99_last:.3f} ms "
+        f"({soak_figures['drift']:+.1f} %); median {np.median(soaked.step_ms):.3f} ms, max "
+        f"{soaked.step_ms.max():.1f} ms (a re-plan).",
+        f"- Re-plans {soaked.counts['replans']} (failed {soaked.counts['failed_replans']}), "
+        f"MPC fallbacks {soaked.counts['mpc_failures']}, state faults "
+        f"{soaked.counts['state_faults']}, max |u| {soaked.max_abs_u:.3f}, crashes 0, wall "
+        f"{soaked.wall_time:.0f} s. Logs are streamed (cleared every 1,000 samples).",
+        "",
+    ]
+    lines += targets(
+        rows, table, horizons, walls, peer_median, ours, deadlines, ratios, startup,
+        soak_figures,
+    )  # fmt: skip
     return "\n".join(lines)
 
 
-def targets(rows, table, horizons, walls, peer_median, ours):
+def targets(
+    rows, table, horizons, walls, peer_median, ours, deadlines, ratios, startup, soaked
+):
     """The real-time issue's targets, each judged on this run's numbers."""
     by_mode = {r["mode"]: r for r in rows}
     rt, nlp = by_mode["rt-clarabel"], by_mode["nlp-snopt"]
     rms_change = 100 * (rt["tracking_rms"] - nlp["tracking_rms"]) / nlp["tracking_rms"]
-    ratio = {label: median / peer_median for label, ((median, _), _) in ours.items()}
+    ratio = {label: median / peer_median for label, ((median, *_), _) in ours.items()}
+    exact = {label: r for label, r in ratio.items() if label.startswith("nlp")}
     growth = {
         label: table[(label, horizons[-1])][0] / table[(label, horizons[0])][0]
         for label, *_ in MODES
@@ -252,28 +475,39 @@ def targets(rows, table, horizons, walls, peer_median, ours):
         return "met" if ok else "missed"
 
     linear = [m for m, g in growth.items() if g <= n_ratio]
+    real_time_misses = deadlines["rt-clarabel"]["misses"]
+    worst_ratio = max(r for *_, r in ratios.values())
     return [
         "## Targets, judged on this run",
         "",
-        f"- Real-time step median <= 1 ms at N = 10: {rt['step'][0]:.3f} ms, "
-        f"{verdict(rt['step'][0] <= 1.0)}.",
-        f"- Real-time MPC <= 1/3 of CasADi/IPOPT: ratio {ratio['rt-clarabel']:.3f}, "
-        f"{verdict(ratio['rt-clarabel'] <= 1 / 3)}.",
+        f"- Real-time mode, zero deadline misses in the diagram: rt-clarabel "
+        f"{real_time_misses} misses, p99 {deadlines['rt-clarabel']['p99']:.3f} ms, max "
+        f"{deadlines['rt-clarabel']['max']:.3f} ms, training overruns "
+        f"{deadlines['rt-clarabel']['overruns']}: {verdict(real_time_misses == 0)}.",
+        f"- Real-time Deep MPC step median <= 0.25 ms at N = 10: {rt['step'][0]:.3f} ms, "
+        f"{verdict(rt['step'][0] <= 0.25)}.",
+        f"- Real-time MPC <= 0.1x CasADi/IPOPT: ratio {ratio['rt-clarabel']:.3f}, "
+        f"{verdict(ratio['rt-clarabel'] <= 0.1)}.",
         f"- Real-time tracking_rms within 1 % of the exact NLP: {rms_change:+.3f} %, "
         f"{verdict(abs(rms_change) <= 1.0)}.",
-        f"- Exact NLP no slower than CasADi/IPOPT: SNOPT {ratio['nlp-snopt']:.2f}x, "
-        f"SQP to convergence {ratio['nlp-sqp-clarabel']:.2f}x, "
-        f"{verdict(min(ratio['nlp-snopt'], ratio['nlp-sqp-clarabel']) <= 1.0)}. "
-        "SNOPT builds a dense quasi-Newton Hessian and calls the Python dynamics "
-        "about 50 times per sample (Drake passes it no exact Hessian); the SQP's "
-        "Hessian is the cost's alone, and with Q_f = 1e5 the large multipliers make "
-        "it converge linearly (about a dozen QPs per sample).",
-        f"- Step time no faster than linear in N (x{n_ratio:g} from N = "
+        "- Exact mode no slower than CasADi/IPOPT: "
+        + ", ".join(f"{label} {r:.2f}x" for label, r in exact.items())
+        + f", {verdict(min(exact.values()) <= 1.0)}.",
+        f"- Step time growing at most linearly in N (x{n_ratio:g} from N = "
         f"{horizons[0]} to {horizons[-1]}): "
         + ", ".join(f"{m} x{g:.2f}" for m, g in growth.items())
-        + f"; linear or better: {', '.join(linear) or 'none'}.",
-        f"- Paper experiment under 3 s: real-time {walls['rt-clarabel']:.2f} s "
-        f"({verdict(walls['rt-clarabel'] < 3)}), SNOPT {walls['nlp-snopt']:.2f} s.",
+        + f"; at most linear: {', '.join(linear) or 'none'}.",
+        f"- User models within 2x of analytic Jacobians: worst ratio {worst_ratio:.2f} "
+        f"({verdict(worst_ratio <= 2.0)}).",
+        f"- `run --solver clarabel` under 4 s wall: median {startup[0]:.2f} s, "
+        f"{verdict(startup[0] < 4.0)}.",
+        f"- Paper experiment (imports excluded) under 3 s: real-time "
+        f"{walls['rt-clarabel']:.2f} s ({verdict(walls['rt-clarabel'] < 3)}), SNOPT "
+        f"{walls['nlp-snopt']:.2f} s.",
+        f"- Soak: memory growth <= 10 % after the first 1,000 samples: "
+        f"{soaked['growth']:+.1f} % ({verdict(soaked['growth'] <= 10)}); p99 of the last "
+        f"1,000 within 20 % of the first 1,000: {soaked['drift']:+.1f} % "
+        f"({verdict(abs(soaked['drift']) <= 20)}); zero crashes: met.",
     ]
 
 
@@ -281,15 +515,16 @@ def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--steps", type=int, default=100)
     parser.add_argument("--scaling-steps", type=int, default=30)
+    parser.add_argument("--soak-samples", type=int, default=SOAK_SAMPLES)
     parser.add_argument("--write", help="also write the report to this Markdown file")
     args = parser.parse_args()
-    text = report(args.steps, args.scaling_steps)
+    text = report(args.steps, args.scaling_steps, args.soak_samples)
     print(text)
     if args.write:
         header = (
-            "# Benchmarks\n\nWritten by `make bench` (`benchmarks/bench.py`); medians and "
-            "95th percentiles of wall time per sample, measured in one run on this "
-            "machine.\n\n"
+            "# Benchmarks\n\nWritten by `make bench` (`benchmarks/bench.py`); medians, "
+            "99th percentiles and maxima of wall time per sample, measured in one run "
+            "on this machine.\n\n"
         )
         Path(args.write).write_text(header + text + "\n")
 

@@ -36,10 +36,10 @@ class _GovernedMpc(Diagram):
     """The reference governor and tracking MPC every controller has, and the
     accessors for them and their ports."""
 
-    def _add_governor_and_mpc(self, builder, model, config):
+    def _add_governor_and_mpc(self, builder, model, config, reference_plan):
         config.validate(model)
         self._governor = builder.AddNamedSystem(
-            "reference_governor", ReferenceGovernor(model, config)
+            "reference_governor", ReferenceGovernor(model, config, reference_plan)
         )
         self._mpc = builder.AddNamedSystem("tracking_mpc", TrackingMPC(model, config))
         builder.ExportInput(self._governor.GetInputPort("state"), "state")
@@ -125,16 +125,19 @@ class TubeMpcController(_GovernedMpc):
             ``learning_authority`` sets Ū = {||u||_inf <= u_max − u^a_max}, so
             a tube baseline can share Deep MPC's reference and Ū.
         name: The diagram's name (none: Drake names it when it is added).
+        reference_plan: The governor's plan from x_0 to x^s if the caller has
+            it (``other.governor().default_plan`` of a controller on the same
+            model and config); solved here otherwise.
 
     Raises:
         ValueError: for an invalid config.
         InfeasibleReferenceError: if eq. (8) has no solution from x_0.
     """
 
-    def __init__(self, model, config, name=None):
+    def __init__(self, model, config, name=None, reference_plan=None):
         super().__init__()
         builder = DiagramBuilder()
-        self._add_governor_and_mpc(builder, model, config)
+        self._add_governor_and_mpc(builder, model, config, reference_plan)
         zero = builder.AddNamedSystem(
             "zero_learning_control", ConstantVectorSource(np.zeros(model.num_inputs))
         )
@@ -181,9 +184,10 @@ class DeepMpcController(_GovernedMpc):
         config: A :class:`~drake_deepmpc.config.ControllerConfig` with
             ``learning.enabled``.
         name: The diagram's name (none: Drake names it when it is added).
+        reference_plan: As for :class:`TubeMpcController`.
     """
 
-    def __init__(self, model, config, name=None):
+    def __init__(self, model, config, name=None, reference_plan=None):
         super().__init__()
         if not config.learning.enabled:
             raise ValueError(
@@ -191,7 +195,7 @@ class DeepMpcController(_GovernedMpc):
                 "allowed: True (build_deep_mpc_controller gives tube MPC then)"
             )
         builder = DiagramBuilder()
-        self._add_governor_and_mpc(builder, model, config)
+        self._add_governor_and_mpc(builder, model, config, reference_plan)
         learning = config.learning
         network = FeatureNetwork(model.num_states, learning.hidden_sizes)
         params0 = network.initial_parameters(learning.seed)
@@ -282,17 +286,19 @@ class DeepMpcController(_GovernedMpc):
     )
 
 
-def build_tube_mpc_controller(model, config, name=None) -> TubeMpcController:
+def build_tube_mpc_controller(
+    model, config, name=None, reference_plan=None
+) -> TubeMpcController:
     """A :class:`TubeMpcController` (ports ``state`` → ``control``)."""
-    return TubeMpcController(model, config, name)
+    return TubeMpcController(model, config, name, reference_plan)
 
 
-def build_deep_mpc_controller(model, config, name=None):
+def build_deep_mpc_controller(model, config, name=None, reference_plan=None):
     """A :class:`DeepMpcController`, or with ``config.learning.enabled``
     false the :class:`TubeMpcController` (ports ``state`` → ``control``)."""
     if not config.learning.enabled:
-        return TubeMpcController(model, config, name)
-    return DeepMpcController(model, config, name)
+        return TubeMpcController(model, config, name, reference_plan)
+    return DeepMpcController(model, config, name, reference_plan)
 
 
 #: Controller builders by the name the experiment and CLI use.

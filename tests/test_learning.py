@@ -172,3 +172,19 @@ def test_training_equals_torch_sgd_on_autograd():
         torch.mean(torch.sum(error**2, 1)).backward()
         optimizer.step()
     np.testing.assert_allclose(trained, weights.detach().numpy(), rtol=0, atol=1e-12)
+
+
+def test_initial_parameters_are_torch_linear_init_bit_for_bit():
+    import torch
+
+    network = FeatureNetwork(5, (8, 12, 4))
+    generator = torch.Generator().manual_seed(7)
+    pieces = []
+    for rows, cols in [(8, 5), (12, 8), (4, 12)]:
+        bound = 1.0 / np.sqrt(cols)
+        for shape in ((rows, cols), (rows,)):
+            u = torch.rand(shape, generator=generator, dtype=torch.float64)
+            pieces.append(((2 * u - 1) * bound).reshape(-1))
+    np.testing.assert_array_equal(
+        network.initial_parameters(7), torch.cat(pieces).numpy()
+    )

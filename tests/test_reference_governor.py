@@ -120,3 +120,11 @@ def test_setpoint_outside_tightened_set_is_rejected(robot):
     )
     with pytest.raises(ValueError, match="outside the tightened X_r"):
         ReferenceGovernor(robot, config)
+
+
+def test_a_given_default_plan_is_used_and_checked(robot, controller_config, governor):
+    again = ReferenceGovernor(robot, controller_config, governor.default_plan)
+    assert again.default_plan is governor.default_plan
+    wrong = replace(governor.default_plan, states=governor.default_plan.states[:-1])
+    with pytest.raises(ValueError, match="default_plan"):
+        ReferenceGovernor(robot, controller_config, wrong)

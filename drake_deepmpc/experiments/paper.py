@@ -19,12 +19,14 @@ from drake_deepmpc.metrics import closed_loop_metrics, learning_metrics
 
 @dataclass
 class RunResult:
-    """One controller's run: its log, metrics and reference x^r_0..x^r_T."""
+    """One controller's run: its log, metrics and reference x^r_0..x^r_T, and
+    the governor's plan from x_0 (which another controller may reuse)."""
 
     name: str
     log: SimulationLog
     metrics: dict
     reference_states: np.ndarray
+    reference_plan: object = None
 
 
 def run_controller(
@@ -37,6 +39,7 @@ def run_controller(
     save_to=None,
     realtime=False,
     deadline=None,
+    reference_plan=None,
 ) -> RunResult:
     """Builds controller ``name`` ("tube" or "deep"), closes the loop on
     ``model``'s plant and runs ``steps`` samples with the Simulator (with a
@@ -48,9 +51,14 @@ def run_controller(
         save_to: Deep MPC only: save the learned network to this file.
         realtime: Pace the simulation at the wall clock.
         deadline: The budget [s] of a sample's computation (None: Ts).
+        reference_plan: The governor's plan from x_0, if another controller
+            on the same model and config has it.
     """
     controller = CONTROLLERS[name](
-        model, controller_config, name=f"{name}_mpc_controller"
+        model,
+        controller_config,
+        name=f"{name}_mpc_controller",
+        reference_plan=reference_plan,
     )
     loop = build_closed_loop(model, controller)
     context = loop.diagram.CreateDefaultContext()
@@ -70,7 +78,7 @@ def run_controller(
     metrics = closed_loop_metrics(model, log, reference, plan.cost, deadline)
     if "learning_control" in log.signals:
         metrics |= learning_metrics(log, controller_config.learning_authority)
-    return RunResult(name, log, metrics, reference)
+    return RunResult(name, log, metrics, reference, governor.default_plan)
 
 
 def run_experiment(
@@ -94,7 +102,7 @@ def run_experiment(
     """
     config.validate()
     model = make_skid_steer(config.model)
-    results = {}
+    results, plan = {}, None
     for name in controllers or CONTROLLERS:
         network = {}
         if name == "deep":
@@ -107,8 +115,10 @@ def run_experiment(
             progress,
             realtime=realtime,
             deadline=config.deadline,
+            reference_plan=plan,
             **network,
         )
+        plan = results[name].reference_plan
     if out_dir is not None:
         write_results(
             model, results, Path(out_dir), config.controller.learning_authority

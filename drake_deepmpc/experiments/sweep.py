@@ -87,7 +87,9 @@ def run_point(config: ExperimentConfig, point: SweepPoint) -> dict:
     row |= {f"x0_{i}": float(v) for i, v in enumerate(x0)}
     try:
         tube = run_controller("tube", model, controller, config.steps)
-        deep = run_controller("deep", model, controller, config.steps)
+        deep = run_controller(
+            "deep", model, controller, config.steps, reference_plan=tube.reference_plan
+        )
     except (RuntimeError, ValueError) as error:
         # A run that fails is recorded, not raised: the sweep goes on.
         if isinstance(error, InfeasibleReferenceError):

@@ -16,8 +16,14 @@ contexts may evaluate at once.
 from __future__ import annotations
 
 import numpy as np
-import torch
-from torch.nn import functional
+
+
+def _torch_uniform(engine, size):
+    """``size`` doubles in [0, 1) as torch's CPU generator draws them: two
+    32-bit MT19937 outputs make 64 bits, of which the low 53 are scaled."""
+    raw = engine.randint(0, 2**32, size=2 * size, dtype=np.uint32).astype(np.uint64)
+    bits = (raw[0::2] << np.uint64(32)) | raw[1::2]
+    return (bits & np.uint64((1 << 53) - 1)).astype(np.float64) * 2.0**-53
 
 
 class FeatureNetwork:
@@ -46,15 +52,20 @@ class FeatureNetwork:
     def initial_parameters(self, seed: int) -> np.ndarray:
         """The initial hidden-layer parameters from ``seed``, with the bounds
         of torch's default `nn.Linear` initialization: weights and biases
-        uniform in ±1/sqrt(fan_in)."""
-        generator = torch.Generator().manual_seed(int(seed))
+        uniform in ±1/sqrt(fan_in).
+
+        The draws are torch's ``torch.rand(..., generator=torch.Generator()
+        .manual_seed(seed), dtype=float64)``, bit for bit (the tests hold them
+        equal), made with numpy's MT19937, the same engine, so that building
+        a controller does not import torch.
+        """
+        engine = np.random.RandomState(int(seed))
         pieces = []
         for rows, cols in self._layers:
             bound = 1.0 / np.sqrt(cols)
-            for shape in ((rows, cols), (rows,)):
-                u = torch.rand(shape, generator=generator, dtype=torch.float64)
-                pieces.append(((2 * u - 1) * bound).reshape(-1))
-        return torch.cat(pieces).numpy().copy()
+            for size in (rows * cols, rows):
+                pieces.append((2 * _torch_uniform(engine, size) - 1) * bound)
+        return np.concatenate(pieces)
 
     def layers(self, params):
         """(W, b) of each hidden layer, as views of the flat ``params``."""
@@ -69,6 +80,9 @@ class FeatureNetwork:
     def features_torch(self, params, X):
         """φ for a (K, n) tensor X with parameters ``params`` (a torch tensor,
         differentiable): a (K, n_2+1) tensor."""
+        import torch
+        from torch.nn import functional
+
         h = X
         last = len(self._layers) - 1
         for i, (W, b) in enumerate(self.layers(params)):
@@ -91,7 +105,9 @@ class FeatureNetwork:
         return np.concatenate([[1.0], h])
 
     def features_batch(self, params, X) -> np.ndarray:
-        """φ for each row of X: a (K, n_2+1) array."""
+        """φ for each row of X: a (K, n_2+1) array (evaluated with torch)."""
+        import torch
+
         with torch.no_grad():
             X = torch.as_tensor(np.asarray(X, dtype=float))
             params = torch.as_tensor(params, dtype=torch.float64)

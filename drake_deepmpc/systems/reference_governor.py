@@ -100,9 +100,12 @@ class ReferenceGovernor(LeafSystem):
         model: The :class:`ControlAffineModel` (its f̄, X, u_max, x^s, u^s).
         config: A :class:`ControllerConfig` (governor horizon and tightening,
             the MPC's Q and R, and u^a_max for Ū).
+        default_plan: The plan from x_0 to x^s if the caller has it (another
+            controller's governor on the same model and config:
+            :attr:`default_plan`); solved at construction otherwise.
     """
 
-    def __init__(self, model, config):
+    def __init__(self, model, config, default_plan: ReferencePlan = None):
         super().__init__()
         check_tightened_sets(model, config)
         self.model = model
@@ -114,7 +117,7 @@ class ReferenceGovernor(LeafSystem):
         self._program = declare_program_scratch(self, self.make_program)
 
         n, m = model.num_states, model.num_inputs
-        self._default_plan = self.plan(model.initial_state, model.state_setpoint)
+        self._default_plan = self._checked_default_plan(default_plan)
         self._plan_states = self.DeclareDiscreteState(
             BasicVector(self._default_plan.states.ravel())
         )
@@ -145,6 +148,29 @@ class ReferenceGovernor(LeafSystem):
             lambda c, out: out.SetFromVector(self._book_value(c)[:]),
             prerequisites_of_calc=deps,
         )
+
+    @property
+    def default_plan(self) -> ReferencePlan:
+        """The plan from the model's x_0 to x^s, which a Context starting
+        there follows without solving eq. (8) again."""
+        return self._default_plan
+
+    def _checked_default_plan(self, plan):
+        model = self.model
+        if plan is None:
+            return self.plan(model.initial_state, model.state_setpoint)
+        shape = (self._governor_config.horizon + 1, model.num_states)
+        if (
+            plan.states.shape != shape
+            or not np.array_equal(plan.states[0], model.initial_state)
+            or not np.allclose(plan.states[-1], model.state_setpoint, atol=1e-8)
+        ):
+            raise ValueError(
+                f"default_plan has states of shape {plan.states.shape} from "
+                f"{plan.states[0].tolist()}; allowed: {shape}, from x_0="
+                f"{model.initial_state.tolist()} to x^s={model.state_setpoint.tolist()}"
+            )
+        return plan
 
     def make_program(self):
         """A new program of eq. (8) on X_r and U_r (x_0 and x_N set per plan)."""

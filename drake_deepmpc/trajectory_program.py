@@ -126,6 +126,14 @@ class _TrajectoryProgramBase:
         self._nx = (N + 1) * n
         self._jac_rows, self._jac_cols = self._jacobian_pattern()
         inf = np.full(n, np.inf)
+        # Copies of what the setters put in the program, for the condensed
+        # fast path of LinearizedTrajectoryProgram (which reads no binding).
+        self._state_lower = np.full((N + 1, n), -np.inf)
+        self._state_upper = np.full((N + 1, n), np.inf)
+        self._input_lower = np.full((N, m), -np.inf)
+        self._input_upper = np.full((N, m), np.inf)
+        self._reference_gradient = np.zeros(self._nx + N * m)
+        self._reference_constant = 0.0
         self.state_bounds = [
             prog.AddBoundingBoxConstraint(-inf, inf, self.x[i]) for i in range(N + 1)
         ]
@@ -153,21 +161,23 @@ class _TrajectoryProgramBase:
     def set_state_bounds(self, i, lower, upper):
         """Box bounds on x_i."""
         self.state_bounds[i].evaluator().set_bounds(lower, upper)
+        self._state_lower[i], self._state_upper[i] = lower, upper
 
     def set_input_bounds(self, i, lower, upper):
         """Box bounds on u_i."""
         self.input_bounds[i].evaluator().set_bounds(lower, upper)
+        self._input_lower[i], self._input_upper[i] = lower, upper
 
     def set_reference(self, state_reference, input_reference):
         """The tracked trajectory: x^r (N+1, n) and u^r (N, m)."""
         xr = np.asarray(state_reference, float)
         ur = np.asarray(input_reference, float)
-        Wx = np.einsum("kij,kj->ki", self._state_weights, xr)
+        Wx = np.matmul(self._state_weights, xr[:, :, None])[:, :, 0]
         Wu = ur @ self._input_weight.T
-        constant = float(np.sum(Wx * xr) + np.sum(Wu * ur))
-        self.reference_cost.evaluator().UpdateCoefficients(
-            -2.0 * np.concatenate([Wx.ravel(), Wu.ravel()]), constant
-        )
+        constant = float(np.vdot(Wx, xr) + np.vdot(Wu, ur))
+        gradient = -2.0 * np.concatenate([Wx.ravel(), Wu.ravel()])
+        self.reference_cost.evaluator().UpdateCoefficients(gradient, constant)
+        self._reference_gradient, self._reference_constant = gradient, constant
 
     def _solve_once(self, solver, options, guess) -> TrajectorySolution:
         start = time.perf_counter()
@@ -319,6 +329,19 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         self.dynamics = self.prog.AddLinearEqualityConstraint(
             self._dynamics_jacobian(A, B), np.zeros(N * n), self._vars
         )
+        #: Solve by condensing when the program is still the package's own
+        #: (see :meth:`solve`); False always solves the full program.
+        self.condensed = True
+        #: "condensed" or "full": how the last QP was solved.
+        self.last_path = None
+        self._counts = self._program_counts()
+        # Column layout of the condensed sensitivities G[i] (x_{i+1}): the
+        # free response to δx_0 and the defects first, then u_0..u_{N-1}.
+        self._sens = np.zeros((N, n, 1 + N * m))
+        self._b_blocks = self._sens[:, :, 1:].reshape(N, n, N, m)
+        self._diag = np.arange(N)
+        self._state_weights_1 = np.ascontiguousarray(self._state_weights[1:])
+        self._input_hessian = np.kron(np.eye(N), 2.0 * self._input_weight)
 
     def linearize(self, states, inputs):
         """Sets the dynamics' linearization about x̄ (N+1, n), ū (N, m)."""
@@ -334,13 +357,34 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         )
 
     def solve(self, states_guess, inputs_guess) -> TrajectorySolution:
-        """k real-time iterations from the guess (x (N+1, n), u (N, m))."""
+        """k real-time iterations from the guess (x (N+1, n), u (N, m)).
+
+        While the program holds only what this class put in it (the counts
+        of variables, costs and constraints are those at construction), x_0
+        is fixed and no x_i, i >= 1, is bounded, each QP is condensed: x is
+        eliminated by the linearized dynamics, x = x̂ + Γ (u − ū), leaving a
+        dense strictly convex QP in the N·m inputs with box bounds only,
+        solved exactly by a primal-dual active-set method (its KKT
+        conditions hold to rounding). The states are the linearized rollout
+        of the inputs; ``cost`` is the program's cost there. Otherwise (or if
+        the active-set method does not settle) the full program is solved by
+        the Drake solver. The fast path reads the data the setters
+        (:meth:`set_state_bounds`, :meth:`set_input_bounds`,
+        :meth:`set_reference`) stored: change the package's own bindings
+        through them, or set ``condensed`` = False.
+        """
         X, U = np.asarray(states_guess, float), np.asarray(inputs_guess, float)
+        fast = self.condensed and self._fast_path_applies()
         total = 0.0
         for _ in range(self.iterations):
-            self.linearize(X, U)
-            guess = np.concatenate([X.ravel(), U.ravel()])
-            solution = self._solve_once(self._solver, self._options, guess)
+            solution = self._solve_condensed(X, U) if fast else None
+            if solution is None:
+                self.linearize(X, U)
+                guess = np.concatenate([X.ravel(), U.ravel()])
+                solution = self._solve_once(self._solver, self._options, guess)
+                self.last_path = "full"
+            else:
+                self.last_path = "condensed"
             total += solution.solve_time
             if not solution.success:
                 break
@@ -352,6 +396,146 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
                 break
         solution.solve_time = total
         return solution
+
+    def _program_counts(self):
+        prog = self.prog
+        return (
+            prog.num_vars(),
+            prog.num_indeterminates(),
+            len(prog.GetAllCosts()),
+            len(prog.GetAllConstraints()),
+        )
+
+    def _fast_path_applies(self):
+        x0_lower, x0_upper = self._state_lower[0], self._state_upper[0]
+        return (
+            self._program_counts() == self._counts
+            and (x0_lower == x0_upper).all()
+            and np.isfinite(x0_lower).all()
+            and not np.isfinite(self._state_lower[1:]).any()
+            and not np.isfinite(self._state_upper[1:]).any()
+        )
+
+    def _solve_condensed(self, X, U):
+        """One condensed QP about (X, U), or None to solve the full one."""
+        start = time.perf_counter()
+        N, n, m = self.horizon, self._n, self._m
+        model = self.model
+        A, B = model.nominal_jacobians_batch(X[:-1], U)
+        G = self._sens
+        # G[i] = ∂x_{i+1}/∂(1, u): G[i] = A_i G[i−1] + [d_i, 0.., B_i, ..0],
+        # d_i = f̄(x̄_i, ū_i) − x̄_{i+1} the defect (zero for a rollout).
+        G.fill(0.0)
+        G[:, :, 0] = model.nominal_dynamics_batch(X[:-1], U) - X[1:]
+        G[0, :, 0] += A[0] @ (self._state_lower[0] - X[0])
+        self._b_blocks[self._diag, :, self._diag, :] = B
+        for i in range(1, N):
+            G[i] += A[i] @ G[i - 1]
+        Gm = G.reshape(N * n, 1 + N * m)
+        Gamma = Gm[:, 1:]
+        x_hat = X[1:] + G[:, :, 0]  # the states for u = ū
+        W = self._state_weights_1
+        q, nx = self._reference_gradient, self._nx
+        # ½ the gradient of the state cost at x̂: W x̂ + q_x / 2.
+        y = np.matmul(W, x_hat[:, :, None])[:, :, 0] + 0.5 * q[n:nx].reshape(N, n)
+        # The cost in v = u − ū: ½ vᵀHv + gᵀv + const, with
+        # H = 2 (ΓᵀWΓ + R̄) and g = 2 Γᵀy + 2 R̄ ū + q_u.
+        if N < _ADJOINT_HORIZON:
+            WG = np.matmul(W, G).reshape(N * n, 1 + N * m)
+            WG[:, 0] = y.ravel()
+            M = Gamma.T @ WG  # [Γᵀy | ΓᵀWΓ]
+        else:
+            # By the adjoint recursion, O(N²) instead of the O(N³) product:
+            # Y_k = [y_k | W_k Γ_k] + A_kᵀ Y_{k+1}, row block j = B_jᵀ Y_{j+1}.
+            Y = np.empty_like(G)
+            Y[-1] = W[-1] @ G[-1]
+            Y[-1, :, 0] = y[-1]
+            for k in range(N - 2, -1, -1):
+                Y[k] = W[k] @ G[k]
+                Y[k, :, 0] = y[k]
+                Y[k] += A[k + 1].T @ Y[k + 1]
+            M = np.matmul(B.transpose(0, 2, 1), Y).reshape(N * m, 1 + N * m)
+        H = M[:, 1:] + M[:, 1:]
+        H += self._input_hessian
+        g = 2.0 * M[:, 0] + self._input_hessian @ U.ravel() + q[nx:]
+        v = _box_qp(
+            H,
+            g,
+            (self._input_lower - U).ravel(),
+            (self._input_upper - U).ravel(),
+        )
+        if v is None:
+            return None
+        inputs = U + v.reshape(N, m)
+        states = np.empty((N + 1, n))
+        states[0] = self._state_lower[0]
+        states[1:] = x_hat + (Gamma @ v).reshape(N, n)
+        cost = self._cost(states, inputs)
+        elapsed = time.perf_counter() - start
+        return TrajectorySolution(
+            states=states,
+            inputs=inputs,
+            success=bool(np.isfinite(cost)),
+            status=SolutionResult.kSolutionFound,
+            cost=cost,
+            solve_time=elapsed,
+        )
+
+    def _cost(self, states, inputs):
+        """The program's cost at (x, u), as Drake would evaluate it."""
+        Wx = np.matmul(self._state_weights, states[:, :, None])
+        Ru = inputs @ self._input_weight.T
+        z = np.concatenate([states.ravel(), inputs.ravel()])
+        return float(
+            np.vdot(Wx.ravel(), states.ravel())
+            + np.vdot(Ru, inputs)
+            + self._reference_gradient @ z
+            + self._reference_constant
+        )
+
+
+#: From this horizon on, the condensed Hessian is formed by the adjoint
+#: recursion (a loop over the horizon) rather than one dense product.
+_ADJOINT_HORIZON = 40
+
+
+def _box_qp(H, g, lower, upper, max_iterations=50):
+    """argmin ½ vᵀHv + gᵀv s.t. lower <= v <= upper for H ≻ 0, by the
+    primal-dual active-set method (Hintermüller, Ito and Kunisch, 2003):
+    guess the active bounds, solve the equality-constrained QP, re-guess
+    from the primal and dual values, until the guess repeats; then the KKT
+    conditions hold exactly (to rounding). None if it does not settle within
+    ``max_iterations`` or the data are not finite.
+
+    The first guess is the unconstrained minimizer's violated bounds.
+    """
+    if (lower > upper).any():
+        return None  # infeasible: the full solve reports it
+    v = np.linalg.solve(H, -g)
+    if not np.isfinite(v).all():
+        return None
+    if (v <= upper).all() and (v >= lower).all():
+        return v  # no bound active: the common case
+    scale = 1.0 / np.diag(H)
+    mu = np.zeros_like(g)  # −∇: > 0 at an active upper bound, < 0 at a lower
+    at_upper = at_lower = np.zeros(g.shape, bool)
+    for _ in range(max_iterations):
+        trial = v + scale * mu
+        new_upper = trial > upper
+        new_lower = (trial < lower) & ~new_upper
+        if np.array_equal(new_upper, at_upper) and np.array_equal(new_lower, at_lower):
+            return np.clip(v, lower, upper)  # away only by rounding
+        at_upper, at_lower = new_upper, new_lower
+        active = at_upper | at_lower
+        free = ~active
+        v = np.where(at_upper, upper, lower)
+        v[free] = 0.0
+        if np.any(free):
+            rhs = -(g[free] + H[free][:, active] @ v[active])
+            v[free] = np.linalg.solve(H[free][:, free], rhs)
+        mu = -(H @ v + g)
+        mu[free] = 0.0
+    return None
 
 
 def make_trajectory_program(

@@ -155,6 +155,14 @@ class ControlAffineModel:
         """f̄ applied row by row: X is (K, n), U is (K, m); returns (K, n)."""
         return np.array([self.nominal_dynamics(x, u) for x, u in zip(X, U)])
 
+    def nominal_rollout(self, x, inputs):
+        """States x_0 = x, x_{i+1} = f̄(x_i, u_i) over the rows of ``inputs``
+        (K, m); returns (K+1, n)."""
+        states = [np.asarray(x, dtype=float)]
+        for u in inputs:
+            states.append(self.nominal_dynamics(states[-1], u))
+        return np.array(states)
+
     def nominal_jacobians_batch(self, X, U):
         """Row-by-row Jacobians: returns A (K, n, n) and B (K, n, m)."""
         pairs = [self.nominal_jacobians(x, u) for x, u in zip(X, U)]

@@ -181,6 +181,25 @@ class SkidSteerRobot(ControlAffineModel):
         drift[:, 2] = X[:, 4]
         return X + self.time_step * drift + U @ self._g.T
 
+    def nominal_rollout(self, x, inputs):
+        """The Euler steps in scalar arithmetic (a fraction of the cost of
+        one array operation per step)."""
+        px, py, theta, v, omega = (float(c) for c in x)
+        Ts, vr = self.time_step, self.reference_speed
+        (_, _), (_, _), (_, _), (g30, g31), (g40, g41) = self._g.tolist()
+        states = [(px, py, theta, v, omega)]
+        for u0, u1 in np.asarray(inputs, dtype=float).tolist():
+            speed = v + vr
+            px, py, theta, v, omega = (
+                px + Ts * (speed * math.cos(theta)),
+                py + Ts * (speed * math.sin(theta)),
+                theta + Ts * omega,
+                v + (g30 * u0 + g31 * u1),
+                omega + (g40 * u0 + g41 * u1),
+            )
+            states.append((px, py, theta, v, omega))
+        return np.array(states)
+
     def nominal_jacobians(self, x, u):
         """Analytic (A, B) of the Euler step."""
         A, B = self.nominal_jacobians_batch(np.atleast_2d(x), np.atleast_2d(u))

@@ -77,10 +77,7 @@ def shifted_guess(model, x, learning_control, input_reference, previous, u_bar):
         inputs = np.vstack([previous[1][1:], previous[1][-1:]])
     inputs[0] = np.clip(inputs[0], *first_input_bounds(model, learning_control))
     inputs[1:] = np.clip(inputs[1:], -u_bar, u_bar)
-    states = [np.asarray(x, dtype=float)]
-    for u in inputs:
-        states.append(model.nominal_dynamics(states[-1], u))
-    return np.array(states), inputs
+    return model.nominal_rollout(x, inputs), inputs
 
 
 class TrackingMPC(LeafSystem):

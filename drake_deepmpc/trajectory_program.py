@@ -371,7 +371,9 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         the Drake solver. The fast path reads the data the setters
         (:meth:`set_state_bounds`, :meth:`set_input_bounds`,
         :meth:`set_reference`) stored: change the package's own bindings
-        through them, or set ``condensed`` = False.
+        through them, or set ``condensed`` = False. A condensed solve leaves
+        the ``dynamics`` binding's coefficients as they were (the full solve
+        and :meth:`linearize` set them); ``last_path`` says which ran.
         """
         X, U = np.asarray(states_guess, float), np.asarray(inputs_guess, float)
         fast = self.condensed and self._fast_path_applies()

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from drake_deepmpc.config import replace
 from drake_deepmpc.experiments.config import dump_config, load_config, make_skid_steer
-from drake_deepmpc.trajectory_program import NLP_SOLVERS, QP_SOLVERS
+from drake_deepmpc.trajectory_program import EXACT_SOLVERS, NLP_SOLVERS, QP_SOLVERS
 
 
 class _Parser(argparse.ArgumentParser):
@@ -78,10 +78,11 @@ def _add_common(command, solver_default):
     command.add_argument("config", nargs="?", help="YAML config (default: the paper's)")
     command.add_argument(
         "--solver",
-        choices=NLP_SOLVERS + QP_SOLVERS,
+        choices=NLP_SOLVERS + QP_SOLVERS + EXACT_SOLVERS,
         default=solver_default,
         help="tracking-MPC solver: snopt or ipopt (exact NLP), osqp or clarabel "
-        f"(real-time QP); default: {solver_default or 'the config'}",
+        "(real-time QP), sqp (exact NLP by SQP with the exact Hessian); "
+        f"default: {solver_default or 'the config'}",
     )
     command.add_argument("--steps", type=int, help="number of control steps T")
     command.add_argument("--out", default="results", help="output folder")

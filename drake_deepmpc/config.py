@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from drake_deepmpc.trajectory_program import NLP_SOLVERS, QP_SOLVERS
+from drake_deepmpc.trajectory_program import EXACT_SOLVERS, NLP_SOLVERS, QP_SOLVERS
 
 
 def require(ok, name, value, allowed):
@@ -56,11 +56,16 @@ class TrackingMpcConfig:
     state_weights: list[float] = field(default_factory=lambda: [0.5, 2, 1, 0.5, 5])
     input_weights: list[float] = field(default_factory=lambda: [1.0, 1.0])
     terminal_weights: list[float] = field(default_factory=lambda: [1e5] * 5)
-    solver: str = "snopt"  # NLP: snopt, ipopt; real-time QP: osqp, clarabel
+    # NLP: snopt, ipopt; real-time QP: osqp, clarabel; exact-Hessian SQP: sqp
+    solver: str = "snopt"
     max_iterations: int = 500  # NLP solver iterations
     qp_max_iterations: int = 10000  # QP solver iterations (real-time mode)
     sqp_iterations: int = 1  # most QPs per sample in the real-time mode
     sqp_tolerance: float = 0.0  # stop once a step is this small (0: always k QPs)
+    exact_sqp_iterations: int = 20  # most QPs per sample of solver "sqp"
+    # "sqp" stops once a step is this small; it converges quadratically, so
+    # the last iterate is far closer (here about step² / 100) to the solution.
+    exact_sqp_tolerance: float = 1e-6
 
     def validate(self, model):
         """ValueError naming the field unless this section fits ``model``."""
@@ -68,7 +73,13 @@ class TrackingMpcConfig:
         _require_at_least_one(
             self,
             "mpc",
-            ("horizon", "max_iterations", "qp_max_iterations", "sqp_iterations"),
+            (
+                "horizon",
+                "max_iterations",
+                "qp_max_iterations",
+                "sqp_iterations",
+                "exact_sqp_iterations",
+            ),
         )
         require_length("mpc.state_weights", self.state_weights, n)
         require_length("mpc.input_weights", self.input_weights, m)
@@ -78,11 +89,11 @@ class TrackingMpcConfig:
             require(np.all(w >= 0), f"mpc.{name}", w.tolist(), "entries >= 0 (Q ⪰ 0)")
         w = np.asarray(self.input_weights)
         require(np.all(w > 0), "mpc.input_weights", w.tolist(), "entries > 0 (R ≻ 0)")
-        choices = NLP_SOLVERS + QP_SOLVERS
+        choices = NLP_SOLVERS + QP_SOLVERS + EXACT_SOLVERS
         require(self.solver in choices, "mpc.solver", self.solver, f"one of {choices}")
-        require(
-            self.sqp_tolerance >= 0, "mpc.sqp_tolerance", self.sqp_tolerance, "[0, inf)"
-        )
+        for name in ("sqp_tolerance", "exact_sqp_tolerance"):
+            value = getattr(self, name)
+            require(value >= 0, f"mpc.{name}", value, "[0, inf)")
 
 
 @dataclass

@@ -35,6 +35,10 @@ from pydrake.solvers import (
 
 NLP_SOLVERS = ("snopt", "ipopt")
 QP_SOLVERS = ("osqp", "clarabel")
+#: SQP with the exact Hessian of the Lagrangian (on Clarabel): the exact NLP.
+EXACT_SOLVERS = ("sqp",)
+#: The QP solver under "sqp".
+EXACT_SQP_QP_SOLVER = "clarabel"
 
 
 @dataclass
@@ -47,6 +51,7 @@ class TrajectorySolution:
     status: SolutionResult
     cost: float
     solve_time: float  # wall time [s] of the solver call
+    iterations: int = 1  # QPs solved (SQP); 1 for an NLP (one solver call)
 
 
 def make_nlp_solver(name: str, max_iterations: int, degrees_of_freedom: int = 0):
@@ -139,6 +144,7 @@ class _TrajectoryProgramBase:
         # is a single coefficient update.
         state_weights = [np.asarray(Q, float)] * N + [np.asarray(Qf, float)]
         self._state_weights = np.array(state_weights)
+        self._reference_gradient = np.zeros((N + 1, n))
         self._input_weight = np.asarray(R, float)
         for i, W in enumerate(state_weights):
             prog.AddQuadraticCost(2.0 * W, np.zeros(n), 0.0, self.x[i], is_convex=True)
@@ -165,17 +171,21 @@ class _TrajectoryProgramBase:
         Wx = np.einsum("kij,kj->ki", self._state_weights, xr)
         Wu = ur @ self._input_weight.T
         constant = float(np.sum(Wx * xr) + np.sum(Wu * ur))
+        self._reference_gradient = -2.0 * Wx
         self.reference_cost.evaluator().UpdateCoefficients(
             -2.0 * np.concatenate([Wx.ravel(), Wu.ravel()]), constant
         )
 
     def _solve_once(self, solver, options, guess) -> TrajectorySolution:
+        return self._solve_with_result(solver, options, guess)[0]
+
+    def _solve_with_result(self, solver, options, guess):
         start = time.perf_counter()
         result = solver.Solve(self.prog, guess, options)
         elapsed = time.perf_counter() - start
         z = result.GetSolution(self._vars)
         X, U = self._unpack(z)
-        return TrajectorySolution(
+        solution = TrajectorySolution(
             states=X.copy(),
             inputs=U.copy(),
             success=bool(result.is_success()) and bool(np.all(np.isfinite(z))),
@@ -183,6 +193,7 @@ class _TrajectoryProgramBase:
             cost=float(result.get_optimal_cost()),
             solve_time=elapsed,
         )
+        return solution, result
 
     def _unpack(self, z):
         N, n, m = self.horizon, self._n, self._m
@@ -289,12 +300,41 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
     changes no variable by more than ``tolerance``; with k large, that is an
     exact NLP solve.
 
+    With ``exact_hessian`` (the exact SQP) the QPs also carry the dynamics'
+    curvature, so the SQP converges quadratically instead of linearly. The
+    Lagrangian is L = J − Σ_i λ_iᵀ (x_{i+1} − f̄(x_i, u_i)) (λ in Drake's sign
+    convention: ∇J = ∇cᵀλ at a solution) and its Hessian adds
+    D_i = Σ_k λ_{i,k} ∇²f̄_k(x̄_i, ū_i) (:meth:`ControlAffineModel.
+    nominal_hessians_batch`) on z_i = (x_i, u_i). Each knot gets one more
+    quadratic cost on (x_i, u_i, x_{i+1}) (:attr:`curvature_costs`),
+
+        ½ (z_i − z̄_i)ᵀ D_i (z_i − z̄_i) + ½ ρ ||x_{i+1} − A_i x_i − B_i u_i − c_i||²,
+
+    whose second term is zero, with zero gradient, wherever the QP's
+    linearized dynamics hold: it changes neither the QP's solution nor its
+    multipliers, only makes its Hessian positive definite (at a strict local
+    minimum, the Lagrangian's Hessian is positive definite on the
+    constraints' null space, so a large enough ρ convexifies it; Finsler's
+    lemma). The D_i are indefinite, so a single curvature cost is not convex:
+    the program's whole Hessian is, and each solve checks it (a Cholesky
+    factorization, raising ρ tenfold up to ``1e4·ρ_0`` if it fails) before
+    telling Drake's per-cost check so (``is_convex=True``). Should that fail,
+    the D_i are clipped to their positive semidefinite parts (which loses
+    the quadratic convergence, not the fixed point). The cost's own Hessian is
+    never changed.
+
+    The first QP takes λ from the guess (the adjoint recursion
+    λ_{N−1} = ∇_{x_N}J, λ_{i−1} = ∇_{x_i}J + A_iᵀλ_i: exact where the guess's
+    inputs are optimal and no state bound is active), each later one the
+    previous QP's duals of the linearized dynamics.
+
     Args:
         model, horizon, Q, R, Qf: As for :class:`TrajectoryProgram`.
         solver: "osqp" or "clarabel".
         max_iterations: QP solver iteration limit.
         iterations: k, the most QPs per solve.
         tolerance: Convergence threshold on the step (0: always k QPs).
+        exact_hessian: Add the dynamics' curvature (the exact SQP).
     """
 
     def __init__(
@@ -308,17 +348,66 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         max_iterations=4000,
         iterations=1,
         tolerance=0.0,
+        exact_hessian=False,
     ):
         super().__init__(model, horizon, Q, R, Qf)
         self._solver, self._options = make_qp_solver(solver, max_iterations)
         self.iterations = int(iterations)
         self.tolerance = float(tolerance)
+        self.exact_hessian = bool(exact_hessian)
         N, n, m = self.horizon, self._n, self._m
         A = np.broadcast_to(np.eye(n), (N, n, n))
         B = np.zeros((N, n, m))
         self.dynamics = self.prog.AddLinearEqualityConstraint(
             self._dynamics_jacobian(A, B), np.zeros(N * n), self._vars
         )
+        self._linearization = (A, B, np.zeros((N, n)))
+        #: The dynamics' curvature, one cost per knot on (x_i, u_i, x_{i+1})
+        #: (exact Hessian mode only; zero until :meth:`set_curvature`).
+        self.curvature_costs = []
+        if self.exact_hessian:
+            d = 2 * n + m
+            self.curvature_costs = [
+                self.prog.AddQuadraticCost(
+                    np.zeros((d, d)),
+                    np.zeros(d),
+                    0.0,
+                    np.concatenate([self.x[i], self.u[i], self.x[i + 1]]),
+                    is_convex=True,
+                )
+                for i in range(N)
+            ]
+            self._cost_hessian = self._tracking_cost_hessian()
+            self._blocks = np.array(
+                [
+                    np.concatenate(
+                        [
+                            i * n + np.arange(n),
+                            self._nx + i * m + np.arange(m),
+                            (i + 1) * n + np.arange(n),
+                        ]
+                    )
+                    for i in range(N)
+                ]
+            )
+            # Flat indices of each block's entries in the (z, z) Hessian.
+            size = self._vars.size
+            self._block_entries = (
+                self._blocks[:, :, None] * size + self._blocks[:, None, :]
+            ).ravel()
+            self._curvature = None  # (blocks, linear, constants) of the costs
+            self.penalty = np.nan  # ρ of the last set_curvature
+            self.clipped = False  # whether it fell back to clipping
+
+    def _tracking_cost_hessian(self):
+        N, n, m = self.horizon, self._n, self._m
+        H = np.zeros((self._vars.size, self._vars.size))
+        for i, W in enumerate(self._state_weights):
+            H[i * n : (i + 1) * n, i * n : (i + 1) * n] = 2.0 * W
+        for i in range(N):
+            j = self._nx + i * m
+            H[j : j + m, j : j + m] = 2.0 * self._input_weight
+        return H
 
     def linearize(self, states, inputs):
         """Sets the dynamics' linearization about x̄ (N+1, n), ū (N, m)."""
@@ -329,37 +418,191 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
             - np.einsum("kij,kj->ki", A, X[:-1])
             - np.einsum("kij,kj->ki", B, U)
         )
+        self._linearization = (A, B, c)
         self.dynamics.evaluator().UpdateCoefficients(
             self._dynamics_jacobian(A, B), c.ravel()
         )
 
+    def adjoint_multipliers(self, states):
+        """λ (N, n) that make the Lagrangian stationary in x_1..x_N at x̄
+        (N+1, n), with the A_i of the last :meth:`linearize`."""
+        X = np.asarray(states)
+        gradient = 2.0 * np.einsum("kij,kj->ki", self._state_weights, X)
+        gradient += self._reference_gradient
+        A = self._linearization[0]
+        lam = np.zeros((self.horizon, self._n))
+        lam[-1] = gradient[-1]
+        for i in range(self.horizon - 1, 0, -1):
+            lam[i - 1] = gradient[i] + A[i].T @ lam[i]
+        return lam
+
+    def set_curvature(self, states, inputs, multipliers):
+        """Sets the curvature costs for the Lagrangian's Hessian about (x̄, ū)
+        (the last :meth:`linearize`) with multipliers λ (N, n)."""
+        self._set_curvature(states, inputs, multipliers, self._pins(), None)
+
+    def _set_curvature(self, states, inputs, multipliers, pins, start):
+        N, n = self.horizon, self._n
+        X, U = np.asarray(states), np.asarray(inputs)
+        A, B, c = self._linearization
+        D = self._embed(self.model.nominal_hessians_batch(X[:-1], U, multipliers))
+        # M_i w_i = x_{i+1} − A_i x_i − B_i u_i on w_i = (x_i, u_i, x_{i+1}).
+        M = np.concatenate([-A, -B, np.broadcast_to(np.eye(n), (N, n, n))], axis=2)
+        # ½ρ||M_i w_i − c_i||², plus ½ρ||z − z_pin||² on the variables whose
+        # bounds pin them (x_0 in the MPC): zero, with zero gradient, where
+        # feasible; the Hessian need be positive definite along the others.
+        pin_diagonal, pin_values = pins
+        penalty = np.einsum("kri,krj->kij", M, M) + pin_diagonal
+        penalty_linear = -np.einsum("kri,kr->ki", M, c) - pin_values
+        penalty_constant = 0.5 * (
+            np.einsum("kr,kr->k", c, c)
+            + np.einsum("kii,ki->k", pin_diagonal, pin_values**2)
+        )
+        rho = start or max(1.0, 0.1 * float(np.max(np.abs(D))))
+        self.clipped = False
+        for _ in range(8):
+            if self._is_positive_definite(D + rho * penalty):
+                break
+            rho *= 4.0
+        else:
+            # λ far from the solution's: the Hessian is indefinite on the
+            # constraints' null space too. Clip D_i; the cost's Hessian keeps
+            # the sum convex without ρ, which only worsens the conditioning.
+            values, vectors = np.linalg.eigh(D)
+            D = np.einsum("kij,kj,klj->kil", vectors, np.maximum(values, 0), vectors)
+            self.clipped = True
+            rho = 0.0
+        self.penalty = float(rho)
+        blocks = D + rho * penalty
+        W = self._block_values(X, U)
+        DW = np.einsum("kij,kj->ki", D, W)
+        linear = rho * penalty_linear - DW
+        constants = 0.5 * np.sum(DW * W, axis=1) + rho * penalty_constant
+        self._curvature = (blocks, linear, constants)
+        for cost, K, b, k in zip(self.curvature_costs, blocks, linear, constants):
+            # Not convex alone (D_i is indefinite); the program's Hessian is.
+            cost.evaluator().UpdateCoefficients(K, b, k, is_convex=True)
+
+    def _block_values(self, X, U):
+        return np.concatenate([X[:-1], U, X[1:]], axis=1)
+
+    def _pins(self):
+        """The variables the bounds pin (lower = upper), split into the blocks
+        (x_i, u_i, x_{i+1}), each variable in one block only (x_N in the
+        last): a (N, d, d) diagonal of ones and the (N, d) pinned values."""
+        N, n, m = self.horizon, self._n, self._m
+        bounds = self.state_bounds + self.input_bounds
+        lower = np.concatenate([b.evaluator().lower_bound() for b in bounds])
+        upper = np.concatenate([b.evaluator().upper_bound() for b in bounds])
+        pinned = lower == upper
+        values = np.where(pinned, lower, 0.0)
+        blocks = []
+        for v in (pinned.astype(float), values):
+            out = np.zeros((N, 2 * n + m))
+            out[:, :n] = v[: N * n].reshape(N, n)
+            out[:, n : n + m] = v[self._nx :].reshape(N, m)
+            out[-1, n + m :] = v[N * n : self._nx]
+            blocks.append(out)
+        return np.einsum("ki,ij->kij", blocks[0], np.eye(2 * n + m)), blocks[1]
+
+    def _embed(self, D):
+        n = self._n
+        out = np.zeros((self.horizon, 2 * n + self._m, 2 * n + self._m))
+        out[:, : D.shape[1], : D.shape[2]] = D
+        return out
+
+    def _is_positive_definite(self, blocks):
+        size = self._vars.size
+        H = self._cost_hessian + np.bincount(
+            self._block_entries, weights=blocks.ravel(), minlength=size * size
+        ).reshape(size, size)
+        try:
+            np.linalg.cholesky(H)
+        except np.linalg.LinAlgError:
+            return False
+        return True
+
     def solve(self, states_guess, inputs_guess) -> TrajectorySolution:
-        """k real-time iterations from the guess (x (N+1, n), u (N, m))."""
+        """k (S)QP iterations from the guess (x (N+1, n), u (N, m))."""
         X, U = np.asarray(states_guess, float), np.asarray(inputs_guess, float)
         total = 0.0
+        multipliers, rho, previous_step = None, None, np.inf
+        if self.exact_hessian:
+            pins = self._pins()
+        qps = 0
         for _ in range(self.iterations):
+            qps += 1
             self.linearize(X, U)
+            if self.exact_hessian:
+                if multipliers is None:
+                    multipliers = self.adjoint_multipliers(X)
+                # Start the search for ρ below the last iteration's (ρ is
+                # at most 4x larger than needed; a larger ρ costs accuracy).
+                self._set_curvature(X, U, multipliers, pins, rho and rho / 4.0)
+                rho = self.penalty
             guess = np.concatenate([X.ravel(), U.ravel()])
-            solution = self._solve_once(self._solver, self._options, guess)
+            solution, result = self._solve_with_result(
+                self._solver, self._options, guess
+            )
             total += solution.solve_time
             if not solution.success:
                 break
-            step = max(
-                np.max(np.abs(solution.states - X)), np.max(np.abs(solution.inputs - U))
-            )
+            z = np.concatenate([solution.states.ravel(), solution.inputs.ravel()])
+            step = float(np.max(np.abs(z - guess)))
             X, U = solution.states, solution.inputs
-            if step <= self.tolerance:
+            if self.exact_hessian:
+                multipliers = result.GetDualSolution(self.dynamics).reshape(
+                    self.horizon, self._n
+                )
+                # Report J alone, without the curvature costs.
+                W = self._block_values(X, U)
+                blocks, linear, constants = self._curvature
+                solution.cost -= float(
+                    0.5 * np.einsum("ki,kij,kj->", W, blocks, W)
+                    + np.sum(linear * W)
+                    + np.sum(constants)
+                )
+            if step <= self.tolerance or (
+                self.exact_hessian
+                and self._error_estimate(step, previous_step) <= self.tolerance
+            ):
                 break
+            previous_step = step
         solution.solve_time = total
+        solution.iterations = qps
         return solution
+
+    def _error_estimate(self, step, previous_step):
+        """The exact SQP's distance from the fixed point after a step d_k,
+        estimated from the last two steps: with the exact Hessian the steps
+        contract quadratically, θ_{k+1} ≈ θ_k² for θ_k = d_k / d_{k−1}, so the
+        error is about θ²·d_k/(1 − θ); after clipping (linear convergence) it
+        is θ·d_k/(1 − θ)."""
+        theta = step / previous_step
+        if not (np.isfinite(previous_step) and theta < 1.0):
+            return np.inf
+        rate = theta if self.clipped else theta**2
+        return rate * step / (1.0 - theta)
 
 
 def make_trajectory_program(
     model, horizon, Q, R, Qf, solver, max_iterations, iterations=1, tolerance=0.0
 ):
-    """An NLP program for "snopt"/"ipopt", a linearized one for "osqp"/"clarabel"."""
-    if solver in QP_SOLVERS:
+    """An NLP program for "snopt"/"ipopt", a linearized one for "osqp"/"clarabel",
+    the exact-Hessian SQP for "sqp" (``iterations`` and ``tolerance`` are then
+    its QP limit and step tolerance)."""
+    if solver in QP_SOLVERS + EXACT_SOLVERS:
+        exact = solver in EXACT_SOLVERS
         return LinearizedTrajectoryProgram(
-            model, horizon, Q, R, Qf, solver, max_iterations, iterations, tolerance
+            model,
+            horizon,
+            Q,
+            R,
+            Qf,
+            EXACT_SQP_QP_SOLVER if exact else solver,
+            max_iterations,
+            iterations,
+            tolerance,
+            exact_hessian=exact,
         )
     return TrajectoryProgram(model, horizon, Q, R, Qf, solver, max_iterations)

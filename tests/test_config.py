@@ -77,6 +77,14 @@ def test_missing_config_file_is_a_clear_error(tmp_path):
         (dict(mpc=TrackingMpcConfig(solver="magic")), "mpc.solver"),
         (dict(mpc=TrackingMpcConfig(sqp_iterations=0)), "mpc.sqp_iterations"),
         (dict(mpc=TrackingMpcConfig(sqp_tolerance=-1.0)), "mpc.sqp_tolerance"),
+        (
+            dict(mpc=TrackingMpcConfig(exact_sqp_iterations=0)),
+            "mpc.exact_sqp_iterations",
+        ),
+        (
+            dict(mpc=TrackingMpcConfig(exact_sqp_tolerance=-1.0)),
+            "mpc.exact_sqp_tolerance",
+        ),
         (dict(governor=ReferenceGovernorConfig(solver="osqp")), "governor.solver"),
         (dict(governor=ReferenceGovernorConfig(tightening=1.5)), "governor.tightening"),
         (

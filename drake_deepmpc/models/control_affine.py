@@ -22,7 +22,9 @@ class ControlAffineModel:
     with ``numpy`` functions; ``np.cos`` works on both), because the default
     :meth:`nominal_jacobians` differentiates them with Drake's autodiff.
     Override :meth:`nominal_jacobians` with analytic Jacobians where speed
-    matters, and the ``*_batch`` methods with vectorized versions.
+    matters, and the ``*_batch`` methods with vectorized versions; the exact
+    SQP (``mpc.solver`` "sqp") also uses :meth:`nominal_hessians_batch`,
+    by default finite differences of the Jacobians.
 
     Args:
         time_step: Sampling time Ts [s] of the discrete model.
@@ -159,6 +161,34 @@ class ControlAffineModel:
         """Row-by-row Jacobians: returns A (K, n, n) and B (K, n, m)."""
         pairs = [self.nominal_jacobians(x, u) for x, u in zip(X, U)]
         return np.array([a for a, _ in pairs]), np.array([b for _, b in pairs])
+
+    def nominal_hessians_batch(self, X, U, weights):
+        """Weighted second derivatives of f̄ at each row of X, U:
+        Σ_k w_k ∇²f̄_k(x, u), the Hessian over z = (x, u), for weights w
+        (K, n) (e.g. the dynamics' Lagrange multipliers). Returns
+        (K, n+m, n+m), symmetric.
+
+        The default differentiates :meth:`nominal_jacobians_batch` by central
+        differences, all 2(n+m) perturbed knots in one batch call, with steps
+        h_j = ε^{1/3}·max(1, |z_j|): truncation and rounding errors are both
+        near ε^{2/3} ≈ 4e-11 relative to f̄'s third and first derivatives
+        (Drake's autodiff does not nest, so it gives no second derivatives).
+        Override it with analytic Hessians where speed or accuracy matters.
+        """
+        X, U = np.atleast_2d(X).astype(float), np.atleast_2d(U).astype(float)
+        W = np.atleast_2d(weights).astype(float)
+        K, n = X.shape
+        Z = np.hstack([X, U])
+        d = Z.shape[1]
+        steps = np.finfo(float).eps ** (1.0 / 3.0) * np.maximum(1.0, np.abs(Z))
+        offsets = np.einsum("kj,jl->jkl", steps, np.eye(d))  # (d, K, d)
+        Zs = np.concatenate([Z + offsets, Z - offsets]).reshape(2 * d * K, d)
+        A, B = self.nominal_jacobians_batch(Zs[:, :n], Zs[:, n:])
+        J = np.concatenate([A, B], axis=2).reshape(2, d, K, n, d)
+        # dJ[j, k] = ∂/∂z_j of the Jacobian at knot k: (n, d).
+        dJ = (J[0] - J[1]) / (2.0 * steps.T[:, :, None, None])
+        H = np.einsum("kr,jkrl->kjl", W, dJ)
+        return 0.5 * (H + H.transpose(0, 2, 1))
 
     def state_violation(self, x):
         """Largest excursion of x outside X (0 when x is inside)."""

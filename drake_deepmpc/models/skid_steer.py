@@ -200,3 +200,15 @@ class SkidSteerRobot(ControlAffineModel):
         A[:, 2, 4] = Ts
         B = np.broadcast_to(self._g, (K, 5, 2)).copy()
         return A, B
+
+    def nominal_hessians_batch(self, X, U, weights):
+        """Analytic Σ_k w_k ∇²f̄_k (K, 7, 7): only the x and y rows of the
+        Euler step are nonlinear, Ts·(v + v_r)·(cos θ, sin θ), in θ and v."""
+        X, W = np.atleast_2d(X), np.atleast_2d(weights)
+        theta, speed = X[:, 2], X[:, 3] + self.reference_speed
+        c, s = np.cos(theta), np.sin(theta)
+        Ts = self.time_step
+        H = np.zeros((X.shape[0], 7, 7))
+        H[:, 2, 2] = -Ts * speed * (W[:, 0] * c + W[:, 1] * s)
+        H[:, 2, 3] = H[:, 3, 2] = Ts * (W[:, 1] * c - W[:, 0] * s)
+        return H

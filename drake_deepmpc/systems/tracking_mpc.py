@@ -12,7 +12,11 @@ from pydrake.solvers import SolutionResult
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from drake_deepmpc.systems.program_scratch import declare_program_scratch
-from drake_deepmpc.trajectory_program import QP_SOLVERS, make_trajectory_program
+from drake_deepmpc.trajectory_program import (
+    EXACT_SOLVERS,
+    QP_SOLVERS,
+    make_trajectory_program,
+)
 
 #: The ``mpc_diagnostics`` output port: ``solved`` (1 when the solver reported
 #: success, 0 when u^m_t is the fallback), ``status`` (see :func:`status_name`),
@@ -57,6 +61,7 @@ class MpcStep:
     status: int  # see status_name()
     solve_time: float  # wall time [s] of the whole sample, set-up included
     cost: float  # V_m (eq. 9); NaN when the solve failed
+    iterations: int = 0  # the solver's QPs (SQP modes), 1 for an NLP, 0 unsolved
 
 
 def first_input_bounds(model, learning_control):
@@ -115,7 +120,11 @@ class TrackingMPC(LeafSystem):
     that initial guess and one sparse QP is solved, or up to
     ``mpc.sqp_iterations`` QPs, each re-linearized about the last solution,
     stopping early once a step is below ``mpc.sqp_tolerance`` (so many
-    iterations and a small tolerance solve the exact NLP by SQP).
+    iterations and a small tolerance solve the exact NLP by SQP). With "sqp"
+    the QPs carry the exact Hessian of the Lagrangian (see
+    :class:`~drake_deepmpc.trajectory_program.LinearizedTrajectoryProgram`),
+    so the SQP converges quadratically: up to ``mpc.exact_sqp_iterations``
+    QPs, stopping once a step is below ``mpc.exact_sqp_tolerance``.
 
     Ports: ``learning_control`` (u^a_t) reads as zero when unconnected;
     ``state_reference`` stacks x^r_{t..t+N} ((N+1)·n) and
@@ -187,7 +196,8 @@ class TrackingMPC(LeafSystem):
     def make_program(self):
         """A new trajectory program of eq. (13), with Ū on u_{t+i|t}, i >= 1."""
         mpc = self._mpc_config
-        qp = mpc.solver in QP_SOLVERS
+        qp = mpc.solver in QP_SOLVERS + EXACT_SOLVERS
+        exact = mpc.solver in EXACT_SOLVERS
         program = make_trajectory_program(
             self.model,
             self.horizon,
@@ -196,8 +206,8 @@ class TrackingMPC(LeafSystem):
             np.diag(mpc.terminal_weights),
             solver=mpc.solver,
             max_iterations=mpc.qp_max_iterations if qp else mpc.max_iterations,
-            iterations=mpc.sqp_iterations,
-            tolerance=mpc.sqp_tolerance,
+            iterations=mpc.exact_sqp_iterations if exact else mpc.sqp_iterations,
+            tolerance=mpc.exact_sqp_tolerance if exact else mpc.sqp_tolerance,
         )
         bound = np.full(self.model.num_inputs, self.u_bar)
         for i in range(1, self.horizon):
@@ -270,6 +280,7 @@ class TrackingMPC(LeafSystem):
                 status,
                 time.perf_counter() - start,
                 solution.cost,
+                solution.iterations,
             )
         # Fall back to the shifted previous plan (or u^r_t), which the
         # clipping above already put inside eq. (10) and Ū.

@@ -1,0 +1,209 @@
+"""The exact-Hessian SQP (``mpc.solver = "sqp"``): the NLP's solution in a
+few QPs, and the models' second derivatives it needs."""
+
+import numpy as np
+import pytest
+
+from drake_deepmpc.config import ControllerConfig, TrackingMpcConfig, replace
+from drake_deepmpc.models import ControlAffineModel
+from drake_deepmpc.systems.reference_governor import reference_preview
+from drake_deepmpc.systems.tracking_mpc import (
+    TrackingMPC,
+    first_input_bounds,
+    shifted_guess,
+)
+
+
+def _mpc(robot, **mpc):
+    return TrackingMPC(robot, replace(ControllerConfig(), mpc=TrackingMpcConfig(**mpc)))
+
+
+@pytest.fixture(scope="module")
+def snopt(robot):
+    return _mpc(robot)
+
+
+@pytest.fixture(scope="module")
+def plain_sqp(robot):
+    # The cost-Hessian SQP iterated to convergence.
+    return _mpc(robot, solver="clarabel", sqp_iterations=60, sqp_tolerance=1e-12)
+
+
+@pytest.fixture(scope="module")
+def exact_sqp(robot):
+    return _mpc(robot, solver="sqp", exact_sqp_tolerance=1e-10)
+
+
+def _sample(paper_plan, t, seed):
+    rng = np.random.default_rng(seed)
+    xr, ur = reference_preview(paper_plan, t, 10)
+    x = xr[0] + rng.normal(scale=[0.05, 0.05, 0.1, 0.1, 0.3])
+    ua = 0.3 * rng.choice([-1.0, 1.0], size=2)
+    return x, ua, xr, ur
+
+
+@pytest.mark.parametrize("t, seed", [(0, 0), (5, 1), (20, 2), (40, 3), (60, 4)])
+def test_exact_sqp_solves_the_nlp_in_few_qps(
+    robot, paper_plan, snopt, plain_sqp, exact_sqp, t, seed
+):
+    x, ua, xr, ur = _sample(paper_plan, t, seed)
+    exact = exact_sqp.solve(x, ua, xr, ur)
+    plain = plain_sqp.solve(x, ua, xr, ur)
+    nlp = snopt.solve(x, ua, xr, ur)
+    assert exact.solved and plain.solved and nlp.solved
+    # The same KKT point: the converged plain SQP to the QP solver's accuracy
+    # (Q_f = 1e5 leaves some input directions flat: the costs agree to 1e-10
+    # relative), SNOPT to its optimality tolerance.
+    np.testing.assert_allclose(exact.inputs, plain.inputs, atol=2e-5)
+    assert exact.cost == pytest.approx(plain.cost, rel=1e-9, abs=1e-9)
+    np.testing.assert_allclose(exact.inputs, nlp.inputs, atol=1e-3)
+    assert exact.cost <= nlp.cost * (1 + 1e-9) + 1e-9
+    np.testing.assert_allclose(
+        exact.states[1:],
+        robot.nominal_dynamics_batch(exact.states[:-1], exact.inputs),
+        atol=1e-8,
+    )
+    assert np.max(np.abs(exact.inputs[0] + ua)) <= robot.u_max + 1e-6
+    assert np.max(np.abs(exact.inputs[1:])) <= exact_sqp.u_bar + 1e-6
+    # Quadratic convergence: a handful of QPs, against the plain SQP's many.
+    assert exact.iterations <= 5
+    assert plain.iterations >= 2 * exact.iterations
+
+
+def test_closed_loop_samples_take_two_or_three_qps(robot, paper_plan):
+    mpc = _mpc(robot, solver="sqp")
+    reference = _mpc(robot, solver="sqp", exact_sqp_tolerance=0.0)
+    program, x, previous = mpc.make_program(), robot.initial_state, None
+    for t in range(15):
+        xr, ur = reference_preview(paper_plan, t, 10)
+        step = mpc.solve(x, np.zeros(2), xr, ur, previous, program)
+        converged = reference.solve(x, np.zeros(2), xr, ur, previous)
+        assert step.solved and 1 <= step.iterations <= 3
+        # The default tolerance bounds the estimated distance to the fixed
+        # point (1e-6).
+        np.testing.assert_allclose(step.inputs, converged.inputs, atol=1e-5)
+        previous = (step.states, step.inputs)
+        x = robot.true_dynamics(x, step.control)
+
+
+def test_adjoint_multipliers_are_drakes_duals_at_a_solution(robot, paper_plan):
+    # Checks the sign convention the Hessian of the Lagrangian relies on:
+    # Drake's dual λ of the linearized dynamics satisfies ∇J = ∇cᵀλ.
+    mpc = _mpc(robot, solver="sqp", exact_sqp_tolerance=1e-10)
+    program = mpc.make_program()
+    x, ua, xr, ur = _sample(paper_plan, 20, 5)
+    program.set_state_bounds(0, x, x)
+    program.set_input_bounds(0, *first_input_bounds(robot, ua))
+    program.set_reference(xr, ur)
+    solution = program.solve(*shifted_guess(robot, x, ua, ur, None, mpc.u_bar))
+    program.linearize(solution.states, solution.inputs)
+    program.set_curvature(
+        solution.states,
+        solution.inputs,
+        program.adjoint_multipliers(solution.states),
+    )
+    result = program._solver.Solve(
+        program.prog,
+        np.concatenate([solution.states.ravel(), solution.inputs.ravel()]),
+        program._options,
+    )
+    duals = result.GetDualSolution(program.dynamics).reshape(10, 5)
+    adjoint = program.adjoint_multipliers(solution.states)
+    assert np.max(np.abs(adjoint)) > 1.0
+    np.testing.assert_allclose(duals, adjoint, rtol=1e-5, atol=1e-5)
+    assert not program.clipped
+
+
+def test_skid_steer_hessians_equal_finite_differences(robot, rng):
+    X = rng.uniform(robot.state_lower, robot.state_upper, size=(8, 5))
+    U = rng.uniform(-robot.u_max, robot.u_max, size=(8, 2))
+    W = rng.normal(scale=100.0, size=(8, 5))
+    analytic = robot.nominal_hessians_batch(X, U, W)
+    numeric = ControlAffineModel.nominal_hessians_batch(robot, X, U, W)
+    np.testing.assert_allclose(analytic, numeric, atol=1e-7)
+    np.testing.assert_array_equal(analytic, analytic.transpose(0, 2, 1))
+    # Σ_k w_k ∇²f̄_k from second differences of f̄ itself, independently.
+    h, d = 1e-4, 7
+    z = np.concatenate([X[0], U[0]])
+    f = lambda z: W[0] @ robot.nominal_dynamics(z[:5], z[5:])  # noqa: E731
+    E = h * np.eye(d)
+    second = np.array(
+        [
+            [
+                (f(z + E[a] + E[b]) - f(z + E[a] - E[b]) - f(z - E[a] + E[b]))
+                + f(z - E[a] - E[b])
+                for b in range(d)
+            ]
+            for a in range(d)
+        ]
+    ) / (4 * h * h)
+    np.testing.assert_allclose(analytic[0], second, atol=1e-4)
+
+
+class TorquePendulum(ControlAffineModel):
+    """docs/own_model.md's user model: autodiff Jacobians, default Hessians."""
+
+    def __init__(self, mass=0.5, length=0.5, damping=0.1, time_step=0.05):
+        self.mass, self.length, self.damping = mass, length, damping
+        super().__init__(
+            time_step=time_step,
+            state_lower=[-1.0, -4.0],
+            state_upper=[1.2, 4.0],
+            u_max=3.0,
+            initial_state=[-0.3, 0.0],
+            state_setpoint=[0.5, 0.0],
+        )
+
+    def f(self, x):
+        q, qd = x
+        acc = -9.81 / self.length * np.sin(q) - self.damping * qd
+        return np.array([q + self.time_step * qd, qd + self.time_step * acc])
+
+    def g(self, x):
+        return np.array([[0.0], [self.time_step / (self.mass * self.length**2)]])
+
+    def h(self, x):
+        q, qd = x
+        return np.array([-0.4 * np.sin(q) - 0.25 * qd])
+
+
+def test_default_hessians_of_a_user_model():
+    model = TorquePendulum()
+    X = np.array([[0.3, 1.0], [-0.7, -2.0], [1.1, 0.0]])
+    U = np.array([[1.0], [-2.0], [0.0]])
+    W = np.array([[2.0, -3.0], [0.5, 4.0], [-1.0, 1.0]])
+    H = model.nominal_hessians_batch(X, U, W)
+    assert H.shape == (3, 3, 3)
+    # Only qd+ = ... − Ts·9.81/l·sin q is nonlinear: ∂²/∂q² = Ts·9.81/l·sin q.
+    expected = np.zeros((3, 3, 3))
+    expected[:, 0, 0] = W[:, 1] * 0.05 * 9.81 / 0.5 * np.sin(X[:, 0])
+    np.testing.assert_allclose(H, expected, atol=1e-8)
+
+
+def test_exact_sqp_runs_a_user_model(paper_plan):
+    model = TorquePendulum()
+    config = ControllerConfig(
+        learning_authority=0.8,
+        mpc=TrackingMpcConfig(
+            state_weights=[10.0, 0.1],
+            input_weights=[0.1],
+            terminal_weights=[1e3, 1e3],
+            solver="sqp",
+            exact_sqp_tolerance=1e-10,
+        ),
+    )
+    config.validate(model)
+    plain = replace(
+        config,
+        mpc=replace(
+            config.mpc, solver="clarabel", sqp_iterations=60, sqp_tolerance=1e-12
+        ),
+    )
+    xr = np.linspace(model.initial_state, model.state_setpoint, 11)
+    ur = np.tile(model.input_setpoint, (10, 1))
+    x = model.initial_state + np.array([0.05, -0.2])
+    exact = TrackingMPC(model, config).solve(x, np.zeros(1), xr, ur)
+    converged = TrackingMPC(model, plain).solve(x, np.zeros(1), xr, ur)
+    assert exact.solved and converged.solved
+    np.testing.assert_allclose(exact.inputs, converged.inputs, atol=1e-5)
+    assert exact.iterations < converged.iterations

@@ -33,6 +33,8 @@ from casadi_peer import CasadiTrackingMpc  # noqa: E402
 MODES = [
     ("nlp-snopt", "snopt", 1, 0.0),
     ("nlp-sqp-clarabel", "clarabel", 30, 1e-9),
+    # The exact-Hessian SQP (its own mpc.exact_sqp_* limits apply).
+    ("nlp-exact-sqp", "sqp", 1, 0.0),
     ("rt-clarabel", "clarabel", 1, 0.0),
     ("rt-osqp", "osqp", 1, 0.0),
     ("rt3-clarabel", "clarabel", 3, 0.0),
@@ -98,7 +100,7 @@ def horizon_scaling(steps, horizons=(10, 20, 40, 80)):
 def paper_experiment_wall_time():
     """4: both controllers, T = 100, imports excluded (median of 3)."""
     out = {}
-    for label, *mode in (MODES[0], MODES[2]):
+    for label, *mode in (m for m in MODES if m[0] in ("nlp-snopt", "rt-clarabel")):
         config = _config(*mode)
         walls = []
         for _ in range(3):
@@ -263,11 +265,13 @@ def targets(rows, table, horizons, walls, peer_median, ours):
         f"{verdict(abs(rms_change) <= 1.0)}.",
         f"- Exact NLP no slower than CasADi/IPOPT: SNOPT {ratio['nlp-snopt']:.2f}x, "
         f"SQP to convergence {ratio['nlp-sqp-clarabel']:.2f}x, "
-        f"{verdict(min(ratio['nlp-snopt'], ratio['nlp-sqp-clarabel']) <= 1.0)}. "
+        f"exact-Hessian SQP {ratio['nlp-exact-sqp']:.2f}x, "
+        f"{verdict(min(ratio['nlp-snopt'], ratio['nlp-exact-sqp']) <= 1.0)}. "
         "SNOPT builds a dense quasi-Newton Hessian and calls the Python dynamics "
         "about 50 times per sample (Drake passes it no exact Hessian); the SQP's "
         "Hessian is the cost's alone, and with Q_f = 1e5 the large multipliers make "
-        "it converge linearly (about a dozen QPs per sample).",
+        "it converge linearly (about a dozen QPs per sample); the exact-Hessian SQP "
+        "takes 2-3.",
         f"- Step time no faster than linear in N (x{n_ratio:g} from N = "
         f"{horizons[0]} to {horizons[-1]}): "
         + ", ".join(f"{m} x{g:.2f}" for m, g in growth.items())

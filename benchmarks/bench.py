@@ -43,6 +43,8 @@ from casadi_peer import CasadiTrackingMpc  # noqa: E402
 MODES = [
     ("nlp-snopt", "snopt", 1, 0.0),
     ("nlp-sqp-clarabel", "clarabel", 30, 1e-9),
+    # The exact-Hessian SQP (its own mpc.exact_sqp_* limits apply).
+    ("nlp-exact-sqp", "sqp", 1, 0.0),
     ("rt-clarabel", "clarabel", 1, 0.0),
     ("rt-osqp", "osqp", 1, 0.0),
     ("rt3-clarabel", "clarabel", 3, 0.0),
@@ -113,7 +115,7 @@ def horizon_scaling(steps, horizons=(10, 20, 40, 80)):
 def paper_experiment_wall_time():
     """4: both controllers, T = 100, imports excluded (median of 3)."""
     out = {}
-    for label, *mode in (MODES[0], MODES[2]):
+    for label, *mode in (m for m in MODES if m[0] in ("nlp-snopt", "rt-clarabel")):
         config = _config(*mode)
         walls = []
         for _ in range(3):

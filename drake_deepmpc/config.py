@@ -56,8 +56,9 @@ class TrackingMpcConfig:
     state_weights: list[float] = field(default_factory=lambda: [0.5, 2, 1, 0.5, 5])
     input_weights: list[float] = field(default_factory=lambda: [1.0, 1.0])
     terminal_weights: list[float] = field(default_factory=lambda: [1e5] * 5)
-    # NLP: snopt, ipopt; real-time QP: osqp, clarabel; exact-Hessian SQP: sqp
-    solver: str = "snopt"
+    # Exact: sqp (SQP with the exact Hessian, ≈ 5 ms a sample), snopt, ipopt;
+    # real-time QP: clarabel, osqp.
+    solver: str = "sqp"
     max_iterations: int = 500  # NLP solver iterations
     qp_max_iterations: int = 10000  # QP solver iterations (real-time mode)
     sqp_iterations: int = 1  # most QPs per sample in the real-time mode

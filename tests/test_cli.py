@@ -102,7 +102,7 @@ def test_unknown_solver_is_refused_with_the_choices(capsys):
 
 def test_a_run_whose_solver_fails_warns_and_records_the_statuses(tmp_path, capsys):
     config = tmp_path / "config.yaml"
-    config.write_text("controller: {mpc: {max_iterations: 1}}\n")
+    config.write_text("controller: {mpc: {solver: snopt, max_iterations: 1}}\n")
     args = ["run", str(config), "--steps", "6", "--ua-max", "3", "--quiet"]
     assert main([*args, "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out

@@ -20,7 +20,7 @@ def _mpc(robot, **mpc):
 
 @pytest.fixture(scope="module")
 def snopt(robot):
-    return _mpc(robot)
+    return _mpc(robot, solver="snopt")
 
 
 @pytest.fixture(scope="module")

@@ -49,7 +49,7 @@ def test_eq10_and_eq12_hold_for_adversarial_learning_control(
     assert step.solved
     assert np.max(np.abs(step.inputs[0] + ua)) <= robot.u_max + 1e-6
     assert np.max(np.abs(step.inputs[1:])) <= mpc.u_bar + 1e-6
-    np.testing.assert_array_equal(step.states[0], x)
+    np.testing.assert_allclose(step.states[0], x, rtol=0, atol=1e-12)
     np.testing.assert_allclose(
         step.states[1:],
         robot.nominal_dynamics_batch(step.states[:-1], step.inputs),
@@ -74,7 +74,9 @@ def test_first_input_uses_only_the_authority_learning_leaves(robot, paper_plan):
 
 
 def test_failed_solve_falls_back_to_the_previous_plan_within_bounds(robot, paper_plan):
-    config = replace(ControllerConfig(), mpc=TrackingMpcConfig(max_iterations=1))
+    config = replace(
+        ControllerConfig(), mpc=TrackingMpcConfig(solver="snopt", max_iterations=1)
+    )
     mpc = TrackingMPC(robot, config)
     xr, ur = reference_preview(paper_plan, 5, 10)
     previous_inputs = np.full((10, 2), 9.9)

@@ -34,7 +34,7 @@ bench: $(BENCH_STAMP)
 
 # 20,000 samples with set-point changes and faults: memory and step-time drift.
 soak: $(STAMP)
-	$(PY) benchmarks/soak.py --write docs/soak.md
+	$(PY) benchmarks/soak.py
 
 clean:
 	rm -rf results .pytest_cache

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from drake_deepmpc.config import replace
 from drake_deepmpc.experiments.config import dump_config, load_config, make_skid_steer
+from drake_deepmpc.learning.adaptation import PROJECTIONS
 from drake_deepmpc.trajectory_program import EXACT_SOLVERS, NLP_SOLVERS, QP_SOLVERS
 
 
@@ -25,6 +26,12 @@ def _parser():
         "run", help="run the paper's experiment for every controller"
     )
     _add_common(run, solver_default=None)
+    run.add_argument(
+        "--projection",
+        choices=PROJECTIONS,
+        help="the output layer's bounded set: paper (eq. 16) or l1 "
+        "(||u^a||_inf <= u^a_max, reached); default: the config",
+    )
     run.add_argument(
         "--ua-max",
         help="learning authority u^a_max: a number, or 'auto' for Algorithm 1",
@@ -55,6 +62,19 @@ def _parser():
         help="u^a_max values (default: 0 to 0.9 u_max with 0.6 and Algorithm 1's)",
     )
     grid.add_argument("--seeds", type=int, default=3, help="seeds per u^a_max value")
+    grid.add_argument(
+        "--projections",
+        choices=PROJECTIONS,
+        nargs="+",
+        help="output-layer projections to compare (default: the config's)",
+    )
+    grid.add_argument(
+        "--disturbance-scales",
+        type=float,
+        nargs="+",
+        default=[1.0],
+        help="factors on the true uncertainty h (default: 1)",
+    )
     grid.add_argument(
         "--jobs", type=int, default=2, help="worker processes (1: serial)"
     )
@@ -106,6 +126,9 @@ def _configure(args):
         controller = replace(
             controller, mpc=replace(controller.mpc, solver=args.solver)
         )
+    if getattr(args, "projection", None) is not None:
+        learning = replace(controller.learning, projection=args.projection)
+        controller = replace(controller, learning=learning)
     config = replace(config, controller=controller)
     if args.steps is not None:
         config = replace(config, steps=args.steps)
@@ -150,18 +173,31 @@ def _sweep(args):
         )
     seeds = tuple(range(args.seeds))
     progress = not args.quiet
+    axes = {
+        "projections": tuple(
+            args.projections or [config.controller.learning.projection]
+        ),
+        "disturbance_scales": tuple(args.disturbance_scales),
+    }
+    if min(axes["disturbance_scales"]) < 0:
+        raise ValueError(
+            f"--disturbance-scales={list(args.disturbance_scales)} is invalid; "
+            "allowed: numbers >= 0"
+        )
     if args.scheduler:
         from distributed import Client
 
         with Client(args.scheduler) as client:
             result = grid.sweep(
-                config, args.ua_values, seeds, client.get_executor(), progress
+                config, args.ua_values, seeds, client.get_executor(), progress, **axes
             )
     elif args.jobs > 1:
         with grid.default_executor(args.jobs) as executor:
-            result = grid.sweep(config, args.ua_values, seeds, executor, progress)
+            result = grid.sweep(
+                config, args.ua_values, seeds, executor, progress, **axes
+            )
     else:
-        result = grid.sweep(config, args.ua_values, seeds, None, progress)
+        result = grid.sweep(config, args.ua_values, seeds, None, progress, **axes)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     grid.write_csv(result, out / "sweep.csv")
@@ -209,8 +245,9 @@ def _run(args):
             print(f"warning: {warning}")
     model = make_skid_steer(config.model)
     if "deep" in results:
+        deep = results["deep"]
         report = authority_report(
-            model, results["deep"].log, config.controller.learning_authority
+            model, deep.log, config.controller.learning_authority, deep.projection
         )
         print(report.text())
     print(f"wrote {args.out}/metrics.json, logs and figures")

@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 
-from drake_deepmpc.learning.adaptation import project_columns
 from drake_deepmpc.systems.adaptive_output_layer import LearningMemory
 from drake_deepmpc.systems.feature_trainer import TrainerState
 from drake_deepmpc.systems.replay_buffer import BufferContents
@@ -78,9 +77,9 @@ def load_network(path, controller, root_context):
             f"controller's capacity is {buffer.capacity}"
         )
     version = int(data["feature_version"])
-    # A K learned under a larger u^a_max is projected onto this controller's
-    # bound, so that ||K_0^(i)|| <= W̄ holds as the paper requires.
-    K, _ = project_columns(data["K"], layer.bound)
+    # A K learned under a larger u^a_max (or another projection) is projected
+    # onto this controller's set, so that K_0 lies in it as the paper requires.
+    K, _ = layer.projection.project(data["K"])
     layer.set_memory(
         layer.GetMyMutableContextFromRoot(root_context),
         LearningMemory(K, data["params"], version, None),

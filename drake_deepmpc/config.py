@@ -28,7 +28,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from drake_deepmpc.learning.adaptation import PROJECTIONS
 from drake_deepmpc.trajectory_program import EXACT_SOLVERS, NLP_SOLVERS, QP_SOLVERS
+
+#: The values of ``learning.labels``.
+LABELS = ("output", "disturbance")
 
 
 def require(ok, name, value, allowed):
@@ -140,6 +144,13 @@ class LearningConfig:
     # A trained parameter larger than this (or not finite) rejects the round.
     max_parameter_magnitude: float = 1e3
     seed: int = 0
+    # The output layer's bounded set: "paper" (eq. 15/16, the ℓ2 ball of
+    # radius W̄) or "l1" (||k_i||_1 <= u^a_max: ||u^a||_inf <= u^a_max, reached).
+    projection: str = "paper"
+    # What the replay buffer labels x with: "output" (the paper: the main
+    # network's output −u^a_t at x_t) or "disturbance" (ĥ(x_{t−1}) = ũ_{t−1}
+    # − u^a_{t−1}, the disturbance the update law measured at x_{t−1}).
+    labels: str = "output"
 
     def validate(self):
         """ValueError naming the field unless this section is usable."""
@@ -177,6 +188,15 @@ class LearningConfig:
             "learning.novelty_threshold",
             self.novelty_threshold,
             "[0, inf)",
+        )
+        require(
+            self.labels in LABELS, "learning.labels", self.labels, f"one of {LABELS}"
+        )
+        require(
+            self.projection in PROJECTIONS,
+            "learning.projection",
+            self.projection,
+            f"one of {PROJECTIONS}",
         )
 
 

@@ -232,15 +232,16 @@ class DeepMpcController(_GovernedMpc):
         )
         adder = builder.AddNamedSystem("control_sum", Adder(2, model.num_inputs))
         builder.ConnectInput("state", layer.GetInputPort("state"))
-        builder.ConnectInput("state", buffer.GetInputPort("state"))
         ua = layer.GetOutputPort("learning_control")
         um = mpc.GetOutputPort("mpc_control")
-        for port in (
-            mpc.GetInputPort("learning_control"),
-            buffer.GetInputPort("learning_control"),
-            adder.get_input_port(0),
-        ):
+        for port in (mpc.GetInputPort("learning_control"), adder.get_input_port(0)):
             builder.Connect(ua, port)
+        if buffer.HasInputPort("state"):  # labels: the network's output
+            builder.ConnectInput("state", buffer.GetInputPort("state"))
+            builder.Connect(ua, buffer.GetInputPort("learning_control"))
+        else:  # labels: the measured disturbance
+            for name in ("previous_state", "disturbance_estimate"):
+                builder.Connect(layer.GetOutputPort(name), buffer.GetInputPort(name))
         builder.Connect(um, adder.get_input_port(1))
         builder.Connect(um, layer.GetInputPort("mpc_control"))
         builder.Connect(

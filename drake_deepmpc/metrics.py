@@ -68,8 +68,14 @@ def closed_loop_metrics(model, log, reference_states, reference_cost, deadline=N
     }
 
 
-def learning_metrics(log, ua_max):
+def learning_metrics(log, ua_max, projection):
     """Metrics of the learning in a Deep MPC run.
+
+    Args:
+        log: The run's :class:`~drake_deepmpc.closed_loop.SimulationLog`.
+        ua_max: u^a_max.
+        projection: The layer's
+            :class:`~drake_deepmpc.learning.adaptation.Projection`.
 
     Returns:
         A dict: ``utilde_rms`` = sqrt(mean ||u^a_t + h(x_t)||²) over the last
@@ -79,10 +85,17 @@ def learning_metrics(log, ua_max):
         ``training_rejections`` = training rounds rejected as non-finite or
         exploding; ``training_round_ms_max`` = the longest round's wall time;
         ``training_overruns`` = rounds longer than their window
-        transfer_delay·Ts (counted when handed over).
+        transfer_delay·Ts (counted when handed over); ``ua_peak_ratio`` =
+        max_t ||u^a_t||_inf / u^a_max; ``at_bound_fraction_<i>`` = the share
+        of samples in which column i of K_t lies on the projection's bound;
+        ``utilde_rms_last_50`` = the ũ rms over the last 50 samples.
     """
     utilde = log["learning_control"] + log["disturbance"]
     half = utilde[utilde.shape[0] // 2 :]
+    m = utilde.shape[1]
+    K = log["output_layer"].reshape(utilde.shape[0], -1, m)
+    at_bound = projection.norms(K) >= projection.radius * (1 - 1e-9)
+    peak = float(np.max(np.abs(log["learning_control"])))
     learning = LearningDiagnostics(log["learning_diagnostics"].T)
     training = TrainingDiagnostics(log["training_diagnostics"][-1])
     return {
@@ -93,4 +106,9 @@ def learning_metrics(log, ua_max):
         "training_rejections": int(training.rejected),
         "training_round_ms_max": float(training.round_ms_max),
         "training_overruns": int(training.overruns),
+        "ua_peak_ratio": peak / ua_max if ua_max > 0 else 0.0,
+        **{f"at_bound_fraction_{i}": float(np.mean(at_bound[:, i])) for i in range(m)},
+        "utilde_rms_last_50": float(
+            np.sqrt(np.mean(np.sum(utilde[-50:] ** 2, axis=1)))
+        ),
     }

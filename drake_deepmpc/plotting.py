@@ -70,7 +70,9 @@ def plot_inputs(model, results):
 
 
 def plot_learning(model, result, ua_max):
-    """Fig. 4: h(x_t), u^a_t and ũ_t = u^a_t + h(x_t) of a Deep MPC run."""
+    """Fig. 4: h(x_t), u^a_t and ũ_t = u^a_t + h(x_t) of a Deep MPC run, with
+    ±u^a_max and, where it is lower, the bound u^a meets: a column of K on
+    eq. (16)'s ball reaches only W̄ on the bias (the paper's projection)."""
     h = result.log["disturbance"]
     ua = result.log["learning_control"]
     t = np.arange(h.shape[0]) * model.time_step
@@ -86,6 +88,13 @@ def plot_learning(model, result, ua_max):
         ax.plot(t, ua[:, i] + h[:, i], color="tab:purple", label=r"$\tilde u_t$")
         ax.axhline(ua_max, color="gray", lw=0.8, ls=":", label=r"$\pm u^a_{max}$")
         ax.axhline(-ua_max, color="gray", lw=0.8, ls=":")
+        projection = result.projection
+        if projection is not None and projection.radius < ua_max:
+            label = r"$\pm\bar W$ (eq. 16, on the bias)"
+            ax.axhline(
+                projection.radius, color="tab:orange", lw=0.8, ls="--", label=label
+            )
+            ax.axhline(-projection.radius, color="tab:orange", lw=0.8, ls="--")
         ax.set_ylabel(model.input_names[i])
         ax.grid(alpha=0.3)
     axes[0].legend(loc="best", fontsize=8, ncol=4)

@@ -142,3 +142,40 @@ def test_a_state_that_is_not_finite_gives_no_learning_control(layer, robot, netw
     assert LearningDiagnostics(out["learning_diagnostics"]).state_fault == 1
     context.SetDiscreteState(layer.EvalUniquePeriodicDiscreteUpdate(context))
     assert layer.memory(context).previous is None  # the next sample starts afresh
+
+
+def test_the_l1_projection_keeps_the_learning_control_within_the_authority(
+    robot, network
+):
+    config = replace(
+        ControllerConfig(),
+        learning_authority=3.0,
+        learning=replace(ControllerConfig().learning, projection="l1"),
+    )
+    layer = AdaptiveOutputLayer(robot, config, network, network.initial_parameters(0))
+    assert layer.projection.kind == "l1" and layer.bound == 3.0
+    memory, x = _previous_sample(robot, network, np.random.default_rng(4))
+    memory.K = np.full((5, 2), 5.0)  # far outside the ball
+    out = _outputs(layer, _context(layer, x, memory=memory))
+    K = out["output_layer"].reshape(5, 2)
+    np.testing.assert_allclose(np.abs(K).sum(axis=0), 3.0)
+    assert np.max(np.abs(out["learning_control"])) <= 3.0 + 1e-12
+
+
+def test_the_disturbance_estimate_is_h_at_the_previous_state(layer, robot, network):
+    rng = np.random.default_rng(5)
+    memory, _ = _previous_sample(robot, network, rng)
+    x_prev, um_prev, phi_prev = memory.previous
+    ua_prev = -memory.K.T @ phi_prev  # what the layer applied at t−1
+    x = robot.true_dynamics(x_prev, um_prev + ua_prev)
+    context = _context(layer, x, memory=memory)
+    np.testing.assert_array_equal(
+        layer.GetOutputPort("previous_state").Eval(context), x_prev
+    )
+    np.testing.assert_allclose(
+        layer.GetOutputPort("disturbance_estimate").Eval(context),
+        robot.h(x_prev),
+        atol=1e-12,
+    )
+    first = _context(layer, robot.initial_state)  # no previous sample yet
+    assert np.all(np.isnan(layer.GetOutputPort("disturbance_estimate").Eval(first)))

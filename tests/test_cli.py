@@ -124,3 +124,15 @@ def test_a_clean_run_gives_no_solver_warning(tmp_path, capsys):
     assert "failed in" not in capsys.readouterr().out
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["deep"]["mpc_statuses"] == {"SolutionFound": 3}
+
+
+def test_projection_option_reaches_the_config(capsys):
+    from drake_deepmpc.__main__ import _configure, _parser
+
+    args = _parser().parse_args(["run", "--projection", "l1", "--ua-max", "3"])
+    config = _configure(args)
+    assert config.controller.learning.projection == "l1"
+    assert config.controller.learning_authority == 3.0
+    assert main(["run", "--projection", "linf"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--projection" in err[0] and "l1" in err[0]

@@ -155,3 +155,18 @@ def test_update_law_uses_the_previous_sample(robot, deep_config, deep_log):
         K_bar = K[t - 1] + 0.5 / (phi @ phi) * np.outer(phi, utilde[t])
         scale = np.minimum(1.0, layer.bound / np.linalg.norm(K_bar, axis=0))
         np.testing.assert_allclose(K[t], K_bar * scale, atol=1e-12)
+
+
+def test_disturbance_labels_diagram_equals_its_plain_loop(robot):
+    config = replace(
+        ControllerConfig(),
+        learning_authority=3.0,
+        learning=replace(LEARNING, labels="disturbance", projection="l1"),
+    )
+    log = simulate(
+        build_closed_loop(robot, build_deep_mpc_controller(robot, config)), 25
+    )
+    plain = run_plain_loop(robot, config, 25)
+    np.testing.assert_allclose(log.states, plain.states, rtol=0, atol=1e-8)
+    assert np.max(np.abs(log["learning_control"])) <= 3.0 + 1e-12
+    np.testing.assert_array_equal(_version(log)[21:], 1)  # a round trained on it

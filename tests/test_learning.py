@@ -5,6 +5,7 @@ from hypothesis import strategies as st
 
 from drake_deepmpc.learning.adaptation import (
     learning_control_bound,
+    make_projection,
     project_columns,
     projection_bound,
     update_output_layer,
@@ -188,3 +189,53 @@ def test_initial_parameters_are_torch_linear_init_bit_for_bit():
     np.testing.assert_array_equal(
         network.initial_parameters(7), torch.cat(pieces).numpy()
     )
+
+
+@settings(max_examples=300, deadline=None, derandomize=True)
+@given(
+    values=st.lists(st.floats(-50, 50), min_size=10, max_size=10),
+    features=st.lists(st.floats(-1, 1), min_size=4, max_size=4),
+    ua_max=st.floats(0.01, 9.0),
+)
+def test_l1_projection_bounds_the_learning_control_by_the_authority(
+    values, features, ua_max
+):
+    """For every K̄ and every feature vector the network can output
+    (φ_0 = 1, tanh units in [−1, 1]), ||−Kᵀφ||_inf <= u^a_max."""
+    projection = make_projection("l1", ua_max, 2, 4)
+    K, active = projection.project(np.reshape(values, (5, 2)))
+    phi = np.concatenate([[1.0], features])
+    assert np.max(np.abs(K.T @ phi)) <= ua_max * (1 + 1e-12)
+    assert np.all(np.abs(K).sum(axis=0) <= ua_max * (1 + 1e-12))
+    K_bar = np.reshape(values, (5, 2))
+    inside = np.abs(K_bar).sum(axis=0) <= ua_max
+    np.testing.assert_array_equal(active, ~inside)
+    np.testing.assert_array_equal(K[:, inside], K_bar[:, inside])
+    # The Euclidean projection onto a convex set: nothing in the ball is closer.
+    for i in np.flatnonzero(active):
+        assert np.abs(K[:, i]).sum() == pytest.approx(ua_max)
+        rng = np.random.default_rng(i)
+        for _ in range(20):
+            other = rng.uniform(-1, 1, 5)
+            other *= ua_max / max(np.abs(other).sum(), ua_max)
+            assert (
+                np.linalg.norm(K_bar[:, i] - K[:, i])
+                <= np.linalg.norm(K_bar[:, i] - other) + 1e-9
+            )
+
+
+def test_the_l1_bound_is_reached_and_the_paper_one_is_not():
+    ua_max = 3.0
+    K_bar = np.zeros((5, 2))
+    K_bar[0] = [10.0, -10.0]  # all weight on the bias
+    phi = np.array([1.0, 0.3, -0.2, 0.9, -0.5])
+    l1 = make_projection("l1", ua_max, 2, 4)
+    K, _ = l1.project(K_bar)
+    np.testing.assert_allclose(np.abs(K.T @ phi), ua_max)
+    assert l1.learning_control_bound == ua_max
+    paper = make_projection("paper", ua_max, 2, 4)
+    K, _ = paper.project(K_bar)
+    np.testing.assert_allclose(np.abs(K.T @ phi), ua_max / 2)  # W̄ = u^a_max/2
+    assert paper.learning_control_bound == pytest.approx(ua_max * np.sqrt(5) / 2)
+    with pytest.raises(ValueError, match="projection"):
+        make_projection("linf", ua_max, 2, 4)

@@ -71,3 +71,16 @@ def test_contents_round_trip_through_the_context(robot):
     loaded = buffer.contents(context)
     for name in ("states", "labels", "last"):
         np.testing.assert_array_equal(getattr(loaded, name), getattr(saved, name))
+
+
+def test_disturbance_labels_record_the_previous_state_and_h(robot):
+    learning = LearningConfig(buffer_capacity=3, labels="disturbance")
+    buffer = ReplayBuffer(robot, replace(ControllerConfig(), learning=learning))
+    assert not buffer.HasInputPort("state")
+    context = buffer.CreateDefaultContext()
+    buffer.GetInputPort("previous_state").FixValue(context, robot.initial_state)
+    buffer.GetInputPort("disturbance_estimate").FixValue(context, [0.5, -0.25])
+    context.SetDiscreteState(buffer.EvalUniquePeriodicDiscreteUpdate(context))
+    contents = buffer.contents(context)
+    np.testing.assert_array_equal(contents.states, [robot.initial_state])
+    np.testing.assert_array_equal(contents.labels, [[0.5, -0.25]])

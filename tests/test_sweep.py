@@ -10,6 +10,7 @@ from drake_deepmpc.experiments.sweep import (
     SweepPoint,
     default_executor,
     default_ua_grid,
+    format_summary,
     run_point,
     sweep,
 )
@@ -113,5 +114,30 @@ def test_sweep_command_writes_csv_and_png(tmp_path, capsys):
     assert main(args) == 0
     out = capsys.readouterr().out
     assert "Algorithm 1" in out and "0.600" in out
-    assert (tmp_path / "sweep.csv").read_text().startswith("ua_max,seed,")
+    header = (tmp_path / "sweep.csv").read_text().splitlines()[0]
+    assert header.startswith("projection,disturbance_scale,ua_max,seed,")
     assert (tmp_path / "sweep.png").stat().st_size > 0
+
+
+def test_projection_and_disturbance_scale_axes(config):
+    result = sweep(
+        config,
+        (3.0,),
+        (0,),
+        executor=None,
+        progress=False,
+        projections=("paper", "l1"),
+        disturbance_scales=(1.0, 2.0),
+    )
+    keys = [(r["projection"], r["disturbance_scale"]) for r in result.rows]
+    assert keys == [("l1", 1.0), ("l1", 2.0), ("paper", 1.0), ("paper", 2.0)]
+    # Algorithm 1 sees the scaled plant: twice the disturbance, twice the need.
+    assert result.algorithm1_ua_max[2.0] == pytest.approx(
+        2 * result.algorithm1_ua_max[1.0], rel=0.2
+    )
+    by_key = dict(zip(keys, result.rows))
+    # The ℓ1 ball lets u^a reach past eq. (16)'s W̄ = u^a_max / 2.
+    assert by_key[("l1", 2.0)]["deep_ua_peak_ratio"] > 0.6
+    assert by_key[("paper", 2.0)]["deep_ua_peak_ratio"] <= 0.56
+    summary = format_summary(result, STEPS)
+    assert "l1" in summary and "paper" in summary

@@ -24,6 +24,7 @@ class AuthorityReport:
     estimated_ua_max: float  # Algorithm 1 on the run's own (x_t, u_t) data
     mpc_failures: int  # samples in which eq. (13) was infeasible
     warnings: list = field(default_factory=list)
+    binding: str = ""  # which bound limits u^a, in words
 
     @property
     def starved(self):
@@ -43,11 +44,13 @@ class AuthorityReport:
             "Algorithm 1 on this run's data gives u^a_max = "
             f"{self.estimated_ua_max:.4g}"
         ]
+        if self.binding:
+            lines.append(self.binding)
         lines += [f"warning: {w}" for w in self.warnings]
         return "\n".join(lines)
 
 
-def authority_report(model, log, ua_max) -> AuthorityReport:
+def authority_report(model, log, ua_max, projection=None) -> AuthorityReport:
     """Builds the report of a Deep MPC run from its log.
 
     Learning is *starved* when the projection (eq. 15) was active in more than
@@ -56,13 +59,16 @@ def authority_report(model, log, ua_max) -> AuthorityReport:
     paper's 0.6 case). The MPC is *short of authority* when eq. (13) was
     infeasible while u^a_max took more than the run's data need, leaving Ū
     too small. Other solver failures are the solver's, not the authority's
-    (:mod:`~drake_deepmpc.experiments.solver_report` reports them).
+    (:mod:`~drake_deepmpc.experiments.solver_report` reports them). Given
+    the layer's ``projection``, the report says which bound limits u^a.
     """
     mpc_failures = infeasible_failures(log)
     active = LearningDiagnostics(log["learning_diagnostics"].T).projection_active
     share = float(np.mean(active))
     _, estimate = estimate_disturbance_bounds([(log.states, log["control"])], model)
     report = AuthorityReport(ua_max, share, estimate, int(mpc_failures))
+    if projection is not None and ua_max > 0:
+        report.binding = _binding(model, log, ua_max, share, projection)
     if share > STARVED_PROJECTION_SHARE and ua_max < estimate:
         report.warnings.append(
             f"learning is starved: u^a saturated in {100 * share:.0f} % of the "
@@ -77,6 +83,29 @@ def authority_report(model, log, ua_max) -> AuthorityReport:
             f"learning authority towards {estimate:.3g} (now {ua_max:.3g})."
         )
     return report
+
+
+def _binding(model, log, ua_max, share, projection):
+    peak = float(np.max(np.abs(log["learning_control"])))
+    saturated = int(
+        np.sum(np.max(np.abs(log["control"]), axis=1) >= model.u_max - 1e-9)
+    )
+    text = f"u^a peaked at {peak:.3g} = {peak / ua_max:.2f}·u^a_max; "
+    if share <= STARVED_PROJECTION_SHARE:
+        text += "no bound held it most of the time"
+    elif projection.kind == "l1":
+        text += (
+            "the bound that binds is the projection's, ||k_i||_1 <= u^a_max, which "
+            "u^a can reach"
+        )
+    else:
+        text += (
+            f"the bound that binds is eq. (16)'s ball, ||k_i||_2 <= W̄ = "
+            f"{projection.radius:.3g}: on the bias a column reaches only "
+            f"{projection.radius / ua_max:.2f}·u^a_max (--projection l1 gives u^a "
+            "its whole authority)"
+        )
+    return text + f"; u = u^a + u^m was on the edge of U in {saturated} samples."
 
 
 def infeasible_report(model, ua_max, error) -> AuthorityReport:

@@ -27,6 +27,7 @@ class RunResult:
     metrics: dict
     reference_states: np.ndarray
     reference_plan: object = None
+    projection: object = None  # Deep MPC's output-layer projection
 
 
 def run_controller(
@@ -77,8 +78,14 @@ def run_controller(
     plan = governor.get_plan(governor_context)
     metrics = closed_loop_metrics(model, log, reference, plan.cost, deadline)
     if "learning_control" in log.signals:
-        metrics |= learning_metrics(log, controller_config.learning_authority)
-    return RunResult(name, log, metrics, reference, governor.default_plan)
+        metrics |= learning_metrics(
+            log,
+            controller_config.learning_authority,
+            loop.controller.layer().projection,
+        )
+    layer = getattr(loop.controller, "layer", None)
+    projection = layer().projection if layer else None
+    return RunResult(name, log, metrics, reference, governor.default_plan, projection)
 
 
 def run_experiment(

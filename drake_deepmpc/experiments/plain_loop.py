@@ -36,10 +36,13 @@ class PlainLoopResult:
     reference_states: np.ndarray
     mpc_failures: int
     times: dict = field(default_factory=dict)
+    training_wait: np.ndarray = None  # per step: the hand-over's wait [s]
 
     def controller_step_times(self):
         """Per-step time of everything that computes u_t and its bookkeeping:
-        adaptation + buffer + MPC (training excluded: it runs at T_k only)."""
+        adaptation + buffer + MPC. Training runs in its thread (or, in
+        synchronous mode, inside the trainer's step, not timed here), and a
+        wait for it at t_j is in ``training_wait``, not here."""
         return sum(np.asarray(t) for t in self.times.values())
 
 
@@ -71,14 +74,17 @@ def run_plain_loop(model, config, steps, learning=True, x0=None):
         trainer_state = trainer.initial_state(params0)
     times = {"adaptation": [], "buffer": [], "mpc": []}
     previous, states, controls, failures = None, [x], [], 0
+    waits = np.zeros(steps)
     for t in range(steps):
         ua = np.zeros(model.num_inputs)
         start = time.perf_counter()
         if learning:
+            waited = trainer_state.wait_so_far()
             offer = trainer_state.offer(t, lc.max_parameter_magnitude)
+            waits[t] = trainer_state.wait_so_far() - waited
             step = layer.step(memory, x, offer)
             ua = step.learning_control
-        times["adaptation"].append(time.perf_counter() - start)
+        times["adaptation"].append(time.perf_counter() - start - waits[t])
         xr, ur = reference_preview(plan, t, mpc.horizon)
         start = time.perf_counter()
         ms = mpc.solve(x, ua, xr, ur, previous, program)
@@ -92,7 +98,11 @@ def run_plain_loop(model, config, steps, learning=True, x0=None):
             )
             trainer_state = new_state or trainer_state
             buffer_start = time.perf_counter()
-            buffer = record(buffer, x, -ua, lc.buffer_capacity, lc.novelty_threshold)
+            pair = (x, -ua)
+            if lc.labels == "disturbance":
+                n, m = model.num_states, model.num_inputs
+                pair = step.disturbance_sample_vectors(n, m)
+            buffer = record(buffer, *pair, lc.buffer_capacity, lc.novelty_threshold)
             times["buffer"].append(time.perf_counter() - buffer_start)
             memory = LearningMemory(
                 step.K, step.params, step.feature_version, (x, ms.control, step.phi)
@@ -106,5 +116,5 @@ def run_plain_loop(model, config, steps, learning=True, x0=None):
     last = plan.states.shape[0] - 1
     reference = plan.states[np.minimum(np.arange(steps + 1), last)]
     return PlainLoopResult(
-        np.array(states), np.array(controls), reference, failures, times
+        np.array(states), np.array(controls), reference, failures, times, waits
     )

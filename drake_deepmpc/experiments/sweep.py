@@ -1,9 +1,10 @@
 """The learning-authority study: tube and Deep MPC over a grid of u^a_max,
-seeds and initial states, on any `concurrent.futures.Executor`.
+seeds (initial states), output-layer projections and disturbance scales, on
+any `concurrent.futures.Executor`.
 
-Each run is a pure function of (config, u^a_max, seed): its initial state and
-every random draw come from the seed, so results do not depend on where or in
-what order the runs execute (a process pool, a Dask cluster, or in turn).
+Each run is a pure function of (config, point): its initial state and every
+random draw come from the seed, so results do not depend on where or in what
+order the runs execute (a process pool, a Dask cluster, or in turn).
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from drake_deepmpc.systems.reference_governor import InfeasibleReferenceError
 
 #: The metrics kept per controller in the sweep's table.
 METRICS = ("tracking_rms", "final_error", "max_abs_u", "mpc_failures")
-DEEP_METRICS = ("utilde_rms", "projection_active_fraction")
+DEEP_METRICS = ("utilde_rms", "projection_active_fraction", "ua_peak_ratio")
 
 
 @dataclass(frozen=True)
@@ -42,14 +43,17 @@ class SweepPoint:
 
     ua_max: float
     seed: int
+    projection: str = "paper"
+    disturbance_scale: float = 1.0  # times the config's h
 
 
 @dataclass
 class SweepResult:
-    """All runs, sorted by (u^a_max, seed), and the Algorithm 1 value."""
+    """All runs, sorted by (projection, disturbance scale, u^a_max, seed),
+    and Algorithm 1's value per disturbance scale."""
 
     rows: list
-    algorithm1_ua_max: float
+    algorithm1_ua_max: dict  # disturbance scale -> u^a_max
     wall_time: float = 0.0
 
     def column(self, name):
@@ -70,6 +74,14 @@ def initial_state(model, controller_config, seed, spread):
     return perturbed_initial_states(model, controller_config, rng, spread, 1)[0]
 
 
+def _scaled(model_config, point, x0=None):
+    scale = model_config.disturbance_scale * point.disturbance_scale
+    changes = {"disturbance_scale": scale}
+    if x0 is not None:
+        changes["initial_state"] = x0.tolist()
+    return replace(model_config, **changes)
+
+
 def run_point(config: ExperimentConfig, point: SweepPoint) -> dict:
     """Tube and Deep MPC at ``point``: a pure function of its arguments."""
     from drake_deepmpc.experiments.paper import run_controller
@@ -78,12 +90,19 @@ def run_point(config: ExperimentConfig, point: SweepPoint) -> dict:
     controller = replace(
         config.controller,
         learning_authority=point.ua_max,
-        learning=replace(config.controller.learning, seed=point.seed),
+        learning=replace(
+            config.controller.learning, seed=point.seed, projection=point.projection
+        ),
     )
     spread = np.asarray(config.authority_estimation.initial_state_spread, dtype=float)
     x0 = initial_state(base, controller, point.seed, spread)
-    model = make_skid_steer(replace(config.model, initial_state=x0.tolist()))
-    row = {"ua_max": point.ua_max, "seed": point.seed}
+    model = make_skid_steer(_scaled(config.model, point, x0))
+    row = {
+        "projection": point.projection,
+        "disturbance_scale": point.disturbance_scale,
+        "ua_max": point.ua_max,
+        "seed": point.seed,
+    }
     row |= {f"x0_{i}": float(v) for i, v in enumerate(x0)}
     try:
         tube = run_controller("tube", model, controller, config.steps)
@@ -105,7 +124,7 @@ def run_point(config: ExperimentConfig, point: SweepPoint) -> dict:
             "deep_mpc_failures": config.steps,
         }
     else:
-        report = authority_report(model, deep.log, point.ua_max)
+        report = authority_report(model, deep.log, point.ua_max, deep.projection)
         row["feasible"] = 1
         for name, result in (("tube", tube), ("deep", deep)):
             row |= {f"{name}_{k}": float(result.metrics[k]) for k in METRICS}
@@ -133,22 +152,35 @@ def sweep(
     seeds=(0, 1, 2),
     executor: Executor | None = None,
     progress=True,
+    projections=("paper",),
+    disturbance_scales=(1.0,),
 ) -> SweepResult:
-    """Runs the grid ``ua_values`` × ``seeds`` (default u^a_max grid:
-    :func:`default_ua_grid`) on ``executor`` (None: one run after another
-    in this process).
+    """Runs the grid ``projections`` × ``disturbance_scales`` × ``ua_values``
+    × ``seeds`` (default u^a_max grid: :func:`default_ua_grid` at scale 1)
+    on ``executor`` (None: one run after another in this process).
 
     Returns:
-        A :class:`SweepResult` sorted by (u^a_max, seed).
+        A :class:`SweepResult`.
     """
     start = time.perf_counter()
     model = make_skid_steer(config.model)
-    _, ua_auto = estimate_learning_authority(
-        model, config.controller, config.authority_estimation
-    )
+    algorithm1 = {}
+    for scale in disturbance_scales:
+        scaled = make_skid_steer(
+            _scaled(config.model, SweepPoint(0, 0, "paper", scale))
+        )
+        algorithm1[float(scale)] = estimate_learning_authority(
+            scaled, config.controller, config.authority_estimation
+        )[1]
     if ua_values is None:
-        ua_values = default_ua_grid(model, ua_auto)
-    points = [SweepPoint(float(ua), int(seed)) for ua in ua_values for seed in seeds]
+        ua_values = default_ua_grid(model, algorithm1[float(disturbance_scales[0])])
+    points = [
+        SweepPoint(float(ua), int(seed), projection, float(scale))
+        for projection in projections
+        for scale in disturbance_scales
+        for ua in ua_values
+        for seed in seeds
+    ]
     if executor is None:
         runs = (run_point(config, point) for point in points)
     else:
@@ -161,9 +193,12 @@ def sweep(
         unit="run",
         disable=None if progress else True,
     )
-    rows = list(bar)
-    rows.sort(key=lambda r: (r["ua_max"], r["seed"]))
-    return SweepResult(rows, ua_auto, time.perf_counter() - start)
+    rows = sorted(bar, key=_row_key)
+    return SweepResult(rows, algorithm1, time.perf_counter() - start)
+
+
+def _row_key(row):
+    return (row["projection"], row["disturbance_scale"], row["ua_max"], row["seed"])
 
 
 def write_csv(result: SweepResult, path):
@@ -177,11 +212,12 @@ def write_csv(result: SweepResult, path):
 
 
 def summarize(result: SweepResult):
-    """Per u^a_max: mean and standard deviation over seeds, and rates."""
+    """Per (projection, disturbance scale, u^a_max): mean and standard
+    deviation over seeds, and rates."""
     table = []
-    ua = result.column("ua_max")
-    for value in np.unique(ua):
-        rows = [r for r in result.rows if r["ua_max"] == value]
+    groups = sorted({_row_key(r)[:3] for r in result.rows})
+    for projection, scale, value in groups:
+        rows = [r for r in result.rows if _row_key(r)[:3] == (projection, scale, value)]
 
         def stat(name, rows=rows):
             v = np.array([r[name] for r in rows], dtype=float)
@@ -190,6 +226,8 @@ def summarize(result: SweepResult):
 
         table.append(
             {
+                "projection": projection,
+                "disturbance_scale": scale,
                 "ua_max": float(value),
                 "runs": len(rows),
                 "feasible": int(sum(r["feasible"] for r in rows)),
@@ -197,6 +235,7 @@ def summarize(result: SweepResult):
                 "deep_tracking_rms": stat("deep_tracking_rms"),
                 "deep_utilde_rms": stat("deep_utilde_rms"),
                 "projection_active": stat("deep_projection_active_fraction"),
+                "ua_peak_ratio": stat("deep_ua_peak_ratio"),
                 "mpc_failures_per_run": float(
                     np.mean([r["deep_mpc_failures"] for r in rows])
                 ),
@@ -208,10 +247,15 @@ def summarize(result: SweepResult):
 
 def format_summary(result: SweepResult, steps):
     """The summary table as plain text."""
+    algorithm1 = ", ".join(
+        f"{value:.4f} at scale {scale:g}"
+        for scale, value in result.algorithm1_ua_max.items()
+    )
     lines = [
-        f"Algorithm 1: u^a_max = {result.algorithm1_ua_max:.4f}",
-        f"{'u^a_max':>8} {'runs':>5} {'ok':>3} {'tube rms':>17} {'deep rms':>17} "
-        f"{'deep ũ rms':>17} {'proj. active':>12} {'MPC fail/run':>12} {'starved':>7}",
+        f"Algorithm 1: u^a_max = {algorithm1}",
+        f"{'proj.':>6} {'scale':>5} {'u^a_max':>8} {'runs':>4} {'ok':>3} "
+        f"{'tube rms':>17} {'deep rms':>17} {'deep ũ rms':>17} {'proj. act.':>10} "
+        f"{'peak/ua':>7} {'MPC fail/run':>12} {'starved':>7}",
     ]
     for s in summarize(result):
 
@@ -219,55 +263,78 @@ def format_summary(result: SweepResult, steps):
             return f"{pair[0]:8.4f} ± {pair[1]:6.4f}"
 
         lines.append(
-            f"{s['ua_max']:8.3f} {s['runs']:5d} {s['feasible']:3d} "
+            f"{s['projection']:>6} {s['disturbance_scale']:5.2g} {s['ua_max']:8.3f} "
+            f"{s['runs']:4d} {s['feasible']:3d} "
             f"{pm(s['tube_tracking_rms'])} {pm(s['deep_tracking_rms'])} "
-            f"{pm(s['deep_utilde_rms'])} {s['projection_active'][0]:12.2f} "
-            f"{s['mpc_failures_per_run']:12.2f} {s['starved']:7d}"
+            f"{pm(s['deep_utilde_rms'])} {s['projection_active'][0]:10.2f} "
+            f"{s['ua_peak_ratio'][0]:7.2f} {s['mpc_failures_per_run']:12.2f} "
+            f"{s['starved']:7d}"
         )
     lines.append(
         f"(MPC fail/run: failed samples per run of {steps}; an infeasible "
-        "reference counts all of them)"
+        "reference counts all of them; peak/ua: max |u^a| / u^a_max)"
     )
     return "\n".join(lines)
 
 
 def plot_sweep(result: SweepResult, steps):
-    """tracking_rms and utilde_rms against u^a_max (mean ± std over seeds),
-    the tube-MPC line, and the MPC failure rate on a second axis."""
+    """Per disturbance scale: tracking_rms against u^a_max (mean ± std over
+    seeds) of tube MPC and of Deep MPC for each projection, Algorithm 1's
+    value, and Deep MPC's failure rate on a second axis."""
     import matplotlib.pyplot as plt
 
     from drake_deepmpc.plotting import COLORS
 
     table = summarize(result)
-    ua = np.array([s["ua_max"] for s in table])
-    fig, ax = plt.subplots(figsize=(7.5, 4))
-    for key, label, color, style in [
-        ("tube_tracking_rms", "tube MPC tracking_rms", COLORS["tube"], "--"),
-        ("deep_tracking_rms", "Deep MPC tracking_rms", COLORS["deep"], "-"),
-        ("deep_utilde_rms", r"Deep MPC $\tilde u$ rms", "tab:purple", "-."),
-    ]:
-        mean = np.array([s[key][0] for s in table])
-        std = np.array([s[key][1] for s in table])
-        ax.plot(ua, mean, style, marker="o", color=color, label=label)
-        ax.fill_between(ua, mean - std, mean + std, color=color, alpha=0.15)
-    ax.axvline(result.algorithm1_ua_max, color="gray", ls=":", label="Algorithm 1")
-    ax.set_xlabel(r"learning authority $u^a_{max}$ [N]")
-    ax.set_ylabel("RMS")
-    ax.set_yscale("log")
-    ax.grid(alpha=0.3)
-    rate = ax.twinx()
-    rate.plot(
-        ua,
-        [s["mpc_failures_per_run"] / steps for s in table],
-        "s-",
-        color="tab:orange",
-        label="MPC failure rate",
+    scales = sorted({s["disturbance_scale"] for s in table})
+    projections = sorted({s["projection"] for s in table})
+    fig, axes = plt.subplots(
+        1, len(scales), figsize=(4.8 * len(scales) + 1.5, 4), squeeze=False
     )
-    rate.set_ylabel("MPC failure rate (share of samples)")
-    rate.set_ylim(-0.02, 1.02)
-    lines, labels = ax.get_legend_handles_labels()
-    more, more_labels = rate.get_legend_handles_labels()
-    ax.legend(lines + more, labels + more_labels, fontsize=8, loc="upper center")
-    ax.set_title("The learning-authority trade-off")
+    styles = {"paper": ("-", COLORS["deep"]), "l1": ("-", "tab:green")}
+    for ax, scale in zip(axes[0], scales):
+        rate = ax.twinx()
+        for projection in projections:
+            rows = [
+                s
+                for s in table
+                if s["disturbance_scale"] == scale and s["projection"] == projection
+            ]
+            ua = np.array([s["ua_max"] for s in rows])
+            series = [("deep_tracking_rms", f"Deep MPC ({projection})")]
+            if projection == projections[0]:
+                series.append(("tube_tracking_rms", "tube MPC"))
+            for key, label in series:
+                style, color = styles.get(projection, ("-", "tab:gray"))
+                if key.startswith("tube"):
+                    style, color = "--", COLORS["tube"]
+                mean = np.array([s[key][0] for s in rows])
+                std = np.array([s[key][1] for s in rows])
+                ax.plot(ua, mean, style, marker="o", color=color, label=label)
+                ax.fill_between(ua, mean - std, mean + std, color=color, alpha=0.15)
+            rate.plot(
+                ua,
+                [s["mpc_failures_per_run"] / steps for s in rows],
+                ":",
+                marker="s",
+                color=styles.get(projection, ("-", "tab:gray"))[1],
+                alpha=0.6,
+                label=f"MPC failure rate ({projection})",
+            )
+        ax.axvline(
+            result.algorithm1_ua_max.get(scale, np.nan),
+            color="gray",
+            ls=":",
+            label="Algorithm 1",
+        )
+        ax.set_xlabel(r"learning authority $u^a_{max}$ [N]")
+        ax.set_ylabel("tracking_rms")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+        ax.set_title(f"disturbance × {scale:g}")
+        rate.set_ylabel("MPC failure rate")
+        rate.set_ylim(-0.02, 1.02)
+    axes[0][0].legend(fontsize=7, loc="upper center")
+    fig.suptitle("The learning-authority trade-off")
     fig.tight_layout()
     return fig

@@ -1,8 +1,28 @@
-"""The output-layer adaptation of Algorithm 4: eqs. (14), (15) and (16)."""
+"""The output-layer adaptation of Algorithm 4: eqs. (14), (15) and (16).
+
+Two projections keep each column k_i of K bounded (``learning.projection``):
+
+- ``paper``: eq. (15) onto the Euclidean ball of eq. (16)'s radius W̄. With
+  φ_0 = 1 and |φ_k| <= 1 it guarantees |u^a_i| <= W̄ ||φ|| <= W̄ sqrt(1 + n_2)
+  (1.118·u^a_max for the paper's sizes), but a column can reach only W̄ on the
+  bias, u^a_max/2 for the paper's sizes.
+- ``l1``: the Euclidean projection onto the ℓ1 ball ||k_i||_1 <= u^a_max.
+  Since ||φ||_∞ = 1, |u^a_i| = |k_iᵀφ| <= ||k_i||_1 ||φ||_∞ <= u^a_max for
+  every feature vector the network can output, and the bound is reached (all
+  weight on the bias, or on a saturated tanh unit): the learning gets exactly
+  its authority. The ball is convex, so the projection is nonexpansive toward
+  any ideal weights inside it, ||Proj(K̄) − K*|| <= ||K̄ − K*||, the property
+  the paper's argument for the update law uses.
+"""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
+
+#: The values of ``learning.projection``.
+PROJECTIONS = ("paper", "l1")
 
 
 def projection_bound(ua_max, num_inputs, num_tanh):
@@ -46,3 +66,63 @@ def project_columns(K_bar, bound):
     active = norms > bound
     scale = np.where(active, bound / np.where(active, norms, 1.0), 1.0)
     return K_bar * scale, active
+
+
+def project_columns_l1(K_bar, radius):
+    """The Euclidean projection of each column onto the ℓ1 ball of
+    ``radius`` (Duchi, Shalev-Shwartz, Singer and Chandra, 2008).
+
+    Returns:
+        (K, active): the projected matrix and, per column, whether it moved.
+    """
+    K = np.array(K_bar, dtype=float)
+    active = np.abs(K).sum(axis=0) > radius
+    for i in np.flatnonzero(active):
+        column = K[:, i]
+        magnitudes = np.sort(np.abs(column))[::-1]
+        excess = np.cumsum(magnitudes) - radius
+        ranks = np.arange(1, magnitudes.size + 1)
+        last = np.flatnonzero(magnitudes - excess / ranks > 0)[-1]
+        threshold = excess[last] / (last + 1)
+        K[:, i] = np.sign(column) * np.maximum(np.abs(column) - threshold, 0.0)
+    return K, active
+
+
+@dataclass(frozen=True)
+class Projection:
+    """A projection of the output layer's columns (see the module doc).
+
+    Attributes:
+        kind: "paper" or "l1".
+        radius: W̄ of eq. (16) for "paper", u^a_max for "l1".
+        learning_control_bound: The bound on ||u^a||_inf it guarantees.
+    """
+
+    kind: str
+    radius: float
+    learning_control_bound: float
+
+    def project(self, K_bar):
+        """(K, active per column)."""
+        if self.kind == "l1":
+            return project_columns_l1(K_bar, self.radius)
+        return project_columns(K_bar, self.radius)
+
+    def norms(self, K):
+        """The norm each column is bounded in (ℓ1 or ℓ2), per column; K may
+        carry leading axes, e.g. a log of K_t."""
+        order = 1 if self.kind == "l1" else 2
+        return np.linalg.norm(K, ord=order, axis=-2)
+
+
+def make_projection(kind, ua_max, num_inputs, num_tanh) -> Projection:
+    """The :class:`Projection` ``kind`` for a learning authority ``ua_max``."""
+    if kind == "l1":
+        return Projection("l1", float(ua_max), float(ua_max))
+    if kind != "paper":
+        raise ValueError(f"projection={kind!r} is unknown; allowed: {PROJECTIONS}")
+    return Projection(
+        "paper",
+        float(projection_bound(ua_max, num_inputs, num_tanh)),
+        float(learning_control_bound(ua_max, num_inputs, num_tanh)),
+    )

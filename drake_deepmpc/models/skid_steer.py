@@ -38,6 +38,8 @@ class SkidSteerConfig:
     initial_state: list[float] = field(
         default_factory=lambda: [-1.0, -0.25, math.pi / 4, 0.0, -math.pi / 8]
     )
+    # The true uncertainty is this times §6's, h = −scale·R(s) (1: the paper).
+    disturbance_scale: float = 1.0
 
     def validate(self, prefix="model."):
         """ValueError naming the field unless the robot can be built."""
@@ -47,6 +49,11 @@ class SkidSteerConfig:
                 raise ValueError(
                     f"{prefix}{name}={value!r} is invalid; allowed: (0, inf)"
                 )
+        if not self.disturbance_scale >= 0:
+            raise ValueError(
+                f"{prefix}disturbance_scale={self.disturbance_scale!r} is invalid; "
+                "allowed: [0, inf)"
+            )
         for name in ("state_lower", "state_upper", "initial_state"):
             value = list(getattr(self, name))
             if len(value) != len(STATE_NAMES):
@@ -80,6 +87,7 @@ class SkidSteerRobot(ControlAffineModel):
         state_lower: Lower corner of X.
         state_upper: Upper corner of X.
         initial_state: s_0.
+        disturbance_scale: h = −scale·R(s) (1: the paper's rolling resistance).
 
     The set-point is s_e = [0, 0, 0, -v_r, 0] (the robot at rest at the end of
     the lane) with u^s = 0. The rolling resistance R of §6 gives h(s) = -R(s).
@@ -97,6 +105,7 @@ class SkidSteerRobot(ControlAffineModel):
         state_lower=tuple(_PAPER.state_lower),
         state_upper=tuple(_PAPER.state_upper),
         initial_state=tuple(_PAPER.initial_state),
+        disturbance_scale=_PAPER.disturbance_scale,
     ):
         SkidSteerConfig(
             mass,
@@ -108,11 +117,13 @@ class SkidSteerRobot(ControlAffineModel):
             list(state_lower),
             list(state_upper),
             list(initial_state),
+            disturbance_scale,
         ).validate(prefix="")
         self.mass = float(mass)
         self.inertia = float(inertia)
         self.wheel_distance = float(wheel_distance)
         self.reference_speed = float(reference_speed)
+        self.disturbance_scale = float(disturbance_scale)
         self._B = np.array(
             [
                 [0.0, 0.0],
@@ -169,7 +180,8 @@ class SkidSteerRobot(ControlAffineModel):
         )
 
     def h(self, x):
-        return -self.rolling_resistance(x)
+        # 1·(−R) keeps the paper's values bit for bit.
+        return -self.disturbance_scale * self.rolling_resistance(x)
 
     def nominal_dynamics_batch(self, X, U):
         """Vectorized f̄ over the rows of X and U."""

@@ -11,11 +11,7 @@ from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from drake_deepmpc.learning.adaptation import (
-    project_columns,
-    projection_bound,
-    update_output_layer,
-)
+from drake_deepmpc.learning.adaptation import make_projection, update_output_layer
 
 #: The ``learning_diagnostics`` output port: ``projection_active`` (eq. 15
 #: scaled a column of K̄_t), ``compute_time_ms``, ``feature_version`` (j of
@@ -51,6 +47,15 @@ class LearningStep:
     apparent_disturbance: np.ndarray  # ũ_{t−1} (zeros at t = 0)
     compute_time: float  # [s]
     state_fault: bool = False  # x_t was not finite: u^a_t = 0, K kept
+    # (x_{t−1}, ĥ(x_{t−1}) = ũ_{t−1} − u^a_{t−1}): the disturbance the last
+    # sample met, where the update law could compute it; None otherwise.
+    disturbance_sample: tuple | None = None
+
+    def disturbance_sample_vectors(self, n, m):
+        """(x_{t−1}, ĥ(x_{t−1})), NaN where there is none."""
+        if self.disturbance_sample is None:
+            return np.full(n, np.nan), np.full(m, np.nan)
+        return self.disturbance_sample
 
     def diagnostics(self):
         """The ``learning_diagnostics`` vector (a :data:`LearningDiagnostics`)."""
@@ -87,10 +92,14 @@ class AdaptiveOutputLayer(LeafSystem):
         - output_layer
         - learning_diagnostics
         - apparent_disturbance
+        - previous_state
+        - disturbance_estimate
 
     Each sample t: ũ_{t−1} = g(x_{t−1})^† (x_t − f̄(x_{t−1}, u^m_{t−1})), the
-    update law eq. (14) with rate θ, the projection eq. (15) of each column of
-    K̄_t onto the ball of radius W̄ (eq. 16), K_0 = 0. When
+    update law eq. (14) with rate θ, the projection of each column of K̄_t
+    (``learning.projection``: eq. (15) onto the ball of radius W̄ of eq. (16),
+    or onto the ℓ1 ball of radius u^a_max; see
+    :mod:`~drake_deepmpc.learning.adaptation`), K_0 = 0. When
     ``hidden_parameters`` (an abstract :class:`HiddenParameters`, from the
     :class:`~drake_deepmpc.systems.feature_trainer.FeatureTrainer`) carries a
     newer j, the features switch to φ_j at that sample (time t_j), after the
@@ -103,8 +112,12 @@ class AdaptiveOutputLayer(LeafSystem):
     ``output_layer`` is K_t flattened row by row (row k: the weights of
     feature φ_k); ``learning_diagnostics`` is a :data:`LearningDiagnostics`
     [projection_active, compute_time_ms, feature_version, state_fault];
-    ``apparent_disturbance`` is ũ_{t−1}. A non-finite x_t gives u^a_t = 0,
-    keeps K and sets state_fault.
+    ``apparent_disturbance`` is ũ_{t−1}; ``previous_state`` and
+    ``disturbance_estimate`` are x_{t−1} and ĥ(x_{t−1}) = ũ_{t−1} − u^a_{t−1}
+    (on eq. (1), h(x_{t−1}) itself), the labelled pair the replay buffer
+    records with ``learning.labels: disturbance`` (NaN when there is no
+    previous sample). A non-finite x_t gives u^a_t = 0, keeps K and sets
+    state_fault.
 
     Args:
         model: The :class:`ControlAffineModel` (f̄, g^†).
@@ -120,7 +133,10 @@ class AdaptiveOutputLayer(LeafSystem):
         self.adaptation_rate = config.learning.adaptation_rate
         n, m = model.num_states, model.num_inputs
         p = network.num_features
-        self.bound = projection_bound(config.learning_authority, m, p - 1)
+        self.projection = make_projection(
+            config.learning.projection, config.learning_authority, m, p - 1
+        )
+        self.bound = self.projection.radius
         self._K_shape = (p, m)
 
         self._K = self.DeclareDiscreteState(p * m)
@@ -156,6 +172,14 @@ class AdaptiveOutputLayer(LeafSystem):
                 LearningStep.diagnostics,
             ),
             "apparent_disturbance": (m, lambda step: step.apparent_disturbance),
+            "previous_state": (
+                n,
+                lambda step: step.disturbance_sample_vectors(n, m)[0],
+            ),
+            "disturbance_estimate": (
+                m,
+                lambda step: step.disturbance_sample_vectors(n, m)[1],
+            ),
         }
         for name, (size, value) in outputs.items():
             self.DeclareVectorOutputPort(
@@ -197,8 +221,12 @@ class AdaptiveOutputLayer(LeafSystem):
             residual = x - self.model.nominal_dynamics(x_prev, um_prev)
             utilde = self.model.g_pinv(x_prev) @ residual
             K_bar = update_output_layer(K, phi_prev, utilde, self.adaptation_rate)
-            K, columns = project_columns(K_bar, self.bound)
+            K, columns = self.projection.project(K_bar)
             active = bool(np.any(columns))
+            # u^a_{t−1} = −K_{t−1}ᵀ φ(x_{t−1}), so ĥ = ũ_{t−1} − u^a_{t−1}.
+            sample = (x_prev, utilde + memory.K.T @ phi_prev)
+        else:
+            sample = None
         params, version = memory.params, memory.feature_version
         if hidden_parameters is not None and hidden_parameters.version > version:
             version, params = hidden_parameters.version, hidden_parameters.params
@@ -212,6 +240,7 @@ class AdaptiveOutputLayer(LeafSystem):
             active,
             utilde,
             time.perf_counter() - start,
+            disturbance_sample=sample,
         )
 
     def memory(self, context) -> LearningMemory:

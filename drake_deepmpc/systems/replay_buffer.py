@@ -50,15 +50,19 @@ _Book = namedview("Book", ["count", "has_last"])
 
 
 class ReplayBuffer(LeafSystem):
-    """Stores (x_t, label_t), label_t = −u^a_t = K_tᵀ φ_j(x_t), the main
-    network's output, for the feature trainer.
+    """Stores labelled states for the feature trainer: with
+    ``learning.labels: output`` (the paper) (x_t, −u^a_t), −u^a_t = K_tᵀ
+    φ_j(x_t) the main network's output; with ``disturbance``
+    (x_{t−1}, ĥ(x_{t−1})), the disturbance the update law measured.
 
     .. pydrake_system::
 
         name: ReplayBuffer
         input_ports:
-        - state
-        - learning_control
+        - state (labels output)
+        - learning_control (labels output)
+        - previous_state (labels disturbance)
+        - disturbance_estimate (labels disturbance)
         output_ports:
         - replay_buffer
 
@@ -84,8 +88,14 @@ class ReplayBuffer(LeafSystem):
         self._last = self.DeclareDiscreteState(n)
         self._slots = self.DeclareDiscreteState(self.capacity * (n + m))
         self.DeclarePeriodicDiscreteUpdateEvent(model.time_step, 0.0, self._update)
-        self._state_port = self.DeclareVectorInputPort("state", n)
-        self._ua_port = self.DeclareVectorInputPort("learning_control", m)
+        if config.learning.labels == "disturbance":
+            self._state_port = self.DeclareVectorInputPort("previous_state", n)
+            self._label_port = self.DeclareVectorInputPort("disturbance_estimate", m)
+            self._sign = 1.0
+        else:
+            self._state_port = self.DeclareVectorInputPort("state", n)
+            self._label_port = self.DeclareVectorInputPort("learning_control", m)
+            self._sign = -1.0
         empty = BufferContents(np.zeros((0, n)), np.zeros((0, m)), None)
         self.DeclareAbstractOutputPort(
             "replay_buffer",
@@ -126,7 +136,7 @@ class ReplayBuffer(LeafSystem):
         contents = record(
             self.contents(context),
             self._state_port.Eval(context),
-            -self._ua_port.Eval(context),
+            self._sign * self._label_port.Eval(context),
             self.capacity,
             self.threshold,
         )

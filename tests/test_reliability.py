@@ -6,7 +6,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
 from drake_deepmpc.__main__ import main
@@ -20,6 +20,7 @@ from drake_deepmpc.config import (
     replace,
 )
 from drake_deepmpc.controllers import build_deep_mpc_controller
+from drake_deepmpc.experiments.soak import FaultySensor
 from drake_deepmpc.learning.adaptation import learning_control_bound
 from drake_deepmpc.models import SkidSteerRobot
 from drake_deepmpc.systems.adaptive_output_layer import LearningDiagnostics
@@ -159,21 +160,6 @@ def test_inputs_stay_bounded_and_finite_in_random_scenarios():
     assert SCENARIOS["run"] >= 100
 
 
-class CorruptSensor(LeafSystem):
-    """Passes the state through, but NaN at the chosen samples."""
-
-    def __init__(self, time_step, bad_steps):
-        super().__init__()
-        self.time_step, self.bad_steps = time_step, frozenset(bad_steps)
-        self.DeclareVectorInputPort("state", 5)
-        self.DeclareVectorOutputPort("state", 5, self._calc)
-
-    def _calc(self, context, output):
-        step = int(round(context.get_time() / self.time_step))
-        x = self.get_input_port(0).Eval(context)
-        output.SetFromVector(np.full(5, np.nan) if step in self.bad_steps else x)
-
-
 def test_injected_faults_are_survived_and_reported(robot):
     config = _real_time(3.0, 0)
     controller = build_deep_mpc_controller(robot, config)
@@ -183,7 +169,7 @@ def test_injected_faults_are_survived_and_reported(robot):
     # ... and the measured state is NaN at samples 8 and 9.
     builder = DiagramBuilder()
     plant = builder.AddSystem(ControlAffinePlant(robot))
-    sensor = builder.AddSystem(CorruptSensor(robot.time_step, (8, 9)))
+    sensor = builder.AddSystem(FaultySensor(robot, steps=(8, 9)))
     builder.AddSystem(controller)
     builder.Connect(plant.GetOutputPort("state"), sensor.get_input_port(0))
     builder.Connect(sensor.get_output_port(0), controller.get_input_port_state())

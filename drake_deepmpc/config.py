@@ -16,6 +16,7 @@ N (eq. 8)          ``ReferenceGovernorConfig.horizon``
 X_r, U_r factor    ``ReferenceGovernorConfig.tightening``
 θ (eq. 14)         ``LearningConfig.adaptation_rate``
 p̄, ε               ``LearningConfig.buffer_capacity``, ``novelty_threshold``
+γ (observer)       ``ObserverConfig.gain``
 =================  ==============================================
 
 The experiment's configuration (the skid-steer robot, T, Algorithm 1's runs)
@@ -201,6 +202,19 @@ class LearningConfig:
 
 
 @dataclass
+class ObserverConfig:
+    """The disturbance observer of the offset-free MPC baseline
+    (:class:`~drake_deepmpc.systems.disturbance_observer.DisturbanceObserver`)."""
+
+    # γ of ŵ_t = (1 − γ) ŵ_{t−1} + γ · raw_t (1: the last step's disturbance).
+    gain: float = 1.0
+
+    def validate(self):
+        """ValueError naming the field unless this section is usable."""
+        require(0 < self.gain <= 1, "observer.gain", self.gain, "(0, 1]")
+
+
+@dataclass
 class ControllerConfig:
     """Everything a Deep MPC (or tube MPC) controller needs."""
 
@@ -208,6 +222,7 @@ class ControllerConfig:
     mpc: TrackingMpcConfig = field(default_factory=TrackingMpcConfig)
     governor: ReferenceGovernorConfig = field(default_factory=ReferenceGovernorConfig)
     learning: LearningConfig = field(default_factory=LearningConfig)
+    observer: ObserverConfig = field(default_factory=ObserverConfig)
 
     def validate(self, model):
         """ValueError naming the field unless this config fits ``model``."""
@@ -218,6 +233,7 @@ class ControllerConfig:
         self.mpc.validate(model)
         self.governor.validate()
         self.learning.validate()
+        self.observer.validate()
 
 
 def replace(config, **changes):

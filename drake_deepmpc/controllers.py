@@ -9,6 +9,7 @@ from pydrake.systems.primitives import Adder, ConstantVectorSource
 
 from drake_deepmpc.learning.features import FeatureNetwork
 from drake_deepmpc.systems.adaptive_output_layer import AdaptiveOutputLayer
+from drake_deepmpc.systems.disturbance_observer import DisturbanceObserver
 from drake_deepmpc.systems.feature_trainer import FeatureTrainer
 from drake_deepmpc.systems.reference_governor import ReferenceGovernor
 from drake_deepmpc.systems.replay_buffer import ReplayBuffer
@@ -287,6 +288,82 @@ class DeepMpcController(_GovernedMpc):
     )
 
 
+class ObserverMpcController(_GovernedMpc):
+    """Offset-free MPC with a disturbance observer: u_t = u^a_t + u^m_t with
+    u^a_t = −ŵ_t, the baseline a control engineer tries first.
+
+    .. pydrake_system::
+
+        name: ObserverMpcController
+        input_ports:
+        - state
+        - target (optional)
+        output_ports:
+        - control
+        - mpc_control
+        - mpc_diagnostics
+        - predicted_states
+        - state_reference
+        - input_reference
+        - governor_diagnostics
+        - learning_control
+        - disturbance_estimate
+        - observer_diagnostics
+
+    The reference governor and tracking MPC of :class:`TubeMpcController`,
+    plus the :class:`DisturbanceObserver` (u^a_t, wired to the MPC's
+    ``learning_control``, so eq. (10) bounds u^m_t by U − u^a_t as in Deep
+    MPC) and an adder. The observer's ``control`` input is the adder's
+    output u_t; it has no direct feedthrough, so there is no algebraic loop.
+
+    Args:
+        model: A :class:`~drake_deepmpc.models.ControlAffineModel`.
+        config: A :class:`~drake_deepmpc.config.ControllerConfig`
+            (``observer.gain``; ``learning_authority`` bounds ||u^a||_inf and
+            sets Ū as for Deep MPC).
+        name: The diagram's name (none: Drake names it when it is added).
+        reference_plan: As for :class:`TubeMpcController`.
+    """
+
+    def __init__(self, model, config, name=None, reference_plan=None):
+        super().__init__()
+        builder = DiagramBuilder()
+        self._add_governor_and_mpc(builder, model, config, reference_plan)
+        observer = self._observer = builder.AddNamedSystem(
+            "disturbance_observer", DisturbanceObserver(model, config)
+        )
+        adder = builder.AddNamedSystem("control_sum", Adder(2, model.num_inputs))
+        builder.ConnectInput("state", observer.GetInputPort("state"))
+        ua = observer.GetOutputPort("learning_control")
+        builder.Connect(ua, self._mpc.GetInputPort("learning_control"))
+        builder.Connect(ua, adder.get_input_port(0))
+        builder.Connect(self._mpc.GetOutputPort("mpc_control"), adder.get_input_port(1))
+        builder.Connect(adder.get_output_port(), observer.GetInputPort("control"))
+        builder.ExportOutput(adder.get_output_port(), "control")
+        self._export_diagnostics(builder)
+        for name_ in (
+            "learning_control",
+            "disturbance_estimate",
+            "observer_diagnostics",
+        ):
+            builder.ExportOutput(observer.GetOutputPort(name_), name_)
+        self._build(builder, name)
+
+    def observer(self) -> DisturbanceObserver:
+        """The :class:`DisturbanceObserver`."""
+        return self._observer
+
+    get_output_port_learning_control = _port_accessor(
+        "output", "learning_control", "u^a_t = clip(−ŵ_t, ±u^a_max)."
+    )
+    get_output_port_disturbance_estimate = _port_accessor(
+        "output", "disturbance_estimate", "ŵ_t."
+    )
+    get_output_port_observer_diagnostics = _port_accessor(
+        "output", "observer_diagnostics", "The observer's ``ObserverDiagnostics``."
+    )
+
+
 def build_tube_mpc_controller(
     model, config, name=None, reference_plan=None
 ) -> TubeMpcController:
@@ -302,5 +379,16 @@ def build_deep_mpc_controller(model, config, name=None, reference_plan=None):
     return DeepMpcController(model, config, name, reference_plan)
 
 
+def build_observer_mpc_controller(
+    model, config, name=None, reference_plan=None
+) -> ObserverMpcController:
+    """An :class:`ObserverMpcController` (ports ``state`` → ``control``)."""
+    return ObserverMpcController(model, config, name, reference_plan)
+
+
 #: Controller builders by the name the experiment and CLI use.
-CONTROLLERS = {"tube": build_tube_mpc_controller, "deep": build_deep_mpc_controller}
+CONTROLLERS = {
+    "tube": build_tube_mpc_controller,
+    "deep": build_deep_mpc_controller,
+    "observer": build_observer_mpc_controller,
+}

@@ -1,0 +1,187 @@
+"""A disturbance observer for offset-free MPC: the baseline beside Deep MPC."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.containers import namedview
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem, ValueProducer
+
+#: The ``observer_diagnostics`` output port: ``raw_norm`` (||raw ŵ||_inf of
+#: this sample, NaN without a previous sample) and ``state_fault`` (x_t was
+#: not finite).
+ObserverDiagnostics = namedview("ObserverDiagnostics", ["raw_norm", "state_fault"])
+
+# What the observer remembers beside x_{t−1}, u_{t−1} and ŵ_{t−1}.
+_Book = namedview("ObserverBook", ["has_previous"])
+
+
+@dataclass
+class ObserverMemory:
+    """What the observer carries from t−1 to t (all of it lives in a Context)."""
+
+    estimate: np.ndarray  # ŵ_{t−1} (zeros at t = 0)
+    previous: tuple | None  # (x_{t−1}, u_{t−1}), or None at t = 0 / after a fault
+
+
+@dataclass
+class ObserverStep:
+    """One sample of the observer."""
+
+    learning_control: np.ndarray  # u^a_t = clip(−ŵ_t, ±u^a_max)
+    estimate: np.ndarray  # ŵ_t
+    raw: np.ndarray | None  # g(x_{t−1})^† (x_t − f(x_{t−1})) − u_{t−1}, or None
+    state_fault: bool = False  # x_t was not finite: u^a_t = 0, ŵ kept
+
+    def diagnostics(self):
+        """The ``observer_diagnostics`` vector (an :data:`ObserverDiagnostics`)."""
+        view = ObserverDiagnostics(np.zeros(len(ObserverDiagnostics.get_fields())))
+        view.raw_norm = np.nan if self.raw is None else np.max(np.abs(self.raw))
+        view.state_fault = float(self.state_fault)
+        return view[:]
+
+
+class DisturbanceObserver(LeafSystem):
+    """u^a_t = −ŵ_t, limited to the learning authority, from a filtered
+    estimate of the matched disturbance.
+
+    .. pydrake_system::
+
+        name: DisturbanceObserver
+        input_ports:
+        - state
+        - control
+        output_ports:
+        - learning_control
+        - disturbance_estimate
+        - observer_diagnostics
+
+    Each sample t the matched disturbance of the last step, the quantity
+    Algorithm 1 measures, is raw_t = g(x_{t−1})^† (x_t − f(x_{t−1})) −
+    u_{t−1} (on eq. (1), h(x_{t−1}) itself), filtered as ŵ_t = (1 − γ)
+    ŵ_{t−1} + γ raw_t with the gain γ = ``observer.gain`` (ŵ_{−1} = 0).
+    ``learning_control`` is u^a_t = −ŵ_t with each component clipped to
+    [−u^a_max, u^a_max], so ||u^a_t||_inf <= u^a_max: the split of eq. (10)
+    and the Ū of Deep MPC. Without a previous sample (t = 0, or the sample
+    after a fault) ŵ_t = ŵ_{t−1}, so u^a_0 = 0. A non-finite x_t gives
+    u^a_t = 0, keeps ŵ and sets state_fault; the next sample starts afresh.
+
+    ``learning_control`` is direct feedthrough of ``state`` (no extra sample
+    of delay); ``control`` (u_t, the total input applied) is only stored for
+    the next sample, so it has no feedthrough and closes no algebraic loop.
+    ``disturbance_estimate`` is ŵ_t; ``observer_diagnostics`` is an
+    :data:`ObserverDiagnostics` [raw_norm, state_fault].
+
+    Args:
+        model: The :class:`ControlAffineModel` (f, g^†, Ts).
+        config: A :class:`ControllerConfig` (``observer.gain`` and u^a_max).
+    """
+
+    def __init__(self, model, config):
+        super().__init__()
+        config.observer.validate()
+        self.model = model
+        self.gain = config.observer.gain
+        self.bound = config.learning_authority
+        n, m = model.num_states, model.num_inputs
+        self._estimate = self.DeclareDiscreteState(m)
+        self._previous_state = self.DeclareDiscreteState(n)
+        self._previous_control = self.DeclareDiscreteState(m)
+        self._book = self.DeclareDiscreteState(len(_Book.get_fields()))
+        self.DeclarePeriodicDiscreteUpdateEvent(model.time_step, 0.0, self._update)
+        self._state_port = self.DeclareVectorInputPort("state", n)
+        self._control_port = self.DeclareVectorInputPort("control", m)
+        self._step_cache = self.DeclareCacheEntry(
+            description="disturbance observer step",
+            value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make(object()), calc=self._calc_step
+            ),
+            prerequisites_of_calc={self._state_port.ticket(), self.xd_ticket()},
+        )
+        outputs = {
+            "learning_control": (m, lambda step: step.learning_control),
+            "disturbance_estimate": (m, lambda step: step.estimate),
+            "observer_diagnostics": (
+                len(ObserverDiagnostics.get_fields()),
+                ObserverStep.diagnostics,
+            ),
+        }
+        for name, (size, value) in outputs.items():
+            self.DeclareVectorOutputPort(
+                name,
+                size,
+                lambda c, out, value=value: out.SetFromVector(
+                    value(self._step_cache.Eval(c))
+                ),
+                prerequisites_of_calc={self._step_cache.ticket()},
+            )
+
+    def step(self, memory: ObserverMemory, x) -> ObserverStep:
+        """The observer for one sample, as a pure function.
+
+        Args:
+            memory: ŵ_{t−1} and (x_{t−1}, u_{t−1}).
+            x: x_t.
+        """
+        m = self.model.num_inputs
+        if not np.all(np.isfinite(x)):
+            return ObserverStep(np.zeros(m), memory.estimate, None, state_fault=True)
+        raw, estimate = None, memory.estimate
+        if memory.previous is not None:
+            x_prev, u_prev = memory.previous
+            raw = self.model.g_pinv(x_prev) @ (x - self.model.f(x_prev)) - u_prev
+            estimate = (1 - self.gain) * memory.estimate + self.gain * raw
+        ua = np.clip(-estimate, -self.bound, self.bound)
+        return ObserverStep(ua, estimate, raw)
+
+    def next_memory(self, step: ObserverStep, x, u) -> ObserverMemory:
+        """The memory the next sample starts from, after ``step`` at x_t with
+        the applied u_t (fresh after a fault or a non-finite u_t)."""
+        fresh = step.state_fault or not np.all(np.isfinite(u))
+        previous = None if fresh else (np.asarray(x, float), np.asarray(u, float))
+        return ObserverMemory(step.estimate, previous)
+
+    def memory(self, context) -> ObserverMemory:
+        """The :class:`ObserverMemory` held in ``context``."""
+        book = _Book(context.get_discrete_state(self._book).CopyToVector())
+        previous = None
+        if book.has_previous:
+            previous = (
+                context.get_discrete_state(self._previous_state).CopyToVector(),
+                context.get_discrete_state(self._previous_control).CopyToVector(),
+            )
+        return ObserverMemory(
+            context.get_discrete_state(self._estimate).CopyToVector(), previous
+        )
+
+    def set_memory(self, context, memory: ObserverMemory):
+        """Stores ``memory`` in ``context``."""
+        n, m = self.model.num_states, self.model.num_inputs
+        self._store(context.get_mutable_discrete_state(), memory, n, m)
+
+    def _store(self, discrete_state, memory, n, m):
+        previous = memory.previous or (np.zeros(n), np.zeros(m))
+        values = (
+            (self._estimate, memory.estimate),
+            (self._previous_state, previous[0]),
+            (self._previous_control, previous[1]),
+            (self._book, [float(memory.previous is not None)]),
+        )
+        for group, value in values:
+            discrete_state.get_mutable_vector(group).SetFromVector(
+                np.nan_to_num(np.asarray(value, dtype=float))
+            )
+
+    def _calc_step(self, context, value):
+        value.set_value(self.step(self.memory(context), self._state_port.Eval(context)))
+
+    def _update(self, context, discrete_state):
+        step = self._step_cache.Eval(context)
+        memory = self.next_memory(
+            step, self._state_port.Eval(context), self._control_port.Eval(context)
+        )
+        self._store(
+            discrete_state, memory, self.model.num_states, self.model.num_inputs
+        )

@@ -32,7 +32,7 @@ class ClosedLoop:
     time_step: float = 0.0
 
 
-def build_closed_loop(model, controller, plant=None):
+def build_closed_loop(model, controller, plant=None, sensor=None):
     """Wires ``controller`` (ports ``state`` → ``control``) to a plant and
     logs, once per sample, x (``state``), u (``control``), h
     (``disturbance``) and every vector output of the controller (x^r, u^m,
@@ -46,19 +46,31 @@ def build_closed_loop(model, controller, plant=None):
             :func:`~drake_deepmpc.controllers.build_tube_mpc_controller`.
         plant: Optional plant `System` with input ``control`` and outputs
             ``state`` and ``disturbance``.
+        sensor: Optional `System` between the plant and the controller
+            (input ``state``, output ``measured_state``, e.g. a
+            :class:`~drake_deepmpc.systems.noisy_sensor.NoisySensor`); its
+            output is logged as ``measured_state``. ``state`` stays the true
+            x_t.
     """
     builder = DiagramBuilder()
     plant = builder.AddNamedSystem("plant", plant or ControlAffinePlant(model))
     if not controller.get_name():
         controller.set_name("controller")
     controller = builder.AddSystem(controller)
-    builder.Connect(plant.GetOutputPort("state"), controller.GetInputPort("state"))
+    measured = plant.GetOutputPort("state")
+    if sensor is not None:
+        sensor = builder.AddNamedSystem("sensor", sensor)
+        builder.Connect(measured, sensor.GetInputPort("state"))
+        measured = sensor.GetOutputPort("measured_state")
+    builder.Connect(measured, controller.GetInputPort("state"))
     builder.Connect(controller.GetOutputPort("control"), plant.GetInputPort("control"))
     Ts = model.time_step
     loggers = {
         "state": LogVectorOutput(plant.GetOutputPort("state"), builder, Ts),
         "disturbance": LogVectorOutput(plant.GetOutputPort("disturbance"), builder, Ts),
     }
+    if sensor is not None:
+        loggers["measured_state"] = LogVectorOutput(measured, builder, Ts)
     for i in range(controller.num_output_ports()):
         port = controller.get_output_port(i)
         vector = port.get_data_type() == PortDataType.kVectorValued

@@ -7,6 +7,7 @@ from collections import Counter
 import numpy as np
 
 from drake_deepmpc.systems.adaptive_output_layer import LearningDiagnostics
+from drake_deepmpc.systems.disturbance_observer import ObserverDiagnostics
 from drake_deepmpc.systems.feature_trainer import TrainingDiagnostics
 from drake_deepmpc.systems.tracking_mpc import MpcDiagnostics, status_name
 
@@ -108,6 +109,34 @@ def learning_metrics(log, ua_max, projection):
         "training_overruns": int(training.overruns),
         "ua_peak_ratio": peak / ua_max if ua_max > 0 else 0.0,
         **{f"at_bound_fraction_{i}": float(np.mean(at_bound[:, i])) for i in range(m)},
+        "utilde_rms_last_50": float(
+            np.sqrt(np.mean(np.sum(utilde[-50:] ** 2, axis=1)))
+        ),
+    }
+
+
+def observer_metrics(log, ua_max):
+    """Metrics of the disturbance observer in an observer-MPC run, named as
+    their :func:`learning_metrics` counterparts.
+
+    Returns:
+        A dict: ``utilde_rms`` (last half) and ``utilde_rms_last_50`` of
+        ũ_t = u^a_t + h(x_t); ``ua_max``; ``ua_peak_ratio`` = max_t
+        ||u^a_t||_inf / u^a_max; ``at_bound_fraction`` = the share of samples
+        with some |u^a_t,i| at u^a_max; ``state_faults``.
+    """
+    ua = log["learning_control"]
+    utilde = ua + log["disturbance"]
+    half = utilde[utilde.shape[0] // 2 :]
+    peak = float(np.max(np.abs(ua)))
+    at_bound = np.max(np.abs(ua), axis=1) >= ua_max * (1 - 1e-9) if ua_max > 0 else 0
+    observer = ObserverDiagnostics(log["observer_diagnostics"].T)
+    return {
+        "utilde_rms": float(np.sqrt(np.mean(np.sum(half**2, axis=1)))),
+        "ua_max": float(ua_max),
+        "state_faults": int(np.sum(observer.state_fault)),
+        "ua_peak_ratio": peak / ua_max if ua_max > 0 else 0.0,
+        "at_bound_fraction": float(np.mean(at_bound)),
         "utilde_rms_last_50": float(
             np.sqrt(np.mean(np.sum(utilde[-50:] ** 2, axis=1)))
         ),

@@ -6,8 +6,18 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 #: One colour per signal, the same in every figure.
-COLORS = {"reference": "black", "tube": "tab:blue", "deep": "tab:red"}
-LABELS = {"reference": "reference $x^r$", "tube": "tube MPC", "deep": "Deep MPC"}
+COLORS = {
+    "reference": "black",
+    "tube": "tab:blue",
+    "deep": "tab:red",
+    "observer": "tab:olive",
+}
+LABELS = {
+    "reference": "reference $x^r$",
+    "tube": "tube MPC",
+    "deep": "Deep MPC",
+    "observer": "observer MPC",
+}
 
 
 def plot_states(model, results):

@@ -67,6 +67,10 @@ class ExperimentConfig:
     # The budget [s] of one sample's computation: a longer sample is a
     # deadline miss. None: the model's Ts.
     deadline: float | None = None
+    # Measurement noise for every controller alike: one standard deviation
+    # per state of x̃_t = x_t + v_t (empty: the exact state); see NoisySensor.
+    measurement_noise: list[float] = field(default_factory=list)
+    noise_seed: int = 0
 
     def validate(self):
         """ValueError naming the field unless the experiment can run (the
@@ -85,7 +89,15 @@ class ExperimentConfig:
             "[0, 1]",
         )
         self.model.validate()
-        self.authority_estimation.validate(len(self.model.state_lower))
+        n = len(self.model.state_lower)
+        self.authority_estimation.validate(n)
+        noise = list(self.measurement_noise)
+        require(
+            len(noise) in (0, n) and all(v >= 0 for v in noise),
+            "measurement_noise",
+            noise,
+            f"empty (no noise) or a list of {n} numbers >= 0",
+        )
 
 
 PAPER_CONFIG = "paper.yaml"

@@ -14,7 +14,12 @@ from drake_deepmpc.config import replace
 from drake_deepmpc.controllers import CONTROLLERS
 from drake_deepmpc.experiments.authority import estimate_learning_authority
 from drake_deepmpc.experiments.config import ExperimentConfig, make_skid_steer
-from drake_deepmpc.metrics import closed_loop_metrics, learning_metrics
+from drake_deepmpc.metrics import (
+    closed_loop_metrics,
+    learning_metrics,
+    observer_metrics,
+)
+from drake_deepmpc.systems.noisy_sensor import NoisySensor
 
 
 @dataclass
@@ -41,8 +46,10 @@ def run_controller(
     realtime=False,
     deadline=None,
     reference_plan=None,
+    measurement_noise=None,
+    noise_seed=0,
 ) -> RunResult:
-    """Builds controller ``name`` ("tube" or "deep"), closes the loop on
+    """Builds controller ``name`` ("tube", "deep" or "observer"), closes the loop on
     ``model``'s plant and runs ``steps`` samples with the Simulator (with a
     progress bar on stderr if ``progress``).
 
@@ -54,6 +61,10 @@ def run_controller(
         deadline: The budget [s] of a sample's computation (None: Ts).
         reference_plan: The governor's plan from x_0, if another controller
             on the same model and config has it.
+        measurement_noise: σ per state of a :class:`NoisySensor` between
+            the plant and the controller (None or empty: the exact state);
+            the metrics are of the true state.
+        noise_seed: The sensor's seed.
     """
     controller = CONTROLLERS[name](
         model,
@@ -61,7 +72,10 @@ def run_controller(
         name=f"{name}_mpc_controller",
         reference_plan=reference_plan,
     )
-    loop = build_closed_loop(model, controller)
+    sensor = None
+    if measurement_noise is not None and len(measurement_noise):
+        sensor = NoisySensor(model.time_step, measurement_noise, noise_seed)
+    loop = build_closed_loop(model, controller, sensor=sensor)
     context = loop.diagram.CreateDefaultContext()
     if load_from is not None:
         load_network(load_from, loop.controller, context)
@@ -77,14 +91,14 @@ def run_controller(
     reference = np.vstack([log["state_reference"][:, :n], final_reference])
     plan = governor.get_plan(governor_context)
     metrics = closed_loop_metrics(model, log, reference, plan.cost, deadline)
-    if "learning_control" in log.signals:
-        metrics |= learning_metrics(
-            log,
-            controller_config.learning_authority,
-            loop.controller.layer().projection,
-        )
     layer = getattr(loop.controller, "layer", None)
     projection = layer().projection if layer else None
+    if layer is not None:
+        metrics |= learning_metrics(
+            log, controller_config.learning_authority, projection
+        )
+    elif hasattr(loop.controller, "observer"):
+        metrics |= observer_metrics(log, controller_config.learning_authority)
     return RunResult(name, log, metrics, reference, governor.default_plan, projection)
 
 
@@ -123,6 +137,8 @@ def run_experiment(
             realtime=realtime,
             deadline=config.deadline,
             reference_plan=plan,
+            measurement_noise=config.measurement_noise,
+            noise_seed=config.noise_seed,
             **network,
         )
         plan = results[name].reference_plan

@@ -1,4 +1,4 @@
-"""The learning-authority study: tube and Deep MPC over a grid of u^a_max,
+"""The learning-authority study: tube, Deep and observer MPC over a grid of u^a_max,
 seeds (initial states), output-layer projections and disturbance scales, on
 any `concurrent.futures.Executor`.
 
@@ -35,6 +35,8 @@ from drake_deepmpc.systems.reference_governor import InfeasibleReferenceError
 #: The metrics kept per controller in the sweep's table.
 METRICS = ("tracking_rms", "final_error", "max_abs_u", "mpc_failures")
 DEEP_METRICS = ("utilde_rms", "projection_active_fraction", "ua_peak_ratio")
+#: The controllers each point runs.
+SWEPT = ("tube", "deep", "observer")
 
 
 @dataclass(frozen=True)
@@ -83,7 +85,8 @@ def _scaled(model_config, point, x0=None):
 
 
 def run_point(config: ExperimentConfig, point: SweepPoint) -> dict:
-    """Tube and Deep MPC at ``point``: a pure function of its arguments."""
+    """Tube, Deep and observer MPC at ``point`` (with the config's
+    measurement noise): a pure function of its arguments."""
     from drake_deepmpc.experiments.paper import run_controller
 
     base = make_skid_steer(config.model)
@@ -104,11 +107,15 @@ def run_point(config: ExperimentConfig, point: SweepPoint) -> dict:
         "seed": point.seed,
     }
     row |= {f"x0_{i}": float(v) for i, v in enumerate(x0)}
+    noise = {
+        "measurement_noise": config.measurement_noise,
+        "noise_seed": config.noise_seed,
+    }
     try:
-        tube = run_controller("tube", model, controller, config.steps)
-        deep = run_controller(
-            "deep", model, controller, config.steps, reference_plan=tube.reference_plan
-        )
+        tube = run_controller("tube", model, controller, config.steps, **noise)
+        plan = {"reference_plan": tube.reference_plan, **noise}
+        deep = run_controller("deep", model, controller, config.steps, **plan)
+        observer = run_controller("observer", model, controller, config.steps, **plan)
     except (RuntimeError, ValueError) as error:
         # A run that fails is recorded, not raised: the sweep goes on.
         if isinstance(error, InfeasibleReferenceError):
@@ -116,17 +123,13 @@ def run_point(config: ExperimentConfig, point: SweepPoint) -> dict:
         else:
             report = AuthorityReport(point.ua_max, np.nan, np.nan, 0)
             report.warnings.append(f"the run raised {type(error).__name__}: {error}")
-        row |= {f"{c}_{k}": np.nan for c in ("tube", "deep") for k in METRICS}
+        row |= {f"{c}_{k}": np.nan for c in SWEPT for k in METRICS}
         row |= {f"deep_{k}": np.nan for k in DEEP_METRICS}
-        row |= {
-            "feasible": 0,
-            "tube_mpc_failures": config.steps,
-            "deep_mpc_failures": config.steps,
-        }
+        row |= {"feasible": 0} | {f"{c}_mpc_failures": config.steps for c in SWEPT}
     else:
         report = authority_report(model, deep.log, point.ua_max, deep.projection)
         row["feasible"] = 1
-        for name, result in (("tube", tube), ("deep", deep)):
+        for name, result in (("tube", tube), ("deep", deep), ("observer", observer)):
             row |= {f"{name}_{k}": float(result.metrics[k]) for k in METRICS}
         row |= {f"deep_{k}": float(deep.metrics[k]) for k in DEEP_METRICS}
     row |= {
@@ -233,6 +236,7 @@ def summarize(result: SweepResult):
                 "feasible": int(sum(r["feasible"] for r in rows)),
                 "tube_tracking_rms": stat("tube_tracking_rms"),
                 "deep_tracking_rms": stat("deep_tracking_rms"),
+                "observer_tracking_rms": stat("observer_tracking_rms"),
                 "deep_utilde_rms": stat("deep_utilde_rms"),
                 "projection_active": stat("deep_projection_active_fraction"),
                 "ua_peak_ratio": stat("deep_ua_peak_ratio"),
@@ -254,7 +258,8 @@ def format_summary(result: SweepResult, steps):
     lines = [
         f"Algorithm 1: u^a_max = {algorithm1}",
         f"{'proj.':>6} {'scale':>5} {'u^a_max':>8} {'runs':>4} {'ok':>3} "
-        f"{'tube rms':>17} {'deep rms':>17} {'deep ũ rms':>17} {'proj. act.':>10} "
+        f"{'tube rms':>17} {'deep rms':>17} {'observer rms':>17} "
+        f"{'deep ũ rms':>17} {'proj. act.':>10} "
         f"{'peak/ua':>7} {'MPC fail/run':>12} {'starved':>7}",
     ]
     for s in summarize(result):
@@ -266,6 +271,7 @@ def format_summary(result: SweepResult, steps):
             f"{s['projection']:>6} {s['disturbance_scale']:5.2g} {s['ua_max']:8.3f} "
             f"{s['runs']:4d} {s['feasible']:3d} "
             f"{pm(s['tube_tracking_rms'])} {pm(s['deep_tracking_rms'])} "
+            f"{pm(s['observer_tracking_rms'])} "
             f"{pm(s['deep_utilde_rms'])} {s['projection_active'][0]:10.2f} "
             f"{s['ua_peak_ratio'][0]:7.2f} {s['mpc_failures_per_run']:12.2f} "
             f"{s['starved']:7d}"
@@ -304,10 +310,11 @@ def plot_sweep(result: SweepResult, steps):
             series = [("deep_tracking_rms", f"Deep MPC ({projection})")]
             if projection == projections[0]:
                 series.append(("tube_tracking_rms", "tube MPC"))
+                series.append(("observer_tracking_rms", "observer MPC"))
             for key, label in series:
                 style, color = styles.get(projection, ("-", "tab:gray"))
-                if key.startswith("tube"):
-                    style, color = "--", COLORS["tube"]
+                if key.startswith(("tube", "observer")):
+                    style, color = "--", COLORS[key.split("_")[0]]
                 mean = np.array([s[key][0] for s in rows])
                 std = np.array([s[key][1] for s in rows])
                 ax.plot(ua, mean, style, marker="o", color=color, label=label)

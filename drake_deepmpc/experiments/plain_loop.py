@@ -17,6 +17,10 @@ from drake_deepmpc.systems.adaptive_output_layer import (
     AdaptiveOutputLayer,
     LearningMemory,
 )
+from drake_deepmpc.systems.disturbance_observer import (
+    DisturbanceObserver,
+    ObserverMemory,
+)
 from drake_deepmpc.systems.feature_trainer import FeatureTrainer
 from drake_deepmpc.systems.reference_governor import (
     ReferenceGovernor,
@@ -46,10 +50,11 @@ class PlainLoopResult:
         return sum(np.asarray(t) for t in self.times.values())
 
 
-def run_plain_loop(model, config, steps, learning=True, x0=None):
-    """Runs Algorithm 3 (``learning``) or tube MPC for ``steps`` samples on
-    the true plant, with the same systems' pure functions (and the same
-    programs) the diagram uses.
+def run_plain_loop(model, config, steps, learning=True, x0=None, observer=False):
+    """Runs Algorithm 3 (``learning``), observer MPC (``observer``, with
+    ``learning`` false) or tube MPC for ``steps`` samples on the true plant,
+    with the same systems' pure functions (and the same programs) the
+    diagram uses.
 
     Returns:
         A :class:`PlainLoopResult`.
@@ -72,6 +77,11 @@ def run_plain_loop(model, config, steps, learning=True, x0=None):
             np.zeros((0, model.num_states)), np.zeros((0, model.num_inputs)), None
         )
         trainer_state = trainer.initial_state(params0)
+    if observer:
+        if learning:
+            raise ValueError("observer=True needs learning=False")
+        dob = DisturbanceObserver(model, config)
+        dob_memory = ObserverMemory(np.zeros(model.num_inputs), None)
     times = {"adaptation": [], "buffer": [], "mpc": []}
     previous, states, controls, failures = None, [x], [], 0
     waits = np.zeros(steps)
@@ -84,6 +94,9 @@ def run_plain_loop(model, config, steps, learning=True, x0=None):
             waits[t] = trainer_state.wait_so_far() - waited
             step = layer.step(memory, x, offer)
             ua = step.learning_control
+        elif observer:
+            dob_step = dob.step(dob_memory, x)
+            ua = dob_step.learning_control
         times["adaptation"].append(time.perf_counter() - start - waits[t])
         xr, ur = reference_preview(plan, t, mpc.horizon)
         start = time.perf_counter()
@@ -91,6 +104,8 @@ def run_plain_loop(model, config, steps, learning=True, x0=None):
         times["mpc"].append(time.perf_counter() - start)
         failures += not ms.solved
         u = ua + ms.control
+        if observer:
+            dob_memory = dob.next_memory(dob_step, x, u)
         if learning:
             # Algorithm 3's bookkeeping at the end of sample t.
             new_state = trainer.advance(

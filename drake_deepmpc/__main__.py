@@ -52,7 +52,7 @@ def _parser():
     )
     run.set_defaults(handler=_run)
     grid = commands.add_parser(
-        "sweep", help="tube vs Deep MPC over a grid of u^a_max and seeds"
+        "sweep", help="tube, Deep and observer MPC over a grid of u^a_max and seeds"
     )
     _add_common(grid, solver_default="clarabel")
     grid.add_argument(

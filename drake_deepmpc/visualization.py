@@ -14,7 +14,11 @@ from pydrake.math import RigidTransform, RotationMatrix
 #: Lateral position of the crop rows [m]: just outside the lane y ∈ [−0.5, 0.5].
 CROP_ROW_Y = 0.6
 ROBOT_SIZE = (0.5, 0.35, 0.2)  # length, width, height [m]
-RUN_COLORS = {"tube": Rgba(0.12, 0.47, 0.71, 1), "deep": Rgba(0.84, 0.15, 0.16, 1)}
+RUN_COLORS = {
+    "tube": Rgba(0.12, 0.47, 0.71, 1),
+    "deep": Rgba(0.84, 0.15, 0.16, 1),
+    "observer": Rgba(0.74, 0.74, 0.13, 1),
+}
 
 
 def render_diagram(diagram, path, max_depth=1):

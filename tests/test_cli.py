@@ -35,7 +35,8 @@ def test_run_writes_metrics_logs_and_figures(tmp_path, capsys):
         }
         log = np.load(tmp_path / f"{name}.npz")
         assert log["states"].shape == (9, 5)
-    assert set(metrics) == {"tube", "deep"}
+    assert set(metrics) == {"tube", "deep", "observer"}
+    assert metrics["observer"]["ua_peak_ratio"] <= 1 + 1e-9
     assert set(metrics["deep"]) >= {
         "utilde_rms",
         "projection_active_fraction",

@@ -108,12 +108,12 @@ def test_a_run_whose_solver_fails_warns_and_records_the_statuses(tmp_path, capsy
     assert main([*args, "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     warnings = [line for line in out.splitlines() if "solver snopt failed" in line]
-    assert len(warnings) == 2  # tube and deep
+    assert len(warnings) == 3  # tube, deep and observer
     assert "IterationLimit ×" in warnings[0] and "of 6 samples" in warnings[0]
     # The authority is not blamed for the solver's failures.
     assert "Lower the learning authority" not in out
     metrics = json.loads((tmp_path / "metrics.json").read_text())
-    for name in ("tube", "deep"):
+    for name in ("tube", "deep", "observer"):
         statuses = metrics[name]["mpc_statuses"]
         assert sum(statuses.values()) == 6
         assert statuses.get("IterationLimit", 0) == metrics[name]["mpc_failures"] > 0

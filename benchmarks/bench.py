@@ -416,7 +416,7 @@ def report(steps, scaling_steps, soak_samples):
         "## 8, 9. Start-up, the governor, the sweep",
         "",
         f"- `python -m drake_deepmpc run --solver clarabel` (a whole process: imports, "
-        f"two 100-sample runs, metrics, figures): median {startup[0]:.2f} s, max "
+        f"every controller's 100-sample run, metrics, figures): median {startup[0]:.2f} s, max "
         f"{startup[1]:.2f} s (3 runs).",
     ]
     lines += [

@@ -57,6 +57,16 @@ class _GovernedMpc(Diagram):
         for name in _GOVERNOR_OUTPUTS:
             builder.ExportOutput(self._governor.GetOutputPort(name), name)
 
+    def _add_control_sum(self, builder, model, learning_control):
+        """u_t = u^a_t + u^m_t, with u^a_t also bounding the MPC's first input
+        (eq. 10); exported as ``control``. Returns the adder."""
+        adder = builder.AddNamedSystem("control_sum", Adder(2, model.num_inputs))
+        builder.Connect(learning_control, self._mpc.GetInputPort("learning_control"))
+        builder.Connect(learning_control, adder.get_input_port(0))
+        builder.Connect(self._mpc.GetOutputPort("mpc_control"), adder.get_input_port(1))
+        builder.ExportOutput(adder.get_output_port(), "control")
+        return adder
+
     def _build(self, builder, name):
         builder.BuildInto(self)
         if name:
@@ -231,19 +241,16 @@ class DeepMpcController(_GovernedMpc):
             self._trainer,
             self._mpc,
         )
-        adder = builder.AddNamedSystem("control_sum", Adder(2, model.num_inputs))
         builder.ConnectInput("state", layer.GetInputPort("state"))
         ua = layer.GetOutputPort("learning_control")
         um = mpc.GetOutputPort("mpc_control")
-        for port in (mpc.GetInputPort("learning_control"), adder.get_input_port(0)):
-            builder.Connect(ua, port)
+        self._add_control_sum(builder, model, ua)
         if buffer.HasInputPort("state"):  # labels: the network's output
             builder.ConnectInput("state", buffer.GetInputPort("state"))
             builder.Connect(ua, buffer.GetInputPort("learning_control"))
         else:  # labels: the measured disturbance
             for name in ("previous_state", "disturbance_estimate"):
                 builder.Connect(layer.GetOutputPort(name), buffer.GetInputPort(name))
-        builder.Connect(um, adder.get_input_port(1))
         builder.Connect(um, layer.GetInputPort("mpc_control"))
         builder.Connect(
             buffer.GetOutputPort("replay_buffer"), trainer.GetInputPort("replay_buffer")
@@ -255,7 +262,6 @@ class DeepMpcController(_GovernedMpc):
             trainer.GetOutputPort("hidden_parameters"),
             layer.GetInputPort("hidden_parameters"),
         )
-        builder.ExportOutput(adder.get_output_port(), "control")
 
     def layer(self) -> AdaptiveOutputLayer:
         """The :class:`AdaptiveOutputLayer`."""
@@ -332,14 +338,11 @@ class ObserverMpcController(_GovernedMpc):
         observer = self._observer = builder.AddNamedSystem(
             "disturbance_observer", DisturbanceObserver(model, config)
         )
-        adder = builder.AddNamedSystem("control_sum", Adder(2, model.num_inputs))
         builder.ConnectInput("state", observer.GetInputPort("state"))
-        ua = observer.GetOutputPort("learning_control")
-        builder.Connect(ua, self._mpc.GetInputPort("learning_control"))
-        builder.Connect(ua, adder.get_input_port(0))
-        builder.Connect(self._mpc.GetOutputPort("mpc_control"), adder.get_input_port(1))
+        adder = self._add_control_sum(
+            builder, model, observer.GetOutputPort("learning_control")
+        )
         builder.Connect(adder.get_output_port(), observer.GetInputPort("control"))
-        builder.ExportOutput(adder.get_output_port(), "control")
         self._export_diagnostics(builder)
         for name_ in (
             "learning_control",

@@ -91,27 +91,40 @@ def learning_metrics(log, ua_max, projection):
         of samples in which column i of K_t lies on the projection's bound;
         ``utilde_rms_last_50`` = the ũ rms over the last 50 samples.
     """
-    utilde = log["learning_control"] + log["disturbance"]
-    half = utilde[utilde.shape[0] // 2 :]
-    m = utilde.shape[1]
-    K = log["output_layer"].reshape(utilde.shape[0], -1, m)
+    samples, m = log["learning_control"].shape
+    K = log["output_layer"].reshape(samples, -1, m)
     at_bound = projection.norms(K) >= projection.radius * (1 - 1e-9)
-    peak = float(np.max(np.abs(log["learning_control"])))
     learning = LearningDiagnostics(log["learning_diagnostics"].T)
     training = TrainingDiagnostics(log["training_diagnostics"][-1])
+    shared = _learning_control_metrics(log, ua_max)
     return {
-        "utilde_rms": float(np.sqrt(np.mean(np.sum(half**2, axis=1)))),
+        "utilde_rms": shared["utilde_rms"],
         "projection_active_fraction": float(np.mean(learning.projection_active)),
-        "ua_max": float(ua_max),
+        "ua_max": shared["ua_max"],
         "state_faults": int(np.sum(learning.state_fault)),
         "training_rejections": int(training.rejected),
         "training_round_ms_max": float(training.round_ms_max),
         "training_overruns": int(training.overruns),
-        "ua_peak_ratio": peak / ua_max if ua_max > 0 else 0.0,
+        "ua_peak_ratio": shared["ua_peak_ratio"],
         **{f"at_bound_fraction_{i}": float(np.mean(at_bound[:, i])) for i in range(m)},
-        "utilde_rms_last_50": float(
-            np.sqrt(np.mean(np.sum(utilde[-50:] ** 2, axis=1)))
-        ),
+        "utilde_rms_last_50": shared["utilde_rms_last_50"],
+    }
+
+
+def _learning_control_metrics(log, ua_max):
+    """What Deep and observer MPC share: ũ_t = u^a_t + h(x_t) rms over the
+    last half and the last 50 samples, u^a_max and the peak |u^a| / u^a_max."""
+    ua = log["learning_control"]
+    utilde = ua + log["disturbance"]
+
+    def rms(rows):
+        return float(np.sqrt(np.mean(np.sum(rows**2, axis=1))))
+
+    return {
+        "utilde_rms": rms(utilde[utilde.shape[0] // 2 :]),
+        "ua_max": float(ua_max),
+        "ua_peak_ratio": float(np.max(np.abs(ua))) / ua_max if ua_max > 0 else 0.0,
+        "utilde_rms_last_50": rms(utilde[-50:]),
     }
 
 
@@ -126,18 +139,14 @@ def observer_metrics(log, ua_max):
         with some |u^a_t,i| at u^a_max; ``state_faults``.
     """
     ua = log["learning_control"]
-    utilde = ua + log["disturbance"]
-    half = utilde[utilde.shape[0] // 2 :]
-    peak = float(np.max(np.abs(ua)))
     at_bound = np.max(np.abs(ua), axis=1) >= ua_max * (1 - 1e-9) if ua_max > 0 else 0
     observer = ObserverDiagnostics(log["observer_diagnostics"].T)
+    shared = _learning_control_metrics(log, ua_max)
     return {
-        "utilde_rms": float(np.sqrt(np.mean(np.sum(half**2, axis=1)))),
-        "ua_max": float(ua_max),
+        "utilde_rms": shared["utilde_rms"],
+        "ua_max": shared["ua_max"],
         "state_faults": int(np.sum(observer.state_fault)),
-        "ua_peak_ratio": peak / ua_max if ua_max > 0 else 0.0,
+        "ua_peak_ratio": shared["ua_peak_ratio"],
         "at_bound_fraction": float(np.mean(at_bound)),
-        "utilde_rms_last_50": float(
-            np.sqrt(np.mean(np.sum(utilde[-50:] ** 2, axis=1)))
-        ),
+        "utilde_rms_last_50": shared["utilde_rms_last_50"],
     }

@@ -5,9 +5,6 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import LogVectorOutput
 
 from drake_deepmpc.__main__ import main
 from drake_deepmpc.checkpoint import load_network, save_network
@@ -167,39 +164,22 @@ def test_injected_faults_are_survived_and_reported(robot):
     trainer = controller.trainer()
     trainer.train = lambda params, *args: np.full_like(params, np.nan)
     # ... and the measured state is NaN at samples 8 and 9.
-    builder = DiagramBuilder()
-    plant = builder.AddSystem(ControlAffinePlant(robot))
-    sensor = builder.AddSystem(FaultySensor(robot, steps=(8, 9)))
-    builder.AddSystem(controller)
-    builder.Connect(plant.GetOutputPort("state"), sensor.get_input_port(0))
-    builder.Connect(sensor.get_output_port(0), controller.get_input_port_state())
-    builder.Connect(controller.get_output_port_control(), plant.GetInputPort("control"))
-    Ts = robot.time_step
-    logs = {
-        name: LogVectorOutput(controller.GetOutputPort(name), builder, Ts)
-        for name in (
-            "control",
-            "mpc_diagnostics",
-            "learning_diagnostics",
-            "training_diagnostics",
-        )
-    }
-    diagram = builder.Build()
-    simulator = Simulator(diagram)
-    context = simulator.get_mutable_context()
+    loop = build_closed_loop(
+        robot, controller, sensor=FaultySensor(robot, steps=(8, 9))
+    )
+    context = loop.diagram.CreateDefaultContext()
     # The solver raises at samples 3, 4 and 17 of this context's program ...
     mpc = controller.mpc()
     program = mpc.get_program(mpc.GetMyContextFromRoot(context))
     real_solve = program.solve
 
     def failing_solve(states, inputs):
-        if round(context.get_time() / Ts) in (3, 4, 17):
+        if round(context.get_time() / robot.time_step) in (3, 4, 17):
             raise RuntimeError("injected solver failure")
         return real_solve(states, inputs)
 
     program.solve = failing_solve
-    simulator.AdvanceTo(34.5 * Ts)  # 35 samples; T_1 = 10, T_2 = 20, T_3 = 30
-    data = {name: log.FindLog(context).data().T for name, log in logs.items()}
+    data = simulate(loop, 35, context)  # T_1 = 10, T_2 = 20, T_3 = 30
     u = data["control"]
     assert u.shape == (35, 2)
     assert np.all(np.isfinite(u)) and np.max(np.abs(u)) <= robot.u_max
@@ -218,8 +198,7 @@ def test_injected_faults_are_survived_and_reported(robot):
     np.testing.assert_array_equal(learning.feature_version, 0)
     training = TrainingDiagnostics(data["training_diagnostics"][-1])
     assert (training.released, training.rejected) == (0, 3)
-    state = plant.GetMyContextFromRoot(context).get_discrete_state_vector()
-    assert np.all(np.isfinite(state.CopyToVector()))
+    assert np.all(np.isfinite(data.states[-1]))
 
 
 @pytest.fixture(scope="module")

@@ -14,6 +14,7 @@ N                  ``TrackingMpcConfig.horizon``
 Q, R, Q_f          ``TrackingMpcConfig.{state,input,terminal}_weights``
 N (eq. 8)          ``ReferenceGovernorConfig.horizon``
 X_r, U_r factor    ``ReferenceGovernorConfig.tightening``
+X_r's centre       ``ReferenceGovernorConfig.tightening_center``
 θ (eq. 14)         ``LearningConfig.adaptation_rate``
 p̄, ε               ``LearningConfig.buffer_capacity``, ``novelty_threshold``
 γ (observer)       ``ObserverConfig.gain``
@@ -34,6 +35,10 @@ from drake_deepmpc.trajectory_program import EXACT_SOLVERS, NLP_SOLVERS, QP_SOLV
 
 #: The values of ``learning.labels``.
 LABELS = ("output", "disturbance")
+
+#: The values of ``governor.tightening_center``: the point c that X is shrunk
+#: about, X_r = c + tightening·(X − c).
+TIGHTENING_CENTERS = ("origin", "box_center", "setpoint")
 
 
 def require(ok, name, value, allowed):
@@ -108,6 +113,9 @@ class ReferenceGovernorConfig:
 
     horizon: int = 100  # N_ref
     tightening: float = 0.9  # X_r = 0.9 X, U_r = 0.9 Ū
+    # The centre c of X_r = c + tightening·(X − c): "origin" (the paper; X
+    # must contain 0), "box_center" (the centre of X) or "setpoint" (x^s).
+    tightening_center: str = "origin"
     solver: str = "snopt"
     max_iterations: int = 3000
 
@@ -116,6 +124,12 @@ class ReferenceGovernorConfig:
         _require_at_least_one(self, "governor", ("horizon", "max_iterations"))
         require(
             0 < self.tightening <= 1, "governor.tightening", self.tightening, "(0, 1]"
+        )
+        require(
+            self.tightening_center in TIGHTENING_CENTERS,
+            "governor.tightening_center",
+            self.tightening_center,
+            f"one of {TIGHTENING_CENTERS}",
         )
         require(
             self.solver in NLP_SOLVERS,

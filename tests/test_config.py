@@ -33,6 +33,17 @@ def test_dumped_config_loads_back_equal():
     assert yaml_load_typed(schema=ExperimentConfig, data=dump_config(config)) == config
 
 
+def test_tightening_center_loads_from_yaml_and_defaults_to_the_origin():
+    assert ReferenceGovernorConfig().tightening_center == "origin"
+    loaded = yaml_load_typed(
+        schema=ControllerConfig, data="governor: {tightening_center: box_center}"
+    )
+    assert loaded.governor.tightening_center == "box_center"
+    loaded.governor.tightening_center = "middle"
+    with pytest.raises(ValueError, match="one of .'origin', 'box_center', 'setpoint'"):
+        loaded.governor.validate()
+
+
 def test_old_imports_still_work():
     from drake_deepmpc import config as old
 
@@ -87,6 +98,10 @@ def test_missing_config_file_is_a_clear_error(tmp_path):
         ),
         (dict(governor=ReferenceGovernorConfig(solver="osqp")), "governor.solver"),
         (dict(governor=ReferenceGovernorConfig(tightening=1.5)), "governor.tightening"),
+        (
+            dict(governor=ReferenceGovernorConfig(tightening_center="middle")),
+            "governor.tightening_center",
+        ),
         (
             dict(learning=LearningConfig(adaptation_rate=1.0)),
             "learning.adaptation_rate",

@@ -2,7 +2,15 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from drake_deepmpc.config import ControllerConfig, ReferenceGovernorConfig, replace
+from drake_deepmpc.closed_loop import build_closed_loop, simulate
+from drake_deepmpc.config import (
+    ControllerConfig,
+    ReferenceGovernorConfig,
+    TrackingMpcConfig,
+    replace,
+)
+from drake_deepmpc.controllers import build_tube_mpc_controller
+from drake_deepmpc.models import ControlAffineModel
 from drake_deepmpc.systems.reference_governor import (
     GovernorDiagnostics,
     InfeasibleReferenceError,
@@ -128,3 +136,81 @@ def test_a_given_default_plan_is_used_and_checked(robot, controller_config, gove
     wrong = replace(governor.default_plan, states=governor.default_plan.states[:-1])
     with pytest.raises(ValueError, match="default_plan"):
         ReferenceGovernor(robot, controller_config, wrong)
+
+
+class _UprightPendulum(ControlAffineModel):
+    """A pendulum balanced upright at θ = π: its X excludes the origin."""
+
+    def __init__(self):
+        super().__init__(
+            time_step=0.05,
+            state_lower=[np.pi - 0.6, -1.5],
+            state_upper=[np.pi + 1.0, 1.5],
+            u_max=3.0,
+            initial_state=[np.pi - 0.5, 0.0],
+            state_setpoint=[np.pi, 0.0],
+        )
+
+    def f(self, x):
+        q, qd = x
+        acc = -9.81 / 0.5 * np.sin(q) - 0.1 * qd
+        return np.array([q + 0.05 * qd, qd + 0.05 * acc])
+
+    def g(self, x):
+        return np.array([[0.0], [0.05 / (0.5 * 0.5**2)]])
+
+    def h(self, x):
+        return np.array([-0.2 * x[1]])
+
+
+def _upright_config(center):
+    return ControllerConfig(
+        learning_authority=0.5,
+        mpc=TrackingMpcConfig(
+            state_weights=[10.0, 0.1], input_weights=[0.1], terminal_weights=[1e3] * 2
+        ),
+        governor=ReferenceGovernorConfig(horizon=40, tightening_center=center),
+    )
+
+
+@pytest.mark.parametrize(
+    "center, c",
+    [("box_center", [np.pi + 0.2, 0.0]), ("setpoint", [np.pi, 0.0])],
+)
+def test_tightening_about_a_centre_inside_x(center, c):
+    model = _UprightPendulum()
+    config = _upright_config(center)
+    lo, hi, u_bound = tightened_sets(model, config)
+    np.testing.assert_allclose(lo, c + 0.9 * (model.state_lower - c))
+    np.testing.assert_allclose(hi, c + 0.9 * (model.state_upper - c))
+    assert u_bound == pytest.approx(0.9 * (3.0 - 0.5))
+    plan = ReferenceGovernor(model, config).default_plan
+    X = plan.states[1:]
+    assert np.all(X >= lo - 1e-9) and np.all(X <= hi + 1e-9)
+    # The shrunken bound on θ̇ (1.35 < 1.5) is what holds the swing-up back.
+    assert np.max(X[:, 1]) == pytest.approx(hi[1], abs=1e-6)
+
+
+def test_a_closed_loop_runs_with_x_away_from_the_origin():
+    model = _UprightPendulum()
+    config = _upright_config("setpoint")
+    loop = build_closed_loop(model, build_tube_mpc_controller(model, config))
+    log = simulate(loop, 20)
+    assert model.state_violation(log.states) == 0.0
+    assert np.all(np.abs(log["control"]) <= model.u_max + 1e-9)
+
+
+def test_tightening_about_the_origin_needs_the_origin_in_x():
+    model = _UprightPendulum()
+    with pytest.raises(ValueError, match="tightening_center='origin'.*contain it"):
+        ReferenceGovernor(model, _upright_config("origin"))
+
+
+def test_origin_tightening_is_the_paper_scaling(robot, controller_config):
+    lo, hi, _ = tightened_sets(robot, controller_config)
+    np.testing.assert_array_equal(
+        lo, controller_config.governor.tightening * robot.state_lower
+    )
+    np.testing.assert_array_equal(
+        hi, controller_config.governor.tightening * robot.state_upper
+    )

@@ -40,23 +40,41 @@ class ReferencePlan:
 def tightened_sets(model, config):
     """(x_lower, x_upper, u_bound) of X_r and U_r (§4 heuristic).
 
-    X_r is the box X with its bounds multiplied by ``governor.tightening``
-    (the paper's 0.9), which shrinks X about the origin; U_r is Ū =
-    {||u||_inf <= u_max − u^a_max} scaled by the same factor.
+    X_r = c + tightening·(X − c) shrinks the box X about the centre c of
+    ``governor.tightening_center``: the origin (the paper's X_r = 0.9 X), the
+    centre of X or the set-point x^s. U_r is Ū = {||u||_inf <= u_max −
+    u^a_max} scaled by the same factor (Ū is symmetric about 0).
+
+    Raises:
+        ValueError: if the ``governor`` section is invalid.
     """
-    factor = config.governor.tightening
+    gov = config.governor
+    gov.validate()
+    factor = gov.tightening
+    lower, upper = model.state_lower, model.state_upper
+    center = {
+        "origin": np.zeros_like(lower),
+        "box_center": (lower + upper) / 2,
+        "setpoint": model.state_setpoint,
+    }[gov.tightening_center]
     u_bar = model.u_max - config.learning_authority
-    return factor * model.state_lower, factor * model.state_upper, factor * u_bar
+    return (
+        center + factor * (lower - center),
+        center + factor * (upper - center),
+        factor * u_bar,
+    )
 
 
 def check_tightened_sets(model, config):
-    """ValueError unless the origin lies in X (so scaling tightens) and the
-    set-point lies in X_r."""
-    if np.any(model.state_lower > 0) or np.any(model.state_upper < 0):
+    """ValueError unless the tightening shrinks X (about the origin, X must
+    contain it) and the set-point lies in X_r."""
+    outside = np.any(model.state_lower > 0) or np.any(model.state_upper < 0)
+    if config.governor.tightening_center == "origin" and outside:
         raise ValueError(
-            "governor.tightening scales the box X about the origin, so X must "
-            f"contain it: state_lower={model.state_lower}, "
-            f"state_upper={model.state_upper}"
+            "governor.tightening_center='origin' scales the box X about the "
+            f"origin, so X must contain it: state_lower={model.state_lower}, "
+            f"state_upper={model.state_upper}; allowed: X containing the origin, "
+            "or governor.tightening_center 'box_center' or 'setpoint'"
         )
     lo, hi, _ = tightened_sets(model, config)
     xs = model.state_setpoint

@@ -1,8 +1,12 @@
 import numpy as np
 import pytest
+from pydrake.systems.analysis import Simulator
 
+from drake_deepmpc.config import ControllerConfig, TrackingMpcConfig
+from drake_deepmpc.controllers import build_deep_mpc_controller
 from drake_deepmpc.models.control_affine import ControlAffineModel
 from drake_deepmpc.models.skid_steer import SkidSteerRobot
+from drake_deepmpc.systems.plant import ControlAffinePlant
 
 
 def test_one_step_matches_eq18_by_hand(robot):
@@ -113,3 +117,75 @@ def test_state_violation(robot):
     x = robot.state_setpoint.copy()
     x[1] = 0.75
     assert robot.state_violation(x) == pytest.approx(0.25)
+
+
+class _Shaped(ControlAffineModel):
+    """A double integrator whose f, g or h returns the shape it is given."""
+
+    def __init__(self, f_shape=(2,), g_shape=(2, 1), h_shape=None):
+        self._shapes = f_shape, g_shape, h_shape
+        super().__init__(
+            time_step=0.1,
+            state_lower=[-1, -1],
+            state_upper=[1, 1],
+            u_max=1.0,
+            initial_state=[0.5, 0],
+            state_setpoint=[0, 0],
+        )
+
+    def f(self, x):
+        A = np.array([[1.0, 0.1], [0.0, 1.0]])
+        return np.resize(A @ x, self._shapes[0])
+
+    def g(self, x):
+        return np.resize([0.0, 0.1], self._shapes[1])
+
+
+class _ShapedWithH(_Shaped):
+    def h(self, x):
+        return np.resize(0.1 * x[0], self._shapes[2])
+
+
+def test_a_model_without_h_is_accepted_and_only_the_plant_needs_h():
+    model = _Shaped()
+    assert not model.has_h and model.num_inputs == 1
+    with pytest.raises(NotImplementedError, match="_Shaped does not define h"):
+        model.true_dynamics(model.initial_state, [0.0])
+    with pytest.raises(ValueError, match="_Shaped does not define h"):
+        ControlAffinePlant(model)
+    assert _ShapedWithH(h_shape=(1,)).has_h
+
+
+@pytest.mark.parametrize(
+    "shapes, message",
+    [
+        # Broadcasting would pass the equilibrium check at x^s = 0.
+        (dict(f_shape=(1,)), r"f\(x\) returns shape \(1,\) at x\^s; expected \(2,\)"),
+        (dict(f_shape=(2, 1)), r"f\(x\) returns shape \(2, 1\) .* expected \(2,\)"),
+        (dict(g_shape=(2,)), r"g\(x\) returns shape \(2,\) .* expected \(2, m\)"),
+        (dict(g_shape=(3, 1)), r"g\(x\) returns shape \(3, 1\) .* expected \(2, m\)"),
+        (dict(h_shape=(2,)), r"h\(x\) returns shape \(2,\) .* expected \(1,\)"),
+        (dict(h_shape=()), r"h\(x\) returns shape \(\) .* expected \(1,\)"),
+    ],
+)
+def test_wrong_shapes_of_f_g_h_are_rejected(shapes, message):
+    with pytest.raises(ValueError, match=message):
+        _ShapedWithH(**{"h_shape": (1,), **shapes})
+
+
+def test_a_controller_runs_on_a_model_without_h():
+    model = _Shaped()
+    config = ControllerConfig(
+        learning_authority=0.2,
+        mpc=TrackingMpcConfig(
+            state_weights=[1.0, 0.1], input_weights=[0.1], terminal_weights=[1e3] * 2
+        ),
+    )
+    controller = build_deep_mpc_controller(model, config)
+    context = controller.CreateDefaultContext()
+    controller.get_input_port_state().FixValue(context, model.initial_state)
+    simulator = Simulator(controller, context)
+    simulator.Initialize()
+    simulator.AdvanceTo(2.5 * model.time_step)
+    u = controller.get_output_port_control().Eval(context)
+    assert u.shape == (1,) and np.abs(u[0]) <= model.u_max

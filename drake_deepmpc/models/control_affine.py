@@ -16,8 +16,9 @@ from pydrake.autodiffutils import ExtractGradient, InitializeAutoDiff
 class ControlAffineModel:
     """Base class for a discrete-time model x+ = f(x) + g(x) (u + h(x)).
 
-    Subclasses implement :meth:`f`, :meth:`g` and :meth:`h` for one state and
-    call ``super().__init__(...)`` once their own parameters are set. ``f`` and
+    Subclasses implement :meth:`f`, :meth:`g` and (for a simulated plant only)
+    :meth:`h` for one state and call ``super().__init__(...)`` once their own
+    parameters are set; the constructor checks the shapes they return. ``f`` and
     ``g`` must accept ``float`` arrays and ``AutoDiffXd`` arrays (write them
     with ``numpy`` functions; ``np.cos`` works on both), because the default
     :meth:`nominal_jacobians` differentiates them with Drake's autodiff.
@@ -38,7 +39,8 @@ class ControlAffineModel:
         input_names: Optional names of the input coordinates (for plots).
 
     Raises:
-        ValueError: when a shape is wrong, X is empty, ``u_max`` is not
+        ValueError: when a shape is wrong (of an argument, or of f(x), g(x)
+            or a defined h(x) at x^s), X is empty, ``u_max`` is not
             positive, g(x) is not left-invertible, or (x^s, u^s) is not an
             equilibrium of the nominal dynamics.
     """
@@ -93,10 +95,7 @@ class ControlAffineModel:
                     f"{name}={x.tolist()} lies outside X; allowed: inside "
                     f"[{self.state_lower.tolist()}, {self.state_upper.tolist()}]"
                 )
-        g0 = np.asarray(self.g(self.state_setpoint), dtype=float)
-        if g0.ndim != 2 or g0.shape[0] != n:
-            raise ValueError(f"g(x) has shape {g0.shape}; expected ({n}, m)")
-        self.num_inputs = g0.shape[1]
+        self._check_model_shapes()
         self.state_names = list(state_names or [f"x{i}" for i in range(n)])
         self.input_names = list(
             input_names or [f"u{i}" for i in range(self.num_inputs)]
@@ -125,8 +124,12 @@ class ControlAffineModel:
         raise NotImplementedError
 
     def h(self, x):
-        """True matched uncertainty h(x) (m-vector); only the plant uses it."""
-        raise NotImplementedError
+        """True matched uncertainty h(x) (m-vector); only the simulated plant
+        uses it, so a model of a real plant may leave it undefined."""
+        raise NotImplementedError(
+            f"{type(self).__name__} does not define h(x), which only a "
+            "simulated plant (ControlAffinePlant, true_dynamics) needs"
+        )
 
     # Derived quantities.
     def nominal_dynamics(self, x, u):
@@ -206,6 +209,36 @@ class ControlAffineModel:
                 np.maximum(np.maximum(self.state_lower - x, x - self.state_upper), 0.0)
             )
         )
+
+    @property
+    def has_h(self) -> bool:
+        """Whether the subclass defines :meth:`h`; only the simulated plant
+        (:meth:`true_dynamics`) needs it, never the controller."""
+        return type(self).h is not ControlAffineModel.h
+
+    def _check_model_shapes(self):
+        # Broadcasting would hide a wrong length until a solver fails (e.g. an
+        # f of length 1 passes the equilibrium check), so check the shapes at
+        # x^s once. Sets num_inputs, which g defines.
+        n, xs = self.num_states, self.state_setpoint
+        g = np.asarray(self.g(xs), dtype=float)
+        if g.ndim != 2 or g.shape[0] != n:
+            raise ValueError(
+                f"g(x) returns shape {g.shape} at x^s; expected ({n}, m), n = "
+                f"{n} states by m inputs"
+            )
+        m = self.num_inputs = g.shape[1]
+        f = np.asarray(self.f(xs), dtype=float)
+        if f.shape != (n,):
+            raise ValueError(f"f(x) returns shape {f.shape} at x^s; expected ({n},)")
+        if self.has_h:
+            h = np.asarray(self.h(xs), dtype=float)
+            if h.shape != (m,):
+                raise ValueError(
+                    f"h(x) returns shape {h.shape} at x^s; expected ({m},), one "
+                    "entry per input (or leave h undefined: only a simulated "
+                    "plant needs it)"
+                )
 
     def _check_left_invertible(self):
         # g must be left-invertible on all of X (assumption 1-f); check it at

@@ -23,11 +23,18 @@ class ControlAffinePlant(LeafSystem):
 
     Args:
         model: A :class:`~drake_deepmpc.models.ControlAffineModel`; the plant
-            starts at ``model.initial_state`` unless the context is changed.
+            starts at ``model.initial_state`` unless the context is changed;
+            it must define ``h``.
     """
 
     def __init__(self, model):
         super().__init__()
+        if not model.has_h:
+            raise ValueError(
+                f"ControlAffinePlant simulates eq. (1) with the model's h(x), and "
+                f"{type(model).__name__} does not define h; allowed: a model "
+                "with h, or your own plant system (the controller needs no h)"
+            )
         self.model = model
         m = model.num_inputs
         self.DeclareVectorInputPort("control", m)

@@ -214,3 +214,22 @@ def test_origin_tightening_is_the_paper_scaling(robot, controller_config):
     np.testing.assert_array_equal(
         hi, controller_config.governor.tightening * robot.state_upper
     )
+
+
+def test_a_measured_x0_outside_x_is_named_at_initialization(robot, governor):
+    loop = build_closed_loop(
+        robot,
+        build_tube_mpc_controller(
+            robot, ControllerConfig(), reference_plan=governor.default_plan
+        ),
+    )
+    context = loop.diagram.CreateDefaultContext()
+    x0 = robot.initial_state.copy()
+    x0[1] = 0.8  # y, outside X's [-0.5, 0.5]
+    loop.plant.GetMyMutableContextFromRoot(context).SetDiscreteState(x0)
+    with pytest.raises(InfeasibleReferenceError) as error:
+        Simulator(loop.diagram, context).Initialize()
+    message = str(error.value)
+    assert "x_0=[-1.0, 0.8," in message and "lies outside X" in message
+    assert "x_0[1] (y [m]) = 0.8 not in [-0.5, 0.5]" in message
+    assert "Relax" not in message

@@ -218,9 +218,11 @@ class ReferenceGovernor(LeafSystem):
                 one when None.
 
         Raises:
-            InfeasibleReferenceError: if eq. (8) has no solution.
+            InfeasibleReferenceError: if ``x0`` lies outside X or eq. (8) has
+                no solution.
         """
         x0 = np.asarray(x0, dtype=float)
+        self._check_inside_x(x0)
         xs = np.asarray(target, dtype=float)
         us = self.model.equilibrium_input(xs)
         program = program or self.make_program()
@@ -250,6 +252,25 @@ class ReferenceGovernor(LeafSystem):
             + np.einsum("ij,jk,ik->", du, self._R, du)
         )
         return ReferencePlan(solution.states, inputs, cost)
+
+    def _check_inside_x(self, x0):
+        # Outside X eq. (8) is infeasible whatever X_r, U_r and N, so say
+        # where x_0 is rather than which set to relax.
+        model = self.model
+        lo, hi = model.state_lower, model.state_upper
+        outside = np.flatnonzero(~((x0 >= lo) & (x0 <= hi)))
+        if outside.size:
+            coordinates = ", ".join(
+                f"x_0[{i}] ({model.state_names[i]}) = {x0[i]:g} not in "
+                f"[{lo[i]:g}, {hi[i]:g}]"
+                for i in outside
+            )
+            raise InfeasibleReferenceError(
+                f"the initial state x_0={x0.tolist()} lies outside X ({coordinates}"
+                f"); allowed: inside X=[{lo.tolist()}, {hi.tolist()}]. At "
+                "initialization the governor plans from the measured x_0 (the "
+                "plant's state): set it inside X."
+            )
 
     @staticmethod
     def _initial_book(plan):

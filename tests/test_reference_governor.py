@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
 
 from drake_deepmpc.closed_loop import build_closed_loop, simulate
 from drake_deepmpc.config import (
@@ -9,7 +10,11 @@ from drake_deepmpc.config import (
     TrackingMpcConfig,
     replace,
 )
-from drake_deepmpc.controllers import build_tube_mpc_controller
+from drake_deepmpc.controllers import (
+    build_deep_mpc_controller,
+    build_observer_mpc_controller,
+    build_tube_mpc_controller,
+)
 from drake_deepmpc.models import ControlAffineModel
 from drake_deepmpc.systems.reference_governor import (
     GovernorDiagnostics,
@@ -233,3 +238,33 @@ def test_a_measured_x0_outside_x_is_named_at_initialization(robot, governor):
     assert "x_0=[-1.0, 0.8," in message and "lies outside X" in message
     assert "x_0[1] (y [m]) = 0.8 not in [-0.5, 0.5]" in message
     assert "Relax" not in message
+
+
+@pytest.mark.parametrize(
+    "build",
+    [
+        build_tube_mpc_controller,
+        build_deep_mpc_controller,
+        build_observer_mpc_controller,
+    ],
+)
+def test_an_unconnected_state_input_names_the_controller_at_initialization(
+    robot, governor, build
+):
+    builder = DiagramBuilder()
+    builder.AddSystem(
+        build(
+            robot,
+            ControllerConfig(),
+            name="my_controller",
+            reference_plan=governor.default_plan,
+        )
+    )
+    diagram = builder.Build()
+    diagram.set_name("user_diagram")
+    message = (
+        r"the input port 'state' of the controller ::user_diagram::my_controller "
+        r"is not connected \(the measured x_t; the reference governor reads x_0"
+    )
+    with pytest.raises(RuntimeError, match=message):
+        Simulator(diagram).Initialize()

@@ -86,6 +86,20 @@ def check_tightened_sets(model, config):
         )
 
 
+def unconnected_state_error(system):
+    """The RuntimeError for ``system``'s unconnected ``state`` input, naming
+    the controller that exports it (Drake's own error names only the inner
+    port)."""
+    path = system.GetSystemPathname()
+    controller = path.rpartition("::")[0]
+    where = f"the controller {controller}" if controller else path
+    return RuntimeError(
+        f"the input port 'state' of {where} is not connected (the measured "
+        "x_t; the reference governor reads x_0 from it at initialization): "
+        "connect the plant's state output to it"
+    )
+
+
 class ReferenceGovernor(LeafSystem):
     """Plans (x^r, u^r) once by Algorithm 2 and outputs its preview each step.
 
@@ -310,6 +324,8 @@ class ReferenceGovernor(LeafSystem):
         return context.get_discrete_state(self._target).CopyToVector()
 
     def _initialize(self, context, discrete_state):
+        if not self._state_port.HasValue(context):
+            raise unconnected_state_error(self)
         x0 = self._state_port.Eval(context)
         target = self._target_value(context)
         if np.array_equal(x0, self.model.initial_state) and np.array_equal(

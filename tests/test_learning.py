@@ -3,6 +3,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from drake_deepmpc.closed_loop import build_closed_loop, simulate
+from drake_deepmpc.controllers import build_tube_mpc_controller
 from drake_deepmpc.learning.adaptation import (
     learning_control_bound,
     make_projection,
@@ -116,9 +118,55 @@ def test_algorithm1_recovers_a_known_bound(robot):
     assert w_max == pytest.approx(largest_w, abs=1e-12)
 
 
-def test_algorithm1_rejects_mismatched_lengths(robot):
-    with pytest.raises(ValueError, match="one more state"):
-        estimate_disturbance_bounds([(np.zeros((3, 5)), np.zeros((3, 2)))], robot)
+@pytest.mark.parametrize(
+    "states, inputs, message",
+    [
+        ((5, 5), (3, 2), "trajectory 0 has 5 states and 3 inputs; allowed: one more"),
+        ((3, 5), (4, 2), "trajectory 0 has 3 states and 4 inputs"),
+        ((0, 5), (0, 2), "0 states and 0 inputs; allowed: .* at least one"),
+        ((3, 4), (2, 2), r"states have shape \(3, 4\); expected \(samples, 5\)"),
+        ((3, 5), (2,), r"inputs have shape \(2,\); expected \(samples, 2\)"),
+    ],
+)
+def test_algorithm1_rejects_inconsistent_trajectories(robot, states, inputs, message):
+    with pytest.raises(ValueError, match=message):
+        estimate_disturbance_bounds([(np.zeros(states), np.zeros(inputs))], robot)
+
+
+@pytest.fixture(scope="module")
+def tube_run(robot, controller_config, governor):
+    """A few samples of the paper's tube-MPC loop on the true plant."""
+    controller = build_tube_mpc_controller(
+        robot, controller_config, reference_plan=governor.default_plan
+    )
+    loop = build_closed_loop(robot, controller)
+    return loop, simulate(loop, 6)
+
+
+def test_algorithm1_reads_a_simulation_log(robot, tube_run):
+    _, log = tube_run
+    # The plant is eq. (1), so w^a_j = h(x_j), which the loop logs.
+    expected = estimate_disturbance_bounds([(log.states, log["control"])], robot)
+    assert expected[1] == pytest.approx(np.max(np.abs(log["disturbance"])), abs=1e-9)
+    assert estimate_disturbance_bounds(log, robot) == expected
+    assert estimate_disturbance_bounds([log, log], robot) == expected
+
+
+def test_algorithm1_reads_logs_with_equal_counts(robot, tube_run):
+    loop, log = tube_run
+    x_log = loop.loggers["state"].FindLog(log.context)
+    u_log = loop.loggers["control"].FindLog(log.context)
+    assert x_log.num_samples() == u_log.num_samples() == 6  # no x_6 logged
+    # x_0..x_5 and u_0..u_4: the transitions j = 0..4 of the run.
+    expected = estimate_disturbance_bounds(
+        [(log.states[:6], log["control"][:5])], robot
+    )
+    assert expected[1] == pytest.approx(
+        np.max(np.abs(log["disturbance"][:5])), abs=1e-9
+    )
+    assert estimate_disturbance_bounds([(x_log, u_log)], robot) == expected
+    arrays = (x_log.data().T, u_log.data().T)
+    assert estimate_disturbance_bounds([arrays], robot) == expected
 
 
 def test_numpy_features_equal_the_torch_network():

@@ -4,6 +4,9 @@ from recorded trajectories."""
 from __future__ import annotations
 
 import numpy as np
+from pydrake.systems.primitives import VectorLog
+
+from drake_deepmpc.closed_loop import SimulationLog
 
 
 def estimate_disturbance_bounds(trajectories, model):
@@ -18,24 +21,62 @@ def estimate_disturbance_bounds(trajectories, model):
     authority bounds ||u^a||_inf, like U bounds ||u||_inf.
 
     Args:
-        trajectories: An iterable of (states, inputs) pairs, states (T_i+1, n)
-            and inputs (T_i, m).
+        trajectories: A :class:`~drake_deepmpc.closed_loop.SimulationLog`, or
+            an iterable of trajectories, each one of
+
+            - a ``SimulationLog`` (its ``states`` and ``log["control"]``);
+            - a (states, inputs) pair of arrays whose rows are samples: states
+              (T+1, n) and inputs (T, m), or T of each, as two
+              ``LogVectorOutput`` logs sampled at the same times give. Then
+              the last input is dropped: its successor state x_T was not
+              logged, so only the transitions j = 0..T−2 are known;
+            - a (states, inputs) pair of Drake ``VectorLog`` (``data()`` is
+              (size, T), one column a sample), with the same counts.
         model: The :class:`ControlAffineModel` (f, g).
 
     Returns:
         (w_max, u^a_max) as floats.
+
+    Raises:
+        ValueError: when a trajectory's arrays have the wrong number of
+            columns or inconsistent sample counts.
     """
+    if isinstance(trajectories, SimulationLog):
+        trajectories = [trajectories]
     w_max, ua_max = 0.0, 0.0
-    for states, inputs in trajectories:
-        states, inputs = np.asarray(states, float), np.asarray(inputs, float)
-        if states.shape[0] != inputs.shape[0] + 1:
-            raise ValueError(
-                f"a trajectory has {states.shape[0]} states and "
-                f"{inputs.shape[0]} inputs; expected one more state than inputs"
-            )
+    for index, trajectory in enumerate(trajectories):
+        states, inputs = _transitions(index, trajectory, model)
         for x, u, x_next in zip(states[:-1], inputs, states[1:]):
             w = x_next - model.f(x) - model.g(x) @ u
             wa = model.g_pinv(x) @ w
             w_max = max(w_max, float(np.linalg.norm(w)))
             ua_max = max(ua_max, float(np.max(np.abs(wa))))
     return w_max, ua_max
+
+
+def _transitions(index, trajectory, model):
+    """States (K+1, n) and inputs (K, m) of the K transitions ``trajectory``
+    records."""
+    if isinstance(trajectory, SimulationLog):
+        trajectory = (trajectory.states, trajectory["control"])
+    states, inputs = (
+        item.data().T if isinstance(item, VectorLog) else np.asarray(item, float)
+        for item in trajectory
+    )
+    n, m = model.num_states, model.num_inputs
+    for name, array, width in (("states", states, n), ("inputs", inputs, m)):
+        if array.ndim != 2 or array.shape[1] != width:
+            raise ValueError(
+                f"trajectory {index}: {name} have shape {array.shape}; expected "
+                f"(samples, {width}), one row a sample"
+            )
+    if states.shape[0] == inputs.shape[0] >= 1:
+        inputs = inputs[:-1]
+    if states.shape[0] != inputs.shape[0] + 1:
+        raise ValueError(
+            f"trajectory {index} has {states.shape[0]} states and "
+            f"{inputs.shape[0]} inputs; allowed: one more state than inputs "
+            "(x_0..x_T with u_0..u_{T−1}) or as many, at least one (the last "
+            "input is dropped)"
+        )
+    return states, inputs

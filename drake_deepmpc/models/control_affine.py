@@ -36,6 +36,8 @@ class ControlAffineModel:
         input_setpoint: u^s; computed as g(x^s)^† (x^s - f(x^s)) if omitted.
         state_names: Optional names of the state coordinates (for plots).
         input_names: Optional names of the input coordinates (for plots).
+        actuation_scale: Optional m positive numbers S = diag(actuation_scale)
+            mapping u to the actuators' units, τ = S u (ones when omitted).
 
     Raises:
         ValueError: when a shape is wrong, X is empty, ``u_max`` is not
@@ -55,6 +57,7 @@ class ControlAffineModel:
         input_setpoint=None,
         state_names=None,
         input_names=None,
+        actuation_scale=None,
     ):
         self.state_lower = np.asarray(state_lower, dtype=float)
         self.state_upper = np.asarray(state_upper, dtype=float)
@@ -113,6 +116,16 @@ class ControlAffineModel:
             raise ValueError(
                 "(state_setpoint, input_setpoint) is not an equilibrium of the "
                 f"nominal dynamics: x^s - f̄(x^s, u^s) = {residual}"
+            )
+        m = self.num_inputs
+        scale = np.ones(m) if actuation_scale is None else actuation_scale
+        self.actuation_scale = np.asarray(scale, dtype=float)
+        if self.actuation_scale.shape != (m,) or not np.all(
+            np.isfinite(self.actuation_scale) & (self.actuation_scale > 0)
+        ):
+            raise ValueError(
+                f"actuation_scale={np.asarray(scale).tolist()} is invalid; "
+                f"allowed: {m} finite numbers > 0"
             )
 
     # The model, as the subclass defines it.
@@ -221,6 +234,14 @@ class ControlAffineModel:
                 raise ValueError(
                     f"g(x) is not left-invertible at x={x}: singular values {s}"
                 )
+
+    def to_actuation(self, u):
+        """τ = S u: u (an m-vector, or rows of them) in the actuators' units."""
+        return self.actuation_scale * np.asarray(u, dtype=float)
+
+    def from_actuation(self, tau):
+        """u = S⁻¹ τ: actuator commands (an m-vector, or rows) in the model's units."""
+        return np.asarray(tau, dtype=float) / self.actuation_scale
 
 
 def _check_shape(name, value, shape):

@@ -37,6 +37,14 @@ _OWN_STATUS_NAMES = {
     SOLUTION_NOT_FINITE: "SolutionNotFinite",
 }
 
+# How far (in samples) a solve's time may lie from k·Ts and still be sample k.
+_SAMPLE_TOLERANCE = 1e-6
+
+
+class OffSampleSolveError(RuntimeError):
+    """The MPC was asked for u at a time between two samples k·Ts."""
+
+
 # The previous plan's bookkeeping in the discrete state.
 _PlanBook = namedview("PlanBook", ["has_plan", "failures"])
 
@@ -132,6 +140,9 @@ class TrackingMPC(LeafSystem):
     extra sample of delay). If the solver fails or raises, or x_t is not
     finite, u^m is the next input of the previous plan (or u^r_t before any
     plan), clipped into eq. (10), and ``solved`` = 0 says so; the loop goes on.
+    A solve asked for between two samples k·Ts raises
+    :class:`OffSampleSolveError` (a continuous plant wired without a hold:
+    see ``continuous_plant`` of the controllers).
 
     Args:
         model: The :class:`ControlAffineModel`.
@@ -313,7 +324,24 @@ class TrackingMPC(LeafSystem):
             return self._learning_port.Eval(context)
         return np.zeros(self.model.num_inputs)
 
+    def _check_sample_time(self, context):
+        # Between samples nothing of the algorithm needs u; a request there
+        # comes from an integrator reading ``control`` at each substep, and
+        # each would be a new solve from a new x.
+        t, Ts = context.get_time(), self.model.time_step
+        if abs(t / Ts - round(t / Ts)) > _SAMPLE_TOLERANCE:
+            raise OffSampleSolveError(
+                f"the tracking MPC was asked to solve at t = {t!r} s, between "
+                f"the samples k·Ts (Ts = {Ts} s): a continuous-time plant reads "
+                "the controller's control at every integrator substep, which "
+                "would re-solve the MPC each time. Build the controller with "
+                "continuous_plant=True (it then holds u_k over [t_k, t_{k+1}) "
+                "with a ZeroOrderHold), or put a ZeroOrderHold of period Ts "
+                "between the controller and the plant."
+            )
+
     def _calc_step(self, context, value):
+        self._check_sample_time(context)
         N, n, m = self.horizon, self.model.num_states, self.model.num_inputs
         step = self.solve(
             self._state_port.Eval(context),

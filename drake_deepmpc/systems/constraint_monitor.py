@@ -1,0 +1,110 @@
+"""Watches the closed loop's constraints x_t ∈ X and u_t ∈ U, whatever the
+solver reports."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.containers import namedview
+from pydrake.systems.framework import LeafSystem
+
+#: The ``constraint_diagnostics`` output port: ``state_violation`` (the largest
+#: excursion of x_t outside X, 0 inside), ``input_violation`` (||u_t||_inf −
+#: u_max, 0 inside U), and ``state_violations`` / ``input_violations`` (the
+#: samples so far, this one included, with x outside X / u outside U).
+ConstraintDiagnostics = namedview(
+    "ConstraintDiagnostics",
+    ["state_violation", "input_violation", "state_violations", "input_violations"],
+)
+
+# The counts of the samples before the current one, in the discrete state.
+_Counts = namedview("ConstraintCounts", ["state_violations", "input_violations"])
+
+
+def input_violation(model, u) -> float:
+    """||u||_inf − u_max when u lies outside U, else 0 (NaN for a non-finite u)."""
+    u = np.asarray(u, dtype=float)
+    if not np.all(np.isfinite(u)):
+        return np.nan
+    return float(max(np.max(np.abs(u)) - model.u_max, 0.0))
+
+
+def _violated(excursion):
+    # A NaN excursion (a non-finite x or u) is outside the set too.
+    return not excursion <= 0.0
+
+
+class ConstraintMonitor(LeafSystem):
+    """Reports whether x_t ∈ X and u_t ∈ U, sample by sample, and counts the
+    samples that were not.
+
+    .. pydrake_system::
+
+        name: ConstraintMonitor
+        input_ports:
+        - state
+        - control
+        output_ports:
+        - constraint_diagnostics
+
+    An MPC that reports success can still drive the plant out of X, e.g.
+    with a model whose input sign is wrong: this system says so.
+    ``constraint_diagnostics`` is a :data:`ConstraintDiagnostics`; it is
+    direct feedthrough of ``state`` and ``control``, so at t it describes
+    x_t and u_t, and its counts cover the samples 0..t, the current one
+    included (the periodic update, every Ts from 0, adds the current
+    sample's to the discrete state). ``control`` is in the model's units
+    (u, not the actuators' τ = S u). Nothing reads this output back into
+    the loop, so its feedthrough makes no algebraic loop.
+
+    Args:
+        model: The :class:`~drake_deepmpc.models.ControlAffineModel` whose
+            X (``state_lower``, ``state_upper``) and ``u_max`` are watched.
+    """
+
+    def __init__(self, model):
+        super().__init__()
+        self.model = model
+        self._state_port = self.DeclareVectorInputPort("state", model.num_states)
+        self._control_port = self.DeclareVectorInputPort("control", model.num_inputs)
+        self._counts = self.DeclareDiscreteState(len(_Counts.get_fields()))
+        self.DeclarePeriodicDiscreteUpdateEvent(model.time_step, 0.0, self._update)
+        self.DeclareVectorOutputPort(
+            "constraint_diagnostics",
+            len(ConstraintDiagnostics.get_fields()),
+            self._calc_diagnostics,
+            prerequisites_of_calc={
+                self._state_port.ticket(),
+                self._control_port.ticket(),
+                self.xd_ticket(),
+            },
+        )
+
+    def violations(self, x, u):
+        """(state_violation, input_violation) of one sample."""
+        x = np.asarray(x, dtype=float)
+        state = self.model.state_violation(x) if np.all(np.isfinite(x)) else np.nan
+        return state, input_violation(self.model, u)
+
+    def _current(self, context):
+        counts = _Counts(context.get_discrete_state(self._counts).CopyToVector())
+        state, control = self.violations(
+            self._state_port.Eval(context), self._control_port.Eval(context)
+        )
+        counts.state_violations += _violated(state)
+        counts.input_violations += _violated(control)
+        return state, control, counts
+
+    def _calc_diagnostics(self, context, output):
+        state, control, counts = self._current(context)
+        diagnostics = ConstraintDiagnostics(
+            np.zeros(len(ConstraintDiagnostics.get_fields()))
+        )
+        diagnostics.state_violation = state
+        diagnostics.input_violation = control
+        diagnostics.state_violations = counts.state_violations
+        diagnostics.input_violations = counts.input_violations
+        output.SetFromVector(diagnostics[:])
+
+    def _update(self, context, discrete_state):
+        _, _, counts = self._current(context)
+        discrete_state.get_mutable_vector(self._counts).SetFromVector(counts[:])

@@ -8,9 +8,9 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
+from pydrake.systems.analysis import InitializeParams, Simulator
 from pydrake.systems.framework import DiagramBuilder, PortDataType
-from pydrake.systems.primitives import LogVectorOutput
+from pydrake.systems.primitives import Gain, LogVectorOutput
 from tqdm import tqdm
 
 from drake_deepmpc.systems.plant import ControlAffinePlant
@@ -34,10 +34,11 @@ class ClosedLoop:
 
 def build_closed_loop(model, controller, plant=None, sensor=None):
     """Wires ``controller`` (ports ``state`` → ``control``) to a plant and
-    logs, once per sample, x (``state``), u (``control``), h
-    (``disturbance``) and every vector output of the controller (x^r, u^m,
-    MPC and learning diagnostics …) but the predicted trajectory and input
-    preview. A controller without a name is named "controller".
+    logs, once per sample, x (``state``), u (``control``: u_t in the model's
+    units, though the plant gets τ = S u_t), h (``disturbance``) and every
+    vector output of the controller (x^r, u^m, MPC, constraint and learning
+    diagnostics …) but the predicted trajectory and input preview. A
+    controller without a name is named "controller".
 
     Args:
         model: The model; the plant is ``ControlAffinePlant(model)`` unless
@@ -45,7 +46,10 @@ def build_closed_loop(model, controller, plant=None, sensor=None):
         controller: A controller `Diagram`, e.g. from
             :func:`~drake_deepmpc.controllers.build_tube_mpc_controller`.
         plant: Optional plant `System` with input ``control`` and outputs
-            ``state`` and ``disturbance``.
+            ``state`` and ``disturbance``. A continuous one (no sample of its
+            own) needs a controller built with ``continuous_plant=True``,
+            whose ``control_sample`` (u_k at t_k) is then logged as
+            ``control``.
         sensor: Optional `System` between the plant and the controller
             (input ``state``, output ``measured_state``, e.g. a
             :class:`~drake_deepmpc.systems.noisy_sensor.NoisySensor`); its
@@ -73,14 +77,34 @@ def build_closed_loop(model, controller, plant=None, sensor=None):
         loggers["measured_state"] = LogVectorOutput(measured, builder, Ts)
     for i in range(controller.num_output_ports()):
         port = controller.get_output_port(i)
+        name = port.get_name()
         vector = port.get_data_type() == PortDataType.kVectorValued
-        if vector and port.get_name() not in _NOT_LOGGED:
-            loggers[port.get_name()] = LogVectorOutput(port, builder, Ts)
+        if name == "control":
+            port = _logged_control(builder, model, controller)
+        if vector and name not in _NOT_LOGGED + ("control_sample",):
+            loggers[name] = LogVectorOutput(port, builder, Ts)
     for name, logger in loggers.items():
         logger.set_name(f"log_{name}")
     diagram = builder.Build()
     diagram.set_name("closed_loop")
     return ClosedLoop(diagram, plant, controller, loggers, Ts)
+
+
+def _logged_control(builder, model, controller):
+    """The port whose value at t_k is u_k in the model's units, what the
+    metrics and Algorithm 1 read."""
+    if controller.HasOutputPort("control_sample"):
+        # A held ``control`` still shows u_{k−1} when the loggers publish at
+        # t_k (before the hold's update): log the u_k it is about to hold.
+        control = controller.GetOutputPort("control_sample")
+    else:
+        control = controller.GetOutputPort("control")
+    scale = np.asarray(model.actuation_scale, dtype=float)
+    if np.any(scale != 1.0):  # the controller outputs τ = S u
+        to_model = builder.AddNamedSystem("control_in_model_units", Gain(1.0 / scale))
+        builder.Connect(control, to_model.get_input_port())
+        control = to_model.get_output_port()
+    return control
 
 
 @dataclass
@@ -169,7 +193,17 @@ def simulate(
         raise RuntimeError(
             f"expected {steps} logged samples, got {signals['state'].shape[0]}"
         )
-    plant_context = loop.plant.GetMyContextFromRoot(context)
+    final_context = context
+    if loop.diagram.num_continuous_states():
+        # A continuous plant's x_T is x(T·Ts), not x((T − 1/2)·Ts) where the
+        # loop stopped: advance a copy, so that the run's context and logs
+        # keep samples 0..T−1. u_{T−1} is held until T·Ts, whose updates do
+        # not run; the governor's initialization must not run again either.
+        final_context = context.Clone()
+        finish = Simulator(loop.diagram, final_context)
+        finish.Initialize(InitializeParams(suppress_initialization_events=True))
+        finish.AdvanceTo(steps * Ts)
+    plant_context = loop.plant.GetMyContextFromRoot(final_context)
     final = loop.plant.GetOutputPort("state").Eval(plant_context).copy()
     states = np.vstack([signals.pop("state"), final])
     return SimulationLog(times.copy(), states, signals, context, step_ms, wait_ms)

@@ -1,14 +1,29 @@
 """The controllers: each is one `Diagram` with input ``state`` and output
-``control``, to drop into any `DiagramBuilder`."""
+``control``, to drop into any `DiagramBuilder`.
+
+Every controller computes u_t from x_t in the same sample. ``control`` is
+u_t in the actuators' units, τ = S u_t (S = ``model.actuation_scale``; a
+`Gain` only when some scale is not 1); everything else (u^a, u^m, the
+references, the diagnostics) is in the model's units. With
+``continuous_plant=True`` a `ZeroOrderHold` of period Ts holds ``control``:
+u_k, computed from x(t_k), over [t_k, t_{k+1}), so an integrator's substeps
+read the held value instead of re-solving the MPC.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder
-from pydrake.systems.primitives import Adder, ConstantVectorSource
+from pydrake.systems.primitives import (
+    Adder,
+    ConstantVectorSource,
+    Gain,
+    ZeroOrderHold,
+)
 
 from drake_deepmpc.learning.features import FeatureNetwork
 from drake_deepmpc.systems.adaptive_output_layer import AdaptiveOutputLayer
+from drake_deepmpc.systems.constraint_monitor import ConstraintMonitor
 from drake_deepmpc.systems.disturbance_observer import DisturbanceObserver
 from drake_deepmpc.systems.feature_trainer import FeatureTrainer
 from drake_deepmpc.systems.reference_governor import ReferenceGovernor
@@ -57,15 +72,45 @@ class _GovernedMpc(Diagram):
         for name in _GOVERNOR_OUTPUTS:
             builder.ExportOutput(self._governor.GetOutputPort(name), name)
 
-    def _add_control_sum(self, builder, model, learning_control):
+    def _add_control_sum(self, builder, model, learning_control, continuous_plant):
         """u_t = u^a_t + u^m_t, with u^a_t also bounding the MPC's first input
         (eq. 10); exported as ``control``. Returns the adder."""
         adder = builder.AddNamedSystem("control_sum", Adder(2, model.num_inputs))
         builder.Connect(learning_control, self._mpc.GetInputPort("learning_control"))
         builder.Connect(learning_control, adder.get_input_port(0))
         builder.Connect(self._mpc.GetOutputPort("mpc_control"), adder.get_input_port(1))
-        builder.ExportOutput(adder.get_output_port(), "control")
+        self._export_control(builder, model, adder.get_output_port(), continuous_plant)
         return adder
+
+    def _export_control(self, builder, model, control, continuous_plant):
+        """Exports u_t (the port ``control``, in the model's units) as the
+        diagram's ``control``: watched by a :class:`ConstraintMonitor`, scaled
+        to the actuators' units, and held over the sample when the plant is
+        continuous."""
+        monitor = self._monitor = builder.AddNamedSystem(
+            "constraint_monitor", ConstraintMonitor(model)
+        )
+        builder.ConnectInput("state", monitor.GetInputPort("state"))
+        builder.Connect(control, monitor.GetInputPort("control"))
+        builder.ExportOutput(
+            monitor.GetOutputPort("constraint_diagnostics"), "constraint_diagnostics"
+        )
+        scale = np.asarray(model.actuation_scale, dtype=float)
+        if np.any(scale != 1.0):  # no Gain, so no change, for unscaled models
+            gain = builder.AddNamedSystem("actuation_scale", Gain(scale))
+            builder.Connect(control, gain.get_input_port())
+            control = gain.get_output_port()
+        if continuous_plant:
+            # The Simulator publishes at t_k before the updates at t_k, so the
+            # held output then still shows u_{k−1}: ``control_sample`` is u_k
+            # for whoever logs at t_k.
+            hold = builder.AddNamedSystem(
+                "control_hold", ZeroOrderHold(model.time_step, model.num_inputs)
+            )
+            builder.Connect(control, hold.get_input_port())
+            builder.ExportOutput(control, "control_sample")
+            control = hold.get_output_port()
+        builder.ExportOutput(control, "control")
 
     def _build(self, builder, name):
         builder.BuildInto(self)
@@ -80,6 +125,10 @@ class _GovernedMpc(Diagram):
         """The :class:`TrackingMPC`."""
         return self._mpc
 
+    def monitor(self) -> ConstraintMonitor:
+        """The :class:`ConstraintMonitor`."""
+        return self._monitor
+
     get_input_port_state = _port_accessor("input", "state", "x_t.")
     get_input_port_target = _port_accessor(
         "input",
@@ -87,7 +136,21 @@ class _GovernedMpc(Diagram):
         "An optional new set-point x^s: the governor re-plans when it changes.",
     )
     get_output_port_control = _port_accessor(
-        "output", "control", "u_t, direct feedthrough of ``state``."
+        "output",
+        "control",
+        "S u_t (actuators' units): direct feedthrough of ``state``, or with "
+        "``continuous_plant`` u_k held over [t_k, t_{k+1}) (no feedthrough).",
+    )
+    get_output_port_control_sample = _port_accessor(
+        "output",
+        "control_sample",
+        "With ``continuous_plant`` only: S u_t, the value the hold samples at "
+        "t_k (evaluate it at sample times only).",
+    )
+    get_output_port_constraint_diagnostics = _port_accessor(
+        "output",
+        "constraint_diagnostics",
+        "The monitor's ``ConstraintDiagnostics`` (x_t ∈ X, u_t ∈ U).",
     )
     get_output_port_mpc_control = _port_accessor("output", "mpc_control", "u^m_t.")
     get_output_port_mpc_diagnostics = _port_accessor(
@@ -118,6 +181,7 @@ class TubeMpcController(_GovernedMpc):
         - target (optional)
         output_ports:
         - control
+        - constraint_diagnostics
         - mpc_control
         - mpc_diagnostics
         - predicted_states
@@ -125,10 +189,12 @@ class TubeMpcController(_GovernedMpc):
         - input_reference
         - governor_diagnostics
 
-    ``control`` = u^m_t is direct feedthrough of ``state``: u_t is computed
-    from x_t in the same sample. The other outputs are those of the
-    :class:`TrackingMPC` and the :class:`ReferenceGovernor`, whose docs give
-    their layouts.
+    ``control`` = S u^m_t is direct feedthrough of ``state``: u_t is computed
+    from x_t in the same sample (held over the sample with
+    ``continuous_plant``). ``constraint_diagnostics`` is the
+    :class:`ConstraintMonitor`'s on x_t and u_t. The other outputs are those
+    of the :class:`TrackingMPC` and the :class:`ReferenceGovernor`, whose
+    docs give their layouts.
 
     Args:
         model: A :class:`~drake_deepmpc.models.ControlAffineModel`.
@@ -139,13 +205,20 @@ class TubeMpcController(_GovernedMpc):
         reference_plan: The governor's plan from x_0 to x^s if the caller has
             it (``other.governor().default_plan`` of a controller on the same
             model and config); solved here otherwise.
+        continuous_plant: True when the plant is continuous (no sample of
+            its own): ``control`` is then held by a `ZeroOrderHold` of period
+            Ts, so the MPC solves once per sample, and ``control_sample``
+            (u_k at t_k) is exported too. False (a discrete plant): ``control``
+            is direct feedthrough of ``state``.
 
     Raises:
         ValueError: for an invalid config.
         InfeasibleReferenceError: if eq. (8) has no solution from x_0.
     """
 
-    def __init__(self, model, config, name=None, reference_plan=None):
+    def __init__(
+        self, model, config, name=None, reference_plan=None, *, continuous_plant=False
+    ):
         super().__init__()
         builder = DiagramBuilder()
         self._add_governor_and_mpc(builder, model, config, reference_plan)
@@ -155,7 +228,9 @@ class TubeMpcController(_GovernedMpc):
         builder.Connect(
             zero.get_output_port(), self._mpc.GetInputPort("learning_control")
         )
-        builder.ExportOutput(self._mpc.GetOutputPort("mpc_control"), "control")
+        self._export_control(
+            builder, model, self._mpc.GetOutputPort("mpc_control"), continuous_plant
+        )
         self._export_diagnostics(builder)
         self._build(builder, name)
 
@@ -171,6 +246,7 @@ class DeepMpcController(_GovernedMpc):
         - target (optional)
         output_ports:
         - control
+        - constraint_diagnostics
         - mpc_control
         - mpc_diagnostics
         - predicted_states
@@ -196,9 +272,12 @@ class DeepMpcController(_GovernedMpc):
             ``learning.enabled``.
         name: The diagram's name (none: Drake names it when it is added).
         reference_plan: As for :class:`TubeMpcController`.
+        continuous_plant: As for :class:`TubeMpcController`.
     """
 
-    def __init__(self, model, config, name=None, reference_plan=None):
+    def __init__(
+        self, model, config, name=None, reference_plan=None, *, continuous_plant=False
+    ):
         super().__init__()
         if not config.learning.enabled:
             raise ValueError(
@@ -220,7 +299,7 @@ class DeepMpcController(_GovernedMpc):
         self._trainer = builder.AddNamedSystem(
             "feature_trainer", FeatureTrainer(model, config, network, params0)
         )
-        self._wire(builder, model)
+        self._wire(builder, model, continuous_plant)
         self._export_diagnostics(builder)
         for name_ in (
             "learning_control",
@@ -234,7 +313,7 @@ class DeepMpcController(_GovernedMpc):
         )
         self._build(builder, name)
 
-    def _wire(self, builder, model):
+    def _wire(self, builder, model, continuous_plant):
         layer, buffer, trainer, mpc = (
             self._layer,
             self._buffer,
@@ -244,7 +323,7 @@ class DeepMpcController(_GovernedMpc):
         builder.ConnectInput("state", layer.GetInputPort("state"))
         ua = layer.GetOutputPort("learning_control")
         um = mpc.GetOutputPort("mpc_control")
-        self._add_control_sum(builder, model, ua)
+        self._add_control_sum(builder, model, ua, continuous_plant)
         if buffer.HasInputPort("state"):  # labels: the network's output
             builder.ConnectInput("state", buffer.GetInputPort("state"))
             builder.Connect(ua, buffer.GetInputPort("learning_control"))
@@ -306,6 +385,7 @@ class ObserverMpcController(_GovernedMpc):
         - target (optional)
         output_ports:
         - control
+        - constraint_diagnostics
         - mpc_control
         - mpc_diagnostics
         - predicted_states
@@ -329,9 +409,12 @@ class ObserverMpcController(_GovernedMpc):
             sets Ū as for Deep MPC).
         name: The diagram's name (none: Drake names it when it is added).
         reference_plan: As for :class:`TubeMpcController`.
+        continuous_plant: As for :class:`TubeMpcController`.
     """
 
-    def __init__(self, model, config, name=None, reference_plan=None):
+    def __init__(
+        self, model, config, name=None, reference_plan=None, *, continuous_plant=False
+    ):
         super().__init__()
         builder = DiagramBuilder()
         self._add_governor_and_mpc(builder, model, config, reference_plan)
@@ -340,7 +423,10 @@ class ObserverMpcController(_GovernedMpc):
         )
         builder.ConnectInput("state", observer.GetInputPort("state"))
         adder = self._add_control_sum(
-            builder, model, observer.GetOutputPort("learning_control")
+            builder,
+            model,
+            observer.GetOutputPort("learning_control"),
+            continuous_plant,
         )
         builder.Connect(adder.get_output_port(), observer.GetInputPort("control"))
         self._export_diagnostics(builder)
@@ -368,25 +454,33 @@ class ObserverMpcController(_GovernedMpc):
 
 
 def build_tube_mpc_controller(
-    model, config, name=None, reference_plan=None
+    model, config, name=None, reference_plan=None, *, continuous_plant=False
 ) -> TubeMpcController:
-    """A :class:`TubeMpcController` (ports ``state`` → ``control``)."""
-    return TubeMpcController(model, config, name, reference_plan)
+    """A :class:`TubeMpcController` (ports ``state`` → ``control``; pass
+    ``continuous_plant=True`` for a plant without a sample of its own)."""
+    return TubeMpcController(
+        model, config, name, reference_plan, continuous_plant=continuous_plant
+    )
 
 
-def build_deep_mpc_controller(model, config, name=None, reference_plan=None):
+def build_deep_mpc_controller(
+    model, config, name=None, reference_plan=None, *, continuous_plant=False
+):
     """A :class:`DeepMpcController`, or with ``config.learning.enabled``
-    false the :class:`TubeMpcController` (ports ``state`` → ``control``)."""
-    if not config.learning.enabled:
-        return TubeMpcController(model, config, name, reference_plan)
-    return DeepMpcController(model, config, name, reference_plan)
+    false the :class:`TubeMpcController` (ports ``state`` → ``control``;
+    ``continuous_plant`` as for :class:`TubeMpcController`)."""
+    kind = DeepMpcController if config.learning.enabled else TubeMpcController
+    return kind(model, config, name, reference_plan, continuous_plant=continuous_plant)
 
 
 def build_observer_mpc_controller(
-    model, config, name=None, reference_plan=None
+    model, config, name=None, reference_plan=None, *, continuous_plant=False
 ) -> ObserverMpcController:
-    """An :class:`ObserverMpcController` (ports ``state`` → ``control``)."""
-    return ObserverMpcController(model, config, name, reference_plan)
+    """An :class:`ObserverMpcController` (ports ``state`` → ``control``;
+    ``continuous_plant`` as for :class:`TubeMpcController`)."""
+    return ObserverMpcController(
+        model, config, name, reference_plan, continuous_plant=continuous_plant
+    )
 
 
 #: Controller builders by the name the experiment and CLI use.

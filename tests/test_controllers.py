@@ -65,6 +65,7 @@ def test_port_accessors_name_the_ports(deep):
     assert deep.get_input_port_target().get_name() == "target"
     names = [
         "control",
+        "constraint_diagnostics",
         "mpc_control",
         "mpc_diagnostics",
         "predicted_states",

@@ -19,7 +19,9 @@ class ControlAffinePlant(LeafSystem):
         - disturbance
 
     ``state`` is the discrete state x_t (no direct feedthrough from
-    ``control``); ``disturbance`` is h(x_t), for logging only.
+    ``control``); ``disturbance`` is h(x_t), for logging only. ``control`` is
+    in the actuators' units, τ = S u (``model.actuation_scale``), as the
+    controllers output it; the plant applies u = S⁻¹ τ.
 
     Args:
         model: A :class:`~drake_deepmpc.models.ControlAffineModel`; the plant
@@ -43,7 +45,7 @@ class ControlAffinePlant(LeafSystem):
 
     def _update(self, context, discrete_state):
         x = context.get_discrete_state_vector().CopyToVector()
-        u = self.get_input_port(0).Eval(context)
+        u = self.model.from_actuation(self.get_input_port(0).Eval(context))
         discrete_state.set_value(self.model.true_dynamics(x, u))
 
     def _calc_disturbance(self, context, output):

@@ -92,25 +92,26 @@ class _GovernedMpc(Diagram):
         )
         builder.ConnectInput("state", monitor.GetInputPort("state"))
         builder.Connect(control, monitor.GetInputPort("control"))
-        builder.ExportOutput(
-            monitor.GetOutputPort("constraint_diagnostics"), "constraint_diagnostics"
-        )
         scale = np.asarray(model.actuation_scale, dtype=float)
         if np.any(scale != 1.0):  # no Gain, so no change, for unscaled models
             gain = builder.AddNamedSystem("actuation_scale", Gain(scale))
             builder.Connect(control, gain.get_input_port())
             control = gain.get_output_port()
-        if continuous_plant:
-            # The Simulator publishes at t_k before the updates at t_k, so the
-            # held output then still shows u_{k−1}: ``control_sample`` is u_k
-            # for whoever logs at t_k.
+        if not continuous_plant:
+            builder.ExportOutput(control, "control")
+        else:
             hold = builder.AddNamedSystem(
                 "control_hold", ZeroOrderHold(model.time_step, model.num_inputs)
             )
             builder.Connect(control, hold.get_input_port())
+            builder.ExportOutput(hold.get_output_port(), "control")
+            # The Simulator publishes at t_k before the updates at t_k, so the
+            # held output then still shows u_{k−1}: ``control_sample`` is u_k
+            # for whoever logs at t_k.
             builder.ExportOutput(control, "control_sample")
-            control = hold.get_output_port()
-        builder.ExportOutput(control, "control")
+        builder.ExportOutput(
+            monitor.GetOutputPort("constraint_diagnostics"), "constraint_diagnostics"
+        )
 
     def _build(self, builder, name):
         builder.BuildInto(self)

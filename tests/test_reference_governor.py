@@ -268,3 +268,11 @@ def test_an_unconnected_state_input_names_the_controller_at_initialization(
     )
     with pytest.raises(RuntimeError, match=message):
         Simulator(diagram).Initialize()
+    # Before any initialization, the first evaluation of the control fails
+    # the same way.
+    controller = diagram.GetSubsystemByName("my_controller")
+    context = diagram.CreateDefaultContext()
+    with pytest.raises(RuntimeError, match="::user_diagram::my_controller is not"):
+        controller.GetOutputPort("control").Eval(
+            controller.GetMyContextFromRoot(context)
+        )

@@ -12,6 +12,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from drake_deepmpc.learning.adaptation import make_projection, update_output_layer
+from drake_deepmpc.systems.state_input import eval_state
 
 #: The ``learning_diagnostics`` output port: ``projection_active`` (eq. 15
 #: scaled a column of K̄_t), ``compute_time_ms``, ``feature_version`` (j of
@@ -299,7 +300,7 @@ class AdaptiveOutputLayer(LeafSystem):
         value.set_value(
             self.step(
                 self.memory(context),
-                self._state_port.Eval(context),
+                eval_state(self, self._state_port, context),
                 self._hidden_parameters(context),
             )
         )

@@ -9,6 +9,8 @@ from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
+from drake_deepmpc.systems.state_input import eval_state
+
 #: The ``observer_diagnostics`` output port: ``raw_norm`` (||raw ŵ||_inf of
 #: this sample, NaN without a previous sample) and ``state_fault`` (x_t was
 #: not finite).
@@ -175,7 +177,9 @@ class DisturbanceObserver(LeafSystem):
             )
 
     def _calc_step(self, context, value):
-        value.set_value(self.step(self.memory(context), self._state_port.Eval(context)))
+        value.set_value(
+            self.step(self.memory(context), eval_state(self, self._state_port, context))
+        )
 
     def _update(self, context, discrete_state):
         step = self._step_cache.Eval(context)

@@ -9,6 +9,7 @@ from pydrake.common.containers import namedview
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from drake_deepmpc.systems.program_scratch import declare_program_scratch
+from drake_deepmpc.systems.state_input import eval_state
 from drake_deepmpc.trajectory_program import TrajectoryProgram
 
 #: The ``governor_diagnostics`` output port (and the governor's bookkeeping):
@@ -84,20 +85,6 @@ def check_tightened_sets(model, config):
             f"X_r=[{lo.tolist()}, {hi.tolist()}]; allowed: inside X_r (raise "
             "governor.tightening towards 1)"
         )
-
-
-def unconnected_state_error(system):
-    """The RuntimeError for ``system``'s unconnected ``state`` input, naming
-    the controller that exports it (Drake's own error names only the inner
-    port)."""
-    path = system.GetSystemPathname()
-    controller = path.rpartition("::")[0]
-    where = f"the controller {controller}" if controller else path
-    return RuntimeError(
-        f"the input port 'state' of {where} is not connected (the measured "
-        "x_t; the reference governor reads x_0 from it at initialization): "
-        "connect the plant's state output to it"
-    )
 
 
 class ReferenceGovernor(LeafSystem):
@@ -324,9 +311,7 @@ class ReferenceGovernor(LeafSystem):
         return context.get_discrete_state(self._target).CopyToVector()
 
     def _initialize(self, context, discrete_state):
-        if not self._state_port.HasValue(context):
-            raise unconnected_state_error(self)
-        x0 = self._state_port.Eval(context)
+        x0 = eval_state(self, self._state_port, context)
         target = self._target_value(context)
         if np.array_equal(x0, self.model.initial_state) and np.array_equal(
             target, self.model.state_setpoint

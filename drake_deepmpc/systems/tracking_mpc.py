@@ -12,6 +12,7 @@ from pydrake.solvers import SolutionResult
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from drake_deepmpc.systems.program_scratch import declare_program_scratch
+from drake_deepmpc.systems.state_input import eval_state
 from drake_deepmpc.trajectory_program import (
     EXACT_SOLVERS,
     QP_SOLVERS,
@@ -341,10 +342,11 @@ class TrackingMPC(LeafSystem):
             )
 
     def _calc_step(self, context, value):
+        x = eval_state(self, self._state_port, context)
         self._check_sample_time(context)
         N, n, m = self.horizon, self.model.num_states, self.model.num_inputs
         step = self.solve(
-            self._state_port.Eval(context),
+            x,
             self._learning_control(context),
             self._xref_port.Eval(context).reshape(N + 1, n),
             self._uref_port.Eval(context).reshape(N, m),

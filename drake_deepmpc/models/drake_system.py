@@ -1,0 +1,266 @@
+"""A :class:`ControlAffineModel` from any Drake `System`: the controller's
+model taken from the system itself instead of written by hand.
+
+The one-step map F(x, u) of the system is
+
+- a discrete system (one periodic update of period Ts): the next state;
+- a continuous system: explicit Euler, F(x, u) = x + Ts·ẋ(x, u)
+  (:class:`~drake_deepmpc.models.multibody.MultibodyPlantModel` uses the
+  semi-implicit variant for x = [q; v]).
+
+Eq. (1) needs F affine in u: f(x) = F(x, 0) and g(x) = ∂F/∂u, checked at
+sampled states and inputs. Jacobians come from the system's own
+``ToAutoDiffXd()`` copy, one call per knot but one Python call per horizon
+(the ``*_batch`` methods).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+
+from drake_deepmpc.models.control_affine import ControlAffineModel
+
+# F(x, u) − F(x, 0) − g(x) u may differ by rounding only: this many ulps of
+# the largest term.
+_AFFINE_TOLERANCE = 1e-8
+
+
+class _Evaluator:
+    """One scalar type's copy of the system, a context with its input port
+    fixed once, and the one-step map in that scalar type."""
+
+    def __init__(self, system, context, input_port_index, continuous, dtype):
+        self.system = system
+        self.context = context
+        self.continuous = continuous
+        port = system.get_input_port(input_port_index)
+        zeros = np.zeros(port.size()).astype(dtype)
+        self._input = port.FixValue(context, zeros)
+        if continuous:
+            self._derivatives = system.AllocateTimeDerivatives()
+
+    def rate(self, x, tau):
+        """ẋ (continuous) or x_{t+1} (discrete) at (x, τ)."""
+        self._input.GetMutableData().get_mutable_value().SetFromVector(tau)
+        if self.continuous:
+            self.context.SetContinuousState(x)
+            self.system.CalcTimeDerivatives(self.context, self._derivatives)
+            return self._derivatives.CopyToVector()
+        self.context.SetDiscreteState(x)
+        return (
+            self.system.EvalUniquePeriodicDiscreteUpdate(self.context)
+            .get_vector(0)
+            .CopyToVector()
+        )
+
+
+class SystemModel(ControlAffineModel):
+    """The control-affine model of a Drake `System` (eq. 1 without h).
+
+    Args:
+        system: A `System` (double) that supports AutoDiffXd, with a vector
+            input and a vector state: continuous, or discrete with one
+            periodic update.
+        time_step: Ts [s]; required for a continuous system, and must equal
+            the update period of a discrete one (None: that period).
+        state_lower, state_upper: The state box X.
+        u_max: The bound of ||u||∞ in the model's units (see
+            ``actuation_scale``).
+        initial_state: x_0.
+        state_setpoint: x^s.
+        input_port: The index of the input u (None: the only input port).
+        context: A context of ``system`` whose parameters the model uses
+            (None: the defaults).
+        actuation_scale: S: the system's input is S u (None: ones); per-input
+            limits |τ_i| ≤ s_i·u_max become ||u||∞ ≤ u_max.
+        input_setpoint, state_names, input_names: As for
+            :class:`ControlAffineModel`.
+
+    Raises:
+        ValueError: when the system cannot be converted to AutoDiffXd, has no
+            or several vector inputs and ``input_port`` is None, has a state
+            that is neither one continuous vector nor one discrete group, when
+            ``time_step`` is missing or disagrees with the update period, when
+            F is not affine in u, or for any :class:`ControlAffineModel`
+            check.
+    """
+
+    def __init__(
+        self,
+        system,
+        *,
+        state_lower,
+        state_upper,
+        u_max,
+        initial_state,
+        state_setpoint,
+        time_step=None,
+        input_port=None,
+        context=None,
+        actuation_scale=None,
+        input_setpoint=None,
+        state_names=None,
+        input_names=None,
+    ):
+        self.system = system
+        continuous, time_step = _state_kind(system, time_step)
+        self.continuous = continuous
+        port_index = _input_port_index(system, input_port)
+        self._scale = _scale(actuation_scale, system.get_input_port(port_index).size())
+        context = context.Clone() if context else system.CreateDefaultContext()
+        try:
+            ad_system = system.ToAutoDiffXd()
+        except Exception as error:
+            raise ValueError(
+                f"system {system.get_name()!r} does not support AutoDiffXd "
+                f"(ToAutoDiffXd failed: {error}); the model needs its Jacobians"
+            ) from error
+        ad_context = ad_system.CreateDefaultContext()
+        ad_context.SetTimeStateAndParametersFrom(context)
+        self._double = _Evaluator(system, context, port_index, continuous, float)
+        self._autodiff = _Evaluator(
+            ad_system, ad_context, port_index, continuous, object
+        )
+        self.time_step = float(time_step)
+        super().__init__(
+            time_step=time_step,
+            state_lower=state_lower,
+            state_upper=state_upper,
+            u_max=u_max,
+            initial_state=initial_state,
+            state_setpoint=state_setpoint,
+            input_setpoint=input_setpoint,
+            actuation_scale=self._scale,
+            state_names=state_names,
+            input_names=input_names,
+        )
+        self._check_affine()
+
+    # The one-step map. ``discretize`` is linear in (x, rate), so the same
+    # function maps Jacobians (rows = state coordinates) too.
+    def discretize(self, x, rate):
+        """x_{t+1} from x_t and the system's ``rate`` (ẋ or the next state)."""
+        if not self.continuous:
+            return rate
+        return x + self.time_step * rate
+
+    def step(self, x, u):
+        """F(x, u)."""
+        tau = self._scale * np.asarray(u, dtype=float)
+        x = np.asarray(x, dtype=float)
+        return self.discretize(x, self._double.rate(x, tau))
+
+    def step_and_jacobians(self, x, u):
+        """(F(x, u), ∂F/∂x, ∂F/∂u), the system's rate by one AutoDiffXd
+        evaluation in (x, τ)."""
+        n = self.num_states
+        x = np.asarray(x, dtype=float)
+        tau = self._scale * np.asarray(u, dtype=float)
+        z = InitializeAutoDiff(np.concatenate([x, tau])).ravel()
+        rate = self._autodiff.rate(z[:n], z[n:])
+        value = self.discretize(x, ExtractValue(rate).ravel())
+        J = self.discretize(np.eye(n, n + tau.size), ExtractGradient(rate))
+        return value, J[:, :n], J[:, n:] * self._scale
+
+    # The ControlAffineModel interface.
+    def f(self, x):
+        return self.step(x, np.zeros(self._scale.size))
+
+    def g(self, x):
+        return self.step_and_jacobians(
+            np.asarray(x, dtype=float), np.zeros(self._scale.size)
+        )[2]
+
+    def nominal_dynamics(self, x, u):
+        return self.step(x, u)
+
+    def nominal_dynamics_batch(self, X, U):
+        return np.array([self.step(x, u) for x, u in zip(X, U)])
+
+    def nominal_rollout(self, x, inputs):
+        states = [np.asarray(x, dtype=float)]
+        for u in inputs:
+            states.append(self.step(states[-1], u))
+        return np.array(states)
+
+    def nominal_jacobians(self, x, u):
+        _, A, B = self.step_and_jacobians(np.asarray(x, float), np.asarray(u, float))
+        return A, B
+
+    def nominal_jacobians_batch(self, X, U):
+        X, U = np.atleast_2d(X).astype(float), np.atleast_2d(U).astype(float)
+        n, m = self.num_states, self.num_inputs
+        A, B = np.empty((len(X), n, n)), np.empty((len(X), n, m))
+        for k, (x, u) in enumerate(zip(X, U)):
+            _, A[k], B[k] = self.step_and_jacobians(x, u)
+        return A, B
+
+    def _check_affine(self):
+        # Eq. (1) needs F(x, u) = f(x) + g(x) u exactly; a system whose input
+        # enters nonlinearly (saturation, u², a motor model) cannot be used.
+        rng = np.random.default_rng(0)
+        n, m = self.num_states, self.num_inputs
+        states = rng.uniform(self.state_lower, self.state_upper, size=(8, n))
+        inputs = rng.uniform(-self.u_max, self.u_max, size=(8, m))
+        for x, u in zip(np.vstack([self.state_setpoint, states]), inputs):
+            f, g, F = self.f(x), self.g(x), self.step(x, u)
+            error = np.max(np.abs(F - f - g @ u))
+            scale = max(np.max(np.abs(F)), np.max(np.abs(f)), 1.0)
+            if error > _AFFINE_TOLERANCE * scale:
+                raise ValueError(
+                    f"system {self.system.get_name()!r} is not affine in its "
+                    f"input: at x={x.tolist()}, u={u.tolist()}, "
+                    f"|F(x, u) − f(x) − g(x) u| = {error:.3g}; eq. (1) needs "
+                    "x_{t+1} = f(x) + g(x) u"
+                )
+
+
+def _state_kind(system, time_step):
+    """(continuous, Ts) of ``system``'s state, or ValueError."""
+    context = system.CreateDefaultContext()
+    nc = context.num_continuous_states()
+    groups = context.num_discrete_state_groups()
+    if nc > 0 and groups == 0 and context.num_abstract_states() == 0:
+        if time_step is None or not time_step > 0:
+            raise ValueError(
+                f"time_step={time_step!r} is invalid for the continuous system "
+                f"{system.get_name()!r}; allowed: (0, inf) seconds (the Euler step)"
+            )
+        return True, time_step
+    if nc == 0 and groups == 1 and context.num_abstract_states() == 0:
+        attribute = system.GetUniquePeriodicDiscreteUpdateAttribute()
+        if attribute is None:
+            raise ValueError(
+                f"system {system.get_name()!r} has discrete state but no unique "
+                "periodic update; the model needs x_{t+1} = F(x_t, u_t)"
+            )
+        period = attribute.period_sec()
+        if time_step is not None and abs(time_step - period) > 1e-12:
+            raise ValueError(
+                f"time_step={time_step!r} is invalid; allowed: None or the "
+                f"system's update period {period}"
+            )
+        return False, period
+    raise ValueError(
+        f"system {system.get_name()!r} has {nc} continuous states, {groups} "
+        f"discrete groups and {context.num_abstract_states()} abstract states; "
+        "allowed: one continuous state vector or one discrete group"
+    )
+
+
+def _input_port_index(system, input_port):
+    if input_port is not None:
+        return int(input_port)
+    if system.num_input_ports() != 1:
+        raise ValueError(
+            f"system {system.get_name()!r} has {system.num_input_ports()} input "
+            "ports; give input_port= (the index of u)"
+        )
+    return 0
+
+
+def _scale(actuation_scale, size):
+    if actuation_scale is None:
+        return np.ones(size)
+    return np.asarray(actuation_scale, dtype=float)

@@ -1,0 +1,234 @@
+"""The controller's model from a continuous `MultibodyPlant`.
+
+State x = [q; v], input u = the actuation in the model's units (see
+``actuation_scale``). The discretization is semi-implicit (symplectic) Euler
+on the plant's own dynamics v̇ = M(q)⁻¹(τ(q, v) + B τ_u):
+
+    v_{t+1} = v_t + Ts·v̇(q_t, v_t, τ_u),   q_{t+1} = q_t + Ts·v_{t+1},
+
+which keeps eq. (1)'s form since v̇ is affine in τ_u:
+
+    f(x) = [q + Ts v + Ts² a₀; v + Ts a₀],  a₀ = v̇(q, v, 0),
+    g(x) = [Ts² M⁻¹B S; Ts M⁻¹B S],          S = diag(actuation_scale).
+
+Semi-implicit rather than explicit Euler: it does not add energy to an
+undamped pendulum, so the model's and the plant's swings agree over a
+horizon. It needs q̇ = v (no quaternion floating base).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, InitializeAutoDiff
+from pydrake.multibody.tree import MultibodyForces_
+
+from drake_deepmpc.models.drake_system import SystemModel
+
+
+class MultibodyPlantModel(SystemModel):
+    """A :class:`~drake_deepmpc.models.ControlAffineModel` from a finalized
+    continuous `MultibodyPlant` (see the module docstring for f and g).
+
+    X defaults to the joint position and velocity limits, and the per-actuator
+    bounds |τ_i| ≤ τ_max,i to the effort limits; both can be overridden.
+    The per-actuator bounds become the paper's ||u||∞ ≤ u_max by scaling g
+    (the remark under eq. 1): u_max = max_i τ_max,i and τ = S u with s_i =
+    τ_max,i / u_max. The controllers convert back at their ``control`` port
+    (:meth:`to_actuation`), so the plant receives newtons or newton-metres.
+
+    Args:
+        plant: A finalized `MultibodyPlant` with time_step 0.
+        time_step: Ts [s] of the controller.
+        initial_state: x_0 = [q_0; v_0].
+        state_setpoint: x^s.
+        state_lower, state_upper: Override X (None: the plant's limits).
+        effort_limits: Override the actuators' bounds τ_max (None: the
+            plant's effort limits), one per actuator.
+        plant_context: A context of ``plant`` whose parameters (masses,
+            lengths) the model uses (None: the plant's defaults).
+        input_setpoint: u^s in the model's units (None: from x^s).
+
+    Raises:
+        ValueError: for a plant that is not finalized, is discrete, has
+            q̇ ≠ v (e.g. a quaternion floating base), has no actuators or an
+            actuation matrix B without full column rank, for infinite limits
+            that are not overridden, or for any :class:`SystemModel` check.
+    """
+
+    def __init__(
+        self,
+        plant,
+        *,
+        time_step,
+        initial_state,
+        state_setpoint,
+        state_lower=None,
+        state_upper=None,
+        effort_limits=None,
+        plant_context=None,
+        input_setpoint=None,
+    ):
+        _check_plant(plant)
+        self.plant = plant
+        self._B = plant.MakeActuationMatrix()
+        limits = _effort_limits(plant, effort_limits)
+        self.effort_limits = limits
+        lower, upper = _state_box(plant, state_lower, state_upper)
+        super().__init__(
+            plant,
+            time_step=time_step,
+            state_lower=lower,
+            state_upper=upper,
+            u_max=float(np.max(limits)),
+            initial_state=initial_state,
+            state_setpoint=state_setpoint,
+            input_port=plant.get_actuation_input_port().get_index(),
+            context=plant_context,
+            actuation_scale=limits / np.max(limits),
+            input_setpoint=input_setpoint,
+            state_names=plant.GetStateNames(False),
+            input_names=plant.GetActuatorNames(False),
+        )
+        self._Bs = self._B * self._scale
+        self._identity_v = np.eye(plant.num_velocities())
+        self._ad_plant = self._autodiff.system
+        self._ad_forces = MultibodyForces_[AutoDiffXd](self._ad_plant)
+        self._use_inverse_dynamics = self._inverse_dynamics_matches()
+
+    def discretize(self, x, rate):
+        nq = self.plant.num_positions()
+        v_next = x[nq:] + self.time_step * rate[nq:]
+        return np.concatenate([x[:nq] + self.time_step * v_next, v_next])
+
+    def step_and_jacobians(self, x, u):
+        if self._use_inverse_dynamics:
+            return self._step_and_jacobians_by_inverse_dynamics(x, u)
+        return super().step_and_jacobians(x, u)
+
+    def _step_and_jacobians_by_inverse_dynamics(self, x, u):
+        """∂v̇/∂x by the implicit function theorem on the inverse dynamics,
+        ID(q, v, v̇) = B τ: ∂v̇/∂x = −M⁻¹ ∂ID/∂x at the plant's own v̇, and
+        ∂v̇/∂τ = M⁻¹B. Autodiff of ID costs about half of autodiff of the
+        forward dynamics."""
+        x = np.asarray(x, dtype=float)
+        n, nq, Ts = self.num_states, self.plant.num_positions(), self.time_step
+        rate = self._double.rate(x, self._scale * np.asarray(u, dtype=float))
+        M = self.plant.CalcMassMatrix(self._double.context)
+        rhs = np.hstack([-self._inverse_dynamics_gradient(x, rate[nq:]), self._Bs])
+        # The semi-implicit step's chain rule: ∂v'/∂z = [0 I 0] + Ts ∂v̇/∂z,
+        # ∂q'/∂z = [I 0 0] + Ts ∂v'/∂z.
+        J = np.empty((n, rhs.shape[1]))
+        J[nq:] = Ts * np.linalg.solve(M, rhs)
+        J[nq:, nq:n] += self._identity_v
+        J[:nq] = Ts * J[nq:]
+        J[:nq, :nq] += self._identity_v
+        return self.discretize(x, rate), J[:, :n], J[:, n:]
+
+    def _inverse_dynamics_gradient(self, x, vdot):
+        """∂/∂x of ID(q, v, v̇) − τ_elements(q, v) at fixed v̇."""
+        context = self._autodiff.context
+        context.SetContinuousState(InitializeAutoDiff(x).ravel())
+        self._ad_plant.CalcForceElementsContribution(context, self._ad_forces)
+        vdot = np.array([AutoDiffXd(value) for value in vdot])
+        return ExtractGradient(
+            self._ad_plant.CalcInverseDynamics(context, vdot, self._ad_forces)
+        )
+
+    def _inverse_dynamics_matches(self):
+        # The fast Jacobians hold when ID + the force elements are the whole
+        # of the plant's v̇ (true for gravity, joint damping and force
+        # elements); check it, and fall back to autodiff of v̇ otherwise.
+        rng = np.random.default_rng(0)
+        for x in rng.uniform(self.state_lower, self.state_upper, (4, self.num_states)):
+            u = rng.uniform(-self.u_max, self.u_max, self.num_inputs)
+            fast = self._step_and_jacobians_by_inverse_dynamics(x, u)
+            exact = super().step_and_jacobians(x, u)
+            for a, b in zip(fast[1:], exact[1:]):
+                if not np.allclose(a, b, rtol=1e-9, atol=1e-12):
+                    return False
+        return True
+
+    def g(self, x):
+        # Exact and cheaper than autodiff: v̇ is affine in τ with slope M⁻¹B.
+        context = self._double.context
+        context.SetContinuousState(np.asarray(x, dtype=float))
+        M = self.plant.CalcMassMatrix(context)
+        dv = self.time_step * np.linalg.solve(M, self._B * self._scale)
+        return np.vstack([self.time_step * dv, dv])
+
+
+def _check_plant(plant):
+    if not plant.is_finalized():
+        raise ValueError("plant: call MultibodyPlant.Finalize() first")
+    if plant.time_step() != 0:
+        raise ValueError(
+            f"plant.time_step()={plant.time_step()} is invalid; allowed: 0 (a "
+            "continuous plant: the model discretizes it with the controller's Ts)"
+        )
+    if plant.num_actuators() == 0:
+        raise ValueError("plant has no actuators; eq. (1) needs an input u")
+    nq, nv = plant.num_positions(), plant.num_velocities()
+    if nq != nv or not _qdot_is_v(plant):
+        raise ValueError(
+            f"plant has q̇ ≠ v ({nq} positions, {nv} velocities, e.g. a "
+            "quaternion floating base); the model's x = [q; v] needs q̇ = v"
+        )
+    B = plant.MakeActuationMatrix()
+    if np.linalg.matrix_rank(B) < B.shape[1]:
+        raise ValueError(
+            f"plant's actuation matrix B ({B.shape[0]}x{B.shape[1]}) has rank "
+            f"{np.linalg.matrix_rank(B)} < {B.shape[1]} actuators: g(x) would "
+            "not be left-invertible (two actuators drive the same motion)"
+        )
+
+
+def _qdot_is_v(plant):
+    context = plant.CreateDefaultContext()
+    rng = np.random.default_rng(0)
+    nv = plant.num_velocities()
+    for _ in range(4):
+        plant.SetPositions(context, rng.uniform(-1.0, 1.0, plant.num_positions()))
+        v = rng.standard_normal(nv)
+        if not np.allclose(plant.MapVelocityToQDot(context, v), v, atol=1e-12):
+            return False
+    return True
+
+
+def _effort_limits(plant, effort_limits):
+    name = "effort_limits"
+    if effort_limits is None:
+        effort_limits, name = plant.GetEffortUpperLimits(), "plant effort limits"
+    limits = np.asarray(effort_limits, dtype=float)
+    if limits.shape != (plant.num_actuators(),):
+        raise ValueError(
+            f"effort_limits={limits.tolist()} is invalid; allowed: a list of "
+            f"{plant.num_actuators()} numbers in (0, inf), one per actuator"
+        )
+    if not np.all(np.isfinite(limits) & (limits > 0)):
+        raise ValueError(
+            f"{name}={limits.tolist()} is invalid; allowed: (0, inf) per "
+            "actuator (give effort_limits= for a plant without effort limits)"
+        )
+    return limits
+
+
+def _state_box(plant, state_lower, state_upper):
+    defaults = {
+        "state_lower": (plant.GetPositionLowerLimits, plant.GetVelocityLowerLimits),
+        "state_upper": (plant.GetPositionUpperLimits, plant.GetVelocityUpperLimits),
+    }
+    box = []
+    for (name, (positions, velocities)), given in zip(
+        defaults.items(), (state_lower, state_upper)
+    ):
+        if given is not None:
+            box.append(np.asarray(given, dtype=float))
+            continue
+        value = np.concatenate([positions(), velocities()])
+        if not np.all(np.isfinite(value)):
+            raise ValueError(
+                f"{name} is required: the plant's joint limits give "
+                f"{value.tolist()}, which is not a finite box X"
+            )
+        box.append(value)
+    return box

@@ -1,0 +1,23 @@
+"""The ``state`` input every part of a controller reads, and the error for
+it left unconnected."""
+
+
+def unconnected_state_error(system):
+    """The RuntimeError for ``system``'s unconnected ``state`` input, naming
+    the controller that exports it (Drake's own error names only the inner
+    port)."""
+    path = system.GetSystemPathname()
+    controller = path.rpartition("::")[0]
+    where = f"the controller {controller}" if controller else path
+    return RuntimeError(
+        f"the input port 'state' of {where} is not connected (the measured "
+        "x_t; the reference governor reads x_0 from it at initialization): "
+        "connect the plant's state output to it"
+    )
+
+
+def eval_state(system, port, context):
+    """x_t from ``system``'s ``port``, or :func:`unconnected_state_error`."""
+    if not port.HasValue(context):
+        raise unconnected_state_error(system)
+    return port.Eval(context)

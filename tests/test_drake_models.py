@@ -1,0 +1,241 @@
+"""Models from Drake systems: MultibodyPlantModel and SystemModel."""
+
+import numpy as np
+import pytest
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import SpatialInertia
+from pydrake.symbolic import Variable
+from pydrake.systems.primitives import LinearSystem, SymbolicVectorSystem
+
+from drake_deepmpc.models.drake_system import SystemModel
+from drake_deepmpc.models.multibody import MultibodyPlantModel
+
+PENDULUM = "package://drake/examples/pendulum/Pendulum.urdf"
+CART_POLE = "package://drake/examples/multibody/cart_pole/cart_pole.sdf"
+ACROBOT = "package://drake/examples/acrobot/Acrobot.urdf"
+TS = 0.05
+
+
+def _plant(url, finalize=True, extra_actuator=None):
+    plant = MultibodyPlant(0.0)
+    Parser(plant).AddModels(url=url)
+    if extra_actuator is not None:
+        joint, limit = extra_actuator
+        plant.AddJointActuator(f"{joint}_2", plant.GetJointByName(joint), limit)
+    if finalize:
+        plant.Finalize()
+    return plant
+
+
+def _model(url, **overrides):
+    plant = _plant(url)
+    n = plant.num_multibody_states()
+    kwargs = dict(
+        time_step=TS,
+        initial_state=np.full(n, 0.1),
+        state_setpoint=np.zeros(n),
+        state_lower=np.full(n, -4.0),
+        state_upper=np.full(n, 4.0),
+        effort_limits=np.full(plant.num_actuators(), 10.0),
+    )
+    return MultibodyPlantModel(plant, **(kwargs | overrides))
+
+
+def _euler_step(plant, x, tau):
+    """The documented semi-implicit Euler step, from the plant's own
+    CalcTimeDerivatives."""
+    context = plant.CreateDefaultContext()
+    context.SetContinuousState(x)
+    plant.get_actuation_input_port().FixValue(context, tau)
+    xdot = plant.EvalTimeDerivatives(context).CopyToVector()
+    nq = plant.num_positions()
+    v_next = x[nq:] + TS * xdot[nq:]
+    return np.concatenate([x[:nq] + TS * v_next, v_next])
+
+
+@pytest.mark.parametrize("url", [PENDULUM, CART_POLE, ACROBOT])
+def test_model_is_the_plants_euler_step(url):
+    model = _model(url)
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        x = rng.uniform(model.state_lower, model.state_upper)
+        u = rng.uniform(-model.u_max, model.u_max, model.num_inputs)
+        expected = _euler_step(model.plant, x, model.to_actuation(u))
+        np.testing.assert_allclose(model.nominal_dynamics(x, u), expected, atol=1e-9)
+        np.testing.assert_allclose(
+            model.f(x) + model.g(x) @ u, expected, rtol=0, atol=1e-9
+        )
+
+
+@pytest.mark.parametrize("url", [PENDULUM, CART_POLE, ACROBOT])
+def test_jacobians_equal_finite_differences(url):
+    model = _model(url)
+    assert model._use_inverse_dynamics
+    rng = np.random.default_rng(4)
+    X = rng.uniform(model.state_lower, model.state_upper, (4, model.num_states))
+    U = rng.uniform(-model.u_max, model.u_max, (4, model.num_inputs))
+    A, B = model.nominal_jacobians_batch(X, U)
+    h = 1e-6
+    for k, (x, u) in enumerate(zip(X, U)):
+        A_fd = np.column_stack(
+            [
+                (model.step(x + h * e, u) - model.step(x - h * e, u)) / (2 * h)
+                for e in np.eye(model.num_states)
+            ]
+        )
+        np.testing.assert_allclose(A[k], A_fd, rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(B[k], model.g(x), rtol=1e-12, atol=1e-14)
+
+
+def test_effort_limits_are_scaled_into_one_bound_and_back():
+    # An acrobot with a second shoulder actuator of a smaller limit.
+    plant = _plant(ACROBOT, extra_actuator=("shoulder", 2.0))
+    model = MultibodyPlantModel(
+        plant,
+        time_step=TS,
+        initial_state=[0.1, 0.0, 0.0, 0.0],
+        state_setpoint=[0.0, 0.0, 0.0, 0.0],
+        state_lower=[-4.0] * 4,
+        state_upper=[4.0] * 4,
+        effort_limits=[8.0, 2.0],
+    )
+    assert model.u_max == 8.0
+    np.testing.assert_array_equal(model.actuation_scale, [1.0, 0.25])
+    u = np.array([8.0, -8.0])  # both actuators at their limits
+    np.testing.assert_allclose(model.to_actuation(u), [8.0, -2.0])
+    np.testing.assert_allclose(model.from_actuation(model.to_actuation(u)), u)
+    x = np.array([0.3, -0.2, 0.5, 1.0])
+    np.testing.assert_allclose(
+        model.nominal_dynamics(x, u),
+        _euler_step(plant, x, model.to_actuation(u)),
+        atol=1e-9,
+    )
+
+
+def test_limits_default_to_the_plants_and_must_be_finite():
+    plant = _plant(PENDULUM)
+    with pytest.raises(ValueError, match="state_lower is required"):
+        MultibodyPlantModel(
+            plant,
+            time_step=TS,
+            initial_state=[0.0, 0.0],
+            state_setpoint=[0.0, 0.0],
+            effort_limits=[1.0],
+        )
+    with pytest.raises(ValueError, match="plant effort limits"):
+        MultibodyPlantModel(
+            plant,
+            time_step=TS,
+            initial_state=[0.0, 0.0],
+            state_setpoint=[0.0, 0.0],
+            state_lower=[-1.0, -1.0],
+            state_upper=[1.0, 1.0],
+        )
+    with pytest.raises(ValueError, match="effort_limits"):
+        _model(PENDULUM, effort_limits=[1.0, 2.0])
+
+
+def test_plants_the_form_cannot_hold_are_refused():
+    with pytest.raises(ValueError, match="Finalize"):
+        _model_from(_plant(PENDULUM, finalize=False))
+    discrete = MultibodyPlant(0.01)
+    Parser(discrete).AddModels(url=PENDULUM)
+    discrete.Finalize()
+    with pytest.raises(ValueError, match="time_step"):
+        _model_from(discrete)
+    free = MultibodyPlant(0.0)
+    free.AddRigidBody("ball", SpatialInertia.SolidSphereWithMass(1.0, 0.1))
+    free.Finalize()
+    with pytest.raises(ValueError, match="no actuators"):
+        _model_from(free)
+    with pytest.raises(ValueError, match="rank"):
+        _model_from(_plant(PENDULUM, extra_actuator=("theta", 1.0)))
+
+
+def test_a_quaternion_floating_base_is_refused():
+    plant = MultibodyPlant(0.0)
+    (pendulum,) = Parser(plant).AddModels(url=PENDULUM)
+    plant.AddRigidBody("drone", pendulum, SpatialInertia.SolidSphereWithMass(1.0, 0.1))
+    plant.Finalize()
+    with pytest.raises(ValueError, match="q̇ ≠ v"):
+        _model_from(plant)
+
+
+def _model_from(plant):
+    n = plant.num_multibody_states() if plant.is_finalized() else 2
+    return MultibodyPlantModel(
+        plant,
+        time_step=TS,
+        initial_state=np.zeros(n),
+        state_setpoint=np.zeros(n),
+        state_lower=np.full(n, -1.0),
+        state_upper=np.full(n, 1.0),
+        effort_limits=np.ones(max(plant.num_actuators(), 1)),
+    )
+
+
+def _linear_model(time_step):
+    A = np.array([[1.0, 0.1], [0.0, 0.9]])
+    B = np.array([[0.0], [0.2]])
+    system = LinearSystem(A, B, np.eye(2), np.zeros((2, 1)), time_step)
+    model = SystemModel(
+        system,
+        time_step=None if time_step else TS,
+        state_lower=[-1.0, -1.0],
+        state_upper=[1.0, 1.0],
+        u_max=1.0,
+        initial_state=[0.5, 0.0],
+        state_setpoint=[0.0, 0.0],
+    )
+    return model, A, B
+
+
+def test_system_model_of_a_discrete_system_is_its_update():
+    model, A, B = _linear_model(0.1)
+    assert model.time_step == 0.1 and not model.continuous
+    x, u = np.array([0.3, -0.2]), np.array([0.7])
+    np.testing.assert_allclose(model.nominal_dynamics(x, u), A @ x + B @ u)
+    A_model, B_model = model.nominal_jacobians(x, u)
+    np.testing.assert_allclose(A_model, A)
+    np.testing.assert_allclose(B_model, B)
+
+
+def test_system_model_of_a_continuous_system_is_explicit_euler():
+    model, A, B = _linear_model(0.0)
+    x, u = np.array([0.3, -0.2]), np.array([0.7])
+    np.testing.assert_allclose(
+        model.nominal_dynamics(x, u), x + TS * (A @ x + B @ u), atol=1e-15
+    )
+    np.testing.assert_allclose(model.g(x), TS * B, atol=1e-15)
+
+
+def test_system_model_refuses_input_that_is_not_affine():
+    x, u = Variable("x"), Variable("u")
+    system = SymbolicVectorSystem(
+        state=[x], input=[u], dynamics=[-x + u + 0.5 * u * u], time_period=0.0
+    )
+    with pytest.raises(ValueError, match="not affine"):
+        SystemModel(
+            system,
+            time_step=TS,
+            state_lower=[-1.0],
+            state_upper=[1.0],
+            u_max=1.0,
+            initial_state=[0.0],
+            state_setpoint=[0.0],
+            input_setpoint=[0.0],
+        )
+
+
+def test_system_model_needs_a_time_step_for_a_continuous_system():
+    system = LinearSystem(-np.eye(1), np.eye(1), np.eye(1), np.zeros((1, 1)))
+    with pytest.raises(ValueError, match="time_step"):
+        SystemModel(
+            system,
+            state_lower=[-1.0],
+            state_upper=[1.0],
+            u_max=1.0,
+            initial_state=[0.0],
+            state_setpoint=[0.0],
+        )

@@ -7,7 +7,13 @@ import sys
 from pathlib import Path
 
 from drake_deepmpc.config import replace
-from drake_deepmpc.experiments.config import dump_config, load_config, make_skid_steer
+from drake_deepmpc.experiments.config import (
+    DrakeRobotConfig,
+    dump_config,
+    load_config,
+    make_model,
+    make_plant,
+)
 from drake_deepmpc.learning.adaptation import PROJECTIONS
 from drake_deepmpc.trajectory_program import EXACT_SOLVERS, NLP_SOLVERS, QP_SOLVERS
 
@@ -95,7 +101,12 @@ def _parser():
 
 
 def _add_common(command, solver_default):
-    command.add_argument("config", nargs="?", help="YAML config (default: the paper's)")
+    command.add_argument(
+        "config",
+        nargs="?",
+        help="YAML config, or a packaged one: paper.yaml (the default), "
+        "pendulum.yaml, cart_pole.yaml",
+    )
     command.add_argument(
         "--solver",
         choices=NLP_SOLVERS + QP_SOLVERS + EXACT_SOLVERS,
@@ -142,11 +153,15 @@ def _render_diagrams(args):
     from drake_deepmpc.visualization import render_diagram
 
     config = load_config(args.config)
-    model = make_skid_steer(config.model)
+    model = make_model(config.model)
+    plant = make_plant(config.model, model)
     controller = build_deep_mpc_controller(
-        model, config.controller, name="deep_mpc_controller"
+        model,
+        config.controller,
+        name="deep_mpc_controller",
+        continuous_plant=plant is not None,
     )
-    loop = build_closed_loop(model, controller)
+    loop = build_closed_loop(model, controller, plant=plant)
     for name, diagram in [
         ("deep_mpc_controller", controller),
         ("closed_loop", loop.diagram),
@@ -167,6 +182,11 @@ def _sweep(args):
     from drake_deepmpc.experiments import sweep as grid
 
     config = _configure(args)
+    if isinstance(config.model, DrakeRobotConfig):
+        raise ValueError(
+            "sweep: the config's model is a Drake robot; the sweep's "
+            "disturbance scales are the skid-steer's (use `run` for a scenario)"
+        )
     if args.seeds < 1 or args.jobs < 1:
         raise ValueError(
             f"--seeds={args.seeds} / --jobs={args.jobs} is invalid; allowed: >= 1"
@@ -243,7 +263,7 @@ def _run(args):
         warning = solver_warning(name, solver, result.log, config.mpc_failure_warning)
         if warning is not None:
             print(f"warning: {warning}")
-    model = make_skid_steer(config.model)
+    model = make_model(config.model)
     if "deep" in results:
         deep = results["deep"]
         report = authority_report(
@@ -254,7 +274,10 @@ def _run(args):
     if args.meshcat_html:
         from drake_deepmpc.visualization import save_meshcat_html
 
-        path = save_meshcat_html(model, results, args.meshcat_html)
+        robot = config.model if isinstance(config.model, DrakeRobotConfig) else None
+        path = save_meshcat_html(
+            model, results, args.meshcat_html, robot_file=robot and robot.file
+        )
         print(f"wrote the Meshcat animation {path}")
     return 0
 

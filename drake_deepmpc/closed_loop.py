@@ -107,6 +107,18 @@ def _logged_control(builder, model, controller):
     return control
 
 
+def set_initial_state(loop: ClosedLoop, context, x0):
+    """Sets the plant's x_0 in ``context`` (the loop's): the discrete state of
+    a :class:`ControlAffinePlant`, the continuous state of a continuous plant
+    (e.g. a :class:`~drake_deepmpc.systems.multibody_robot.MultibodyRobot`,
+    whose only continuous state is [q; v])."""
+    plant_context = loop.plant.GetMyMutableContextFromRoot(context)
+    if plant_context.num_continuous_states():
+        plant_context.SetContinuousState(x0)
+    else:
+        plant_context.SetDiscreteState(x0)
+
+
 @dataclass
 class SimulationLog:
     """Samples t = 0..T−1 of every logged signal, plus the final state x_T.

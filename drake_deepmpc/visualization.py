@@ -1,5 +1,6 @@
-"""Pictures of the system: diagram renderings and a Meshcat animation of the
-robot driving between two crop rows."""
+"""Pictures of the system: diagram renderings, a Meshcat animation of the
+skid-steer robot driving between two crop rows, and of a Drake robot drawn
+from its own URDF/SDF geometry."""
 
 from __future__ import annotations
 
@@ -8,8 +9,19 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
-from pydrake.geometry import Box, Meshcat, MeshcatParams, Rgba
+from pydrake.geometry import (
+    Box,
+    Meshcat,
+    MeshcatParams,
+    MeshcatVisualizer,
+    MeshcatVisualizerParams,
+    Rgba,
+)
 from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+from pydrake.systems.framework import DiagramBuilder
+
+from drake_deepmpc.systems.multibody_robot import parse_robot
 
 #: Lateral position of the crop rows [m]: just outside the lane y ∈ [−0.5, 0.5].
 CROP_ROW_Y = 0.6
@@ -115,10 +127,47 @@ def animate_runs(meshcat, model, results):
     meshcat.PublishRecording()
 
 
-def save_meshcat_html(model, results, path, meshcat=None):
-    """Writes the animation of :func:`animate_runs` as a standalone HTML file."""
+#: The spacing [m] of the runs' robots side by side in one animation.
+ROBOT_SPACING = 1.5
+
+
+def animate_robot_runs(meshcat, file, model, results):
+    """Records every run's robot, drawn by Drake's `MeshcatVisualizer` from
+    the geometry of ``file`` (its URDF/SDF), replaying the logged states; the
+    runs stand side by side along y, in the order of ``results``."""
+    meshcat.StartRecording(
+        frames_per_second=1.0 / model.time_step,
+        set_visualizations_while_recording=False,
+    )
+    for index, (name, result) in enumerate(results.items()):
+        builder = DiagramBuilder()
+        plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
+        parse_robot(file, plant)
+        prefix = f"robots/{name}"
+        MeshcatVisualizer.AddToBuilder(
+            builder, scene_graph, meshcat, MeshcatVisualizerParams(prefix=prefix)
+        )
+        diagram = builder.Build()
+        meshcat.SetTransform(prefix, RigidTransform([0.0, index * ROBOT_SPACING, 0.0]))
+        context = diagram.CreateDefaultContext()
+        plant_context = plant.GetMyMutableContextFromRoot(context)
+        for k, state in enumerate(result.log.states):
+            context.SetTime(k * model.time_step)
+            plant.SetPositionsAndVelocities(plant_context, state)
+            diagram.ForcedPublish(context)
+    meshcat.StopRecording()
+    meshcat.PublishRecording()
+
+
+def save_meshcat_html(model, results, path, meshcat=None, robot_file=None):
+    """Writes the animation of :func:`animate_runs` (or, given the robot's
+    ``robot_file``, of :func:`animate_robot_runs`) as a standalone HTML
+    file."""
     meshcat = meshcat or start_meshcat()
-    animate_runs(meshcat, model, results)
+    if robot_file is None:
+        animate_runs(meshcat, model, results)
+    else:
+        animate_robot_runs(meshcat, robot_file, model, results)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(meshcat.StaticHtml())

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from drake_deepmpc.closed_loop import build_closed_loop, simulate
+from drake_deepmpc.closed_loop import build_closed_loop, set_initial_state, simulate
 from drake_deepmpc.config import replace
 from drake_deepmpc.controllers import build_tube_mpc_controller
 from drake_deepmpc.learning.disturbance_bounds import estimate_disturbance_bounds
@@ -32,30 +32,36 @@ def sample_initial_states(model, controller_config, estimation):
     )
 
 
-def collect_tube_trajectories(model, controller_config, estimation):
+def collect_tube_trajectories(model, controller_config, estimation, plant=None):
     """Runs the tube-MPC closed loop with u^a_max = 0 (all authority to the
-    MPC) on the true plant from each sampled initial state.
+    MPC) on the true plant (``plant``, or eq. (1) with the model's h if None)
+    from each sampled initial state.
 
     Returns:
         A list of (states, inputs) pairs.
     """
     config = replace(controller_config, learning_authority=0.0)
-    loop = build_closed_loop(model, build_tube_mpc_controller(model, config))
+    continuous = plant is not None and plant.num_continuous_states() > 0
+    controller = build_tube_mpc_controller(model, config, continuous_plant=continuous)
+    loop = build_closed_loop(model, controller, plant=plant)
     trajectories = []
     for x0 in sample_initial_states(model, controller_config, estimation):
         context = loop.diagram.CreateDefaultContext()
-        loop.plant.GetMyMutableContextFromRoot(context).SetDiscreteState(x0)
+        set_initial_state(loop, context, x0)
         log = simulate(loop, estimation.steps, context)
         trajectories.append((log.states, log["control"]))
     return trajectories
 
 
-def estimate_learning_authority(model, controller_config, estimation):
-    """Algorithm 1 on tube-MPC data, times ``estimation.margin``.
+def estimate_learning_authority(model, controller_config, estimation, plant=None):
+    """Algorithm 1 on tube-MPC data (of ``plant``, as
+    :func:`collect_tube_trajectories`), times ``estimation.margin``.
 
     Returns:
         (w_max, u^a_max·margin).
     """
-    trajectories = collect_tube_trajectories(model, controller_config, estimation)
+    trajectories = collect_tube_trajectories(
+        model, controller_config, estimation, plant
+    )
     w_max, ua_max = estimate_disturbance_bounds(trajectories, model)
     return w_max, ua_max * estimation.margin

@@ -1,27 +1,40 @@
-"""The configuration of the paper's §6 experiment: the skid-steer robot, the
-controller, T, and Algorithm 1's data runs (``--ua-max auto``).
+"""The configuration of an experiment: the robot, the controller, T, and
+Algorithm 1's data runs (``--ua-max auto``).
 
-The defaults are the paper's values; ``python -m drake_deepmpc config``
-prints them all as YAML. The packaged ``configs/paper.yaml`` is the
-experiment with every field at its default.
+The robot is the paper's skid-steer (:class:`SkidSteerConfig`, the default)
+or one of Drake's robots from a URDF/SDF (``model: !DrakeRobotConfig``, see
+:mod:`drake_deepmpc.experiments.robots`). The defaults are the paper's §6
+values; ``python -m drake_deepmpc config`` prints them all as YAML. The
+packaged ``configs/paper.yaml`` is the experiment with every field at its
+default; the other packaged files are the Drake-robot scenarios.
 """
 
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
+from typing import Union
 
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
 from drake_deepmpc.config import ControllerConfig, require, require_length
+from drake_deepmpc.experiments.robots import (
+    DrakeRobotConfig,
+    make_robot_model,
+    make_robot_plant,
+)
 from drake_deepmpc.models.skid_steer import SkidSteerConfig, make_skid_steer
 
 __all__ = [
     "PAPER_CONFIG",
+    "SCENARIOS",
     "AuthorityEstimationConfig",
+    "DrakeRobotConfig",
     "ExperimentConfig",
     "SkidSteerConfig",
     "dump_config",
     "load_config",
+    "make_model",
+    "make_plant",
     "make_skid_steer",
 ]
 
@@ -56,7 +69,11 @@ class ExperimentConfig:
     """The paper's numerical experiment (§6)."""
 
     steps: int = 100  # T
-    model: SkidSteerConfig = field(default_factory=SkidSteerConfig)
+    # Drake's typed YAML reads a tagged union (!DrakeRobotConfig) only as a
+    # typing.Union, not as X | Y.
+    model: Union[SkidSteerConfig, DrakeRobotConfig] = field(  # noqa: UP007
+        default_factory=SkidSteerConfig
+    )
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     authority_estimation: AuthorityEstimationConfig = field(
         default_factory=AuthorityEstimationConfig
@@ -89,7 +106,7 @@ class ExperimentConfig:
             "[0, 1]",
         )
         self.model.validate()
-        n = len(self.model.state_lower)
+        n = len(self.model.initial_state)
         self.authority_estimation.validate(n)
         noise = list(self.measurement_noise)
         require(
@@ -101,23 +118,49 @@ class ExperimentConfig:
 
 
 PAPER_CONFIG = "paper.yaml"
+#: The packaged Drake-robot scenarios (``configs/<name>``).
+SCENARIOS = ("pendulum.yaml", "cart_pole.yaml")
+
+
+def make_model(model_config):
+    """The controller's model a ``model`` section describes."""
+    if isinstance(model_config, DrakeRobotConfig):
+        return make_robot_model(model_config)
+    return make_skid_steer(model_config)
+
+
+def make_plant(model_config, model):
+    """A fresh true plant for one closed loop: a continuous
+    :class:`~drake_deepmpc.systems.multibody_robot.MultibodyRobot` for a
+    Drake robot, None for the skid-steer (the loop then simulates eq. (1)
+    with its h)."""
+    if isinstance(model_config, DrakeRobotConfig):
+        return make_robot_plant(model_config, model)
+    return None
 
 
 def load_config(path: str | Path | None = None) -> ExperimentConfig:
-    """Loads an :class:`ExperimentConfig` from YAML (the packaged paper one if
-    ``path`` is None) and validates it.
+    """Loads an :class:`ExperimentConfig` from YAML and validates it:
+    ``path`` is a file, the name of a packaged config (``"paper.yaml"``, one
+    of :data:`SCENARIOS`), or None for the paper's.
 
     Raises:
         ValueError: for a missing file, bad YAML, an unknown key (Drake's
             typed loader refuses it) or an invalid value.
     """
-    if path is None:
-        text = resources.files("drake_deepmpc.configs").joinpath(PAPER_CONFIG)
-        config = yaml_load_typed(schema=ExperimentConfig, data=text.read_text())
+    packaged = resources.files("drake_deepmpc.configs")
+    if path is None or (
+        not Path(path).is_file() and str(path) in (PAPER_CONFIG, *SCENARIOS)
+    ):
+        text = packaged.joinpath(str(path or PAPER_CONFIG)).read_text()
+        config = yaml_load_typed(schema=ExperimentConfig, data=text)
     else:
         path = Path(path)
         if not path.is_file():
-            raise ValueError(f"config file {str(path)!r} does not exist")
+            raise ValueError(
+                f"config file {str(path)!r} does not exist; allowed: a YAML "
+                f"file or a packaged config {(PAPER_CONFIG, *SCENARIOS)}"
+            )
         try:
             config = yaml_load_typed(schema=ExperimentConfig, filename=str(path))
         except Exception as error:  # yaml's and Drake's schema errors alike

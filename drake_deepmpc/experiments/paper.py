@@ -9,11 +9,16 @@ from pathlib import Path
 import numpy as np
 
 from drake_deepmpc.checkpoint import load_network, save_network
-from drake_deepmpc.closed_loop import SimulationLog, build_closed_loop, simulate
+from drake_deepmpc.closed_loop import (
+    SimulationLog,
+    build_closed_loop,
+    set_initial_state,
+    simulate,
+)
 from drake_deepmpc.config import replace
 from drake_deepmpc.controllers import CONTROLLERS
 from drake_deepmpc.experiments.authority import estimate_learning_authority
-from drake_deepmpc.experiments.config import ExperimentConfig, make_skid_steer
+from drake_deepmpc.experiments.config import ExperimentConfig, make_model, make_plant
 from drake_deepmpc.metrics import (
     closed_loop_metrics,
     learning_metrics,
@@ -48,6 +53,7 @@ def run_controller(
     reference_plan=None,
     measurement_noise=None,
     noise_seed=0,
+    plant=None,
 ) -> RunResult:
     """Builds controller ``name`` ("tube", "deep" or "observer"), closes the loop on
     ``model``'s plant and runs ``steps`` samples with the Simulator (with a
@@ -65,18 +71,23 @@ def run_controller(
             the plant and the controller (None or empty: the exact state);
             the metrics are of the true state.
         noise_seed: The sensor's seed.
+        plant: The true plant `System` for this run (None: eq. (1) with the
+            model's h); a continuous one gets a controller built with
+            ``continuous_plant=True``.
     """
     controller = CONTROLLERS[name](
         model,
         controller_config,
         name=f"{name}_mpc_controller",
         reference_plan=reference_plan,
+        continuous_plant=plant is not None and plant.num_continuous_states() > 0,
     )
     sensor = None
     if measurement_noise is not None and len(measurement_noise):
         sensor = NoisySensor(model.time_step, measurement_noise, noise_seed)
-    loop = build_closed_loop(model, controller, sensor=sensor)
+    loop = build_closed_loop(model, controller, plant=plant, sensor=sensor)
     context = loop.diagram.CreateDefaultContext()
+    set_initial_state(loop, context, model.initial_state)
     if load_from is not None:
         load_network(load_from, loop.controller, context)
     log = simulate(
@@ -122,7 +133,7 @@ def run_experiment(
         A dict name -> :class:`RunResult`.
     """
     config.validate()
-    model = make_skid_steer(config.model)
+    model = make_model(config.model)
     results, plan = {}, None
     for name in controllers or CONTROLLERS:
         network = {}
@@ -139,6 +150,7 @@ def run_experiment(
             reference_plan=plan,
             measurement_noise=config.measurement_noise,
             noise_seed=config.noise_seed,
+            plant=make_plant(config.model, model),
             **network,
         )
         plan = results[name].reference_plan
@@ -156,9 +168,12 @@ def with_estimated_authority(config: ExperimentConfig):
     Returns:
         (new config, w_max).
     """
-    model = make_skid_steer(config.model)
+    model = make_model(config.model)
     w_max, ua_max = estimate_learning_authority(
-        model, config.controller, config.authority_estimation
+        model,
+        config.controller,
+        config.authority_estimation,
+        make_plant(config.model, model),
     )
     controller = replace(config.controller, learning_authority=ua_max)
     return replace(config, controller=controller), w_max

@@ -9,21 +9,34 @@ The one-step map F(x, u) of the system is
   semi-implicit variant for x = [q; v]).
 
 Eq. (1) needs F affine in u: f(x) = F(x, 0) and g(x) = ∂F/∂u, checked at
-sampled states and inputs. Jacobians come from the system's own
-``ToAutoDiffXd()`` copy, one call per knot but one Python call per horizon
-(the ``*_batch`` methods).
+sampled states and inputs. Jacobians come either from the system's own
+``ToAutoDiffXd()`` copy (``jacobians="autodiff"``: exact, one evaluation per
+knot) or from central differences of the double system, every perturbed
+point of a horizon in one C++ batch call (``"central_differences"``:
+relative error near ε^{2/3} ≈ 4e-11, several times faster: the real-time
+mode's choice).
 """
 
 from __future__ import annotations
 
 import numpy as np
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+from pydrake.common import Parallelism
+from pydrake.systems.analysis import (
+    BatchEvalTimeDerivatives,
+    BatchEvalUniquePeriodicDiscreteUpdate,
+)
 
 from drake_deepmpc.models.control_affine import ControlAffineModel
 
 # F(x, u) − F(x, 0) − g(x) u may differ by rounding only: this many ulps of
 # the largest term.
 _AFFINE_TOLERANCE = 1e-8
+#: The values of ``jacobians``.
+JACOBIANS = ("autodiff", "central_differences")
+# One thread: the batch runs inside a control sample, next to a training
+# thread, and must give the same bits every run.
+_SERIAL = Parallelism(1)
 
 
 class _Evaluator:
@@ -35,6 +48,7 @@ class _Evaluator:
         self.context = context
         self.continuous = continuous
         port = system.get_input_port(input_port_index)
+        self.input_port_index = port.get_index()
         zeros = np.zeros(port.size()).astype(dtype)
         self._input = port.FixValue(context, zeros)
         if continuous:
@@ -54,6 +68,24 @@ class _Evaluator:
             .CopyToVector()
         )
 
+    def rates(self, X, T):
+        """:meth:`rate` at every row of X (K, n), T (K, m), in one batch call
+        (double only)."""
+        args = (
+            self.system,
+            self.context,
+            np.zeros((1, len(X))),
+            np.asfortranarray(X.T),
+            np.asfortranarray(T.T),
+        )
+        if self.continuous:
+            rates = BatchEvalTimeDerivatives(*args, self.input_port_index, _SERIAL)
+        else:
+            rates = BatchEvalUniquePeriodicDiscreteUpdate(
+                *args, 1, self.input_port_index, _SERIAL
+            )
+        return rates.T
+
 
 class SystemModel(ControlAffineModel):
     """The control-affine model of a Drake `System` (eq. 1 without h).
@@ -70,6 +102,8 @@ class SystemModel(ControlAffineModel):
         initial_state: x_0.
         state_setpoint: x^s.
         input_port: The index of the input u (None: the only input port).
+        jacobians: "autodiff" or "central_differences" (see the module
+            docstring).
         context: A context of ``system`` whose parameters the model uses
             (None: the defaults).
         actuation_scale: S: the system's input is S u (None: ones); per-input
@@ -97,6 +131,7 @@ class SystemModel(ControlAffineModel):
         state_setpoint,
         time_step=None,
         input_port=None,
+        jacobians="autodiff",
         context=None,
         actuation_scale=None,
         input_setpoint=None,
@@ -104,6 +139,11 @@ class SystemModel(ControlAffineModel):
         input_names=None,
     ):
         self.system = system
+        if jacobians not in JACOBIANS:
+            raise ValueError(
+                f"jacobians={jacobians!r} is invalid; allowed: one of {JACOBIANS}"
+            )
+        self.jacobians = jacobians
         continuous, time_step = _state_kind(system, time_step)
         self.continuous = continuous
         port_index = _input_port_index(system, input_port)
@@ -137,10 +177,11 @@ class SystemModel(ControlAffineModel):
         )
         self._check_affine()
 
-    # The one-step map. ``discretize`` is linear in (x, rate), so the same
-    # function maps Jacobians (rows = state coordinates) too.
+    # The one-step map. ``discretize`` acts on the last axis and is linear
+    # in (x, rate), so it maps batches of knots and transposed Jacobians too.
     def discretize(self, x, rate):
-        """x_{t+1} from x_t and the system's ``rate`` (ẋ or the next state)."""
+        """x_{t+1} from x_t and the system's ``rate`` (ẋ or the next state),
+        both (..., n)."""
         if not self.continuous:
             return rate
         return x + self.time_step * rate
@@ -160,7 +201,7 @@ class SystemModel(ControlAffineModel):
         z = InitializeAutoDiff(np.concatenate([x, tau])).ravel()
         rate = self._autodiff.rate(z[:n], z[n:])
         value = self.discretize(x, ExtractValue(rate).ravel())
-        J = self.discretize(np.eye(n, n + tau.size), ExtractGradient(rate))
+        J = self.discretize(np.eye(n + tau.size, n), ExtractGradient(rate).T).T
         return value, J[:, :n], J[:, n:] * self._scale
 
     # The ControlAffineModel interface.
@@ -176,7 +217,8 @@ class SystemModel(ControlAffineModel):
         return self.step(x, u)
 
     def nominal_dynamics_batch(self, X, U):
-        return np.array([self.step(x, u) for x, u in zip(X, U)])
+        X, U = np.atleast_2d(X).astype(float), np.atleast_2d(U).astype(float)
+        return self.discretize(X, self._double.rates(X, U * self._scale))
 
     def nominal_rollout(self, x, inputs):
         states = [np.asarray(x, dtype=float)]
@@ -190,11 +232,29 @@ class SystemModel(ControlAffineModel):
 
     def nominal_jacobians_batch(self, X, U):
         X, U = np.atleast_2d(X).astype(float), np.atleast_2d(U).astype(float)
+        if self.jacobians == "central_differences":
+            return self._jacobians_by_differences(X, U)
         n, m = self.num_states, self.num_inputs
         A, B = np.empty((len(X), n, n)), np.empty((len(X), n, m))
         for k, (x, u) in enumerate(zip(X, U)):
             _, A[k], B[k] = self.step_and_jacobians(x, u)
         return A, B
+
+    def _jacobians_by_differences(self, X, U):
+        """Central differences in z = (x, τ) with steps h_j = ε^{1/3}·
+        max(1, |z_j|) (truncation and rounding errors both near ε^{2/3}),
+        the 2(n+m) points of each of the K knots in one batch call."""
+        n, K = self.num_states, len(X)
+        Z = np.hstack([X, U * self._scale])
+        d = Z.shape[1]
+        steps = np.finfo(float).eps ** (1.0 / 3.0) * np.maximum(1.0, np.abs(Z))
+        offsets = np.einsum("kj,jl->jkl", steps, np.eye(d))  # (d, K, d)
+        points = np.concatenate([Z + offsets, Z - offsets]).reshape(2 * d * K, d)
+        rates = self._double.rates(points[:, :n], points[:, n:]).reshape(2, d, K, n)
+        # (K, d, n): row j of knot k is ∂rate/∂z_j, which discretize maps.
+        J_rate = ((rates[0] - rates[1]) / (2.0 * steps.T[:, :, None])).swapaxes(0, 1)
+        J = self.discretize(np.eye(d, n), J_rate).swapaxes(1, 2)
+        return J[:, :, :n], J[:, :, n:] * self._scale
 
     def _check_affine(self):
         # Eq. (1) needs F(x, u) = f(x) + g(x) u exactly; a system whose input

@@ -46,6 +46,8 @@ class MultibodyPlantModel(SystemModel):
             plant's effort limits), one per actuator.
         plant_context: A context of ``plant`` whose parameters (masses,
             lengths) the model uses (None: the plant's defaults).
+        jacobians: "autodiff" (exact) or "central_differences" (batched,
+            faster), as for :class:`SystemModel`.
         input_setpoint: u^s in the model's units (None: from x^s).
 
     Raises:
@@ -67,6 +69,7 @@ class MultibodyPlantModel(SystemModel):
         effort_limits=None,
         plant_context=None,
         input_setpoint=None,
+        jacobians="autodiff",
     ):
         _check_plant(plant)
         self.plant = plant
@@ -83,6 +86,7 @@ class MultibodyPlantModel(SystemModel):
             initial_state=initial_state,
             state_setpoint=state_setpoint,
             input_port=plant.get_actuation_input_port().get_index(),
+            jacobians=jacobians,
             context=plant_context,
             actuation_scale=limits / np.max(limits),
             input_setpoint=input_setpoint,
@@ -97,8 +101,8 @@ class MultibodyPlantModel(SystemModel):
 
     def discretize(self, x, rate):
         nq = self.plant.num_positions()
-        v_next = x[nq:] + self.time_step * rate[nq:]
-        return np.concatenate([x[:nq] + self.time_step * v_next, v_next])
+        v_next = x[..., nq:] + self.time_step * rate[..., nq:]
+        return np.concatenate([x[..., :nq] + self.time_step * v_next, v_next], axis=-1)
 
     def step_and_jacobians(self, x, u):
         if self._use_inverse_dynamics:

@@ -1,0 +1,33 @@
+# Drake's pendulum (examples/pendulum/Pendulum.urdf: 1 kg at 0.5 m, joint
+# damping 0.1 N·m·s) raised from 0.6 rad below upright (θ = π) and held
+# there. The model is the URDF's own plant; the simulated plant is the same
+# plant in continuous time whose motor also has friction and a bias.
+steps: 100
+model: !DrakeRobotConfig
+  file: package://drake/examples/pendulum/Pendulum.urdf
+  time_step: 0.05
+  initial_state: [2.5415926535897931, 0.0]
+  state_setpoint: [3.1415926535897931, 0.0]
+  state_lower: [1.6415926535897931, -6.0]
+  state_upper: [4.6415926535897931, 6.0]
+  # The real-time mode: batched Jacobians and one condensed QP a sample.
+  jacobians: central_differences
+  effort_limits: [5.0]
+  actuator_effects:
+    viscous_friction: [0.3]
+    coulomb_friction: [0.3]
+    bias: [0.8]
+controller:
+  mpc:
+    solver: clarabel
+    state_weights: [10.0, 0.5]
+    input_weights: [0.1]
+    terminal_weights: [100000.0, 100000.0]
+  governor:
+    tightening_center: setpoint
+  learning:
+    # The bound ||k_i||_1 <= u^a_max lets u^a reach u^a_max (eq. 16's
+    # Frobenius bound reaches about half of it; see docs/learning.md).
+    projection: l1
+authority_estimation:
+  initial_state_spread: [0.1, 0.2]

@@ -1,0 +1,131 @@
+"""Drake's own robots as scenarios: the controller's model and the simulated
+plant both from one URDF/SDF.
+
+The model is a :class:`~drake_deepmpc.models.multibody.MultibodyPlantModel`
+of the file's plant; the true plant is a
+:class:`~drake_deepmpc.systems.multibody_robot.MultibodyRobot` of the same
+file in continuous time, plus the :class:`ActuatorEffectsConfig` effects
+that the model lacks. The scenarios ship in ``drake_deepmpc/configs/``.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.multibody.plant import MultibodyPlant
+
+from drake_deepmpc.config import require
+from drake_deepmpc.models.drake_system import JACOBIANS
+from drake_deepmpc.models.multibody import MultibodyPlantModel
+from drake_deepmpc.systems.multibody_robot import MultibodyRobot, parse_robot
+
+
+@dataclass
+class ActuatorEffectsConfig:
+    """Matched effects of a real actuator, one entry per actuator (empty:
+    none): τ_d = −b v − c tanh(v/ε) + τ_bias on the actuated joints."""
+
+    viscous_friction: list[float] = field(default_factory=list)  # b
+    coulomb_friction: list[float] = field(default_factory=list)  # c
+    smoothing_velocity: float = 0.05  # ε [m/s or rad/s]
+    bias: list[float] = field(default_factory=list)  # τ_bias
+
+    def validate(self, prefix="model.actuator_effects."):
+        """ValueError naming the field unless the effects are usable."""
+        require(
+            self.smoothing_velocity > 0,
+            f"{prefix}smoothing_velocity",
+            self.smoothing_velocity,
+            "(0, inf)",
+        )
+        for name in ("viscous_friction", "coulomb_friction"):
+            value = list(getattr(self, name))
+            require(
+                all(v >= 0 for v in value),
+                f"{prefix}{name}",
+                value,
+                "empty or entries >= 0, one per actuator",
+            )
+
+    def check_actuators(self, count, prefix="model.actuator_effects."):
+        """ValueError unless each list is empty or has ``count`` entries."""
+        for name in ("viscous_friction", "coulomb_friction", "bias"):
+            value = list(getattr(self, name))
+            require(
+                len(value) in (0, count),
+                f"{prefix}{name}",
+                value,
+                f"empty or a list of {count} numbers (one per actuator)",
+            )
+
+
+@dataclass
+class DrakeRobotConfig:
+    """A robot from a URDF/SDF: its model, X, the effort limits and the
+    effects the simulated plant adds."""
+
+    file: str = "package://drake/examples/pendulum/Pendulum.urdf"
+    time_step: float = 0.05  # Ts [s]
+    initial_state: list[float] = field(default_factory=lambda: [0.0, 0.0])  # x_0
+    state_setpoint: list[float] = field(default_factory=lambda: [0.0, 0.0])  # x^s
+    # X; empty: the plant's joint position and velocity limits.
+    state_lower: list[float] = field(default_factory=list)
+    state_upper: list[float] = field(default_factory=list)
+    # |τ_i| <= effort_limits[i]; empty: the plant's effort limits.
+    effort_limits: list[float] = field(default_factory=list)
+    # The model's Jacobians: "autodiff" (exact) or "central_differences"
+    # (batched, several times faster; the real-time mode's choice).
+    jacobians: str = "autodiff"
+    actuator_effects: ActuatorEffectsConfig = field(
+        default_factory=ActuatorEffectsConfig
+    )
+
+    def validate(self, prefix="model."):
+        """ValueError naming the field unless the fields are usable (the
+        plant's own sizes are checked when the model is built)."""
+        require(bool(self.file), f"{prefix}file", self.file, "a URDF/SDF path or URL")
+        require(self.time_step > 0, f"{prefix}time_step", self.time_step, "(0, inf)")
+        n = len(self.initial_state)
+        for name in ("state_setpoint", "state_lower", "state_upper"):
+            value = list(getattr(self, name))
+            allowed = (n,) if name == "state_setpoint" else (0, n)
+            require(
+                len(value) in allowed,
+                f"{prefix}{name}",
+                value,
+                f"a list of {n} numbers (as initial_state)"
+                + ("" if name == "state_setpoint" else ", or empty"),
+            )
+        require(
+            self.jacobians in JACOBIANS,
+            f"{prefix}jacobians",
+            self.jacobians,
+            f"one of {JACOBIANS}",
+        )
+        self.actuator_effects.validate(f"{prefix}actuator_effects.")
+
+
+def make_robot_model(config: DrakeRobotConfig) -> MultibodyPlantModel:
+    """The controller's model of ``config.file``'s plant."""
+    plant = parse_robot(config.file, MultibodyPlant(0.0))
+    model = MultibodyPlantModel(
+        plant,
+        time_step=config.time_step,
+        initial_state=config.initial_state,
+        state_setpoint=config.state_setpoint,
+        state_lower=config.state_lower or None,
+        state_upper=config.state_upper or None,
+        effort_limits=config.effort_limits or None,
+        jacobians=config.jacobians,
+    )
+    config.actuator_effects.check_actuators(model.num_inputs)
+    return model
+
+
+def make_robot_plant(config: DrakeRobotConfig, model) -> MultibodyRobot:
+    """A fresh simulated robot for one closed loop."""
+    return MultibodyRobot(
+        config.file,
+        config.actuator_effects,
+        model.actuation_scale,
+        np.asarray(config.initial_state, dtype=float),
+    )

@@ -1,0 +1,150 @@
+"""Drake's own robots as scenarios: configs, the simulated robot, the CLI."""
+
+import json
+
+import numpy as np
+import pytest
+from pydrake.common.yaml import yaml_load_typed
+from pydrake.systems.analysis import Simulator
+
+from drake_deepmpc.__main__ import main
+from drake_deepmpc.closed_loop import build_closed_loop, set_initial_state, simulate
+from drake_deepmpc.config import replace
+from drake_deepmpc.controllers import build_deep_mpc_controller
+from drake_deepmpc.experiments.config import (
+    SCENARIOS,
+    ExperimentConfig,
+    load_config,
+    make_model,
+    make_plant,
+)
+from drake_deepmpc.experiments.robots import DrakeRobotConfig
+from drake_deepmpc.models.multibody import MultibodyPlantModel
+from drake_deepmpc.visualization import start_meshcat
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_each_packaged_scenario_builds_its_model_and_plant(name):
+    config = load_config(name)
+    assert isinstance(config.model, DrakeRobotConfig)
+    model = make_model(config.model)
+    assert isinstance(model, MultibodyPlantModel)
+    config.controller.validate(model)
+    plant = make_plant(config.model, model)
+    assert plant.num_continuous_states() == model.num_states
+    assert plant.GetInputPort("control").size() == model.num_inputs
+
+
+def test_the_robot_adds_its_actuator_effects_where_the_actuator_acts():
+    config = load_config("cart_pole.yaml")
+    model = make_model(config.model)
+    robot = make_plant(config.model, model)
+    context = robot.CreateDefaultContext()
+    x = np.array([0.1, 3.0, 0.4, -0.2])
+    robot.set_state(context, x)
+    u = np.array([5.0])
+    robot.GetInputPort("control").FixValue(context, u)
+    effects = config.model.actuator_effects
+    v = x[2]  # the cart's velocity: its actuator drives the slider
+    tau_d = (
+        -effects.viscous_friction[0] * v
+        - effects.coulomb_friction[0] * np.tanh(v / effects.smoothing_velocity)
+        + effects.bias[0]
+    )
+    h = robot.GetOutputPort("disturbance").Eval(context)
+    np.testing.assert_allclose(h, [tau_d / model.actuation_scale[0]])
+    # The robot's ẋ is the plant's own at u + τ_d.
+    plant = model.plant
+    plant_context = plant.CreateDefaultContext()
+    plant_context.SetContinuousState(x)
+    plant.get_actuation_input_port().FixValue(plant_context, u + tau_d)
+    np.testing.assert_allclose(
+        robot.EvalTimeDerivatives(context).CopyToVector(),
+        plant.EvalTimeDerivatives(plant_context).CopyToVector(),
+        atol=1e-12,
+    )
+
+
+def test_a_scenario_run_stays_in_the_sets_and_repeats_bit_for_bit():
+    config = load_config("pendulum.yaml")
+    model = make_model(config.model)
+    controller_config = replace(config.controller, learning_authority=0.5)
+    logs = []
+    for _ in range(2):
+        controller = build_deep_mpc_controller(
+            model, controller_config, continuous_plant=True
+        )
+        loop = build_closed_loop(
+            model, controller, plant=make_plant(config.model, model)
+        )
+        context = loop.diagram.CreateDefaultContext()
+        set_initial_state(loop, context, model.initial_state)
+        logs.append(simulate(loop, 25, context))
+    log = logs[0]
+    assert max(model.state_violation(x) for x in log.states) == 0.0
+    assert np.max(np.abs(log["control"])) <= model.u_max + 1e-9
+    assert np.all(log["constraint_diagnostics"][:, 2:] == 0)  # no counted violations
+    np.testing.assert_array_equal(log.states, logs[1].states)
+    np.testing.assert_array_equal(log["control"], logs[1]["control"])
+
+
+def test_initialize_plans_from_a_state_set_in_the_robot():
+    config = load_config("pendulum.yaml")
+    model = make_model(config.model)
+    controller = build_deep_mpc_controller(
+        model, config.controller, continuous_plant=True
+    )
+    loop = build_closed_loop(model, controller, plant=make_plant(config.model, model))
+    context = loop.diagram.CreateDefaultContext()
+    x0 = model.initial_state + np.array([0.1, 0.2])
+    set_initial_state(loop, context, x0)
+    Simulator(loop.diagram, context).Initialize()
+    governor = loop.controller.governor()
+    plan = governor.get_plan(governor.GetMyContextFromRoot(context))
+    np.testing.assert_allclose(plan.states[0], x0)
+
+
+def test_robot_config_errors_name_the_field():
+    def load(text):
+        text += "\nauthority_estimation: {initial_state_spread: [0.1, 0.1]}"
+        config = yaml_load_typed(schema=ExperimentConfig, data=text)
+        config.validate()
+        return config
+
+    base = (
+        "model: !DrakeRobotConfig {file: package://drake/examples/pendulum/"
+        "Pendulum.urdf, initial_state: [0, 0], state_setpoint: [0, 0]"
+    )
+    with pytest.raises(ValueError, match="model.jacobians"):
+        load(base + ", jacobians: exact}")
+    with pytest.raises(ValueError, match="model.state_lower"):
+        load(base + ", state_lower: [0]}")
+    with pytest.raises(ValueError, match="model.actuator_effects.smoothing_velocity"):
+        load(base + ", actuator_effects: {smoothing_velocity: 0}}")
+    config = load(
+        base + ", state_lower: [-1, -1], state_upper: [1, 1], effort_limits: [1],"
+        " actuator_effects: {bias: [0.1, 0.2]}}"
+    )
+    with pytest.raises(ValueError, match="model.actuator_effects.bias"):
+        make_model(config.model)
+
+
+def test_cli_runs_a_packaged_scenario(tmp_path, capsys):
+    html = tmp_path / "robot.html"
+    args = ["run", "pendulum.yaml", "--steps", "6", "--out", str(tmp_path)]
+    assert main([*args, "--quiet", "--meshcat-html", str(html)]) == 0
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert set(metrics) == {"tube", "deep", "observer"}
+    for name, values in metrics.items():
+        assert values["max_state_violation"] == 0.0
+        assert np.load(tmp_path / f"{name}.npz")["states"].shape == (7, 2)
+    page = html.read_text()
+    # The page embeds the robot's meshes and the recording: larger than an
+    # empty scene's.
+    assert page.startswith("<!DOCTYPE html>")
+    assert len(page) > len(start_meshcat().StaticHtml()) + 10_000
+
+
+def test_sweep_refuses_a_robot_scenario(capsys):
+    assert main(["sweep", "pendulum.yaml", "--quiet"]) == 2
+    assert "Drake robot" in capsys.readouterr().err

@@ -239,3 +239,22 @@ def test_system_model_needs_a_time_step_for_a_continuous_system():
             initial_state=[0.0],
             state_setpoint=[0.0],
         )
+
+
+@pytest.mark.parametrize("url", [PENDULUM, CART_POLE])
+def test_batched_central_differences_equal_autodiff(url):
+    exact = _model(url)
+    fast = _model(url, jacobians="central_differences")
+    rng = np.random.default_rng(5)
+    X = rng.uniform(exact.state_lower, exact.state_upper, (6, exact.num_states))
+    U = rng.uniform(-exact.u_max, exact.u_max, (6, exact.num_inputs))
+    for a, b in zip(
+        exact.nominal_jacobians_batch(X, U), fast.nominal_jacobians_batch(X, U)
+    ):
+        np.testing.assert_allclose(b, a, rtol=1e-8, atol=1e-9)
+    np.testing.assert_array_equal(
+        fast.nominal_dynamics_batch(X, U),
+        np.array([exact.nominal_dynamics(x, u) for x, u in zip(X, U)]),
+    )
+    with pytest.raises(ValueError, match="jacobians='exact' is invalid"):
+        _model(url, jacobians="exact")

@@ -4,7 +4,7 @@ STAMP := $(VENV)/.installed
 
 BENCH_STAMP := $(VENV)/.installed-bench
 
-.PHONY: demo test lint bench soak clean
+.PHONY: demo test lint bench soak scenarios clean
 
 # torch==2.13.0 first: the CPU wheel on this machine's disk. A bare "torch"
 # requirement in a fresh venv would download a CUDA build of several GB.
@@ -35,6 +35,9 @@ bench: $(BENCH_STAMP)
 # 20,000 samples with set-point changes and faults: memory and step-time drift.
 soak: $(STAMP)
 	$(PY) benchmarks/soak.py
+
+scenarios: $(STAMP)
+	MPLBACKEND=Agg $(PY) benchmarks/scenarios.py
 
 clean:
 	rm -rf results .pytest_cache

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -158,6 +159,9 @@ class TrackingMPC(LeafSystem):
         n, m = model.num_states, model.num_inputs
         self.u_bar = model.u_max - config.learning_authority
         self._program = declare_program_scratch(self, self.make_program)
+        # The sample interval and time of the last solve between samples, per
+        # Context: scratch like the program, read only to refuse a second one.
+        self._off_sample = declare_program_scratch(self, dict)
 
         self._state_port = self.DeclareVectorInputPort("state", n)
         self._learning_port = self.DeclareVectorInputPort("learning_control", m)
@@ -326,11 +330,18 @@ class TrackingMPC(LeafSystem):
         return np.zeros(self.model.num_inputs)
 
     def _check_sample_time(self, context):
-        # Between samples nothing of the algorithm needs u; a request there
-        # comes from an integrator reading ``control`` at each substep, and
-        # each would be a new solve from a new x.
+        # Between samples nothing of the algorithm needs u. One request there
+        # is a user reading an output after AdvanceTo(t); a second one at
+        # another time of the same interval is an integrator reading
+        # ``control`` at each substep, each a new solve from a new x.
         t, Ts = context.get_time(), self.model.time_step
-        if abs(t / Ts - round(t / Ts)) > _SAMPLE_TOLERANCE:
+        if abs(t / Ts - round(t / Ts)) <= _SAMPLE_TOLERANCE:
+            return
+        record = self._off_sample(context)
+        interval = math.floor(t / Ts)
+        repeated = record.get("interval") == interval and record.get("time") != t
+        record.update(interval=interval, time=t)
+        if repeated:
             raise OffSampleSolveError(
                 f"the tracking MPC was asked to solve at t = {t!r} s, between "
                 f"the samples k·Ts (Ts = {Ts} s): a continuous-time plant reads "

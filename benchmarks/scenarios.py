@@ -1,0 +1,81 @@
+"""``make scenarios``: tube vs Deep MPC on each of Drake's robots shipped in
+``drake_deepmpc/configs/`` (the model from the URDF/SDF, the simulated plant
+the same MultibodyPlant in continuous time with its actuator effects), at
+Algorithm 1's learning authority. A benchmark: it prints a Markdown table
+(and writes it with ``--write``), it asserts nothing.
+
+``step`` is one sample's wall time in the closed loop, which for these
+continuous plants includes integrating the plant over the sample; ``solve``
+is the tracking MPC's own time (``MpcDiagnostics.solve_time_ms``).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from drake_deepmpc.config import replace
+from drake_deepmpc.experiments.config import SCENARIOS, load_config, make_model
+from drake_deepmpc.experiments.paper import run_experiment, with_estimated_authority
+from drake_deepmpc.systems.constraint_monitor import ConstraintDiagnostics
+from drake_deepmpc.systems.tracking_mpc import MpcDiagnostics
+
+HEADER = (
+    "| scenario | controller | tracking RMS | final error | max ‖u‖∞ / u_max "
+    "| samples outside X / U | step ms p50 / p99 / max | solve ms p50 "
+    "| deadline misses | MPC failures |\n"
+    "|---|---|---|---|---|---|---|---|---|---|"
+)
+
+
+def scenario_rows(name, steps=None):
+    """The table rows of scenario ``name`` and its Algorithm 1 line."""
+    config, w_max = with_estimated_authority(load_config(name))
+    if steps is not None:
+        config = replace(config, steps=steps)
+    model = make_model(config.model)
+    results = run_experiment(config, controllers=("tube", "deep"))
+    rows = []
+    for controller, result in results.items():
+        m, log = result.metrics, result.log
+        monitor = ConstraintDiagnostics(log["constraint_diagnostics"][-1])
+        solve = MpcDiagnostics(log["mpc_diagnostics"].T).solve_time_ms
+        rows.append(
+            f"| {name} | {controller} | {m['tracking_rms']:.4f} "
+            f"| {m['final_error']:.4f} | {m['max_abs_u'] / model.u_max:.3f} "
+            f"| {int(monitor.state_violations)} / {int(monitor.input_violations)} "
+            f"| {m['controller_step_ms_median']:.2f} / "
+            f"{m['controller_step_ms_p99']:.2f} / {m['controller_step_ms_max']:.2f} "
+            f"| {np.median(solve):.2f} | {m['deadline_misses']} "
+            f"| {m['mpc_failures']} |"
+        )
+    tube, deep = results["tube"].metrics, results["deep"].metrics
+    ratio = deep["tracking_rms"] / tube["tracking_rms"]
+    note = (
+        f"{name}: {config.steps} samples of Ts = {model.time_step} s; Algorithm 1: "
+        f"w_max = {w_max:.4f}, u^a_max = {config.controller.learning_authority:.4f} "
+        f"(u_max = {model.u_max:g}); Deep / tube tracking = {ratio:.3f}"
+    )
+    return rows, note
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--steps", type=int, help="override each scenario's T")
+    parser.add_argument("--write", metavar="FILE", help="write the Markdown table")
+    args = parser.parse_args()
+    rows, notes = [], []
+    for name in SCENARIOS:
+        scenario, note = scenario_rows(name, args.steps)
+        rows += scenario
+        notes.append(note)
+    text = "\n".join([HEADER, *rows, "", *(f"- {n}" for n in notes)]) + "\n"
+    print(text)
+    if args.write:
+        Path(args.write).write_text(text)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,4 +1,4 @@
-"""``make scenarios``: tube vs Deep MPC on each of Drake's robots shipped in
+"""``make scenarios``: tube, Deep and observer MPC on each of Drake's robots shipped in
 ``drake_deepmpc/configs/`` (the model from the URDF/SDF, the simulated plant
 the same MultibodyPlant in continuous time with its actuator effects), at
 Algorithm 1's learning authority. A benchmark: it prints a Markdown table
@@ -36,7 +36,7 @@ def scenario_rows(name, steps=None):
     if steps is not None:
         config = replace(config, steps=steps)
     model = make_model(config.model)
-    results = run_experiment(config, controllers=("tube", "deep"))
+    results = run_experiment(config)
     rows = []
     for controller, result in results.items():
         m, log = result.metrics, result.log
@@ -51,12 +51,14 @@ def scenario_rows(name, steps=None):
             f"| {np.median(solve):.2f} | {m['deadline_misses']} "
             f"| {m['mpc_failures']} |"
         )
-    tube, deep = results["tube"].metrics, results["deep"].metrics
-    ratio = deep["tracking_rms"] / tube["tracking_rms"]
+    tube = results["tube"].metrics["tracking_rms"]
+    deep = results["deep"].metrics["tracking_rms"]
+    observer = results["observer"].metrics["tracking_rms"]
     note = (
         f"{name}: {config.steps} samples of Ts = {model.time_step} s; Algorithm 1: "
         f"w_max = {w_max:.4f}, u^a_max = {config.controller.learning_authority:.4f} "
-        f"(u_max = {model.u_max:g}); Deep / tube tracking = {ratio:.3f}"
+        f"(u_max = {model.u_max:g}); tracking Deep / tube = {deep / tube:.3f}, "
+        f"observer / tube = {observer / tube:.3f}"
     )
     return rows, note
 

@@ -46,8 +46,11 @@ def test_the_system_records_minus_the_learning_control(robot):
     buffer = ReplayBuffer(robot, config)
     assert not buffer.HasAnyDirectFeedthrough()
     context = buffer.CreateDefaultContext()
+    # Points in general position: on a line, σ_min would be rounding noise and
+    # which one replaces which would depend on the LAPACK build.
+    steps = 0.1 * (1 + np.arange(5))[:, None] * np.eye(5)
     for k in range(5):
-        buffer.GetInputPort("state").FixValue(context, robot.initial_state + 0.1 * k)
+        buffer.GetInputPort("state").FixValue(context, robot.initial_state + steps[k])
         buffer.GetInputPort("learning_control").FixValue(
             context, np.array([k, -k], dtype=float)
         )
@@ -56,7 +59,7 @@ def test_the_system_records_minus_the_learning_control(robot):
     assert isinstance(contents, BufferContents)
     assert contents.states.shape == (3, 5)  # full at p̄ = 3
     np.testing.assert_array_equal(contents.labels[:, 0], -contents.labels[:, 1])
-    np.testing.assert_array_equal(contents.last, robot.initial_state + 0.4)
+    np.testing.assert_array_equal(contents.last, robot.initial_state + steps[4])
 
 
 def test_contents_round_trip_through_the_context(robot):

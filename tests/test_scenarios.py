@@ -5,6 +5,7 @@ import json
 import numpy as np
 import pytest
 from pydrake.common.yaml import yaml_load_typed
+from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.analysis import Simulator
 
 from drake_deepmpc.__main__ import main
@@ -20,6 +21,7 @@ from drake_deepmpc.experiments.config import (
 )
 from drake_deepmpc.experiments.robots import DrakeRobotConfig
 from drake_deepmpc.models.multibody import MultibodyPlantModel
+from drake_deepmpc.systems.multibody_robot import parse_robot
 from drake_deepmpc.visualization import start_meshcat
 
 
@@ -63,6 +65,23 @@ def test_the_robot_adds_its_actuator_effects_where_the_actuator_acts():
         plant.EvalTimeDerivatives(plant_context).CopyToVector(),
         atol=1e-12,
     )
+
+
+def test_link_mass_scale_weighs_the_simulated_links_only():
+    url = "package://drake/examples/multibody/cart_pole/cart_pole.sdf"
+    exact = parse_robot(url, MultibodyPlant(0.0))
+    heavy = parse_robot(url, MultibodyPlant(0.0), {"Pole": 1.5})
+    M_exact = exact.CalcMassMatrix(exact.CreateDefaultContext())
+    M_heavy = heavy.CalcMassMatrix(heavy.CreateDefaultContext())
+    # The pole's 1 kg becomes 1.5 kg: it adds 0.5 kg to the cart's row and
+    # scales the pole's own terms by 1.5.
+    np.testing.assert_allclose(M_heavy[0, 0], M_exact[0, 0] + 0.5)
+    np.testing.assert_allclose(M_heavy[1], 1.5 * M_exact[1])
+    urdf = "package://drake/examples/pendulum/Pendulum.urdf"
+    pendulum = parse_robot(urdf, MultibodyPlant(0.0), {"arm_com": 1.2})
+    assert pendulum.GetBodyByName("arm_com").default_mass() == pytest.approx(0.6)
+    with pytest.raises(ValueError, match="no link 'tip'.*allowed: \\['arm'"):
+        parse_robot(urdf, MultibodyPlant(0.0), {"tip": 1.2})
 
 
 def test_a_scenario_run_stays_in_the_sets_and_repeats_bit_for_bit():
@@ -119,6 +138,8 @@ def test_robot_config_errors_name_the_field():
         load(base + ", jacobians: exact}")
     with pytest.raises(ValueError, match="model.state_lower"):
         load(base + ", state_lower: [0]}")
+    with pytest.raises(ValueError, match=r"model.link_mass_scale\['arm'\]"):
+        load(base + ", link_mass_scale: {arm: 0}}")
     with pytest.raises(ValueError, match="model.actuator_effects.smoothing_velocity"):
         load(base + ", actuator_effects: {smoothing_velocity: 0}}")
     config = load(

@@ -1,7 +1,8 @@
 # Drake's pendulum (examples/pendulum/Pendulum.urdf: 1 kg at 0.5 m, joint
 # damping 0.1 N·m·s) raised from 0.6 rad below upright (θ = π) and held
 # there. The model is the URDF's own plant; the simulated plant is the same
-# plant in continuous time whose motor also has friction and a bias.
+# plant in continuous time whose motor also has friction and a bias, and
+# which carries a 0.1 kg payload at the tip (the arm's point mass × 1.2).
 steps: 100
 model: !DrakeRobotConfig
   file: package://drake/examples/pendulum/Pendulum.urdf
@@ -17,6 +18,7 @@ model: !DrakeRobotConfig
     viscous_friction: [0.3]
     coulomb_friction: [0.3]
     bias: [0.8]
+  link_mass_scale: {arm_com: 1.2}
 controller:
   mpc:
     solver: clarabel

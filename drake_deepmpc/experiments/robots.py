@@ -5,7 +5,8 @@ The model is a :class:`~drake_deepmpc.models.multibody.MultibodyPlantModel`
 of the file's plant; the true plant is a
 :class:`~drake_deepmpc.systems.multibody_robot.MultibodyRobot` of the same
 file in continuous time, plus the :class:`ActuatorEffectsConfig` effects
-that the model lacks. The scenarios ship in ``drake_deepmpc/configs/``.
+and the ``link_mass_scale`` mass errors that the model lacks. The scenarios
+ship in ``drake_deepmpc/configs/``.
 """
 
 from dataclasses import dataclass, field
@@ -78,6 +79,9 @@ class DrakeRobotConfig:
     actuator_effects: ActuatorEffectsConfig = field(
         default_factory=ActuatorEffectsConfig
     )
+    # The simulated plant's links weigh this much more than the file says
+    # ({link name: factor}, e.g. a payload); the model keeps the file's.
+    link_mass_scale: dict[str, float] = field(default_factory=dict)
 
     def validate(self, prefix="model."):
         """ValueError naming the field unless the fields are usable (the
@@ -102,6 +106,13 @@ class DrakeRobotConfig:
             f"one of {JACOBIANS}",
         )
         self.actuator_effects.validate(f"{prefix}actuator_effects.")
+        for link, factor in self.link_mass_scale.items():
+            require(
+                factor > 0,
+                f"{prefix}link_mass_scale[{link!r}]",
+                factor,
+                "(0, inf)",
+            )
 
 
 def make_robot_model(config: DrakeRobotConfig) -> MultibodyPlantModel:
@@ -128,4 +139,5 @@ def make_robot_plant(config: DrakeRobotConfig, model) -> MultibodyRobot:
         config.actuator_effects,
         model.actuation_scale,
         np.asarray(config.initial_state, dtype=float),
+        config.link_mass_scale,
     )

@@ -68,9 +68,10 @@ def test_pseudo_inverse_recovers_matched_input(robot, rng):
     np.testing.assert_allclose(robot.g_pinv(x) @ (robot.g(x) @ w), w, atol=1e-12)
 
 
-class _Pendulum(ControlAffineModel):
-    def __init__(self, g_matrix):
-        self._gm = np.asarray(g_matrix, float)
+class _UnitBoxModel(ControlAffineModel):
+    """Two states in X = [−1, 1]², one input, x_0 = (0.5, 0), x^s = 0."""
+
+    def __init__(self):
         super().__init__(
             time_step=0.1,
             state_lower=[-1, -1],
@@ -79,6 +80,12 @@ class _Pendulum(ControlAffineModel):
             initial_state=[0.5, 0],
             state_setpoint=[0, 0],
         )
+
+
+class _Pendulum(_UnitBoxModel):
+    def __init__(self, g_matrix):
+        self._gm = np.asarray(g_matrix, float)
+        super().__init__()
 
     def f(self, x):
         return np.array([x[0] + 0.1 * x[1], x[1] - 0.1 * np.sin(x[0])])
@@ -119,19 +126,12 @@ def test_state_violation(robot):
     assert robot.state_violation(x) == pytest.approx(0.25)
 
 
-class _Shaped(ControlAffineModel):
+class _Shaped(_UnitBoxModel):
     """A double integrator whose f, g or h returns the shape it is given."""
 
     def __init__(self, f_shape=(2,), g_shape=(2, 1), h_shape=None):
         self._shapes = f_shape, g_shape, h_shape
-        super().__init__(
-            time_step=0.1,
-            state_lower=[-1, -1],
-            state_upper=[1, 1],
-            u_max=1.0,
-            initial_state=[0.5, 0],
-            state_setpoint=[0, 0],
-        )
+        super().__init__()
 
     def f(self, x):
         A = np.array([[1.0, 0.1], [0.0, 1.0]])

@@ -5,18 +5,25 @@ Algorithm 1's learning authority. A benchmark: it prints a Markdown table
 (and writes it with ``--write``), it asserts nothing.
 
 ``step`` is one sample's wall time in the closed loop, which for these
-continuous plants includes integrating the plant over the sample; ``solve``
-is the tracking MPC's own time (``MpcDiagnostics.solve_time_ms``).
+continuous plants includes integrating the plant over the sample;
+``controller`` is the controller alone, as on a robot: a fresh controller
+of the same kind replays the run's measured states sample by sample (its
+``state`` input fixed to x_k, its own Simulator advanced over the sample),
+so no plant is simulated; ``solve`` is the tracking MPC's own time
+(``MpcDiagnostics.solve_time_ms``).
 """
 
 from __future__ import annotations
 
 import argparse
+import time
 from pathlib import Path
 
 import numpy as np
+from pydrake.systems.analysis import Simulator
 
 from drake_deepmpc.config import replace
+from drake_deepmpc.controllers import CONTROLLERS
 from drake_deepmpc.experiments.config import SCENARIOS, load_config, make_model
 from drake_deepmpc.experiments.paper import run_experiment, with_estimated_authority
 from drake_deepmpc.systems.constraint_monitor import ConstraintDiagnostics
@@ -24,10 +31,39 @@ from drake_deepmpc.systems.tracking_mpc import MpcDiagnostics
 
 HEADER = (
     "| scenario | controller | tracking RMS | final error | max ‖u‖∞ / u_max "
-    "| samples outside X / U | step ms p50 / p99 / max | solve ms p50 "
-    "| deadline misses | MPC failures |\n"
-    "|---|---|---|---|---|---|---|---|---|---|"
+    "| samples outside X / U | step ms p50 / p99 / max "
+    "| controller ms p50 / p99 / max | solve ms p50 | deadline misses "
+    "| MPC failures |\n"
+    "|---|---|---|---|---|---|---|---|---|---|---|"
 )
+
+
+def controller_step_ms(name, model, controller_config, result):
+    """Each sample's wall time of controller ``name`` alone, replaying the
+    measured states of ``result`` (see the module docstring)."""
+    controller = CONTROLLERS[name](
+        model,
+        controller_config,
+        reference_plan=result.reference_plan,
+        continuous_plant=True,
+    )
+    context = controller.CreateDefaultContext()
+    state = controller.get_input_port_state()
+    state.FixValue(context, result.log.states[0])
+    simulator = Simulator(controller, context)
+    simulator.Initialize()
+    Ts = model.time_step
+    step_ms = []
+    for k, x in enumerate(result.log.states[:-1]):
+        start = time.perf_counter()
+        state.FixValue(context, x)
+        simulator.AdvanceTo((k + 0.5) * Ts)
+        step_ms.append(1e3 * (time.perf_counter() - start))
+    return np.array(step_ms)
+
+
+def _p50_p99_max(values):
+    return " / ".join(f"{v:.2f}" for v in np.percentile(values, [50, 99, 100]))
 
 
 def scenario_rows(name, steps=None):
@@ -42,13 +78,14 @@ def scenario_rows(name, steps=None):
         m, log = result.metrics, result.log
         monitor = ConstraintDiagnostics(log["constraint_diagnostics"][-1])
         solve = MpcDiagnostics(log["mpc_diagnostics"].T).solve_time_ms
+        alone = controller_step_ms(controller, model, config.controller, result)
         rows.append(
             f"| {name} | {controller} | {m['tracking_rms']:.4f} "
             f"| {m['final_error']:.4f} | {m['max_abs_u'] / model.u_max:.3f} "
             f"| {int(monitor.state_violations)} / {int(monitor.input_violations)} "
             f"| {m['controller_step_ms_median']:.2f} / "
             f"{m['controller_step_ms_p99']:.2f} / {m['controller_step_ms_max']:.2f} "
-            f"| {np.median(solve):.2f} | {m['deadline_misses']} "
+            f"| {_p50_p99_max(alone)} | {np.median(solve):.2f} | {m['deadline_misses']} "
             f"| {m['mpc_failures']} |"
         )
     tube = results["tube"].metrics["tracking_rms"]

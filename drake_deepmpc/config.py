@@ -17,6 +17,7 @@ X_r, U_r factor    ``ReferenceGovernorConfig.tightening``
 X_r's centre       ``ReferenceGovernorConfig.tightening_center``
 θ (eq. 14)         ``LearningConfig.adaptation_rate``
 p̄, ε               ``LearningConfig.buffer_capacity``, ``novelty_threshold``
+z (selection)      ``LearningConfig.selection``
 γ (observer)       ``ObserverConfig.gain``
 =================  ==============================================
 
@@ -31,6 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from drake_deepmpc.learning.adaptation import PROJECTIONS
+from drake_deepmpc.learning.experience_selection import SELECTIONS
 from drake_deepmpc.trajectory_program import EXACT_SOLVERS, NLP_SOLVERS, QP_SOLVERS
 
 #: The values of ``learning.labels``.
@@ -166,6 +168,10 @@ class LearningConfig:
     # network's output −u^a_t at x_t) or "disturbance" (ĥ(x_{t−1}) = ũ_{t−1}
     # − u^a_{t−1}, the disturbance the update law measured at x_{t−1}).
     labels: str = "output"
+    # The replay buffer's data-matrix column z: "state" (z = x_t) or
+    # "features" (z = φ_j(x_t) under the hidden layers in the loop, the
+    # regressor the output layer adapts on); the buffer stores x either way.
+    selection: str = "state"
 
     def validate(self):
         """ValueError naming the field unless this section is usable."""
@@ -212,6 +218,12 @@ class LearningConfig:
             "learning.projection",
             self.projection,
             f"one of {PROJECTIONS}",
+        )
+        require(
+            self.selection in SELECTIONS,
+            "learning.selection",
+            self.selection,
+            f"one of {SELECTIONS}",
         )
 
 

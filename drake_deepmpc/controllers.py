@@ -259,13 +259,16 @@ class DeepMpcController(_GovernedMpc):
         - learning_diagnostics
         - apparent_disturbance
         - training_diagnostics
+        - buffer_diagnostics
 
     The reference governor and tracking MPC of :class:`TubeMpcController`,
     plus the :class:`AdaptiveOutputLayer` (u^a_t, wired to the MPC's
     ``learning_control``), the :class:`ReplayBuffer`, the
-    :class:`FeatureTrainer` and an adder. The outputs beyond the tube
-    controller's are the layer's and the trainer's (their docs give the
-    layouts).
+    :class:`FeatureTrainer` and an adder. The trainer's
+    ``hidden_parameters`` reach the layer and the buffer (which selects on
+    φ_j with ``learning.selection: features``, and reports σ_min of φ_j in
+    either mode). The outputs beyond the tube controller's are the layer's,
+    the trainer's and the buffer's (their docs give the layouts).
 
     Args:
         model: A :class:`~drake_deepmpc.models.ControlAffineModel`.
@@ -312,6 +315,9 @@ class DeepMpcController(_GovernedMpc):
         builder.ExportOutput(
             self._trainer.GetOutputPort("training_diagnostics"), "training_diagnostics"
         )
+        builder.ExportOutput(
+            self._buffer.GetOutputPort("buffer_diagnostics"), "buffer_diagnostics"
+        )
         self._build(builder, name)
 
     def _wire(self, builder, model, continuous_plant):
@@ -338,10 +344,13 @@ class DeepMpcController(_GovernedMpc):
         builder.Connect(
             layer.GetOutputPort("output_layer"), trainer.GetInputPort("output_layer")
         )
-        builder.Connect(
-            trainer.GetOutputPort("hidden_parameters"),
-            layer.GetInputPort("hidden_parameters"),
-        )
+        # The trainer's offer at t is the φ_j the layer uses at t; it has no
+        # feedthrough, so the buffer reading it closes no algebraic loop.
+        for system in (layer, buffer):
+            builder.Connect(
+                trainer.GetOutputPort("hidden_parameters"),
+                system.GetInputPort("hidden_parameters"),
+            )
 
     def layer(self) -> AdaptiveOutputLayer:
         """The :class:`AdaptiveOutputLayer`."""
@@ -371,6 +380,9 @@ class DeepMpcController(_GovernedMpc):
     )
     get_output_port_training_diagnostics = _port_accessor(
         "output", "training_diagnostics", "The trainer's ``TrainingDiagnostics``."
+    )
+    get_output_port_buffer_diagnostics = _port_accessor(
+        "output", "buffer_diagnostics", "The buffer's ``BufferDiagnostics``."
     )
 
 

@@ -77,6 +77,7 @@ def test_port_accessors_name_the_ports(deep):
         "learning_diagnostics",
         "apparent_disturbance",
         "training_diagnostics",
+        "buffer_diagnostics",
     ]
     for name in names:
         assert getattr(deep, f"get_output_port_{name}")().get_name() == name

@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+from feedthrough import feedthroughs
 from pydrake.systems.analysis import Simulator
 
 from drake_deepmpc.closed_loop import build_closed_loop, simulate
@@ -15,6 +16,7 @@ from drake_deepmpc.systems.adaptive_output_layer import (
     AdaptiveOutputLayer,
     LearningDiagnostics,
 )
+from drake_deepmpc.systems.replay_buffer import BufferDiagnostics
 
 STEPS = 45  # trainings at T_1 = 20 and T_2 = 40
 LEARNING = LearningConfig(sgd_iterations=40, buffer_capacity=20)
@@ -170,3 +172,70 @@ def test_disturbance_labels_diagram_equals_its_plain_loop(robot):
     np.testing.assert_allclose(log.states, plain.states, rtol=0, atol=1e-8)
     assert np.max(np.abs(log["learning_control"])) <= 3.0 + 1e-12
     np.testing.assert_array_equal(_version(log)[21:], 1)  # a round trained on it
+
+
+# φ moves about 1000 times less per sample than x: ε = 1e-3 would keep
+# only a few points (docs/learning.md).
+FEATURES = replace(LEARNING, selection="features", novelty_threshold=1e-6)
+
+
+@pytest.fixture(scope="module")
+def features_config():
+    return replace(ControllerConfig(), learning_authority=3.0, learning=FEATURES)
+
+
+@pytest.fixture(scope="module")
+def features_loop(robot, features_config):
+    return build_closed_loop(robot, build_deep_mpc_controller(robot, features_config))
+
+
+@pytest.fixture(scope="module")
+def features_log(features_loop):
+    return simulate(features_loop, STEPS)
+
+
+def test_features_selection_diagram_equals_its_plain_loop(
+    robot, features_config, features_log, deep_log
+):
+    # The buffer's φ comes from the trainer's offer, the layer's from its own
+    # switch at t_j: the plain loop selects on the layer's.
+    plain = run_plain_loop(robot, features_config, STEPS)
+    np.testing.assert_allclose(features_log.states, plain.states, rtol=0, atol=1e-8)
+    np.testing.assert_array_equal(_version(features_log)[41:], 2)
+    # The buffers differ, so the second round trains on other points.
+    assert not np.array_equal(features_log.states, deep_log.states)
+    np.testing.assert_array_equal(features_log.states[:22], deep_log.states[:22])
+
+
+def test_features_selection_reruns_bit_for_bit(features_loop, features_log):
+    again = simulate(features_loop, STEPS)
+    for name in ("learning_control", "output_layer", "buffer_diagnostics"):
+        np.testing.assert_array_equal(again[name], features_log[name])
+    np.testing.assert_array_equal(again.states, features_log.states)
+
+
+def test_buffer_diagnostics_are_logged_and_raised_by_selection(features_log, deep_log):
+    state, features = (
+        BufferDiagnostics(log["buffer_diagnostics"].T)
+        for log in (deep_log, features_log)
+    )
+    np.testing.assert_array_equal(state.count[[0, 1, 2]], [0, 1, 2])
+    np.testing.assert_array_equal(state.sigma_min_states[:5], 0.0)  # d = 5
+    assert state.count[-1] == features.count[-1] == LEARNING.buffer_capacity
+    # Each selection keeps the points that span its own columns best.
+    assert features.sigma_min_features[-1] > state.sigma_min_features[-1]
+    assert state.sigma_min_states[-1] > features.sigma_min_states[-1]
+
+
+def test_selection_changes_no_feedthrough(robot, deep_loop, features_loop):
+    """The buffer reads θ from the trainer (no feedthrough): the controller's
+    direct feedthroughs are the same with either selection, state → control
+    among them, and the closed loops build (no algebraic loop)."""
+
+    state, features = (
+        feedthroughs(loop.controller) for loop in (deep_loop, features_loop)
+    )
+    assert state == features
+    assert ("state", "control") in state
+    assert not any(output == "buffer_diagnostics" for _, output in state)
+

@@ -1,11 +1,22 @@
 """The replay buffer: singular-value-maximizing selection, and the system on
 fixed inputs."""
 
+from functools import partial
+
 import numpy as np
+import pytest
+from feedthrough import feedthroughs
 
 from drake_deepmpc.config import ControllerConfig, LearningConfig, replace
-from drake_deepmpc.learning.experience_selection import min_singular_value
-from drake_deepmpc.systems.replay_buffer import BufferContents, ReplayBuffer, record
+from drake_deepmpc.learning.experience_selection import min_singular_value, rank_margin
+from drake_deepmpc.learning.features import FeatureNetwork
+from drake_deepmpc.systems.adaptive_output_layer import HiddenParameters
+from drake_deepmpc.systems.replay_buffer import (
+    BufferContents,
+    BufferDiagnostics,
+    ReplayBuffer,
+    record,
+)
 
 
 def test_selection_never_decreases_sigma_min_and_respects_capacity():
@@ -44,7 +55,7 @@ def test_pairs_that_are_not_finite_are_never_recorded():
 def test_the_system_records_minus_the_learning_control(robot):
     config = replace(ControllerConfig(), learning=LearningConfig(buffer_capacity=3))
     buffer = ReplayBuffer(robot, config)
-    assert not buffer.HasAnyDirectFeedthrough()
+    assert feedthroughs(buffer) == {("hidden_parameters", "buffer_diagnostics")}
     context = buffer.CreateDefaultContext()
     # Points in general position: on a line, σ_min would be rounding noise and
     # which one replaces which would depend on the LAPACK build.
@@ -87,3 +98,137 @@ def test_disturbance_labels_record_the_previous_state_and_h(robot):
     contents = buffer.contents(context)
     np.testing.assert_array_equal(contents.states, [robot.initial_state])
     np.testing.assert_array_equal(contents.labels, [[0.5, -0.25]])
+
+
+def _square_features(X):
+    """A known φ: [1, x_0², x_1] (x and its mirror in x_0 look alike)."""
+    X = np.atleast_2d(X)
+    return np.column_stack([np.ones(len(X)), X[:, 0] ** 2, X[:, 1]])
+
+
+def _shifted_features(X):
+    """Another known φ, for hidden layers replaced halfway."""
+    X = np.atleast_2d(X)
+    return np.column_stack([np.ones(len(X)), np.sin(X[:, 0]), X[:, 0] * X[:, 1]])
+
+
+def test_feature_selection_keeps_the_points_maximizing_sigma_min_of_phi():
+    rng = np.random.default_rng(5)
+    capacity = 4
+    contents = BufferContents(np.zeros((0, 2)), np.zeros((0, 1)), None)
+    disagreements = 0
+    for k in range(60):
+        phi = _square_features if k < 30 else _shifted_features
+        x = rng.normal(size=2)
+        new = record(contents, x, [k], capacity, 0.0, phi)
+        if contents.states.shape[0] == capacity:
+            # Brute force over the p̄ swaps, on φ of the stored states now.
+            Z = phi(contents.states)
+            swapped = [np.vstack([Z[:i], phi(x), Z[i + 1 :]]) for i in range(capacity)]
+            sigma = [min_singular_value(S) for S in swapped]
+            best = int(np.argmax(sigma))
+            if sigma[best] > min_singular_value(Z):
+                expected = contents.states.copy()
+                expected[best] = x
+                np.testing.assert_array_equal(new.states, expected)
+                assert new.labels[best, 0] == k
+            else:
+                np.testing.assert_array_equal(new.states, contents.states)
+            by_state = record(contents, x, [k], capacity, 0.0)
+            disagreements += not np.array_equal(by_state.states, new.states)
+        contents = new
+    assert disagreements > 0  # selecting on φ is not selecting on x
+
+
+def test_feature_novelty_is_judged_on_phi():
+    empty = BufferContents(np.zeros((0, 2)), np.zeros((0, 1)), None)
+    first = record(empty, np.array([1.0, 0.5]), [0.0], 4, 0.1, _square_features)
+    mirror = np.array([-1.0, 0.5])  # another x, the same φ
+    assert record(first, mirror, [1.0], 4, 0.1, _square_features) is first
+    np.testing.assert_array_equal(record(first, mirror, [1.0], 4, 0.1).last, mirror)
+    np.testing.assert_array_equal(first.last, [1.0, 0.5])  # x is stored, not φ
+
+
+def test_rank_margin_is_zero_until_the_points_span():
+    Z = np.eye(3)
+    assert rank_margin(Z[:2]) == 0.0
+    assert rank_margin(Z) == 1.0
+
+
+def _offer(buffer, context, x, ua):
+    buffer.GetInputPort("state").FixValue(context, x)
+    buffer.GetInputPort("learning_control").FixValue(context, ua)
+    context.SetDiscreteState(buffer.EvalUniquePeriodicDiscreteUpdate(context))
+
+
+def test_the_system_selects_on_the_features_of_its_hidden_parameters(robot):
+    learning = LearningConfig(buffer_capacity=6, selection="features")
+    buffer = ReplayBuffer(robot, replace(ControllerConfig(), learning=learning))
+    # Only the diagnostics read θ in the sample; x and u^a are only stored.
+    assert feedthroughs(buffer) == {("hidden_parameters", "buffer_diagnostics")}
+    network = FeatureNetwork(5, learning.hidden_sizes)
+    context = buffer.CreateDefaultContext()
+    port = buffer.GetInputPort("hidden_parameters")
+    rng = np.random.default_rng(2)
+    expected = buffer.contents(context)
+    for k in range(30):
+        # The hidden layers are replaced every 10 samples, as at t_j.
+        params = network.initial_parameters(k // 10)
+        port.FixValue(context, HiddenParameters(k // 10, params))
+        x, ua = robot.initial_state + rng.normal(scale=0.3, size=5), rng.normal(size=2)
+        features = partial(network.features_rows, params)
+        expected = record(expected, x, -ua, 6, learning.novelty_threshold, features)
+        _offer(buffer, context, x, ua)
+        contents = buffer.contents(context)
+        for name in ("states", "labels", "last"):
+            np.testing.assert_array_equal(
+                getattr(contents, name), getattr(expected, name)
+            )
+    diagnostics = BufferDiagnostics(
+        buffer.GetOutputPort("buffer_diagnostics").Eval(context)
+    )
+    assert diagnostics.count == 6
+    assert diagnostics.sigma_min_states == rank_margin(expected.states)
+    phi = network.features_rows(params, expected.states)
+    assert diagnostics.sigma_min_features == rank_margin(phi) > 0
+
+
+def test_features_selection_needs_the_hidden_parameters(robot):
+    learning = LearningConfig(selection="features")
+    buffer = ReplayBuffer(robot, replace(ControllerConfig(), learning=learning))
+    context = buffer.CreateDefaultContext()
+    with pytest.raises(RuntimeError, match="hidden_parameters.*features"):
+        _offer(buffer, context, robot.initial_state, np.zeros(2))
+
+
+def test_state_selection_ignores_the_hidden_parameters(robot):
+    """The default path: the buffer, whatever its hidden_parameters, holds
+    what the pre-φ selection (record without features) holds, bit for bit."""
+    config = replace(ControllerConfig(), learning=LearningConfig(buffer_capacity=5))
+    buffer = ReplayBuffer(robot, config)
+    network = FeatureNetwork(5, config.learning.hidden_sizes)
+    unconnected, connected = (
+        buffer.CreateDefaultContext(),
+        buffer.CreateDefaultContext(),
+    )
+    rng = np.random.default_rng(4)
+    expected = buffer.contents(unconnected)
+    for k in range(25):
+        params = network.initial_parameters(k)
+        buffer.GetInputPort("hidden_parameters").FixValue(
+            connected, HiddenParameters(k, params)
+        )
+        x, ua = robot.initial_state + rng.normal(scale=0.3, size=5), rng.normal(size=2)
+        expected = record(expected, x, -ua, 5, config.learning.novelty_threshold)
+        for context in (unconnected, connected):
+            _offer(buffer, context, x, ua)
+            contents = buffer.contents(context)
+            np.testing.assert_array_equal(contents.states, expected.states)
+            np.testing.assert_array_equal(contents.labels, expected.labels)
+    view = BufferDiagnostics(
+        buffer.GetOutputPort("buffer_diagnostics").Eval(unconnected)
+    )
+    assert view.count == 5 and np.isnan(view.sigma_min_features)
+    view = BufferDiagnostics(buffer.GetOutputPort("buffer_diagnostics").Eval(connected))
+    phi = network.features_rows(params, expected.states)
+    assert view.sigma_min_features == rank_margin(phi)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 
@@ -117,7 +118,12 @@ def run_plain_loop(model, config, steps, learning=True, x0=None, observer=False)
             if lc.labels == "disturbance":
                 n, m = model.num_states, model.num_inputs
                 pair = step.disturbance_sample_vectors(n, m)
-            buffer = record(buffer, *pair, lc.buffer_capacity, lc.novelty_threshold)
+            features = None
+            if lc.selection == "features":  # φ of the hidden layers used at t
+                features = partial(network.features_rows, step.params)
+            buffer = record(
+                buffer, *pair, lc.buffer_capacity, lc.novelty_threshold, features
+            )
             times["buffer"].append(time.perf_counter() - buffer_start)
             memory = LearningMemory(
                 step.K, step.params, step.feature_version, (x, ms.control, step.phi)

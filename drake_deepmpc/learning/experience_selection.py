@@ -1,14 +1,19 @@
 """Singular-value-maximizing experience selection (Chowdhary & Johnson, 2011).
 
 The buffer's data matrix Z = [z_1 … z_p] has one column per recorded point.
-Here z is the network input, the state x_t: the buffer exists to give the
-feature trainer inputs that span the region the robot visits, and x (unlike
-φ(x)) does not change meaning when the hidden layers are replaced.
+``learning.selection`` chooses z: ``state`` (the default), the network input
+x_t, so that the buffer gives the feature trainer inputs that span the region
+the robot visits, and x does not change meaning when the hidden layers are
+replaced; ``features``, the regressor φ_j(x_t) of the output layer, the
+concurrent-learning literature's choice, whose rank condition is on φ.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+#: The values of ``learning.selection``.
+SELECTIONS = ("state", "features")
 
 
 def is_novel(z, z_last, threshold):
@@ -21,6 +26,14 @@ def is_novel(z, z_last, threshold):
 def min_singular_value(Z):
     """σ_min of the data matrix whose columns are the rows of ``Z``."""
     return float(np.linalg.svd(Z.T, compute_uv=False)[-1])
+
+
+def rank_margin(Z):
+    """σ_d of the d×p data matrix whose columns are the rows of ``Z``: > 0
+    exactly when the points span R^d (concurrent learning's rank condition),
+    0 while p < d."""
+    count, dimension = Z.shape
+    return 0.0 if count < dimension else min_singular_value(Z)
 
 
 def best_replacement(Z, z):

@@ -104,6 +104,12 @@ class FeatureNetwork:
             h = np.tanh(h) if i == last else np.maximum(h, 0.0)
         return np.concatenate([[1.0], h])
 
+    def features_rows(self, params, X) -> np.ndarray:
+        """φ for each row of a (K, n) X with numpy: a (K, n_2+1) array, row by
+        row the main loop's :meth:`features` (the replay buffer selects on it)."""
+        rows = [self.features(params, x) for x in np.asarray(X, dtype=float)]
+        return np.reshape(rows, (len(rows), self.num_features))
+
     def features_batch(self, params, X) -> np.ndarray:
         """φ for each row of X: a (K, n_2+1) array (evaluated with torch)."""
         import torch

@@ -9,7 +9,13 @@ from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from drake_deepmpc.learning.experience_selection import best_replacement, is_novel
+from drake_deepmpc.learning.experience_selection import (
+    best_replacement,
+    is_novel,
+    rank_margin,
+)
+from drake_deepmpc.learning.features import FeatureNetwork
+from drake_deepmpc.systems.adaptive_output_layer import HiddenParameters
 
 
 @dataclass
@@ -18,32 +24,57 @@ class BufferContents:
 
     states: np.ndarray
     labels: np.ndarray
-    last: np.ndarray | None  # z of the last recorded point
+    last: np.ndarray | None  # x of the last recorded point
 
 
-def record(contents: BufferContents, x, label, capacity, threshold) -> BufferContents:
+def _same(states):
+    return states
+
+
+def record(
+    contents: BufferContents, x, label, capacity, threshold, features=None
+) -> BufferContents:
     """Offers (x_t, label_t) to the buffer; returns the new contents.
 
-    Non-finite pairs are never recorded. The point is recorded when novel
-    (||z − z_last||²/||z|| >= ε, z = x_t): into a free slot while count < p̄,
-    else into the slot that most increases the minimum singular value of the
-    data matrix [z_1 … z_p̄]; it is dropped when no slot does.
+    Non-finite pairs are never recorded. Each point's data-matrix column z is
+    its state x, or with ``features`` (a function from a (k, n) array of
+    states to their (k, d) columns, e.g. φ_j row by row) its image: the
+    stored points' columns are computed afresh, so that replaced hidden
+    layers are judged by their own features. The point is recorded when
+    novel (||z − z_last||²/||z|| >= ε, z_last the column of the last
+    recorded point): into a free slot while count < p̄, else into the slot
+    that most increases the minimum singular value of the data matrix
+    [z_1 … z_p̄]; it is dropped when no slot does. The buffer holds x either
+    way.
     """
-    z = np.asarray(x, dtype=float)
-    if not (np.all(np.isfinite(z)) and np.all(np.isfinite(label))):
+    x = np.asarray(x, dtype=float)
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(label))):
         return contents
-    if not is_novel(z, contents.last, threshold):
+    columns = _same if features is None else features
+    z = columns(x[None])[0]
+    last = None if contents.last is None else columns(contents.last[None])[0]
+    if not is_novel(z, last, threshold):
         return contents
     states, labels = contents.states, contents.labels
     if states.shape[0] < capacity:
-        return BufferContents(np.vstack([states, z]), np.vstack([labels, label]), z)
-    slot = best_replacement(states, z)
+        return BufferContents(np.vstack([states, x]), np.vstack([labels, label]), x)
+    slot = best_replacement(columns(states), z)
     if slot is None:
         return contents
     states, labels = states.copy(), labels.copy()
-    states[slot], labels[slot] = z, label
-    return BufferContents(states, labels, z)
+    states[slot], labels[slot] = x, label
+    return BufferContents(states, labels, x)
 
+
+#: The ``buffer_diagnostics`` output port: ``count`` (points held),
+#: ``sigma_min_states`` and ``sigma_min_features``, σ_d of the data matrix of
+#: the held states x and of their features φ_j(x) under the hidden layers in
+#: the loop (:func:`~drake_deepmpc.learning.experience_selection.rank_margin`:
+#: 0 while fewer than d points; NaN for the features when
+#: ``hidden_parameters`` is not connected).
+BufferDiagnostics = namedview(
+    "BufferDiagnostics", ["count", "sigma_min_states", "sigma_min_features"]
+)
 
 # The buffer's bookkeeping in its discrete state, beside z_last and the slots.
 _Book = namedview("Book", ["count", "has_last"])
@@ -63,32 +94,46 @@ class ReplayBuffer(LeafSystem):
         - learning_control (labels output)
         - previous_state (labels disturbance)
         - disturbance_estimate (labels disturbance)
+        - hidden_parameters (optional with selection state)
         output_ports:
         - replay_buffer
+        - buffer_diagnostics
 
     Each sample offers the pair to :func:`record` (capacity p̄, novelty
-    threshold ε). ``replay_buffer`` is the abstract :class:`BufferContents`;
-    it depends only on the stored points (no feedthrough). The points are
-    discrete state, updated with the main loop's: an unrestricted update
-    would run before the discrete updates of the sample and, applied
-    together with the trainer's, make Drake recompute the sample's outputs.
+    threshold ε), which selects on z = x (``learning.selection: state``) or
+    on z = φ_j(x) (``features``), with the hidden layers of
+    ``hidden_parameters`` (an abstract
+    :class:`~drake_deepmpc.systems.adaptive_output_layer.HiddenParameters`:
+    the trainer's offer, the features the main loop uses in that sample).
+    ``replay_buffer`` is the abstract :class:`BufferContents`; it depends
+    only on the stored points (no feedthrough). ``buffer_diagnostics`` is a
+    :data:`BufferDiagnostics` [count, sigma_min_states, sigma_min_features]
+    of the stored points; it depends on them and on ``hidden_parameters``
+    only. The points are discrete state, updated with the main loop's: an
+    unrestricted update would run before the discrete updates of the sample
+    and, applied together with the trainer's, make Drake recompute the
+    sample's outputs.
 
     Args:
         model: The :class:`ControlAffineModel` (for n and m).
         config: A :class:`ControllerConfig` (``learning.buffer_capacity``,
-            ``learning.novelty_threshold``).
+            ``learning.novelty_threshold``, ``learning.selection``,
+            ``learning.hidden_sizes`` for φ).
     """
 
     def __init__(self, model, config):
         super().__init__()
         self._n, self._m = n, m = model.num_states, model.num_inputs
-        self.capacity = config.learning.buffer_capacity
-        self.threshold = config.learning.novelty_threshold
+        learning = config.learning
+        self.capacity = learning.buffer_capacity
+        self.threshold = learning.novelty_threshold
+        self.selection = learning.selection
+        self.network = FeatureNetwork(n, learning.hidden_sizes)
         self._book = self.DeclareDiscreteState(len(_Book.get_fields()))
         self._last = self.DeclareDiscreteState(n)
         self._slots = self.DeclareDiscreteState(self.capacity * (n + m))
         self.DeclarePeriodicDiscreteUpdateEvent(model.time_step, 0.0, self._update)
-        if config.learning.labels == "disturbance":
+        if learning.labels == "disturbance":
             self._state_port = self.DeclareVectorInputPort("previous_state", n)
             self._label_port = self.DeclareVectorInputPort("disturbance_estimate", m)
             self._sign = 1.0
@@ -96,6 +141,12 @@ class ReplayBuffer(LeafSystem):
             self._state_port = self.DeclareVectorInputPort("state", n)
             self._label_port = self.DeclareVectorInputPort("learning_control", m)
             self._sign = -1.0
+        self._params_port = self.DeclareAbstractInputPort(
+            "hidden_parameters",
+            AbstractValue.Make(
+                HiddenParameters(0, np.zeros(self.network.num_parameters))
+            ),
+        )
         empty = BufferContents(np.zeros((0, n)), np.zeros((0, m)), None)
         self.DeclareAbstractOutputPort(
             "replay_buffer",
@@ -103,6 +154,27 @@ class ReplayBuffer(LeafSystem):
             lambda context, output: output.set_value(self.contents(context)),
             prerequisites_of_calc={self.xd_ticket()},
         )
+        self.DeclareVectorOutputPort(
+            "buffer_diagnostics",
+            len(BufferDiagnostics.get_fields()),
+            self._calc_diagnostics,
+            prerequisites_of_calc={self.xd_ticket(), self._params_port.ticket()},
+        )
+
+    def features(self, context):
+        """φ row by row under the hidden layers on ``hidden_parameters``.
+
+        Raises:
+            RuntimeError: if ``hidden_parameters`` is not connected.
+        """
+        if not self._params_port.HasValue(context):
+            raise RuntimeError(
+                f"the input port 'hidden_parameters' of {self.GetSystemPathname()} "
+                "is not connected; learning.selection 'features' needs the hidden "
+                "layers in the loop (the FeatureTrainer's hidden_parameters)"
+            )
+        params = self._params_port.Eval(context).params
+        return lambda states: self.network.features_rows(params, states)
 
     def contents(self, context) -> BufferContents:
         """The pairs held in ``context``."""
@@ -132,6 +204,16 @@ class ReplayBuffer(LeafSystem):
         slots[:count] = np.hstack([contents.states, contents.labels])
         return book[:], last, slots.ravel()
 
+    def _calc_diagnostics(self, context, output):
+        states = self.contents(context).states
+        view = BufferDiagnostics(np.zeros(len(BufferDiagnostics.get_fields())))
+        view.count = states.shape[0]
+        view.sigma_min_states = rank_margin(states)
+        view.sigma_min_features = np.nan
+        if self._params_port.HasValue(context):
+            view.sigma_min_features = rank_margin(self.features(context)(states))
+        output.SetFromVector(view[:])
+
     def _update(self, context, discrete_state):
         contents = record(
             self.contents(context),
@@ -139,6 +221,7 @@ class ReplayBuffer(LeafSystem):
             self._sign * self._label_port.Eval(context),
             self.capacity,
             self.threshold,
+            self.features(context) if self.selection == "features" else None,
         )
         for group, value in zip(self._groups(), self._vectors(contents)):
             discrete_state.get_mutable_vector(group).SetFromVector(value)

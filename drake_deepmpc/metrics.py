@@ -9,6 +9,7 @@ import numpy as np
 from drake_deepmpc.systems.adaptive_output_layer import LearningDiagnostics
 from drake_deepmpc.systems.disturbance_observer import ObserverDiagnostics
 from drake_deepmpc.systems.feature_trainer import TrainingDiagnostics
+from drake_deepmpc.systems.replay_buffer import BufferDiagnostics
 from drake_deepmpc.systems.tracking_mpc import MpcDiagnostics, status_name
 
 
@@ -89,7 +90,11 @@ def learning_metrics(log, ua_max, projection):
         transfer_delay·Ts (counted when handed over); ``ua_peak_ratio`` =
         max_t ||u^a_t||_inf / u^a_max; ``at_bound_fraction_<i>`` = the share
         of samples in which column i of K_t lies on the projection's bound;
-        ``utilde_rms_last_50`` = the ũ rms over the last 50 samples.
+        ``utilde_rms_last_50`` = the ũ rms over the last 50 samples;
+        ``buffer_sigma_min_{states,features}_{final,median}`` = σ_d of the
+        replay buffer's data matrix of states x and of features φ_j(x)
+        (``buffer_diagnostics``: 0 while it holds fewer than d points) at
+        the last sample and the median over the run.
     """
     samples, m = log["learning_control"].shape
     K = log["output_layer"].reshape(samples, -1, m)
@@ -108,7 +113,17 @@ def learning_metrics(log, ua_max, projection):
         "ua_peak_ratio": shared["ua_peak_ratio"],
         **{f"at_bound_fraction_{i}": float(np.mean(at_bound[:, i])) for i in range(m)},
         "utilde_rms_last_50": shared["utilde_rms_last_50"],
+        **_buffer_metrics(BufferDiagnostics(log["buffer_diagnostics"].T)),
     }
+
+
+def _buffer_metrics(buffer):
+    metrics = {}
+    for kind in ("states", "features"):
+        sigma = getattr(buffer, f"sigma_min_{kind}")
+        metrics[f"buffer_sigma_min_{kind}_final"] = float(sigma[-1])
+        metrics[f"buffer_sigma_min_{kind}_median"] = float(np.median(sigma))
+    return metrics
 
 
 def _learning_control_metrics(log, ua_max):

@@ -12,6 +12,7 @@ from drake_deepmpc.controllers import (
 )
 from drake_deepmpc.experiments.plain_loop import run_plain_loop
 from drake_deepmpc.learning.features import FeatureNetwork
+from drake_deepmpc.metrics import learning_metrics
 from drake_deepmpc.systems.adaptive_output_layer import (
     AdaptiveOutputLayer,
     LearningDiagnostics,
@@ -239,3 +240,12 @@ def test_selection_changes_no_feedthrough(robot, deep_loop, features_loop):
     assert ("state", "control") in state
     assert not any(output == "buffer_diagnostics" for _, output in state)
 
+
+def test_learning_metrics_report_the_buffer_sigma_min(robot, deep_log, deep_loop):
+    layer = deep_loop.controller.layer()
+    metrics = learning_metrics(deep_log, 3.0, layer.projection)
+    buffer = BufferDiagnostics(deep_log["buffer_diagnostics"].T)
+    assert metrics["buffer_sigma_min_states_final"] == buffer.sigma_min_states[-1] > 0
+    assert metrics["buffer_sigma_min_features_median"] == np.median(
+        buffer.sigma_min_features
+    )

@@ -15,6 +15,7 @@ from drake_deepmpc.experiments.config import (
     make_plant,
 )
 from drake_deepmpc.learning.adaptation import PROJECTIONS
+from drake_deepmpc.learning.experience_selection import SELECTIONS
 from drake_deepmpc.trajectory_program import EXACT_SOLVERS, NLP_SOLVERS, QP_SOLVERS
 
 
@@ -37,6 +38,12 @@ def _parser():
         choices=PROJECTIONS,
         help="the output layer's bounded set: paper (eq. 16) or l1 "
         "(||u^a||_inf <= u^a_max, reached); default: the config",
+    )
+    run.add_argument(
+        "--selection",
+        choices=SELECTIONS,
+        help="the replay buffer's data-matrix column: state (z = x) or features "
+        "(z = φ_j(x)); default: the config",
     )
     run.add_argument(
         "--ua-max",
@@ -137,9 +144,10 @@ def _configure(args):
         controller = replace(
             controller, mpc=replace(controller.mpc, solver=args.solver)
         )
-    if getattr(args, "projection", None) is not None:
-        learning = replace(controller.learning, projection=args.projection)
-        controller = replace(controller, learning=learning)
+    for name in ("projection", "selection"):
+        if getattr(args, name, None) is not None:
+            learning = replace(controller.learning, **{name: getattr(args, name)})
+            controller = replace(controller, learning=learning)
     config = replace(config, controller=controller)
     if args.steps is not None:
         config = replace(config, steps=args.steps)

@@ -137,3 +137,15 @@ def test_projection_option_reaches_the_config(capsys):
     assert main(["run", "--projection", "linf"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--projection" in err[0] and "l1" in err[0]
+
+
+def test_selection_option_reaches_the_config(capsys):
+    from drake_deepmpc.__main__ import _configure, _parser
+
+    args = _parser().parse_args(["run", "--selection", "features"])
+    assert _configure(args).controller.learning.selection == "features"
+    args = _parser().parse_args(["run", "--projection", "l1"])
+    assert _configure(args).controller.learning.selection == "state"
+    assert main(["run", "--selection", "phi"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--selection" in err[0] and "features" in err[0]

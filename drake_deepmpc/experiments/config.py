@@ -23,6 +23,7 @@ from drake_deepmpc.experiments.robots import (
     make_robot_plant,
 )
 from drake_deepmpc.models.skid_steer import SkidSteerConfig, make_skid_steer
+from drake_deepmpc.systems.plant import DisturbanceJumpPlant
 
 __all__ = [
     "PAPER_CONFIG",
@@ -132,10 +133,16 @@ def make_model(model_config):
 def make_plant(model_config, model):
     """A fresh true plant for one closed loop: a continuous
     :class:`~drake_deepmpc.systems.multibody_robot.MultibodyRobot` for a
-    Drake robot, None for the skid-steer (the loop then simulates eq. (1)
+    Drake robot; for the skid-steer a
+    :class:`~drake_deepmpc.systems.plant.DisturbanceJumpPlant` if its
+    ``disturbance_jump`` is set, else None (the loop then simulates eq. (1)
     with its h)."""
     if isinstance(model_config, DrakeRobotConfig):
         return make_robot_plant(model_config, model)
+    if len(model_config.disturbance_jump):
+        return DisturbanceJumpPlant(
+            model, model_config.disturbance_jump, model_config.disturbance_jump_sample
+        )
     return None
 
 

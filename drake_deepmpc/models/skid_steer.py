@@ -40,6 +40,18 @@ class SkidSteerConfig:
     )
     # The true uncertainty is this times §6's, h = −scale·R(s) (1: the paper).
     disturbance_scale: float = 1.0
+    # A disturbance that changes quickly along the lane, opposite on the two
+    # tracks: h(s) += a·sin(ω·x)·[1, −1] (a = 0: the paper's h).
+    disturbance_sine_amplitude: float = 0.0  # a [N]
+    disturbance_sine_frequency: float = 12.0  # ω [rad/m]
+    # A jump of the true plant's h at sample k_j: h += Δ from t = k_j·Ts on
+    # (empty: none). h(s) cannot see time, so the plant applies it
+    # (DisturbanceJumpPlant), not the robot model.
+    disturbance_jump: list[float] = field(default_factory=list)  # Δ [N]
+    disturbance_jump_sample: int = 50  # k_j
+
+    #: The fields that describe the plant, not the robot model.
+    PLANT_FIELDS = ("disturbance_jump", "disturbance_jump_sample")
 
     def validate(self, prefix="model."):
         """ValueError naming the field unless the robot can be built."""
@@ -49,10 +61,26 @@ class SkidSteerConfig:
                 raise ValueError(
                     f"{prefix}{name}={value!r} is invalid; allowed: (0, inf)"
                 )
-        if not self.disturbance_scale >= 0:
+        for name in (
+            "disturbance_scale",
+            "disturbance_sine_amplitude",
+            "disturbance_sine_frequency",
+        ):
+            value = getattr(self, name)
+            if not 0 <= value < math.inf:
+                raise ValueError(
+                    f"{prefix}{name}={value!r} is invalid; allowed: [0, inf)"
+                )
+        jump = list(self.disturbance_jump)
+        if len(jump) not in (0, len(INPUT_NAMES)) or not np.all(np.isfinite(jump)):
             raise ValueError(
-                f"{prefix}disturbance_scale={self.disturbance_scale!r} is invalid; "
-                "allowed: [0, inf)"
+                f"{prefix}disturbance_jump={jump!r} is invalid; allowed: empty (no "
+                f"jump) or a list of {len(INPUT_NAMES)} finite numbers"
+            )
+        if not self.disturbance_jump_sample >= 0:
+            raise ValueError(
+                f"{prefix}disturbance_jump_sample={self.disturbance_jump_sample!r} "
+                "is invalid; allowed: an integer >= 0"
             )
         for name in ("state_lower", "state_upper", "initial_state"):
             value = list(getattr(self, name))
@@ -64,9 +92,13 @@ class SkidSteerConfig:
 
 
 def make_skid_steer(config: SkidSteerConfig):
-    """The :class:`SkidSteerRobot` a :class:`SkidSteerConfig` describes."""
-    # The config's fields are the robot's keyword arguments, one for one.
-    return SkidSteerRobot(**dataclasses.asdict(config))
+    """The :class:`SkidSteerRobot` a :class:`SkidSteerConfig` describes (the
+    plant's jump, ``PLANT_FIELDS``, is :class:`DisturbanceJumpPlant`'s)."""
+    # The config's other fields are the robot's keyword arguments, one for one.
+    fields = dataclasses.asdict(config)
+    for name in SkidSteerConfig.PLANT_FIELDS:
+        del fields[name]
+    return SkidSteerRobot(**fields)
 
 
 _PAPER = SkidSteerConfig()
@@ -88,6 +120,8 @@ class SkidSteerRobot(ControlAffineModel):
         state_upper: Upper corner of X.
         initial_state: s_0.
         disturbance_scale: h = −scale·R(s) (1: the paper's rolling resistance).
+        disturbance_sine_amplitude: a [N] of h += a·sin(ω·x)·[1, −1].
+        disturbance_sine_frequency: ω [rad/m].
 
     The set-point is s_e = [0, 0, 0, -v_r, 0] (the robot at rest at the end of
     the lane) with u^s = 0. The rolling resistance R of §6 gives h(s) = -R(s).
@@ -106,24 +140,30 @@ class SkidSteerRobot(ControlAffineModel):
         state_upper=tuple(_PAPER.state_upper),
         initial_state=tuple(_PAPER.initial_state),
         disturbance_scale=_PAPER.disturbance_scale,
+        disturbance_sine_amplitude=_PAPER.disturbance_sine_amplitude,
+        disturbance_sine_frequency=_PAPER.disturbance_sine_frequency,
     ):
         SkidSteerConfig(
-            mass,
-            inertia,
-            wheel_distance,
-            reference_speed,
-            time_step,
-            force_max,
-            list(state_lower),
-            list(state_upper),
-            list(initial_state),
-            disturbance_scale,
+            mass=mass,
+            inertia=inertia,
+            wheel_distance=wheel_distance,
+            reference_speed=reference_speed,
+            time_step=time_step,
+            force_max=force_max,
+            state_lower=list(state_lower),
+            state_upper=list(state_upper),
+            initial_state=list(initial_state),
+            disturbance_scale=disturbance_scale,
+            disturbance_sine_amplitude=disturbance_sine_amplitude,
+            disturbance_sine_frequency=disturbance_sine_frequency,
         ).validate(prefix="")
         self.mass = float(mass)
         self.inertia = float(inertia)
         self.wheel_distance = float(wheel_distance)
         self.reference_speed = float(reference_speed)
         self.disturbance_scale = float(disturbance_scale)
+        self.disturbance_sine_amplitude = float(disturbance_sine_amplitude)
+        self.disturbance_sine_frequency = float(disturbance_sine_frequency)
         self._B = np.array(
             [
                 [0.0, 0.0],
@@ -181,7 +221,13 @@ class SkidSteerRobot(ControlAffineModel):
 
     def h(self, x):
         # 1·(−R) keeps the paper's values bit for bit.
-        return -self.disturbance_scale * self.rolling_resistance(x)
+        h = -self.disturbance_scale * self.rolling_resistance(x)
+        if self.disturbance_sine_amplitude == 0:
+            return h  # not h + 0: the paper's values stay bit for bit
+        wave = self.disturbance_sine_amplitude * np.sin(
+            self.disturbance_sine_frequency * x[0]
+        )
+        return h + wave * np.array([1.0, -1.0])
 
     def nominal_dynamics_batch(self, X, U):
         """Vectorized f̄ over the rows of X and U."""

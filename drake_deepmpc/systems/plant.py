@@ -47,8 +47,11 @@ class ControlAffinePlant(LeafSystem):
             "disturbance",
             m,
             self._calc_disturbance,
-            prerequisites_of_calc={self.xd_ticket()},
+            prerequisites_of_calc=self._disturbance_tickets(),
         )
+
+    def _disturbance_tickets(self):
+        return {self.xd_ticket()}
 
     def _update(self, context, discrete_state):
         x = context.get_discrete_state_vector().CopyToVector()
@@ -58,3 +61,51 @@ class ControlAffinePlant(LeafSystem):
     def _calc_disturbance(self, context, output):
         x = context.get_discrete_state_vector().CopyToVector()
         output.SetFromVector(np.asarray(self.model.h(x), dtype=float))
+
+
+class DisturbanceJumpPlant(ControlAffinePlant):
+    """Eq. (1) whose disturbance jumps at sample k_j: x_{t+1} = f(x_t) +
+    g(x_t) (u_t + h(x_t) + Δ·[t ≥ k_j]). The ports are
+    :class:`ControlAffinePlant`'s; ``disturbance`` includes Δ from k_j on.
+
+    h(x) cannot see time, so the jump lives here, where the context's time
+    is at hand.
+
+    Args:
+        model: As for :class:`ControlAffinePlant`.
+        jump: Δ, one entry per input (in the model's units).
+        jump_sample: k_j >= 0.
+    """
+
+    def __init__(self, model, jump, jump_sample):
+        jump = np.asarray(jump, dtype=float)
+        if jump.shape != (model.num_inputs,) or not np.all(np.isfinite(jump)):
+            raise ValueError(
+                f"jump={jump.tolist()!r} is invalid; allowed: a list of "
+                f"{model.num_inputs} finite numbers"
+            )
+        if not (int(jump_sample) == jump_sample and jump_sample >= 0):
+            raise ValueError(
+                f"jump_sample={jump_sample!r} is invalid; allowed: an integer >= 0"
+            )
+        super().__init__(model)
+        self.jump, self.jump_sample = jump, int(jump_sample)
+
+    def _disturbance_tickets(self):
+        return {self.xd_ticket(), self.time_ticket()}
+
+    def _jump(self, context):
+        # The sample index, not t >= k_j·Ts: k·Ts need not round to the
+        # event time the Simulator computed.
+        sample = round(context.get_time() / self.model.time_step)
+        return self.jump if sample >= self.jump_sample else 0.0 * self.jump
+
+    def _update(self, context, discrete_state):
+        x = context.get_discrete_state_vector().CopyToVector()
+        u = self.model.from_actuation(self.get_input_port(0).Eval(context))
+        discrete_state.set_value(self.model.true_dynamics(x, u + self._jump(context)))
+
+    def _calc_disturbance(self, context, output):
+        x = context.get_discrete_state_vector().CopyToVector()
+        h = np.asarray(self.model.h(x), dtype=float) + self._jump(context)
+        output.SetFromVector(h)

@@ -52,6 +52,13 @@ def _parser():
         "--save-network", metavar="FILE", help="save Deep MPC's learned network"
     )
     run.add_argument(
+        "--episodes",
+        type=int,
+        default=1,
+        help="drive the scenario K times; Deep MPC starts each episode from the "
+        "network it learned in the one before (default: 1)",
+    )
+    run.add_argument(
         "--realtime",
         action="store_true",
         help="pace the simulation at the wall clock, as on a robot",
@@ -233,9 +240,11 @@ def _sweep(args):
 def _run(args):
     from drake_deepmpc.experiments.authority_report import authority_report
     from drake_deepmpc.experiments.paper import (
+        episode_results,
         format_table,
-        run_experiment,
+        run_episodes,
         with_estimated_authority,
+        write_results,
     )
     from drake_deepmpc.experiments.solver_report import solver_warning
 
@@ -249,13 +258,22 @@ def _run(args):
         )
     else:
         print(f"u^a_max = {config.controller.learning_authority:g}")
-    results = run_experiment(
+    runs = run_episodes(
         config,
-        out_dir=args.out,
+        args.episodes,
         progress=not args.quiet,
         load_network_from=args.load_network,
         save_network_to=args.save_network,
         realtime=args.realtime,
+    )
+    model = make_model(config.model)
+    results = episode_results(runs)
+    write_results(
+        model,
+        results,
+        Path(args.out),
+        config.controller.learning_authority,
+        figures_of=runs[-1],
     )
     print(format_table(results))
     solver = config.controller.mpc.solver
@@ -263,9 +281,8 @@ def _run(args):
         warning = solver_warning(name, solver, result.log, config.mpc_failure_warning)
         if warning is not None:
             print(f"warning: {warning}")
-    model = make_model(config.model)
-    if "deep" in results:
-        deep = results["deep"]
+    if "deep" in runs[-1]:
+        deep = runs[-1]["deep"]
         report = authority_report(
             model, deep.log, config.controller.learning_authority, deep.projection
         )
@@ -276,7 +293,7 @@ def _run(args):
 
         robot = config.model if isinstance(config.model, DrakeRobotConfig) else None
         path = save_meshcat_html(
-            model, results, args.meshcat_html, robot_file=robot and robot.file
+            model, runs[-1], args.meshcat_html, robot_file=robot and robot.file
         )
         print(f"wrote the Meshcat animation {path}")
     return 0

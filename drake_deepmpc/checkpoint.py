@@ -21,25 +21,33 @@ def _systems(controller):
     return controller.layer(), controller.trainer(), controller.buffer()
 
 
-def save_network(path, controller, root_context):
-    """Writes the learning state of a
+def network_state(controller, root_context):
+    """The learning state of a
     :class:`~drake_deepmpc.controllers.DeepMpcController` at ``root_context``
-    (a context of the controller or of a diagram holding it) to ``path``
-    (.npz): K_t, the parameters of φ_j and j of the main loop, the trainer's
-    parameters and the replay buffer."""
+    (a context of the controller or of a diagram holding it), as arrays: K_t,
+    the parameters of φ_j and j of the main loop, the trainer's parameters
+    and the replay buffer (what :func:`save_network` writes)."""
     layer, trainer, buffer = _systems(controller)
     memory = layer.memory(layer.GetMyContextFromRoot(root_context))
     trained = trainer.trainer_state(trainer.GetMyContextFromRoot(root_context))
     contents = buffer.contents(buffer.GetMyContextFromRoot(root_context))
+    return {
+        "K": memory.K.copy(),
+        "params": memory.params.copy(),
+        "feature_version": np.array(memory.feature_version),
+        "trainer_params": trained.params.copy(),
+        "buffer_states": contents.states.copy(),
+        "buffer_labels": contents.labels.copy(),
+    }
+
+
+def save_network(path, controller, root_context):
+    """Writes :func:`network_state` of ``controller`` at ``root_context`` to
+    ``path`` (.npz)."""
     np.savez(
         path,
         format_version=FORMAT_VERSION,
-        K=memory.K,
-        params=memory.params,
-        feature_version=memory.feature_version,
-        trainer_params=trained.params,
-        buffer_states=contents.states,
-        buffer_labels=contents.labels,
+        **network_state(controller, root_context),
     )
     return Path(path)
 
@@ -53,11 +61,26 @@ def load_network(path, controller, root_context):
         ValueError: if the file is missing, truncated or not a network file,
             or if an array's shape does not fit ``controller``.
     """
+    set_network_state(
+        controller, root_context, _read(path), f"network file {str(path)!r}"
+    )
+
+
+def set_network_state(controller, root_context, network, source="network"):
+    """Sets a :func:`network_state` (of this run or another) into
+    ``root_context``, so that a simulation from it starts with that network
+    and buffer.
+
+    Raises:
+        ValueError: naming ``source``, if an array's shape does not fit
+            ``controller``.
+    """
     layer, trainer, buffer = _systems(controller)
-    data = _read(path)
     p, m = layer.network.num_features, layer.model.num_inputs
     P, n = layer.network.num_parameters, layer.model.num_states
-    count = data["buffer_states"].shape[0] if data["buffer_states"].ndim == 2 else -1
+    count = (
+        network["buffer_states"].shape[0] if network["buffer_states"].ndim == 2 else -1
+    )
     expected = {
         "K": (p, m),
         "params": (P,),
@@ -66,32 +89,38 @@ def load_network(path, controller, root_context):
         "buffer_labels": (count, m),
     }
     for name, shape in expected.items():
-        if data[name].shape != shape:
+        if network[name].shape != shape:
             raise ValueError(
-                f"network file {str(path)!r}: {name} has shape {data[name].shape}; "
+                f"{source}: {name} has shape {network[name].shape}; "
                 f"this controller expects {shape}"
             )
     if not 0 <= count <= buffer.capacity:
         raise ValueError(
-            f"network file {str(path)!r}: the buffer holds {count} points; this "
+            f"{source}: the buffer holds {count} points; this "
             f"controller's capacity is {buffer.capacity}"
         )
-    version = int(data["feature_version"])
+    version = int(network["feature_version"])
     # A K learned under a larger u^a_max (or another projection) is projected
     # onto this controller's set, so that K_0 lies in it as the paper requires.
-    K, _ = layer.projection.project(data["K"])
+    K, _ = layer.projection.project(network["K"])
+    # Copies: one state may start several runs, whose contexts must not
+    # share arrays.
     layer.set_memory(
         layer.GetMyMutableContextFromRoot(root_context),
-        LearningMemory(K, data["params"], version, None),
+        LearningMemory(K, network["params"].copy(), version, None),
     )
     trainer.set_trainer_state(
         trainer.GetMyMutableContextFromRoot(root_context),
-        TrainerState(data["trainer_params"], version, data["params"].copy()),
+        TrainerState(
+            network["trainer_params"].copy(), version, network["params"].copy()
+        ),
     )
-    last = data["buffer_states"][-1].copy() if count else None
+    last = network["buffer_states"][-1].copy() if count else None
     buffer.set_contents(
         buffer.GetMyMutableContextFromRoot(root_context),
-        BufferContents(data["buffer_states"], data["buffer_labels"], last),
+        BufferContents(
+            network["buffer_states"].copy(), network["buffer_labels"].copy(), last
+        ),
     )
 
 

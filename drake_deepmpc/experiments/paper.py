@@ -8,14 +8,19 @@ from pathlib import Path
 
 import numpy as np
 
-from drake_deepmpc.checkpoint import load_network, save_network
+from drake_deepmpc.checkpoint import (
+    load_network,
+    network_state,
+    save_network,
+    set_network_state,
+)
 from drake_deepmpc.closed_loop import (
     SimulationLog,
     build_closed_loop,
     set_initial_state,
     simulate,
 )
-from drake_deepmpc.config import replace
+from drake_deepmpc.config import replace, require
 from drake_deepmpc.controllers import CONTROLLERS
 from drake_deepmpc.experiments.authority import estimate_learning_authority
 from drake_deepmpc.experiments.config import ExperimentConfig, make_model, make_plant
@@ -38,6 +43,8 @@ class RunResult:
     reference_states: np.ndarray
     reference_plan: object = None
     projection: object = None  # Deep MPC's output-layer projection
+    # Deep MPC's learned network at the end (checkpoint.network_state).
+    network: dict | None = None
 
 
 def run_controller(
@@ -54,6 +61,7 @@ def run_controller(
     measurement_noise=None,
     noise_seed=0,
     plant=None,
+    start_network=None,
 ) -> RunResult:
     """Builds controller ``name`` ("tube", "deep" or "observer"), closes the loop on
     ``model``'s plant and runs ``steps`` samples with the Simulator (with a
@@ -63,6 +71,9 @@ def run_controller(
         load_from: Deep MPC only: start from a network saved by
             :func:`~drake_deepmpc.checkpoint.save_network` in this file.
         save_to: Deep MPC only: save the learned network to this file.
+        start_network: Deep MPC only: start from this network, e.g. the
+            ``network`` of an earlier :class:`RunResult` (instead of
+            ``load_from``).
         realtime: Pace the simulation at the wall clock.
         deadline: The budget [s] of a sample's computation (None: Ts).
         reference_plan: The governor's plan from x_0, if another controller
@@ -90,6 +101,8 @@ def run_controller(
     set_initial_state(loop, context, model.initial_state)
     if load_from is not None:
         load_network(load_from, loop.controller, context)
+    if start_network is not None:
+        set_network_state(loop.controller, context, start_network)
     log = simulate(
         loop, steps, context, progress=name if progress else None, realtime=realtime
     )
@@ -104,13 +117,83 @@ def run_controller(
     metrics = closed_loop_metrics(model, log, reference, plan.cost, deadline)
     layer = getattr(loop.controller, "layer", None)
     projection = layer().projection if layer else None
+    network = None
     if layer is not None:
         metrics |= learning_metrics(
             log, controller_config.learning_authority, projection
         )
+        network = network_state(loop.controller, log.context)
     elif hasattr(loop.controller, "observer"):
         metrics |= observer_metrics(log, controller_config.learning_authority)
-    return RunResult(name, log, metrics, reference, governor.default_plan, projection)
+    return RunResult(
+        name, log, metrics, reference, governor.default_plan, projection, network
+    )
+
+
+def run_episodes(
+    config: ExperimentConfig,
+    episodes=1,
+    controllers=None,
+    progress=False,
+    load_network_from=None,
+    save_network_to=None,
+    realtime=False,
+):
+    """Runs each controller (default: all of :data:`CONTROLLERS`) ``episodes``
+    times on the same scenario (x_0, reference, plant, noise). Deep MPC starts
+    each episode from the network (hidden layers, K, replay buffer) it
+    learned in the one before, the first from the network file
+    ``load_network_from`` if given, and saves the last episode's network to
+    ``save_network_to`` when given. Tube and observer MPC keep nothing
+    between episodes, so their episodes are the same run again.
+
+    Returns:
+        A list of ``episodes`` dicts name -> :class:`RunResult`.
+    """
+    config.validate()
+    require(episodes >= 1, "episodes", episodes, "an integer >= 1")
+    model = make_model(config.model)
+    runs = [{} for _ in range(episodes)]
+    plan = None
+    for name in controllers or CONTROLLERS:
+        network = None
+        for k, results in enumerate(runs):
+            options = {}
+            if name == "deep":
+                options = {
+                    "load_from": load_network_from if k == 0 else None,
+                    "save_to": save_network_to if k == episodes - 1 else None,
+                    "start_network": network,
+                }
+            results[name] = run_controller(
+                name,
+                model,
+                config.controller,
+                config.steps,
+                progress,
+                realtime=realtime,
+                deadline=config.deadline,
+                reference_plan=plan,
+                measurement_noise=config.measurement_noise,
+                noise_seed=config.noise_seed,
+                plant=make_plant(config.model, model),
+                **options,
+            )
+            plan = results[name].reference_plan
+            network = results[name].network
+    return runs
+
+
+def episode_results(runs):
+    """The runs of :func:`run_episodes` as one dict: name -> result for one
+    episode, ``<name>_episode_<k>`` (k = 1..K) -> result for K > 1."""
+    if len(runs) == 1:
+        return dict(runs[0])
+    return {
+        f"{name}_episode_{k}": results[name]
+        for name in runs[0]
+        for k, results in enumerate(runs, start=1)
+    }
 
 
 def run_experiment(
@@ -122,41 +205,28 @@ def run_experiment(
     save_network_to=None,
     realtime=False,
 ):
-    """Runs each controller (default: all of :data:`CONTROLLERS`) and, if
-    ``out_dir`` is given, writes ``metrics.json``, one ``<name>.npz`` log per
-    controller and the figures there. Deep MPC starts from the network file
-    ``load_network_from`` and saves its learned network to
-    ``save_network_to`` when given. With ``realtime`` the runs are paced at
-    the wall clock.
+    """One episode of :func:`run_episodes` and, if ``out_dir`` is given,
+    ``metrics.json``, one ``<name>.npz`` log per controller and the figures
+    there. With ``realtime`` the runs are paced at the wall clock.
 
     Returns:
         A dict name -> :class:`RunResult`.
     """
-    config.validate()
-    model = make_model(config.model)
-    results, plan = {}, None
-    for name in controllers or CONTROLLERS:
-        network = {}
-        if name == "deep":
-            network = {"load_from": load_network_from, "save_to": save_network_to}
-        results[name] = run_controller(
-            name,
-            model,
-            config.controller,
-            config.steps,
-            progress,
-            realtime=realtime,
-            deadline=config.deadline,
-            reference_plan=plan,
-            measurement_noise=config.measurement_noise,
-            noise_seed=config.noise_seed,
-            plant=make_plant(config.model, model),
-            **network,
-        )
-        plan = results[name].reference_plan
+    (results,) = run_episodes(
+        config,
+        1,
+        controllers,
+        progress,
+        load_network_from,
+        save_network_to,
+        realtime,
+    )
     if out_dir is not None:
         write_results(
-            model, results, Path(out_dir), config.controller.learning_authority
+            make_model(config.model),
+            results,
+            Path(out_dir),
+            config.controller.learning_authority,
         )
     return results
 
@@ -179,8 +249,9 @@ def with_estimated_authority(config: ExperimentConfig):
     return replace(config, controller=controller), w_max
 
 
-def write_results(model, results, out_dir: Path, ua_max):
-    """Writes ``metrics.json``, ``<name>.npz`` logs and the PNG figures."""
+def write_results(model, results, out_dir: Path, ua_max, figures_of=None):
+    """Writes ``metrics.json``, ``<name>.npz`` logs and the PNG figures (of
+    ``figures_of``, results keyed by controller name; None: ``results``)."""
     from drake_deepmpc.plotting import save_figures
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -188,7 +259,7 @@ def write_results(model, results, out_dir: Path, ua_max):
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     for name, r in results.items():
         r.log.save(out_dir / f"{name}.npz")
-    save_figures(model, results, out_dir, ua_max)
+    save_figures(model, figures_of or results, out_dir, ua_max)
 
 
 def format_table(results) -> str:

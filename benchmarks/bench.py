@@ -513,6 +513,10 @@ def targets(
     ]
 
 
+#: Where the hand-copied sections of docs/benchmarks.md begin.
+HAND_COPIED = "<!-- hand-copied below this line; make bench keeps it -->"
+
+
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--steps", type=int, default=100)
@@ -528,7 +532,12 @@ def main():
             "99th percentiles and maxima of wall time per sample, measured in one run "
             "on this machine.\n\n"
         )
-        Path(args.write).write_text(header + text + "\n")
+        path = Path(args.write)
+        # A study too slow for make bench is copied in by hand below the
+        # marker, with the command that printed it; keep it across runs.
+        old = path.read_text() if path.is_file() else ""
+        kept = old[old.index(HAND_COPIED) :] if HAND_COPIED in old else ""
+        path.write_text(header + text + "\n" + ("\n" + kept if kept else ""))
 
 
 if __name__ == "__main__":

@@ -163,7 +163,7 @@ def _configure(args):
 
 
 def _render_diagrams(args):
-    from drake_deepmpc.closed_loop import build_closed_loop
+    from drake_deepmpc.closed_loop import build_closed_loop, is_continuous
     from drake_deepmpc.controllers import build_deep_mpc_controller
     from drake_deepmpc.visualization import render_diagram
 
@@ -174,7 +174,7 @@ def _render_diagrams(args):
         model,
         config.controller,
         name="deep_mpc_controller",
-        continuous_plant=plant is not None,
+        continuous_plant=is_continuous(plant),
     )
     loop = build_closed_loop(model, controller, plant=plant)
     for name, diagram in [

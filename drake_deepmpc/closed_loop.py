@@ -107,6 +107,12 @@ def _logged_control(builder, model, controller):
     return control
 
 
+def is_continuous(plant) -> bool:
+    """Whether ``plant`` (a `System`, or None for eq. (1)'s discrete plant)
+    has continuous state: its controller then needs ``continuous_plant=True``."""
+    return plant is not None and plant.num_continuous_states() > 0
+
+
 def set_initial_state(loop: ClosedLoop, context, x0):
     """Sets the plant's x_0 in ``context`` (the loop's): the discrete state of
     a :class:`ControlAffinePlant`, the continuous state of a continuous plant

@@ -4,7 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from drake_deepmpc.closed_loop import build_closed_loop, set_initial_state, simulate
+from drake_deepmpc.closed_loop import (
+    build_closed_loop,
+    is_continuous,
+    set_initial_state,
+    simulate,
+)
 from drake_deepmpc.config import replace
 from drake_deepmpc.controllers import build_tube_mpc_controller
 from drake_deepmpc.learning.disturbance_bounds import estimate_disturbance_bounds
@@ -41,8 +46,9 @@ def collect_tube_trajectories(model, controller_config, estimation, plant=None):
         A list of (states, inputs) pairs.
     """
     config = replace(controller_config, learning_authority=0.0)
-    continuous = plant is not None and plant.num_continuous_states() > 0
-    controller = build_tube_mpc_controller(model, config, continuous_plant=continuous)
+    controller = build_tube_mpc_controller(
+        model, config, continuous_plant=is_continuous(plant)
+    )
     loop = build_closed_loop(model, controller, plant=plant)
     trajectories = []
     for x0 in sample_initial_states(model, controller_config, estimation):

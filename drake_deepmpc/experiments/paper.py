@@ -17,6 +17,7 @@ from drake_deepmpc.checkpoint import (
 from drake_deepmpc.closed_loop import (
     SimulationLog,
     build_closed_loop,
+    is_continuous,
     set_initial_state,
     simulate,
 )
@@ -91,7 +92,7 @@ def run_controller(
         controller_config,
         name=f"{name}_mpc_controller",
         reference_plan=reference_plan,
-        continuous_plant=plant is not None and plant.num_continuous_states() > 0,
+        continuous_plant=is_continuous(plant),
     )
     sensor = None
     if measurement_noise is not None and len(measurement_noise):

@@ -23,14 +23,22 @@ STEPS = 45  # trainings at T_1 = 20 and T_2 = 40
 LEARNING = LearningConfig(sgd_iterations=40, buffer_capacity=20)
 
 
+def _deep_config(learning):
+    return replace(ControllerConfig(), learning_authority=3.0, learning=learning)
+
+
+def _deep_loop(robot, config):
+    return build_closed_loop(robot, build_deep_mpc_controller(robot, config))
+
+
 @pytest.fixture(scope="module")
 def deep_config():
-    return replace(ControllerConfig(), learning_authority=3.0, learning=LEARNING)
+    return _deep_config(LEARNING)
 
 
 @pytest.fixture(scope="module")
 def deep_loop(robot, deep_config):
-    return build_closed_loop(robot, build_deep_mpc_controller(robot, deep_config))
+    return _deep_loop(robot, deep_config)
 
 
 @pytest.fixture(scope="module")
@@ -182,12 +190,12 @@ FEATURES = replace(LEARNING, selection="features", novelty_threshold=1e-6)
 
 @pytest.fixture(scope="module")
 def features_config():
-    return replace(ControllerConfig(), learning_authority=3.0, learning=FEATURES)
+    return _deep_config(FEATURES)
 
 
 @pytest.fixture(scope="module")
 def features_loop(robot, features_config):
-    return build_closed_loop(robot, build_deep_mpc_controller(robot, features_config))
+    return _deep_loop(robot, features_config)
 
 
 @pytest.fixture(scope="module")

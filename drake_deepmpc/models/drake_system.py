@@ -162,6 +162,8 @@ class SystemModel(ControlAffineModel):
         self._autodiff = _Evaluator(
             ad_system, ad_context, port_index, continuous, object
         )
+        # The base class's checks call f and g, which need Ts and S already
+        # (it sets its own time_step and actuation_scale, equal, afterwards).
         self.time_step = float(time_step)
         super().__init__(
             time_step=time_step,

@@ -19,6 +19,8 @@ model: !DrakeRobotConfig
     coulomb_friction: [0.5]
     bias: [5.0]
 controller:
+  # Algorithm 1 on this scenario gives u^a_max = 6.539 (`run --ua-max auto`).
+  learning_authority: 6.5
   mpc:
     solver: clarabel
     state_weights: [5.0, 10.0, 0.5, 0.5]

@@ -20,6 +20,8 @@ model: !DrakeRobotConfig
     bias: [0.8]
   link_mass_scale: {arm_com: 1.2}
 controller:
+  # Algorithm 1 on this scenario gives u^a_max = 0.8405 (`run --ua-max auto`).
+  learning_authority: 0.84
   mpc:
     solver: clarabel
     state_weights: [10.0, 0.5]

@@ -112,8 +112,9 @@ class MultibodyPlantModel(SystemModel):
     def _step_and_jacobians_by_inverse_dynamics(self, x, u):
         """∂v̇/∂x by the implicit function theorem on the inverse dynamics,
         ID(q, v, v̇) = B τ: ∂v̇/∂x = −M⁻¹ ∂ID/∂x at the plant's own v̇, and
-        ∂v̇/∂τ = M⁻¹B. Autodiff of ID costs about half of autodiff of the
-        forward dynamics."""
+        ∂v̇/∂τ = M⁻¹B. Autodiff of ID is cheaper than autodiff of the forward
+        dynamics (a knot: 142 against 216 µs for the cart-pole, 189 against
+        213 µs for the pendulum, here)."""
         x = np.asarray(x, dtype=float)
         n, nq, Ts = self.num_states, self.plant.num_positions(), self.time_step
         rate = self._double.rate(x, self._scale * np.asarray(u, dtype=float))

@@ -325,7 +325,8 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
     constraints' null space, so a large enough ρ convexifies it; Finsler's
     lemma). The D_i are indefinite, so a single curvature cost is not convex:
     the program's whole Hessian is, and each solve checks it (a Cholesky
-    factorization, raising ρ tenfold up to ``1e4·ρ_0`` if it fails) before
+    factorization, dense for a short horizon and stage by stage for a long
+    one; ρ is raised fourfold, up to 8 times, while it fails) before
     telling Drake's per-cost check so (``is_convex=True``). Should that fail,
     the D_i are clipped to their positive semidefinite parts (which loses
     the quadratic convergence, not the fixed point). The cost's own Hessian is
@@ -533,15 +534,39 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         return out
 
     def _is_positive_definite(self, blocks):
+        """Whether the program's Hessian, the cost's plus the curvature
+        ``blocks``, is positive definite, by a Cholesky factorization: of the
+        dense Hessian for a short horizon; stage by stage for a long one,
+        where the dense one's O((N·(n+m))³) would dominate the sample."""
+        if self.horizon < _STAGEWISE_HORIZON:
+            return self._dense_positive_definite(blocks)
+        return self._stagewise_positive_definite(blocks)
+
+    def _dense_positive_definite(self, blocks):
         size = self._vars.size
         H = self._cost_hessian + np.bincount(
             self._block_entries, weights=blocks.ravel(), minlength=size * size
         ).reshape(size, size)
-        try:
-            np.linalg.cholesky(H)
-        except np.linalg.LinAlgError:
-            return False
-        return True
+        return _cholesky(H) is not None
+
+    def _stagewise_positive_definite(self, blocks):
+        # Ordered by stage, (x_0, u_0), (x_1, u_1), …, x_N, the Hessian is
+        # block tridiagonal: block i couples stage i only with x_{i+1}. Its
+        # block Cholesky factorization carries into x_{i+1} the Schur
+        # complement of stage i, O(N·(n+m)³) in all.
+        n, d = self._n, self._n + self._m
+        W, R = 2.0 * self._state_weights, 2.0 * self._input_weight
+        carry = np.zeros((n, n))
+        for i, block in enumerate(blocks):
+            S = block[:d, :d].copy()
+            S[:n, :n] += W[i] + carry
+            S[n:, n:] += R
+            L = _cholesky(S)
+            if L is None:
+                return False
+            E = np.linalg.solve(L, block[:d, d:])  # L⁻¹ O_iᵀ, O_i = block[d:, :d]
+            carry = block[d:, d:] - E.T @ E
+        return _cholesky(W[-1] + carry) is not None
 
     def solve(self, states_guess, inputs_guess) -> TrajectorySolution:
         """k (S)QP iterations from the guess (x (N+1, n), u (N, m)).
@@ -730,6 +755,17 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
 #: From this horizon on, the condensed Hessian is formed by the adjoint
 #: recursion (a loop over the horizon) rather than one dense product.
 _ADJOINT_HORIZON = 40
+# From this horizon on, the exact SQP's convexity check factors the Hessian
+# stage by stage (below it, one dense factorization is faster in numpy).
+_STAGEWISE_HORIZON = 30
+
+
+def _cholesky(H):
+    """The Cholesky factor L of H, or None when H is not positive definite."""
+    try:
+        return np.linalg.cholesky(H)
+    except np.linalg.LinAlgError:
+        return None
 
 
 def _box_qp(H, g, lower, upper, max_iterations=50):

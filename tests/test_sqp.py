@@ -207,3 +207,42 @@ def test_exact_sqp_runs_a_user_model(paper_plan):
     assert exact.solved and converged.solved
     np.testing.assert_allclose(exact.inputs, converged.inputs, atol=1e-5)
     assert exact.iterations < converged.iterations
+
+
+def test_stagewise_convexity_check_agrees_with_the_dense_one(robot):
+    from drake_deepmpc.trajectory_program import LinearizedTrajectoryProgram
+
+    program = LinearizedTrajectoryProgram(
+        robot,
+        24,
+        np.eye(5),
+        np.eye(2),
+        np.eye(5),
+        solver="clarabel",
+        exact_hessian=True,
+    )
+    rng = np.random.default_rng(0)
+    d = 2 * 5 + 2
+    G = rng.normal(size=(24, d, d))
+    indefinite = 0.5 * (G + G.transpose(0, 2, 1))
+    # Shift the curvature blocks across the whole Hessian's definiteness
+    # threshold: both checks must flip at the same shift, to rounding.
+    size = program._vars.size
+    H = program._cost_hessian + np.bincount(
+        program._block_entries, weights=indefinite.ravel(), minlength=size * size
+    ).reshape(size, size)
+    # Adding s·I to every block adds s (x_i once per block it is in) along
+    # the diagonal; find the threshold by bisection on the dense check.
+    low, high = 0.0, 100.0
+    for _ in range(60):
+        shift = 0.5 * (low + high)
+        blocks = indefinite + shift * np.eye(d)
+        if program._dense_positive_definite(blocks):
+            high = shift
+        else:
+            low = shift
+    assert np.linalg.eigvalsh(H)[0] < 0  # the unshifted Hessian is indefinite
+    for shift, expected in [(low * (1 - 1e-6), False), (high * (1 + 1e-6), True)]:
+        blocks = indefinite + shift * np.eye(d)
+        assert program._dense_positive_definite(blocks) is expected
+        assert program._stagewise_positive_definite(blocks) is expected

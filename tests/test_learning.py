@@ -178,6 +178,8 @@ def test_numpy_features_equal_the_torch_network():
         torch_phi = network.features_batch(params, X)
         numpy_phi = np.array([network.features(params, x) for x in X])
         np.testing.assert_allclose(numpy_phi, torch_phi, rtol=0, atol=1e-14)
+        rows_phi = network.features_rows(params, X)
+        np.testing.assert_allclose(rows_phi, numpy_phi, rtol=0, atol=1e-14)
 
 
 def test_loss_gradient_equals_torch_autograd():

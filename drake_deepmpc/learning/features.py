@@ -105,10 +105,17 @@ class FeatureNetwork:
         return np.concatenate([[1.0], h])
 
     def features_rows(self, params, X) -> np.ndarray:
-        """φ for each row of a (K, n) X with numpy: a (K, n_2+1) array, row by
-        row the main loop's :meth:`features` (the replay buffer selects on it)."""
-        rows = [self.features(params, x) for x in np.asarray(X, dtype=float)]
-        return np.reshape(rows, (len(rows), self.num_features))
+        """φ for each row of a (K, n) X with numpy, all rows in one pass: a
+        (K, n_2+1) array, :meth:`features` row by row up to rounding. The
+        replay buffer evaluates it on its p̄ stored states every sample (its
+        diagnostics, and its selection on φ), where a loop over the rows
+        costs about 25 times as much."""
+        H = np.asarray(X, dtype=float).reshape(-1, self.num_states)
+        last = len(self._layers) - 1
+        for i, (W, b) in enumerate(self.layers(np.asarray(params))):
+            H = H @ W.T + b
+            H = np.tanh(H) if i == last else np.maximum(H, 0.0)
+        return np.hstack([np.ones((H.shape[0], 1)), H])
 
     def features_batch(self, params, X) -> np.ndarray:
         """φ for each row of X: a (K, n_2+1) array (evaluated with torch)."""

@@ -257,8 +257,9 @@ def _run(args):
     from drake_deepmpc.experiments.solver_report import solver_warning
 
     config = _configure(args)
+    model = make_model(config.model)
     if args.ua_max == "auto":
-        config, w_max = with_estimated_authority(config)
+        config, w_max = with_estimated_authority(config, model)
         print(
             f"Algorithm 1: w_max = {w_max:.4f}, u^a_max = "
             f"{config.controller.learning_authority:.4f} (margin "
@@ -273,8 +274,8 @@ def _run(args):
         load_network_from=args.load_network,
         save_network_to=args.save_network,
         realtime=args.realtime,
+        model=model,
     )
-    model = make_model(config.model)
     results = episode_results(runs)
     write_results(
         model,

@@ -139,6 +139,7 @@ def run_episodes(
     load_network_from=None,
     save_network_to=None,
     realtime=False,
+    model=None,
 ):
     """Runs each controller (default: all of :data:`CONTROLLERS`) ``episodes``
     times on the same scenario (x_0, reference, plant, noise). Deep MPC starts
@@ -146,14 +147,15 @@ def run_episodes(
     learned in the one before, the first from the network file
     ``load_network_from`` if given, and saves the last episode's network to
     ``save_network_to`` when given. Tube and observer MPC keep nothing
-    between episodes, so their episodes are the same run again.
+    between episodes, so their episodes are the same run again. ``model`` is
+    ``make_model(config.model)`` if the caller has built it already.
 
     Returns:
         A list of ``episodes`` dicts name -> :class:`RunResult`.
     """
     config.validate()
     require(episodes >= 1, "episodes", episodes, "an integer >= 1")
-    model = make_model(config.model)
+    model = make_model(config.model) if model is None else model
     runs = [{} for _ in range(episodes)]
     plan = None
     for name in controllers or CONTROLLERS:
@@ -213,6 +215,7 @@ def run_experiment(
     Returns:
         A dict name -> :class:`RunResult`.
     """
+    model = make_model(config.model)
     (results,) = run_episodes(
         config,
         1,
@@ -221,10 +224,11 @@ def run_experiment(
         load_network_from,
         save_network_to,
         realtime,
+        model,
     )
     if out_dir is not None:
         write_results(
-            make_model(config.model),
+            model,
             results,
             Path(out_dir),
             config.controller.learning_authority,
@@ -232,14 +236,15 @@ def run_experiment(
     return results
 
 
-def with_estimated_authority(config: ExperimentConfig):
+def with_estimated_authority(config: ExperimentConfig, model=None):
     """``config`` with u^a_max from Algorithm 1 (see
-    :func:`~drake_deepmpc.experiments.authority.estimate_learning_authority`).
+    :func:`~drake_deepmpc.experiments.authority.estimate_learning_authority`);
+    ``model`` is ``make_model(config.model)`` if the caller has built it.
 
     Returns:
         (new config, w_max).
     """
-    model = make_model(config.model)
+    model = make_model(config.model) if model is None else model
     w_max, ua_max = estimate_learning_authority(
         model,
         config.controller,

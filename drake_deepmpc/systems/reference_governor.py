@@ -8,7 +8,7 @@ import numpy as np
 from pydrake.common.containers import namedview
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
-from drake_deepmpc.systems.program_scratch import declare_program_scratch
+from drake_deepmpc.systems.context_scratch import declare_program_scratch
 from drake_deepmpc.systems.state_input import eval_state
 from drake_deepmpc.trajectory_program import TrajectoryProgram
 

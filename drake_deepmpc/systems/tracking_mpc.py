@@ -12,7 +12,10 @@ from pydrake.common.value import AbstractValue
 from pydrake.solvers import SolutionResult
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
-from drake_deepmpc.systems.program_scratch import declare_program_scratch
+from drake_deepmpc.systems.context_scratch import (
+    declare_context_scratch,
+    declare_program_scratch,
+)
 from drake_deepmpc.systems.state_input import eval_state
 from drake_deepmpc.trajectory_program import (
     EXACT_SOLVERS,
@@ -161,7 +164,9 @@ class TrackingMPC(LeafSystem):
         self._program = declare_program_scratch(self, self.make_program)
         # The sample interval and time of the last solve between samples, per
         # Context: scratch like the program, read only to refuse a second one.
-        self._off_sample = declare_program_scratch(self, dict)
+        self._off_sample = declare_context_scratch(
+            self, dict, "the last off-sample solve's interval and time"
+        )
 
         self._state_port = self.DeclareVectorInputPort("state", n)
         self._learning_port = self.DeclareVectorInputPort("learning_control", m)

@@ -1,0 +1,60 @@
+"""Scratch memory per Context: one `MathematicalProgram` each, for one.
+
+Drake treats a System as const: its Calc and update callbacks may run for two
+contexts at once, from two threads. A program whose bounds and coefficients
+each sample rewrites is scratch memory, so each Context gets its own, in a
+cache entry that no input or state invalidates. Drake allocates the entry's
+value once per Context (and once more for a cloned one); the value is built
+the first time that Context needs it. The same holds for any bookkeeping that
+only guards a Context's own evaluations (the MPC's record of off-sample
+solves).
+"""
+
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import ValueProducer
+
+
+class _Scratch:
+    def __init__(self, make):
+        self._make = make
+        self._value = None
+
+    def value(self):
+        if self._value is None:
+            self._value = self._make()
+        return self._value
+
+    def __deepcopy__(self, memo):
+        # Scratch carries nothing from one sample to the next: the copy of a
+        # scratch is a fresh scratch.
+        return _Scratch(self._make)
+
+
+def declare_context_scratch(system, make, description):
+    """Declares on ``system`` a cache entry holding one ``make()`` per Context.
+
+    Args:
+        system: The LeafSystem being constructed.
+        make: Builds the value (called at most once per Context).
+        description: The cache entry's description.
+
+    Returns:
+        A function ``context -> value``.
+    """
+    entry = system.DeclareCacheEntry(
+        description=description,
+        value_producer=ValueProducer(
+            allocate=lambda: AbstractValue.Make(_Scratch(make)),
+            calc=lambda context, value: None,
+        ),
+        prerequisites_of_calc={system.nothing_ticket()},
+    )
+    return lambda context: entry.Eval(context).value()
+
+
+def declare_program_scratch(system, make_program):
+    """:func:`declare_context_scratch` of one `MathematicalProgram` per
+    Context (the governor's and the MPC's solver scratch)."""
+    return declare_context_scratch(
+        system, make_program, "solver scratch: one MathematicalProgram per Context"
+    )

@@ -119,7 +119,7 @@ class _TrajectoryProgramBase:
     """Variables, box bounds and the tracking cost
     Σ ||x_i − x^r_i||²_Q + ||u_i − u^r_i||²_R + ||x_N − x^r_N||²_{Q_f}."""
 
-    def __init__(self, model, horizon, Q, R, Qf):
+    def __init__(self, model, horizon, Q, R, Qf, one_tracking_cost=False):
         self.model = model
         self.horizon = N = int(horizon)
         n, m = model.num_states, model.num_inputs
@@ -130,48 +130,74 @@ class _TrajectoryProgramBase:
         self._vars = np.concatenate([self.x.ravel(), self.u.ravel()])
         self._nx = (N + 1) * n
         self._jac_rows, self._jac_cols = self._jacobian_pattern()
-        inf = np.full(n, np.inf)
-        # Copies of what the setters put in the program, for the condensed
-        # fast path of LinearizedTrajectoryProgram (which reads no binding).
-        self._state_lower = np.full((N + 1, n), -np.inf)
-        self._state_upper = np.full((N + 1, n), np.inf)
-        self._input_lower = np.full((N, m), -np.inf)
-        self._input_upper = np.full((N, m), np.inf)
+        # What the setters put in the program, in flat arrays over z = (x, u)
+        # with per-knot views: the condensed fast path of
+        # LinearizedTrajectoryProgram reads these, never a binding.
+        self._lower = np.full(self._vars.size, -np.inf)
+        self._upper = np.full(self._vars.size, np.inf)
+        self._state_lower = self._lower[: self._nx].reshape(N + 1, n)
+        self._state_upper = self._upper[: self._nx].reshape(N + 1, n)
+        self._input_lower = self._lower[self._nx :].reshape(N, m)
+        self._input_upper = self._upper[self._nx :].reshape(N, m)
         self._reference_gradient = np.zeros(self._nx + N * m)
         self._reference_constant = 0.0
-        self.state_bounds = [
-            prog.AddBoundingBoxConstraint(-inf, inf, self.x[i]) for i in range(N + 1)
-        ]
-        infu = np.full(m, np.inf)
-        self.input_bounds = [
-            prog.AddBoundingBoxConstraint(-infu, infu, self.u[i]) for i in range(N)
-        ]
-        # ||z − r||²_W = zᵀWz − 2(Wr)ᵀz + rᵀWr: fixed quadratic costs, one per
-        # knot (sparse for the QP solvers, small gradients for the NLP ones),
-        # and one linear cost that carries the reference, so a new reference
-        # is a single coefficient update.
+        #: The box bounds on every x_i and u_i, one binding (so that a solve's
+        #: check of the program's bindings stays short).
+        self.bounds = prog.AddBoundingBoxConstraint(
+            self._lower, self._upper, self._vars
+        )
+        # ||z − r||²_W = zᵀWz − 2(Wr)ᵀz + rᵀWr: fixed quadratic costs and one
+        # linear cost that carries the reference, so a new reference is a
+        # single coefficient update. The quadratic part is one cost per knot
+        # (small autodiff gradients for the NLP solvers) or, for the QP
+        # solvers, which read its Hessian's nonzeros, one cost on all of z.
         state_weights = [np.asarray(Q, float)] * N + [np.asarray(Qf, float)]
         self._state_weights = np.array(state_weights)
         self._input_weight = np.asarray(R, float)
-        for i, W in enumerate(state_weights):
-            prog.AddQuadraticCost(2.0 * W, np.zeros(n), 0.0, self.x[i], is_convex=True)
-        for i in range(N):
+        if one_tracking_cost:
             prog.AddQuadraticCost(
-                2.0 * self._input_weight, np.zeros(m), 0.0, self.u[i], is_convex=True
+                self._tracking_cost_hessian(),
+                np.zeros(self._vars.size),
+                0.0,
+                self._vars,
+                is_convex=True,
             )
+        else:
+            for i, W in enumerate(state_weights):
+                prog.AddQuadraticCost(
+                    2.0 * W, np.zeros(n), 0.0, self.x[i], is_convex=True
+                )
+            for i in range(N):
+                prog.AddQuadraticCost(
+                    2.0 * self._input_weight,
+                    np.zeros(m),
+                    0.0,
+                    self.u[i],
+                    is_convex=True,
+                )
         self.reference_cost = prog.AddLinearCost(
             np.zeros(self._vars.size), 0.0, self._vars
         )
 
+    def _tracking_cost_hessian(self):
+        N, n, m = self.horizon, self._n, self._m
+        H = np.zeros((self._vars.size, self._vars.size))
+        for i, W in enumerate(self._state_weights):
+            H[i * n : (i + 1) * n, i * n : (i + 1) * n] = 2.0 * W
+        for i in range(N):
+            j = self._nx + i * m
+            H[j : j + m, j : j + m] = 2.0 * self._input_weight
+        return H
+
     def set_state_bounds(self, i, lower, upper):
         """Box bounds on x_i."""
-        self.state_bounds[i].evaluator().set_bounds(lower, upper)
         self._state_lower[i], self._state_upper[i] = lower, upper
+        self.bounds.evaluator().set_bounds(self._lower, self._upper)
 
     def set_input_bounds(self, i, lower, upper):
         """Box bounds on u_i."""
-        self.input_bounds[i].evaluator().set_bounds(lower, upper)
         self._input_lower[i], self._input_upper[i] = lower, upper
+        self.bounds.evaluator().set_bounds(self._lower, self._upper)
 
     def set_reference(self, state_reference, input_reference):
         """The tracked trajectory: x^r (N+1, n) and u^r (N, m)."""
@@ -359,7 +385,7 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         tolerance=0.0,
         exact_hessian=False,
     ):
-        super().__init__(model, horizon, Q, R, Qf)
+        super().__init__(model, horizon, Q, R, Qf, one_tracking_cost=True)
         self._solver, self._options = make_qp_solver(solver, max_iterations)
         self.iterations = int(iterations)
         self.tolerance = float(tolerance)
@@ -420,16 +446,6 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         self._diag = np.arange(N)
         self._state_weights_1 = np.ascontiguousarray(self._state_weights[1:])
         self._input_hessian = np.kron(np.eye(N), 2.0 * self._input_weight)
-
-    def _tracking_cost_hessian(self):
-        N, n, m = self.horizon, self._n, self._m
-        H = np.zeros((self._vars.size, self._vars.size))
-        for i, W in enumerate(self._state_weights):
-            H[i * n : (i + 1) * n, i * n : (i + 1) * n] = 2.0 * W
-        for i in range(N):
-            j = self._nx + i * m
-            H[j : j + m, j : j + m] = 2.0 * self._input_weight
-        return H
 
     def linearize(self, states, inputs):
         """Sets the dynamics' linearization about x̄ (N+1, n), ū (N, m)."""
@@ -513,11 +529,8 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         (x_i, u_i, x_{i+1}), each variable in one block only (x_N in the
         last): a (N, d, d) diagonal of ones and the (N, d) pinned values."""
         N, n, m = self.horizon, self._n, self._m
-        bounds = self.state_bounds + self.input_bounds
-        lower = np.concatenate([b.evaluator().lower_bound() for b in bounds])
-        upper = np.concatenate([b.evaluator().upper_bound() for b in bounds])
-        pinned = lower == upper
-        values = np.where(pinned, lower, 0.0)
+        pinned = self._lower == self._upper
+        values = np.where(pinned, self._lower, 0.0)
         blocks = []
         for v in (pinned.astype(float), values):
             out = np.zeros((N, 2 * n + m))
@@ -716,12 +729,12 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         H = M[:, 1:] + M[:, 1:]
         H += self._input_hessian
         g = 2.0 * M[:, 0] + self._input_hessian @ U.ravel() + q[nx:]
-        v = _box_qp(
-            H,
-            g,
-            (self._input_lower - U).ravel(),
-            (self._input_upper - U).ravel(),
-        )
+        lower = (self._input_lower - U).ravel()
+        upper = (self._input_upper - U).ravel()
+        # Warm start: the bounds the guess (the shifted, clipped previous
+        # plan) sits on.
+        at_upper = upper <= 0.0
+        v = _box_qp(H, g, lower, upper, active=(at_upper, (lower >= 0.0) & ~at_upper))
         if v is None:
             return None
         inputs = U + v.reshape(N, m)
@@ -768,7 +781,7 @@ def _cholesky(H):
         return None
 
 
-def _box_qp(H, g, lower, upper, max_iterations=50):
+def _box_qp(H, g, lower, upper, max_iterations=50, active=None):
     """argmin ½ vᵀHv + gᵀv s.t. lower <= v <= upper for H ≻ 0, by the
     primal-dual active-set method (Hintermüller, Ito and Kunisch, 2003):
     guess the active bounds, solve the equality-constrained QP, re-guess
@@ -776,18 +789,35 @@ def _box_qp(H, g, lower, upper, max_iterations=50):
     conditions hold exactly (to rounding). None if it does not settle within
     ``max_iterations`` or the data are not finite.
 
-    The first guess is the unconstrained minimizer's violated bounds.
+    The first guess is ``active`` = (at_upper, at_lower) when it holds a
+    bound, else the unconstrained minimizer's violated bounds. The result is
+    computed from the final active set alone, so a guess changes how many
+    iterations it takes, never the bits of the answer; a warm start that
+    does not settle is retried from the cold one.
     """
     if (lower > upper).any():
         return None  # infeasible: the full solve reports it
+    if active is not None and (active[0].any() or active[1].any()):
+        v = _box_qp_iterate(H, g, lower, upper, max_iterations, *active)
+        if v is not None:
+            return v
     v = np.linalg.solve(H, -g)
     if not np.isfinite(v).all():
         return None
     if (v <= upper).all() and (v >= lower).all():
         return v  # no bound active: the common case
+    none = np.zeros(g.shape, bool)
+    return _box_qp_iterate(H, g, lower, upper, max_iterations, none, none, v)
+
+
+def _box_qp_iterate(H, g, lower, upper, max_iterations, at_upper, at_lower, v=None):
+    """The iterations of :func:`_box_qp` from the active set (at_upper,
+    at_lower), whose equality-constrained solution is ``v`` if given."""
     scale = 1.0 / np.diag(H)
-    mu = np.zeros_like(g)  # −∇: > 0 at an active upper bound, < 0 at a lower
-    at_upper = at_lower = np.zeros(g.shape, bool)
+    if v is None:
+        v, mu = _active_set_solve(H, g, lower, upper, at_upper, at_lower)
+    else:
+        mu = np.zeros_like(g)  # −∇: > 0 at an active upper bound, < 0 at a lower
     for _ in range(max_iterations):
         trial = v + scale * mu
         new_upper = trial > upper
@@ -795,16 +825,23 @@ def _box_qp(H, g, lower, upper, max_iterations=50):
         if np.array_equal(new_upper, at_upper) and np.array_equal(new_lower, at_lower):
             return np.clip(v, lower, upper)  # away only by rounding
         at_upper, at_lower = new_upper, new_lower
-        active = at_upper | at_lower
-        free = ~active
-        v = np.where(at_upper, upper, lower)
-        v[free] = 0.0
-        if np.any(free):
-            rhs = -(g[free] + H[free][:, active] @ v[active])
-            v[free] = np.linalg.solve(H[free][:, free], rhs)
-        mu = -(H @ v + g)
-        mu[free] = 0.0
+        v, mu = _active_set_solve(H, g, lower, upper, at_upper, at_lower)
     return None
+
+
+def _active_set_solve(H, g, lower, upper, at_upper, at_lower):
+    """The minimizer v with the active bounds held and the multipliers
+    mu = −∇ on them (zero on the free variables)."""
+    active = at_upper | at_lower
+    v = np.where(at_upper, upper, lower)
+    free = np.flatnonzero(~active)
+    v[free] = 0.0
+    if free.size:
+        rhs = -(g[free] + H[free] @ v)
+        v[free] = np.linalg.solve(H[free[:, None], free], rhs)
+    mu = -(H @ v + g)
+    mu[free] = 0.0
+    return v, mu
 
 
 def make_trajectory_program(

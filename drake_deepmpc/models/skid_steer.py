@@ -178,6 +178,9 @@ class SkidSteerRobot(ControlAffineModel):
         )
         self._g = time_step * self._B
         self._g_pinv = np.linalg.pinv(self._g)
+        # The Euler step's Jacobian entries that do not depend on the state.
+        self._A_constant = np.eye(5)
+        self._A_constant[2, 4] = time_step
         super().__init__(
             time_step=time_step,
             state_lower=state_lower,
@@ -266,17 +269,16 @@ class SkidSteerRobot(ControlAffineModel):
     def nominal_jacobians_batch(self, X, U):
         """Analytic A (K, 5, 5) and B (K, 5, 2) over the rows of X and U."""
         K = X.shape[0]
-        theta, v = X[:, 2], X[:, 3]
-        speed = v + self.reference_speed
+        theta = X[:, 2]
         Ts = self.time_step
-        A = np.broadcast_to(np.eye(5), (K, 5, 5)).copy()
-        A[:, 0, 2] = -Ts * speed * np.sin(theta)
-        A[:, 0, 3] = Ts * np.cos(theta)
-        A[:, 1, 2] = Ts * speed * np.cos(theta)
-        A[:, 1, 3] = Ts * np.sin(theta)
-        A[:, 2, 4] = Ts
-        B = np.broadcast_to(self._g, (K, 5, 2)).copy()
-        return A, B
+        c, s = Ts * np.cos(theta), Ts * np.sin(theta)
+        speed = X[:, 3] + self.reference_speed
+        A = np.tile(self._A_constant, (K, 1, 1))
+        A[:, 0, 2] = -speed * s
+        A[:, 0, 3] = c
+        A[:, 1, 2] = speed * c
+        A[:, 1, 3] = s
+        return A, np.tile(self._g, (K, 1, 1))
 
     def nominal_hessians_batch(self, X, U, weights):
         """Analytic Σ_k w_k ∇²f̄_k (K, 7, 7): only the x and y rows of the

@@ -92,9 +92,12 @@ def shifted_guess(model, x, learning_control, input_reference, previous, u_bar):
     if previous is None:
         inputs = np.array(input_reference, dtype=float)
     else:
-        inputs = np.vstack([previous[1][1:], previous[1][-1:]])
-    inputs[0] = np.clip(inputs[0], *first_input_bounds(model, learning_control))
-    inputs[1:] = np.clip(inputs[1:], -u_bar, u_bar)
+        inputs = np.empty_like(previous[1])
+        inputs[:-1] = previous[1][1:]
+        inputs[-1] = previous[1][-1]
+    lower0, upper0 = first_input_bounds(model, learning_control)
+    np.clip(inputs[1:], -u_bar, u_bar, out=inputs[1:])
+    inputs[0] = np.minimum(np.maximum(inputs[0], lower0), upper0)
     return model.nominal_rollout(x, inputs), inputs
 
 
@@ -266,7 +269,9 @@ class TrackingMPC(LeafSystem):
         # then). No clipping: U − u^a always has width 2 u_max, and the adder
         # applies u^a as it is, so u^a + u^m ∈ U needs the bounds of the very
         # u^a the plant gets.
-        ua = np.nan_to_num(learning_control, nan=0.0, posinf=0.0, neginf=0.0)
+        ua = np.asarray(learning_control, dtype=float)
+        if not np.isfinite(ua).all():
+            ua = np.nan_to_num(ua, nan=0.0, posinf=0.0, neginf=0.0)
         lower0, upper0 = first_input_bounds(self.model, ua)
         measured = bool(np.all(np.isfinite(x)))
         x_guess = x if measured else np.asarray(state_reference[0], dtype=float)

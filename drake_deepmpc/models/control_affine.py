@@ -12,6 +12,8 @@ from __future__ import annotations
 import numpy as np
 from pydrake.autodiffutils import ExtractGradient, InitializeAutoDiff
 
+from drake_deepmpc.models.symbolic import SymbolicDerivatives
+
 
 class ControlAffineModel:
     """Base class for a discrete-time model x+ = f(x) + g(x) (u + h(x)).
@@ -126,6 +128,50 @@ class ControlAffineModel:
                 f"actuation_scale={np.asarray(scale).tolist()} is invalid; "
                 f"allowed: {m} finite numbers > 0"
             )
+        self._symbolic = self._trace_derivatives()
+
+    @property
+    def derivatives(self) -> str:
+        """How f̄'s derivatives are computed: "subclass" (its own
+        :meth:`nominal_jacobians`), "symbolic" (compiled from a trace of f
+        and g) or "autodiff" (f or g did not trace)."""
+        if type(self).nominal_jacobians is not ControlAffineModel.nominal_jacobians:
+            return "subclass"
+        return "autodiff" if self._symbolic is None else "symbolic"
+
+    def _trace_derivatives(self):
+        """The compiled :class:`SymbolicDerivatives`, or None: when the
+        subclass has its own Jacobians or dynamics, or f and g do not trace,
+        or the compiled f̄ or Jacobian disagree with the float model or
+        autodiff at seeded samples of X × U."""
+        base = ControlAffineModel
+        if (
+            type(self).nominal_jacobians is not base.nominal_jacobians
+            or type(self).nominal_dynamics is not base.nominal_dynamics
+        ):
+            return None
+        try:
+            compiled = SymbolicDerivatives(self)
+            rng = np.random.default_rng(0)
+            X = rng.uniform(self.state_lower, self.state_upper, (4, self.num_states))
+            U = rng.uniform(-self.u_max, self.u_max, (4, self.num_inputs))
+            expected = [self.nominal_dynamics(x, u) for x, u in zip(X, U)]
+            jacobians = [
+                np.hstack(self._autodiff_jacobians(x, u)) for x, u in zip(X, U)
+            ]
+        except (ArithmeticError, ValueError, TypeError, RuntimeError):
+            return None
+        Z = np.hstack([X, U])
+        checks = [
+            (compiled.dynamics(Z), expected),
+            (compiled.jacobian(Z), jacobians),
+            (self._compiled_rollout_or_nan(compiled, X, U), expected),
+        ]
+        for actual, wanted in checks:
+            wanted = np.asarray(wanted, dtype=float)
+            if not np.allclose(actual, wanted, rtol=1e-9, atol=1e-9, equal_nan=True):
+                return None
+        return compiled
 
     # The model, as the subclass defines it.
     def f(self, x):
@@ -162,27 +208,65 @@ class ControlAffineModel:
         """The u with f̄(x, u) = x in the least-squares sense: g^†(x - f(x))."""
         return self.g_pinv(x) @ (np.asarray(x, dtype=float) - self.f(x))
 
+    @staticmethod
+    def _compiled_rollout_or_nan(compiled, X, U):
+        """The compiled one-knot step at each row; NaN where ``math`` raises
+        (there numpy, and so :meth:`nominal_rollout`, gives inf or NaN)."""
+        rows = []
+        for z in np.hstack([X, U]).tolist():
+            try:
+                rows.append(compiled.step(z))
+            except (ArithmeticError, ValueError):
+                rows.append([np.nan] * X.shape[1])
+        return np.array(rows)
+
     def nominal_jacobians(self, x, u):
-        """(A, B) = (∂f̄/∂x, ∂f̄/∂u) at (x, u), by autodiff unless overridden."""
+        """(A, B) = (∂f̄/∂x, ∂f̄/∂u) at (x, u): compiled from the symbolic
+        trace, else by autodiff, unless overridden."""
+        if self._symbolic is None:
+            return self._autodiff_jacobians(x, u)
+        A, B = self.nominal_jacobians_batch(np.atleast_2d(x), np.atleast_2d(u))
+        return A[0], B[0]
+
+    def _autodiff_jacobians(self, x, u):
         n = self.num_states
         z = InitializeAutoDiff(np.concatenate([x, u])).ravel()
         J = ExtractGradient(self.nominal_dynamics(z[:n], z[n:]))
         return J[:, :n], J[:, n:]
 
     def nominal_dynamics_batch(self, X, U):
-        """f̄ applied row by row: X is (K, n), U is (K, m); returns (K, n)."""
+        """f̄ over the rows of X (K, n) and U (K, m); returns (K, n)."""
+        if self._symbolic is not None:
+            return self._symbolic.dynamics(np.hstack([X, U]))
         return np.array([self.nominal_dynamics(x, u) for x, u in zip(X, U)])
 
     def nominal_rollout(self, x, inputs):
         """States x_0 = x, x_{i+1} = f̄(x_i, u_i) over the rows of ``inputs``
         (K, m); returns (K+1, n)."""
         states = [np.asarray(x, dtype=float)]
+        if self._symbolic is not None:
+            try:
+                return self._compiled_rollout(states[0], inputs)
+            except (ArithmeticError, ValueError):
+                pass  # math raises where numpy gives inf or NaN: step in numpy
         for u in inputs:
             states.append(self.nominal_dynamics(states[-1], u))
         return np.array(states)
 
+    def _compiled_rollout(self, x, inputs):
+        step = self._symbolic.step
+        states = [x.tolist()]
+        for u in np.asarray(inputs, dtype=float).tolist():
+            states.append(step(states[-1] + u))
+        return np.array(states)
+
     def nominal_jacobians_batch(self, X, U):
-        """Row-by-row Jacobians: returns A (K, n, n) and B (K, n, m)."""
+        """A (K, n, n) and B (K, n, m) over the rows of X and U: compiled and
+        vectorized from the symbolic trace, else row by row."""
+        if self._symbolic is not None:
+            J = self._symbolic.jacobian(np.hstack([X, U]))
+            n = self.num_states
+            return J[:, :, :n], J[:, :, n:]
         pairs = [self.nominal_jacobians(x, u) for x, u in zip(X, U)]
         return np.array([a for a, _ in pairs]), np.array([b for _, b in pairs])
 
@@ -192,7 +276,8 @@ class ControlAffineModel:
         (K, n) (e.g. the dynamics' Lagrange multipliers). Returns
         (K, n+m, n+m), symmetric.
 
-        The default differentiates :meth:`nominal_jacobians_batch` by central
+        From the symbolic trace when it differentiates twice (exact);
+        otherwise it differentiates :meth:`nominal_jacobians_batch` by central
         differences, all 2(n+m) perturbed knots in one batch call, with steps
         h_j = ε^{1/3}·max(1, |z_j|): truncation and rounding errors are both
         near ε^{2/3} ≈ 4e-11 relative to f̄'s third and first derivatives
@@ -201,6 +286,8 @@ class ControlAffineModel:
         """
         X, U = np.atleast_2d(X).astype(float), np.atleast_2d(U).astype(float)
         W = np.atleast_2d(weights).astype(float)
+        if self._symbolic is not None and self._symbolic.hessian is not None:
+            return self._symbolic.hessian(np.hstack([X, U, W]))
         K, n = X.shape
         Z = np.hstack([X, U])
         d = Z.shape[1]

@@ -206,28 +206,46 @@ def plot_histograms(samples, path, deadline_ms):
     plt.close(fig)
 
 
-class AutodiffSkidSteer(SkidSteerRobot):
-    """The paper's robot as a user would write it: f and g only, Jacobians
-    and batches from the base class (Drake autodiff, knot by knot)."""
+class UserSkidSteer(SkidSteerRobot):
+    """The paper's robot as a user would write it: f and g only. Jacobians,
+    batches, rollouts and Hessians come from the base class, which compiles
+    them from a symbolic trace of f and g."""
 
     nominal_jacobians = ControlAffineModel.nominal_jacobians
     nominal_jacobians_batch = ControlAffineModel.nominal_jacobians_batch
     nominal_dynamics_batch = ControlAffineModel.nominal_dynamics_batch
+    nominal_rollout = ControlAffineModel.nominal_rollout
+    nominal_hessians_batch = ControlAffineModel.nominal_hessians_batch
 
 
-def autodiff_ratio(steps):
-    """7: the controller step of a user model (autodiff Jacobians) against
-    the analytic one, per mode (plain loop, Deep MPC)."""
+class UntracedSkidSteer(UserSkidSteer):
+    """The same user model, as if its f did not trace symbolically (e.g. a
+    Python ``if`` on the state): Drake autodiff, knot by knot."""
+
+    def _trace_derivatives(self):
+        return None
+
+
+def user_model_ratios(steps):
+    """7: the controller step of a user model against the analytic one, per
+    mode (plain loop, Deep MPC): compiled symbolic derivatives (a model that
+    traces) and autodiff (one that does not).
+
+    Returns:
+        {mode: (analytic ms, symbolic ms, autodiff ms)}, medians.
+    """
+    models = (SkidSteerRobot(), UserSkidSteer(), UntracedSkidSteer())
+    assert [m.derivatives for m in models] == ["subclass", "symbolic", "autodiff"]
     out = {}
     for label, *mode in MODES:
         controller = _config(*mode).controller
-        medians = [
-            float(
+        out[label] = tuple(
+            1e3
+            * float(
                 np.median(run_plain_loop(m, controller, steps).controller_step_times())
             )
-            for m in (SkidSteerRobot(), AutodiffSkidSteer())
-        ]
-        out[label] = (1e3 * medians[0], 1e3 * medians[1], medians[1] / medians[0])
+            for m in models
+        )
     return out
 
 
@@ -396,16 +414,18 @@ def report(steps, scaling_steps, soak_samples):
         )
     lines.append("")
 
-    ratios = autodiff_ratio(30)
+    ratios = user_model_ratios(30)
     lines += [
-        "## 7. A user model (autodiff Jacobians) against the analytic skid-steer, Deep MPC plain loop, 30 samples",
+        "## 7. A user model (f and g only) against the analytic skid-steer, Deep MPC plain loop, 30 samples",
         "",
-        "| mode | analytic median [ms] | autodiff median [ms] | ratio |",
-        "| --- | ---: | ---: | ---: |",
+        "Symbolic: the base class's derivatives, compiled from a trace of f and g (any model that traces). Autodiff: the same model when it does not trace (Drake autodiff, knot by knot).",
+        "",
+        "| mode | analytic median [ms] | symbolic median [ms] | ratio | autodiff median [ms] | ratio |",
+        "| --- | ---: | ---: | ---: | ---: | ---: |",
     ]
     lines += [
-        f"| {label} | {a:.3f} | {b:.3f} | {r:.2f} |"
-        for label, (a, b, r) in ratios.items()
+        f"| {label} | {a:.3f} | {b:.3f} | {b / a:.2f} | {c:.3f} | {c / a:.2f} |"
+        for label, (a, b, c) in ratios.items()
     ]
     lines.append("")
 
@@ -478,7 +498,8 @@ def targets(
 
     linear = [m for m, g in growth.items() if g <= n_ratio]
     real_time_misses = deadlines["rt-clarabel"]["misses"]
-    worst_ratio = max(r for *_, r in ratios.values())
+    worst_ratio = max(b / a for a, b, _ in ratios.values())
+    worst_autodiff = max(c / a for a, _, c in ratios.values())
     return [
         "## Targets, judged on this run",
         "",
@@ -500,7 +521,8 @@ def targets(
         + ", ".join(f"{m} x{g:.2f}" for m, g in growth.items())
         + f"; at most linear: {', '.join(linear) or 'none'}.",
         f"- User models within 2x of analytic Jacobians: worst ratio {worst_ratio:.2f} "
-        f"({verdict(worst_ratio <= 2.0)}).",
+        f"with the compiled symbolic derivatives ({verdict(worst_ratio <= 2.0)}); "
+        f"{worst_autodiff:.2f} for a model that does not trace (autodiff).",
         f"- `run --solver clarabel` under 4 s wall: median {startup[0]:.2f} s, "
         f"{verdict(startup[0] < 4.0)}.",
         f"- Paper experiment (imports excluded) under 3 s: real-time "

@@ -18,6 +18,7 @@ from drake_deepmpc.learning.training import (
     feature_loss,
     loss_and_gradient,
     train_hidden_layers,
+    train_jointly,
 )
 
 
@@ -289,3 +290,45 @@ def test_the_l1_bound_is_reached_and_the_paper_one_is_not():
     assert paper.learning_control_bound == pytest.approx(ua_max * np.sqrt(5) / 2)
     with pytest.raises(ValueError, match="projection"):
         make_projection("linf", ua_max, 2, 4)
+
+
+def test_output_layer_gradient_equals_torch_autograd():
+    import torch
+
+    network = FeatureNetwork(5, (8, 12, 4))
+    rng = np.random.default_rng(12)
+    params = network.initial_parameters(2)
+    K = rng.normal(size=(5, 2))
+    X, labels = rng.uniform(-2, 2, size=(16, 5)), rng.normal(size=(16, 2))
+    loss, gradient, K_gradient = loss_and_gradient(
+        network, params, K, X, labels, output_gradient=True
+    )
+    np.testing.assert_array_equal(
+        gradient, loss_and_gradient(network, params, K, X, labels)[1]
+    )
+    weights = torch.tensor(K, requires_grad=True)
+    phi = network.features_torch(torch.tensor(params), torch.tensor(X))
+    torch.mean(torch.sum((phi @ weights - torch.tensor(labels)) ** 2, 1)).backward()
+    np.testing.assert_allclose(K_gradient, weights.grad.numpy(), rtol=0, atol=1e-14)
+
+
+@pytest.mark.parametrize("kind", ["paper", "l1"])
+def test_joint_training_fits_better_and_keeps_k_in_the_projection_set(kind):
+    network = FeatureNetwork(5, (8, 12, 4))
+    rng = np.random.default_rng(7)
+    params = network.initial_parameters(0)
+    projection = make_projection(kind, 3.0, 2, 4)
+    K = projection.project(rng.normal(size=(5, 2)))[0]
+    X = rng.uniform(-1, 1, size=(40, 5))
+    labels = np.stack([np.sin(2 * X[:, 0]), np.cos(X[:, 2]) - X[:, 1]], axis=1)
+    settings = dict(iterations=300, batch_size=16, learning_rate=0.01, seed=(0, 1))
+    trained, K_trained = train_jointly(
+        network, params, K, X, labels, projection.project, **settings
+    )
+    frozen = train_hidden_layers(network, params, K, X, labels, **settings)
+    joint_loss = feature_loss(network, trained, K_trained, X, labels)
+    assert joint_loss < feature_loss(network, frozen, K, X, labels)
+    assert np.all(projection.norms(K_trained) <= projection.radius * (1 + 1e-12))
+    again = train_jointly(network, params, K, X, labels, projection.project, **settings)
+    np.testing.assert_array_equal(trained, again[0])  # seeded minibatches
+    np.testing.assert_array_equal(K_trained, again[1])

@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 
-def loss_and_gradient(network, params, K, states, labels):
+def loss_and_gradient(network, params, K, states, labels, output_gradient=False):
     """L = mean over the points of ||Kᵀ φ(x) − label||² and dL/dparams.
 
     Args:
@@ -22,8 +22,11 @@ def loss_and_gradient(network, params, K, states, labels):
         states: Inputs x, (p, n).
         labels: Labels, (p, m).
 
+        output_gradient: Also return dL/dK.
+
     Returns:
-        (L, gradient), the gradient flat like ``params``.
+        (L, gradient), the gradient flat like ``params``; with
+        ``output_gradient``, (L, gradient, dL/dK).
     """
     layers = list(network.layers(np.asarray(params, dtype=float)))
     activations = [np.asarray(states, dtype=float)]
@@ -41,7 +44,14 @@ def loss_and_gradient(network, params, K, states, labels):
         pieces += [dz.sum(axis=0), (dz.T @ activations[i]).ravel()]
         upstream = dz @ layers[i][0]
     loss = float(np.sum(error**2) / count)
-    return loss, np.concatenate(pieces[::-1])
+    gradient = np.concatenate(pieces[::-1])
+    if not output_gradient:
+        return loss, gradient
+    # dL/dK = (2/p) Σ φ(x) errorᵀ, φ = [1; tanh-layer output].
+    K_gradient = (2.0 / count) * np.vstack(
+        [error.sum(axis=0), activations[-1].T @ error]
+    )
+    return loss, gradient, K_gradient
 
 
 def feature_loss(network, params, K, states, labels):
@@ -86,3 +96,46 @@ def train_hidden_layers(
         )
         weights -= learning_rate * gradient
     return weights
+
+
+def train_jointly(
+    network,
+    params,
+    K,
+    states,
+    labels,
+    project,
+    *,
+    iterations,
+    batch_size,
+    learning_rate,
+    seed,
+):
+    """SGD on the hidden layers and the output layer together
+    (``learning.training_target: joint``).
+
+    The same minibatches and loss as :func:`train_hidden_layers`, but K
+    starts at K_{T_k} and moves too, and is projected onto the output
+    layer's set (``project``, e.g. :meth:`Projection.project`) after every
+    step, so that the K handed to the main loop keeps ||u^a||_inf within the
+    projection's bound.
+
+    Returns:
+        (params, K): new float64 arrays.
+    """
+    rng = np.random.default_rng(seed)
+    weights = np.array(params, dtype=float)
+    K = np.array(K, dtype=float)
+    states, labels = np.asarray(states, float), np.asarray(labels, float)
+    count = states.shape[0]
+    if count == 0:
+        return weights, K
+    size = min(batch_size, count)
+    for _ in range(iterations):
+        batch = rng.choice(count, size=size, replace=False)
+        _, gradient, K_gradient = loss_and_gradient(
+            network, weights, K, states[batch], labels[batch], output_gradient=True
+        )
+        weights -= learning_rate * gradient
+        K = project(K - learning_rate * K_gradient)[0]
+    return weights, K

@@ -18,6 +18,8 @@ X_r's centre       ``ReferenceGovernorConfig.tightening_center``
 θ (eq. 14)         ``LearningConfig.adaptation_rate``
 p̄, ε               ``LearningConfig.buffer_capacity``, ``novelty_threshold``
 z (selection)      ``LearningConfig.selection``
+(beyond the paper) ``LearningConfig.labels``, ``training_target``,
+                   ``handover``
 γ (observer)       ``ObserverConfig.gain``
 =================  ==============================================
 
@@ -37,6 +39,12 @@ from drake_deepmpc.trajectory_program import EXACT_SOLVERS, NLP_SOLVERS, QP_SOLV
 
 #: The values of ``learning.labels``.
 LABELS = ("output", "disturbance")
+
+#: The values of ``learning.training_target``.
+TRAINING_TARGETS = ("features", "joint")
+
+#: The values of ``learning.handover``.
+HANDOVERS = ("switch", "continuous")
 
 #: The values of ``governor.tightening_center``: the point c that X is shrunk
 #: about, X_r = c + tightening·(X − c).
@@ -172,6 +180,16 @@ class LearningConfig:
     # "features" (z = φ_j(x_t) under the hidden layers in the loop, the
     # regressor the output layer adapts on); the buffer stores x either way.
     selection: str = "state"
+    # What a training round fits: "features" (the paper: the hidden layers,
+    # with the output layer frozen at K_{T_k}) or "joint" (the hidden layers
+    # and K together, K starting at K_{T_k} and projected onto the output
+    # layer's set after every SGD step; at t_j the main loop takes both).
+    training_target: str = "features"
+    # What happens to K at t_j: "switch" (the paper: K_t is kept, only φ_j
+    # changes) or "continuous" (K_t then takes one step of eq. (14) with
+    # θ = 1 on φ_{j+1}(x_t) toward the old output K_tᵀ φ_j(x_t), projected:
+    # u^a_t does not jump at the hand-over, unless the projection binds).
+    handover: str = "switch"
 
     def validate(self):
         """ValueError naming the field unless this section is usable."""
@@ -224,6 +242,18 @@ class LearningConfig:
             "learning.selection",
             self.selection,
             f"one of {SELECTIONS}",
+        )
+        require(
+            self.training_target in TRAINING_TARGETS,
+            "learning.training_target",
+            self.training_target,
+            f"one of {TRAINING_TARGETS}",
+        )
+        require(
+            self.handover in HANDOVERS,
+            "learning.handover",
+            self.handover,
+            f"one of {HANDOVERS}",
         )
 
 

@@ -4,7 +4,7 @@ to new features, without a closed loop or an MPC solve."""
 import numpy as np
 import pytest
 
-from drake_deepmpc.config import ControllerConfig, replace
+from drake_deepmpc.config import ControllerConfig, LearningConfig, replace
 from drake_deepmpc.learning.adaptation import project_columns
 from drake_deepmpc.learning.features import FeatureNetwork
 from drake_deepmpc.systems.adaptive_output_layer import (
@@ -179,3 +179,51 @@ def test_the_disturbance_estimate_is_h_at_the_previous_state(layer, robot, netwo
     )
     first = _context(layer, robot.initial_state)  # no previous sample yet
     assert np.all(np.isnan(layer.GetOutputPort("disturbance_estimate").Eval(first)))
+
+
+def _handover(robot, network, learning, offer):
+    layer = AdaptiveOutputLayer(
+        robot,
+        replace(ControllerConfig(), learning_authority=3.0, learning=learning),
+        network,
+        network.initial_parameters(0),
+    )
+    memory, x = _previous_sample(robot, network, np.random.default_rng(3))
+    old = _outputs(layer, _context(layer, x, memory=memory))
+    context = _context(layer, x, memory=memory)
+    layer.GetInputPort("hidden_parameters").FixValue(context, offer)
+    return layer, x, old, _outputs(layer, context)
+
+
+def test_an_offered_output_layer_replaces_k_at_the_hand_over(robot, network):
+    new_params = network.initial_parameters(5)
+    K_new = np.random.default_rng(4).normal(scale=0.1, size=(5, 2))
+    offer = HiddenParameters(1, new_params, K_new.ravel())
+    _, x, _, new = _handover(robot, network, LearningConfig(), offer)
+    np.testing.assert_array_equal(new["output_layer"], K_new.ravel())
+    expected = -K_new.T @ network.features(new_params, x)
+    np.testing.assert_allclose(new["learning_control"], expected, atol=1e-14)
+
+
+@pytest.mark.parametrize("joint", [False, True])
+def test_a_continuous_hand_over_keeps_the_learning_control(robot, network, joint):
+    new_params = network.initial_parameters(5)
+    K_new = np.random.default_rng(4).normal(scale=0.1, size=(5, 2))
+    offer = HiddenParameters(1, new_params, K_new.ravel() if joint else None)
+    learning = LearningConfig(handover="continuous")
+    layer, x, old, new = _handover(robot, network, learning, offer)
+    # Inside the projection's set the old u^a_t is kept exactly...
+    np.testing.assert_allclose(
+        new["learning_control"], old["learning_control"], atol=1e-12
+    )
+    assert LearningDiagnostics(new["learning_diagnostics"]).feature_version == 1
+    # ...by the smallest change of K, along φ_1(x_t).
+    start = K_new if joint else old["output_layer"].reshape(5, 2)
+    change = new["output_layer"].reshape(5, 2) - start
+    phi = network.features(new_params, x)
+    np.testing.assert_allclose(
+        change, np.outer(phi, phi @ change) / (phi @ phi), atol=1e-12
+    )
+    # The switch (the paper) keeps K and lets u^a_t jump.
+    _, _, _, switched = _handover(robot, network, LearningConfig(), offer)
+    assert not np.allclose(switched["learning_control"], old["learning_control"])

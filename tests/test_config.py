@@ -109,6 +109,11 @@ def test_missing_config_file_is_a_clear_error(tmp_path):
         (dict(learning=LearningConfig(transfer_delay=0)), "learning.transfer_delay"),
         (dict(learning=LearningConfig(buffer_capacity=0)), "learning.buffer_capacity"),
         (dict(learning=LearningConfig(selection="phi")), "learning.selection"),
+        (
+            dict(learning=LearningConfig(training_target="all")),
+            "learning.training_target",
+        ),
+        (dict(learning=LearningConfig(handover="smooth")), "learning.handover"),
     ],
 )
 def test_invalid_controller_config_names_the_field(robot, change, field):

@@ -160,3 +160,21 @@ def test_a_slow_round_is_counted_and_its_wait_reported_apart(robot):
     assert np.all(log.step_ms > 0)
     diagnostics = TrainingDiagnostics(log["training_diagnostics"][-1])
     assert diagnostics.overruns == 1 and diagnostics.round_ms_max >= 200
+
+
+def test_a_joint_round_offers_its_output_layer_inside_the_projection_set(
+    robot, network, inputs
+):
+    learning = replace(LEARNING, training_target="joint", projection="l1")
+    trainer, offers, _ = _run(robot, network, inputs, 13, learning=learning)
+    assert [offer.output_layer is None for offer in offers[:7]] == [True] * 7
+    contents, K = inputs
+    params, K_joint = offers[7].params, offers[7].output_layer.reshape(K.shape)
+    assert offers[7].version == 1 and params.size == network.num_parameters
+    assert not np.allclose(K_joint, K)
+    bound = trainer.projection.radius + 1e-12
+    assert np.all(trainer.projection.norms(K_joint) <= bound)
+    # The same round as a pure function: the parameters, then K.
+    state = FeatureTrainer.initial_state(network.initial_parameters(0))
+    result = trainer.train(state.params, K, contents.states, contents.labels, 1)
+    np.testing.assert_array_equal(result, np.concatenate([params, K_joint.ravel()]))

@@ -33,6 +33,9 @@ class HiddenParameters:
 
     version: int  # j
     params: np.ndarray  # flat, as FeatureNetwork.features takes them
+    # learning.training_target "joint": K trained with φ_j (flat, inside the
+    # output layer's set), which the main loop takes at t_j; None otherwise.
+    output_layer: np.ndarray | None = None
 
 
 @dataclass
@@ -104,7 +107,12 @@ class AdaptiveOutputLayer(LeafSystem):
     ``hidden_parameters`` (an abstract :class:`HiddenParameters`, from the
     :class:`~drake_deepmpc.systems.feature_trainer.FeatureTrainer`) carries a
     newer j, the features switch to φ_j at that sample (time t_j), after the
-    update of K_t, as in Algorithm 3; unconnected, φ_0 stays. Then
+    update of K_t, as in Algorithm 3; unconnected, φ_0 stays. An offer that
+    carries an ``output_layer`` (``learning.training_target: joint``)
+    replaces K_t with it. With ``learning.handover: continuous`` K_t then
+    takes one step of eq. (14) with θ = 1 on φ_{j+1}(x_t) toward the output
+    the old features gave, K_tᵀ φ_j(x_t), and is projected: u^a_t does not
+    jump at t_j while the projection does not bind. Then
     u^a_t = −K_tᵀ φ_j(x_t).
 
     ``learning_control`` is direct feedthrough of ``state`` (no extra sample
@@ -132,6 +140,7 @@ class AdaptiveOutputLayer(LeafSystem):
         self.model = model
         self.network = network
         self.adaptation_rate = config.learning.adaptation_rate
+        self.handover = config.learning.handover
         n, m = model.num_states, model.num_inputs
         p = network.num_features
         self.projection = make_projection(
@@ -230,7 +239,19 @@ class AdaptiveOutputLayer(LeafSystem):
             sample = None
         params, version = memory.params, memory.feature_version
         if hidden_parameters is not None and hidden_parameters.version > version:
+            phi_old = self.network.features(params, x)
             version, params = hidden_parameters.version, hidden_parameters.params
+            K_old = K
+            if hidden_parameters.output_layer is not None:
+                K = np.reshape(hidden_parameters.output_layer, self._K_shape)
+            if self.handover == "continuous":
+                # One step of eq. (14) with θ = 1 on the new features toward
+                # the output of the old ones at x_t, then projected.
+                phi_new = self.network.features(params, x)
+                jump = K_old.T @ phi_old - K.T @ phi_new
+                K = self.projection.project(update_output_layer(K, phi_new, jump, 1.0))[
+                    0
+                ]
         phi = self.network.features(params, x)
         return LearningStep(
             -K.T @ phi,

@@ -13,7 +13,8 @@ from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import EventStatus, LeafSystem
 
-from drake_deepmpc.learning.training import train_hidden_layers
+from drake_deepmpc.learning.adaptation import make_projection
+from drake_deepmpc.learning.training import train_hidden_layers, train_jointly
 from drake_deepmpc.systems.adaptive_output_layer import HiddenParameters
 from drake_deepmpc.systems.replay_buffer import BufferContents
 
@@ -79,6 +80,14 @@ class TrainerState:
     round_time_max: float = 0.0  # [s]
     overruns: int = 0  # rounds longer than transfer_delay·Ts
     waited: float = 0.0  # [s] the hand-overs so far blocked for
+    # training_target "joint": the output layer trained with φ_j, flat.
+    released_output_layer: np.ndarray | None = None
+
+    def split(self, result):
+        """(hidden-layer parameters, flat K or None) of a round's result:
+        the parameters, followed by K with training_target "joint"."""
+        count = self.params.size
+        return result[:count], (result[count:] if result.size > count else None)
 
     def wait_so_far(self):
         """[s] the hand-overs blocked for, the pending round's included."""
@@ -93,8 +102,10 @@ class TrainerState:
         if self.due(step):
             result = self.pending.result()
             if acceptable(result, limit):
-                return HiddenParameters(self.released_version + 1, result)
-        return HiddenParameters(self.released_version, self.released)
+                return HiddenParameters(self.released_version + 1, *self.split(result))
+        return HiddenParameters(
+            self.released_version, self.released, self.released_output_layer
+        )
 
 
 class FeatureTrainer(LeafSystem):
@@ -122,9 +133,13 @@ class FeatureTrainer(LeafSystem):
     worker thread between T_k and t_j (the paper's remote training thread);
     the result is the same. A round whose parameters are not finite or exceed
     ``learning.max_parameter_magnitude`` is rejected: the previous features
-    stay. ``training_diagnostics`` is a :data:`TrainingDiagnostics`
-    [released, rejected]. The outputs depend only on the trainer's state and
-    the time: no feedthrough.
+    stay. With ``learning.training_target: joint`` a round trains K too
+    (:func:`~drake_deepmpc.learning.training.train_jointly`, from K_{T_k},
+    projected onto the output layer's set every step) and the offer carries
+    it (``HiddenParameters.output_layer``); the round's result is then the
+    parameters followed by K row by row. ``training_diagnostics`` is a
+    :data:`TrainingDiagnostics` [released, rejected]. The outputs depend
+    only on the trainer's state and the time: no feedthrough.
 
     Args:
         model: The :class:`ControlAffineModel` (Ts, n, m).
@@ -140,6 +155,13 @@ class FeatureTrainer(LeafSystem):
         self.learning = copy.deepcopy(learning)
         self.time_step = model.time_step
         self._m = model.num_inputs
+        # training_target "joint" projects K onto the layer's set every step.
+        self.projection = make_projection(
+            learning.projection,
+            config.learning_authority,
+            model.num_inputs,
+            network.num_features - 1,
+        )
         self._executor = (
             ThreadPoolExecutor(max_workers=1, thread_name_prefix="feature_trainer")
             if learning.background_training
@@ -180,20 +202,31 @@ class FeatureTrainer(LeafSystem):
     def train(self, params, K, states, labels, round_index) -> np.ndarray:
         """One training round k as a pure function (see the class doc); a
         round that raises returns NaN parameters, which the trainer rejects."""
+        settings = {
+            "iterations": self.learning.sgd_iterations,
+            "batch_size": self.learning.batch_size,
+            "learning_rate": self.learning.sgd_learning_rate,
+            "seed": (self.learning.seed, round_index),
+        }
+        joint = self.learning.training_target == "joint"
         try:
+            if joint:
+                params, K = train_jointly(
+                    self.network,
+                    params,
+                    K,
+                    states,
+                    labels,
+                    self.projection.project,
+                    **settings,
+                )
+                return np.concatenate([params, K.ravel()])
             return train_hidden_layers(
-                self.network,
-                params,
-                K,
-                states,
-                labels,
-                iterations=self.learning.sgd_iterations,
-                batch_size=self.learning.batch_size,
-                learning_rate=self.learning.sgd_learning_rate,
-                seed=(self.learning.seed, round_index),
+                self.network, params, K, states, labels, **settings
             )
         except (RuntimeError, ValueError, FloatingPointError):
-            return np.full_like(np.asarray(params, dtype=float), np.nan)
+            size = np.size(params) + (np.size(K) if joint else 0)
+            return np.full(size, np.nan)
 
     def _timed_train(self, *args):
         start = time.perf_counter()
@@ -223,7 +256,9 @@ class FeatureTrainer(LeafSystem):
             new.overruns += job.duration > window
             new.waited += job.waited
             if acceptable(result, self.learning.max_parameter_magnitude):
-                new.params, new.released = result, result
+                params, output_layer = new.split(result)
+                new.params, new.released = params, params
+                new.released_output_layer = output_layer
                 new.released_version += 1
             else:
                 new.rejected += 1

@@ -20,6 +20,20 @@ LABELS = {
 }
 
 
+def _fit_margins(fig):
+    """Fixed margins in inches around stacked axes: what tight_layout finds
+    for these figures, without its text measuring (half the time of a
+    ``run``'s figures)."""
+    width, height = fig.get_size_inches()
+    fig.subplots_adjust(
+        left=0.9 / width,
+        right=1.0 - 0.15 / width,
+        bottom=0.5 / height,
+        top=1.0 - 0.35 / height,
+        hspace=0.12,
+    )
+
+
 def plot_states(model, results):
     """Fig. 3: each state of every controller against the reference."""
     n = model.num_states
@@ -48,7 +62,7 @@ def plot_states(model, results):
         ax.grid(alpha=0.3)
     axes[0].legend(loc="best", fontsize=8)
     axes[-1].set_xlabel("time [s]")
-    fig.tight_layout()
+    _fit_margins(fig)
     return fig
 
 
@@ -75,7 +89,7 @@ def plot_inputs(model, results):
         ax.grid(alpha=0.3)
     axes[0].legend(loc="best", fontsize=8)
     axes[-1].set_xlabel("time [s]")
-    fig.tight_layout()
+    _fit_margins(fig)
     return fig
 
 
@@ -109,7 +123,7 @@ def plot_learning(model, result, ua_max):
         ax.grid(alpha=0.3)
     axes[0].legend(loc="best", fontsize=8, ncol=4)
     axes[-1].set_xlabel("time [s]")
-    fig.tight_layout()
+    _fit_margins(fig)
     return fig
 
 

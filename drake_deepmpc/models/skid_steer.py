@@ -270,14 +270,14 @@ class SkidSteerRobot(ControlAffineModel):
         """Analytic A (K, 5, 5) and B (K, 5, 2) over the rows of X and U."""
         K = X.shape[0]
         theta = X[:, 2]
-        Ts = self.time_step
-        c, s = Ts * np.cos(theta), Ts * np.sin(theta)
-        speed = X[:, 3] + self.reference_speed
+        c, s = np.cos(theta), np.sin(theta)
+        Ts_speed = self.time_step * (X[:, 3] + self.reference_speed)
         A = np.tile(self._A_constant, (K, 1, 1))
-        A[:, 0, 2] = -speed * s
-        A[:, 0, 3] = c
-        A[:, 1, 2] = speed * c
-        A[:, 1, 3] = s
+        # (Ts·speed)·sin θ, in this order, keeps the paper run bit for bit.
+        A[:, 0, 2] = -Ts_speed * s
+        A[:, 0, 3] = self.time_step * c
+        A[:, 1, 2] = Ts_speed * c
+        A[:, 1, 3] = self.time_step * s
         return A, np.tile(self._g, (K, 1, 1))
 
     def nominal_hessians_batch(self, X, U, weights):

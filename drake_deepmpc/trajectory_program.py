@@ -141,6 +141,7 @@ class _TrajectoryProgramBase:
         self._input_upper = self._upper[self._nx :].reshape(N, m)
         self._reference_gradient = np.zeros(self._nx + N * m)
         self._reference_constant = 0.0
+        self._x0_pinned, self._bounded_states = False, set()
         #: The box bounds on every x_i and u_i, one binding (so that a solve's
         #: check of the program's bindings stays short).
         self.bounds = prog.AddBoundingBoxConstraint(
@@ -154,9 +155,10 @@ class _TrajectoryProgramBase:
         state_weights = [np.asarray(Q, float)] * N + [np.asarray(Qf, float)]
         self._state_weights = np.array(state_weights)
         self._input_weight = np.asarray(R, float)
+        self._tracking_hessian = self._tracking_cost_hessian()
         if one_tracking_cost:
             prog.AddQuadraticCost(
-                self._tracking_cost_hessian(),
+                self._tracking_hessian,
                 np.zeros(self._vars.size),
                 0.0,
                 self._vars,
@@ -193,6 +195,20 @@ class _TrajectoryProgramBase:
         """Box bounds on x_i."""
         self._state_lower[i], self._state_upper[i] = lower, upper
         self.bounds.evaluator().set_bounds(self._lower, self._upper)
+        # Whether the bounds leave a condensable QP: x_0 pinned to finite
+        # values and no x_i, i >= 1, bounded (see LinearizedTrajectoryProgram).
+        if i == 0:
+            self._x0_pinned = bool(
+                np.isfinite(self._state_lower[0]).all()
+                and (self._state_lower[0] == self._state_upper[0]).all()
+            )
+        elif (
+            np.isfinite(self._state_lower[i]).any()
+            or np.isfinite(self._state_upper[i]).any()
+        ):
+            self._bounded_states.add(i)
+        else:
+            self._bounded_states.discard(i)
 
     def set_input_bounds(self, i, lower, upper):
         """Box bounds on u_i."""
@@ -307,8 +323,8 @@ class TrajectoryProgram(_TrajectoryProgramBase):
             return (X[1:] - self.model.nominal_dynamics_batch(X[:-1], U)).ravel()
         values = ExtractValue(z).ravel()
         X, U = self._unpack(values)
-        residual = (X[1:] - self.model.nominal_dynamics_batch(X[:-1], U)).ravel()
-        A, B = self.model.nominal_jacobians_batch(X[:-1], U)
+        F, A, B = self.model.nominal_linearization_batch(X[:-1], U)
+        residual = (X[1:] - F).ravel()
         J = self._dynamics_jacobian(A, B)
         gradient = ExtractGradient(z)
         # Drake's NLP wrappers seed the variables with the identity; skip the
@@ -412,7 +428,6 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
                 )
                 for i in range(N)
             ]
-            self._cost_hessian = self._tracking_cost_hessian()
             self._blocks = np.array(
                 [
                     np.concatenate(
@@ -450,12 +465,8 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
     def linearize(self, states, inputs):
         """Sets the dynamics' linearization about x̄ (N+1, n), ū (N, m)."""
         X, U = np.asarray(states), np.asarray(inputs)
-        A, B = self.model.nominal_jacobians_batch(X[:-1], U)
-        c = (
-            self.model.nominal_dynamics_batch(X[:-1], U)
-            - np.einsum("kij,kj->ki", A, X[:-1])
-            - np.einsum("kij,kj->ki", B, U)
-        )
+        F, A, B = self.model.nominal_linearization_batch(X[:-1], U)
+        c = F - np.einsum("kij,kj->ki", A, X[:-1]) - np.einsum("kij,kj->ki", B, U)
         self._linearization = (A, B, c)
         self.dynamics.evaluator().UpdateCoefficients(
             self._dynamics_jacobian(A, B), c.ravel()
@@ -557,7 +568,7 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
 
     def _dense_positive_definite(self, blocks):
         size = self._vars.size
-        H = self._cost_hessian + np.bincount(
+        H = self._tracking_hessian + np.bincount(
             self._block_entries, weights=blocks.ravel(), minlength=size * size
         ).reshape(size, size)
         return _cholesky(H) is not None
@@ -611,11 +622,12 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         qps = 0
         for _ in range(self.iterations):
             qps += 1
-            guess = np.concatenate([X.ravel(), U.ravel()])
+            X_guess, U_guess = X, U
             solution = self._solve_condensed(X, U) if fast else None
             if solution is not None:
                 self.last_path = "condensed"
             else:
+                guess = np.concatenate([X.ravel(), U.ravel()])
                 self.linearize(X, U)
                 if self.exact_hessian:
                     if multipliers is None:
@@ -631,8 +643,6 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
             total += solution.solve_time
             if not solution.success:
                 break
-            z = np.concatenate([solution.states.ravel(), solution.inputs.ravel()])
-            step = float(np.max(np.abs(z - guess)))
             X, U = solution.states, solution.inputs
             if self.exact_hessian:
                 multipliers = result.GetDualSolution(self.dynamics).reshape(
@@ -646,6 +656,9 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
                     + np.sum(linear * W)
                     + np.sum(constants)
                 )
+            if qps == self.iterations:
+                break
+            step = max(np.max(np.abs(X - X_guess)), np.max(np.abs(U - U_guess)))
             if step <= self.tolerance or (
                 self.exact_hessian
                 and self._error_estimate(step, previous_step) <= self.tolerance
@@ -678,13 +691,10 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         )
 
     def _fast_path_applies(self):
-        x0_lower, x0_upper = self._state_lower[0], self._state_upper[0]
         return (
-            self._program_counts() == self._counts
-            and (x0_lower == x0_upper).all()
-            and np.isfinite(x0_lower).all()
-            and not np.isfinite(self._state_lower[1:]).any()
-            and not np.isfinite(self._state_upper[1:]).any()
+            self._x0_pinned
+            and not self._bounded_states
+            and self._program_counts() == self._counts
         )
 
     def _solve_condensed(self, X, U):
@@ -692,12 +702,12 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         start = time.perf_counter()
         N, n, m = self.horizon, self._n, self._m
         model = self.model
-        A, B = model.nominal_jacobians_batch(X[:-1], U)
+        F, A, B = model.nominal_linearization_batch(X[:-1], U)
         G = self._sens
         # G[i] = ∂x_{i+1}/∂(1, u): G[i] = A_i G[i−1] + [d_i, 0.., B_i, ..0],
         # d_i = f̄(x̄_i, ū_i) − x̄_{i+1} the defect (zero for a rollout).
         G.fill(0.0)
-        G[:, :, 0] = model.nominal_dynamics_batch(X[:-1], U) - X[1:]
+        G[:, :, 0] = F - X[1:]
         G[0, :, 0] += A[0] @ (self._state_lower[0] - X[0])
         self._b_blocks[self._diag, :, self._diag, :] = B
         for i in range(1, N):
@@ -754,12 +764,9 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
 
     def _cost(self, states, inputs):
         """The program's cost at (x, u), as Drake would evaluate it."""
-        Wx = np.matmul(self._state_weights, states[:, :, None])
-        Ru = inputs @ self._input_weight.T
         z = np.concatenate([states.ravel(), inputs.ravel()])
         return float(
-            np.vdot(Wx.ravel(), states.ravel())
-            + np.vdot(Ru, inputs)
+            0.5 * (z @ self._tracking_hessian @ z)
             + self._reference_gradient @ z
             + self._reference_constant
         )

@@ -256,5 +256,10 @@ def test_batched_central_differences_equal_autodiff(url):
         fast.nominal_dynamics_batch(X, U),
         np.array([exact.nominal_dynamics(x, u) for x, u in zip(X, U)]),
     )
+    # The linearization evaluates the knots with their perturbed points.
+    F, A, B = fast.nominal_linearization_batch(X, U)
+    np.testing.assert_array_equal(F, fast.nominal_dynamics_batch(X, U))
+    np.testing.assert_array_equal(A, fast.nominal_jacobians_batch(X, U)[0])
+    np.testing.assert_array_equal(B, fast.nominal_jacobians_batch(X, U)[1])
     with pytest.raises(ValueError, match="jacobians='exact' is invalid"):
         _model(url, jacobians="exact")

@@ -228,7 +228,7 @@ def test_stagewise_convexity_check_agrees_with_the_dense_one(robot):
     # Shift the curvature blocks across the whole Hessian's definiteness
     # threshold: both checks must flip at the same shift, to rounding.
     size = program._vars.size
-    H = program._cost_hessian + np.bincount(
+    H = program._tracking_hessian + np.bincount(
         program._block_entries, weights=indefinite.ravel(), minlength=size * size
     ).reshape(size, size)
     # Adding s·I to every block adds s (x_i once per block it is in) along

@@ -166,3 +166,18 @@ def test_an_untraceable_function_is_refused_by_name():
     assert _Floor().derivatives == "symbolic"
     with pytest.raises(ValueError, match="does not trace"):
         SymbolicDerivatives(_Branching())
+
+
+def test_the_linearization_is_the_dynamics_and_the_jacobians(rng):
+    for model in (_Arm(), SkidSteerRobot()):
+        X, U = _samples(model, rng, count=6)
+        F, A, B = model.nominal_linearization_batch(X, U)
+        A_, B_ = model.nominal_jacobians_batch(X, U)
+        np.testing.assert_allclose(F, model.nominal_dynamics_batch(X, U), rtol=1e-15)
+        np.testing.assert_allclose(A, A_, rtol=1e-15)
+        np.testing.assert_array_equal(B, B_)
+    # The analytic model's shared sines and cosines change no bit.
+    robot = SkidSteerRobot()
+    F, A, _ = robot.nominal_linearization_batch(X, U)
+    np.testing.assert_array_equal(F, robot.nominal_dynamics_batch(X, U))
+    np.testing.assert_array_equal(A, robot.nominal_jacobians_batch(X, U)[0])

@@ -270,6 +270,17 @@ class ControlAffineModel:
         pairs = [self.nominal_jacobians(x, u) for x, u in zip(X, U)]
         return np.array([a for a, _ in pairs]), np.array([b for _, b in pairs])
 
+    def nominal_linearization_batch(self, X, U):
+        """(f̄ (K, n), A (K, n, n), B (K, n, m)) over the rows of X and U: what
+        the MPC's linearization needs, in one pass where the model can share
+        the work (the compiled trace does; override it with the analytic
+        models' common subexpressions)."""
+        if self._symbolic is not None:
+            L = self._symbolic.linearization(np.hstack([X, U]))
+            n = self.num_states
+            return L[:, :, 0], L[:, :, 1 : 1 + n], L[:, :, 1 + n :]
+        return (self.nominal_dynamics_batch(X, U), *self.nominal_jacobians_batch(X, U))
+
     def nominal_hessians_batch(self, X, U, weights):
         """Weighted second derivatives of f̄ at each row of X, U:
         Σ_k w_k ∇²f̄_k(x, u), the Hessian over z = (x, u), for weights w

@@ -242,21 +242,34 @@ class SystemModel(ControlAffineModel):
             _, A[k], B[k] = self.step_and_jacobians(x, u)
         return A, B
 
+    def nominal_linearization_batch(self, X, U):
+        X, U = np.atleast_2d(X).astype(float), np.atleast_2d(U).astype(float)
+        if self.jacobians == "central_differences":
+            return self._linearization_by_differences(X, U)
+        return super().nominal_linearization_batch(X, U)
+
     def _jacobians_by_differences(self, X, U):
-        """Central differences in z = (x, τ) with steps h_j = ε^{1/3}·
-        max(1, |z_j|) (truncation and rounding errors both near ε^{2/3}),
-        the 2(n+m) points of each of the K knots in one batch call."""
+        return self._linearization_by_differences(X, U)[1:]
+
+    def _linearization_by_differences(self, X, U):
+        """(F, A, B) with the Jacobians by central differences in z = (x, τ),
+        steps h_j = ε^{1/3}·max(1, |z_j|) (truncation and rounding errors both
+        near ε^{2/3}): the K knots and the 2(n+m) points of each in one batch
+        call."""
         n, K = self.num_states, len(X)
         Z = np.hstack([X, U * self._scale])
         d = Z.shape[1]
         steps = np.finfo(float).eps ** (1.0 / 3.0) * np.maximum(1.0, np.abs(Z))
         offsets = np.einsum("kj,jl->jkl", steps, np.eye(d))  # (d, K, d)
         points = np.concatenate([Z + offsets, Z - offsets]).reshape(2 * d * K, d)
-        rates = self._double.rates(points[:, :n], points[:, n:]).reshape(2, d, K, n)
+        points = np.concatenate([points, Z])
+        rates = self._double.rates(points[:, :n], points[:, n:])
+        F = self.discretize(X, rates[2 * d * K :])
+        rates = rates[: 2 * d * K].reshape(2, d, K, n)
         # (K, d, n): row j of knot k is ∂rate/∂z_j, which discretize maps.
         J_rate = ((rates[0] - rates[1]) / (2.0 * steps.T[:, :, None])).swapaxes(0, 1)
         J = self.discretize(np.eye(d, n), J_rate).swapaxes(1, 2)
-        return J[:, :, :n], J[:, :, n:] * self._scale
+        return F, J[:, :, :n], J[:, :, n:] * self._scale
 
     def _check_affine(self):
         # Eq. (1) needs F(x, u) = f(x) + g(x) u exactly; a system whose input

@@ -234,13 +234,22 @@ class SkidSteerRobot(ControlAffineModel):
 
     def nominal_dynamics_batch(self, X, U):
         """Vectorized f̄ over the rows of X and U."""
-        theta, v = X[:, 2], X[:, 3]
-        speed = v + self.reference_speed
+        theta = X[:, 2]
+        return self._euler_step(X, U, np.cos(theta), np.sin(theta))
+
+    def _euler_step(self, X, U, c, s):
+        speed = X[:, 3] + self.reference_speed
         drift = np.zeros_like(X)
-        drift[:, 0] = speed * np.cos(theta)
-        drift[:, 1] = speed * np.sin(theta)
+        drift[:, 0] = speed * c
+        drift[:, 1] = speed * s
         drift[:, 2] = X[:, 4]
         return X + self.time_step * drift + U @ self._g.T
+
+    def nominal_linearization_batch(self, X, U):
+        """(f̄, A, B) over the rows of X and U, each sine and cosine once."""
+        theta = X[:, 2]
+        c, s = np.cos(theta), np.sin(theta)
+        return (self._euler_step(X, U, c, s), *self._jacobians(X, c, s))
 
     def nominal_rollout(self, x, inputs):
         """The Euler steps in scalar arithmetic (a fraction of the cost of
@@ -268,9 +277,11 @@ class SkidSteerRobot(ControlAffineModel):
 
     def nominal_jacobians_batch(self, X, U):
         """Analytic A (K, 5, 5) and B (K, 5, 2) over the rows of X and U."""
-        K = X.shape[0]
         theta = X[:, 2]
-        c, s = np.cos(theta), np.sin(theta)
+        return self._jacobians(X, np.cos(theta), np.sin(theta))
+
+    def _jacobians(self, X, c, s):
+        K = X.shape[0]
         Ts_speed = self.time_step * (X[:, 3] + self.reference_speed)
         A = np.tile(self._A_constant, (K, 1, 1))
         # (Ts·speed)·sin θ, in this order, keeps the paper run bit for bit.

@@ -273,6 +273,13 @@ class SymbolicDerivatives:
         )
         entries = [((i, j), e) for (i, j), e in np.ndenumerate(jacobian)]
         self.jacobian = _batch_function("jacobian", entries, (n, n + m), z)
+        # f̄ and its Jacobian in one pass: [f̄ | ∂f̄/∂z], (n, 1 + n + m).
+        entries = [((i, 0), e) for i, e in enumerate(fbar)] + [
+            ((i, 1 + j), e) for (i, j), e in np.ndenumerate(jacobian)
+        ]
+        self.linearization = _batch_function(
+            "linearization", entries, (n, 1 + n + m), z
+        )
         self.step = _scalar_function("step", fbar, z)
         #: Σ_k w_k ∇²f̄_k of the rows of [Z, W], or None where Drake cannot
         #: differentiate the Jacobian again (e.g. the NaN in d|x|/dx at 0).

@@ -273,7 +273,7 @@ class TrackingMPC(LeafSystem):
         if not np.isfinite(ua).all():
             ua = np.nan_to_num(ua, nan=0.0, posinf=0.0, neginf=0.0)
         lower0, upper0 = first_input_bounds(self.model, ua)
-        measured = bool(np.all(np.isfinite(x)))
+        measured = bool(np.isfinite(x).all())
         x_guess = x if measured else np.asarray(state_reference[0], dtype=float)
         guess_x, guess_u = shifted_guess(
             self.model, x_guess, ua, input_reference, previous, self.u_bar
@@ -294,7 +294,7 @@ class TrackingMPC(LeafSystem):
                     status = SOLUTION_NOT_FINITE
         if solution is not None and solution.success:
             # Clip away the solver's constraint tolerance: u ∈ U exactly.
-            control = np.clip(solution.inputs[0], lower0, upper0)
+            control = np.minimum(np.maximum(solution.inputs[0], lower0), upper0)
             return MpcStep(
                 control,
                 solution.states,

@@ -207,15 +207,15 @@ def plot_histograms(samples, path, deadline_ms):
 
 
 class UserSkidSteer(SkidSteerRobot):
-    """The paper's robot as a user would write it: f and g only. Jacobians,
-    batches, rollouts and Hessians come from the base class, which compiles
-    them from a symbolic trace of f and g."""
+    """The paper's robot as a user would write it: f and g only. Every
+    ``nominal_*`` method (Jacobians, batches, the linearization, rollouts,
+    Hessians) is the base class's, which compiles them from a symbolic trace
+    of f and g."""
 
-    nominal_jacobians = ControlAffineModel.nominal_jacobians
-    nominal_jacobians_batch = ControlAffineModel.nominal_jacobians_batch
-    nominal_dynamics_batch = ControlAffineModel.nominal_dynamics_batch
-    nominal_rollout = ControlAffineModel.nominal_rollout
-    nominal_hessians_batch = ControlAffineModel.nominal_hessians_batch
+
+for _name, _method in vars(ControlAffineModel).items():
+    if _name.startswith("nominal_"):
+        setattr(UserSkidSteer, _name, _method)
 
 
 class UntracedSkidSteer(UserSkidSteer):

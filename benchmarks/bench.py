@@ -226,26 +226,33 @@ class UntracedSkidSteer(UserSkidSteer):
         return None
 
 
-def user_model_ratios(steps):
+def user_model_ratios(steps, repeats=3):
     """7: the controller step of a user model against the analytic one, per
     mode (plain loop, Deep MPC): compiled symbolic derivatives (a model that
-    traces) and autodiff (one that does not).
+    traces) and autodiff (one that does not). The three models alternate,
+    ``repeats`` runs each, so that a slow spell of the machine falls on all.
 
     Returns:
-        {mode: (analytic ms, symbolic ms, autodiff ms)}, medians.
+        {mode: (analytic ms, symbolic ms, autodiff ms)}, medians of the runs'
+        medians.
     """
     models = (SkidSteerRobot(), UserSkidSteer(), UntracedSkidSteer())
     assert [m.derivatives for m in models] == ["subclass", "symbolic", "autodiff"]
     out = {}
     for label, *mode in MODES:
         controller = _config(*mode).controller
-        out[label] = tuple(
-            1e3
-            * float(
-                np.median(run_plain_loop(m, controller, steps).controller_step_times())
-            )
-            for m in models
+        medians = np.array(
+            [
+                [
+                    np.median(
+                        run_plain_loop(m, controller, steps).controller_step_times()
+                    )
+                    for m in models
+                ]
+                for _ in range(repeats)
+            ]
         )
+        out[label] = tuple(1e3 * np.median(medians, axis=0))
     return out
 
 
@@ -416,7 +423,7 @@ def report(steps, scaling_steps, soak_samples):
 
     ratios = user_model_ratios(30)
     lines += [
-        "## 7. A user model (f and g only) against the analytic skid-steer, Deep MPC plain loop, 30 samples",
+        "## 7. A user model (f and g only) against the analytic skid-steer, Deep MPC plain loop, 30 samples, median of 3 alternating runs",
         "",
         "Symbolic: the base class's derivatives, compiled from a trace of f and g (any model that traces). Autodiff: the same model when it does not trace (Drake autodiff, knot by knot).",
         "",

@@ -183,14 +183,21 @@ def test_numpy_features_equal_the_torch_network():
         np.testing.assert_allclose(rows_phi, numpy_phi, rtol=0, atol=1e-14)
 
 
+def _training_problem(seed, parameter_seed):
+    """The paper's network, its initial parameters, a K and 16 labelled
+    points."""
+    network = FeatureNetwork(5, (8, 12, 4))
+    rng = np.random.default_rng(seed)
+    params = network.initial_parameters(parameter_seed)
+    K = rng.normal(size=(5, 2))
+    X, labels = rng.uniform(-2, 2, size=(16, 5)), rng.normal(size=(16, 2))
+    return network, params, K, X, labels
+
+
 def test_loss_gradient_equals_torch_autograd():
     import torch
 
-    network = FeatureNetwork(5, (8, 12, 4))
-    rng = np.random.default_rng(11)
-    params = network.initial_parameters(3)
-    K = rng.normal(size=(5, 2))
-    X, labels = rng.uniform(-2, 2, size=(16, 5)), rng.normal(size=(16, 2))
+    network, params, K, X, labels = _training_problem(11, 3)
     loss, gradient = loss_and_gradient(network, params, K, X, labels)
     weights = torch.tensor(params, requires_grad=True)
     phi = network.features_torch(weights, torch.tensor(X))
@@ -295,11 +302,7 @@ def test_the_l1_bound_is_reached_and_the_paper_one_is_not():
 def test_output_layer_gradient_equals_torch_autograd():
     import torch
 
-    network = FeatureNetwork(5, (8, 12, 4))
-    rng = np.random.default_rng(12)
-    params = network.initial_parameters(2)
-    K = rng.normal(size=(5, 2))
-    X, labels = rng.uniform(-2, 2, size=(16, 5)), rng.normal(size=(16, 2))
+    network, params, K, X, labels = _training_problem(12, 2)
     loss, gradient, K_gradient = loss_and_gradient(
         network, params, K, X, labels, output_gradient=True
     )

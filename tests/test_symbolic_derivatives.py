@@ -40,6 +40,15 @@ class _Arm(ControlAffineModel):
         )
 
 
+class _Smooth(_Arm):
+    """_Arm without |x_0|, so that Drake differentiates it twice."""
+
+    def g(self, x):
+        return np.array(
+            [[0.0, 0.0], [0.05 / (1.0 + x[2] ** 2), 0.0], [0.01 * x[0] ** 2, 0.05]]
+        )
+
+
 class _Branching(_Arm):
     """Traces to a Formula in a Python ``if``: it keeps autodiff."""
 
@@ -106,8 +115,12 @@ def test_the_rollout_steps_the_same_model(rng):
         np.testing.assert_allclose(states[k + 1], x, rtol=1e-13, atol=1e-14)
 
 
-def test_hessians_are_exact_second_derivatives(rng):
-    model = _Arm()
+@pytest.mark.parametrize("model_type, compiled", [(_Smooth, True), (_Arm, False)])
+def test_hessians_are_second_derivatives(rng, model_type, compiled):
+    # Compiled where Drake differentiates twice; central differences of the
+    # compiled Jacobian where it does not (the NaN it puts at |x|'s kink).
+    model = model_type()
+    assert (model._symbolic.hessian is not None) == compiled
     X, U = _samples(model, rng, count=5)
     W = rng.normal(size=(5, 3))
     H = model.nominal_hessians_batch(X, U, W)
@@ -133,6 +146,16 @@ def test_a_structurally_zero_derivative_stays_zero_where_others_are_singular():
         A, _ = model.nominal_jacobians_batch(np.array([[0.5, -2.0]]), np.zeros((1, 1)))
     assert A[0, 1, 0] == 0.0  # not 0/0
     assert A[0, 0, 0] == 1.0 and np.isinf(A[0, 1, 1])
+
+
+def test_at_a_kink_the_derivative_is_autodiffs_one_sided_value():
+    # d|x_0|/dx_0 at 0: Drake's symbolic derivative is NaN there.
+    model = _Arm()
+    x, u = np.array([0.0, 0.3, 0.2]), np.array([1.0, -1.0])
+    A, B = model.nominal_jacobians(x, u)
+    A_ad, B_ad = model._autodiff_jacobians(x, u)
+    np.testing.assert_allclose(A, A_ad, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(B, B_ad, rtol=1e-12, atol=1e-15)
 
 
 def test_a_model_that_does_not_trace_keeps_autodiff(rng):

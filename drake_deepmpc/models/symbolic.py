@@ -147,7 +147,8 @@ class _Emitter:
             ]
             if _ZERO in factors:
                 return self._constant(0.0)
-            return "(" + " * ".join(f for f in factors if f != "1.0") + ")"
+            factors = [f for f in factors if f != "1.0"] or ["1.0"]
+            return "(" + " * ".join(factors) + ")"
         if kind == ExpressionKind.Div:
             numerator = self.emit(args[0])
             if numerator == _ZERO:  # Drake's derivatives carry 0 / (...) terms
@@ -161,6 +162,12 @@ class _Emitter:
                 return f"({a} * {a})"
             return f"{self._function(_BINARY[kind])}({a}, {b})"
         if kind == ExpressionKind.IfThenElse:
+            # Drake's derivative of |x| (and of min, max) is NaN where the
+            # function has a kink; take the one-sided value autodiff takes.
+            if args[1].get_kind() == ExpressionKind.NaN:
+                return self.emit(args[2])
+            if args[2].get_kind() == ExpressionKind.NaN:
+                return self.emit(args[1])
             condition = self._formula(args[0])
             a, b = self.emit(args[1]), self.emit(args[2])
             if self._vectorized:

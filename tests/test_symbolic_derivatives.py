@@ -204,3 +204,15 @@ def test_the_linearization_is_the_dynamics_and_the_jacobians(rng):
     F, A, _ = robot.nominal_linearization_batch(X, U)
     np.testing.assert_array_equal(F, robot.nominal_dynamics_batch(X, U))
     np.testing.assert_array_equal(A, robot.nominal_jacobians_batch(X, U)[0])
+
+
+def test_the_linearization_follows_a_subclass_s_own_batches(rng):
+    class _OwnBatches(_Arm):
+        def nominal_jacobians_batch(self, X, U):
+            A, B = super().nominal_jacobians_batch(X, U)
+            return 2.0 * A, B
+
+    model = _OwnBatches()
+    X, U = _samples(model, rng, count=3)
+    _, A, _ = model.nominal_linearization_batch(X, U)
+    np.testing.assert_array_equal(A, model.nominal_jacobians_batch(X, U)[0])

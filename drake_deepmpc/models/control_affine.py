@@ -274,8 +274,14 @@ class ControlAffineModel:
         """(f̄ (K, n), A (K, n, n), B (K, n, m)) over the rows of X and U: what
         the MPC's linearization needs, in one pass where the model can share
         the work (the compiled trace does; override it with the analytic
-        models' common subexpressions)."""
-        if self._symbolic is not None:
+        models' common subexpressions). A subclass's own batch methods win
+        over the compiled trace."""
+        base, cls = ControlAffineModel, type(self)
+        if (
+            self._symbolic is not None
+            and cls.nominal_dynamics_batch is base.nominal_dynamics_batch
+            and cls.nominal_jacobians_batch is base.nominal_jacobians_batch
+        ):
             L = self._symbolic.linearization(np.hstack([X, U]))
             n = self.num_states
             return L[:, :, 0], L[:, :, 1 : 1 + n], L[:, :, 1 + n :]

@@ -16,6 +16,8 @@ then keeps autodiff.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from pydrake.symbolic import (
     Expression,
@@ -97,7 +99,7 @@ class CompiledFunction:
 
 
 def _compile(name, source):
-    namespace = {"np": np, "math": __import__("math")}
+    namespace = {"np": np, "math": math}
     exec(compile(source, f"<drake_deepmpc.models.symbolic {name}>", "exec"), namespace)
     return namespace[name]
 

@@ -155,8 +155,10 @@ class _TrajectoryProgramBase:
         state_weights = [np.asarray(Q, float)] * N + [np.asarray(Qf, float)]
         self._state_weights = np.array(state_weights)
         self._input_weight = np.asarray(R, float)
-        self._tracking_hessian = self._tracking_cost_hessian()
         if one_tracking_cost:
+            # Kept for the QP programs' own uses (the condensed cost, the
+            # exact SQP's convexity check); the NLP's never needs it.
+            self._tracking_hessian = self._tracking_cost_hessian()
             prog.AddQuadraticCost(
                 self._tracking_hessian,
                 np.zeros(self._vars.size),

@@ -235,7 +235,7 @@ class SystemModel(ControlAffineModel):
     def nominal_jacobians_batch(self, X, U):
         X, U = np.atleast_2d(X).astype(float), np.atleast_2d(U).astype(float)
         if self.jacobians == "central_differences":
-            return self._jacobians_by_differences(X, U)
+            return self._linearization_by_differences(X, U)[1:]
         n, m = self.num_states, self.num_inputs
         A, B = np.empty((len(X), n, n)), np.empty((len(X), n, m))
         for k, (x, u) in enumerate(zip(X, U)):
@@ -247,9 +247,6 @@ class SystemModel(ControlAffineModel):
         if self.jacobians == "central_differences":
             return self._linearization_by_differences(X, U)
         return super().nominal_linearization_batch(X, U)
-
-    def _jacobians_by_differences(self, X, U):
-        return self._linearization_by_differences(X, U)[1:]
 
     def _linearization_by_differences(self, X, U):
         """(F, A, B) with the Jacobians by central differences in z = (x, τ),

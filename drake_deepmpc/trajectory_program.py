@@ -18,6 +18,7 @@ the initial guess.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -124,7 +125,7 @@ class _TrajectoryProgramBase:
         self.horizon = N = int(horizon)
         n, m = model.num_states, model.num_inputs
         self._n, self._m = n, m
-        self.prog = prog = MathematicalProgram()
+        self._prog = prog = MathematicalProgram()
         self.x = prog.NewContinuousVariables(N + 1, n, "x")
         self.u = prog.NewContinuousVariables(N, m, "u")
         self._vars = np.concatenate([self.x.ravel(), self.u.ravel()])
@@ -142,9 +143,15 @@ class _TrajectoryProgramBase:
         self._reference_gradient = np.zeros(self._nx + N * m)
         self._reference_constant = 0.0
         self._x0_pinned, self._bounded_states = False, set()
-        #: The box bounds on every x_i and u_i, one binding (so that a solve's
-        #: check of the program's bindings stays short).
-        self.bounds = prog.AddBoundingBoxConstraint(
+        # The setters write the flat arrays above; the program's bindings are
+        # brought up to date only when someone reads them or a Drake solver
+        # runs (:meth:`_sync`), so that a condensed solve pays for no update
+        # it never reads. ``_exposed``: someone read ``prog``, and may have
+        # added to it.
+        self._bounds_stale = self._reference_stale = self._exposed = False
+        # The box bounds on every x_i and u_i, one binding (so that a solve's
+        # check of the program's bindings stays short).
+        self._bounds = prog.AddBoundingBoxConstraint(
             self._lower, self._upper, self._vars
         )
         # ||z − r||²_W = zᵀWz − 2(Wr)ᵀz + rᵀWr: fixed quadratic costs and one
@@ -179,9 +186,41 @@ class _TrajectoryProgramBase:
                     self.u[i],
                     is_convex=True,
                 )
-        self.reference_cost = prog.AddLinearCost(
+        self._reference_cost = prog.AddLinearCost(
             np.zeros(self._vars.size), 0.0, self._vars
         )
+
+    @property
+    def prog(self):
+        """The `MathematicalProgram`, with every setter's change applied.
+        Add to it to extend the problem: every later solve solves it whole."""
+        self._sync()
+        self._exposed = True
+        return self._prog
+
+    @property
+    def bounds(self):
+        """The binding of the box bounds on every x_i and u_i (change them
+        through :meth:`set_state_bounds` and :meth:`set_input_bounds`)."""
+        self._sync()
+        return self._bounds
+
+    @property
+    def reference_cost(self):
+        """The linear cost that carries the reference (change it through
+        :meth:`set_reference`)."""
+        self._sync()
+        return self._reference_cost
+
+    def _sync(self):
+        if self._bounds_stale:
+            self._bounds.evaluator().set_bounds(self._lower, self._upper)
+            self._bounds_stale = False
+        if self._reference_stale:
+            self._reference_cost.evaluator().UpdateCoefficients(
+                self._reference_gradient, self._reference_constant
+            )
+            self._reference_stale = False
 
     def _tracking_cost_hessian(self):
         N, n, m = self.horizon, self._n, self._m
@@ -196,7 +235,7 @@ class _TrajectoryProgramBase:
     def set_state_bounds(self, i, lower, upper):
         """Box bounds on x_i."""
         self._state_lower[i], self._state_upper[i] = lower, upper
-        self.bounds.evaluator().set_bounds(self._lower, self._upper)
+        self._bounds_stale = True
         # Whether the bounds leave a condensable QP: x_0 pinned to finite
         # values and no x_i, i >= 1, bounded (see LinearizedTrajectoryProgram).
         if i == 0:
@@ -215,7 +254,7 @@ class _TrajectoryProgramBase:
     def set_input_bounds(self, i, lower, upper):
         """Box bounds on u_i."""
         self._input_lower[i], self._input_upper[i] = lower, upper
-        self.bounds.evaluator().set_bounds(self._lower, self._upper)
+        self._bounds_stale = True
 
     def set_reference(self, state_reference, input_reference):
         """The tracked trajectory: x^r (N+1, n) and u^r (N, m)."""
@@ -225,15 +264,16 @@ class _TrajectoryProgramBase:
         Wu = ur @ self._input_weight.T
         constant = float(np.vdot(Wx, xr) + np.vdot(Wu, ur))
         gradient = -2.0 * np.concatenate([Wx.ravel(), Wu.ravel()])
-        self.reference_cost.evaluator().UpdateCoefficients(gradient, constant)
         self._reference_gradient, self._reference_constant = gradient, constant
+        self._reference_stale = True
 
     def _solve_once(self, solver, options, guess) -> TrajectorySolution:
         return self._solve_with_result(solver, options, guess)[0]
 
     def _solve_with_result(self, solver, options, guess):
         start = time.perf_counter()
-        result = solver.Solve(self.prog, guess, options)
+        self._sync()
+        result = solver.Solve(self._prog, guess, options)
         elapsed = time.perf_counter() - start
         z = result.GetSolution(self._vars)
         X, U = self._unpack(z)
@@ -303,7 +343,7 @@ class TrajectoryProgram(_TrajectoryProgramBase):
         )
         N, n = self.horizon, self._n
         self._identity = np.eye(self._vars.size)
-        self.dynamics = self.prog.AddConstraint(
+        self.dynamics = self._prog.AddConstraint(
             self._dynamics_residual,
             lb=np.zeros(N * n),
             ub=np.zeros(N * n),
@@ -411,7 +451,7 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         N, n, m = self.horizon, self._n, self._m
         A = np.broadcast_to(np.eye(n), (N, n, n))
         B = np.zeros((N, n, m))
-        self.dynamics = self.prog.AddLinearEqualityConstraint(
+        self.dynamics = self._prog.AddLinearEqualityConstraint(
             self._dynamics_jacobian(A, B), np.zeros(N * n), self._vars
         )
         self._linearization = (A, B, np.zeros((N, n)))
@@ -421,7 +461,7 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         if self.exact_hessian:
             d = 2 * n + m
             self.curvature_costs = [
-                self.prog.AddQuadraticCost(
+                self._prog.AddQuadraticCost(
                     np.zeros((d, d)),
                     np.zeros(d),
                     0.0,
@@ -459,6 +499,7 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         # Column layout of the condensed sensitivities G[i] (x_{i+1}): the
         # free response to δx_0 and the defects first, then u_0..u_{N-1}.
         self._sens = np.zeros((N, n, 1 + N * m))
+        self._sens_product = np.empty((n, 1 + N * m))
         self._b_blocks = self._sens[:, :, 1:].reshape(N, n, N, m)
         self._diag = np.arange(N)
         self._state_weights_1 = np.ascontiguousarray(self._state_weights[1:])
@@ -617,6 +658,13 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         """
         X, U = np.asarray(states_guess, float), np.asarray(inputs_guess, float)
         fast = self.condensed and self._fast_path_applies()
+        if fast and self.iterations == 1:
+            # The real-time iteration: one condensed QP, without the SQP's
+            # bookkeeping.
+            solution = self._solve_condensed(X, U)
+            if solution is not None:
+                self.last_path = "condensed"
+                return solution
         total = 0.0
         multipliers, rho, previous_step = None, None, np.inf
         if self.exact_hessian:
@@ -684,7 +732,7 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         return rate * step / (1.0 - theta)
 
     def _program_counts(self):
-        prog = self.prog
+        prog = self._prog
         return (
             prog.num_vars(),
             prog.num_indeterminates(),
@@ -693,10 +741,12 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         )
 
     def _fast_path_applies(self):
+        # Only a program someone has read (``prog``) can hold more than this
+        # class put in it.
         return (
             self._x0_pinned
             and not self._bounded_states
-            and self._program_counts() == self._counts
+            and not (self._exposed and self._program_counts() != self._counts)
         )
 
     def _solve_condensed(self, X, U):
@@ -710,10 +760,14 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         # d_i = f̄(x̄_i, ū_i) − x̄_{i+1} the defect (zero for a rollout).
         G.fill(0.0)
         G[:, :, 0] = F - X[1:]
-        G[0, :, 0] += A[0] @ (self._state_lower[0] - X[0])
+        offset = self._state_lower[0] - X[0]  # zero for a guess rolled out from x_0
+        if offset.any():
+            G[0, :, 0] += A[0] @ offset
         self._b_blocks[self._diag, :, self._diag, :] = B
-        for i in range(1, N):
-            G[i] += A[i] @ G[i - 1]
+        previous, product = G[0], self._sens_product
+        for A_i, G_i in zip(A[1:], G[1:]):
+            G_i += np.matmul(A_i, previous, out=product)
+            previous = G_i
         Gm = G.reshape(N * n, 1 + N * m)
         Gamma = Gm[:, 1:]
         x_hat = X[1:] + G[:, :, 0]  # the states for u = ū
@@ -743,10 +797,7 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         g = 2.0 * M[:, 0] + self._input_hessian @ U.ravel() + q[nx:]
         lower = (self._input_lower - U).ravel()
         upper = (self._input_upper - U).ravel()
-        # Warm start: the bounds the guess (the shifted, clipped previous
-        # plan) sits on.
-        at_upper = upper <= 0.0
-        v = _box_qp(H, g, lower, upper, active=(at_upper, (lower >= 0.0) & ~at_upper))
+        v = _box_qp(H, g, lower, upper)
         if v is None:
             return None
         inputs = U + v.reshape(N, m)
@@ -758,7 +809,7 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         return TrajectorySolution(
             states=states,
             inputs=inputs,
-            success=bool(np.isfinite(cost)),
+            success=math.isfinite(cost),
             status=SolutionResult.kSolutionFound,
             cost=cost,
             solve_time=elapsed,
@@ -790,31 +841,35 @@ def _cholesky(H):
         return None
 
 
-def _box_qp(H, g, lower, upper, max_iterations=50, active=None):
+def _box_qp(H, g, lower, upper, max_iterations=50):
     """argmin ½ vᵀHv + gᵀv s.t. lower <= v <= upper for H ≻ 0, by the
     primal-dual active-set method (Hintermüller, Ito and Kunisch, 2003):
     guess the active bounds, solve the equality-constrained QP, re-guess
     from the primal and dual values, until the guess repeats; then the KKT
     conditions hold exactly (to rounding). None if it does not settle within
-    ``max_iterations`` or the data are not finite.
+    ``max_iterations`` or the data are not finite (or the bounds cross).
 
-    The first guess is ``active`` = (at_upper, at_lower) when it holds a
-    bound, else the unconstrained minimizer's violated bounds. The result is
-    computed from the final active set alone, so a guess changes how many
-    iterations it takes, never the bits of the answer; a warm start that
-    does not settle is retried from the cold one.
+    When v = 0 (the guess: in the MPC the shifted, clipped previous plan)
+    sits on bounds, the first guess is those bounds; else, or should that
+    not settle, the unconstrained minimizer's violated bounds, and when none
+    is violated (the common case) that minimizer is the answer. The result
+    is computed from the final active set alone, so a guess changes how many
+    iterations it takes, never the bits of the answer.
     """
-    if (lower > upper).any():
-        return None  # infeasible: the full solve reports it
-    if active is not None and (active[0].any() or active[1].any()):
-        v = _box_qp_iterate(H, g, lower, upper, max_iterations, *active)
+    if not (upper.min() > 0.0 and lower.max() < 0.0):
+        if (lower > upper).any():
+            return None  # infeasible: the full solve reports it
+        at_upper = upper <= 0.0
+        at_lower = (lower >= 0.0) & ~at_upper
+        v = _box_qp_iterate(H, g, lower, upper, max_iterations, at_upper, at_lower)
         if v is not None:
             return v
     v = np.linalg.solve(H, -g)
+    # One reduction for the common case (NaN fails it too).
+    if (np.minimum(upper - v, v - lower) >= 0.0).all():
+        return v
     if not np.isfinite(v).all():
         return None
-    if (v <= upper).all() and (v >= lower).all():
-        return v  # no bound active: the common case
     none = np.zeros(g.shape, bool)
     return _box_qp_iterate(H, g, lower, upper, max_iterations, none, none, v)
 

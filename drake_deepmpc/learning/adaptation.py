@@ -52,7 +52,8 @@ def update_output_layer(K, phi, apparent_disturbance, adaptation_rate):
             of eq. (1).
         adaptation_rate: θ of eq. (14), in (0, 1).
     """
-    return K + (adaptation_rate / (phi @ phi)) * np.outer(phi, apparent_disturbance)
+    # φ[:, None] * ũ is np.outer's own arithmetic, without its overhead.
+    return K + (adaptation_rate / (phi @ phi)) * (phi[:, None] * apparent_disturbance)
 
 
 def project_columns(K_bar, bound):
@@ -62,8 +63,11 @@ def project_columns(K_bar, bound):
         (K, active): the projected matrix and, per column, whether it was
         scaled.
     """
-    norms = np.linalg.norm(K_bar, axis=0)
+    # np.linalg.norm's own arithmetic for axis=0, without its overhead.
+    norms = np.sqrt(np.add.reduce(K_bar * K_bar, axis=0))
     active = norms > bound
+    if not active.any():
+        return K_bar * 1.0, active
     scale = np.where(active, bound / np.where(active, norms, 1.0), 1.0)
     return K_bar * scale, active
 

@@ -10,6 +10,8 @@ concurrent-learning literature's choice, whose rank condition is on φ.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 #: The values of ``learning.selection``.
@@ -20,7 +22,9 @@ def is_novel(z, z_last, threshold):
     """Record z when ||z − z_last||² / ||z|| >= ε (or nothing is recorded yet)."""
     if z_last is None:
         return True
-    return float(np.sum((z - z_last) ** 2)) >= threshold * max(np.linalg.norm(z), 1e-12)
+    # np.sum and np.linalg.norm's own arithmetic, without their overhead.
+    step = z - z_last
+    return float((step * step).sum()) >= threshold * max(math.sqrt(z.dot(z)), 1e-12)
 
 
 def min_singular_value(Z):

@@ -48,6 +48,14 @@ class FeatureNetwork:
         self.num_states = num_states
         self.num_features = hidden_sizes[-1] + 1  # the constant 1 first
         self.num_parameters = sum(rows * cols + rows for rows, cols in self._layers)
+        # Where each layer's weights and biases lie in ``params``: (weights
+        # start, biases start, biases end, weight shape).
+        self._slices = []
+        k = 0
+        for rows, cols in self._layers:
+            biases = k + rows * cols
+            self._slices.append((k, biases, biases + rows, (rows, cols)))
+            k = biases + rows
 
     def initial_parameters(self, seed: int) -> np.ndarray:
         """The initial hidden-layer parameters from ``seed``, with the bounds
@@ -69,13 +77,10 @@ class FeatureNetwork:
 
     def layers(self, params):
         """(W, b) of each hidden layer, as views of the flat ``params``."""
-        k = 0
-        for rows, cols in self._layers:
-            yield (
-                params[k : k + rows * cols].reshape(rows, cols),
-                params[k + rows * cols : k + rows * cols + rows],
-            )
-            k += rows * cols + rows
+        return [
+            (params[w:b].reshape(shape), params[b:end])
+            for w, b, end, shape in self._slices
+        ]
 
     def features_torch(self, params, X):
         """φ for a (K, n) tensor X with parameters ``params`` (a torch tensor,
@@ -98,11 +103,13 @@ class FeatureNetwork:
         the tests hold it equal to :meth:`features_batch` (torch).
         """
         h = np.asarray(x, dtype=float)
-        last = len(self._layers) - 1
-        for i, (W, b) in enumerate(self.layers(np.asarray(params))):
-            h = W @ h + b
-            h = np.tanh(h) if i == last else np.maximum(h, 0.0)
-        return np.concatenate([[1.0], h])
+        *relu_layers, (W, b) = self.layers(np.asarray(params))
+        for W_i, b_i in relu_layers:
+            h = np.maximum(W_i @ h + b_i, 0.0)
+        phi = np.empty(self.num_features)
+        phi[0] = 1.0
+        np.tanh(W @ h + b, out=phi[1:])
+        return phi
 
     def features_rows(self, params, X) -> np.ndarray:
         """φ for each row of a (K, n) X with numpy, all rows in one pass: a

@@ -235,21 +235,23 @@ class SkidSteerRobot(ControlAffineModel):
     def nominal_dynamics_batch(self, X, U):
         """Vectorized f̄ over the rows of X and U."""
         theta = X[:, 2]
-        return self._euler_step(X, U, np.cos(theta), np.sin(theta))
-
-    def _euler_step(self, X, U, c, s):
         speed = X[:, 3] + self.reference_speed
-        drift = np.zeros_like(X)
+        return self._euler_step(X, U, speed, np.cos(theta), np.sin(theta))
+
+    def _euler_step(self, X, U, speed, c, s):
+        drift = np.zeros(X.shape)
         drift[:, 0] = speed * c
         drift[:, 1] = speed * s
         drift[:, 2] = X[:, 4]
         return X + self.time_step * drift + U @ self._g.T
 
     def nominal_linearization_batch(self, X, U):
-        """(f̄, A, B) over the rows of X and U, each sine and cosine once."""
+        """(f̄, A, B) over the rows of X and U, each sine, cosine and speed
+        once (the real-time MPC's hot path)."""
         theta = X[:, 2]
+        speed = X[:, 3] + self.reference_speed
         c, s = np.cos(theta), np.sin(theta)
-        return (self._euler_step(X, U, c, s), *self._jacobians(X, c, s))
+        return (self._euler_step(X, U, speed, c, s), *self._jacobians(speed, c, s))
 
     def nominal_rollout(self, x, inputs):
         """The Euler steps in scalar arithmetic (a fraction of the cost of
@@ -278,18 +280,23 @@ class SkidSteerRobot(ControlAffineModel):
     def nominal_jacobians_batch(self, X, U):
         """Analytic A (K, 5, 5) and B (K, 5, 2) over the rows of X and U."""
         theta = X[:, 2]
-        return self._jacobians(X, np.cos(theta), np.sin(theta))
+        speed = X[:, 3] + self.reference_speed
+        return self._jacobians(speed, np.cos(theta), np.sin(theta))
 
-    def _jacobians(self, X, c, s):
-        K = X.shape[0]
-        Ts_speed = self.time_step * (X[:, 3] + self.reference_speed)
-        A = np.tile(self._A_constant, (K, 1, 1))
+    def _jacobians(self, speed, c, s):
+        K = speed.shape[0]
+        Ts_speed = self.time_step * speed
+        # Broadcast copies: a fraction of np.tile's cost on the MPC's hot path.
+        A = np.empty((K, 5, 5))
+        A[:] = self._A_constant
         # (Ts·speed)·sin θ, in this order, keeps the paper run bit for bit.
         A[:, 0, 2] = -Ts_speed * s
         A[:, 0, 3] = self.time_step * c
         A[:, 1, 2] = Ts_speed * c
         A[:, 1, 3] = self.time_step * s
-        return A, np.tile(self._g, (K, 1, 1))
+        B = np.empty((K, 5, 2))
+        B[:] = self._g
+        return A, B
 
     def nominal_hessians_batch(self, X, U, weights):
         """Analytic Σ_k w_k ∇²f̄_k (K, 7, 7): only the x and y rows of the

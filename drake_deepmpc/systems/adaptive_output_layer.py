@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -212,8 +213,9 @@ class AdaptiveOutputLayer(LeafSystem):
         """
         start = time.perf_counter()
         K, active = memory.K, False
-        utilde = np.zeros(self.model.num_inputs)
-        if not np.all(np.isfinite(x)):
+        # A finite sum proves x finite (half the cost of np.isfinite on this
+        # hot path); a sum that overflows is checked entry by entry.
+        if not (math.isfinite(np.sum(x)) or np.isfinite(x).all()):
             # A corrupt measurement: no adaptation, no learning control.
             return LearningStep(
                 np.zeros(self.model.num_inputs),
@@ -222,7 +224,7 @@ class AdaptiveOutputLayer(LeafSystem):
                 memory.feature_version,
                 np.full(self.network.num_features, np.nan),
                 False,
-                utilde,
+                np.zeros(self.model.num_inputs),
                 time.perf_counter() - start,
                 state_fault=True,
             )
@@ -232,11 +234,11 @@ class AdaptiveOutputLayer(LeafSystem):
             utilde = self.model.g_pinv(x_prev) @ residual
             K_bar = update_output_layer(K, phi_prev, utilde, self.adaptation_rate)
             K, columns = self.projection.project(K_bar)
-            active = bool(np.any(columns))
+            active = bool(columns.any())
             # u^a_{t−1} = −K_{t−1}ᵀ φ(x_{t−1}), so ĥ = ũ_{t−1} − u^a_{t−1}.
             sample = (x_prev, utilde + memory.K.T @ phi_prev)
         else:
-            sample = None
+            utilde, sample = np.zeros(self.model.num_inputs), None
         params, version = memory.params, memory.feature_version
         if hidden_parameters is not None and hidden_parameters.version > version:
             phi_old = self.network.features(params, x)

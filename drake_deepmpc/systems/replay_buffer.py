@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,7 +49,13 @@ def record(
     way.
     """
     x = np.asarray(x, dtype=float)
-    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(label))):
+    label = np.asarray(label, dtype=float)
+    # A finite sum proves every entry finite (half the cost of np.isfinite);
+    # only a sum that overflows is checked entry by entry.
+    finite = math.isfinite(x.sum() + label.sum()) or (
+        np.isfinite(x).all() and np.isfinite(label).all()
+    )
+    if not finite:
         return contents
     columns = _same if features is None else features
     z = columns(x[None])[0]
@@ -57,7 +64,9 @@ def record(
         return contents
     states, labels = contents.states, contents.labels
     if states.shape[0] < capacity:
-        return BufferContents(np.vstack([states, x]), np.vstack([labels, label]), x)
+        return BufferContents(
+            np.concatenate((states, x[None])), np.concatenate((labels, label[None])), x
+        )
     slot = best_replacement(columns(states), z)
     if slot is None:
         return contents

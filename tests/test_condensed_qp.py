@@ -150,3 +150,39 @@ def test_box_qp_meets_the_kkt_conditions(rng):
         assert np.all(gradient[v == lower] >= -1e-9)
         assert np.all(gradient[v == upper] <= 1e-9)
     assert _box_qp(np.eye(2), np.zeros(2), np.ones(2), np.zeros(2)) is None
+
+
+def test_the_program_read_after_condensed_solves_holds_every_setters_change(
+    robot, paper_plan
+):
+    # The condensed path never reads the Drake bindings, so the setters
+    # defer their updates; whoever reads the program must see all of them.
+    mpc = _mpc(robot, "clarabel")
+    program = mpc.make_program()
+    for seed in range(3):
+        x, ua, xr, ur = _sample(robot, mpc, paper_plan, seed, adversarial=True)
+        program.solve(*_set_up(mpc, program, x, ua, xr, ur))
+        assert program.last_path == "condensed"
+    reference = mpc.make_program()
+    reference.condensed = False
+    guess = _set_up(mpc, reference, x, ua, xr, ur)
+    box = program.bounds.evaluator()
+    np.testing.assert_array_equal(
+        box.lower_bound(), reference.bounds.evaluator().lower_bound()
+    )
+    np.testing.assert_array_equal(
+        box.upper_bound(), reference.bounds.evaluator().upper_bound()
+    )
+    cost = program.reference_cost.evaluator()
+    np.testing.assert_array_equal(cost.a(), reference.reference_cost.evaluator().a())
+    assert cost.b() == reference.reference_cost.evaluator().b()
+    # And a Drake solve of the read program, linearized about the guess (the
+    # condensed path leaves the dynamics as they were), is the full solve.
+    from pydrake.solvers import Solve
+
+    program.linearize(*guess)
+    result = Solve(program.prog, np.concatenate([g.ravel() for g in guess]))
+    expected = reference.solve(*guess)
+    np.testing.assert_allclose(
+        result.GetSolution(program.u), expected.inputs, atol=TOLERANCE["clarabel"]
+    )

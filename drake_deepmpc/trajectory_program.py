@@ -140,8 +140,12 @@ class _TrajectoryProgramBase:
         self._state_upper = self._upper[: self._nx].reshape(N + 1, n)
         self._input_lower = self._lower[self._nx :].reshape(N, m)
         self._input_upper = self._upper[self._nx :].reshape(N, m)
-        self._reference_gradient = np.zeros(self._nx + N * m)
-        self._reference_constant = 0.0
+        self._state_reference = np.zeros((N + 1, n))
+        self._input_reference = np.zeros((N, m))
+        # The reference's linear cost, (gradient, constant), or None until
+        # something other than the condensed QP (which uses the reference
+        # itself) asks for it.
+        self._reference_terms = (np.zeros(self._nx + N * m), 0.0)
         self._x0_pinned, self._bounded_states = False, set()
         # The setters write the flat arrays above; the program's bindings are
         # brought up to date only when someone reads them or a Drake solver
@@ -218,7 +222,7 @@ class _TrajectoryProgramBase:
             self._bounds_stale = False
         if self._reference_stale:
             self._reference_cost.evaluator().UpdateCoefficients(
-                self._reference_gradient, self._reference_constant
+                *self._reference_linear_cost()
             )
             self._reference_stale = False
 
@@ -258,14 +262,21 @@ class _TrajectoryProgramBase:
 
     def set_reference(self, state_reference, input_reference):
         """The tracked trajectory: x^r (N+1, n) and u^r (N, m)."""
-        xr = np.asarray(state_reference, float)
-        ur = np.asarray(input_reference, float)
-        Wx = np.matmul(self._state_weights, xr[:, :, None])[:, :, 0]
-        Wu = ur @ self._input_weight.T
-        constant = float(np.vdot(Wx, xr) + np.vdot(Wu, ur))
-        gradient = -2.0 * np.concatenate([Wx.ravel(), Wu.ravel()])
-        self._reference_gradient, self._reference_constant = gradient, constant
+        self._state_reference = np.array(state_reference, float)
+        self._input_reference = np.array(input_reference, float)
+        self._reference_terms = None
         self._reference_stale = True
+
+    def _reference_linear_cost(self):
+        """(gradient, constant) of the cost's reference terms."""
+        if self._reference_terms is None:
+            xr, ur = self._state_reference, self._input_reference
+            Wx = np.matmul(self._state_weights, xr[:, :, None])[:, :, 0]
+            Wu = ur @ self._input_weight.T
+            constant = float(np.vdot(Wx, xr) + np.vdot(Wu, ur))
+            gradient = -2.0 * np.concatenate([Wx.ravel(), Wu.ravel()])
+            self._reference_terms = (gradient, constant)
+        return self._reference_terms
 
     def _solve_once(self, solver, options, guess) -> TrajectorySolution:
         return self._solve_with_result(solver, options, guess)[0]
@@ -354,8 +365,9 @@ class TrajectoryProgram(_TrajectoryProgramBase):
             list(zip(self._jac_rows.tolist(), self._jac_cols.tolist()))
         )
 
-    def solve(self, states_guess, inputs_guess) -> TrajectorySolution:
-        """Solves from the initial guess (x (N+1, n), u (N, m))."""
+    def solve(self, states_guess, inputs_guess, rollout=False) -> TrajectorySolution:
+        """Solves from the initial guess (x (N+1, n), u (N, m)); ``rollout``
+        is :class:`LinearizedTrajectoryProgram`'s hint, of no use here."""
         guess = np.concatenate([np.ravel(states_guess), np.ravel(inputs_guess)])
         return self._solve_once(self._solver, self._options, guess)
 
@@ -520,7 +532,7 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         (N+1, n), with the A_i of the last :meth:`linearize`."""
         X = np.asarray(states)
         gradient = 2.0 * np.einsum("kij,kj->ki", self._state_weights, X)
-        gradient += self._reference_gradient[: self._nx].reshape(-1, self._n)
+        gradient += self._reference_linear_cost()[0][: self._nx].reshape(-1, self._n)
         A = self._linearization[0]
         lam = np.zeros((self.horizon, self._n))
         lam[-1] = gradient[-1]
@@ -635,7 +647,7 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
             carry = block[d:, d:] - E.T @ E
         return _cholesky(W[-1] + carry) is not None
 
-    def solve(self, states_guess, inputs_guess) -> TrajectorySolution:
+    def solve(self, states_guess, inputs_guess, rollout=False) -> TrajectorySolution:
         """k (S)QP iterations from the guess (x (N+1, n), u (N, m)).
 
         While the program holds only what this class put in it (the counts
@@ -655,13 +667,18 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         and :meth:`linearize` set them); ``last_path`` says which ran. The
         exact-Hessian SQP (``exact_hessian``) always solves the full program,
         whose curvature costs the condensed QP does not hold.
+
+        ``rollout`` says that the guess's states are the nominal rollout of
+        its inputs from x_0, x_{i+1} = f̄(x_i, u_i) (as the MPC's shifted
+        guess is): the first condensed QP then takes only the Jacobians of
+        f̄, its defects being zero.
         """
         X, U = np.asarray(states_guess, float), np.asarray(inputs_guess, float)
         fast = self.condensed and self._fast_path_applies()
         if fast and self.iterations == 1:
             # The real-time iteration: one condensed QP, without the SQP's
             # bookkeeping.
-            solution = self._solve_condensed(X, U)
+            solution = self._solve_condensed(X, U, rollout)
             if solution is not None:
                 self.last_path = "condensed"
                 return solution
@@ -673,7 +690,9 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         for _ in range(self.iterations):
             qps += 1
             X_guess, U_guess = X, U
-            solution = self._solve_condensed(X, U) if fast else None
+            solution = (
+                self._solve_condensed(X, U, rollout and qps == 1) if fast else None
+            )
             if solution is not None:
                 self.last_path = "condensed"
             else:
@@ -749,17 +768,19 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
             and not (self._exposed and self._program_counts() != self._counts)
         )
 
-    def _solve_condensed(self, X, U):
+    def _solve_condensed(self, X, U, rollout=False):
         """One condensed QP about (X, U), or None to solve the full one."""
         start = time.perf_counter()
         N, n, m = self.horizon, self._n, self._m
-        model = self.model
-        F, A, B = model.nominal_linearization_batch(X[:-1], U)
         G = self._sens
         # G[i] = ∂x_{i+1}/∂(1, u): G[i] = A_i G[i−1] + [d_i, 0.., B_i, ..0],
         # d_i = f̄(x̄_i, ū_i) − x̄_{i+1} the defect (zero for a rollout).
         G.fill(0.0)
-        G[:, :, 0] = F - X[1:]
+        if rollout:
+            A, B = self.model.nominal_jacobians_batch(X[:-1], U)
+        else:
+            F, A, B = self.model.nominal_linearization_batch(X[:-1], U)
+            G[:, :, 0] = F - X[1:]
         offset = self._state_lower[0] - X[0]  # zero for a guess rolled out from x_0
         if offset.any():
             G[0, :, 0] += A[0] @ offset
@@ -772,11 +793,10 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         Gamma = Gm[:, 1:]
         x_hat = X[1:] + G[:, :, 0]  # the states for u = ū
         W = self._state_weights_1
-        q, nx = self._reference_gradient, self._nx
-        # ½ the gradient of the state cost at x̂: W x̂ + q_x / 2.
-        y = np.matmul(W, x_hat[:, :, None])[:, :, 0] + 0.5 * q[n:nx].reshape(N, n)
+        # ½ the gradient of the state cost at x̂: W (x̂ − x^r).
+        y = np.matmul(W, (x_hat - self._state_reference[1:])[:, :, None])[:, :, 0]
         # The cost in v = u − ū: ½ vᵀHv + gᵀv + const, with
-        # H = 2 (ΓᵀWΓ + R̄) and g = 2 Γᵀy + 2 R̄ ū + q_u.
+        # H = 2 (ΓᵀWΓ + R̄) and g = 2 Γᵀy + 2 R̄ (ū − u^r).
         if N < _ADJOINT_HORIZON:
             WG = np.matmul(W, G).reshape(N * n, 1 + N * m)
             WG[:, 0] = y.ravel()
@@ -794,7 +814,7 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
             M = np.matmul(B.transpose(0, 2, 1), Y).reshape(N * m, 1 + N * m)
         H = M[:, 1:] + M[:, 1:]
         H += self._input_hessian
-        g = 2.0 * M[:, 0] + self._input_hessian @ U.ravel() + q[nx:]
+        g = 2.0 * M[:, 0] + self._input_hessian @ (U - self._input_reference).ravel()
         lower = (self._input_lower - U).ravel()
         upper = (self._input_upper - U).ravel()
         v = _box_qp(H, g, lower, upper)
@@ -816,13 +836,15 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         )
 
     def _cost(self, states, inputs):
-        """The program's cost at (x, u), as Drake would evaluate it."""
-        z = np.concatenate([states.ravel(), inputs.ravel()])
-        return float(
-            0.5 * (z @ self._tracking_hessian @ z)
-            + self._reference_gradient @ z
-            + self._reference_constant
+        """The program's cost at (x, u), Σ ||x_i − x^r_i||²_{W_i} +
+        ||u_i − u^r_i||²_R, from the errors (no cancellation)."""
+        error = np.concatenate(
+            (
+                (states - self._state_reference).ravel(),
+                (inputs - self._input_reference).ravel(),
+            )
         )
+        return 0.5 * float(error @ (self._tracking_hessian @ error))
 
 
 #: From this horizon on, the condensed Hessian is formed by the adjoint
@@ -849,25 +871,25 @@ def _box_qp(H, g, lower, upper, max_iterations=50):
     conditions hold exactly (to rounding). None if it does not settle within
     ``max_iterations`` or the data are not finite (or the bounds cross).
 
-    When v = 0 (the guess: in the MPC the shifted, clipped previous plan)
-    sits on bounds, the first guess is those bounds; else, or should that
-    not settle, the unconstrained minimizer's violated bounds, and when none
-    is violated (the common case) that minimizer is the answer. The result
-    is computed from the final active set alone, so a guess changes how many
-    iterations it takes, never the bits of the answer.
+    When the unconstrained minimizer is inside the bounds (the common case)
+    it is the answer. Else the first guess is the bounds v = 0 sits on (the
+    guess: in the MPC the shifted, clipped previous plan), if any, and, if
+    none or should that not settle, the minimizer's violated bounds. The
+    result is computed from the final active set alone, so a guess changes
+    how many iterations it takes, never the bits of the answer.
     """
-    if not (upper.min() > 0.0 and lower.max() < 0.0):
-        if (lower > upper).any():
-            return None  # infeasible: the full solve reports it
-        at_upper = upper <= 0.0
-        at_lower = (lower >= 0.0) & ~at_upper
-        v = _box_qp_iterate(H, g, lower, upper, max_iterations, at_upper, at_lower)
-        if v is not None:
-            return v
     v = np.linalg.solve(H, -g)
     # One reduction for the common case (NaN fails it too).
     if (np.minimum(upper - v, v - lower) >= 0.0).all():
         return v
+    if (lower > upper).any():
+        return None  # infeasible: the full solve reports it
+    at_upper = upper <= 0.0
+    at_lower = (lower >= 0.0) & ~at_upper
+    if at_upper.any() or at_lower.any():
+        warm = _box_qp_iterate(H, g, lower, upper, max_iterations, at_upper, at_lower)
+        if warm is not None:
+            return warm
     if not np.isfinite(v).all():
         return None
     none = np.zeros(g.shape, bool)

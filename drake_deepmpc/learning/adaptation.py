@@ -68,8 +68,11 @@ def project_columns(K_bar, bound):
     active = norms > bound
     if not active.any():
         return K_bar * 1.0, active
-    scale = np.where(active, bound / np.where(active, norms, 1.0), 1.0)
-    return K_bar * scale, active
+    if bound > 0.0:
+        # bound / max(norm, bound): the same bits as the form below (exactly
+        # 1 where inactive), in fewer operations.
+        return K_bar * (bound / np.maximum(norms, bound)), active
+    return K_bar * np.where(active, bound / np.where(active, norms, 1.0), 1.0), active
 
 
 def project_columns_l1(K_bar, radius):

@@ -215,7 +215,8 @@ class AdaptiveOutputLayer(LeafSystem):
         K, active = memory.K, False
         # A finite sum proves x finite (half the cost of np.isfinite on this
         # hot path); a sum that overflows is checked entry by entry.
-        if not (math.isfinite(np.sum(x)) or np.isfinite(x).all()):
+        x = np.asarray(x, dtype=float)
+        if not (math.isfinite(x.sum()) or np.isfinite(x).all()):
             # A corrupt measurement: no adaptation, no learning control.
             return LearningStep(
                 np.zeros(self.model.num_inputs),

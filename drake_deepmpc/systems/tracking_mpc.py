@@ -82,9 +82,12 @@ def first_input_bounds(model, learning_control):
     return -model.u_max - learning_control, model.u_max - learning_control
 
 
-def shifted_guess(model, x, learning_control, input_reference, previous, u_bar):
+def shifted_guess(
+    model, x, learning_control, input_reference, previous, u_bar, bounds=None
+):
     """The warm start: the previous plan's inputs shifted by one step (u^r
-    before any plan), clipped into eq. (10) and Ū, rolled out from x with f̄.
+    before any plan), clipped into eq. (10) (``bounds``, when the caller has
+    them: :func:`first_input_bounds`) and Ū, rolled out from x with f̄.
 
     Returns:
         (states (N+1, n), inputs (N, m)).
@@ -93,7 +96,7 @@ def shifted_guess(model, x, learning_control, input_reference, previous, u_bar):
         inputs = np.array(input_reference, dtype=float)
     else:
         inputs = np.concatenate((previous[1][1:], previous[1][-1:]), dtype=float)
-    lower0, upper0 = first_input_bounds(model, learning_control)
+    lower0, upper0 = bounds or first_input_bounds(model, learning_control)
     # np.minimum/np.maximum, not np.clip: the same values at a third of the
     # cost on arrays this small.
     later = inputs[1:]
@@ -266,6 +269,7 @@ class TrackingMPC(LeafSystem):
             An :class:`MpcStep`.
         """
         start = time.perf_counter()
+        x = np.asarray(x, dtype=float)
         # A non-finite u^a never enters the bounds (the layer outputs zero
         # then). No clipping: U − u^a always has width 2 u_max, and the adder
         # applies u^a as it is, so u^a + u^m ∈ U needs the bounds of the very
@@ -276,10 +280,16 @@ class TrackingMPC(LeafSystem):
         if not math.isfinite(ua.sum()):
             ua = np.nan_to_num(ua, nan=0.0, posinf=0.0, neginf=0.0)
         lower0, upper0 = first_input_bounds(self.model, ua)
-        measured = math.isfinite(np.sum(x)) or bool(np.isfinite(x).all())
+        measured = math.isfinite(x.sum()) or bool(np.isfinite(x).all())
         x_guess = x if measured else np.asarray(state_reference[0], dtype=float)
         guess_x, guess_u = shifted_guess(
-            self.model, x_guess, ua, input_reference, previous, self.u_bar
+            self.model,
+            x_guess,
+            ua,
+            input_reference,
+            previous,
+            self.u_bar,
+            (lower0, upper0),
         )
         solution, status = None, STATE_NOT_FINITE
         if measured:
@@ -288,7 +298,7 @@ class TrackingMPC(LeafSystem):
             program.set_input_bounds(0, lower0, upper0)
             program.set_reference(state_reference, input_reference)
             try:
-                solution = program.solve(guess_x, guess_u)
+                solution = program.solve(guess_x, guess_u, rollout=True)
             except (RuntimeError, ValueError):  # a failed sample, not a crash
                 status = SOLVER_RAISED
             else:

@@ -173,10 +173,10 @@ def test_injected_faults_are_survived_and_reported(robot):
     program = mpc.get_program(mpc.GetMyContextFromRoot(context))
     real_solve = program.solve
 
-    def failing_solve(states, inputs):
+    def failing_solve(*args, **kwargs):
         if round(context.get_time() / robot.time_step) in (3, 4, 17):
             raise RuntimeError("injected solver failure")
-        return real_solve(states, inputs)
+        return real_solve(*args, **kwargs)
 
     program.solve = failing_solve
     data = simulate(loop, 35, context)  # T_1 = 10, T_2 = 20, T_3 = 30

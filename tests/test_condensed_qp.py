@@ -186,3 +186,19 @@ def test_the_program_read_after_condensed_solves_holds_every_setters_change(
     np.testing.assert_allclose(
         result.GetSolution(program.u), expected.inputs, atol=TOLERANCE["clarabel"]
     )
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_rollout_hint_changes_nothing_but_the_work(robot, paper_plan, seed):
+    # The MPC's guess is a rollout of f̄, so its defects are zero: with the
+    # hint the QP skips evaluating f̄ and must find the same step.
+    mpc = _mpc(robot, "clarabel")
+    x, ua, xr, ur = _sample(robot, mpc, paper_plan, seed, adversarial=True)
+    hinted, plain = mpc.make_program(), mpc.make_program()
+    guess = _set_up(mpc, hinted, x, ua, xr, ur)
+    _set_up(mpc, plain, x, ua, xr, ur)
+    a, b = hinted.solve(*guess, rollout=True), plain.solve(*guess)
+    assert hinted.last_path == plain.last_path == "condensed"
+    np.testing.assert_allclose(a.inputs, b.inputs, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a.states, b.states, rtol=0, atol=1e-12)
+    assert a.cost == pytest.approx(b.cost, rel=1e-12)

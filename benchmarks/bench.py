@@ -73,23 +73,89 @@ def _stats(seconds):
     return float(np.median(ms)), float(np.percentile(ms, 99)), float(np.max(ms))
 
 
-def controller_steps(steps):
-    """1 and 3: per-step time and accuracy of each mode, Deep MPC, N = 10."""
-    rows, reference = [], None
-    for label, *mode in MODES:
-        config = _config(*mode)
-        model = make_skid_steer(config.model)
-        result = run_plain_loop(model, config.controller, steps)
-        if reference is None:
-            reference = result.states
+#: Sections 1 and 5 run this many rounds, each of the CasADi peer and of
+#: every mode, so that a slow spell of this (shared, virtual) machine falls on
+#: the peer and on ours alike.
+ROUNDS = 3
+
+
+def _pooled(per_round):
+    """(median of the rounds' medians, p99, max over every sample) in ms."""
+    every = 1e3 * np.concatenate([np.asarray(r) for r in per_round])
+    median = 1e3 * float(np.median([np.median(r) for r in per_round]))
+    return median, float(np.percentile(every, 99)), float(np.max(every))
+
+
+def _peer_run(model, config, plan, steps):
+    """5: the tracking OCP on CasADi + IPOPT, tube MPC loop: (seconds per
+    sample, failures, states)."""
+    mpc = config.controller.mpc
+    peer = CasadiTrackingMpc(
+        model,
+        mpc.horizon,
+        np.diag(mpc.state_weights),
+        np.diag(mpc.input_weights),
+        np.diag(mpc.terminal_weights),
+        model.u_max - config.controller.learning_authority,
+    )
+    x, previous, seconds, states, failures = model.initial_state.copy(), None, [], [], 0
+    ua = np.zeros(model.num_inputs)
+    for t in range(steps):
+        xr, ur = reference_preview(plan, t, mpc.horizon)
+        start = time.perf_counter()
+        u, previous, ok, _ = peer.solve(x, ua, xr, ur, previous)
+        seconds.append(time.perf_counter() - start)
+        failures += not ok
+        states.append(x)
+        x = model.true_dynamics(x, u)
+    return seconds, failures, np.array(states)
+
+
+def paired_rounds(steps, rounds=ROUNDS):
+    """1, 3 and 5 in ``rounds`` rounds: in each, the CasADi peer's tube MPC
+    loop, then every mode's Deep MPC loop (1, 3: step time and accuracy) and
+    tube MPC loop (5: against the peer). Times are the medians of the rounds'
+    medians (p99 and max over every round's samples); a ratio to the peer is
+    taken within each round, then its median over the rounds.
+
+    Returns:
+        (rows of 1, the peer's (median, p99, max) and failures, {mode: (MPC
+        (median, p99, max), states, ratio)} of 5, {mode: Deep MPC step over
+        the peer's MPC step}).
+    """
+    config = _config(*MODES[0][1:])
+    model = make_skid_steer(config.model)
+    plan = ReferenceGovernor(model, config.controller).plan(
+        model.initial_state, model.state_setpoint
+    )
+    peer_seconds, deep, tube = [], {}, {}
+    for _ in range(rounds):
+        seconds, peer_failures, peer_states = _peer_run(model, config, plan, steps)
+        peer_seconds.append(seconds)
+        for label, *mode in MODES:
+            controller = _config(*mode).controller
+            deep.setdefault(label, []).append(run_plain_loop(model, controller, steps))
+            tube.setdefault(label, []).append(
+                run_plain_loop(model, controller, steps, learning=False)
+            )
+    peer_medians = np.array([np.median(r) for r in peer_seconds])
+
+    def ratio(results, times):
+        return float(
+            np.median(np.array([np.median(times(r)) for r in results]) / peer_medians)
+        )
+
+    rows, reference = [], deep[MODES[0][0]][0].states
+    for label, results in deep.items():
+        result = results[0]  # the rounds differ only in their times
         error = result.states - result.reference_states
         rows.append(
             {
                 "mode": label,
-                "step": _stats(result.controller_step_times()),
-                "mpc": _stats(result.times["mpc"]),
-                "adaptation": _stats(result.times["adaptation"]),
-                "buffer": _stats(result.times["buffer"]),
+                "step": _pooled([r.controller_step_times() for r in results]),
+                "mpc": _pooled([r.times["mpc"] for r in results]),
+                "adaptation": _pooled([r.times["adaptation"] for r in results]),
+                "buffer": _pooled([r.times["buffer"] for r in results]),
                 "tracking_rms": float(np.sqrt(np.mean(np.sum(error**2, axis=1)))),
                 "distance_to_nlp": float(
                     np.sqrt(np.mean(np.sum((result.states - reference) ** 2, axis=1)))
@@ -97,7 +163,19 @@ def controller_steps(steps):
                 "failures": result.mpc_failures,
             }
         )
-    return rows
+    ours = {
+        label: (
+            _pooled([r.times["mpc"] for r in results]),
+            results[0].states[:-1],
+            ratio(results, lambda r: r.times["mpc"]),
+        )
+        for label, results in tube.items()
+    }
+    deep_ratios = {
+        label: ratio(results, lambda r: r.controller_step_times())
+        for label, results in deep.items()
+    }
+    return rows, (_pooled(peer_seconds), peer_failures, peer_states), ours, deep_ratios
 
 
 def horizon_scaling(steps, horizons=(10, 20, 40, 80)):
@@ -124,42 +202,6 @@ def paper_experiment_wall_time():
             walls.append(time.perf_counter() - start)
         out[label] = float(np.median(walls))
     return out
-
-
-def casadi_peer(steps):
-    """5: the tracking OCP on CasADi + IPOPT against ours, tube MPC loop."""
-    config = _config(*MODES[0][1:])
-    model = make_skid_steer(config.model)
-    mpc = config.controller.mpc
-    u_bar = model.u_max - config.controller.learning_authority
-    peer = CasadiTrackingMpc(
-        model,
-        mpc.horizon,
-        np.diag(mpc.state_weights),
-        np.diag(mpc.input_weights),
-        np.diag(mpc.terminal_weights),
-        u_bar,
-    )
-    plan = ReferenceGovernor(model, config.controller).plan(
-        model.initial_state, model.state_setpoint
-    )
-    x, previous, seconds, states, failures = model.initial_state.copy(), None, [], [], 0
-    ua = np.zeros(model.num_inputs)
-    for t in range(steps):
-        xr, ur = reference_preview(plan, t, mpc.horizon)
-        start = time.perf_counter()
-        u, previous, ok, _ = peer.solve(x, ua, xr, ur, previous)
-        seconds.append(time.perf_counter() - start)
-        failures += not ok
-        states.append(x)
-        x = model.true_dynamics(x, u)
-    ours = {}
-    for label, *mode in MODES:
-        controller = _config(*mode).controller
-        result = run_plain_loop(model, controller, steps, learning=False)
-        ours[label] = (_stats(result.times["mpc"]), result.states[:-1])
-    peer_states = np.array(states)
-    return _stats(seconds), failures, ours, peer_states
 
 
 def diagram_deadlines(steps):
@@ -332,21 +374,26 @@ def machine():
 
 def report(steps, scaling_steps, soak_samples):
     lines = [f"Machine: {machine()}", ""]
-    rows = controller_steps(steps)
+    rows, peer, ours, deep_ratios = paired_rounds(steps)
+    (peer_median, peer_p99, peer_max), peer_failures, peer_states = peer
     lines += [
-        f"## 1, 3. Deep MPC controller step, N = 10, {steps} samples (u^a_max = 0.6)",
+        f"## 1, 3. Deep MPC controller step, N = 10, {steps} samples (u^a_max = 0.6), {ROUNDS} rounds",
         "",
-        "Plain-loop computation (adaptation + buffer + MPC; training is off the loop):",
+        "Plain-loop computation (adaptation + buffer + MPC; training is off the loop). "
+        f"Medians are the medians of {ROUNDS} rounds' medians, p99 and max over all "
+        "their samples; each round also ran the CasADi peer of section 5, and the last "
+        "column is the step's median over the peer's in the same round (median over "
+        "the rounds).",
         "",
         "| mode | step median [ms] | p99 | max | MPC median | adaptation median |"
-        " buffer median | tracking_rms | RMS distance to NLP | MPC failures |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        " buffer median | step / CasADi | tracking_rms | RMS distance to NLP | MPC failures |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for r in rows:
         lines.append(
             f"| {r['mode']} | {r['step'][0]:.3f} | {r['step'][1]:.3f} | {r['step'][2]:.3f} | {r['mpc'][0]:.3f} "
-            f"| {r['adaptation'][0]:.3f} | {r['buffer'][0]:.3f} | {r['tracking_rms']:.6f} "
-            f"| {r['distance_to_nlp']:.2e} | {r['failures']} |"
+            f"| {r['adaptation'][0]:.3f} | {r['buffer'][0]:.3f} | {deep_ratios[r['mode']]:.3f} "
+            f"| {r['tracking_rms']:.6f} | {r['distance_to_nlp']:.2e} | {r['failures']} |"
         )
     nlp_rms = rows[0]["tracking_rms"]
     lines.append("")
@@ -384,20 +431,19 @@ def report(steps, scaling_steps, soak_samples):
     lines += [f"| {label} | {wall:.2f} |" for label, wall in walls.items()]
     lines.append("")
 
-    (peer_median, peer_p99, peer_max), peer_failures, ours, peer_states = casadi_peer(
-        steps
-    )
     lines += [
-        f"## 5. Peer: the same tracking OCP on CasADi + IPOPT (exact Hessian), tube MPC, {steps} samples",
+        f"## 5. Peer: the same tracking OCP on CasADi + IPOPT (exact Hessian), tube MPC, {steps} samples, {ROUNDS} rounds",
+        "",
+        f"In the rounds of section 1; the ratio is taken within each round (median over the {ROUNDS}).",
         "",
         "| solver | MPC step median [ms] | p99 [ms] | max [ms] | ratio to CasADi/IPOPT | RMS distance to CasADi trajectory |",
         "| --- | ---: | ---: | ---: | ---: | ---: |",
         f"| CasADi + IPOPT | {peer_median:.3f} | {peer_p99:.3f} | {peer_max:.3f} | 1.00 | 0 |",
     ]
-    for label, ((median, p99, worst), states) in ours.items():
+    for label, ((median, p99, worst), states, ratio) in ours.items():
         distance = np.sqrt(np.mean(np.sum((states - peer_states) ** 2, axis=1)))
         lines.append(
-            f"| {label} | {median:.3f} | {p99:.3f} | {worst:.3f} | {median / peer_median:.3f} | {distance:.2e} |"
+            f"| {label} | {median:.3f} | {p99:.3f} | {worst:.3f} | {ratio:.3f} | {distance:.2e} |"
         )
     lines.append(f"\nCasADi/IPOPT failures: {peer_failures}")
     lines.append("")
@@ -479,20 +525,20 @@ def report(steps, scaling_steps, soak_samples):
         "",
     ]
     lines += targets(
-        rows, table, horizons, walls, peer_median, ours, deadlines, ratios, startup,
+        rows, table, horizons, walls, ours, deep_ratios, deadlines, ratios, startup,
         soak_figures,
     )  # fmt: skip
     return "\n".join(lines)
 
 
 def targets(
-    rows, table, horizons, walls, peer_median, ours, deadlines, ratios, startup, soaked
+    rows, table, horizons, walls, ours, deep_ratios, deadlines, ratios, startup, soaked
 ):
     """The real-time issue's targets, each judged on this run's numbers."""
     by_mode = {r["mode"]: r for r in rows}
     rt, nlp = by_mode["rt-clarabel"], by_mode["nlp-snopt"]
     rms_change = 100 * (rt["tracking_rms"] - nlp["tracking_rms"]) / nlp["tracking_rms"]
-    ratio = {label: median / peer_median for label, ((median, *_), _) in ours.items()}
+    ratio = {label: r for label, (_, _, r) in ours.items()}
     exact = {label: r for label, r in ratio.items() if label.startswith("nlp")}
     growth = {
         label: table[(label, horizons[-1])][0] / table[(label, horizons[0])][0]
@@ -515,7 +561,9 @@ def targets(
         f"{deadlines['rt-clarabel']['max']:.3f} ms, training overruns "
         f"{deadlines['rt-clarabel']['overruns']}: {verdict(real_time_misses == 0)}.",
         f"- Real-time Deep MPC step median <= 0.25 ms at N = 10: {rt['step'][0]:.3f} ms, "
-        f"{verdict(rt['step'][0] <= 0.25)}.",
+        f"{verdict(rt['step'][0] <= 0.25)}; as a ratio to the CasADi peer in the same "
+        f"rounds (the issue's <= 0.1x): {deep_ratios['rt-clarabel']:.3f}, "
+        f"{verdict(deep_ratios['rt-clarabel'] <= 0.1)}.",
         f"- Real-time MPC <= 0.1x CasADi/IPOPT: ratio {ratio['rt-clarabel']:.3f}, "
         f"{verdict(ratio['rt-clarabel'] <= 0.1)}.",
         f"- Real-time tracking_rms within 1 % of the exact NLP: {rms_change:+.3f} %, "

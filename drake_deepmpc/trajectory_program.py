@@ -433,6 +433,16 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
     inputs are optimal and no state bound is active), each later one the
     previous QP's duals of the linearized dynamics.
 
+    Condensed (see :meth:`solve`), the exact SQP's QP is the same problem on
+    the linearized dynamics' solution set, where the ρ term vanishes: its
+    Hessian in the inputs, the tracking cost's plus Σ_i T_iᵀ D_i T_i
+    (T_i = ∂(x_i, u_i)/∂u), must be positive definite by itself, as it is near
+    a strict local minimum (the same second-order condition). Where its
+    Cholesky factorization fails, that QP is solved in full, with ρ and the
+    clipping above. The condensed QP's λ are the adjoint recursion on its own
+    gradient at its solution, the curvature's included (the QP's duals: no
+    bound constrains x_1..x_N).
+
     Args:
         model, horizon, Q, R, Qf: As for :class:`TrajectoryProgram`.
         solver: "osqp" or "clarabel".
@@ -502,9 +512,10 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
             self._curvature = None  # (blocks, linear, constants) of the costs
             self.penalty = np.nan  # ρ of the last set_curvature
             self.clipped = False  # whether it fell back to clipping
+            self._condensed_terms = None  # (A, D, X̄, Ū) of the last condensed QP
         #: Solve by condensing when the program is still the package's own
         #: (see :meth:`solve`); False always solves the full program.
-        self.condensed = not self.exact_hessian
+        self.condensed = True
         #: "condensed" or "full": how the last QP was solved.
         self.last_path = None
         self._counts = self._program_counts()
@@ -516,6 +527,12 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         self._diag = np.arange(N)
         self._state_weights_1 = np.ascontiguousarray(self._state_weights[1:])
         self._input_hessian = np.kron(np.eye(N), 2.0 * self._input_weight)
+        # The exact SQP's stage variables w_i = (x_i, u_i) as functions of the
+        # condensed QP's v: δw_i = T_i v + t_i, T_i = [Γ_i; E_i] (Γ_0 = 0: x_0
+        # is pinned; E_i picks v_i).
+        self._stage_map = np.zeros((N, n + m, N * m))
+        for i in range(N):
+            self._stage_map[i, n:, i * m : (i + 1) * m] = np.eye(m)
 
     def linearize(self, states, inputs):
         """Sets the dynamics' linearization about x̄ (N+1, n), ū (N, m)."""
@@ -664,9 +681,8 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         :meth:`set_reference`) stored: change the package's own bindings
         through them, or set ``condensed`` = False. A condensed solve leaves
         the ``dynamics`` binding's coefficients as they were (the full solve
-        and :meth:`linearize` set them); ``last_path`` says which ran. The
-        exact-Hessian SQP (``exact_hessian``) always solves the full program,
-        whose curvature costs the condensed QP does not hold.
+        and :meth:`linearize` set them), and so the exact SQP's curvature
+        costs; ``last_path`` says which ran (the last QP's path).
 
         ``rollout`` says that the guess's states are the nominal rollout of
         its inputs from x_0, x_{i+1} = f̄(x_i, u_i) (as the MPC's shifted
@@ -683,24 +699,26 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
                 self.last_path = "condensed"
                 return solution
         total = 0.0
-        multipliers, rho, previous_step = None, None, np.inf
-        if self.exact_hessian:
-            pins = self._pins()
+        multipliers, rho, previous_step, pins = None, None, np.inf, None
         qps = 0
         for _ in range(self.iterations):
             qps += 1
             X_guess, U_guess = X, U
-            solution = (
-                self._solve_condensed(X, U, rollout and qps == 1) if fast else None
-            )
+            solution = None
+            if fast:
+                solution = self._solve_condensed(
+                    X, U, rollout and qps == 1, multipliers
+                )
             if solution is not None:
                 self.last_path = "condensed"
+                self.clipped = False
             else:
                 guess = np.concatenate([X.ravel(), U.ravel()])
                 self.linearize(X, U)
                 if self.exact_hessian:
                     if multipliers is None:
                         multipliers = self.adjoint_multipliers(X)
+                    pins = pins or self._pins()
                     # Start the search for ρ below the last iteration's (ρ is
                     # at most 4x larger than needed; a larger ρ costs accuracy).
                     self._set_curvature(X, U, multipliers, pins, rho and rho / 4.0)
@@ -713,7 +731,7 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
             if not solution.success:
                 break
             X, U = solution.states, solution.inputs
-            if self.exact_hessian:
+            if self.exact_hessian and self.last_path == "full":
                 multipliers = result.GetDualSolution(self.dynamics).reshape(
                     self.horizon, self._n
                 )
@@ -734,6 +752,8 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
             ):
                 break
             previous_step = step
+            if self.exact_hessian and self.last_path == "condensed":
+                multipliers = self._condensed_multipliers(solution)
         solution.solve_time = total
         solution.iterations = qps
         return solution
@@ -768,8 +788,10 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
             and not (self._exposed and self._program_counts() != self._counts)
         )
 
-    def _solve_condensed(self, X, U, rollout=False):
-        """One condensed QP about (X, U), or None to solve the full one."""
+    def _solve_condensed(self, X, U, rollout=False, multipliers=None):
+        """One condensed QP about (X, U), or None to solve the full one; for
+        the exact SQP with the Lagrangian's Hessian at ``multipliers`` (from
+        the guess when None)."""
         start = time.perf_counter()
         N, n, m = self.horizon, self._n, self._m
         G = self._sens
@@ -815,6 +837,24 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         H = M[:, 1:] + M[:, 1:]
         H += self._input_hessian
         g = 2.0 * M[:, 0] + self._input_hessian @ (U - self._input_reference).ravel()
+        if self.exact_hessian:
+            if multipliers is None:
+                multipliers = self._adjoint(A, self._state_gradient(X))
+            D = self.model.nominal_hessians_batch(X[:-1], U, multipliers)
+            T = self._stage_map
+            T[1:, :n, :] = G[:-1, :, 1:]
+            offsets = np.zeros((N, n + m))  # t_i: δx_i at v = 0
+            offsets[0, :n] = offset
+            offsets[1:, :n] = G[:-1, :, 0]
+            DT = np.matmul(D, T).reshape(-1, N * m)
+            # + ½ Σ (T_i v + t_i)ᵀ D_i (T_i v + t_i). On the condensed
+            # (feasible) set the full QP's ρ-penalty is zero: the reduced
+            # Hessian must be positive definite itself, as it is near a
+            # strict local minimum; else the full QP convexifies or clips.
+            H += T.reshape(-1, N * m).T @ DT
+            g += DT.T @ offsets.ravel()
+            if _cholesky(H) is None:
+                return None
         lower = (self._input_lower - U).ravel()
         upper = (self._input_upper - U).ravel()
         v = _box_qp(H, g, lower, upper)
@@ -825,6 +865,10 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         states[0] = self._state_lower[0]
         states[1:] = x_hat + (Gamma @ v).reshape(N, n)
         cost = self._cost(states, inputs)
+        if self.exact_hessian:
+            # What the QP's multipliers are computed from, should another QP
+            # follow (:meth:`_condensed_multipliers`).
+            self._condensed_terms = (A, D, X, U)
         elapsed = time.perf_counter() - start
         return TrajectorySolution(
             states=states,
@@ -834,6 +878,32 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
             cost=cost,
             solve_time=elapsed,
         )
+
+    def _condensed_multipliers(self, solution):
+        """The condensed exact QP's λ: the adjoint recursion on its gradient
+        in x_1..x_N, the tracking cost's plus the curvature's of stages
+        1..N−1 about the QP's linearization point."""
+        A, D, X, U = self._condensed_terms
+        states, inputs = solution.states, solution.inputs
+        n = self._n
+        gradient = self._state_gradient(states)
+        stage = np.concatenate([states[:-1] - X[:-1], inputs - U], axis=1)
+        gradient[:-1] += np.matmul(D[1:, :n], stage[1:, :, None])[:, :, 0]
+        return self._adjoint(A, gradient)
+
+    def _state_gradient(self, states):
+        """∇ of the tracking cost in x_1..x_N at ``states``: (N, n)."""
+        error = (states[1:] - self._state_reference[1:])[:, :, None]
+        return 2.0 * np.matmul(self._state_weights_1, error)[:, :, 0]
+
+    def _adjoint(self, A, gradient):
+        """λ (N, n) with gradient_{k−1} = λ_{k−1} − A_kᵀ λ_k for x_1..x_N
+        (``gradient`` (N, n)), Drake's sign convention ∇J = ∇cᵀλ."""
+        lam = np.empty_like(gradient)
+        lam[-1] = gradient[-1]
+        for k in range(self.horizon - 1, 0, -1):
+            lam[k - 1] = gradient[k - 1] + A[k].T @ lam[k]
+        return lam
 
     def _cost(self, states, inputs):
         """The program's cost at (x, u), Σ ||x_i − x^r_i||²_{W_i} +

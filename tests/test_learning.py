@@ -57,13 +57,30 @@ def test_projection_keeps_columns_within_the_bound(values, bound):
     K, active = project_columns(K_bar, bound)
     norms = np.linalg.norm(K, axis=0)
     assert np.all(norms <= bound * (1 + 1e-12))
-    inside = np.linalg.norm(K_bar, axis=0) <= bound
+    # Inside up to rounding (see the next test), the column is kept as it is.
+    inside = np.linalg.norm(K_bar, axis=0) <= bound * (1 + 20 * np.finfo(float).eps)
     np.testing.assert_array_equal(K[:, inside], K_bar[:, inside])  # identity inside
     np.testing.assert_array_equal(active, ~inside)
     # A scaled column keeps its direction and lands on the bound.
     for i in np.flatnonzero(active):
         expected = K_bar[:, i] * bound / np.linalg.norm(K_bar[:, i])
         np.testing.assert_allclose(K[:, i], expected)
+
+
+@pytest.mark.parametrize("kind", ["paper", "l1"])
+def test_projecting_twice_changes_no_bit(kind):
+    # A projected column lies on the boundary only up to rounding; a second
+    # projection (e.g. of a network handed to the next episode) must keep it.
+    projection = make_projection(kind, 0.6, 2, 4)
+    rng = np.random.default_rng(1)
+    moved = 0
+    for _ in range(500):
+        K, active = projection.project(rng.normal(scale=2.0, size=(5, 2)))
+        moved += int(active.any())
+        again, active_again = projection.project(K)
+        np.testing.assert_array_equal(again, K)
+        assert not active_again.any()
+    assert moved > 400
 
 
 def test_features_start_with_one_and_are_bounded():

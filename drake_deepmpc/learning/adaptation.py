@@ -25,6 +25,14 @@ import numpy as np
 PROJECTIONS = ("paper", "l1")
 
 
+def _rounding(rows):
+    """A column that a projection put on the boundary has its norm there
+    only up to the rounding of its ``rows`` terms; within this factor of the
+    bound it counts as inside, so that projecting twice changes nothing (a
+    network handed to a controller with the same set is taken bit for bit)."""
+    return 1.0 + 4.0 * rows * np.finfo(float).eps
+
+
 def projection_bound(ua_max, num_inputs, num_tanh):
     """Eq. (16): W̄_i = u^a_max / sqrt(n_u (1 + 0.25 n_2)), the same for every
     column i of K.
@@ -65,13 +73,9 @@ def project_columns(K_bar, bound):
     """
     # np.linalg.norm's own arithmetic for axis=0, without its overhead.
     norms = np.sqrt(np.add.reduce(K_bar * K_bar, axis=0))
-    active = norms > bound
+    active = norms > bound * _rounding(K_bar.shape[0])
     if not active.any():
         return K_bar * 1.0, active
-    if bound > 0.0:
-        # bound / max(norm, bound): the same bits as the form below (exactly
-        # 1 where inactive), in fewer operations.
-        return K_bar * (bound / np.maximum(norms, bound)), active
     return K_bar * np.where(active, bound / np.where(active, norms, 1.0), 1.0), active
 
 
@@ -83,7 +87,7 @@ def project_columns_l1(K_bar, radius):
         (K, active): the projected matrix and, per column, whether it moved.
     """
     K = np.array(K_bar, dtype=float)
-    active = np.abs(K).sum(axis=0) > radius
+    active = np.abs(K).sum(axis=0) > radius * _rounding(K.shape[0])
     for i in np.flatnonzero(active):
         column = K[:, i]
         magnitudes = np.sort(np.abs(column))[::-1]

@@ -76,7 +76,7 @@ class TrackingMpcConfig:
     state_weights: list[float] = field(default_factory=lambda: [0.5, 2, 1, 0.5, 5])
     input_weights: list[float] = field(default_factory=lambda: [1.0, 1.0])
     terminal_weights: list[float] = field(default_factory=lambda: [1e5] * 5)
-    # Exact: sqp (SQP with the exact Hessian, ≈ 5 ms a sample), snopt, ipopt;
+    # Exact: sqp (SQP with the exact Hessian, ≈ 1.5 ms a sample), snopt, ipopt;
     # real-time QP: clarabel, osqp.
     solver: str = "sqp"
     max_iterations: int = 500  # NLP solver iterations

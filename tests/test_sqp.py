@@ -246,3 +246,40 @@ def test_stagewise_convexity_check_agrees_with_the_dense_one(robot):
         blocks = indefinite + shift * np.eye(d)
         assert program._dense_positive_definite(blocks) is expected
         assert program._stagewise_positive_definite(blocks) is expected
+
+
+@pytest.mark.parametrize("t, seed", [(0, 0), (20, 2), (60, 4)])
+def test_condensed_exact_sqp_is_the_full_one(robot, paper_plan, exact_sqp, t, seed):
+    # The condensed QPs (the curvature in the inputs' Hessian, λ from the
+    # adjoint recursion) take the same SQP steps as Clarabel on the full QPs.
+    x, ua, xr, ur = _sample(paper_plan, t, seed)
+    fast, full = exact_sqp.make_program(), exact_sqp.make_program()
+    full.condensed = False
+    a = exact_sqp.solve(x, ua, xr, ur, None, fast)
+    b = exact_sqp.solve(x, ua, xr, ur, None, full)
+    assert (fast.last_path, full.last_path) == ("condensed", "full")
+    assert a.solved and b.solved and a.iterations == b.iterations
+    np.testing.assert_allclose(a.inputs, b.inputs, atol=2e-5)
+    assert a.cost == pytest.approx(b.cost, rel=1e-9)
+
+
+def test_condensed_multipliers_are_drakes_duals(robot, paper_plan, exact_sqp):
+    x, ua, xr, ur = _sample(paper_plan, 20, 5)
+    fast, full = exact_sqp.make_program(), exact_sqp.make_program()
+    full.condensed = False
+    for program in (fast, full):
+        program.set_state_bounds(0, x, x)
+        program.set_input_bounds(0, *first_input_bounds(robot, ua))
+        program.set_reference(xr, ur)
+    guess = shifted_guess(robot, x, ua, ur, None, exact_sqp.u_bar)
+    fast.iterations = full.iterations = 1  # one QP from the guess's λ
+    condensed = fast.solve(*guess)
+    full.solve(*guess)
+    assert fast.last_path == "condensed"
+    lam = fast._condensed_multipliers(condensed)
+    full_solution = full._solve_with_result(
+        full._solver, full._options, np.concatenate([g.ravel() for g in guess])
+    )[1]
+    duals = full_solution.GetDualSolution(full.dynamics).reshape(10, 5)
+    assert np.max(np.abs(duals)) > 1.0
+    np.testing.assert_allclose(lam, duals, rtol=1e-4, atol=1e-4)

@@ -128,10 +128,11 @@ def paired_rounds(steps, rounds=ROUNDS):
     plan = ReferenceGovernor(model, config.controller).plan(
         model.initial_state, model.state_setpoint
     )
-    peer_seconds, deep, tube = [], {}, {}
+    peer_seconds, deep, tube, peer_failures = [], {}, {}, 0
     for _ in range(rounds):
-        seconds, peer_failures, peer_states = _peer_run(model, config, plan, steps)
+        seconds, failures, peer_states = _peer_run(model, config, plan, steps)
         peer_seconds.append(seconds)
+        peer_failures += failures
         for label, *mode in MODES:
             controller = _config(*mode).controller
             deep.setdefault(label, []).append(run_plain_loop(model, controller, steps))
@@ -445,7 +446,7 @@ def report(steps, scaling_steps, soak_samples):
         lines.append(
             f"| {label} | {median:.3f} | {p99:.3f} | {worst:.3f} | {ratio:.3f} | {distance:.2e} |"
         )
-    lines.append(f"\nCasADi/IPOPT failures: {peer_failures}")
+    lines.append(f"\nCasADi/IPOPT failures (all rounds): {peer_failures}")
     lines.append("")
 
     deadlines, samples = diagram_deadlines(steps)

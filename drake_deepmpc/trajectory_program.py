@@ -148,10 +148,11 @@ class _TrajectoryProgramBase:
         self._reference_terms = (np.zeros(self._nx + N * m), 0.0)
         self._x0_pinned, self._bounded_states = False, set()
         # The setters write the flat arrays above; the program's bindings are
-        # brought up to date only when someone reads them or a Drake solver
-        # runs (:meth:`_sync`), so that a condensed solve pays for no update
-        # it never reads. ``_exposed``: someone read ``prog``, and may have
-        # added to it.
+        # brought up to date only when a Drake solver runs or someone reads
+        # them (:meth:`_sync`), so that a condensed solve pays for no update
+        # it never reads. ``_exposed``: someone read ``prog`` or a binding,
+        # may hold it and may have added to the program; from then on every
+        # setter updates the bindings at once.
         self._bounds_stale = self._reference_stale = self._exposed = False
         # The box bounds on every x_i and u_i, one binding (so that a solve's
         # check of the program's bindings stays short).
@@ -198,23 +199,26 @@ class _TrajectoryProgramBase:
     def prog(self):
         """The `MathematicalProgram`, with every setter's change applied.
         Add to it to extend the problem: every later solve solves it whole."""
-        self._sync()
-        self._exposed = True
+        self._expose()
         return self._prog
 
     @property
     def bounds(self):
         """The binding of the box bounds on every x_i and u_i (change them
         through :meth:`set_state_bounds` and :meth:`set_input_bounds`)."""
-        self._sync()
+        self._expose()
         return self._bounds
 
     @property
     def reference_cost(self):
         """The linear cost that carries the reference (change it through
         :meth:`set_reference`)."""
-        self._sync()
+        self._expose()
         return self._reference_cost
+
+    def _expose(self):
+        self._exposed = True
+        self._sync()
 
     def _sync(self):
         if self._bounds_stale:
@@ -240,6 +244,8 @@ class _TrajectoryProgramBase:
         """Box bounds on x_i."""
         self._state_lower[i], self._state_upper[i] = lower, upper
         self._bounds_stale = True
+        if self._exposed:
+            self._sync()
         # Whether the bounds leave a condensable QP: x_0 pinned to finite
         # values and no x_i, i >= 1, bounded (see LinearizedTrajectoryProgram).
         if i == 0:
@@ -259,6 +265,8 @@ class _TrajectoryProgramBase:
         """Box bounds on u_i."""
         self._input_lower[i], self._input_upper[i] = lower, upper
         self._bounds_stale = True
+        if self._exposed:
+            self._sync()
 
     def set_reference(self, state_reference, input_reference):
         """The tracked trajectory: x^r (N+1, n) and u^r (N, m)."""
@@ -266,6 +274,8 @@ class _TrajectoryProgramBase:
         self._input_reference = np.array(input_reference, float)
         self._reference_terms = None
         self._reference_stale = True
+        if self._exposed:
+            self._sync()
 
     def _reference_linear_cost(self):
         """(gradient, constant) of the cost's reference terms."""
@@ -511,8 +521,9 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
             ).ravel()
             self._curvature = None  # (blocks, linear, constants) of the costs
             self.penalty = np.nan  # ρ of the last set_curvature
-            self.clipped = False  # whether it fell back to clipping
             self._condensed_terms = None  # (A, D, X̄, Ū) of the last condensed QP
+        #: Whether the exact SQP's last full QP clipped its curvature.
+        self.clipped = False
         #: Solve by condensing when the program is still the package's own
         #: (see :meth:`solve`); False always solves the full program.
         self.condensed = True
@@ -686,8 +697,8 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
 
         ``rollout`` says that the guess's states are the nominal rollout of
         its inputs from x_0, x_{i+1} = f̄(x_i, u_i) (as the MPC's shifted
-        guess is): the first condensed QP then takes only the Jacobians of
-        f̄, its defects being zero.
+        guess, ``model.nominal_rollout``, is): the first condensed QP then
+        takes only the Jacobians of f̄, its defects being zero.
         """
         X, U = np.asarray(states_guess, float), np.asarray(inputs_guess, float)
         fast = self.condensed and self._fast_path_applies()
@@ -696,8 +707,9 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
             # bookkeeping.
             solution = self._solve_condensed(X, U, rollout)
             if solution is not None:
-                self.last_path = "condensed"
+                self.last_path, self.clipped = "condensed", False
                 return solution
+            fast = False  # the same QP would fail again: solve it in full
         total = 0.0
         multipliers, rho, previous_step, pins = None, None, np.inf, None
         qps = 0

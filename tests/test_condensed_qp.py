@@ -202,3 +202,26 @@ def test_the_rollout_hint_changes_nothing_but_the_work(robot, paper_plan, seed):
     np.testing.assert_allclose(a.inputs, b.inputs, rtol=0, atol=1e-12)
     np.testing.assert_allclose(a.states, b.states, rtol=0, atol=1e-12)
     assert a.cost == pytest.approx(b.cost, rel=1e-12)
+
+
+def test_a_held_program_sees_every_later_setter(robot, paper_plan):
+    # Once read, the program may be held: the setters then update it at once.
+    mpc = _mpc(robot, "clarabel")
+    program = mpc.make_program()
+    held = program.prog
+    x, ua, xr, ur = _sample(robot, mpc, paper_plan, 1, adversarial=True)
+    _set_up(mpc, program, x, ua, xr, ur)
+    reference = mpc.make_program()
+    _set_up(mpc, reference, x, ua, xr, ur)
+    box, expected_box = (
+        held.bounding_box_constraints()[0].evaluator(),
+        reference.bounds.evaluator(),
+    )
+    np.testing.assert_array_equal(box.lower_bound(), expected_box.lower_bound())
+    np.testing.assert_array_equal(box.upper_bound(), expected_box.upper_bound())
+    cost, expected_cost = (
+        held.linear_costs()[0].evaluator(),
+        reference.reference_cost.evaluator(),
+    )
+    np.testing.assert_array_equal(cost.a(), expected_cost.a())
+    assert cost.b() == expected_cost.b()

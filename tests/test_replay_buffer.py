@@ -232,3 +232,12 @@ def test_state_selection_ignores_the_hidden_parameters(robot):
     view = BufferDiagnostics(buffer.GetOutputPort("buffer_diagnostics").Eval(connected))
     phi = network.features_rows(params, expected.states)
     assert view.sigma_min_features == rank_margin(phi)
+
+
+def test_a_scalar_state_and_label_are_recorded_as_rows():
+    # n = m = 1 given as scalars, as np.vstack took them.
+    contents = BufferContents(np.zeros((0, 1)), np.zeros((0, 1)), None)
+    for x, label in ((0.5, -1.0), (1.5, 2.0)):
+        contents = record(contents, x, label, capacity=4, threshold=1e-3)
+    np.testing.assert_array_equal(contents.states, [[0.5], [1.5]])
+    np.testing.assert_array_equal(contents.labels, [[-1.0], [2.0]])

@@ -71,6 +71,7 @@ def project_columns(K_bar, bound):
         (K, active): the projected matrix and, per column, whether it was
         scaled.
     """
+    K_bar = np.asarray(K_bar, dtype=float)
     # np.linalg.norm's own arithmetic for axis=0, without its overhead.
     norms = np.sqrt(np.add.reduce(K_bar * K_bar, axis=0))
     active = norms > bound * _rounding(K_bar.shape[0])

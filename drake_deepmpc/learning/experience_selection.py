@@ -24,7 +24,7 @@ def is_novel(z, z_last, threshold):
         return True
     # np.sum and np.linalg.norm's own arithmetic, without their overhead.
     step = z - z_last
-    return float((step * step).sum()) >= threshold * max(math.sqrt(z.dot(z)), 1e-12)
+    return float((step * step).sum()) >= threshold * max(math.sqrt(np.dot(z, z)), 1e-12)
 
 
 def min_singular_value(Z):

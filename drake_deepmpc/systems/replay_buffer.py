@@ -64,8 +64,11 @@ def record(
         return contents
     states, labels = contents.states, contents.labels
     if states.shape[0] < capacity:
+        # One row each, as np.vstack makes of a scalar or a vector.
         return BufferContents(
-            np.concatenate((states, x[None])), np.concatenate((labels, label[None])), x
+            np.concatenate((states, np.reshape(x, (1, -1)))),
+            np.concatenate((labels, np.reshape(label, (1, -1)))),
+            x,
         )
     slot = best_replacement(columns(states), z)
     if slot is None:

@@ -558,15 +558,8 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
     def adjoint_multipliers(self, states):
         """λ (N, n) that make the Lagrangian stationary in x_1..x_N at x̄
         (N+1, n), with the A_i of the last :meth:`linearize`."""
-        X = np.asarray(states)
-        gradient = 2.0 * np.einsum("kij,kj->ki", self._state_weights, X)
-        gradient += self._reference_linear_cost()[0][: self._nx].reshape(-1, self._n)
-        A = self._linearization[0]
-        lam = np.zeros((self.horizon, self._n))
-        lam[-1] = gradient[-1]
-        for i in range(self.horizon - 1, 0, -1):
-            lam[i - 1] = gradient[i] + A[i].T @ lam[i]
-        return lam
+        gradient = self._state_gradient(np.asarray(states, dtype=float))
+        return self._adjoint(self._linearization[0], gradient)
 
     def set_curvature(self, states, inputs, multipliers):
         """Sets the curvature costs for the Lagrangian's Hessian about (x̄, ū)

@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 
@@ -13,7 +12,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from drake_deepmpc.learning.adaptation import make_projection, update_output_layer
-from drake_deepmpc.systems.state_input import eval_state
+from drake_deepmpc.systems.state_input import all_finite, eval_state
 
 #: The ``learning_diagnostics`` output port: ``projection_active`` (eq. 15
 #: scaled a column of K̄_t), ``compute_time_ms``, ``feature_version`` (j of
@@ -213,10 +212,8 @@ class AdaptiveOutputLayer(LeafSystem):
         """
         start = time.perf_counter()
         K, active = memory.K, False
-        # A finite sum proves x finite (half the cost of np.isfinite on this
-        # hot path); a sum that overflows is checked entry by entry.
         x = np.asarray(x, dtype=float)
-        if not (math.isfinite(x.sum()) or np.isfinite(x).all()):
+        if not all_finite(x):
             # A corrupt measurement: no adaptation, no learning control.
             return LearningStep(
                 np.zeros(self.model.num_inputs),

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,6 +16,7 @@ from drake_deepmpc.learning.experience_selection import (
 )
 from drake_deepmpc.learning.features import FeatureNetwork
 from drake_deepmpc.systems.adaptive_output_layer import HiddenParameters
+from drake_deepmpc.systems.state_input import all_finite
 
 
 @dataclass
@@ -50,12 +50,7 @@ def record(
     """
     x = np.asarray(x, dtype=float)
     label = np.asarray(label, dtype=float)
-    # A finite sum proves every entry finite (half the cost of np.isfinite);
-    # only a sum that overflows is checked entry by entry.
-    finite = math.isfinite(x.sum() + label.sum()) or (
-        np.isfinite(x).all() and np.isfinite(label).all()
-    )
-    if not finite:
+    if not (all_finite(x) and all_finite(label)):
         return contents
     columns = _same if features is None else features
     z = columns(x[None])[0]

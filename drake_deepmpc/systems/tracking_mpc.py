@@ -16,7 +16,7 @@ from drake_deepmpc.systems.context_scratch import (
     declare_context_scratch,
     declare_program_scratch,
 )
-from drake_deepmpc.systems.state_input import eval_state
+from drake_deepmpc.systems.state_input import all_finite, eval_state
 from drake_deepmpc.trajectory_program import (
     EXACT_SOLVERS,
     QP_SOLVERS,
@@ -275,12 +275,10 @@ class TrackingMPC(LeafSystem):
         # applies u^a as it is, so u^a + u^m ∈ U needs the bounds of the very
         # u^a the plant gets.
         ua = np.asarray(learning_control, dtype=float)
-        # A finite sum proves every entry finite, at half the cost of
-        # np.isfinite(.).all() on this hot path.
-        if not math.isfinite(ua.sum()):
+        if not all_finite(ua):
             ua = np.nan_to_num(ua, nan=0.0, posinf=0.0, neginf=0.0)
         lower0, upper0 = first_input_bounds(self.model, ua)
-        measured = math.isfinite(x.sum()) or bool(np.isfinite(x).all())
+        measured = all_finite(x)
         x_guess = x if measured else np.asarray(state_reference[0], dtype=float)
         guess_x, guess_u = shifted_guess(
             self.model,

@@ -25,12 +25,15 @@ import numpy as np
 PROJECTIONS = ("paper", "l1")
 
 
+_EPSILON = float(np.finfo(float).eps)
+
+
 def _rounding(rows):
     """A column that a projection put on the boundary has its norm there
     only up to the rounding of its ``rows`` terms; within this factor of the
     bound it counts as inside, so that projecting twice changes nothing (a
     network handed to a controller with the same set is taken bit for bit)."""
-    return 1.0 + 4.0 * rows * np.finfo(float).eps
+    return 1.0 + 4.0 * rows * _EPSILON
 
 
 def projection_bound(ua_max, num_inputs, num_tanh):

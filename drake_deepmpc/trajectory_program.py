@@ -695,14 +695,6 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         """
         X, U = np.asarray(states_guess, float), np.asarray(inputs_guess, float)
         fast = self.condensed and self._fast_path_applies()
-        if fast and self.iterations == 1:
-            # The real-time iteration: one condensed QP, without the SQP's
-            # bookkeeping.
-            solution = self._solve_condensed(X, U, rollout)
-            if solution is not None:
-                self.last_path, self.clipped = "condensed", False
-                return solution
-            fast = False  # the same QP would fail again: solve it in full
         total = 0.0
         multipliers, rho, previous_step, pins = None, None, np.inf, None
         qps = 0

@@ -34,6 +34,8 @@ from pydrake.solvers import (
     SolverOptions,
 )
 
+from drake_deepmpc.systems.state_input import all_finite
+
 NLP_SOLVERS = ("snopt", "ipopt")
 QP_SOLVERS = ("osqp", "clarabel")
 #: SQP with the exact Hessian of the Lagrangian (on Clarabel): the exact NLP.
@@ -249,9 +251,10 @@ class _TrajectoryProgramBase:
         # Whether the bounds leave a condensable QP: x_0 pinned to finite
         # values and no x_i, i >= 1, bounded (see LinearizedTrajectoryProgram).
         if i == 0:
-            self._x0_pinned = bool(
-                np.isfinite(self._state_lower[0]).all()
-                and (self._state_lower[0] == self._state_upper[0]).all()
+            # The MPC pins x_0 with one array as both bounds: no comparison.
+            x0 = self._state_lower[0]
+            self._x0_pinned = all_finite(x0) and (
+                lower is upper or bool((x0 == self._state_upper[0]).all())
             )
         elif (
             np.isfinite(self._state_lower[i]).any()
@@ -534,8 +537,15 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         # free response to δx_0 and the defects first, then u_0..u_{N-1}.
         self._sens = np.zeros((N, n, 1 + N * m))
         self._sens_product = np.empty((n, 1 + N * m))
-        self._b_blocks = self._sens[:, :, 1:].reshape(N, n, N, m)
-        self._diag = np.arange(N)
+        # The flat positions in G of each B_i (the columns of u_i in G[i]):
+        # one flat assignment costs a fraction of the 4-d fancy index's.
+        positions = np.arange(self._sens.size).reshape(self._sens.shape)
+        blocks = positions[:, :, 1:].reshape(N, n, N, m)
+        self._b_positions = blocks[np.arange(N), :, np.arange(N), :].ravel()
+        # The errors (x − x^r, u − u^r) of the cost, in one flat buffer.
+        self._errors = np.empty(self._vars.size)
+        self._state_errors = self._errors[: self._nx].reshape(N + 1, n)
+        self._input_errors = self._errors[self._nx :].reshape(N, m)
         self._state_weights_1 = np.ascontiguousarray(self._state_weights[1:])
         self._input_hessian = np.kron(np.eye(N), 2.0 * self._input_weight)
         # The exact SQP's stage variables w_i = (x_i, u_i) as functions of the
@@ -803,7 +813,7 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         offset = self._state_lower[0] - X[0]  # zero for a guess rolled out from x_0
         if offset.any():
             G[0, :, 0] += A[0] @ offset
-        self._b_blocks[self._diag, :, self._diag, :] = B
+        G.reshape(-1)[self._b_positions] = B.ravel()
         previous, product = G[0], self._sens_product
         for A_i, G_i in zip(A[1:], G[1:]):
             G_i += np.matmul(A_i, previous, out=product)
@@ -811,24 +821,23 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         Gm = G.reshape(N * n, 1 + N * m)
         Gamma = Gm[:, 1:]
         x_hat = X[1:] + G[:, :, 0]  # the states for u = ū
+        if self.exact_hessian:
+            offsets = np.zeros((N, n + m))  # t_i: δw_i at v = 0
+            offsets[0, :n] = offset
+            offsets[1:, :n] = G[:-1, :, 0]
         W = self._state_weights_1
-        # ½ the gradient of the state cost at x̂: W (x̂ − x^r).
-        y = np.matmul(W, (x_hat - self._state_reference[1:])[:, :, None])[:, :, 0]
+        # G's first column becomes x̂ − x^r, so that one product W G holds
+        # ½ the gradient of the state cost at x̂, y = W (x̂ − x^r), and WΓ.
+        np.subtract(x_hat, self._state_reference[1:], out=G[:, :, 0])
         # The cost in v = u − ū: ½ vᵀHv + gᵀv + const, with
         # H = 2 (ΓᵀWΓ + R̄) and g = 2 Γᵀy + 2 R̄ (ū − u^r).
         if N < _ADJOINT_HORIZON:
-            WG = np.matmul(W, G).reshape(N * n, 1 + N * m)
-            WG[:, 0] = y.ravel()
-            M = Gamma.T @ WG  # [Γᵀy | ΓᵀWΓ]
+            M = Gamma.T @ np.matmul(W, G).reshape(N * n, 1 + N * m)  # [Γᵀy | ΓᵀWΓ]
         else:
             # By the adjoint recursion, O(N²) instead of the O(N³) product:
             # Y_k = [y_k | W_k Γ_k] + A_kᵀ Y_{k+1}, row block j = B_jᵀ Y_{j+1}.
-            Y = np.empty_like(G)
-            Y[-1] = W[-1] @ G[-1]
-            Y[-1, :, 0] = y[-1]
+            Y = np.matmul(W, G)
             for k in range(N - 2, -1, -1):
-                Y[k] = W[k] @ G[k]
-                Y[k, :, 0] = y[k]
                 Y[k] += A[k + 1].T @ Y[k + 1]
             M = np.matmul(B.transpose(0, 2, 1), Y).reshape(N * m, 1 + N * m)
         H = M[:, 1:] + M[:, 1:]
@@ -840,9 +849,6 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
             D = self.model.nominal_hessians_batch(X[:-1], U, multipliers)
             T = self._stage_map
             T[1:, :n, :] = G[:-1, :, 1:]
-            offsets = np.zeros((N, n + m))  # t_i: δx_i at v = 0
-            offsets[0, :n] = offset
-            offsets[1:, :n] = G[:-1, :, 0]
             DT = np.matmul(D, T).reshape(-1, N * m)
             # + ½ Σ (T_i v + t_i)ᵀ D_i (T_i v + t_i). On the condensed
             # (feasible) set the full QP's ρ-penalty is zero: the reduced
@@ -905,12 +911,9 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
     def _cost(self, states, inputs):
         """The program's cost at (x, u), Σ ||x_i − x^r_i||²_{W_i} +
         ||u_i − u^r_i||²_R, from the errors (no cancellation)."""
-        error = np.concatenate(
-            (
-                (states - self._state_reference).ravel(),
-                (inputs - self._input_reference).ravel(),
-            )
-        )
+        error = self._errors
+        np.subtract(states, self._state_reference, out=self._state_errors)
+        np.subtract(inputs, self._input_reference, out=self._input_errors)
         return 0.5 * float(error @ (self._tracking_hessian @ error))
 
 
@@ -946,8 +949,8 @@ def _box_qp(H, g, lower, upper, max_iterations=50):
     how many iterations it takes, never the bits of the answer.
     """
     v = np.linalg.solve(H, -g)
-    # One reduction for the common case (NaN fails it too).
-    if (np.minimum(upper - v, v - lower) >= 0.0).all():
+    # The common case (NaN fails it too).
+    if ((v <= upper) & (v >= lower)).all():
         return v
     if (lower > upper).any():
         return None  # infeasible: the full solve reports it

@@ -178,6 +178,8 @@ class SkidSteerRobot(ControlAffineModel):
         )
         self._g = time_step * self._B
         self._g_pinv = np.linalg.pinv(self._g)
+        # g's nonzero entries, the rows of v and ω, for the scalar steps.
+        self._input_gains = self._g[3:].ravel().tolist()
         # The Euler step's Jacobian entries that do not depend on the state.
         self._A_constant = np.eye(5)
         self._A_constant[2, 4] = time_step
@@ -256,21 +258,22 @@ class SkidSteerRobot(ControlAffineModel):
     def nominal_rollout(self, x, inputs):
         """The Euler steps in scalar arithmetic (a fraction of the cost of
         one array operation per step)."""
-        px, py, theta, v, omega = (float(c) for c in x)
+        px, py, theta, v, omega = np.asarray(x, dtype=float).tolist()
         Ts, vr = self.time_step, self.reference_speed
-        (_, _), (_, _), (_, _), (g30, g31), (g40, g41) = self._g.tolist()
-        states = [(px, py, theta, v, omega)]
+        g30, g31, g40, g41 = self._input_gains
+        cos, sin = math.cos, math.sin
+        states = [px, py, theta, v, omega]
         for u0, u1 in np.asarray(inputs, dtype=float).tolist():
             speed = v + vr
             px, py, theta, v, omega = (
-                px + Ts * (speed * math.cos(theta)),
-                py + Ts * (speed * math.sin(theta)),
+                px + Ts * (speed * cos(theta)),
+                py + Ts * (speed * sin(theta)),
                 theta + Ts * omega,
                 v + (g30 * u0 + g31 * u1),
                 omega + (g40 * u0 + g41 * u1),
             )
-            states.append((px, py, theta, v, omega))
-        return np.array(states)
+            states += (px, py, theta, v, omega)
+        return np.array(states).reshape(-1, 5)
 
     def nominal_jacobians(self, x, u):
         """Analytic (A, B) of the Euler step."""

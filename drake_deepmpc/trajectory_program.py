@@ -536,7 +536,13 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         # Column layout of the condensed sensitivities G[i] (x_{i+1}): the
         # free response to δx_0 and the defects first, then u_0..u_{N-1}.
         self._sens = np.zeros((N, n, 1 + N * m))
-        self._sens_product = np.empty((n, 1 + N * m))
+        # G[i] = A_i G[i−1] in the input columns where G[i−1] is not zero,
+        # those of u_0..u_{i−1} (B_i, in the next ones, stays); the free
+        # response, column 0, is zero for a rollout and has its own recursion.
+        self._sens_steps = [
+            (self._sens[i - 1, :, 1 : 1 + i * m], self._sens[i, :, 1 : 1 + i * m])
+            for i in range(1, N)
+        ]
         # The flat positions in G of each B_i (the columns of u_i in G[i]):
         # one flat assignment costs a fraction of the 4-d fancy index's.
         positions = np.arange(self._sens.size).reshape(self._sens.shape)
@@ -811,13 +817,16 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
             F, A, B = self.model.nominal_linearization_batch(X[:-1], U)
             G[:, :, 0] = F - X[1:]
         offset = self._state_lower[0] - X[0]  # zero for a guess rolled out from x_0
-        if offset.any():
+        offset_nonzero = offset.any()
+        if offset_nonzero:
             G[0, :, 0] += A[0] @ offset
         G.reshape(-1)[self._b_positions] = B.ravel()
-        previous, product = G[0], self._sens_product
-        for A_i, G_i in zip(A[1:], G[1:]):
-            G_i += np.matmul(A_i, previous, out=product)
-            previous = G_i
+        for A_i, (previous, response) in zip(A[1:], self._sens_steps):
+            np.matmul(A_i, previous, out=response)
+        if not rollout or offset_nonzero:
+            free = G[:, :, 0]  # δ_i = A_i δ_{i−1} + d_i
+            for i in range(1, N):
+                free[i] += A[i] @ free[i - 1]
         Gm = G.reshape(N * n, 1 + N * m)
         Gamma = Gm[:, 1:]
         x_hat = X[1:] + G[:, :, 0]  # the states for u = ū

@@ -204,6 +204,27 @@ def test_the_rollout_hint_changes_nothing_but_the_work(robot, paper_plan, seed):
     assert a.cost == pytest.approx(b.cost, rel=1e-12)
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_a_guess_off_x0_and_off_the_dynamics_equals_the_full_solve(
+    robot, paper_plan, seed
+):
+    # Defects d_i and an offset x_0 − x̄_0 make the free response nonzero:
+    # its recursion must put them into the QP as the full program does.
+    mpc = _mpc(robot, "osqp")
+    x, ua, xr, ur = _sample(robot, mpc, paper_plan, seed, adversarial=True)
+    fast, full = mpc.make_program(), mpc.make_program()
+    full.condensed = False
+    states, inputs = _set_up(mpc, fast, x, ua, xr, ur)
+    _set_up(mpc, full, x, ua, xr, ur)
+    rng = np.random.default_rng(seed)
+    states = states + rng.normal(scale=0.02, size=states.shape)
+    a, b = fast.solve(states, inputs), full.solve(states, inputs)
+    assert (fast.last_path, full.last_path) == ("condensed", "full")
+    np.testing.assert_allclose(a.inputs, b.inputs, atol=TOLERANCE["osqp"])
+    np.testing.assert_allclose(a.states, b.states, atol=TOLERANCE["osqp"])
+    np.testing.assert_array_equal(a.states[0], x)
+
+
 def test_a_held_program_sees_every_later_setter(robot, paper_plan):
     # Once read, the program may be held: the setters then update it at once.
     mpc = _mpc(robot, "clarabel")

@@ -79,7 +79,7 @@ def project_columns(K_bar, bound):
     norms = np.sqrt(np.add.reduce(K_bar * K_bar, axis=0))
     active = norms > bound * _rounding(K_bar.shape[0])
     if not active.any():
-        return K_bar * 1.0, active
+        return K_bar.copy(), active
     return K_bar * np.where(active, bound / np.where(active, norms, 1.0), 1.0), active
 
 

@@ -103,12 +103,16 @@ class FeatureNetwork:
         the tests hold it equal to :meth:`features_batch` (torch).
         """
         h = np.asarray(x, dtype=float)
-        *relu_layers, (W, b) = self.layers(np.asarray(params))
-        for W_i, b_i in relu_layers:
-            h = np.maximum(W_i @ h + b_i, 0.0)
+        params = np.asarray(params)
+        # :meth:`layers`' views, sliced in place: no list of them per call.
+        *relu_layers, (w, b, end, shape) = self._slices
+        for w_i, b_i, end_i, shape_i in relu_layers:
+            h = np.maximum(
+                params[w_i:b_i].reshape(shape_i) @ h + params[b_i:end_i], 0.0
+            )
         phi = np.empty(self.num_features)
         phi[0] = 1.0
-        np.tanh(W @ h + b, out=phi[1:])
+        np.tanh(params[w:b].reshape(shape) @ h + params[b:end], out=phi[1:])
         return phi
 
     def features_rows(self, params, X) -> np.ndarray:

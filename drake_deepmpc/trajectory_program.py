@@ -23,6 +23,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.linalg import _umath_linalg
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 from pydrake.solvers import (
     ClarabelSolver,
@@ -942,6 +943,18 @@ def _cholesky(H):
         return None
 
 
+def _solve(H, b):
+    """H⁻¹ b for a square float64 H and a vector b; NaN where H is singular
+    (which :func:`_box_qp` treats as unsolved).
+
+    This is np.linalg.solve's own LAPACK kernel (gesv) without the Python
+    checks around it, which on the real-time QP's 20 variables cost as much
+    as the solve; numpy has kept it in ``numpy.linalg._umath_linalg`` since
+    1.8 (the tests check it against np.linalg.solve)."""
+    with np.errstate(invalid="ignore"):
+        return _umath_linalg.solve1(H, b)
+
+
 def _box_qp(H, g, lower, upper, max_iterations=50):
     """argmin ½ vᵀHv + gᵀv s.t. lower <= v <= upper for H ≻ 0, by the
     primal-dual active-set method (Hintermüller, Ito and Kunisch, 2003):
@@ -957,7 +970,7 @@ def _box_qp(H, g, lower, upper, max_iterations=50):
     result is computed from the final active set alone, so a guess changes
     how many iterations it takes, never the bits of the answer.
     """
-    v = np.linalg.solve(H, -g)
+    v = _solve(H, -g)
     # The common case (NaN fails it too).
     if ((v <= upper) & (v >= lower)).all():
         return v
@@ -988,6 +1001,8 @@ def _box_qp_iterate(H, g, lower, upper, max_iterations, at_upper, at_lower, v=No
         new_upper = trial > upper
         new_lower = (trial < lower) & ~new_upper
         if np.array_equal(new_upper, at_upper) and np.array_equal(new_lower, at_lower):
+            if not all_finite(v):
+                return None  # a singular system: the full solve reports it
             return np.clip(v, lower, upper)  # away only by rounding
         at_upper, at_lower = new_upper, new_lower
         v, mu = _active_set_solve(H, g, lower, upper, at_upper, at_lower)
@@ -1003,7 +1018,7 @@ def _active_set_solve(H, g, lower, upper, at_upper, at_lower):
     v[free] = 0.0
     if free.size:
         rhs = -(g[free] + H[free] @ v)
-        v[free] = np.linalg.solve(H[free[:, None], free], rhs)
+        v[free] = _solve(H[free[:, None], free], rhs)
     mu = -(H @ v + g)
     mu[free] = 0.0
     return v, mu

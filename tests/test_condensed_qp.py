@@ -1,6 +1,8 @@
 """The condensed fast path of the real-time QP against the plain Drake
 `Solve` of the full program."""
 
+import warnings
+
 import numpy as np
 import pytest
 from pydrake.solvers import SolutionResult
@@ -12,7 +14,7 @@ from drake_deepmpc.systems.tracking_mpc import (
     first_input_bounds,
     shifted_guess,
 )
-from drake_deepmpc.trajectory_program import _box_qp
+from drake_deepmpc.trajectory_program import _box_qp, _solve
 
 
 def _mpc(robot, solver, **mpc):
@@ -150,6 +152,18 @@ def test_box_qp_meets_the_kkt_conditions(rng):
         assert np.all(gradient[v == lower] >= -1e-9)
         assert np.all(gradient[v == upper] <= 1e-9)
     assert _box_qp(np.eye(2), np.zeros(2), np.ones(2), np.zeros(2)) is None
+
+
+def test_the_lapack_kernel_is_np_linalg_solve_and_a_singular_qp_is_unsolved(rng):
+    for size in (1, 5, 20, 60):
+        L = rng.normal(size=(size, size))
+        H, b = L @ L.T + np.eye(size), rng.normal(size=size)
+        np.testing.assert_array_equal(_solve(H, b), np.linalg.solve(H, b))
+    singular = np.array([[1.0, 1.0], [1.0, 1.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no warning either
+        assert not np.isfinite(_solve(singular, np.ones(2))).any()
+        assert _box_qp(singular, np.array([1.0, -1.0]), -np.ones(2), np.ones(2)) is None
 
 
 def test_the_program_read_after_condensed_solves_holds_every_setters_change(

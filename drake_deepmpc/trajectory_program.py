@@ -23,7 +23,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.linalg import _umath_linalg
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 from pydrake.solvers import (
     ClarabelSolver,
@@ -943,16 +942,26 @@ def _cholesky(H):
         return None
 
 
+# np.linalg.solve's own LAPACK kernel (gesv) without the Python checks around
+# it, which on the real-time QP's 20 variables cost as much as the solve.
+# numpy has kept it there since 1.8; it is private, so should it move, the
+# public function serves (the tests run both).
+try:
+    from numpy.linalg._umath_linalg import solve1 as _lapack_solve
+except ImportError:
+    _lapack_solve = None
+
+
 def _solve(H, b):
     """H⁻¹ b for a square float64 H and a vector b; NaN where H is singular
-    (which :func:`_box_qp` treats as unsolved).
-
-    This is np.linalg.solve's own LAPACK kernel (gesv) without the Python
-    checks around it, which on the real-time QP's 20 variables cost as much
-    as the solve; numpy has kept it in ``numpy.linalg._umath_linalg`` since
-    1.8 (the tests check it against np.linalg.solve)."""
+    (which :func:`_box_qp` treats as unsolved)."""
+    if _lapack_solve is None:
+        try:
+            return np.linalg.solve(H, b)
+        except np.linalg.LinAlgError:
+            return np.full(np.shape(b), np.nan)
     with np.errstate(invalid="ignore"):
-        return _umath_linalg.solve1(H, b)
+        return _lapack_solve(H, b)
 
 
 def _box_qp(H, g, lower, upper, max_iterations=50):

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from pydrake.solvers import SolutionResult
 
+from drake_deepmpc import trajectory_program
 from drake_deepmpc.config import ControllerConfig, TrackingMpcConfig, replace
 from drake_deepmpc.systems.reference_governor import reference_preview
 from drake_deepmpc.systems.tracking_mpc import (
@@ -154,7 +155,12 @@ def test_box_qp_meets_the_kkt_conditions(rng):
     assert _box_qp(np.eye(2), np.zeros(2), np.ones(2), np.zeros(2)) is None
 
 
-def test_the_lapack_kernel_is_np_linalg_solve_and_a_singular_qp_is_unsolved(rng):
+@pytest.mark.parametrize("kernel", ["lapack", "public"])
+def test_the_lapack_kernel_is_np_linalg_solve_and_a_singular_qp_is_unsolved(
+    rng, monkeypatch, kernel
+):
+    if kernel == "public":  # as if numpy had moved its private kernel
+        monkeypatch.setattr(trajectory_program, "_lapack_solve", None)
     for size in (1, 5, 20, 60):
         L = rng.normal(size=(size, size))
         H, b = L @ L.T + np.eye(size), rng.normal(size=size)

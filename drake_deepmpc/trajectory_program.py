@@ -991,7 +991,7 @@ def _box_qp(H, g, lower, upper, max_iterations=50):
         warm = _box_qp_iterate(H, g, lower, upper, max_iterations, at_upper, at_lower)
         if warm is not None:
             return warm
-    if not np.isfinite(v).all():
+    if not all_finite(v):
         return None
     none = np.zeros(g.shape, bool)
     return _box_qp_iterate(H, g, lower, upper, max_iterations, none, none, v)

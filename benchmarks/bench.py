@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drake_deepmpc.config import replace
+from drake_deepmpc.config import GOVERNOR_SOLVERS, ReferenceGovernorConfig, replace
 from drake_deepmpc.experiments.config import load_config, make_skid_steer
 from drake_deepmpc.experiments.paper import run_experiment
 from drake_deepmpc.experiments.plain_loop import run_plain_loop
@@ -320,7 +320,7 @@ def governor_times(repeats=3):
     config = load_config()
     model = make_skid_steer(config.model)
     out = {}
-    for solver in ("snopt", "ipopt"):
+    for solver in GOVERNOR_SOLVERS:
         controller = replace(
             config.controller,
             governor=replace(config.controller.governor, solver=solver),
@@ -494,7 +494,9 @@ def report(steps, scaling_steps, soak_samples):
         f"{startup[1]:.2f} s (3 runs).",
     ]
     lines += [
-        f"- Reference governor, eq. (8), N = 100, {solver}: {ms:.0f} ms (cost {cost:.6f})."
+        f"- Reference governor, eq. (8), N = 100, {solver}"
+        f"{' (the default)' if solver == ReferenceGovernorConfig.solver else ''}: "
+        f"{ms:.0f} ms (cost {cost:.9f})."
         for solver, (ms, cost) in governor.items()
     ]
     lines += [

@@ -37,6 +37,9 @@ from drake_deepmpc.learning.adaptation import PROJECTIONS
 from drake_deepmpc.learning.experience_selection import SELECTIONS
 from drake_deepmpc.trajectory_program import EXACT_SOLVERS, NLP_SOLVERS, QP_SOLVERS
 
+#: The values of ``governor.solver``.
+GOVERNOR_SOLVERS = EXACT_SOLVERS + NLP_SOLVERS
+
 #: The values of ``learning.labels``.
 LABELS = ("output", "disturbance")
 
@@ -126,12 +129,24 @@ class ReferenceGovernorConfig:
     # The centre c of X_r = c + tightening·(X − c): "origin" (the paper; X
     # must contain 0), "box_center" (the centre of X) or "setpoint" (x^s).
     tightening_center: str = "origin"
-    solver: str = "snopt"
-    max_iterations: int = 3000
+    # sqp: the exact-Hessian SQP, with snopt as its fallback should it not
+    # converge (≈ 0.1 s against snopt's ≈ 0.9 s at N_ref = 100); snopt, ipopt.
+    solver: str = "sqp"
+    max_iterations: int = 3000  # NLP solver iterations (snopt, ipopt, fallback)
+    sqp_iterations: int = 30  # most QPs of solver "sqp"
+    sqp_tolerance: float = 1e-8  # "sqp" stops once a step is this small
 
     def validate(self):
         """ValueError naming the field unless this section is usable."""
-        _require_at_least_one(self, "governor", ("horizon", "max_iterations"))
+        _require_at_least_one(
+            self, "governor", ("horizon", "max_iterations", "sqp_iterations")
+        )
+        require(
+            self.sqp_tolerance > 0,
+            "governor.sqp_tolerance",
+            self.sqp_tolerance,
+            "(0, inf) (the plan must converge)",
+        )
         require(
             0 < self.tightening <= 1, "governor.tightening", self.tightening, "(0, 1]"
         )
@@ -142,10 +157,10 @@ class ReferenceGovernorConfig:
             f"one of {TIGHTENING_CENTERS}",
         )
         require(
-            self.solver in NLP_SOLVERS,
+            self.solver in GOVERNOR_SOLVERS,
             "governor.solver",
             self.solver,
-            f"one of {NLP_SOLVERS}",
+            f"one of {GOVERNOR_SOLVERS}",
         )
 
 

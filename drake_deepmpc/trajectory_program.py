@@ -55,6 +55,9 @@ class TrajectorySolution:
     cost: float
     solve_time: float  # wall time [s] of the solver call
     iterations: int = 1  # QPs solved (SQP); 1 for an NLP (one solver call)
+    # An NLP: its solver's success. The SQP: it stopped on its step
+    # tolerance, not on its QP limit (never with tolerance 0).
+    converged: bool = False
 
 
 def make_nlp_solver(name: str, max_iterations: int, degrees_of_freedom: int = 0):
@@ -98,19 +101,24 @@ def _ipopt_options(max_iterations, degrees_of_freedom):
     }
 
 
-def make_qp_solver(name: str, max_iterations: int):
-    """A Drake QP solver and its options, by name ("osqp" or "clarabel")."""
+def make_qp_solver(name: str, max_iterations: int, tolerance=None):
+    """A Drake QP solver and its options, by name ("osqp" or "clarabel");
+    ``tolerance`` tightens its optimality and feasibility tolerances (None:
+    1e-8 for OSQP, Clarabel's defaults)."""
     options = SolverOptions()
     if name == "osqp":
         solver = OsqpSolver()
         # Q_f = 1e5 I makes OSQP's default 1e-3 tolerances visibly inexact.
         for key in ("eps_abs", "eps_rel"):
-            options.SetOption(solver.id(), key, 1e-8)
+            options.SetOption(solver.id(), key, tolerance or 1e-8)
         options.SetOption(solver.id(), "max_iter", int(max_iterations))
         options.SetOption(solver.id(), "polishing", 1)
     elif name == "clarabel":
         solver = ClarabelSolver()
         options.SetOption(solver.id(), "max_iter", int(max_iterations))
+        if tolerance is not None:
+            for key in ("tol_gap_abs", "tol_gap_rel", "tol_feas", "tol_ktratio"):
+                options.SetOption(solver.id(), key, float(tolerance))
     else:
         raise ValueError(f"solver={name!r} is unknown; choose one of {QP_SOLVERS}")
     if not solver.available():
@@ -271,6 +279,11 @@ class _TrajectoryProgramBase:
         if self._exposed:
             self._sync()
 
+    def variable_bounds(self):
+        """(lower, upper): copies of the box bounds the setters put on
+        z = (x_0..x_N, u_0..u_{N−1}), flat."""
+        return self._lower.copy(), self._upper.copy()
+
     def set_reference(self, state_reference, input_reference):
         """The tracked trajectory: x^r (N+1, n) and u^r (N, m)."""
         self._state_reference = np.array(state_reference, float)
@@ -309,6 +322,7 @@ class _TrajectoryProgramBase:
             cost=float(result.get_optimal_cost()),
             solve_time=elapsed,
         )
+        solution.converged = solution.success
         return solution, result
 
     def _unpack(self, z):
@@ -463,6 +477,7 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         iterations: k, the most QPs per solve.
         tolerance: Convergence threshold on the step (0: always k QPs).
         exact_hessian: Add the dynamics' curvature (the exact SQP).
+        qp_tolerance: The QP solver's tolerances (see :func:`make_qp_solver`).
     """
 
     def __init__(
@@ -477,9 +492,12 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         iterations=1,
         tolerance=0.0,
         exact_hessian=False,
+        qp_tolerance=None,
     ):
         super().__init__(model, horizon, Q, R, Qf, one_tracking_cost=True)
-        self._solver, self._options = make_qp_solver(solver, max_iterations)
+        self._solver, self._options = make_qp_solver(
+            solver, max_iterations, qp_tolerance
+        )
         self.iterations = int(iterations)
         self.tolerance = float(tolerance)
         self.exact_hessian = bool(exact_hessian)
@@ -713,7 +731,7 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         fast = self.condensed and self._fast_path_applies()
         total = 0.0
         multipliers, rho, previous_step, pins = None, None, np.inf, None
-        qps = 0
+        qps, converged = 0, False
         for _ in range(self.iterations):
             qps += 1
             X_guess, U_guess = X, U
@@ -763,12 +781,14 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
                 self.exact_hessian
                 and self._error_estimate(step, previous_step) <= self.tolerance
             ):
+                converged = True
                 break
             previous_step = step
             if self.exact_hessian and self.last_path == "condensed":
                 multipliers = self._condensed_multipliers(solution)
         solution.solve_time = total
         solution.iterations = qps
+        solution.converged = converged and solution.success
         return solution
 
     def _error_estimate(self, step, previous_step):

@@ -97,6 +97,14 @@ def test_missing_config_file_is_a_clear_error(tmp_path):
             "mpc.exact_sqp_tolerance",
         ),
         (dict(governor=ReferenceGovernorConfig(solver="osqp")), "governor.solver"),
+        (
+            dict(governor=ReferenceGovernorConfig(sqp_tolerance=0.0)),
+            "governor.sqp_tolerance",
+        ),
+        (
+            dict(governor=ReferenceGovernorConfig(sqp_iterations=0)),
+            "governor.sqp_iterations",
+        ),
         (dict(governor=ReferenceGovernorConfig(tightening=1.5)), "governor.tightening"),
         (
             dict(governor=ReferenceGovernorConfig(tightening_center="middle")),

@@ -17,6 +17,7 @@ from drake_deepmpc.controllers import (
 )
 from drake_deepmpc.models import ControlAffineModel
 from drake_deepmpc.systems.reference_governor import (
+    FALLBACK_SOLVER,
     GovernorDiagnostics,
     InfeasibleReferenceError,
     ReferenceGovernor,
@@ -52,7 +53,7 @@ def test_ports_and_no_feedthrough(governor):
     ]
     assert governor.GetOutputPort("state_reference").size() == 11 * 5
     assert governor.GetOutputPort("input_reference").size() == 10 * 2
-    assert governor.GetOutputPort("governor_diagnostics").size() == 4
+    assert governor.GetOutputPort("governor_diagnostics").size() == 5
     assert not governor.HasAnyDirectFeedthrough()
 
 
@@ -101,7 +102,49 @@ def test_replans_from_the_next_reference_point_when_the_target_changes(
         governor.GetOutputPort("governor_diagnostics").Eval(context)
     )
     assert (book.step, book.plan_start, book.failed_replans) == (11, 11, 0)
+    assert book.fallback_plans == 0
     assert book.plan_cost == pytest.approx(governor.get_plan(context).cost)
+
+
+def test_the_sqp_plan_is_at_least_as_good_as_snopts(robot, controller_config):
+    plans = {
+        solver: ReferenceGovernor(
+            robot,
+            replace(controller_config, governor=ReferenceGovernorConfig(solver=solver)),
+        ).default_plan
+        for solver in ("sqp", "snopt")
+    }
+    assert plans["sqp"].solver == "sqp"
+    assert plans["sqp"].cost <= plans["snopt"].cost * (1 + 1e-12)
+
+
+def test_a_plan_the_sqp_does_not_converge_on_falls_back_and_is_counted(
+    robot, paper_plan
+):
+    # Two QPs from the straight line are far from a fixed point.
+    config = replace(
+        ControllerConfig(), governor=ReferenceGovernorConfig(sqp_iterations=2)
+    )
+    governor = ReferenceGovernor(robot, config)
+    assert governor.default_plan.solver == FALLBACK_SOLVER
+    assert governor.default_plan.cost == pytest.approx(paper_plan.cost, rel=1e-6)
+    context = governor.CreateDefaultContext()
+    governor.GetInputPort("state").FixValue(context, robot.initial_state)
+    target = governor.GetInputPort("target").FixValue(context, robot.state_setpoint)
+    simulator = Simulator(governor, context)
+    simulator.Initialize()
+
+    def fallback_plans():
+        port = governor.GetOutputPort("governor_diagnostics")
+        return GovernorDiagnostics(port.Eval(context)).fallback_plans
+
+    assert fallback_plans() == 1
+    target.GetMutableData().set_value(robot.state_setpoint + [0.0, 0.2, 0, 0, 0])
+    simulator.AdvanceTo(1.5 * robot.time_step)  # a re-plan, by the fallback too
+    assert governor.get_plan(context).states[-1][1] == pytest.approx(
+        0.2 + robot.state_setpoint[1]
+    )
+    assert fallback_plans() == 2
 
 
 def test_a_failed_replan_keeps_the_plan_and_is_counted(robot, governor, paper_plan):

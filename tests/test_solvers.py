@@ -6,6 +6,7 @@ import pytest
 
 from drake_deepmpc.closed_loop import build_closed_loop, simulate
 from drake_deepmpc.config import (
+    GOVERNOR_SOLVERS,
     ControllerConfig,
     ReferenceGovernorConfig,
     TrackingMpcConfig,
@@ -31,7 +32,7 @@ def test_each_mpc_solver_solves_the_first_ten_paper_samples(robot, paper_plan, s
     assert np.sqrt(np.mean(np.sum(error**2, axis=1))) < 0.3
 
 
-@pytest.mark.parametrize("solver", NLP_SOLVERS)
+@pytest.mark.parametrize("solver", GOVERNOR_SOLVERS)
 def test_each_governor_solver_finds_the_paper_plan(robot, paper_plan, solver):
     config = replace(
         ControllerConfig(), governor=ReferenceGovernorConfig(solver=solver)
@@ -39,5 +40,6 @@ def test_each_governor_solver_finds_the_paper_plan(robot, paper_plan, solver):
     plan = ReferenceGovernor(robot, config).plan(
         robot.initial_state, robot.state_setpoint
     )
+    assert plan.solver == solver
     assert plan.cost == pytest.approx(paper_plan.cost, rel=1e-6)
     np.testing.assert_allclose(plan.states, paper_plan.states, atol=1e-3)

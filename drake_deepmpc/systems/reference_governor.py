@@ -10,14 +10,34 @@ from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from drake_deepmpc.systems.context_scratch import declare_program_scratch
 from drake_deepmpc.systems.state_input import eval_state
-from drake_deepmpc.trajectory_program import TrajectoryProgram
+from drake_deepmpc.trajectory_program import (
+    EXACT_SOLVERS,
+    EXACT_SQP_QP_SOLVER,
+    LinearizedTrajectoryProgram,
+    TrajectoryProgram,
+)
+
+#: The NLP solver that plans when the exact SQP (``governor.solver: sqp``)
+#: does not converge.
+FALLBACK_SOLVER = "snopt"
+
+#: The largest defect |x_{i+1} − f̄(x_i, u_i)| an SQP plan may keep (its last
+#: QP holds the dynamics linearized about the previous iterate, exact to
+#: about the square of the last step).
+_PLAN_DEFECT_TOLERANCE = 1e-6
+
+#: The exact SQP's QP tolerances for a plan.
+_PLAN_QP_TOLERANCE = 1e-10
 
 #: The ``governor_diagnostics`` output port (and the governor's bookkeeping):
 #: the sample ``step`` t, the step ``plan_start`` at which the current plan
 #: starts (0, or that of the last re-plan), ``failed_replans`` (re-plans that
-#: found no trajectory: the old plan was kept) and ``plan_cost`` (eq. 8).
+#: found no trajectory: the old plan was kept), ``plan_cost`` (eq. 8) and
+#: ``fallback_plans`` (plans, the initial one included, that the fallback NLP
+#: solver found after the exact SQP did not converge).
 GovernorDiagnostics = namedview(
-    "GovernorDiagnostics", ["step", "plan_start", "failed_replans", "plan_cost"]
+    "GovernorDiagnostics",
+    ["step", "plan_start", "failed_replans", "plan_cost", "fallback_plans"],
 )
 
 
@@ -36,6 +56,9 @@ class ReferencePlan:
     states: np.ndarray  # (N_ref+1, n)
     inputs: np.ndarray  # (N_ref+1, m)
     cost: float  # eq. (8) as written: Σ_{i<N} ||x_i − x^s||²_Q + ||u_i − u^s||²_R
+    # The solver that found it, FALLBACK_SOLVER after a failed SQP (None:
+    # read back from a Context, which keeps only the count).
+    solver: str | None = None
 
 
 def tightened_sets(model, config):
@@ -191,18 +214,30 @@ class ReferenceGovernor(LeafSystem):
             )
         return plan
 
-    def make_program(self):
-        """A new program of eq. (8) on X_r and U_r (x_0 and x_N set per plan)."""
+    def make_program(self, solver=None):
+        """A new program of eq. (8) on X_r and U_r (x_0 and x_N set per plan)
+        for ``solver`` (None: ``governor.solver``)."""
         gov = self._governor_config
-        program = TrajectoryProgram(
-            self.model,
-            gov.horizon,
-            self._Q,
-            self._R,
-            np.zeros((self.model.num_states,) * 2),
-            solver=gov.solver,
-            max_iterations=gov.max_iterations,
-        )
+        solver = solver or gov.solver
+        n = self.model.num_states
+        args = (self.model, gov.horizon, self._Q, self._R, np.zeros((n, n)))
+        if solver in EXACT_SOLVERS:
+            program = LinearizedTrajectoryProgram(
+                *args,
+                EXACT_SQP_QP_SOLVER,
+                iterations=gov.sqp_iterations,
+                tolerance=gov.sqp_tolerance,
+                exact_hessian=True,
+                # An interior-point QP stops about its default 1e-8 inside
+                # the active bounds, which costs the plan ~1e-7 of eq. (8)
+                # (more than SNOPT's optimality tolerance on the packaged
+                # pendulum and cart-pole); offline, the tighter solve is cheap.
+                qp_tolerance=_PLAN_QP_TOLERANCE,
+            )
+        else:
+            program = TrajectoryProgram(
+                *args, solver=solver, max_iterations=gov.max_iterations
+            )
         lo, hi, u_bound = self._sets
         for i in range(1, gov.horizon):
             program.set_state_bounds(i, lo, hi)
@@ -212,7 +247,10 @@ class ReferenceGovernor(LeafSystem):
         return program
 
     def plan(self, x0, target, program=None) -> ReferencePlan:
-        """Algorithm 2 from ``x0`` to the set-point ``target``.
+        """Algorithm 2 from ``x0`` to the set-point ``target``. With
+        ``governor.solver: sqp``, a plan on which the SQP does not converge
+        is solved again by :data:`FALLBACK_SOLVER` (the plan's ``solver``
+        says so, and ``governor_diagnostics`` counts it).
 
         Args:
             program: The program to solve (from :meth:`make_program`); a new
@@ -226,19 +264,22 @@ class ReferenceGovernor(LeafSystem):
         self._check_inside_x(x0)
         xs = np.asarray(target, dtype=float)
         us = self.model.equilibrium_input(xs)
+        solver = self._governor_config.solver
         program = program or self.make_program()
+        solution = self._solve(program, x0, xs, us)
+        if solver in EXACT_SOLVERS:
+            if self._converged(solution):
+                solution = self._clipped_to_bounds(program, solution)
+            else:
+                solver = FALLBACK_SOLVER
+                solution = self._solve(self.make_program(solver), x0, xs, us)
         N = program.horizon
-        program.set_state_bounds(0, x0, x0)
-        program.set_state_bounds(N, xs, xs)
-        program.set_reference(np.tile(xs, (N + 1, 1)), np.tile(us, (N, 1)))
-        guess = np.linspace(x0, xs, N + 1)
-        solution = program.solve(guess, np.tile(us, (N, 1)))
         if not solution.success:
             lo, hi, u_bound = self._sets
             raise InfeasibleReferenceError(
                 f"the reference governor (eq. 8) found no trajectory from "
                 f"x0={np.round(x0, 4).tolist()} to x^s={xs.tolist()} in {N} steps "
-                f"({solution.status.name.removeprefix('k')}) within "
+                f"({solution.status.name.removeprefix('k')}, {solver}) within "
                 f"X_r=[{np.round(lo, 4).tolist()}, {np.round(hi, 4).tolist()}] and "
                 f"U_r=[-{u_bound:g}, {u_bound:g}]. "
                 "Relax X_r/U_r (governor.tightening closer to 1), leave the MPC more "
@@ -252,7 +293,36 @@ class ReferenceGovernor(LeafSystem):
             np.einsum("ij,jk,ik->", dx, self._Q, dx)
             + np.einsum("ij,jk,ik->", du, self._R, du)
         )
-        return ReferencePlan(solution.states, inputs, cost)
+        return ReferencePlan(solution.states, inputs, cost, solver)
+
+    @staticmethod
+    def _solve(program, x0, xs, us):
+        """Eq. (8) from x_0 to x^s on ``program``, from the straight line."""
+        N = program.horizon
+        program.set_state_bounds(0, x0, x0)
+        program.set_state_bounds(N, xs, xs)
+        program.set_reference(np.tile(xs, (N + 1, 1)), np.tile(us, (N, 1)))
+        return program.solve(np.linspace(x0, xs, N + 1), np.tile(us, (N, 1)))
+
+    def _converged(self, solution):
+        """The SQP stopped on its tolerance on a plan that keeps f̄."""
+        X, U = solution.states, solution.inputs
+        defect = X[1:] - self.model.nominal_dynamics_batch(X[:-1], U)
+        return solution.converged and bool(
+            np.all(np.abs(defect) <= _PLAN_DEFECT_TOLERANCE)
+        )
+
+    @staticmethod
+    def _clipped_to_bounds(program, solution):
+        """Clips away the QP solver's constraint tolerance: x_0 and x_N are
+        exactly x_0 and x^s, and every knot lies in X_r and U_r."""
+        lower, upper = program.variable_bounds()
+        N, n = program.horizon, solution.states.shape[1]
+        z = np.concatenate([solution.states.ravel(), solution.inputs.ravel()])
+        z = np.minimum(np.maximum(z, lower), upper)
+        solution.states = z[: (N + 1) * n].reshape(N + 1, n)
+        solution.inputs = z[(N + 1) * n :].reshape(N, -1)
+        return solution
 
     def _check_inside_x(self, x0):
         # Outside X eq. (8) is infeasible whatever X_r, U_r and N, so say
@@ -273,11 +343,14 @@ class ReferenceGovernor(LeafSystem):
                 "plant's state): set it inside X."
             )
 
-    @staticmethod
-    def _initial_book(plan):
+    def _initial_book(self, plan):
         book = GovernorDiagnostics(np.zeros(len(GovernorDiagnostics.get_fields())))
         book.plan_cost = plan.cost
+        book.fallback_plans = self._fell_back(plan)
         return book
+
+    def _fell_back(self, plan):
+        return int(plan.solver == FALLBACK_SOLVER != self._governor_config.solver)
 
     def _book_value(self, context):
         return GovernorDiagnostics(
@@ -340,6 +413,7 @@ class ReferenceGovernor(LeafSystem):
             else:
                 self._store_plan(discrete_state, plan)
                 book.plan_start, book.plan_cost = book.step, plan.cost
+                book.fallback_plans += self._fell_back(plan)
             discrete_state.get_mutable_vector(self._target).SetFromVector(target)
         discrete_state.get_mutable_vector(self._book).SetFromVector(book[:])
 

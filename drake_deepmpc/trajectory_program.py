@@ -348,16 +348,60 @@ class _TrajectoryProgramBase:
             cols.append(cc.ravel())
         return np.concatenate(rows), np.concatenate(cols)
 
-    def _jacobian_values(self, A, B):
-        N, n = self.horizon, self._n
-        return np.concatenate(
-            [np.ones((N, n)), -A.reshape(N, -1), -B.reshape(N, -1)], axis=1
-        ).ravel()
-
     def _dynamics_jacobian(self, A, B):
-        J = np.zeros((self.horizon * self._n, self._vars.size))
-        J[self._jac_rows, self._jac_cols] = self._jacobian_values(A, B)
-        return J
+        return _dynamics_jacobian(A, B, self._jac_rows, self._jac_cols, self._vars.size)
+
+
+def _dynamics_jacobian(A, B, rows, cols, size):
+    """The Jacobian of x_{i+1} − (A_i x_i + B_i u_i) over z = (x, u), dense,
+    its nonzeros at (``rows``, ``cols``) (:meth:`_jacobian_pattern`)."""
+    N, n = A.shape[:2]
+    J = np.zeros((N * n, size))
+    J[rows, cols] = np.concatenate(
+        [np.ones((N, n)), -A.reshape(N, -1), -B.reshape(N, -1)], axis=1
+    ).ravel()
+    return J
+
+
+class _DynamicsResidual:
+    """x_{i+1} − f̄(x_i, u_i), i < N, as a function of z = (x, u), with its
+    Jacobian when Drake evaluates it on autodiff scalars.
+
+    It holds the model and the layout, never the program: the program's
+    constraint holds it, and a reference back would close a cycle through
+    C++ that Python's garbage collector cannot see, so that no program
+    would ever be freed.
+    """
+
+    def __init__(self, model, horizon, rows, cols):
+        self.model = model
+        self._horizon, self._n = horizon, model.num_states
+        self._nx = (horizon + 1) * model.num_states
+        self._rows, self._cols = rows, cols
+        self._identity = np.eye(self._nx + horizon * model.num_inputs)
+
+    def _unpack(self, z):
+        return z[: self._nx].reshape(-1, self._n), z[self._nx :].reshape(
+            self._horizon, -1
+        )
+
+    def __call__(self, z):
+        if z.dtype != object:
+            X, U = self._unpack(z)
+            return (X[1:] - self.model.nominal_dynamics_batch(X[:-1], U)).ravel()
+        values = ExtractValue(z).ravel()
+        X, U = self._unpack(values)
+        F, A, B = self.model.nominal_linearization_batch(X[:-1], U)
+        residual = (X[1:] - F).ravel()
+        J = _dynamics_jacobian(A, B, self._rows, self._cols, self._identity.shape[0])
+        gradient = ExtractGradient(z)
+        # Drake's NLP wrappers seed the variables with the identity; skip the
+        # (costly, dense) chain rule in that case.
+        if gradient.shape != self._identity.shape or not np.array_equal(
+            gradient, self._identity
+        ):
+            J = J @ gradient
+        return InitializeAutoDiff(residual, J)
 
 
 class TrajectoryProgram(_TrajectoryProgramBase):
@@ -380,9 +424,8 @@ class TrajectoryProgram(_TrajectoryProgramBase):
             solver, max_iterations, self.horizon * self._m
         )
         N, n = self.horizon, self._n
-        self._identity = np.eye(self._vars.size)
         self.dynamics = self._prog.AddConstraint(
-            self._dynamics_residual,
+            _DynamicsResidual(model, N, self._jac_rows, self._jac_cols),
             lb=np.zeros(N * n),
             ub=np.zeros(N * n),
             vars=self._vars,
@@ -397,24 +440,6 @@ class TrajectoryProgram(_TrajectoryProgramBase):
         is :class:`LinearizedTrajectoryProgram`'s hint, of no use here."""
         guess = np.concatenate([np.ravel(states_guess), np.ravel(inputs_guess)])
         return self._solve_once(self._solver, self._options, guess)
-
-    def _dynamics_residual(self, z):
-        if z.dtype != object:
-            X, U = self._unpack(z)
-            return (X[1:] - self.model.nominal_dynamics_batch(X[:-1], U)).ravel()
-        values = ExtractValue(z).ravel()
-        X, U = self._unpack(values)
-        F, A, B = self.model.nominal_linearization_batch(X[:-1], U)
-        residual = (X[1:] - F).ravel()
-        J = self._dynamics_jacobian(A, B)
-        gradient = ExtractGradient(z)
-        # Drake's NLP wrappers seed the variables with the identity; skip the
-        # (costly, dense) chain rule in that case.
-        if gradient.shape != self._identity.shape or not np.array_equal(
-            gradient, self._identity
-        ):
-            J = J @ gradient
-        return InitializeAutoDiff(residual, J)
 
 
 class LinearizedTrajectoryProgram(_TrajectoryProgramBase):

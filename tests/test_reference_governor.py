@@ -1,3 +1,6 @@
+import gc
+import weakref
+
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
@@ -116,6 +119,18 @@ def test_the_sqp_plan_is_at_least_as_good_as_snopts(robot, controller_config):
     }
     assert plans["sqp"].solver == "sqp"
     assert plans["sqp"].cost <= plans["snopt"].cost * (1 + 1e-12)
+
+
+@pytest.mark.parametrize("solver", ["sqp", "snopt", "ipopt"])
+def test_a_dropped_program_is_freed(governor, robot, solver):
+    # The NLP's dynamics constraint is a Python function held by C++: were it
+    # a method of the program, each fallback re-plan would leak a program.
+    program = governor.make_program(solver)
+    program.solve(np.tile(robot.initial_state, (101, 1)), np.zeros((100, 2)))
+    alive = weakref.ref(program)
+    del program
+    gc.collect()
+    assert alive() is None
 
 
 def test_a_plan_the_sqp_does_not_converge_on_falls_back_and_is_counted(

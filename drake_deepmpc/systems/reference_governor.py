@@ -157,6 +157,9 @@ class ReferenceGovernor(LeafSystem):
         self._governor_config = config.governor
         self._sets = tightened_sets(model, config)
         self._program = declare_program_scratch(self, self.make_program)
+        self._fallback_program = declare_program_scratch(
+            self, lambda: self.make_program(FALLBACK_SOLVER)
+        )
 
         n, m = model.num_states, model.num_inputs
         self._default_plan = self._checked_default_plan(default_plan)
@@ -246,7 +249,7 @@ class ReferenceGovernor(LeafSystem):
             program.set_input_bounds(i, -bound, bound)
         return program
 
-    def plan(self, x0, target, program=None) -> ReferencePlan:
+    def plan(self, x0, target, program=None, fallback_program=None) -> ReferencePlan:
         """Algorithm 2 from ``x0`` to the set-point ``target``. With
         ``governor.solver: sqp``, a plan on which the SQP does not converge
         is solved again by :data:`FALLBACK_SOLVER` (the plan's ``solver``
@@ -255,6 +258,8 @@ class ReferenceGovernor(LeafSystem):
         Args:
             program: The program to solve (from :meth:`make_program`); a new
                 one when None.
+            fallback_program: The :data:`FALLBACK_SOLVER` program (from
+                ``make_program(FALLBACK_SOLVER)``); a new one when None.
 
         Raises:
             InfeasibleReferenceError: if ``x0`` lies outside X or eq. (8) has
@@ -272,7 +277,8 @@ class ReferenceGovernor(LeafSystem):
                 solution = self._clipped_to_bounds(program, solution)
             else:
                 solver = FALLBACK_SOLVER
-                solution = self._solve(self.make_program(solver), x0, xs, us)
+                fallback_program = fallback_program or self.make_program(solver)
+                solution = self._solve(fallback_program, x0, xs, us)
         N = program.horizon
         if not solution.success:
             lo, hi, u_bound = self._sets
@@ -383,7 +389,18 @@ class ReferenceGovernor(LeafSystem):
             return self._target_port.Eval(context)
         return context.get_discrete_state(self._target).CopyToVector()
 
+    def _programs(self, context):
+        """The context's programs: the solver's and, for the SQP, the
+        fallback's."""
+        if self._governor_config.solver in EXACT_SOLVERS:
+            return self._program(context), self._fallback_program(context)
+        return (self._program(context),)
+
     def _initialize(self, context, discrete_state):
+        if self._target_port.HasValue(context):
+            # Build the programs a re-plan solves now, as a real-time loop
+            # allocates: not inside the first re-plan's sample.
+            self._programs(context)
         x0 = eval_state(self, self._state_port, context)
         target = self._target_value(context)
         if np.array_equal(x0, self.model.initial_state) and np.array_equal(
@@ -391,7 +408,7 @@ class ReferenceGovernor(LeafSystem):
         ):
             plan = self._default_plan
         else:
-            plan = self.plan(x0, target, self._program(context))
+            plan = self.plan(x0, target, *self._programs(context))
         self._store_plan(discrete_state, plan)
         discrete_state.get_mutable_vector(self._book).SetFromVector(
             self._initial_book(plan)[:]
@@ -407,7 +424,7 @@ class ReferenceGovernor(LeafSystem):
             # Re-plan from the reference point the MPC would track next.
             x_next = self._preview(context, book.step)[0][0]
             try:
-                plan = self.plan(x_next, target, self._program(context))
+                plan = self.plan(x_next, target, *self._programs(context))
             except (RuntimeError, ValueError):  # infeasible, or the solver raised
                 book.failed_replans += 1  # keep following the old plan
             else:

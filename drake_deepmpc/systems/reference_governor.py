@@ -126,7 +126,9 @@ class ReferenceGovernor(LeafSystem):
 
     At initialization it reads ``state`` (the plant's x_0) and solves eq. (8):
     min Σ_{i<N} ||x_i − x^s||²_Q + ||u_i − u^s||²_R over the nominal dynamics
-    f̄, with x_0 given, x_N = x^s, x_{i+1} ∈ X_r and u_i ∈ U_r. When the
+    f̄, with x_0 given, x_N = x^s, x_{i+1} ∈ X_r and u_i ∈ U_r, by
+    ``governor.solver`` (the default: the exact-Hessian SQP, with SNOPT
+    where it does not converge; see :meth:`plan`). When the
     optional ``target`` input (a new x^s) changes, it re-plans from the next
     reference point (the paper's tracking case). ``state`` and ``target``
     have no direct feedthrough: the outputs depend only on the plan and the
@@ -135,8 +137,9 @@ class ReferenceGovernor(LeafSystem):
     ``state_reference`` stacks x^r_{t..t+N} ((N+1)·n) and ``input_reference``
     stacks u^r_{t..t+N−1} (N·m), holding the final point past the plan's end;
     ``governor_diagnostics`` is a :data:`GovernorDiagnostics` [step,
-    plan_start, failed_replans, plan_cost]. Each Context has its own
-    ``MathematicalProgram`` for re-plans.
+    plan_start, failed_replans, plan_cost, fallback_plans]. Each Context has
+    its own programs for re-plans (the solver's and, for the SQP, the
+    fallback's), built at initialization when ``target`` is connected.
 
     Args:
         model: The :class:`ControlAffineModel` (its f̄, X, u_max, x^s, u^s).

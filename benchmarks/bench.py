@@ -205,13 +205,29 @@ def paper_experiment_wall_time():
     return out
 
 
+#: The modes section 6 also runs with training in a worker process.
+PROCESS_TRAINING_MODES = ("nlp-exact-sqp", "rt-clarabel")
+
+
+def _training_in_a_process(config):
+    learning = replace(config.controller.learning, training_worker="process")
+    return replace(config, controller=replace(config.controller, learning=learning))
+
+
 def diagram_deadlines(steps):
     """6: every sample of a Deep MPC run in the Drake diagram (the Simulator,
-    training in its background thread), per mode: p50/p99/max and misses of
-    the Ts = 50 ms deadline; training rounds and the hand-over waits."""
+    training in its background thread, and for some modes in a worker
+    process), per mode: p50/p99/max and misses of the Ts = 50 ms deadline;
+    training rounds and the hand-over waits."""
+    runs = [(label, _config(*mode)) for label, *mode in MODES]
+    runs += [
+        (f"{label}, training process", _training_in_a_process(_config(*mode)))
+        for label, *mode in MODES
+        if label in PROCESS_TRAINING_MODES
+    ]
     rows, samples = {}, {}
-    for label, *mode in MODES:
-        result = run_experiment(_config(*mode), controllers=["deep"])["deep"]
+    for label, config in runs:
+        result = run_experiment(config, controllers=["deep"])["deep"]
         m = result.metrics
         rows[label] = {
             "p50": m["controller_step_ms_median"],
@@ -456,6 +472,8 @@ def report(steps, scaling_steps, soak_samples):
         "",
         "Each sample's wall time in the Simulator (u_t, the bookkeeping, the simulated "
         "plant and logging; a wait for the training thread's hand-over is listed apart). "
+        'Training runs in the controller\'s thread, or ("training process", '
+        "`learning.training_worker: process`) in a worker process: the same results. "
         f"Histograms: `{HISTOGRAMS.relative_to(HISTOGRAMS.parents[2])}`.",
         "",
         "| mode | p50 [ms] | p99 [ms] | max [ms] | deadline misses | training round max [ms] | training overruns | hand-over wait max [ms] |",
@@ -562,7 +580,11 @@ def targets(
         f"- Real-time mode, zero deadline misses in the diagram: rt-clarabel "
         f"{real_time_misses} misses, p99 {deadlines['rt-clarabel']['p99']:.3f} ms, max "
         f"{deadlines['rt-clarabel']['max']:.3f} ms, training overruns "
-        f"{deadlines['rt-clarabel']['overruns']}: {verdict(real_time_misses == 0)}.",
+        f"{deadlines['rt-clarabel']['overruns']}: {verdict(real_time_misses == 0)}; "
+        f"with training in a worker process p99 "
+        f"{deadlines['rt-clarabel, training process']['p99']:.3f} ms, max "
+        f"{deadlines['rt-clarabel, training process']['max']:.3f} ms, "
+        f"{deadlines['rt-clarabel, training process']['misses']} misses.",
         f"- Real-time Deep MPC step median <= 0.25 ms at N = 10: {rt['step'][0]:.3f} ms, "
         f"{verdict(rt['step'][0] <= 0.25)}; as a ratio to the CasADi peer in the same "
         f"rounds (the issue's <= 0.1x): {deep_ratios['rt-clarabel']:.3f}, "

@@ -49,6 +49,9 @@ TRAINING_TARGETS = ("features", "joint")
 #: The values of ``learning.handover``.
 HANDOVERS = ("switch", "continuous")
 
+#: The values of ``learning.training_worker``.
+TRAINING_WORKERS = ("thread", "process")
+
 #: The values of ``governor.tightening_center``: the point c that X is shrunk
 #: about, X_r = c + tightening·(X − c).
 TIGHTENING_CENTERS = ("origin", "box_center", "setpoint")
@@ -181,6 +184,11 @@ class LearningConfig:
     # Train in a worker thread between T_k and t_j (the paper's "remote
     # training thread"); the results are the same as training in the sample.
     background_training: bool = True
+    # Where a background round runs: "thread" (of the controller's process)
+    # or "process" (one worker process, spawned once: no round shares the
+    # interpreter, so a training round never slows a sample; a script then
+    # needs the `if __name__ == "__main__":` guard). The same results.
+    training_worker: str = "thread"
     # A trained parameter larger than this (or not finite) rejects the round.
     max_parameter_magnitude: float = 1e3
     seed: int = 0
@@ -269,6 +277,12 @@ class LearningConfig:
             "learning.handover",
             self.handover,
             f"one of {HANDOVERS}",
+        )
+        require(
+            self.training_worker in TRAINING_WORKERS,
+            "learning.training_worker",
+            self.training_worker,
+            f"one of {TRAINING_WORKERS}",
         )
 
 

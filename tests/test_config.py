@@ -118,6 +118,10 @@ def test_missing_config_file_is_a_clear_error(tmp_path):
         (dict(learning=LearningConfig(buffer_capacity=0)), "learning.buffer_capacity"),
         (dict(learning=LearningConfig(selection="phi")), "learning.selection"),
         (
+            dict(learning=LearningConfig(training_worker="gpu")),
+            "learning.training_worker",
+        ),
+        (
             dict(learning=LearningConfig(training_target="all")),
             "learning.training_target",
         ),

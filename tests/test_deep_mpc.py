@@ -123,9 +123,15 @@ def test_fresh_context_reproduces_bit_for_bit(deep_loop, deep_log):
     )
 
 
-def test_synchronous_training_gives_identical_results(robot, deep_config, deep_log):
-    assert deep_config.learning.background_training  # the default
-    config = replace(deep_config, learning=replace(LEARNING, background_training=False))
+@pytest.mark.parametrize(
+    "learning",
+    [dict(background_training=False), dict(training_worker="process")],
+    ids=["in the sample", "in a worker process"],
+)
+def test_where_training_runs_changes_no_result(robot, deep_config, deep_log, learning):
+    assert deep_config.learning.background_training  # the default: a thread
+    assert deep_config.learning.training_worker == "thread"
+    config = replace(deep_config, learning=replace(LEARNING, **learning))
     loop = build_closed_loop(robot, build_deep_mpc_controller(robot, config))
     log = simulate(loop, STEPS)
     np.testing.assert_array_equal(log.states, deep_log.states)

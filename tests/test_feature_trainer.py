@@ -2,7 +2,10 @@
 and hand over, what is rejected, and the background thread."""
 
 import copy
+import os
+import signal
 import threading
+import time
 from concurrent.futures import Future
 
 import numpy as np
@@ -10,13 +13,19 @@ import pytest
 from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
 
-from drake_deepmpc.config import ControllerConfig, LearningConfig, replace
+from drake_deepmpc.config import (
+    TRAINING_WORKERS,
+    ControllerConfig,
+    LearningConfig,
+    replace,
+)
 from drake_deepmpc.learning.features import FeatureNetwork
 from drake_deepmpc.systems.adaptive_output_layer import HiddenParameters
 from drake_deepmpc.systems.feature_trainer import (
     FeatureTrainer,
     TrainingDiagnostics,
     TrainingJob,
+    training_process,
 )
 from drake_deepmpc.systems.replay_buffer import BufferContents
 
@@ -104,13 +113,41 @@ def test_a_round_that_is_not_finite_is_rejected_and_counted(robot, network, inpu
     assert all(d.released == 0 for d in diagnostics)
 
 
-def test_background_training_offers_the_same_parameters(robot, network, inputs):
+@pytest.mark.parametrize("worker", TRAINING_WORKERS)
+def test_background_training_offers_the_same_parameters(robot, network, inputs, worker):
     _, serial, _ = _run(robot, network, inputs, 13)
-    background = replace(LEARNING, background_training=True)
+    background = replace(LEARNING, background_training=True, training_worker=worker)
     _, threaded, _ = _run(robot, network, inputs, 13, learning=background)
     for a, b in zip(serial, threaded):
         assert isinstance(b, HiddenParameters) and a.version == b.version
         np.testing.assert_array_equal(a.params, b.params)
+
+
+def test_a_round_whose_worker_process_dies_is_rejected_and_the_next_trains(
+    robot, network, inputs
+):
+    learning = replace(LEARNING, background_training=True, training_worker="process")
+    trainer = FeatureTrainer(
+        robot,
+        replace(ControllerConfig(), learning=learning),
+        network,
+        network.initial_parameters(0),
+    )
+    contents, K = inputs
+    state = trainer.initial_state(network.initial_parameters(0))
+    training_process().submit(time.sleep, 60)  # the round waits behind it
+    state = trainer.advance(state, 5, lambda: (K, contents))  # T_1 = 5
+    for process in training_process()._processes.values():
+        os.kill(process.pid, signal.SIGKILL)
+    state = trainer.advance(state, 7, lambda: (K, contents))  # t_1 = 7
+    assert state.rejected == 1 and state.released_version == 0
+    state = trainer.advance(state, 10, lambda: (K, contents))  # T_2, a new worker
+    state = trainer.advance(state, 12, lambda: (K, contents))
+    assert state.rejected == 1 and state.released_version == 1
+    expected = trainer.train(
+        network.initial_parameters(0), K, contents.states, contents.labels, 2
+    )
+    np.testing.assert_array_equal(state.released, expected)
 
 
 def test_copying_a_running_training_job_does_not_wait_for_it():

@@ -9,6 +9,8 @@ equal to torch autograd's on :meth:`FeatureNetwork.features_torch`.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 
@@ -139,3 +141,34 @@ def train_jointly(
         weights -= learning_rate * gradient
         K = project(K - learning_rate * K_gradient)[0]
     return weights, K
+
+
+def training_round(network, params, K, states, labels, settings, projection=None):
+    """One round of Algorithm 3's second network, a pure function of
+    picklable arguments (a worker process runs it as it is): SGD on the
+    hidden layers with K frozen (:func:`train_hidden_layers`) or, given the
+    output layer's ``projection`` (``training_target: joint``), on both
+    (:func:`train_jointly`; the result is the parameters followed by K row
+    by row). ``settings`` are the SGD's keyword arguments. A round that
+    raises returns NaN, which the trainer rejects."""
+    try:
+        if projection is None:
+            return train_hidden_layers(network, params, K, states, labels, **settings)
+        params, K = train_jointly(
+            network, params, K, states, labels, projection.project, **settings
+        )
+        return np.concatenate([params, K.ravel()])
+    except (RuntimeError, ValueError, FloatingPointError):
+        size = np.size(params) + (0 if projection is None else np.size(K))
+        return np.full(size, np.nan)
+
+
+def timed_training_round(*args):
+    """(:func:`training_round`'s result, its wall time [s])."""
+    start = time.perf_counter()
+    return training_round(*args), time.perf_counter() - start
+
+
+def worker_ready():
+    """What a new training process runs first: importing this module."""
+    return True

@@ -4,8 +4,10 @@ T_k and hands them to the main loop at t_j (Algorithm 3)."""
 from __future__ import annotations
 
 import copy
+import multiprocessing
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 
 import numpy as np
@@ -14,13 +16,44 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from drake_deepmpc.learning.adaptation import make_projection
-from drake_deepmpc.learning.training import train_hidden_layers, train_jointly
+from drake_deepmpc.learning.training import (
+    timed_training_round,
+    training_round,
+    worker_ready,
+)
 from drake_deepmpc.systems.adaptive_output_layer import HiddenParameters
 from drake_deepmpc.systems.replay_buffer import BufferContents
 
+_training_process = None
+
+
+def training_process() -> ProcessPoolExecutor:
+    """The worker process that trains for every trainer with
+    ``learning.training_worker: process``: one per Python process, spawned
+    on first use (a round is a pure function of its arguments, so one
+    process serves every trainer and Context). As for any spawned process,
+    a script that builds such a controller runs under
+    ``if __name__ == "__main__":``."""
+    global _training_process
+    if _training_process is None:
+        _training_process = ProcessPoolExecutor(
+            max_workers=1, mp_context=multiprocessing.get_context("spawn")
+        )
+        # The interpreter's start and the imports now, not in the first round.
+        _training_process.submit(worker_ready)
+    return _training_process
+
+
+def _restarted_training_process() -> ProcessPoolExecutor:
+    """A new worker process after the last one died."""
+    global _training_process
+    _training_process = None
+    return training_process()
+
 
 class TrainingJob:
-    """A training round, finished (synchronous mode) or running in a thread.
+    """A training round, finished (synchronous mode) or running in a worker
+    thread or process.
 
     Drake deep-copies abstract state on every unrestricted update; copies
     share the same future (its result is deterministic and never mutated), so
@@ -29,23 +62,28 @@ class TrainingJob:
     are measurements only: nothing computed from them reaches the loop.
     """
 
-    def __init__(self, future=None, result=None, duration=0.0):
+    def __init__(self, future=None, result=None, duration=0.0, size=0):
         self._future = future
         self._result = result
         self.duration = duration
         self.waited = 0.0
+        self._size = size  # of the result: NaN of it if the worker died
 
     def result(self) -> np.ndarray:
-        """The trained parameters (waits for the thread if needed)."""
+        """The trained parameters (waits for the worker if needed)."""
         if self._result is None:
             start = time.perf_counter()
-            self._result, self.duration = self._future.result()
+            try:
+                self._result, self.duration = self._future.result()
+            except BrokenProcessPool:
+                # The worker process died: the round is lost, and rejected.
+                self._result = np.full(self._size, np.nan)
             self.waited = time.perf_counter() - start
             self._future = None
         return self._result
 
     def __deepcopy__(self, memo):
-        copied = TrainingJob(self._future, self._result, self.duration)
+        copied = TrainingJob(self._future, self._result, self.duration, self._size)
         copied.waited = self.waited
         return copied
 
@@ -130,10 +168,13 @@ class FeatureTrainer(LeafSystem):
     :class:`~drake_deepmpc.systems.adaptive_output_layer.HiddenParameters`)
     from t_j = T_k + ``transfer_delay`` on; the trainer's parameters persist
     to the next round. With ``background_training`` the round runs in a
-    worker thread between T_k and t_j (the paper's remote training thread);
-    the result is the same. A round whose parameters are not finite or exceed
-    ``learning.max_parameter_magnitude`` is rejected: the previous features
-    stay. With ``learning.training_target: joint`` a round trains K too
+    worker thread between T_k and t_j (the paper's remote training thread),
+    or with ``learning.training_worker: process`` in a worker process (no
+    round then shares the interpreter's lock with the loop; one that dies
+    is rejected); the result is the same. A round whose parameters are not
+    finite or exceed ``learning.max_parameter_magnitude`` is rejected: the
+    previous features stay. With ``learning.training_target: joint`` a
+    round trains K too
     (:func:`~drake_deepmpc.learning.training.train_jointly`, from K_{T_k},
     projected onto the output layer's set every step) and the offer carries
     it (``HiddenParameters.output_layer``); the round's result is then the
@@ -162,11 +203,15 @@ class FeatureTrainer(LeafSystem):
             model.num_inputs,
             network.num_features - 1,
         )
-        self._executor = (
-            ThreadPoolExecutor(max_workers=1, thread_name_prefix="feature_trainer")
-            if learning.background_training
-            else None
-        )
+        # Where rounds run: None (in the sample), a thread of this trainer's
+        # or the shared worker process (see :func:`training_process`).
+        self._worker = None
+        if learning.background_training and learning.training_worker == "thread":
+            self._worker = ThreadPoolExecutor(
+                max_workers=1, thread_name_prefix="feature_trainer"
+            )
+        elif learning.background_training:
+            self._worker = training_process
         params0 = np.asarray(initial_parameters, dtype=float).copy()
         self._state = self.DeclareAbstractState(
             AbstractValue.Make(self.initial_state(params0))
@@ -202,6 +247,12 @@ class FeatureTrainer(LeafSystem):
     def train(self, params, K, states, labels, round_index) -> np.ndarray:
         """One training round k as a pure function (see the class doc); a
         round that raises returns NaN parameters, which the trainer rejects."""
+        return training_round(
+            *self._round_arguments(params, K, states, labels, round_index)
+        )
+
+    def _round_arguments(self, params, K, states, labels, round_index):
+        """:func:`~drake_deepmpc.learning.training.training_round`'s arguments."""
         settings = {
             "iterations": self.learning.sgd_iterations,
             "batch_size": self.learning.batch_size,
@@ -209,24 +260,8 @@ class FeatureTrainer(LeafSystem):
             "seed": (self.learning.seed, round_index),
         }
         joint = self.learning.training_target == "joint"
-        try:
-            if joint:
-                params, K = train_jointly(
-                    self.network,
-                    params,
-                    K,
-                    states,
-                    labels,
-                    self.projection.project,
-                    **settings,
-                )
-                return np.concatenate([params, K.ravel()])
-            return train_hidden_layers(
-                self.network, params, K, states, labels, **settings
-            )
-        except (RuntimeError, ValueError, FloatingPointError):
-            size = np.size(params) + (np.size(K) if joint else 0)
-            return np.full(size, np.nan)
+        projection = self.projection if joint else None
+        return (self.network, params, K, states, labels, settings, projection)
 
     def _timed_train(self, *args):
         start = time.perf_counter()
@@ -272,15 +307,28 @@ class FeatureTrainer(LeafSystem):
                 contents.labels.copy(),
                 step // self.learning.training_period,
             )
-            if self._executor is None:
+            if self._worker is None:
                 params, duration = self._timed_train(*args)
                 new.pending = TrainingJob(result=params, duration=duration)
             else:
+                joint = self.learning.training_target == "joint"
                 new.pending = TrainingJob(
-                    future=self._executor.submit(self._timed_train, *args)
+                    future=self._submit(args),
+                    size=new.params.size + (K.size if joint else 0),
                 )
             new.release_step = step + self.learning.transfer_delay
         return new
+
+    def _submit(self, args):
+        if isinstance(self._worker, ThreadPoolExecutor):
+            return self._worker.submit(self._timed_train, *args)
+        arguments = self._round_arguments(*args)
+        try:
+            return training_process().submit(timed_training_round, *arguments)
+        except BrokenProcessPool:  # an earlier round's worker died
+            return _restarted_training_process().submit(
+                timed_training_round, *arguments
+            )
 
     def trainer_state(self, context) -> TrainerState:
         """The :class:`TrainerState` held in ``context``."""

@@ -4,6 +4,8 @@ and hand over, what is rejected, and the background thread."""
 import copy
 import os
 import signal
+import subprocess
+import sys
 import threading
 import time
 from concurrent.futures import Future
@@ -215,3 +217,20 @@ def test_a_joint_round_offers_its_output_layer_inside_the_projection_set(
     state = FeatureTrainer.initial_state(network.initial_parameters(0))
     result = trainer.train(state.params, K, contents.states, contents.labels, 1)
     np.testing.assert_array_equal(result, np.concatenate([params, K_joint.ravel()]))
+
+
+def test_a_script_without_a_main_guard_gets_a_clear_error(tmp_path):
+    script = tmp_path / "unguarded.py"
+    script.write_text(
+        "from drake_deepmpc.config import ControllerConfig, LearningConfig, replace\n"
+        "from drake_deepmpc.controllers import build_deep_mpc_controller\n"
+        "from drake_deepmpc.models.skid_steer import SkidSteerRobot\n"
+        "learning = LearningConfig(training_worker='process')\n"
+        "config = replace(ControllerConfig(), learning=learning)\n"
+        "build_deep_mpc_controller(SkidSteerRobot(), config)\n"
+    )
+    run = subprocess.run(
+        [sys.executable, str(script)], capture_output=True, text=True, timeout=120
+    )
+    assert run.returncode != 0
+    assert "could not start its worker process" in run.stderr

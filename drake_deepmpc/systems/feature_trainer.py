@@ -30,7 +30,7 @@ _training_process = None
 def training_process() -> ProcessPoolExecutor:
     """The worker process that trains for every trainer with
     ``learning.training_worker: process``: one per Python process, spawned
-    on first use (a round is a pure function of its arguments, so one
+    and waited for on first use (a round is a pure function of its arguments, so one
     process serves every trainer and Context). As for any spawned process,
     a script that builds such a controller runs under
     ``if __name__ == "__main__":``."""
@@ -39,8 +39,18 @@ def training_process() -> ProcessPoolExecutor:
         _training_process = ProcessPoolExecutor(
             max_workers=1, mp_context=multiprocessing.get_context("spawn")
         )
-        # The interpreter's start and the imports now, not in the first round.
-        _training_process.submit(worker_ready)
+        # The interpreter's start and the imports now (≈ 0.25 s, once), not
+        # beside the loop's first samples nor in its first round.
+        try:
+            _training_process.submit(worker_ready).result()
+        except BrokenProcessPool:
+            _training_process = None
+            raise RuntimeError(
+                "learning.training_worker='process' could not start its worker "
+                "process. A spawned process imports the main script again: run "
+                "the code that builds the controller under "
+                "`if __name__ == \"__main__\":`, or use training_worker 'thread'"
+            ) from None
     return _training_process
 
 
@@ -203,15 +213,16 @@ class FeatureTrainer(LeafSystem):
             model.num_inputs,
             network.num_features - 1,
         )
-        # Where rounds run: None (in the sample), a thread of this trainer's
-        # or the shared worker process (see :func:`training_process`).
-        self._worker = None
-        if learning.background_training and learning.training_worker == "thread":
-            self._worker = ThreadPoolExecutor(
+        # Where rounds run: in the sample, in a thread of this trainer's, or
+        # in the shared worker process (see :func:`training_process`).
+        self._threads, self._in_process = None, False
+        if learning.background_training and learning.training_worker == "process":
+            training_process()  # spawned and ready before the first sample
+            self._in_process = True
+        elif learning.background_training:
+            self._threads = ThreadPoolExecutor(
                 max_workers=1, thread_name_prefix="feature_trainer"
             )
-        elif learning.background_training:
-            self._worker = training_process
         params0 = np.asarray(initial_parameters, dtype=float).copy()
         self._state = self.DeclareAbstractState(
             AbstractValue.Make(self.initial_state(params0))
@@ -307,7 +318,7 @@ class FeatureTrainer(LeafSystem):
                 contents.labels.copy(),
                 step // self.learning.training_period,
             )
-            if self._worker is None:
+            if self._threads is None and not self._in_process:
                 params, duration = self._timed_train(*args)
                 new.pending = TrainingJob(result=params, duration=duration)
             else:
@@ -320,8 +331,8 @@ class FeatureTrainer(LeafSystem):
         return new
 
     def _submit(self, args):
-        if isinstance(self._worker, ThreadPoolExecutor):
-            return self._worker.submit(self._timed_train, *args)
+        if self._threads is not None:
+            return self._threads.submit(self._timed_train, *args)
         arguments = self._round_arguments(*args)
         try:
             return training_process().submit(timed_training_round, *arguments)

@@ -536,9 +536,10 @@ def report(steps, scaling_steps, soak_samples):
         "",
         f"- Resident memory after 1,000 samples {first_mb:.1f} MB, at the end {last_mb:.1f} MB "
         f"({soak_figures['growth']:+.1f} %).",
-        f"- p99 sample time, first 1,000: {p99_first:.3f} ms, last 1,000: {p99_last:.3f} ms "
-        f"({soak_figures['drift']:+.1f} %); median {np.median(soaked.step_ms):.3f} ms, max "
-        f"{soaked.step_ms.max():.1f} ms (a re-plan).",
+        f"- p99 sample time (less the hand-over waits), first 1,000: {p99_first:.3f} ms, "
+        f"last 1,000: {p99_last:.3f} ms ({soak_figures['drift']:+.1f} %); median "
+        f"{np.median(soaked.step_ms):.3f} ms, max {soaked.step_ms.max():.1f} ms (a re-plan); "
+        f"hand-over waits max {soaked.wait_ms.max():.1f} ms.",
         f"- Re-plans {soaked.counts['replans']} (failed {soaked.counts['failed_replans']}), "
         f"MPC fallbacks {soaked.counts['mpc_failures']}, state faults "
         f"{soaked.counts['state_faults']}, max |u| {soaked.max_abs_u:.3f}, crashes 0, wall "

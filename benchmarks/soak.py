@@ -49,6 +49,7 @@ def main():
             "p99 drift",
             f"{drift:+.1f} % (target within 20 %: {'met' if abs(drift) <= 20 else 'missed'})",
         ),
+        ("hand-over waits max [ms]", f"{result.wait_ms.max():.1f}"),
         (
             "step median / max [ms]",
             f"{float(__import__('numpy').median(result.step_ms)):.3f} / {result.step_ms.max():.1f}",

@@ -183,7 +183,7 @@ def simulate(
     simulator = Simulator(loop.diagram, context)
     bar = None if progress is None else ProgressBar(progress, steps)
     trainer = getattr(loop.controller, "trainer", None)
-    waits = _TrainingWaits(trainer() if trainer else None, context)
+    waits = TrainingWaits(trainer() if trainer else None, context)
     simulator.Initialize()
     Ts = loop.time_step
     step_ms, wait_ms = np.zeros(steps), np.zeros(steps)
@@ -227,7 +227,7 @@ def simulate(
     return SimulationLog(times.copy(), states, signals, context, step_ms, wait_ms)
 
 
-class _TrainingWaits:
+class TrainingWaits:
     """How long a Deep MPC controller's hand-overs of training rounds have
     blocked so far, read from the trainer's state in the root context."""
 

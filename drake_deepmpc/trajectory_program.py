@@ -5,8 +5,8 @@ decision variables x_0..x_N and u_0..u_{N-1}, box bounds on each knot and a
 tracking cost, plus the dynamics x_{i+1} = f̄(x_i, u_i), either
 
 - exactly (:class:`TrajectoryProgram`, an NLP for SNOPT or IPOPT): one
-  vectorized constraint with analytic (or model autodiff) Jacobians and a
-  declared sparsity pattern; or
+  vectorized constraint (one per knot for a long horizon) with analytic (or
+  model autodiff) Jacobians and a declared sparsity pattern; or
 - linearized (:class:`LinearizedTrajectoryProgram`, a sparse QP for OSQP or
   Clarabel): x_{i+1} = A_i x_i + B_i u_i + c_i about a given trajectory, one
   QP per real-time iteration, k iterations for sequential quadratic
@@ -140,7 +140,7 @@ class _TrajectoryProgramBase:
         self.u = prog.NewContinuousVariables(N, m, "u")
         self._vars = np.concatenate([self.x.ravel(), self.u.ravel()])
         self._nx = (N + 1) * n
-        self._jac_rows, self._jac_cols = self._jacobian_pattern()
+        self._jac_rows, self._jac_cols = _jacobian_pattern(N, n, m)
         # What the setters put in the program, in flat arrays over z = (x, u)
         # with per-knot views: the condensed fast path of
         # LinearizedTrajectoryProgram reads these, never a binding.
@@ -329,32 +329,34 @@ class _TrajectoryProgramBase:
         N, n, m = self.horizon, self._n, self._m
         return z[: self._nx].reshape(N + 1, n), z[self._nx :].reshape(N, m)
 
-    def _jacobian_pattern(self):
-        # Residual block i is x_{i+1} - f̄(x_i, u_i): nonzeros in x_{i+1} (the
-        # identity), x_i (−A_i, dense) and u_i (−B_i, dense).
-        N, n, m = self.horizon, self._n, self._m
-        rows, cols = [], []
-        for i in range(N):
-            r = i * n + np.arange(n)
-            xi = i * n + np.arange(n)
-            ui = self._nx + i * m + np.arange(m)
-            rows.append(r)
-            cols.append(xi + n)
-            rr, cc = np.meshgrid(r, xi, indexing="ij")
-            rows.append(rr.ravel())
-            cols.append(cc.ravel())
-            rr, cc = np.meshgrid(r, ui, indexing="ij")
-            rows.append(rr.ravel())
-            cols.append(cc.ravel())
-        return np.concatenate(rows), np.concatenate(cols)
-
     def _dynamics_jacobian(self, A, B):
         return _dynamics_jacobian(A, B, self._jac_rows, self._jac_cols, self._vars.size)
 
 
+def _jacobian_pattern(N, n, m):
+    """(rows, cols) of the nonzeros of x_{i+1} − f̄(x_i, u_i), i < N, over
+    z = (x_0..x_N, u_0..u_{N−1}): residual block i has them in x_{i+1} (the
+    identity), x_i (−A_i, dense) and u_i (−B_i, dense)."""
+    nx = (N + 1) * n
+    rows, cols = [], []
+    for i in range(N):
+        r = i * n + np.arange(n)
+        xi = i * n + np.arange(n)
+        ui = nx + i * m + np.arange(m)
+        rows.append(r)
+        cols.append(xi + n)
+        rr, cc = np.meshgrid(r, xi, indexing="ij")
+        rows.append(rr.ravel())
+        cols.append(cc.ravel())
+        rr, cc = np.meshgrid(r, ui, indexing="ij")
+        rows.append(rr.ravel())
+        cols.append(cc.ravel())
+    return np.concatenate(rows), np.concatenate(cols)
+
+
 def _dynamics_jacobian(A, B, rows, cols, size):
     """The Jacobian of x_{i+1} − (A_i x_i + B_i u_i) over z = (x, u), dense,
-    its nonzeros at (``rows``, ``cols``) (:meth:`_jacobian_pattern`)."""
+    its nonzeros at (``rows``, ``cols``) (:func:`_jacobian_pattern`)."""
     N, n = A.shape[:2]
     J = np.zeros((N * n, size))
     J[rows, cols] = np.concatenate(
@@ -373,12 +375,29 @@ class _DynamicsResidual:
     would ever be freed.
     """
 
-    def __init__(self, model, horizon, rows, cols):
+    def __init__(self, model, horizon):
         self.model = model
-        self._horizon, self._n = horizon, model.num_states
-        self._nx = (horizon + 1) * model.num_states
-        self._rows, self._cols = rows, cols
-        self._identity = np.eye(self._nx + horizon * model.num_inputs)
+        n, m = model.num_states, model.num_inputs
+        self._horizon, self._n = horizon, n
+        self._nx = (horizon + 1) * n
+        self._rows, self._cols = _jacobian_pattern(horizon, n, m)
+        self._identity = np.eye(self._nx + horizon * m)
+
+    def add_to(self, prog, variables, description):
+        """Adds x_{i+1} = f̄(x_i, u_i) on ``variables`` = (x.., u..) to
+        ``prog``, with its sparsity; returns the binding."""
+        size = self._horizon * self._n
+        binding = prog.AddConstraint(
+            self,
+            lb=np.zeros(size),
+            ub=np.zeros(size),
+            vars=variables,
+            description=description,
+        )
+        binding.evaluator().SetGradientSparsityPattern(
+            list(zip(self._rows.tolist(), self._cols.tolist()))
+        )
+        return binding
 
     def _unpack(self, z):
         return z[: self._nx].reshape(-1, self._n), z[self._nx :].reshape(
@@ -423,17 +442,24 @@ class TrajectoryProgram(_TrajectoryProgramBase):
         self._solver, self._options = make_nlp_solver(
             solver, max_iterations, self.horizon * self._m
         )
-        N, n = self.horizon, self._n
-        self.dynamics = self._prog.AddConstraint(
-            _DynamicsResidual(model, N, self._jac_rows, self._jac_cols),
-            lb=np.zeros(N * n),
-            ub=np.zeros(N * n),
-            vars=self._vars,
-            description="nominal_dynamics",
-        )
-        self.dynamics.evaluator().SetGradientSparsityPattern(
-            list(zip(self._jac_rows.tolist(), self._jac_cols.tolist()))
-        )
+        N = self.horizon
+        if N < _KNOT_CONSTRAINT_HORIZON:
+            whole = _DynamicsResidual(model, N)
+            self.dynamics = (whole.add_to(self._prog, self._vars, "nominal_dynamics"),)
+        else:
+            # Drake's NLP solvers seed each binding's variables with an
+            # identity gradient: on all of z that is a dense N·n × |z|
+            # gradient per evaluation (MBs at N_ref = 100, which the
+            # allocator keeps), per knot an n × (2n+m) one.
+            knot = _DynamicsResidual(model, 1)
+            self.dynamics = tuple(
+                knot.add_to(
+                    self._prog,
+                    np.concatenate([self.x[i], self.x[i + 1], self.u[i]]),
+                    f"nominal_dynamics_{i}",
+                )
+                for i in range(N)
+            )
 
     def solve(self, states_guess, inputs_guess, rollout=False) -> TrajectorySolution:
         """Solves from the initial guess (x (N+1, n), u (N, m)); ``rollout``
@@ -971,6 +997,10 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         return 0.5 * float(error @ (self._tracking_hessian @ error))
 
 
+#: From this horizon on, the NLP's dynamics are one constraint per knot
+#: rather than one on all of z (a Python call per knot is slower for a
+#: short horizon).
+_KNOT_CONSTRAINT_HORIZON = 40
 #: From this horizon on, the condensed Hessian is formed by the adjoint
 #: recursion (a loop over the horizon) rather than one dense product.
 _ADJOINT_HORIZON = 40

@@ -6,6 +6,7 @@ import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
+from drake_deepmpc import trajectory_program
 from drake_deepmpc.closed_loop import build_closed_loop, simulate
 from drake_deepmpc.config import (
     ControllerConfig,
@@ -119,6 +120,26 @@ def test_the_sqp_plan_is_at_least_as_good_as_snopts(robot, controller_config):
     }
     assert plans["sqp"].solver == "sqp"
     assert plans["sqp"].cost <= plans["snopt"].cost * (1 + 1e-12)
+
+
+def test_a_long_horizon_nlp_has_one_dynamics_constraint_per_knot(
+    governor, robot, monkeypatch
+):
+    per_knot = governor.make_program("snopt")
+    assert len(per_knot.dynamics) == 100
+    assert {b.variables().size for b in per_knot.dynamics} == {12}  # x_i, x_i+1, u_i
+    monkeypatch.setattr(trajectory_program, "_KNOT_CONSTRAINT_HORIZON", 101)
+    whole = governor.make_program("snopt")
+    assert len(whole.dynamics) == 1
+    xs = robot.state_setpoint
+    us = robot.equilibrium_input(xs)
+    a, b = (
+        governor._solve(program, robot.initial_state, xs, us)
+        for program in (per_knot, whole)
+    )
+    assert a.success and b.success
+    np.testing.assert_allclose(a.states, b.states, atol=1e-6)
+    assert a.cost == pytest.approx(b.cost, rel=1e-9)
 
 
 @pytest.mark.parametrize("solver", ["sqp", "snopt", "ipopt"])

@@ -17,6 +17,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput
 
+from drake_deepmpc.closed_loop import TrainingWaits
 from drake_deepmpc.controllers import build_deep_mpc_controller
 from drake_deepmpc.systems.adaptive_output_layer import LearningDiagnostics
 from drake_deepmpc.systems.plant import ControlAffinePlant
@@ -68,7 +69,10 @@ class SoakResult:
     """What the soak run measured."""
 
     samples: int
-    step_ms: np.ndarray  # each sample's wall time
+    # Each sample's wall time less its wait for a training hand-over (the
+    # simulation, faster than real time, catching up: no computation).
+    step_ms: np.ndarray
+    wait_ms: np.ndarray = None  # each sample's wait for a hand-over
     memory_mb: list = field(default_factory=list)  # (sample, resident MB)
     counts: dict = field(default_factory=dict)
     max_abs_u: float = 0.0
@@ -128,14 +132,16 @@ def run_soak(
     simulator = Simulator(builder.Build())
     context = simulator.get_mutable_context()
     simulator.Initialize()
-    result = SoakResult(samples, np.zeros(samples))
+    result = SoakResult(samples, np.zeros(samples), np.zeros(samples))
+    waits = TrainingWaits(controller.trainer(), context)
     counts = {"mpc_failures": 0, "state_faults": 0}
     plan_starts = set()
     start = time.perf_counter()
     for k in range(samples):
-        begin = time.perf_counter()
+        begin, waited = time.perf_counter(), waits.total()
         simulator.AdvanceTo((k + 0.5) * Ts)
-        result.step_ms[k] = 1e3 * (time.perf_counter() - begin)
+        result.wait_ms[k] = 1e3 * (waits.total() - waited)
+        result.step_ms[k] = 1e3 * (time.perf_counter() - begin) - result.wait_ms[k]
         if (k + 1) % chunk == 0 or k + 1 == samples:
             data = {}
             for name, logger in loggers.items():

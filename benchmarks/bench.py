@@ -67,12 +67,6 @@ def _config(solver, iterations, tolerance=0.0, horizon=10):
     return replace(config, controller=replace(config.controller, mpc=mpc))
 
 
-def _stats(seconds):
-    """(median, p99, max) in ms."""
-    ms = 1e3 * np.asarray(seconds)
-    return float(np.median(ms)), float(np.percentile(ms, 99)), float(np.max(ms))
-
-
 #: Sections 1 and 5 run this many rounds, each of the CasADi peer and of
 #: every mode, so that a slow spell of this (shared, virtual) machine falls on
 #: the peer and on ours alike.
@@ -179,16 +173,19 @@ def paired_rounds(steps, rounds=ROUNDS):
     return rows, (_pooled(peer_seconds), peer_failures, peer_states), ours, deep_ratios
 
 
-def horizon_scaling(steps, horizons=(10, 20, 40, 80)):
-    """2: the same controller step for N in ``horizons``."""
-    table = {}
-    for label, *mode in MODES:
-        for N in horizons:
-            config = _config(*mode, horizon=N)
-            model = make_skid_steer(config.model)
-            result = run_plain_loop(model, config.controller, steps)
-            table[(label, N)] = _stats(result.controller_step_times())
-    return table
+def horizon_scaling(steps, horizons=(10, 20, 40, 80), rounds=ROUNDS):
+    """2: the same controller step for N in ``horizons``, in ``rounds``
+    rounds that each run every N (so that a slow spell of the machine falls
+    on every N alike): the median of the rounds' medians."""
+    runs = {}
+    for _ in range(rounds):
+        for label, *mode in MODES:
+            for N in horizons:
+                config = _config(*mode, horizon=N)
+                model = make_skid_steer(config.model)
+                result = run_plain_loop(model, config.controller, steps)
+                runs.setdefault((label, N), []).append(result.controller_step_times())
+    return {key: _pooled(per_round) for key, per_round in runs.items()}
 
 
 def paper_experiment_wall_time():
@@ -424,7 +421,8 @@ def report(steps, scaling_steps, soak_samples):
     table = horizon_scaling(scaling_steps)
     horizons = sorted({N for _, N in table})
     lines += [
-        f"## 2. Controller step median [ms] against the horizon N ({scaling_steps} samples)",
+        f"## 2. Controller step median [ms] against the horizon N ({scaling_steps} samples, "
+        f"the median of {ROUNDS} rounds that each run every N)",
         "",
         "| mode | " + " | ".join(f"N={N}" for N in horizons) + " | ratio N=80/N=10 |",
         "| --- | " + " | ".join("---:" for _ in horizons) + " | ---: |",

@@ -329,7 +329,8 @@ def startup_wall_time(repeats=3):
 
 
 def governor_times(repeats=3):
-    """9: one eq. (8) plan, N = 100, per governor solver (median)."""
+    """9: one eq. (8) plan, N = 100, per governor solver (median; the
+    program built once, as a Context's is)."""
     config = load_config()
     model = make_skid_steer(config.model)
     out = {}
@@ -339,12 +340,12 @@ def governor_times(repeats=3):
             governor=replace(config.controller.governor, solver=solver),
         )
         governor = ReferenceGovernor(model, controller)
-        walls = []
+        program, walls = governor.make_program(), []
         for _ in range(repeats):
             start = time.perf_counter()
-            plan = governor.plan(model.initial_state, model.state_setpoint)
+            plan = governor.plan(model.initial_state, model.state_setpoint, program)
             walls.append(time.perf_counter() - start)
-        out[solver] = (1e3 * float(np.median(walls)), plan.cost)
+        out[solver] = (1e3 * float(np.median(walls)), plan.cost, plan.solver)
     return out
 
 
@@ -512,8 +513,8 @@ def report(steps, scaling_steps, soak_samples):
     lines += [
         f"- Reference governor, eq. (8), N = 100, {solver}"
         f"{' (the default)' if solver == ReferenceGovernorConfig.solver else ''}: "
-        f"{ms:.0f} ms (cost {cost:.9f})."
-        for solver, (ms, cost) in governor.items()
+        f"{ms:.0f} ms (cost {cost:.9f}, solved by {used})."
+        for solver, (ms, cost, used) in governor.items()
     ]
     lines += [
         f"- Sweep, real-time mode, 2 workers, 4 runs of 100 samples: {rate:.2f} runs/s "

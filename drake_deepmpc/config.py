@@ -187,7 +187,8 @@ class LearningConfig:
     # Where a background round runs: "thread" (of the controller's process)
     # or "process" (one worker process, spawned once: no round shares the
     # interpreter, so a training round never slows a sample; a script then
-    # needs the `if __name__ == "__main__":` guard). The same results.
+    # needs the `if __name__ == "__main__":` guard). The same results; no
+    # effect without background_training.
     training_worker: str = "thread"
     # A trained parameter larger than this (or not finite) rejects the round.
     max_parameter_magnitude: float = 1e3

@@ -140,7 +140,6 @@ class _TrajectoryProgramBase:
         self.u = prog.NewContinuousVariables(N, m, "u")
         self._vars = np.concatenate([self.x.ravel(), self.u.ravel()])
         self._nx = (N + 1) * n
-        self._jac_rows, self._jac_cols = _jacobian_pattern(N, n, m)
         # What the setters put in the program, in flat arrays over z = (x, u)
         # with per-knot views: the condensed fast path of
         # LinearizedTrajectoryProgram reads these, never a binding.
@@ -329,9 +328,6 @@ class _TrajectoryProgramBase:
         N, n, m = self.horizon, self._n, self._m
         return z[: self._nx].reshape(N + 1, n), z[self._nx :].reshape(N, m)
 
-    def _dynamics_jacobian(self, A, B):
-        return _dynamics_jacobian(A, B, self._jac_rows, self._jac_cols, self._vars.size)
-
 
 def _jacobian_pattern(N, n, m):
     """(rows, cols) of the nonzeros of x_{i+1} − f̄(x_i, u_i), i < N, over
@@ -425,7 +421,9 @@ class _DynamicsResidual:
 
 class TrajectoryProgram(_TrajectoryProgramBase):
     """The NLP: the tracking cost subject to x_{i+1} = f̄(x_i, u_i) exactly and
-    box bounds on every x_i and u_i.
+    box bounds on every x_i and u_i. ``dynamics`` is a tuple of the
+    constraints' bindings: one on all of z below a horizon of 40, one per
+    knot (on x_i, x_{i+1}, u_i) from there on.
 
     Args:
         model: A :class:`ControlAffineModel`.
@@ -548,6 +546,9 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
         super().__init__(model, horizon, Q, R, Qf, one_tracking_cost=True)
         self._solver, self._options = make_qp_solver(
             solver, max_iterations, qp_tolerance
+        )
+        self._jac_rows, self._jac_cols = _jacobian_pattern(
+            self.horizon, self._n, self._m
         )
         self.iterations = int(iterations)
         self.tolerance = float(tolerance)
@@ -825,14 +826,17 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
                     + np.sum(linear * W)
                     + np.sum(constants)
                 )
-            if qps == self.iterations:
-                break
+            last = qps == self.iterations
+            if last and self.tolerance == 0.0:
+                break  # k QPs, no test (the real-time mode)
             step = max(np.max(np.abs(X - X_guess)), np.max(np.abs(U - U_guess)))
             if step <= self.tolerance or (
                 self.exact_hessian
                 and self._error_estimate(step, previous_step) <= self.tolerance
             ):
                 converged = True
+                break
+            if last:
                 break
             previous_step = step
             if self.exact_hessian and self.last_path == "condensed":
@@ -853,6 +857,9 @@ class LinearizedTrajectoryProgram(_TrajectoryProgramBase):
             return np.inf
         rate = theta if self.clipped else theta**2
         return rate * step / (1.0 - theta)
+
+    def _dynamics_jacobian(self, A, B):
+        return _dynamics_jacobian(A, B, self._jac_rows, self._jac_cols, self._vars.size)
 
     def _program_counts(self):
         prog = self._prog

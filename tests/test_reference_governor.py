@@ -142,6 +142,26 @@ def test_a_long_horizon_nlp_has_one_dynamics_constraint_per_knot(
     assert a.cost == pytest.approx(b.cost, rel=1e-9)
 
 
+def test_an_sqp_that_converges_on_its_last_allowed_qp_needs_no_fallback(robot):
+    # The paper's plan converges in 5 QPs.
+    config = replace(
+        ControllerConfig(), governor=ReferenceGovernorConfig(sqp_iterations=5)
+    )
+    assert ReferenceGovernor(robot, config).default_plan.solver == "sqp"
+
+
+def test_an_sqp_that_raises_falls_back(robot, governor, paper_plan, monkeypatch):
+    program = governor.make_program()
+
+    def raises(*args, **kwargs):
+        raise ValueError("eigh did not converge")
+
+    monkeypatch.setattr(program, "solve", raises)
+    plan = governor.plan(robot.initial_state, robot.state_setpoint, program)
+    assert plan.solver == FALLBACK_SOLVER
+    assert plan.cost == pytest.approx(paper_plan.cost, rel=1e-6)
+
+
 @pytest.mark.parametrize("solver", ["sqp", "snopt", "ipopt"])
 def test_a_dropped_program_is_freed(governor, robot, solver):
     # The NLP's dynamics constraint is a Python function held by C++: were it

@@ -5,8 +5,9 @@ from __future__ import annotations
 
 import copy
 import multiprocessing
+import threading
 import time
-from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 
@@ -25,40 +26,52 @@ from drake_deepmpc.systems.adaptive_output_layer import HiddenParameters
 from drake_deepmpc.systems.replay_buffer import BufferContents
 
 _training_process = None
+# Two Contexts may start or restart the shared worker from two threads.
+_training_process_lock = threading.Lock()
 
 
 def training_process() -> ProcessPoolExecutor:
     """The worker process that trains for every trainer with
     ``learning.training_worker: process``: one per Python process, spawned
-    and waited for on first use (a round is a pure function of its arguments, so one
-    process serves every trainer and Context). As for any spawned process,
-    a script that builds such a controller runs under
+    and waited for on first use (a round is a pure function of its
+    arguments, so one process serves every trainer and Context). As for any
+    spawned process, a script that builds such a controller runs under
     ``if __name__ == "__main__":``."""
     global _training_process
-    if _training_process is None:
-        _training_process = ProcessPoolExecutor(
-            max_workers=1, mp_context=multiprocessing.get_context("spawn")
-        )
-        # The interpreter's start and the imports now (≈ 0.25 s, once), not
-        # beside the loop's first samples nor in its first round.
-        try:
-            _training_process.submit(worker_ready).result()
-        except BrokenProcessPool:
-            _training_process = None
-            raise RuntimeError(
-                "learning.training_worker='process' could not start its worker "
-                "process. A spawned process imports the main script again: run "
-                "the code that builds the controller under "
-                "`if __name__ == \"__main__\":`, or use training_worker 'thread'"
-            ) from None
-    return _training_process
+    with _training_process_lock:
+        if _training_process is None:
+            _training_process = _started_training_process()
+        return _training_process
 
 
-def _restarted_training_process() -> ProcessPoolExecutor:
-    """A new worker process after the last one died."""
+def _started_training_process():
+    pool = ProcessPoolExecutor(
+        max_workers=1, mp_context=multiprocessing.get_context("spawn")
+    )
+    # The interpreter's start and the imports now (≈ 0.25 s, once), not
+    # beside the loop's first samples nor in its first round.
+    try:
+        pool.submit(worker_ready).result()
+    except BrokenProcessPool:
+        raise RuntimeError(
+            "learning.training_worker='process' could not start its worker "
+            "process. A spawned process imports the main script again: run "
+            "the code that builds the controller under "
+            "`if __name__ == \"__main__\":`, or use training_worker 'thread'"
+        ) from None
+    return pool
+
+
+def _restarted_training_process(broken) -> ProcessPoolExecutor:
+    """A new worker process in place of ``broken``, whose worker died (once,
+    should two trainers find it broken)."""
     global _training_process
-    _training_process = None
-    return training_process()
+    with _training_process_lock:
+        if _training_process is broken:
+            broken.shutdown(wait=False)
+            _training_process = None  # should the start below fail
+            _training_process = _started_training_process()
+        return _training_process
 
 
 class TrainingJob:
@@ -181,7 +194,9 @@ class FeatureTrainer(LeafSystem):
     worker thread between T_k and t_j (the paper's remote training thread),
     or with ``learning.training_worker: process`` in a worker process (no
     round then shares the interpreter's lock with the loop; one that dies
-    is rejected); the result is the same. A round whose parameters are not
+    is rejected; the process runs
+    :func:`~drake_deepmpc.learning.training.training_round`, not an
+    override of :meth:`train`); the result is the same. A round whose parameters are not
     finite or exceed ``learning.max_parameter_magnitude`` is rejected: the
     previous features stay. With ``learning.training_target: joint`` a
     round trains K too
@@ -335,11 +350,17 @@ class FeatureTrainer(LeafSystem):
             return self._threads.submit(self._timed_train, *args)
         arguments = self._round_arguments(*args)
         try:
-            return training_process().submit(timed_training_round, *arguments)
-        except BrokenProcessPool:  # an earlier round's worker died
-            return _restarted_training_process().submit(
-                timed_training_round, *arguments
-            )
+            pool = training_process()
+            try:
+                return pool.submit(timed_training_round, *arguments)
+            except BrokenProcessPool:  # an earlier round's worker died
+                # A new one, inside this sample (≈ 0.25 s): only after a death.
+                pool = _restarted_training_process(pool)
+                return pool.submit(timed_training_round, *arguments)
+        except (BrokenProcessPool, RuntimeError):
+            lost = Future()  # no worker: this round is rejected, the next retries
+            lost.set_exception(BrokenProcessPool("no training worker process"))
+            return lost
 
     def trainer_state(self, context) -> TrainerState:
         """The :class:`TrainerState` held in ``context``."""

@@ -274,9 +274,14 @@ class ReferenceGovernor(LeafSystem):
         us = self.model.equilibrium_input(xs)
         solver = self._governor_config.solver
         program = program or self.make_program()
-        solution = self._solve(program, x0, xs, us)
+        try:
+            solution = self._solve(program, x0, xs, us)
+        except (RuntimeError, ValueError):
+            if solver not in EXACT_SOLVERS:
+                raise
+            solution = None  # the SQP raised: the fallback plans
         if solver in EXACT_SOLVERS:
-            if self._converged(solution):
+            if solution is not None and self._converged(solution):
                 solution = self._clipped_to_bounds(program, solution)
             else:
                 solver = FALLBACK_SOLVER

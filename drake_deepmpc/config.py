@@ -133,7 +133,7 @@ class ReferenceGovernorConfig:
     # must contain 0), "box_center" (the centre of X) or "setpoint" (x^s).
     tightening_center: str = "origin"
     # sqp: the exact-Hessian SQP, with snopt as its fallback should it not
-    # converge (≈ 0.1 s against snopt's ≈ 0.9 s at N_ref = 100); snopt, ipopt.
+    # converge (6–7x faster than snopt at N_ref = 100); snopt, ipopt.
     solver: str = "sqp"
     max_iterations: int = 3000  # NLP solver iterations (snopt, ipopt, fallback)
     sqp_iterations: int = 30  # most QPs of solver "sqp"

@@ -278,10 +278,13 @@ class _TrajectoryProgramBase:
         if self._exposed:
             self._sync()
 
-    def variable_bounds(self):
-        """(lower, upper): copies of the box bounds the setters put on
-        z = (x_0..x_N, u_0..u_{N−1}), flat."""
-        return self._lower.copy(), self._upper.copy()
+    def clip_to_bounds(self, solution: TrajectorySolution) -> TrajectorySolution:
+        """``solution`` with every x_i and u_i clipped into the box bounds the
+        setters put: away from them only by a solver's constraint tolerance."""
+        z = np.concatenate([solution.states.ravel(), solution.inputs.ravel()])
+        X, U = self._unpack(np.minimum(np.maximum(z, self._lower), self._upper))
+        solution.states, solution.inputs = X, U
+        return solution
 
     def set_reference(self, state_reference, input_reference):
         """The tracked trajectory: x^r (N+1, n) and u^r (N, m)."""

@@ -72,7 +72,7 @@ class SoakResult:
     # Each sample's wall time less its wait for a training hand-over (the
     # simulation, faster than real time, catching up: no computation).
     step_ms: np.ndarray
-    wait_ms: np.ndarray = None  # each sample's wait for a hand-over
+    wait_ms: np.ndarray  # each sample's wait for a hand-over
     memory_mb: list = field(default_factory=list)  # (sample, resident MB)
     counts: dict = field(default_factory=dict)
     max_abs_u: float = 0.0

@@ -282,7 +282,8 @@ class ReferenceGovernor(LeafSystem):
             solution = None  # the SQP raised: the fallback plans
         if solver in EXACT_SOLVERS:
             if solution is not None and self._converged(solution):
-                solution = self._clipped_to_bounds(program, solution)
+                # x_0 and x_N exactly x_0 and x^s, every knot in X_r and U_r.
+                solution = program.clip_to_bounds(solution)
             else:
                 solver = FALLBACK_SOLVER
                 fallback_program = fallback_program or self.make_program(solver)
@@ -325,18 +326,6 @@ class ReferenceGovernor(LeafSystem):
         return solution.converged and bool(
             np.all(np.abs(defect) <= _PLAN_DEFECT_TOLERANCE)
         )
-
-    @staticmethod
-    def _clipped_to_bounds(program, solution):
-        """Clips away the QP solver's constraint tolerance: x_0 and x_N are
-        exactly x_0 and x^s, and every knot lies in X_r and U_r."""
-        lower, upper = program.variable_bounds()
-        N, n = program.horizon, solution.states.shape[1]
-        z = np.concatenate([solution.states.ravel(), solution.inputs.ravel()])
-        z = np.minimum(np.maximum(z, lower), upper)
-        solution.states = z[: (N + 1) * n].reshape(N + 1, n)
-        solution.inputs = z[(N + 1) * n :].reshape(N, -1)
-        return solution
 
     def _check_inside_x(self, x0):
         # Outside X eq. (8) is infeasible whatever X_r, U_r and N, so say

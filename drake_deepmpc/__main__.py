@@ -12,11 +12,11 @@ from drake_deepmpc.experiments.config import (
     dump_config,
     load_config,
     make_model,
-    make_plant,
 )
 from drake_deepmpc.learning.adaptation import PROJECTIONS
 from drake_deepmpc.learning.experience_selection import SELECTIONS
 from drake_deepmpc.trajectory_program import EXACT_SOLVERS, NLP_SOLVERS, QP_SOLVERS
+from drake_deepmpc.world.plants import make_plant
 
 
 class _Parser(argparse.ArgumentParser):

@@ -13,7 +13,7 @@ from pydrake.systems.framework import DiagramBuilder, PortDataType
 from pydrake.systems.primitives import Gain, LogVectorOutput
 from tqdm import tqdm
 
-from drake_deepmpc.systems.plant import ControlAffinePlant
+from drake_deepmpc.world.plant import ControlAffinePlant
 
 # Previews of the whole horizon that no metric or figure reads; logging them
 # would store N+1 points per sample. (``state_reference`` is logged: its first
@@ -52,7 +52,7 @@ def build_closed_loop(model, controller, plant=None, sensor=None):
             ``control``.
         sensor: Optional `System` between the plant and the controller
             (input ``state``, output ``measured_state``, e.g. a
-            :class:`~drake_deepmpc.systems.noisy_sensor.NoisySensor`); its
+            :class:`~drake_deepmpc.world.noisy_sensor.NoisySensor`); its
             output is logged as ``measured_state``. ``state`` stays the true
             x_t.
     """
@@ -116,7 +116,7 @@ def is_continuous(plant) -> bool:
 def set_initial_state(loop: ClosedLoop, context, x0):
     """Sets the plant's x_0 in ``context`` (the loop's): the discrete state of
     a :class:`ControlAffinePlant`, the continuous state of a continuous plant
-    (e.g. a :class:`~drake_deepmpc.systems.multibody_robot.MultibodyRobot`,
+    (e.g. a :class:`~drake_deepmpc.world.multibody_robot.MultibodyRobot`,
     whose only continuous state is [q; v])."""
     plant_context = loop.plant.GetMyMutableContextFromRoot(context)
     if plant_context.num_continuous_states():
@@ -144,6 +144,11 @@ class SimulationLog:
 
     def __getitem__(self, name):
         return self.signals[name]
+
+    @property
+    def inputs(self):
+        """u_0..u_{T−1}, (T, m): the ``control`` signal."""
+        return self.signals["control"]
 
     def save(self, path):
         """Writes the log as an ``.npz`` file (times, states, every signal,

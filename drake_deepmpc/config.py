@@ -24,7 +24,7 @@ z (selection)      ``LearningConfig.selection``
 =================  ==============================================
 
 The experiment's configuration (the skid-steer robot, T, Algorithm 1's runs)
-is in :mod:`drake_deepmpc.experiments.config`; its old names here still import.
+is in :mod:`drake_deepmpc.experiments.config`.
 """
 
 import copy
@@ -36,6 +36,7 @@ import numpy as np
 from drake_deepmpc.learning.adaptation import PROJECTIONS
 from drake_deepmpc.learning.experience_selection import SELECTIONS
 from drake_deepmpc.trajectory_program import EXACT_SOLVERS, NLP_SOLVERS, QP_SOLVERS
+from drake_deepmpc.validation import require, require_length
 
 #: The values of ``governor.solver``.
 GOVERNOR_SOLVERS = EXACT_SOLVERS + NLP_SOLVERS
@@ -55,17 +56,6 @@ TRAINING_WORKERS = ("thread", "process")
 #: The values of ``governor.tightening_center``: the point c that X is shrunk
 #: about, X_r = c + tightening·(X − c).
 TIGHTENING_CENTERS = ("origin", "box_center", "setpoint")
-
-
-def require(ok, name, value, allowed):
-    """ValueError naming the field, its value and the allowed range unless ``ok``."""
-    if not ok:
-        raise ValueError(f"{name}={value!r} is invalid; allowed: {allowed}")
-
-
-def require_length(name, value, length):
-    """ValueError unless ``value`` is a list of ``length`` numbers."""
-    require(len(value) == length, name, list(value), f"a list of {length} numbers")
 
 
 def _require_at_least_one(section, prefix, names):
@@ -325,24 +315,3 @@ class ControllerConfig:
 def replace(config, **changes):
     """A deep copy of a config dataclass with some fields changed."""
     return dataclasses.replace(copy.deepcopy(config), **changes)
-
-
-#: Names that moved to :mod:`drake_deepmpc.experiments.config` (the skid-steer
-#: experiment); importing them from here still works, without loading them
-#: for a user who needs only the generic sections above.
-_MOVED = (
-    "AuthorityEstimationConfig",
-    "ExperimentConfig",
-    "PAPER_CONFIG",
-    "SkidSteerConfig",
-    "load_config",
-    "make_skid_steer",
-)
-
-
-def __getattr__(name):
-    if name in _MOVED:
-        from drake_deepmpc.experiments import config as experiment_config
-
-        return getattr(experiment_config, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -34,7 +34,7 @@ from pydrake.solvers import (
     SolverOptions,
 )
 
-from drake_deepmpc.systems.state_input import all_finite
+from drake_deepmpc.numerics import all_finite
 
 NLP_SOLVERS = ("snopt", "ipopt")
 QP_SOLVERS = ("osqp", "clarabel")

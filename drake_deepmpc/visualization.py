@@ -21,7 +21,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.systems.framework import DiagramBuilder
 
-from drake_deepmpc.systems.multibody_robot import parse_robot
+from drake_deepmpc.world.multibody_robot import parse_robot
 
 #: Lateral position of the crop rows [m]: just outside the lane y ∈ [−0.5, 0.5].
 CROP_ROW_Y = 0.6

@@ -57,7 +57,7 @@ def double_integrator_config(**mpc):
 
 class ContinuousDoubleIntegrator(LeafSystem):
     """ṗ = v, v̇ = S⁻¹τ + h, with continuous state; ports as
-    :class:`~drake_deepmpc.systems.plant.ControlAffinePlant`'s."""
+    :class:`~drake_deepmpc.world.plant.ControlAffinePlant`'s."""
 
     def __init__(self, model):
         super().__init__()

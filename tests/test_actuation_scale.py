@@ -12,7 +12,7 @@ from drake_deepmpc.closed_loop import build_closed_loop, simulate
 from drake_deepmpc.config import replace
 from drake_deepmpc.controllers import CONTROLLERS, build_tube_mpc_controller
 from drake_deepmpc.systems.constraint_monitor import ConstraintDiagnostics
-from drake_deepmpc.systems.plant import ControlAffinePlant
+from drake_deepmpc.world.plant import ControlAffinePlant
 
 SCALE = [2.0, 0.5]
 STEPS = 15

@@ -44,16 +44,6 @@ def test_tightening_center_loads_from_yaml_and_defaults_to_the_origin():
         loaded.governor.validate()
 
 
-def test_old_imports_still_work():
-    from drake_deepmpc import config as old
-
-    assert old.ExperimentConfig is ExperimentConfig
-    assert old.load_config is load_config
-    assert old.make_skid_steer(old.SkidSteerConfig()).mass == 15.0
-    with pytest.raises(AttributeError):
-        old.NoSuchName  # noqa: B018
-
-
 def test_spread_length_follows_the_model():
     config = replace(
         ExperimentConfig(),

@@ -16,8 +16,8 @@ from double_integrator import (
 from drake_deepmpc.closed_loop import build_closed_loop, simulate
 from drake_deepmpc.config import replace
 from drake_deepmpc.controllers import CONTROLLERS, build_tube_mpc_controller
-from drake_deepmpc.systems.plant import ControlAffinePlant
 from drake_deepmpc.systems.tracking_mpc import MpcDiagnostics, OffSampleSolveError
+from drake_deepmpc.world.plant import ControlAffinePlant
 
 STEPS = 20
 

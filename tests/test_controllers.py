@@ -24,10 +24,10 @@ from drake_deepmpc.controllers import (
 )
 from drake_deepmpc.systems.adaptive_output_layer import AdaptiveOutputLayer
 from drake_deepmpc.systems.feature_trainer import FeatureTrainer
-from drake_deepmpc.systems.plant import ControlAffinePlant
 from drake_deepmpc.systems.reference_governor import ReferenceGovernor
 from drake_deepmpc.systems.replay_buffer import ReplayBuffer
 from drake_deepmpc.systems.tracking_mpc import TrackingMPC
+from drake_deepmpc.world.plant import ControlAffinePlant
 
 LEARNING = LearningConfig(training_period=8, sgd_iterations=20, buffer_capacity=20)
 

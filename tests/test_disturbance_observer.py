@@ -20,7 +20,7 @@ from drake_deepmpc.systems.disturbance_observer import (
     ObserverDiagnostics,
     ObserverMemory,
 )
-from drake_deepmpc.systems.noisy_sensor import NoisySensor
+from drake_deepmpc.world.noisy_sensor import NoisySensor
 
 UA_MAX = 3.0
 

@@ -352,3 +352,11 @@ def test_joint_training_fits_better_and_keeps_k_in_the_projection_set(kind):
     again = train_jointly(network, params, K, X, labels, projection.project, **settings)
     np.testing.assert_array_equal(trained, again[0])  # seeded minibatches
     np.testing.assert_array_equal(K_trained, again[1])
+
+
+def test_algorithm1_takes_one_pair_of_arrays(robot, tube_run):
+    _, log = tube_run
+    pair = (log.states, log["control"])
+    assert estimate_disturbance_bounds(pair, robot) == estimate_disturbance_bounds(
+        [pair], robot
+    )

@@ -6,7 +6,7 @@ from drake_deepmpc.config import ControllerConfig, TrackingMpcConfig
 from drake_deepmpc.controllers import build_deep_mpc_controller
 from drake_deepmpc.models.control_affine import ControlAffineModel
 from drake_deepmpc.models.skid_steer import SkidSteerRobot
-from drake_deepmpc.systems.plant import ControlAffinePlant
+from drake_deepmpc.world.plant import ControlAffinePlant
 
 
 def test_one_step_matches_eq18_by_hand(robot):

@@ -2,13 +2,13 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from drake_deepmpc.experiments.config import make_plant
 from drake_deepmpc.models.skid_steer import (
     SkidSteerConfig,
     SkidSteerRobot,
     make_skid_steer,
 )
-from drake_deepmpc.systems.plant import ControlAffinePlant, DisturbanceJumpPlant
+from drake_deepmpc.world.plant import ControlAffinePlant, DisturbanceJumpPlant
+from drake_deepmpc.world.plants import make_plant
 
 
 def test_ports_and_no_feedthrough(robot):

@@ -17,12 +17,12 @@ from drake_deepmpc.experiments.config import (
     ExperimentConfig,
     load_config,
     make_model,
-    make_plant,
 )
 from drake_deepmpc.experiments.robots import DrakeRobotConfig
 from drake_deepmpc.models.multibody import MultibodyPlantModel
-from drake_deepmpc.systems.multibody_robot import parse_robot
 from drake_deepmpc.visualization import start_meshcat
+from drake_deepmpc.world.multibody_robot import parse_robot
+from drake_deepmpc.world.plants import make_plant
 
 
 @pytest.mark.parametrize("name", SCENARIOS)

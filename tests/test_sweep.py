@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from drake_deepmpc.__main__ import main
-from drake_deepmpc.config import load_config, replace
+from drake_deepmpc.config import replace
+from drake_deepmpc.experiments.config import load_config
 from drake_deepmpc.experiments.sweep import (
     SweepPoint,
     default_executor,

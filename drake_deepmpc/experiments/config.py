@@ -16,14 +16,10 @@ from typing import Union
 
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
-from drake_deepmpc.config import ControllerConfig, require, require_length
-from drake_deepmpc.experiments.robots import (
-    DrakeRobotConfig,
-    make_robot_model,
-    make_robot_plant,
-)
+from drake_deepmpc.config import ControllerConfig
+from drake_deepmpc.experiments.robots import DrakeRobotConfig, make_robot_model
 from drake_deepmpc.models.skid_steer import SkidSteerConfig, make_skid_steer
-from drake_deepmpc.systems.plant import DisturbanceJumpPlant
+from drake_deepmpc.validation import require, require_length
 
 __all__ = [
     "PAPER_CONFIG",
@@ -35,7 +31,6 @@ __all__ = [
     "dump_config",
     "load_config",
     "make_model",
-    "make_plant",
     "make_skid_steer",
 ]
 
@@ -128,22 +123,6 @@ def make_model(model_config):
     if isinstance(model_config, DrakeRobotConfig):
         return make_robot_model(model_config)
     return make_skid_steer(model_config)
-
-
-def make_plant(model_config, model):
-    """A fresh true plant for one closed loop: a continuous
-    :class:`~drake_deepmpc.systems.multibody_robot.MultibodyRobot` for a
-    Drake robot; for the skid-steer a
-    :class:`~drake_deepmpc.systems.plant.DisturbanceJumpPlant` if its
-    ``disturbance_jump`` is set, else None (the loop then simulates eq. (1)
-    with its h)."""
-    if isinstance(model_config, DrakeRobotConfig):
-        return make_robot_plant(model_config, model)
-    if len(model_config.disturbance_jump):
-        return DisturbanceJumpPlant(
-            model, model_config.disturbance_jump, model_config.disturbance_jump_sample
-        )
-    return None
 
 
 def load_config(path: str | Path | None = None) -> ExperimentConfig:

@@ -21,16 +21,18 @@ from drake_deepmpc.closed_loop import (
     set_initial_state,
     simulate,
 )
-from drake_deepmpc.config import replace, require
+from drake_deepmpc.config import replace
 from drake_deepmpc.controllers import CONTROLLERS
 from drake_deepmpc.experiments.authority import estimate_learning_authority
-from drake_deepmpc.experiments.config import ExperimentConfig, make_model, make_plant
+from drake_deepmpc.experiments.config import ExperimentConfig, make_model
 from drake_deepmpc.metrics import (
     closed_loop_metrics,
     learning_metrics,
     observer_metrics,
 )
-from drake_deepmpc.systems.noisy_sensor import NoisySensor
+from drake_deepmpc.validation import require
+from drake_deepmpc.world.noisy_sensor import NoisySensor
+from drake_deepmpc.world.plants import make_plant
 
 
 @dataclass

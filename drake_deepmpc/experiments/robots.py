@@ -3,7 +3,7 @@ plant both from one URDF/SDF.
 
 The model is a :class:`~drake_deepmpc.models.multibody.MultibodyPlantModel`
 of the file's plant; the true plant is a
-:class:`~drake_deepmpc.systems.multibody_robot.MultibodyRobot` of the same
+:class:`~drake_deepmpc.world.multibody_robot.MultibodyRobot` of the same
 file in continuous time, plus the :class:`ActuatorEffectsConfig` effects
 and the ``link_mass_scale`` mass errors that the model lacks. The scenarios
 ship in ``drake_deepmpc/configs/``.
@@ -11,52 +11,13 @@ ship in ``drake_deepmpc/configs/``.
 
 from dataclasses import dataclass, field
 
-import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 
-from drake_deepmpc.config import require
 from drake_deepmpc.models.drake_system import JACOBIANS
 from drake_deepmpc.models.multibody import MultibodyPlantModel
-from drake_deepmpc.systems.multibody_robot import MultibodyRobot, parse_robot
-
-
-@dataclass
-class ActuatorEffectsConfig:
-    """Matched effects of a real actuator, one entry per actuator (empty:
-    none): τ_d = −b v − c tanh(v/ε) + τ_bias on the actuated joints."""
-
-    viscous_friction: list[float] = field(default_factory=list)  # b
-    coulomb_friction: list[float] = field(default_factory=list)  # c
-    smoothing_velocity: float = 0.05  # ε [m/s or rad/s]
-    bias: list[float] = field(default_factory=list)  # τ_bias
-
-    def validate(self, prefix="model.actuator_effects."):
-        """ValueError naming the field unless the effects are usable."""
-        require(
-            self.smoothing_velocity > 0,
-            f"{prefix}smoothing_velocity",
-            self.smoothing_velocity,
-            "(0, inf)",
-        )
-        for name in ("viscous_friction", "coulomb_friction"):
-            value = list(getattr(self, name))
-            require(
-                all(v >= 0 for v in value),
-                f"{prefix}{name}",
-                value,
-                "empty or entries >= 0, one per actuator",
-            )
-
-    def check_actuators(self, count, prefix="model.actuator_effects."):
-        """ValueError unless each list is empty or has ``count`` entries."""
-        for name in ("viscous_friction", "coulomb_friction", "bias"):
-            value = list(getattr(self, name))
-            require(
-                len(value) in (0, count),
-                f"{prefix}{name}",
-                value,
-                f"empty or a list of {count} numbers (one per actuator)",
-            )
+from drake_deepmpc.validation import require
+from drake_deepmpc.world.actuator_effects import ActuatorEffectsConfig
+from drake_deepmpc.world.multibody_robot import parse_robot
 
 
 @dataclass
@@ -130,14 +91,3 @@ def make_robot_model(config: DrakeRobotConfig) -> MultibodyPlantModel:
     )
     config.actuator_effects.check_actuators(model.num_inputs)
     return model
-
-
-def make_robot_plant(config: DrakeRobotConfig, model) -> MultibodyRobot:
-    """A fresh simulated robot for one closed loop."""
-    return MultibodyRobot(
-        config.file,
-        config.actuator_effects,
-        model.actuation_scale,
-        np.asarray(config.initial_state, dtype=float),
-        config.link_mass_scale,
-    )

@@ -14,54 +14,17 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
 from drake_deepmpc.closed_loop import TrainingWaits
 from drake_deepmpc.controllers import build_deep_mpc_controller
 from drake_deepmpc.systems.adaptive_output_layer import LearningDiagnostics
-from drake_deepmpc.systems.plant import ControlAffinePlant
 from drake_deepmpc.systems.reference_governor import GovernorDiagnostics
 from drake_deepmpc.systems.tracking_mpc import MpcDiagnostics
-
-
-class AlternatingTarget(LeafSystem):
-    """Outputs x^s, then x^s + ``offset``, switching every ``period`` samples."""
-
-    def __init__(self, model, offset, period):
-        super().__init__()
-        self._targets = (model.state_setpoint, model.state_setpoint + offset)
-        self._period = period * model.time_step
-        self.DeclareVectorOutputPort(
-            "target",
-            model.num_states,
-            self._calc,
-            prerequisites_of_calc={self.time_ticket()},
-        )
-
-    def _calc(self, context, output):
-        index = int(context.get_time() / self._period + 1e-9) % 2
-        output.SetFromVector(self._targets[index])
-
-
-class FaultySensor(LeafSystem):
-    """Passes the state through, but NaN every ``period`` samples (none if
-    None) and at the samples in ``steps``."""
-
-    def __init__(self, model, period=None, steps=()):
-        super().__init__()
-        self._time_step, self._period = model.time_step, period
-        self._steps = frozenset(steps)
-        n = model.num_states
-        self._input = self.DeclareVectorInputPort("state", n)
-        self.DeclareVectorOutputPort("measured_state", n, self._calc)
-
-    def _calc(self, context, output):
-        step = int(round(context.get_time() / self._time_step))
-        periodic = self._period is not None and step > 0 and step % self._period == 0
-        faulty = periodic or step in self._steps
-        value = self._input.Eval(context)
-        output.SetFromVector(np.full(value.size, np.nan) if faulty else value)
+from drake_deepmpc.world.alternating_target import AlternatingTarget
+from drake_deepmpc.world.faulty_sensor import FaultySensor
+from drake_deepmpc.world.plant import ControlAffinePlant
 
 
 @dataclass

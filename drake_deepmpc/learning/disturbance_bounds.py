@@ -6,8 +6,6 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.primitives import VectorLog
 
-from drake_deepmpc.closed_loop import SimulationLog
-
 
 def estimate_disturbance_bounds(trajectories, model):
     """Algorithm 1 of the paper.
@@ -21,10 +19,10 @@ def estimate_disturbance_bounds(trajectories, model):
     authority bounds ||u^a||_inf, like U bounds ||u||_inf.
 
     Args:
-        trajectories: A :class:`~drake_deepmpc.closed_loop.SimulationLog`, or
-            an iterable of trajectories, each one of
+        trajectories: One trajectory or a list of them, each one of
 
-            - a ``SimulationLog`` (its ``states`` and ``log["control"]``);
+            - a record with ``states`` and ``inputs`` arrays, such as a
+              :class:`~drake_deepmpc.closed_loop.SimulationLog`;
             - a (states, inputs) pair of arrays whose rows are samples: states
               (T+1, n) and inputs (T, m), or T of each, as two
               ``LogVectorOutput`` logs sampled at the same times give. Then
@@ -41,7 +39,7 @@ def estimate_disturbance_bounds(trajectories, model):
         ValueError: when a trajectory's arrays have the wrong number of
             columns or inconsistent sample counts.
     """
-    if isinstance(trajectories, SimulationLog):
+    if _is_trajectory(trajectories):
         trajectories = [trajectories]
     w_max, ua_max = 0.0, 0.0
     for index, trajectory in enumerate(trajectories):
@@ -54,11 +52,23 @@ def estimate_disturbance_bounds(trajectories, model):
     return w_max, ua_max
 
 
+def _is_trajectory(item):
+    """Whether ``item`` is one trajectory (a record or a pair of arrays or
+    logs), not a list of them."""
+    if hasattr(item, "states") and hasattr(item, "inputs"):
+        return True
+    return (
+        isinstance(item, tuple)
+        and len(item) == 2
+        and all(isinstance(a, (np.ndarray, VectorLog)) for a in item)
+    )
+
+
 def _transitions(index, trajectory, model):
     """States (K+1, n) and inputs (K, m) of the K transitions ``trajectory``
     records."""
-    if isinstance(trajectory, SimulationLog):
-        trajectory = (trajectory.states, trajectory["control"])
+    if hasattr(trajectory, "states") and hasattr(trajectory, "inputs"):
+        trajectory = (trajectory.states, trajectory.inputs)
     states, inputs = (
         item.data().T if isinstance(item, VectorLog) else np.asarray(item, float)
         for item in trajectory

@@ -1,1 +1,2 @@
-"""One Drake LeafSystem per module."""
+"""The controller's LeafSystems, one per module: what would run on the robot
+(the simulated world is in :mod:`drake_deepmpc.world`)."""

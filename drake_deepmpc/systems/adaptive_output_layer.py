@@ -12,7 +12,8 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from drake_deepmpc.learning.adaptation import make_projection, update_output_layer
-from drake_deepmpc.systems.state_input import all_finite, eval_state
+from drake_deepmpc.numerics import all_finite
+from drake_deepmpc.systems.state_input import eval_state
 
 #: The ``learning_diagnostics`` output port: ``projection_active`` (eq. 15
 #: scaled a column of K̄_t), ``compute_time_ms``, ``feature_version`` (j of

@@ -15,8 +15,8 @@ from drake_deepmpc.learning.experience_selection import (
     rank_margin,
 )
 from drake_deepmpc.learning.features import FeatureNetwork
+from drake_deepmpc.numerics import all_finite
 from drake_deepmpc.systems.adaptive_output_layer import HiddenParameters
-from drake_deepmpc.systems.state_input import all_finite
 
 
 @dataclass

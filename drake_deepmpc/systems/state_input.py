@@ -1,10 +1,5 @@
-"""The ``state`` input every part of a controller reads, the error for it
-left unconnected, and the finiteness check of what it carries."""
-
-import math
-
-import numpy as np
-
+"""The ``state`` input every part of a controller reads, and the error for it
+left unconnected."""
 
 def unconnected_state_error(system):
     """The RuntimeError for ``system``'s unconnected ``state`` input, naming
@@ -18,13 +13,6 @@ def unconnected_state_error(system):
         "x_t; the reference governor reads x_0 from it at initialization): "
         "connect the plant's state output to it"
     )
-
-
-def all_finite(values):
-    """Whether every entry of the float array ``values`` is finite: a finite
-    sum proves it at half the cost of ``np.isfinite`` on a sample's small
-    vectors; only a sum that overflows is checked entry by entry."""
-    return math.isfinite(values.sum()) or bool(np.isfinite(values).all())
 
 
 def eval_state(system, port, context):

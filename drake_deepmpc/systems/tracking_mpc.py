@@ -12,11 +12,12 @@ from pydrake.common.value import AbstractValue
 from pydrake.solvers import SolutionResult
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
+from drake_deepmpc.numerics import all_finite
 from drake_deepmpc.systems.context_scratch import (
     declare_context_scratch,
     declare_program_scratch,
 )
-from drake_deepmpc.systems.state_input import all_finite, eval_state
+from drake_deepmpc.systems.state_input import eval_state
 from drake_deepmpc.trajectory_program import (
     EXACT_SOLVERS,
     QP_SOLVERS,

@@ -12,7 +12,7 @@ from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Adder, Gain
 
-from drake_deepmpc.systems.actuator_effects import ActuatorEffects
+from drake_deepmpc.world.actuator_effects import ActuatorEffects
 
 
 def parse_robot(file, plant, link_mass_scale=None):

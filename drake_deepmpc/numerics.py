@@ -1,0 +1,12 @@
+"""Small numerical helpers shared by every layer."""
+
+import math
+
+import numpy as np
+
+
+def all_finite(values):
+    """Whether every entry of the float array ``values`` is finite: a finite
+    sum proves it at half the cost of ``np.isfinite`` on a sample's small
+    vectors; only a sum that overflows is checked entry by entry."""
+    return math.isfinite(values.sum()) or bool(np.isfinite(values).all())

@@ -22,13 +22,14 @@ from pathlib import Path
 
 import numpy as np
 
-from drake_deepmpc.config import GOVERNOR_SOLVERS, ReferenceGovernorConfig, replace
+from drake_deepmpc.config import GOVERNOR_SOLVERS, replace
 from drake_deepmpc.experiments.config import load_config, make_skid_steer
 from drake_deepmpc.experiments.paper import run_experiment
 from drake_deepmpc.experiments.plain_loop import run_plain_loop
 from drake_deepmpc.experiments.soak import run_soak
 from drake_deepmpc.models.control_affine import ControlAffineModel
 from drake_deepmpc.models.skid_steer import SkidSteerRobot
+from drake_deepmpc.optimization.backends import Qp, Snopt, Sqp
 from drake_deepmpc.systems.reference_governor import (
     ReferenceGovernor,
     reference_preview,
@@ -37,17 +38,17 @@ from drake_deepmpc.systems.reference_governor import (
 sys.path.insert(0, str(Path(__file__).parent))
 from casadi_peer import CasadiTrackingMpc  # noqa: E402
 
-#: (label, solver, SQP iterations, SQP tolerance): the exact NLP modes
-#: (SNOPT, and SQP on Clarabel iterated to convergence) and the real-time
-#: modes (one QP, or three).
+#: (label, backend): the exact NLP modes (SNOPT, SQP on whole Clarabel QPs
+#: iterated to convergence, the default exact-Hessian SQP on condensed DAQP
+#: QPs) and the real-time modes (one QP, condensed or whole, or three).
 MODES = [
-    ("nlp-snopt", "snopt", 1, 0.0),
-    ("nlp-sqp-clarabel", "clarabel", 30, 1e-9),
-    # The exact-Hessian SQP (its own mpc.exact_sqp_* limits apply).
-    ("nlp-exact-sqp", "sqp", 1, 0.0),
-    ("rt-clarabel", "clarabel", 1, 0.0),
-    ("rt-osqp", "osqp", 1, 0.0),
-    ("rt3-clarabel", "clarabel", 3, 0.0),
+    ("nlp-snopt", Snopt()),
+    ("nlp-sqp-clarabel", Qp("clarabel", iterations=30, tolerance=1e-9)),
+    ("nlp-exact-sqp", Sqp()),
+    ("rt-daqp", Qp("daqp")),
+    ("rt-clarabel", Qp("clarabel")),
+    ("rt-osqp", Qp("osqp")),
+    ("rt3-daqp", Qp("daqp", iterations=3)),
 ]
 
 
@@ -55,15 +56,9 @@ HISTOGRAMS = Path(__file__).resolve().parents[1] / "docs" / "images" / "step_tim
 SOAK_SAMPLES = 20000
 
 
-def _config(solver, iterations, tolerance=0.0, horizon=10):
+def _config(backend, horizon=10):
     config = load_config()
-    mpc = replace(
-        config.controller.mpc,
-        solver=solver,
-        sqp_iterations=iterations,
-        sqp_tolerance=tolerance,
-        horizon=horizon,
-    )
+    mpc = replace(config.controller.mpc, solver=backend, horizon=horizon)
     return replace(config, controller=replace(config.controller, mpc=mpc))
 
 
@@ -191,7 +186,7 @@ def horizon_scaling(steps, horizons=(10, 20, 40, 80), rounds=ROUNDS):
 def paper_experiment_wall_time():
     """4: both controllers, T = 100, imports excluded (median of 3)."""
     out = {}
-    for label, *mode in (m for m in MODES if m[0] in ("nlp-snopt", "rt-clarabel")):
+    for label, *mode in (m for m in MODES if m[0] in ("nlp-snopt", "rt-daqp")):
         config = _config(*mode)
         walls = []
         for _ in range(3):
@@ -203,7 +198,7 @@ def paper_experiment_wall_time():
 
 
 #: The modes section 6 also runs with training in a worker process.
-PROCESS_TRAINING_MODES = ("nlp-exact-sqp", "rt-clarabel")
+PROCESS_TRAINING_MODES = ("nlp-exact-sqp", "rt-daqp")
 
 
 def _training_in_a_process(config):
@@ -353,7 +348,7 @@ def sweep_rate():
     """9: runs per second of the u^a_max sweep (real-time mode, 2 workers)."""
     from drake_deepmpc.experiments.sweep import default_executor, sweep
 
-    config = _config("clarabel", 1)
+    config = _config(Qp("daqp"))
     with default_executor(2) as executor:
         result = sweep(config, (0.6, 3.0), (0, 1), executor=executor, progress=False)
     return len(result.rows) / result.wall_time, result.wall_time
@@ -361,7 +356,7 @@ def sweep_rate():
 
 def soak(samples):
     """10: the soak run (``make soak`` alone runs it too)."""
-    config = _config("clarabel", 1)
+    config = _config(Qp("daqp"))
     controller = replace(config.controller, learning_authority=3.0)
     return run_soak(make_skid_steer(config.model), controller, samples)
 
@@ -512,7 +507,7 @@ def report(steps, scaling_steps, soak_samples):
     ]
     lines += [
         f"- Reference governor, eq. (8), N = 100, {solver}"
-        f"{' (the default)' if solver == ReferenceGovernorConfig.solver else ''}: "
+        f"{' (the default)' if solver == 'sqp' else ''}: "
         f"{ms:.0f} ms (cost {cost:.9f}, solved by {used})."
         for solver, (ms, cost, used) in governor.items()
     ]
@@ -557,7 +552,7 @@ def targets(
 ):
     """The real-time issue's targets, each judged on this run's numbers."""
     by_mode = {r["mode"]: r for r in rows}
-    rt, nlp = by_mode["rt-clarabel"], by_mode["nlp-snopt"]
+    rt, nlp = by_mode["rt-daqp"], by_mode["nlp-snopt"]
     rms_change = 100 * (rt["tracking_rms"] - nlp["tracking_rms"]) / nlp["tracking_rms"]
     ratio = {label: r for label, (_, _, r) in ours.items()}
     exact = {label: r for label, r in ratio.items() if label.startswith("nlp")}
@@ -571,26 +566,26 @@ def targets(
         return "met" if ok else "missed"
 
     linear = [m for m, g in growth.items() if g <= n_ratio]
-    real_time_misses = deadlines["rt-clarabel"]["misses"]
+    real_time_misses = deadlines["rt-daqp"]["misses"]
     worst_ratio = max(b / a for a, b, _ in ratios.values())
     worst_autodiff = max(c / a for a, _, c in ratios.values())
     return [
         "## Targets, judged on this run",
         "",
-        f"- Real-time mode, zero deadline misses in the diagram: rt-clarabel "
-        f"{real_time_misses} misses, p99 {deadlines['rt-clarabel']['p99']:.3f} ms, max "
-        f"{deadlines['rt-clarabel']['max']:.3f} ms, training overruns "
-        f"{deadlines['rt-clarabel']['overruns']}: {verdict(real_time_misses == 0)}; "
+        f"- Real-time mode, zero deadline misses in the diagram: rt-daqp "
+        f"{real_time_misses} misses, p99 {deadlines['rt-daqp']['p99']:.3f} ms, max "
+        f"{deadlines['rt-daqp']['max']:.3f} ms, training overruns "
+        f"{deadlines['rt-daqp']['overruns']}: {verdict(real_time_misses == 0)}; "
         f"with training in a worker process p99 "
-        f"{deadlines['rt-clarabel, training process']['p99']:.3f} ms, max "
-        f"{deadlines['rt-clarabel, training process']['max']:.3f} ms, "
-        f"{deadlines['rt-clarabel, training process']['misses']} misses.",
+        f"{deadlines['rt-daqp, training process']['p99']:.3f} ms, max "
+        f"{deadlines['rt-daqp, training process']['max']:.3f} ms, "
+        f"{deadlines['rt-daqp, training process']['misses']} misses.",
         f"- Real-time Deep MPC step median <= 0.25 ms at N = 10: {rt['step'][0]:.3f} ms, "
         f"{verdict(rt['step'][0] <= 0.25)}; as a ratio to the CasADi peer in the same "
-        f"rounds (the issue's <= 0.1x): {deep_ratios['rt-clarabel']:.3f}, "
-        f"{verdict(deep_ratios['rt-clarabel'] <= 0.1)}.",
-        f"- Real-time MPC <= 0.1x CasADi/IPOPT: ratio {ratio['rt-clarabel']:.3f}, "
-        f"{verdict(ratio['rt-clarabel'] <= 0.1)}.",
+        f"rounds (the issue's <= 0.1x): {deep_ratios['rt-daqp']:.3f}, "
+        f"{verdict(deep_ratios['rt-daqp'] <= 0.1)}.",
+        f"- Real-time MPC <= 0.1x CasADi/IPOPT: ratio {ratio['rt-daqp']:.3f}, "
+        f"{verdict(ratio['rt-daqp'] <= 0.1)}.",
         f"- Real-time tracking_rms within 1 % of the exact NLP: {rms_change:+.3f} %, "
         f"{verdict(abs(rms_change) <= 1.0)}.",
         "- Exact mode no slower than CasADi/IPOPT: "
@@ -606,7 +601,7 @@ def targets(
         f"- `run --solver clarabel` under 4 s wall: median {startup[0]:.2f} s, "
         f"{verdict(startup[0] < 4.0)}.",
         f"- Paper experiment (imports excluded) under 3 s: real-time "
-        f"{walls['rt-clarabel']:.2f} s ({verdict(walls['rt-clarabel'] < 3)}), SNOPT "
+        f"{walls['rt-daqp']:.2f} s ({verdict(walls['rt-daqp'] < 3)}), SNOPT "
         f"{walls['nlp-snopt']:.2f} s.",
         f"- Soak: memory growth <= 10 % after the first 1,000 samples: "
         f"{soaked['growth']:+.1f} % ({verdict(soaked['growth'] <= 10)}); p99 of the last "

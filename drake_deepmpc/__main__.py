@@ -15,7 +15,7 @@ from drake_deepmpc.experiments.config import (
 )
 from drake_deepmpc.learning.adaptation import PROJECTIONS
 from drake_deepmpc.learning.experience_selection import SELECTIONS
-from drake_deepmpc.trajectory_program import EXACT_SOLVERS, NLP_SOLVERS, QP_SOLVERS
+from drake_deepmpc.optimization.backends import SHORTHANDS, shorthand
 from drake_deepmpc.world.plants import make_plant
 
 
@@ -32,7 +32,7 @@ def _parser():
     run = commands.add_parser(
         "run", help="run the paper's experiment for every controller"
     )
-    _add_common(run, solver_default=None)
+    _add_common(run)
     run.add_argument(
         "--projection",
         choices=PROJECTIONS,
@@ -74,7 +74,7 @@ def _parser():
     grid = commands.add_parser(
         "sweep", help="tube, Deep and observer MPC over a grid of u^a_max and seeds"
     )
-    _add_common(grid, solver_default="clarabel")
+    _add_common(grid)
     grid.add_argument(
         "--ua-values",
         type=float,
@@ -114,7 +114,7 @@ def _parser():
     return parser
 
 
-def _add_common(command, solver_default):
+def _add_common(command):
     command.add_argument(
         "config",
         nargs="?",
@@ -123,11 +123,11 @@ def _add_common(command, solver_default):
     )
     command.add_argument(
         "--solver",
-        choices=NLP_SOLVERS + QP_SOLVERS + EXACT_SOLVERS,
-        default=solver_default,
-        help="tracking-MPC solver: snopt or ipopt (exact NLP), osqp or clarabel "
-        "(real-time QP), sqp (exact NLP by SQP with the exact Hessian); "
-        f"default: {solver_default or 'the config'}",
+        choices=SHORTHANDS,
+        help="the tracking MPC's backend, a shorthand for mpc.solver: sqp (the "
+        "exact-Hessian SQP, condensed QPs by DAQP), daqp (the real-time QP, "
+        "condensed, DAQP), clarabel or osqp (the real-time QP whole), snopt or "
+        "ipopt (the NLP); default: the config's",
     )
     command.add_argument("--steps", type=int, help="number of control steps T")
     command.add_argument("--out", default="results", help="output folder")
@@ -285,7 +285,7 @@ def _run(args):
         figures_of=runs[-1],
     )
     print(format_table(results))
-    solver = config.controller.mpc.solver
+    solver = shorthand(config.controller.mpc.backend())
     for name, result in results.items():
         warning = solver_warning(name, solver, result.log, config.mpc_failure_warning)
         if warning is not None:

@@ -35,11 +35,25 @@ import numpy as np
 
 from drake_deepmpc.learning.adaptation import PROJECTIONS
 from drake_deepmpc.learning.experience_selection import SELECTIONS
-from drake_deepmpc.trajectory_program import EXACT_SOLVERS, NLP_SOLVERS, QP_SOLVERS
+from drake_deepmpc.optimization import backends
+from drake_deepmpc.optimization.backends import Ipopt, Snopt, SolverChoice, Sqp
 from drake_deepmpc.validation import require, require_length
 
-#: The values of ``governor.solver``.
-GOVERNOR_SOLVERS = EXACT_SOLVERS + NLP_SOLVERS
+#: The shorthands of ``governor.solver``.
+GOVERNOR_SOLVERS = ("sqp", "snopt", "ipopt")
+
+_PLAN_QP_TOLERANCES = ("tol_gap_abs", "tol_gap_rel", "tol_feas", "tol_ktratio")
+#: The governor's backends by shorthand.
+GOVERNOR_SQP = Sqp(
+    qp="clarabel",
+    iterations=30,
+    tolerance=1e-8,
+    qp_options={name: 1e-10 for name in _PLAN_QP_TOLERANCES},
+)
+GOVERNOR_SNOPT = Snopt(
+    {"Major iterations limit": 3000, "Major feasibility tolerance": 1e-9}
+)
+GOVERNOR_IPOPT = Ipopt({**Ipopt().options, "max_iter": 3000})
 
 #: The values of ``learning.labels``.
 LABELS = ("output", "disturbance")
@@ -72,32 +86,20 @@ class TrackingMpcConfig:
     state_weights: list[float] = field(default_factory=lambda: [0.5, 2, 1, 0.5, 5])
     input_weights: list[float] = field(default_factory=lambda: [1.0, 1.0])
     terminal_weights: list[float] = field(default_factory=lambda: [1e5] * 5)
-    # Exact: sqp (SQP with the exact Hessian, ≈ 1.5 ms a sample), snopt, ipopt;
-    # real-time QP: clarabel, osqp.
-    solver: str = "sqp"
-    max_iterations: int = 500  # NLP solver iterations
-    qp_max_iterations: int = 10000  # QP solver iterations (real-time mode)
-    sqp_iterations: int = 1  # most QPs per sample in the real-time mode
-    sqp_tolerance: float = 0.0  # stop once a step is this small (0: always k QPs)
-    exact_sqp_iterations: int = 20  # most QPs per sample of solver "sqp"
-    # "sqp" stops once a step is this small; it converges quadratically, so
-    # the last iterate is far closer (here about step² / 100) to the solution.
-    exact_sqp_tolerance: float = 1e-6
+    # The backend (drake_deepmpc.optimization.backends): !Sqp {qp: daqp}
+    # (the exact-Hessian SQP, condensed QPs by DAQP), !Qp {solver: ...} (the
+    # real-time iteration), !Snopt {options}, !Ipopt {options}, or a
+    # shorthand: sqp, daqp, clarabel, osqp, snopt, ipopt.
+    solver: SolverChoice = field(default_factory=Sqp)
+
+    def backend(self):
+        """The backend ``solver`` names (:func:`backends.resolve`)."""
+        return backends.resolve(self.solver, "mpc.solver")
 
     def validate(self, model):
         """ValueError naming the field unless this section fits ``model``."""
         n, m = model.num_states, model.num_inputs
-        _require_at_least_one(
-            self,
-            "mpc",
-            (
-                "horizon",
-                "max_iterations",
-                "qp_max_iterations",
-                "sqp_iterations",
-                "exact_sqp_iterations",
-            ),
-        )
+        _require_at_least_one(self, "mpc", ("horizon",))
         require_length("mpc.state_weights", self.state_weights, n)
         require_length("mpc.input_weights", self.input_weights, m)
         require_length("mpc.terminal_weights", self.terminal_weights, n)
@@ -106,11 +108,7 @@ class TrackingMpcConfig:
             require(np.all(w >= 0), f"mpc.{name}", w.tolist(), "entries >= 0 (Q ⪰ 0)")
         w = np.asarray(self.input_weights)
         require(np.all(w > 0), "mpc.input_weights", w.tolist(), "entries > 0 (R ≻ 0)")
-        choices = NLP_SOLVERS + QP_SOLVERS + EXACT_SOLVERS
-        require(self.solver in choices, "mpc.solver", self.solver, f"one of {choices}")
-        for name in ("sqp_tolerance", "exact_sqp_tolerance"):
-            value = getattr(self, name)
-            require(value >= 0, f"mpc.{name}", value, "[0, inf)")
+        self.backend()
 
 
 @dataclass
@@ -122,24 +120,58 @@ class ReferenceGovernorConfig:
     # The centre c of X_r = c + tightening·(X − c): "origin" (the paper; X
     # must contain 0), "box_center" (the centre of X) or "setpoint" (x^s).
     tightening_center: str = "origin"
-    # sqp: the exact-Hessian SQP, with snopt as its fallback should it not
-    # converge (6–7x faster than snopt at N_ref = 100); snopt, ipopt.
-    solver: str = "sqp"
-    max_iterations: int = 3000  # NLP solver iterations (snopt, ipopt, fallback)
-    sqp_iterations: int = 30  # most QPs of solver "sqp"
-    sqp_tolerance: float = 1e-8  # "sqp" stops once a step is this small
+    # The backend: the exact-Hessian SQP on whole QPs (X_r bounds every
+    # state, which no condensed QP holds), 6–7x faster than SNOPT at
+    # N_ref = 100; !Snopt {options}, !Ipopt {options}; or a shorthand: sqp,
+    # snopt, ipopt. An interior-point QP stops about its default 1e-8 inside
+    # the active bounds, which costs a plan ~1e-7 of eq. (8) (more than
+    # SNOPT's optimality tolerance on the packaged pendulum and cart-pole);
+    # offline, the tighter QPs are cheap.
+    solver: SolverChoice = field(default_factory=lambda: copy.deepcopy(GOVERNOR_SQP))
+    # Plans where the SQP does not converge.
+    fallback: Snopt | Ipopt = field(
+        default_factory=lambda: copy.deepcopy(GOVERNOR_SNOPT)
+    )
+
+    def backend(self):
+        """The backend ``solver`` names, validated for eq. (8)."""
+        choice = self.solver
+        if isinstance(choice, str):
+            require(
+                choice in GOVERNOR_SOLVERS,
+                "governor.solver",
+                choice,
+                f"one of {GOVERNOR_SOLVERS} or !Sqp, !Snopt, !Ipopt",
+            )
+            choice = {"sqp": GOVERNOR_SQP, "snopt": GOVERNOR_SNOPT}.get(
+                choice, GOVERNOR_IPOPT
+            )
+        backend = backends.resolve(copy.deepcopy(choice), "governor.solver")
+        require(
+            not isinstance(backend, backends.Qp),
+            "governor.solver",
+            choice,
+            "!Sqp, !Snopt or !Ipopt (a plan must converge: no real-time !Qp)",
+        )
+        if isinstance(backend, Sqp):
+            require(
+                backend.qp in backends.WHOLE_QP_SOLVERS,
+                "governor.solver.qp",
+                backend.qp,
+                f"one of {backends.WHOLE_QP_SOLVERS} (X_r bounds every state, "
+                "so no QP condenses)",
+            )
+            require(
+                backend.tolerance > 0,
+                "governor.solver.tolerance",
+                backend.tolerance,
+                "(0, inf) (the plan must converge)",
+            )
+        return backend
 
     def validate(self):
         """ValueError naming the field unless this section is usable."""
-        _require_at_least_one(
-            self, "governor", ("horizon", "max_iterations", "sqp_iterations")
-        )
-        require(
-            self.sqp_tolerance > 0,
-            "governor.sqp_tolerance",
-            self.sqp_tolerance,
-            "(0, inf) (the plan must converge)",
-        )
+        _require_at_least_one(self, "governor", ("horizon",))
         require(
             0 < self.tightening <= 1, "governor.tightening", self.tightening, "(0, 1]"
         )
@@ -149,11 +181,12 @@ class ReferenceGovernorConfig:
             self.tightening_center,
             f"one of {TIGHTENING_CENTERS}",
         )
+        self.backend()
         require(
-            self.solver in GOVERNOR_SOLVERS,
-            "governor.solver",
-            self.solver,
-            f"one of {GOVERNOR_SOLVERS}",
+            isinstance(self.fallback, (Snopt, Ipopt)),
+            "governor.fallback",
+            self.fallback,
+            "!Snopt or !Ipopt",
         )
 
 

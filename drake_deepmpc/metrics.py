@@ -10,7 +10,11 @@ from drake_deepmpc.systems.adaptive_output_layer import LearningDiagnostics
 from drake_deepmpc.systems.disturbance_observer import ObserverDiagnostics
 from drake_deepmpc.systems.feature_trainer import TrainingDiagnostics
 from drake_deepmpc.systems.replay_buffer import BufferDiagnostics
-from drake_deepmpc.systems.tracking_mpc import MpcDiagnostics, status_name
+from drake_deepmpc.systems.tracking_mpc import (
+    NOT_CONVERGED,
+    MpcDiagnostics,
+    status_name,
+)
 
 
 def status_counts(log, failed_only=False) -> dict:
@@ -42,6 +46,8 @@ def closed_loop_metrics(model, log, reference_states, reference_cost, deadline=N
         ``final_error`` = ||x_T − x^s||; ``max_abs_u`` = max_t ||u_t||_inf;
         ``max_state_violation`` = the largest excursion of any x_t outside X;
         ``mpc_failures`` = samples whose solve did not succeed;
+        ``mpc_not_converged`` = samples whose SQP stopped on its iteration
+        limit (their last iterate applied);
         ``mpc_statuses`` = {solver status: samples} (:func:`status_counts`);
         ``controller_step_ms_median``, ``_p99``, ``_max`` = the wall time of
         one control period's computation (``log.step_ms``, waits for training
@@ -60,6 +66,7 @@ def closed_loop_metrics(model, log, reference_states, reference_cost, deadline=N
         "max_abs_u": float(np.max(np.abs(log["control"]))),
         "max_state_violation": max(model.state_violation(xt) for xt in x),
         "mpc_failures": int(np.sum(mpc.solved == 0)),
+        "mpc_not_converged": int(np.sum(mpc.status == NOT_CONVERGED)),
         "mpc_statuses": status_counts(log),
         "controller_step_ms_median": float(np.median(step_ms)),
         "controller_step_ms_p99": float(np.percentile(step_ms, 99)),

@@ -103,7 +103,9 @@ def test_unknown_solver_is_refused_with_the_choices(capsys):
 
 def test_a_run_whose_solver_fails_warns_and_records_the_statuses(tmp_path, capsys):
     config = tmp_path / "config.yaml"
-    config.write_text("controller: {mpc: {solver: snopt, max_iterations: 1}}\n")
+    config.write_text(
+        "controller: {mpc: {solver: !Snopt {options: {Major iterations limit: 1}}}}\n"
+    )
     args = ["run", str(config), "--steps", "6", "--ua-max", "3", "--quiet"]
     assert main([*args, "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
@@ -149,3 +151,22 @@ def test_selection_option_reaches_the_config(capsys):
     assert main(["run", "--selection", "phi"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--selection" in err[0] and "features" in err[0]
+
+
+def test_a_run_whose_sqp_does_not_converge_warns_and_counts_it(tmp_path, capsys):
+    config = tmp_path / "config.yaml"
+    config.write_text(
+        "controller: {mpc: {solver: !Sqp {iterations: 1, tolerance: 1.0e-10}}}\n"
+    )
+    args = ["run", str(config), "--steps", "6", "--ua-max", "3", "--quiet"]
+    assert main([*args, "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    warnings = [line for line in out.splitlines() if "did not converge" in line]
+    assert len(warnings) == 3  # tube, deep and observer
+    assert "status NotConverged" in warnings[0] and "applied the last" in warnings[0]
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    for name in ("tube", "deep", "observer"):
+        assert metrics[name]["mpc_failures"] == 0
+        assert metrics[name]["mpc_not_converged"] >= 3
+        statuses = metrics[name]["mpc_statuses"]
+        assert statuses["NotConverged"] == metrics[name]["mpc_not_converged"]

@@ -1,25 +1,26 @@
-"""The condensed fast path of the real-time QP against the plain Drake
-`Solve` of the full program."""
-
-import warnings
+"""The condensed QP (DAQP) of the real-time iteration against the Drake
+solve of the whole program."""
 
 import numpy as np
 import pytest
 from pydrake.solvers import SolutionResult
+from pydrake.systems.analysis import Simulator
 
-from drake_deepmpc import trajectory_program
+from drake_deepmpc.closed_loop import build_closed_loop
 from drake_deepmpc.config import ControllerConfig, TrackingMpcConfig, replace
+from drake_deepmpc.controllers import build_tube_mpc_controller
+from drake_deepmpc.optimization.backends import Qp
 from drake_deepmpc.systems.reference_governor import reference_preview
 from drake_deepmpc.systems.tracking_mpc import (
     TrackingMPC,
     first_input_bounds,
     shifted_guess,
 )
-from drake_deepmpc.trajectory_program import _box_qp, _solve
 
 
-def _mpc(robot, solver, **mpc):
-    config = replace(ControllerConfig(), mpc=TrackingMpcConfig(solver=solver, **mpc))
+def _mpc(robot, solver="daqp", iterations=1):
+    backend = Qp(solver, iterations=iterations)
+    config = replace(ControllerConfig(), mpc=TrackingMpcConfig(solver=backend))
     return TrackingMPC(robot, config)
 
 
@@ -49,10 +50,9 @@ TOLERANCE = {"osqp": 1e-7, "clarabel": 2e-5}
 def test_condensed_equals_the_full_drake_solve(
     robot, paper_plan, solver, iterations, seed
 ):
-    mpc = _mpc(robot, solver, sqp_iterations=iterations)
+    mpc = _mpc(robot, "daqp", iterations)
     x, ua, xr, ur = _sample(robot, mpc, paper_plan, seed, adversarial=seed % 2 == 1)
-    fast, full = mpc.make_program(), mpc.make_program()
-    full.condensed = False
+    fast, full = mpc.make_program(), _mpc(robot, solver, iterations).make_program()
     guess = _set_up(mpc, fast, x, ua, xr, ur)
     _set_up(mpc, full, x, ua, xr, ur)
     a, b = fast.solve(*guess), full.solve(*guess)
@@ -71,7 +71,7 @@ def test_condensed_equals_the_full_drake_solve(
 
 
 def test_cost_is_the_full_programs_cost_at_the_solution(robot, paper_plan):
-    mpc = _mpc(robot, "osqp")
+    mpc = _mpc(robot)
     x, ua, xr, ur = _sample(robot, mpc, paper_plan, 3, adversarial=True)
     program = mpc.make_program()
     solution = program.solve(*_set_up(mpc, program, x, ua, xr, ur))
@@ -85,7 +85,7 @@ def test_cost_is_the_full_programs_cost_at_the_solution(robot, paper_plan):
 
 @pytest.mark.parametrize("seed", range(4))
 def test_active_input_bounds_hold_and_are_met(robot, paper_plan, seed):
-    mpc = _mpc(robot, "osqp")
+    mpc = _mpc(robot)
     x, ua, xr, ur = _sample(robot, mpc, paper_plan, seed, adversarial=True)
     program = mpc.make_program()
     # Push the inputs onto their bounds: a large input reference, weighted.
@@ -95,14 +95,13 @@ def test_active_input_bounds_hold_and_are_met(robot, paper_plan, seed):
     lower, upper = first_input_bounds(robot, ua)
     assert np.all(solution.inputs[0] >= lower) and np.all(solution.inputs[0] <= upper)
     assert np.max(np.abs(solution.inputs[1:])) <= mpc.u_bar
-    full = mpc.make_program()
-    full.condensed = False
+    full = _mpc(robot, "osqp").make_program()
     reference = full.solve(*_set_up(mpc, full, x, ua, xr, ur))
     np.testing.assert_allclose(solution.inputs, reference.inputs, atol=1e-6)
 
 
-def test_mpc_samples_through_the_fast_path_keep_eq10_and_eq12(robot, paper_plan):
-    mpc = _mpc(robot, "clarabel")
+def test_mpc_samples_through_the_condensed_qp_keep_eq10_and_eq12(robot, paper_plan):
+    mpc = _mpc(robot)
     program = mpc.make_program()
     for seed in range(6):
         x, ua, xr, ur = _sample(robot, mpc, paper_plan, seed, adversarial=True)
@@ -112,79 +111,75 @@ def test_mpc_samples_through_the_fast_path_keep_eq10_and_eq12(robot, paper_plan)
         assert np.max(np.abs(step.inputs[1:])) <= mpc.u_bar + 1e-12
 
 
-def test_a_program_the_user_extended_is_solved_in_full(robot, paper_plan):
-    mpc = _mpc(robot, "osqp")
-    x, ua, xr, ur = _sample(robot, mpc, paper_plan, 0, adversarial=False)
-    program = mpc.make_program()
-    free = program.solve(*_set_up(mpc, program, x, ua, xr, ur))
-    assert program.last_path == "condensed"
-    # A user's constraint: the heading at the end of the horizon.
-    bound = free.states[-1, 2] - 0.05
-    program.prog.AddLinearConstraint(program.x[-1, 2] <= bound)
-    extended = program.solve(*_set_up(mpc, program, x, ua, xr, ur))
-    assert program.last_path == "full" and extended.success
-    assert extended.states[-1, 2] <= bound + 1e-6
-    assert extended.cost > free.cost
+def test_a_user_extended_program_is_refused_by_daqp_and_solved_whole_by_clarabel(
+    robot, paper_plan
+):
+    x, ua, xr, ur = _sample(robot, _mpc(robot), paper_plan, 0, adversarial=False)
+    results = {}
+    for solver in ("daqp", "clarabel"):
+        mpc = _mpc(robot, solver)
+        program = mpc.make_program()
+        results[solver] = program.solve(*_set_up(mpc, program, x, ua, xr, ur))
+        # A user's constraint: the heading at the end of the horizon.
+        bound = results["daqp"].states[-1, 2] - 0.05
+        program.prog.AddLinearConstraint(program.x[-1, 2] <= bound)
+        if solver == "daqp":
+            with pytest.raises(ValueError, match=r"!Sqp \{qp: clarabel\}"):
+                program.solve(*_set_up(mpc, program, x, ua, xr, ur))
+            continue
+        extended = program.solve(*_set_up(mpc, program, x, ua, xr, ur))
+        assert program.last_path == "full" and extended.success
+        assert extended.states[-1, 2] <= bound + 1e-6
+        assert extended.cost > results["daqp"].cost
 
 
-def test_state_bounds_beyond_x0_are_solved_in_full(robot, paper_plan):
-    mpc = _mpc(robot, "osqp")
+def test_a_user_extended_program_under_daqp_fails_at_initialization(robot):
+    config = replace(ControllerConfig(), mpc=TrackingMpcConfig(solver="daqp"))
+    controller = build_tube_mpc_controller(robot, config)
+    loop = build_closed_loop(robot, controller)
+    simulator = Simulator(loop.diagram)
+    mpc = controller.mpc()
+    program = mpc.get_program(mpc.GetMyContextFromRoot(simulator.get_context()))
+    program.prog.AddLinearConstraint(program.x[-1, 2] <= 0.0)
+    with pytest.raises(ValueError, match="has costs, constraints or variables"):
+        simulator.Initialize()
+
+
+def test_state_bounds_beyond_x0_are_refused_by_daqp(robot, paper_plan):
+    mpc = _mpc(robot)
     x, ua, xr, ur = _sample(robot, mpc, paper_plan, 1, adversarial=False)
     program = mpc.make_program()
     program.set_state_bounds(3, np.full(5, -np.inf), np.full(5, np.inf))
     program.solve(*_set_up(mpc, program, x, ua, xr, ur))
     assert program.last_path == "condensed"
     program.set_state_bounds(3, np.full(5, -10.0), np.full(5, 10.0))
-    program.solve(*_set_up(mpc, program, x, ua, xr, ur))
-    assert program.last_path == "full"
+    with pytest.raises(ValueError, match="bounds a state other than a pinned x_0"):
+        program.solve(*_set_up(mpc, program, x, ua, xr, ur))
 
 
-def test_box_qp_meets_the_kkt_conditions(rng):
-    for _ in range(20):
-        L = rng.normal(size=(12, 12))
-        H = L @ L.T + 0.1 * np.eye(12)
-        g = 5.0 * rng.normal(size=12)
-        lower, upper = -np.ones(12), np.ones(12)
-        v = _box_qp(H, g, lower, upper)
-        assert v is not None
-        gradient = H @ v + g
-        free = (v > lower) & (v < upper)
-        np.testing.assert_allclose(gradient[free], 0.0, atol=1e-9)
-        assert np.all(gradient[v == lower] >= -1e-9)
-        assert np.all(gradient[v == upper] <= 1e-9)
-    assert _box_qp(np.eye(2), np.zeros(2), np.ones(2), np.zeros(2)) is None
-
-
-@pytest.mark.parametrize("kernel", ["lapack", "public"])
-def test_the_lapack_kernel_is_np_linalg_solve_and_a_singular_qp_is_unsolved(
-    rng, monkeypatch, kernel
-):
-    if kernel == "public":  # as if numpy had moved its private kernel
-        monkeypatch.setattr(trajectory_program, "_lapack_solve", None)
-    for size in (1, 5, 20, 60):
-        L = rng.normal(size=(size, size))
-        H, b = L @ L.T + np.eye(size), rng.normal(size=size)
-        np.testing.assert_array_equal(_solve(H, b), np.linalg.solve(H, b))
-    singular = np.array([[1.0, 1.0], [1.0, 1.0]])
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")  # no warning either
-        assert not np.isfinite(_solve(singular, np.ones(2))).any()
-        assert _box_qp(singular, np.array([1.0, -1.0]), -np.ones(2), np.ones(2)) is None
+def test_a_qp_daqp_cannot_solve_is_solved_whole(robot, paper_plan):
+    mpc = _mpc(robot)
+    x, ua, xr, ur = _sample(robot, mpc, paper_plan, 2, adversarial=False)
+    program = mpc.make_program()
+    guess = _set_up(mpc, program, x, ua, xr, ur)
+    # Crossed bounds on u_0: DAQP finds no solution, and Clarabel says why.
+    program.set_input_bounds(0, np.ones(2), -np.ones(2))
+    solution = program.solve(*guess)
+    assert program.last_path == "full" and not solution.success
 
 
 def test_the_program_read_after_condensed_solves_holds_every_setters_change(
     robot, paper_plan
 ):
-    # The condensed path never reads the Drake bindings, so the setters
+    # The condensed QP never reads the Drake bindings, so the setters
     # defer their updates; whoever reads the program must see all of them.
-    mpc = _mpc(robot, "clarabel")
+    mpc = _mpc(robot)
     program = mpc.make_program()
     for seed in range(3):
         x, ua, xr, ur = _sample(robot, mpc, paper_plan, seed, adversarial=True)
         program.solve(*_set_up(mpc, program, x, ua, xr, ur))
         assert program.last_path == "condensed"
-    reference = mpc.make_program()
-    reference.condensed = False
+    reference = _mpc(robot, "clarabel").make_program()
     guess = _set_up(mpc, reference, x, ua, xr, ur)
     box = program.bounds.evaluator()
     np.testing.assert_array_equal(
@@ -212,7 +207,7 @@ def test_the_program_read_after_condensed_solves_holds_every_setters_change(
 def test_the_rollout_hint_changes_nothing_but_the_work(robot, paper_plan, seed):
     # The MPC's guess is a rollout of f̄, so its defects are zero: with the
     # hint the QP skips evaluating f̄ and must find the same step.
-    mpc = _mpc(robot, "clarabel")
+    mpc = _mpc(robot)
     x, ua, xr, ur = _sample(robot, mpc, paper_plan, seed, adversarial=True)
     hinted, plain = mpc.make_program(), mpc.make_program()
     guess = _set_up(mpc, hinted, x, ua, xr, ur)
@@ -230,10 +225,9 @@ def test_a_guess_off_x0_and_off_the_dynamics_equals_the_full_solve(
 ):
     # Defects d_i and an offset x_0 − x̄_0 make the free response nonzero:
     # its recursion must put them into the QP as the full program does.
-    mpc = _mpc(robot, "osqp")
+    mpc = _mpc(robot)
     x, ua, xr, ur = _sample(robot, mpc, paper_plan, seed, adversarial=True)
-    fast, full = mpc.make_program(), mpc.make_program()
-    full.condensed = False
+    fast, full = mpc.make_program(), _mpc(robot, "osqp").make_program()
     states, inputs = _set_up(mpc, fast, x, ua, xr, ur)
     _set_up(mpc, full, x, ua, xr, ur)
     rng = np.random.default_rng(seed)
@@ -247,7 +241,7 @@ def test_a_guess_off_x0_and_off_the_dynamics_equals_the_full_solve(
 
 def test_a_held_program_sees_every_later_setter(robot, paper_plan):
     # Once read, the program may be held: the setters then update it at once.
-    mpc = _mpc(robot, "clarabel")
+    mpc = _mpc(robot)
     program = mpc.make_program()
     held = program.prog
     x, ua, xr, ur = _sample(robot, mpc, paper_plan, 1, adversarial=True)

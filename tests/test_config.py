@@ -14,6 +14,7 @@ from drake_deepmpc.experiments.config import (
     dump_config,
     load_config,
 )
+from drake_deepmpc.optimization.backends import Qp, Sqp
 
 
 def test_packaged_paper_config_is_the_default():
@@ -76,24 +77,24 @@ def test_missing_config_file_is_a_clear_error(tmp_path):
         (dict(mpc=TrackingMpcConfig(input_weights=[1.0, 0.0])), "mpc.input_weights"),
         (dict(mpc=TrackingMpcConfig(state_weights=[1.0] * 4)), "mpc.state_weights"),
         (dict(mpc=TrackingMpcConfig(solver="magic")), "mpc.solver"),
-        (dict(mpc=TrackingMpcConfig(sqp_iterations=0)), "mpc.sqp_iterations"),
-        (dict(mpc=TrackingMpcConfig(sqp_tolerance=-1.0)), "mpc.sqp_tolerance"),
-        (
-            dict(mpc=TrackingMpcConfig(exact_sqp_iterations=0)),
-            "mpc.exact_sqp_iterations",
-        ),
-        (
-            dict(mpc=TrackingMpcConfig(exact_sqp_tolerance=-1.0)),
-            "mpc.exact_sqp_tolerance",
-        ),
+        (dict(mpc=TrackingMpcConfig(solver=Qp(iterations=0))), "solver.iterations"),
+        (dict(mpc=TrackingMpcConfig(solver=Qp(tolerance=-1.0))), "solver.tolerance"),
+        (dict(mpc=TrackingMpcConfig(solver=Qp(solver="magic"))), "mpc.solver.solver"),
+        (dict(mpc=TrackingMpcConfig(solver=Sqp(iterations=0))), "solver.iterations"),
+        (dict(mpc=TrackingMpcConfig(solver=Sqp(qp="magic"))), "mpc.solver.qp"),
         (dict(governor=ReferenceGovernorConfig(solver="osqp")), "governor.solver"),
+        (dict(governor=ReferenceGovernorConfig(solver=Qp())), "governor.solver"),
         (
-            dict(governor=ReferenceGovernorConfig(sqp_tolerance=0.0)),
-            "governor.sqp_tolerance",
+            dict(governor=ReferenceGovernorConfig(solver=Sqp(qp="daqp"))),
+            "governor.solver.qp",
         ),
         (
-            dict(governor=ReferenceGovernorConfig(sqp_iterations=0)),
-            "governor.sqp_iterations",
+            dict(
+                governor=ReferenceGovernorConfig(
+                    solver=Sqp(qp="clarabel", tolerance=0.0)
+                )
+            ),
+            "governor.solver.tolerance",
         ),
         (dict(governor=ReferenceGovernorConfig(tightening=1.5)), "governor.tightening"),
         (
@@ -122,3 +123,27 @@ def test_invalid_controller_config_names_the_field(robot, change, field):
     config = replace(ControllerConfig(), **change)
     with pytest.raises(ValueError, match=field.replace(".", r"\.")):
         config.validate(robot)
+
+
+def test_solver_backends_load_from_yaml_and_shorthands_resolve():
+    text = """
+mpc:
+  solver: !Sqp {qp: clarabel, iterations: 7, qp_options: {max_iter: 50}}
+governor:
+  solver: !Snopt {options: {Major iterations limit: 10}}
+"""
+    config = yaml_load_typed(schema=ControllerConfig, data=text)
+    backend = config.mpc.backend()
+    assert isinstance(backend, Sqp)
+    assert (backend.qp, backend.iterations, backend.qp_options) == (
+        "clarabel",
+        7,
+        {"max_iter": 50},
+    )
+    governor = config.governor.backend()
+    assert governor.options["Major iterations limit"] == 10
+    # The YAML's options merge into the defaults.
+    assert governor.options["Major feasibility tolerance"] == 1e-9
+    shorthand = yaml_load_typed(schema=ControllerConfig, data="mpc: {solver: osqp}")
+    assert shorthand.mpc.backend() == Qp("osqp")
+    assert ControllerConfig().mpc.backend() == Sqp(qp="daqp")

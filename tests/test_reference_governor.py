@@ -1,3 +1,4 @@
+import dataclasses
 import gc
 import weakref
 
@@ -6,9 +7,9 @@ import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from drake_deepmpc import trajectory_program
 from drake_deepmpc.closed_loop import build_closed_loop, simulate
 from drake_deepmpc.config import (
+    GOVERNOR_SQP,
     ControllerConfig,
     ReferenceGovernorConfig,
     TrackingMpcConfig,
@@ -20,13 +21,18 @@ from drake_deepmpc.controllers import (
     build_tube_mpc_controller,
 )
 from drake_deepmpc.models import ControlAffineModel
+from drake_deepmpc.optimization import nlp
+from drake_deepmpc.optimization.backends import Snopt
 from drake_deepmpc.systems.reference_governor import (
-    FALLBACK_SOLVER,
     GovernorDiagnostics,
     InfeasibleReferenceError,
     ReferenceGovernor,
     tightened_sets,
 )
+
+
+def _governor_sqp(**changes):
+    return dataclasses.replace(GOVERNOR_SQP, **changes)
 
 
 def test_plan_satisfies_every_constraint_of_eq8(robot, controller_config, paper_plan):
@@ -125,11 +131,11 @@ def test_the_sqp_plan_is_at_least_as_good_as_snopts(robot, controller_config):
 def test_a_long_horizon_nlp_has_one_dynamics_constraint_per_knot(
     governor, robot, monkeypatch
 ):
-    per_knot = governor.make_program("snopt")
+    per_knot = governor.make_program(Snopt())
     assert len(per_knot.dynamics) == 100
     assert {b.variables().size for b in per_knot.dynamics} == {12}  # x_i, x_i+1, u_i
-    monkeypatch.setattr(trajectory_program, "_KNOT_CONSTRAINT_HORIZON", 101)
-    whole = governor.make_program("snopt")
+    monkeypatch.setattr(nlp, "_KNOT_CONSTRAINT_HORIZON", 101)
+    whole = governor.make_program(Snopt())
     assert len(whole.dynamics) == 1
     xs = robot.state_setpoint
     us = robot.equilibrium_input(xs)
@@ -144,9 +150,8 @@ def test_a_long_horizon_nlp_has_one_dynamics_constraint_per_knot(
 
 def test_an_sqp_that_converges_on_its_last_allowed_qp_needs_no_fallback(robot):
     # The paper's plan converges in 5 QPs.
-    config = replace(
-        ControllerConfig(), governor=ReferenceGovernorConfig(sqp_iterations=5)
-    )
+    governor_config = ReferenceGovernorConfig(solver=_governor_sqp(iterations=5))
+    config = replace(ControllerConfig(), governor=governor_config)
     assert ReferenceGovernor(robot, config).default_plan.solver == "sqp"
 
 
@@ -158,7 +163,7 @@ def test_an_sqp_that_raises_falls_back(robot, governor, paper_plan, monkeypatch)
 
     monkeypatch.setattr(program, "solve", raises)
     plan = governor.plan(robot.initial_state, robot.state_setpoint, program)
-    assert plan.solver == FALLBACK_SOLVER
+    assert plan.solver == "snopt"
     assert plan.cost == pytest.approx(paper_plan.cost, rel=1e-6)
 
 
@@ -166,7 +171,9 @@ def test_an_sqp_that_raises_falls_back(robot, governor, paper_plan, monkeypatch)
 def test_a_dropped_program_is_freed(governor, robot, solver):
     # The NLP's dynamics constraint is a Python function held by C++: were it
     # a method of the program, each fallback re-plan would leak a program.
-    program = governor.make_program(solver)
+    program = governor.make_program(
+        ReferenceGovernorConfig(solver=solver).backend()
+    )
     program.solve(np.tile(robot.initial_state, (101, 1)), np.zeros((100, 2)))
     alive = weakref.ref(program)
     del program
@@ -178,11 +185,10 @@ def test_a_plan_the_sqp_does_not_converge_on_falls_back_and_is_counted(
     robot, paper_plan
 ):
     # Two QPs from the straight line are far from a fixed point.
-    config = replace(
-        ControllerConfig(), governor=ReferenceGovernorConfig(sqp_iterations=2)
-    )
+    governor_config = ReferenceGovernorConfig(solver=_governor_sqp(iterations=2))
+    config = replace(ControllerConfig(), governor=governor_config)
     governor = ReferenceGovernor(robot, config)
-    assert governor.default_plan.solver == FALLBACK_SOLVER
+    assert governor.default_plan.solver == "snopt"
     assert governor.default_plan.cost == pytest.approx(paper_plan.cost, rel=1e-6)
     context = governor.CreateDefaultContext()
     governor.GetInputPort("state").FixValue(context, robot.initial_state)

@@ -14,12 +14,14 @@ from drake_deepmpc.config import (
 )
 from drake_deepmpc.controllers import build_deep_mpc_controller
 from drake_deepmpc.metrics import status_counts
+from drake_deepmpc.optimization.backends import SHORTHANDS, Qp, Sqp
 from drake_deepmpc.systems.reference_governor import ReferenceGovernor
 from drake_deepmpc.systems.tracking_mpc import MpcDiagnostics
-from drake_deepmpc.trajectory_program import EXACT_SOLVERS, NLP_SOLVERS, QP_SOLVERS
 
 
-@pytest.mark.parametrize("solver", NLP_SOLVERS + QP_SOLVERS + EXACT_SOLVERS)
+@pytest.mark.parametrize(
+    "solver", [*SHORTHANDS, Sqp(qp="clarabel"), Sqp(qp="osqp"), Qp("daqp", 3)]
+)
 def test_each_mpc_solver_solves_the_first_ten_paper_samples(robot, paper_plan, solver):
     config = replace(ControllerConfig(), mpc=TrackingMpcConfig(solver=solver))
     log = simulate(

@@ -1,4 +1,4 @@
-"""The exact-Hessian SQP (``mpc.solver = "sqp"``): the NLP's solution in a
+"""The exact-Hessian SQP (``mpc.solver: !Sqp``): the NLP's solution in a
 few QPs, and the models' second derivatives it needs."""
 
 import numpy as np
@@ -6,11 +6,14 @@ import pytest
 
 from drake_deepmpc.config import ControllerConfig, TrackingMpcConfig, replace
 from drake_deepmpc.models import ControlAffineModel
+from drake_deepmpc.optimization import LinearizedTrajectoryProgram
+from drake_deepmpc.optimization.backends import Qp, Sqp
 from drake_deepmpc.systems.reference_governor import reference_preview
 from drake_deepmpc.systems.tracking_mpc import (
     TrackingMPC,
     first_input_bounds,
     shifted_guess,
+    status_name,
 )
 
 
@@ -26,12 +29,17 @@ def snopt(robot):
 @pytest.fixture(scope="module")
 def plain_sqp(robot):
     # The cost-Hessian SQP iterated to convergence.
-    return _mpc(robot, solver="clarabel", sqp_iterations=60, sqp_tolerance=1e-12)
+    return _mpc(robot, solver=Qp("clarabel", iterations=60, tolerance=1e-12))
 
 
 @pytest.fixture(scope="module")
 def exact_sqp(robot):
-    return _mpc(robot, solver="sqp", exact_sqp_tolerance=1e-10)
+    return _mpc(robot, solver=Sqp(tolerance=1e-10))
+
+
+@pytest.fixture(scope="module")
+def exact_sqp_whole(robot):
+    return _mpc(robot, solver=Sqp(qp="clarabel", tolerance=1e-10))
 
 
 def _sample(paper_plan, t, seed):
@@ -72,7 +80,7 @@ def test_exact_sqp_solves_the_nlp_in_few_qps(
 
 def test_closed_loop_samples_take_two_or_three_qps(robot, paper_plan):
     mpc = _mpc(robot, solver="sqp")
-    reference = _mpc(robot, solver="sqp", exact_sqp_tolerance=0.0)
+    reference = _mpc(robot, solver=Sqp(tolerance=0.0))
     program, x, previous = mpc.make_program(), robot.initial_state, None
     for t in range(15):
         xr, ur = reference_preview(paper_plan, t, 10)
@@ -89,7 +97,7 @@ def test_closed_loop_samples_take_two_or_three_qps(robot, paper_plan):
 def test_adjoint_multipliers_are_drakes_duals_at_a_solution(robot, paper_plan):
     # Checks the sign convention the Hessian of the Lagrangian relies on:
     # Drake's dual λ of the linearized dynamics satisfies ∇J = ∇cᵀλ.
-    mpc = _mpc(robot, solver="sqp", exact_sqp_tolerance=1e-10)
+    mpc = _mpc(robot, solver=Sqp(qp="clarabel", tolerance=1e-10))
     program = mpc.make_program()
     x, ua, xr, ur = _sample(paper_plan, 20, 5)
     program.set_state_bounds(0, x, x)
@@ -188,15 +196,14 @@ def test_exact_sqp_runs_a_user_model(paper_plan):
             state_weights=[10.0, 0.1],
             input_weights=[0.1],
             terminal_weights=[1e3, 1e3],
-            solver="sqp",
-            exact_sqp_tolerance=1e-10,
+            solver=Sqp(tolerance=1e-10),
         ),
     )
     config.validate(model)
     plain = replace(
         config,
         mpc=replace(
-            config.mpc, solver="clarabel", sqp_iterations=60, sqp_tolerance=1e-12
+            config.mpc, solver=Qp("clarabel", iterations=60, tolerance=1e-12)
         ),
     )
     xr = np.linspace(model.initial_state, model.state_setpoint, 11)
@@ -210,16 +217,8 @@ def test_exact_sqp_runs_a_user_model(paper_plan):
 
 
 def test_stagewise_convexity_check_agrees_with_the_dense_one(robot):
-    from drake_deepmpc.trajectory_program import LinearizedTrajectoryProgram
-
     program = LinearizedTrajectoryProgram(
-        robot,
-        24,
-        np.eye(5),
-        np.eye(2),
-        np.eye(5),
-        solver="clarabel",
-        exact_hessian=True,
+        robot, 24, np.eye(5), np.eye(2), np.eye(5), Sqp(qp="clarabel")
     )
     rng = np.random.default_rng(0)
     d = 2 * 5 + 2
@@ -249,24 +248,26 @@ def test_stagewise_convexity_check_agrees_with_the_dense_one(robot):
 
 
 @pytest.mark.parametrize("t, seed", [(0, 0), (20, 2), (60, 4)])
-def test_condensed_exact_sqp_is_the_full_one(robot, paper_plan, exact_sqp, t, seed):
+def test_condensed_exact_sqp_is_the_full_one(
+    robot, paper_plan, exact_sqp, exact_sqp_whole, t, seed
+):
     # The condensed QPs (the curvature in the inputs' Hessian, λ from the
     # adjoint recursion) take the same SQP steps as Clarabel on the full QPs.
     x, ua, xr, ur = _sample(paper_plan, t, seed)
-    fast, full = exact_sqp.make_program(), exact_sqp.make_program()
-    full.condensed = False
+    fast, full = exact_sqp.make_program(), exact_sqp_whole.make_program()
     a = exact_sqp.solve(x, ua, xr, ur, None, fast)
-    b = exact_sqp.solve(x, ua, xr, ur, None, full)
+    b = exact_sqp_whole.solve(x, ua, xr, ur, None, full)
     assert (fast.last_path, full.last_path) == ("condensed", "full")
     assert a.solved and b.solved and a.iterations == b.iterations
     np.testing.assert_allclose(a.inputs, b.inputs, atol=2e-5)
     assert a.cost == pytest.approx(b.cost, rel=1e-9)
 
 
-def test_condensed_multipliers_are_drakes_duals(robot, paper_plan, exact_sqp):
+def test_condensed_multipliers_are_drakes_duals(
+    robot, paper_plan, exact_sqp, exact_sqp_whole
+):
     x, ua, xr, ur = _sample(paper_plan, 20, 5)
-    fast, full = exact_sqp.make_program(), exact_sqp.make_program()
-    full.condensed = False
+    fast, full = exact_sqp.make_program(), exact_sqp_whole.make_program()
     for program in (fast, full):
         program.set_state_bounds(0, x, x)
         program.set_input_bounds(0, *first_input_bounds(robot, ua))
@@ -276,10 +277,26 @@ def test_condensed_multipliers_are_drakes_duals(robot, paper_plan, exact_sqp):
     condensed = fast.solve(*guess)
     full.solve(*guess)
     assert fast.last_path == "condensed"
-    lam = fast._condensed_multipliers(condensed)
+    lam = fast._condensed.multipliers(fast, condensed)
     full_solution = full._solve_with_result(
         full._solver, full._options, np.concatenate([g.ravel() for g in guess])
     )[1]
     duals = full_solution.GetDualSolution(full.dynamics).reshape(10, 5)
     assert np.max(np.abs(duals)) > 1.0
     np.testing.assert_allclose(lam, duals, rtol=1e-4, atol=1e-4)
+
+
+def test_an_sqp_stopped_by_its_limit_is_not_converged_but_applied(robot, paper_plan):
+    capped = _mpc(robot, solver=Sqp(iterations=1, tolerance=1e-10))
+    x, ua, xr, ur = _sample(paper_plan, 20, 2)
+    step = capped.solve(x, ua, xr, ur)
+    assert status_name(step.status) == "NotConverged"
+    # The last iterate is a QP solution inside U and Ū, so it is applied.
+    assert step.solved and step.iterations == 1
+    lower, upper = first_input_bounds(robot, ua)
+    assert np.all(step.control >= lower) and np.all(step.control <= upper)
+    converged = _mpc(robot, solver=Sqp(tolerance=1e-10)).solve(x, ua, xr, ur)
+    assert status_name(converged.status) == "SolutionFound"
+    # A real-time !Qp takes its k QPs by design: no convergence to miss.
+    rti = _mpc(robot, solver=Qp("daqp", iterations=1)).solve(x, ua, xr, ur)
+    assert status_name(rti.status) == "SolutionFound"

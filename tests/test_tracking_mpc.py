@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from drake_deepmpc.config import ControllerConfig, TrackingMpcConfig, replace
+from drake_deepmpc.optimization.backends import Qp, Snopt
 from drake_deepmpc.systems.reference_governor import reference_preview
 from drake_deepmpc.systems.tracking_mpc import (
     STATE_NOT_FINITE,
@@ -75,7 +76,8 @@ def test_first_input_uses_only_the_authority_learning_leaves(robot, paper_plan):
 
 def test_failed_solve_falls_back_to_the_previous_plan_within_bounds(robot, paper_plan):
     config = replace(
-        ControllerConfig(), mpc=TrackingMpcConfig(solver="snopt", max_iterations=1)
+        ControllerConfig(),
+        mpc=TrackingMpcConfig(solver=Snopt({"Major iterations limit": 1})),
     )
     mpc = TrackingMPC(robot, config)
     xr, ur = reference_preview(paper_plan, 5, 10)
@@ -158,9 +160,7 @@ def test_real_time_mode_keeps_eq10_and_eq12(robot, real_time_mpc, paper_plan, se
 def test_sqp_to_convergence_solves_the_exact_nlp(robot, mpc, paper_plan):
     config = replace(
         ControllerConfig(),
-        mpc=TrackingMpcConfig(
-            solver="clarabel", sqp_iterations=30, sqp_tolerance=1e-10
-        ),
+        mpc=TrackingMpcConfig(solver=Qp("clarabel", iterations=30, tolerance=1e-10)),
     )
     sqp = TrackingMPC(robot, config)
     xr, ur = reference_preview(paper_plan, 20, 10)

@@ -22,7 +22,8 @@ controller:
   # Algorithm 1 on this scenario gives u^a_max = 6.539 (`run --ua-max auto`).
   learning_authority: 6.5
   mpc:
-    solver: clarabel
+    # The real-time QP, condensed into the inputs and solved by DAQP.
+    solver: daqp
     state_weights: [5.0, 10.0, 0.5, 0.5]
     input_weights: [0.01]
     terminal_weights: [100000.0, 100000.0, 100000.0, 100000.0]

@@ -23,7 +23,8 @@ controller:
   # Algorithm 1 on this scenario gives u^a_max = 0.8405 (`run --ua-max auto`).
   learning_authority: 0.84
   mpc:
-    solver: clarabel
+    # The real-time QP, condensed into the inputs and solved by DAQP.
+    solver: daqp
     state_weights: [10.0, 0.5]
     input_weights: [0.1]
     terminal_weights: [100000.0, 100000.0]

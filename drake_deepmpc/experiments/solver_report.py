@@ -3,7 +3,7 @@ when it fell back in more than a few percent of the samples."""
 
 from __future__ import annotations
 
-from drake_deepmpc.metrics import failure_counts
+from drake_deepmpc.metrics import failure_counts, status_counts
 
 #: Statuses that mean eq. (13) had no solution within the constraints, which
 #: a learning authority that leaves Ū too small can cause; any other failure
@@ -17,24 +17,38 @@ def infeasible_failures(log) -> int:
 
 
 def solver_warning(controller, solver, log, threshold):
-    """A warning when the MPC fell back in more than ``threshold`` (a share)
-    of the samples of ``controller``'s run, or None.
+    """A warning when the MPC fell back, or its SQP did not converge, in more
+    than ``threshold`` (a share) of the samples of ``controller``'s run, or
+    None.
 
-    It names the solver, the failures and their statuses and says what to try.
+    It names the solver, the samples and their statuses and says what to try.
     """
     samples = log["mpc_diagnostics"].shape[0]
     failures = failure_counts(log)
     count = sum(failures.values())
-    if samples == 0 or count <= threshold * samples:
+    not_converged = status_counts(log).get("NotConverged", 0)
+    if samples == 0 or count + not_converged <= threshold * samples:
         return None
-    statuses = ", ".join(f"{name} ×{n}" for name, n in failures.items())
-    advice = (
-        "try --solver snopt (the exact NLP) or clarabel (the real-time QP)"
-        if solver not in ("snopt", "clarabel")
-        else "raise mpc.max_iterations, or try another --solver"
-    )
-    return (
-        f"the tracking MPC's solver {solver} failed in {count} of {samples} "
-        f"samples of {controller} ({100 * count / samples:.0f} %: {statuses}); "
-        f"those samples fell back to the previous plan. To fix it, {advice}."
-    )
+    lines = []
+    if count > threshold * samples:
+        statuses = ", ".join(f"{name} ×{n}" for name, n in failures.items())
+        advice = (
+            "try --solver snopt (the exact NLP) or daqp (the real-time QP)"
+            if solver not in ("snopt", "daqp")
+            else "raise the backend's iteration limit, or try another --solver"
+        )
+        lines.append(
+            f"the tracking MPC's solver {solver} failed in {count} of {samples} "
+            f"samples of {controller} ({100 * count / samples:.0f} %: "
+            f"{statuses}); those samples fell back to the previous plan. To fix "
+            f"it, {advice}."
+        )
+    if not_converged > threshold * samples:
+        lines.append(
+            f"the tracking MPC's SQP ({solver}) did not converge in "
+            f"{not_converged} of {samples} samples of {controller} "
+            f"({100 * not_converged / samples:.0f} %, status NotConverged); "
+            "those samples applied the last iterate. To fix it, raise "
+            "mpc.solver's iterations or its tolerance."
+        )
+    return "\n".join(lines) or None

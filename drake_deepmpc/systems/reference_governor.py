@@ -8,26 +8,15 @@ import numpy as np
 from pydrake.common.containers import namedview
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
+from drake_deepmpc.optimization import make_trajectory_program
+from drake_deepmpc.optimization.backends import Sqp, shorthand
 from drake_deepmpc.systems.context_scratch import declare_program_scratch
 from drake_deepmpc.systems.state_input import eval_state
-from drake_deepmpc.trajectory_program import (
-    EXACT_SOLVERS,
-    EXACT_SQP_QP_SOLVER,
-    LinearizedTrajectoryProgram,
-    TrajectoryProgram,
-)
-
-#: The NLP solver that plans when the exact SQP (``governor.solver: sqp``)
-#: does not converge.
-FALLBACK_SOLVER = "snopt"
 
 #: The largest defect |x_{i+1} − f̄(x_i, u_i)| an SQP plan may keep (its last
 #: QP holds the dynamics linearized about the previous iterate, exact to
 #: about the square of the last step).
 _PLAN_DEFECT_TOLERANCE = 1e-6
-
-#: The exact SQP's QP tolerances for a plan.
-_PLAN_QP_TOLERANCE = 1e-10
 
 #: The ``governor_diagnostics`` output port (and the governor's bookkeeping):
 #: the sample ``step`` t, the step ``plan_start`` at which the current plan
@@ -56,8 +45,9 @@ class ReferencePlan:
     states: np.ndarray  # (N_ref+1, n)
     inputs: np.ndarray  # (N_ref+1, m)
     cost: float  # eq. (8) as written: Σ_{i<N} ||x_i − x^s||²_Q + ||u_i − u^s||²_R
-    # The solver that found it, FALLBACK_SOLVER after a failed SQP (None:
-    # read back from a Context, which keeps only the count).
+    # The solver that found it (a backend's shorthand), the fallback's after
+    # a failed SQP (None: read back from a Context, which keeps only the
+    # count).
     solver: str | None = None
 
 
@@ -158,10 +148,11 @@ class ReferenceGovernor(LeafSystem):
         self._Q = np.diag(config.mpc.state_weights)
         self._R = np.diag(config.mpc.input_weights)
         self._governor_config = config.governor
+        self._backend = config.governor.backend()
         self._sets = tightened_sets(model, config)
         self._program = declare_program_scratch(self, self.make_program)
         self._fallback_program = declare_program_scratch(
-            self, lambda: self.make_program(FALLBACK_SOLVER)
+            self, lambda: self.make_program(self._governor_config.fallback)
         )
 
         n, m = model.num_states, model.num_inputs
@@ -220,30 +211,19 @@ class ReferenceGovernor(LeafSystem):
             )
         return plan
 
-    def make_program(self, solver=None):
+    def make_program(self, backend=None):
         """A new program of eq. (8) on X_r and U_r (x_0 and x_N set per plan)
-        for ``solver`` (None: ``governor.solver``)."""
+        for ``backend`` (None: ``governor.solver``'s)."""
         gov = self._governor_config
-        solver = solver or gov.solver
         n = self.model.num_states
-        args = (self.model, gov.horizon, self._Q, self._R, np.zeros((n, n)))
-        if solver in EXACT_SOLVERS:
-            program = LinearizedTrajectoryProgram(
-                *args,
-                EXACT_SQP_QP_SOLVER,
-                iterations=gov.sqp_iterations,
-                tolerance=gov.sqp_tolerance,
-                exact_hessian=True,
-                # An interior-point QP stops about its default 1e-8 inside
-                # the active bounds, which costs the plan ~1e-7 of eq. (8)
-                # (more than SNOPT's optimality tolerance on the packaged
-                # pendulum and cart-pole); offline, the tighter solve is cheap.
-                qp_tolerance=_PLAN_QP_TOLERANCE,
-            )
-        else:
-            program = TrajectoryProgram(
-                *args, solver=solver, max_iterations=gov.max_iterations
-            )
+        program = make_trajectory_program(
+            self.model,
+            gov.horizon,
+            self._Q,
+            self._R,
+            np.zeros((n, n)),
+            backend or self._backend,
+        )
         lo, hi, u_bound = self._sets
         for i in range(1, gov.horizon):
             program.set_state_bounds(i, lo, hi)
@@ -255,14 +235,14 @@ class ReferenceGovernor(LeafSystem):
     def plan(self, x0, target, program=None, fallback_program=None) -> ReferencePlan:
         """Algorithm 2 from ``x0`` to the set-point ``target``. With
         ``governor.solver: sqp``, a plan on which the SQP does not converge
-        is solved again by :data:`FALLBACK_SOLVER` (the plan's ``solver``
+        is solved again by ``governor.fallback`` (the plan's ``solver``
         says so, and ``governor_diagnostics`` counts it).
 
         Args:
             program: The program to solve (from :meth:`make_program`); a new
                 one when None.
-            fallback_program: The :data:`FALLBACK_SOLVER` program (from
-                ``make_program(FALLBACK_SOLVER)``); a new one when None.
+            fallback_program: The ``governor.fallback`` program (from
+                ``make_program(governor.fallback)``); a new one when None.
 
         Raises:
             InfeasibleReferenceError: if ``x0`` lies outside X or eq. (8) has
@@ -272,21 +252,23 @@ class ReferenceGovernor(LeafSystem):
         self._check_inside_x(x0)
         xs = np.asarray(target, dtype=float)
         us = self.model.equilibrium_input(xs)
-        solver = self._governor_config.solver
+        sqp = isinstance(self._backend, Sqp)
+        solver = shorthand(self._backend)
         program = program or self.make_program()
         try:
             solution = self._solve(program, x0, xs, us)
         except (RuntimeError, ValueError):
-            if solver not in EXACT_SOLVERS:
+            if not sqp:
                 raise
             solution = None  # the SQP raised: the fallback plans
-        if solver in EXACT_SOLVERS:
+        if sqp:
             if solution is not None and self._converged(solution):
                 # x_0 and x_N exactly x_0 and x^s, every knot in X_r and U_r.
                 solution = program.clip_to_bounds(solution)
             else:
-                solver = FALLBACK_SOLVER
-                fallback_program = fallback_program or self.make_program(solver)
+                fallback = self._governor_config.fallback
+                solver = shorthand(fallback)
+                fallback_program = fallback_program or self.make_program(fallback)
                 solution = self._solve(fallback_program, x0, xs, us)
         N = program.horizon
         if not solution.success:
@@ -353,7 +335,8 @@ class ReferenceGovernor(LeafSystem):
         return book
 
     def _fell_back(self, plan):
-        return int(plan.solver == FALLBACK_SOLVER != self._governor_config.solver)
+        fallback = shorthand(self._governor_config.fallback)
+        return int(isinstance(self._backend, Sqp) and plan.solver == fallback)
 
     def _book_value(self, context):
         return GovernorDiagnostics(
@@ -389,7 +372,7 @@ class ReferenceGovernor(LeafSystem):
     def _programs(self, context):
         """The context's programs: the solver's and, for the SQP, the
         fallback's."""
-        if self._governor_config.solver in EXACT_SOLVERS:
+        if isinstance(self._backend, Sqp):
             return self._program(context), self._fallback_program(context)
         return (self._program(context),)
 

@@ -13,16 +13,12 @@ from pydrake.solvers import SolutionResult
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from drake_deepmpc.numerics import all_finite
+from drake_deepmpc.optimization import make_trajectory_program
 from drake_deepmpc.systems.context_scratch import (
     declare_context_scratch,
     declare_program_scratch,
 )
 from drake_deepmpc.systems.state_input import eval_state
-from drake_deepmpc.trajectory_program import (
-    EXACT_SOLVERS,
-    QP_SOLVERS,
-    make_trajectory_program,
-)
 
 #: The ``mpc_diagnostics`` output port: ``solved`` (1 when the solver reported
 #: success, 0 when u^m_t is the fallback), ``status`` (see :func:`status_name`),
@@ -37,10 +33,17 @@ MpcDiagnostics = namedview(
 SOLVER_RAISED = 1
 STATE_NOT_FINITE = 2
 SOLUTION_NOT_FINITE = 3
+#: An SQP (or a !Qp with a tolerance) that stopped on its iteration limit,
+#: not its step tolerance. Its last iterate is applied, not the fallback:
+#: it is a QP solution, inside U and Ū, on dynamics linearized about the
+#: previous iterate, and closer to the NLP's solution than the shifted
+#: previous plan; ``solved`` stays 1 and the status counts it.
+NOT_CONVERGED = 4
 _OWN_STATUS_NAMES = {
     SOLVER_RAISED: "SolverRaised",
     STATE_NOT_FINITE: "StateNotFinite",
     SOLUTION_NOT_FINITE: "SolutionNotFinite",
+    NOT_CONVERGED: "NotConverged",
 }
 
 # How far (in samples) a solve's time may lie from k·Ts and still be sample k.
@@ -133,16 +136,18 @@ class TrackingMPC(LeafSystem):
     the initial guess (the previous plan shifted by one step, rolled out from
     x_t).
 
-    With ``mpc.solver`` "snopt" or "ipopt" the dynamics are exact (an NLP);
-    with "osqp" or "clarabel" (the real-time mode) they are linearized about
-    that initial guess and one sparse QP is solved, or up to
-    ``mpc.sqp_iterations`` QPs, each re-linearized about the last solution,
-    stopping early once a step is below ``mpc.sqp_tolerance`` (so many
-    iterations and a small tolerance solve the exact NLP by SQP). With "sqp"
-    the QPs carry the exact Hessian of the Lagrangian (see
-    :class:`~drake_deepmpc.trajectory_program.LinearizedTrajectoryProgram`),
-    so the SQP converges quadratically: up to ``mpc.exact_sqp_iterations``
-    QPs, stopping once a step is below ``mpc.exact_sqp_tolerance``.
+    ``mpc.solver`` names the backend
+    (:mod:`~drake_deepmpc.optimization.backends`): ``!Snopt``/``!Ipopt``
+    solve the NLP with the exact dynamics; ``!Qp`` (the real-time mode)
+    linearizes them about that initial guess and solves one QP, or up to
+    ``iterations`` QPs, each re-linearized about the last solution, stopping
+    once a step is below ``tolerance``; ``!Sqp`` (the default) adds the
+    exact Hessian of the Lagrangian to those QPs, so the SQP converges
+    quadratically (see
+    :class:`~drake_deepmpc.optimization.sqp.LinearizedTrajectoryProgram`).
+    A QP solver ``daqp`` condenses each QP into the inputs; ``clarabel`` and
+    ``osqp`` solve it whole. An SQP that stops on its iteration limit applies
+    its last iterate with the status ``NotConverged``.
 
     Ports: ``learning_control`` (u^a_t) reads as zero when unconnected;
     ``state_reference`` stacks x^r_{t..t+N} ((N+1)·n) and
@@ -167,6 +172,7 @@ class TrackingMPC(LeafSystem):
         self.model = model
         self.horizon = N = config.mpc.horizon
         self._mpc_config = config.mpc
+        self._backend = config.mpc.backend()
         n, m = model.num_states, model.num_inputs
         self.u_bar = model.u_max - config.learning_authority
         self._program = declare_program_scratch(self, self.make_program)
@@ -184,6 +190,7 @@ class TrackingMPC(LeafSystem):
         self._plan_inputs = self.DeclareDiscreteState(N * m)
         self._book = self.DeclareDiscreteState(len(_PlanBook.get_fields()))
         self.DeclarePeriodicDiscreteUpdateEvent(model.time_step, 0.0, self._update)
+        self.DeclareInitializationDiscreteUpdateEvent(self._check_backend)
 
         inputs = [
             self._state_port,
@@ -220,31 +227,39 @@ class TrackingMPC(LeafSystem):
         )
 
     def make_program(self):
-        """A new trajectory program of eq. (13), with Ū on u_{t+i|t}, i >= 1."""
+        """A new trajectory program of eq. (13), with Ū on u_{t+i|t}, i >= 1,
+        for the backend ``mpc.solver`` names."""
         mpc = self._mpc_config
-        qp = mpc.solver in QP_SOLVERS + EXACT_SOLVERS
-        exact = mpc.solver in EXACT_SOLVERS
         program = make_trajectory_program(
             self.model,
             self.horizon,
             np.diag(mpc.state_weights),
             np.diag(mpc.input_weights),
             np.diag(mpc.terminal_weights),
-            solver=mpc.solver,
-            max_iterations=mpc.qp_max_iterations if qp else mpc.max_iterations,
-            iterations=mpc.exact_sqp_iterations if exact else mpc.sqp_iterations,
-            tolerance=mpc.exact_sqp_tolerance if exact else mpc.sqp_tolerance,
+            self._backend,
         )
         bound = np.full(self.model.num_inputs, self.u_bar)
         for i in range(1, self.horizon):
             program.set_input_bounds(i, -bound, bound)
+        # x_0 pinned from the first sample on: what a condensed backend needs.
+        x0 = np.asarray(self.model.initial_state, dtype=float)
+        program.set_state_bounds(0, x0, x0)
         return program
 
     def get_program(self, context):
         """The program that ``context``'s samples solve (its own; see
         :meth:`make_program`). Change it to extend the MPC, e.g. with a
-        constraint: every later sample of that Context solves the change."""
+        constraint: every later sample of that Context solves the change.
+        A condensed backend (``mpc.solver`` sqp or daqp) solves only the
+        package's own program: a program extended under one fails at
+        initialization, naming a backend that solves it whole."""
         return self._program(context)
+
+    def _check_backend(self, context, discrete_state):
+        check = getattr(self.get_program(context), "check_backend", None)
+        if check is not None:
+            check()
+        discrete_state.SetFrom(context.get_discrete_state())
 
     def solve(
         self,
@@ -304,6 +319,8 @@ class TrackingMPC(LeafSystem):
                 status = solution.status
                 if status == SolutionResult.kSolutionFound and not solution.success:
                     status = SOLUTION_NOT_FINITE
+                elif solution.success and not self._converged(solution):
+                    status = NOT_CONVERGED
         if solution is not None and solution.success:
             # Clip away the solver's constraint tolerance: u ∈ U exactly.
             control = np.minimum(np.maximum(solution.inputs[0], lower0), upper0)
@@ -328,6 +345,12 @@ class TrackingMPC(LeafSystem):
             time.perf_counter() - start,
             np.nan,
         )
+
+    def _converged(self, solution):
+        # A !Qp without a tolerance takes its k QPs by design (the real-time
+        # iteration); an NLP reports its own convergence as its success.
+        tolerance = getattr(self._backend, "tolerance", None)
+        return tolerance == 0.0 or tolerance is None or solution.converged
 
     def previous_plan(self, context):
         """The plan stored in ``context`` as ``(states, inputs)``, or None."""

@@ -1,0 +1,436 @@
+"""QPs on the linearized dynamics: the real-time iteration and the exact-Hessian
+SQP, each QP condensed (:mod:`~drake_deepmpc.optimization.condensing`, DAQP) or
+solved whole by a Drake solver, as the backend says."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from drake_deepmpc.numerics import cholesky_or_none
+from drake_deepmpc.optimization.backends import (
+    Sqp,
+    is_condensed,
+    make_solver,
+    qp_options,
+    whole_qp_solver,
+)
+from drake_deepmpc.optimization.condensing import CondensedQp
+from drake_deepmpc.optimization.nlp import _dynamics_jacobian, _jacobian_pattern
+from drake_deepmpc.optimization.problem import TrajectoryProblem, TrajectorySolution
+
+# From this horizon on, the exact SQP's convexity check factors the Hessian
+# stage by stage (below it, one dense factorization is faster in numpy).
+_STAGEWISE_HORIZON = 30
+
+
+class LinearizedTrajectoryProgram(TrajectoryProblem):
+    """The real-time QP: the tracking cost subject to the dynamics linearized
+    about a trajectory (x̄, ū),
+    x_{i+1} = A_i x_i + B_i u_i + c_i, c_i = f̄(x̄_i, ū_i) − A_i x̄_i − B_i ū_i,
+    and the same box bounds.
+
+    :meth:`solve` linearizes about the initial guess and solves one QP (a
+    real-time iteration); with ``iterations`` = k > 1 it re-linearizes about
+    each QP solution (sequential quadratic programming with the cost's exact
+    Hessian and the constraints' exact Jacobians: its fixed point is a KKT
+    point of the NLP). With ``tolerance`` > 0 it stops as soon as a step
+    changes no variable by more than ``tolerance``; with k large, that is an
+    exact NLP solve.
+
+    With ``exact_hessian`` (the exact SQP) the QPs also carry the dynamics'
+    curvature, so the SQP converges quadratically instead of linearly. The
+    Lagrangian is L = J − Σ_i λ_iᵀ (x_{i+1} − f̄(x_i, u_i)) (λ in Drake's sign
+    convention: ∇J = ∇cᵀλ at a solution) and its Hessian adds
+    D_i = Σ_k λ_{i,k} ∇²f̄_k(x̄_i, ū_i) (:meth:`ControlAffineModel.
+    nominal_hessians_batch`) on z_i = (x_i, u_i). Each knot gets one more
+    quadratic cost on (x_i, u_i, x_{i+1}) (:attr:`curvature_costs`),
+
+        ½ (z_i − z̄_i)ᵀ D_i (z_i − z̄_i) + ½ ρ ||x_{i+1} − A_i x_i − B_i u_i − c_i||²,
+
+    whose second term is zero, with zero gradient, wherever the QP's
+    linearized dynamics hold: it changes neither the QP's solution nor its
+    multipliers, only makes its Hessian positive definite (at a strict local
+    minimum, the Lagrangian's Hessian is positive definite on the
+    constraints' null space, so a large enough ρ convexifies it; Finsler's
+    lemma). The D_i are indefinite, so a single curvature cost is not convex:
+    the program's whole Hessian is, and each solve checks it (a Cholesky
+    factorization, dense for a short horizon and stage by stage for a long
+    one; ρ is raised fourfold, up to 8 times, while it fails) before
+    telling Drake's per-cost check so (``is_convex=True``). Should that fail,
+    the D_i are clipped to their positive semidefinite parts (which loses
+    the quadratic convergence, not the fixed point). The cost's own Hessian is
+    never changed.
+
+    The first QP takes λ from the guess (the adjoint recursion
+    λ_{N−1} = ∇_{x_N}J, λ_{i−1} = ∇_{x_i}J + A_iᵀλ_i: exact where the guess's
+    inputs are optimal and no state bound is active), each later one the
+    previous QP's duals of the linearized dynamics.
+
+    Condensed (a backend whose QP solver is DAQP:
+    :mod:`~drake_deepmpc.optimization.condensing`), each QP is the same
+    problem on the linearized dynamics' solution set, where the ρ term
+    vanishes. Where it cannot be solved (DAQP finds no solution, or the exact
+    SQP's reduced Hessian is not positive definite), that QP is solved whole
+    by Clarabel, with ρ and the clipping above. The condensed QP's λ are the
+    adjoint recursion on its own gradient at its solution, the curvature's
+    included (the QP's duals: no bound constrains x_1..x_N).
+
+    Args:
+        model, horizon, Q, R, Qf: As for
+            :class:`~drake_deepmpc.optimization.nlp.TrajectoryProgram`.
+        backend: A :class:`~drake_deepmpc.optimization.backends.Sqp` (the
+            exact SQP) or :class:`~drake_deepmpc.optimization.backends.Qp`
+            (the real-time iteration): the QP solver, the most QPs k a
+            solve takes and the step tolerance (0: always k QPs).
+    """
+
+    def __init__(self, model, horizon, Q, R, Qf, backend):
+        super().__init__(model, horizon, Q, R, Qf, one_tracking_cost=True)
+        self.backend = backend
+        self.exact_hessian = isinstance(backend, Sqp)
+        options = backend.qp_options if self.exact_hessian else backend.options
+        name = whole_qp_solver(backend)
+        self._solver, self._options = make_solver(
+            name, qp_options(name, options if name != "daqp" else {})
+        )
+        self._jac_rows, self._jac_cols = _jacobian_pattern(
+            self.horizon, self._n, self._m
+        )
+        self.iterations = int(backend.iterations)
+        self.tolerance = float(backend.tolerance)
+        N, n, m = self.horizon, self._n, self._m
+        A = np.broadcast_to(np.eye(n), (N, n, n))
+        B = np.zeros((N, n, m))
+        self.dynamics = self._prog.AddLinearEqualityConstraint(
+            self._dynamics_jacobian(A, B), np.zeros(N * n), self._vars
+        )
+        self._linearization = (A, B, np.zeros((N, n)))
+        #: The dynamics' curvature, one cost per knot on (x_i, u_i, x_{i+1})
+        #: (exact Hessian mode only; zero until :meth:`set_curvature`).
+        self.curvature_costs = []
+        if self.exact_hessian:
+            d = 2 * n + m
+            self.curvature_costs = [
+                self._prog.AddQuadraticCost(
+                    np.zeros((d, d)),
+                    np.zeros(d),
+                    0.0,
+                    np.concatenate([self.x[i], self.u[i], self.x[i + 1]]),
+                    is_convex=True,
+                )
+                for i in range(N)
+            ]
+            self._blocks = np.array(
+                [
+                    np.concatenate(
+                        [
+                            i * n + np.arange(n),
+                            self._nx + i * m + np.arange(m),
+                            (i + 1) * n + np.arange(n),
+                        ]
+                    )
+                    for i in range(N)
+                ]
+            )
+            # Flat indices of each block's entries in the (z, z) Hessian.
+            size = self._vars.size
+            self._block_entries = (
+                self._blocks[:, :, None] * size + self._blocks[:, None, :]
+            ).ravel()
+            self._curvature = None  # (blocks, linear, constants) of the costs
+            self.penalty = np.nan  # ρ of the last set_curvature
+        #: Whether the exact SQP's last full QP clipped its curvature.
+        self.clipped = False
+        #: "condensed" or "full": how the last QP was solved.
+        self.last_path = None
+        self._counts = self._program_counts()
+        self._condensed = (
+            CondensedQp(N, n, m, self._state_weights[1:], self._input_weight)
+            if is_condensed(backend)
+            else None
+        )
+        # The errors (x − x^r, u − u^r) of the cost, in one flat buffer.
+        self._errors = np.empty(self._vars.size)
+        self._state_errors = self._errors[: self._nx].reshape(N + 1, n)
+        self._input_errors = self._errors[self._nx :].reshape(N, m)
+        self._state_weights_1 = np.ascontiguousarray(self._state_weights[1:])
+
+    def linearize(self, states, inputs):
+        """Sets the dynamics' linearization about x̄ (N+1, n), ū (N, m)."""
+        X, U = np.asarray(states), np.asarray(inputs)
+        F, A, B = self.model.nominal_linearization_batch(X[:-1], U)
+        c = F - np.einsum("kij,kj->ki", A, X[:-1]) - np.einsum("kij,kj->ki", B, U)
+        self._linearization = (A, B, c)
+        self.dynamics.evaluator().UpdateCoefficients(
+            self._dynamics_jacobian(A, B), c.ravel()
+        )
+
+    def adjoint_multipliers(self, states):
+        """λ (N, n) that make the Lagrangian stationary in x_1..x_N at x̄
+        (N+1, n), with the A_i of the last :meth:`linearize`."""
+        gradient = self._state_gradient(np.asarray(states, dtype=float))
+        return self._adjoint(self._linearization[0], gradient)
+
+    def set_curvature(self, states, inputs, multipliers):
+        """Sets the curvature costs for the Lagrangian's Hessian about (x̄, ū)
+        (the last :meth:`linearize`) with multipliers λ (N, n)."""
+        self._set_curvature(states, inputs, multipliers, self._pins(), None)
+
+    def _set_curvature(self, states, inputs, multipliers, pins, start):
+        N, n = self.horizon, self._n
+        X, U = np.asarray(states), np.asarray(inputs)
+        A, B, c = self._linearization
+        D = self._embed(self.model.nominal_hessians_batch(X[:-1], U, multipliers))
+        # M_i w_i = x_{i+1} − A_i x_i − B_i u_i on w_i = (x_i, u_i, x_{i+1}).
+        M = np.concatenate([-A, -B, np.broadcast_to(np.eye(n), (N, n, n))], axis=2)
+        # ½ρ||M_i w_i − c_i||², plus ½ρ||z − z_pin||² on the variables whose
+        # bounds pin them (x_0 in the MPC): zero, with zero gradient, where
+        # feasible; the Hessian need be positive definite along the others.
+        pin_diagonal, pin_values = pins
+        penalty = np.einsum("kri,krj->kij", M, M) + pin_diagonal
+        penalty_linear = -np.einsum("kri,kr->ki", M, c) - pin_values
+        penalty_constant = 0.5 * (
+            np.einsum("kr,kr->k", c, c)
+            + np.einsum("kii,ki->k", pin_diagonal, pin_values**2)
+        )
+        rho = start or max(1.0, 0.1 * float(np.max(np.abs(D))))
+        self.clipped = False
+        for _ in range(8):
+            if self._is_positive_definite(D + rho * penalty):
+                break
+            rho *= 4.0
+        else:
+            # λ far from the solution's: the Hessian is indefinite on the
+            # constraints' null space too. Clip D_i; the cost's Hessian keeps
+            # the sum convex without ρ, which only worsens the conditioning.
+            values, vectors = np.linalg.eigh(D)
+            D = np.einsum("kij,kj,klj->kil", vectors, np.maximum(values, 0), vectors)
+            self.clipped = True
+            rho = 0.0
+        self.penalty = float(rho)
+        blocks = D + rho * penalty
+        W = self._block_values(X, U)
+        DW = np.einsum("kij,kj->ki", D, W)
+        linear = rho * penalty_linear - DW
+        constants = 0.5 * np.sum(DW * W, axis=1) + rho * penalty_constant
+        self._curvature = (blocks, linear, constants)
+        for cost, K, b, k in zip(self.curvature_costs, blocks, linear, constants):
+            # Not convex alone (D_i is indefinite); the program's Hessian is.
+            cost.evaluator().UpdateCoefficients(K, b, k, is_convex=True)
+
+    def _block_values(self, X, U):
+        return np.concatenate([X[:-1], U, X[1:]], axis=1)
+
+    def _pins(self):
+        """The variables the bounds pin (lower = upper), split into the blocks
+        (x_i, u_i, x_{i+1}), each variable in one block only (x_N in the
+        last): a (N, d, d) diagonal of ones and the (N, d) pinned values."""
+        N, n, m = self.horizon, self._n, self._m
+        pinned = self._lower == self._upper
+        values = np.where(pinned, self._lower, 0.0)
+        blocks = []
+        for v in (pinned.astype(float), values):
+            out = np.zeros((N, 2 * n + m))
+            out[:, :n] = v[: N * n].reshape(N, n)
+            out[:, n : n + m] = v[self._nx :].reshape(N, m)
+            out[-1, n + m :] = v[N * n : self._nx]
+            blocks.append(out)
+        return np.einsum("ki,ij->kij", blocks[0], np.eye(2 * n + m)), blocks[1]
+
+    def _embed(self, D):
+        n = self._n
+        out = np.zeros((self.horizon, 2 * n + self._m, 2 * n + self._m))
+        out[:, : D.shape[1], : D.shape[2]] = D
+        return out
+
+    def _is_positive_definite(self, blocks):
+        """Whether the program's Hessian, the cost's plus the curvature
+        ``blocks``, is positive definite, by a Cholesky factorization: of the
+        dense Hessian for a short horizon; stage by stage for a long one,
+        where the dense one's O((N·(n+m))³) would dominate the sample."""
+        if self.horizon < _STAGEWISE_HORIZON:
+            return self._dense_positive_definite(blocks)
+        return self._stagewise_positive_definite(blocks)
+
+    def _dense_positive_definite(self, blocks):
+        size = self._vars.size
+        H = self._tracking_hessian + np.bincount(
+            self._block_entries, weights=blocks.ravel(), minlength=size * size
+        ).reshape(size, size)
+        return cholesky_or_none(H) is not None
+
+    def _stagewise_positive_definite(self, blocks):
+        # Ordered by stage, (x_0, u_0), (x_1, u_1), …, x_N, the Hessian is
+        # block tridiagonal: block i couples stage i only with x_{i+1}. Its
+        # block Cholesky factorization carries into x_{i+1} the Schur
+        # complement of stage i, O(N·(n+m)³) in all.
+        n, d = self._n, self._n + self._m
+        W, R = 2.0 * self._state_weights, 2.0 * self._input_weight
+        carry = np.zeros((n, n))
+        for i, block in enumerate(blocks):
+            S = block[:d, :d].copy()
+            S[:n, :n] += W[i] + carry
+            S[n:, n:] += R
+            L = cholesky_or_none(S)
+            if L is None:
+                return False
+            E = np.linalg.solve(L, block[:d, d:])  # L⁻¹ O_iᵀ, O_i = block[d:, :d]
+            carry = block[d:, d:] - E.T @ E
+        return cholesky_or_none(W[-1] + carry) is not None
+
+    def solve(self, states_guess, inputs_guess, rollout=False) -> TrajectorySolution:
+        """k (S)QP iterations from the guess (x (N+1, n), u (N, m)).
+
+        Under a condensed backend each QP is condensed and solved by DAQP
+        (whole by Clarabel where that QP cannot be: see the class); the
+        condensed QP reads what the setters (:meth:`set_state_bounds`,
+        :meth:`set_input_bounds`, :meth:`set_reference`) stored and leaves
+        the ``dynamics`` binding's coefficients and the curvature costs as
+        they were (the whole solve and :meth:`linearize` set them);
+        ``last_path`` says how the last QP was solved. A condensed backend
+        solves only the package's own program (:meth:`check_backend`).
+
+        ``rollout`` says that the guess's states are the nominal rollout of
+        its inputs from x_0, x_{i+1} = f̄(x_i, u_i) (as the MPC's shifted
+        guess, ``model.nominal_rollout``, is): the first condensed QP then
+        takes only the Jacobians of f̄, its defects being zero.
+
+        Raises:
+            ValueError: under a condensed backend, from :meth:`check_backend`.
+        """
+        X, U = np.asarray(states_guess, float), np.asarray(inputs_guess, float)
+        condensed = self._condensed
+        if condensed is not None:
+            self.check_backend()
+        total = 0.0
+        multipliers, rho, previous_step, pins = None, None, np.inf, None
+        qps, converged = 0, False
+        for _ in range(self.iterations):
+            qps += 1
+            X_guess, U_guess = X, U
+            solution = None
+            if condensed is not None:
+                solution = condensed.solve(
+                    self, X, U, rollout and qps == 1, multipliers
+                )
+            if solution is not None:
+                self.last_path = "condensed"
+                self.clipped = False
+            else:
+                guess = np.concatenate([X.ravel(), U.ravel()])
+                self.linearize(X, U)
+                if self.exact_hessian:
+                    if multipliers is None:
+                        multipliers = self.adjoint_multipliers(X)
+                    pins = pins or self._pins()
+                    # Start the search for ρ below the last iteration's (ρ is
+                    # at most 4x larger than needed; a larger ρ costs accuracy).
+                    self._set_curvature(X, U, multipliers, pins, rho and rho / 4.0)
+                    rho = self.penalty
+                solution, result = self._solve_with_result(
+                    self._solver, self._options, guess
+                )
+                self.last_path = "full"
+            total += solution.solve_time
+            if not solution.success:
+                break
+            X, U = solution.states, solution.inputs
+            if self.exact_hessian and self.last_path == "full":
+                multipliers = result.GetDualSolution(self.dynamics).reshape(
+                    self.horizon, self._n
+                )
+                # Report J alone, without the curvature costs.
+                W = self._block_values(X, U)
+                blocks, linear, constants = self._curvature
+                solution.cost -= float(
+                    0.5 * np.einsum("ki,kij,kj->", W, blocks, W)
+                    + np.sum(linear * W)
+                    + np.sum(constants)
+                )
+            last = qps == self.iterations
+            if last and self.tolerance == 0.0:
+                break  # k QPs, no test (the real-time mode)
+            step = max(np.max(np.abs(X - X_guess)), np.max(np.abs(U - U_guess)))
+            if step <= self.tolerance or (
+                self.exact_hessian
+                and self._error_estimate(step, previous_step) <= self.tolerance
+            ):
+                converged = True
+                break
+            if last:
+                break
+            previous_step = step
+            if self.exact_hessian and self.last_path == "condensed":
+                multipliers = condensed.multipliers(self, solution)
+        solution.solve_time = total
+        solution.iterations = qps
+        solution.converged = converged and solution.success
+        return solution
+
+    def _error_estimate(self, step, previous_step):
+        """The exact SQP's distance from the fixed point after a step d_k,
+        estimated from the last two steps: with the exact Hessian the steps
+        contract quadratically, θ_{k+1} ≈ θ_k² for θ_k = d_k / d_{k−1}, so the
+        error is about θ²·d_k/(1 − θ); after clipping (linear convergence) it
+        is θ·d_k/(1 − θ)."""
+        theta = step / previous_step
+        if not (np.isfinite(previous_step) and theta < 1.0):
+            return np.inf
+        rate = theta if self.clipped else theta**2
+        return rate * step / (1.0 - theta)
+
+    def _dynamics_jacobian(self, A, B):
+        return _dynamics_jacobian(A, B, self._jac_rows, self._jac_cols, self._vars.size)
+
+    def _program_counts(self):
+        prog = self._prog
+        return (
+            prog.num_vars(),
+            prog.num_indeterminates(),
+            len(prog.GetAllCosts()),
+            len(prog.GetAllConstraints()),
+        )
+
+    def check_backend(self):
+        """ValueError unless the backend can solve the program as it stands:
+        a condensed one needs the package's own program (the counts of
+        variables, costs and constraints are those at construction), x_0
+        pinned and no x_i, i >= 1, bounded."""
+        if self._condensed is None:
+            return
+        extended = self._exposed and self._program_counts() != self._counts
+        if extended or not self._x0_pinned or self._bounded_states:
+            what = (
+                "has costs, constraints or variables added to it"
+                if extended
+                else "bounds a state other than a pinned x_0"
+            )
+            raise ValueError(
+                f"the trajectory program {what}, which the condensed backend "
+                f"{self.backend!r} (QPs in the inputs alone, by DAQP) does not "
+                "solve; allowed: a backend that solves the program whole, e.g. "
+                "mpc.solver: !Sqp {qp: clarabel} or !Qp {solver: clarabel} "
+                "(or !Snopt {})"
+            )
+
+    def _state_gradient(self, states):
+        """∇ of the tracking cost in x_1..x_N at ``states``: (N, n)."""
+        error = (states[1:] - self._state_reference[1:])[:, :, None]
+        return 2.0 * np.matmul(self._state_weights_1, error)[:, :, 0]
+
+    def _adjoint(self, A, gradient):
+        """λ (N, n) with gradient_{k−1} = λ_{k−1} − A_kᵀ λ_k for x_1..x_N
+        (``gradient`` (N, n)), Drake's sign convention ∇J = ∇cᵀλ."""
+        lam = np.empty_like(gradient)
+        lam[-1] = gradient[-1]
+        for k in range(self.horizon - 1, 0, -1):
+            lam[k - 1] = gradient[k - 1] + A[k].T @ lam[k]
+        return lam
+
+    def _cost(self, states, inputs):
+        """The program's cost at (x, u), Σ ||x_i − x^r_i||²_{W_i} +
+        ||u_i − u^r_i||²_R, from the errors (no cancellation)."""
+        error = self._errors
+        np.subtract(states, self._state_reference, out=self._state_errors)
+        np.subtract(inputs, self._input_reference, out=self._input_errors)
+        return 0.5 * float(error @ (self._tracking_hessian @ error))

@@ -1,3 +1,5 @@
+import sys
+
 import numpy as np
 import pytest
 
@@ -30,3 +32,14 @@ def paper_plan(governor, robot):
 @pytest.fixture
 def rng():
     return np.random.default_rng(1234)
+
+
+@pytest.fixture
+def switch_often():
+    """Threads switch every microsecond (Python's default is 5 ms): two
+    threads that share scratch memory then interleave inside an evaluation,
+    and the answers differ from the serial ones."""
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)
+    yield
+    sys.setswitchinterval(interval)

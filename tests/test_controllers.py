@@ -5,11 +5,12 @@ import threading
 
 import numpy as np
 import pytest
+from pendulums import PendulumSystemModel, packaged_pendulum
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
-from drake_deepmpc.closed_loop import build_closed_loop, simulate
+from drake_deepmpc.closed_loop import build_closed_loop, set_initial_state, simulate
 from drake_deepmpc.config import (
     ControllerConfig,
     LearningConfig,
@@ -120,18 +121,49 @@ def test_two_controllers_in_one_builder(robot):
     assert not np.array_equal(tube, deep)
 
 
-def test_two_contexts_in_two_threads_equal_the_serial_runs(robot):
-    """Every solver program is per context: two contexts of one diagram
-    simulated at once from two threads give the serial results bit for bit."""
-    loop = build_closed_loop(
-        robot, build_deep_mpc_controller(robot, _config("snopt"), name="deep")
+def _skid_steer_loop(robot):
+    controller = build_deep_mpc_controller(robot, _config("snopt"), name="deep")
+    shifted = robot.initial_state + [0.05, 0.05, -0.05, 0, 0.1]
+    # A training round at T_1 = 8, handed over at t_1 = 9.
+    return build_closed_loop(robot, controller), [robot.initial_state, shifted], 18
+
+
+def _pendulum_config(config):
+    return replace(config, learning=replace(LEARNING, projection="l1"))
+
+
+def _multibody_pendulum_loop(robot):
+    model, config, plant = packaged_pendulum()
+    controller = build_deep_mpc_controller(
+        model, _pendulum_config(config.controller), continuous_plant=True
     )
-    starts = [robot.initial_state, robot.initial_state + [0.05, 0.05, -0.05, 0, 0.1]]
-    steps = 18  # a training round at T_1 = 8, handed over at t_1 = 9
+    loop = build_closed_loop(model, controller, plant=plant)
+    return loop, [model.initial_state, model.initial_state + [0.1, 0.2]], 40
+
+
+def _system_pendulum_loop(robot):
+    model = PendulumSystemModel()
+    config = _pendulum_config(packaged_pendulum()[1].controller)
+    loop = build_closed_loop(model, build_deep_mpc_controller(model, config))
+    return loop, [model.initial_state, model.initial_state + [0.1, 0.2]], 40
+
+
+@pytest.mark.parametrize(
+    "make_loop",
+    [_skid_steer_loop, _multibody_pendulum_loop, _system_pendulum_loop],
+    ids=["skid-steer", "multibody-plant-model", "system-model"],
+)
+def test_two_contexts_in_two_threads_equal_the_serial_runs(
+    robot, make_loop, switch_often
+):
+    """Every solver program and every model's evaluation scratch is per
+    context: two contexts of one diagram simulated at once from two threads
+    give the serial results bit for bit."""
+    loop, starts, steps = make_loop(robot)
 
     def context_from(x0):
         context = loop.diagram.CreateDefaultContext()
-        loop.plant.GetMyMutableContextFromRoot(context).SetDiscreteState(x0)
+        set_initial_state(loop, context, x0)
         return context
 
     serial = [simulate(loop, steps, context_from(x0)) for x0 in starts]
@@ -145,7 +177,7 @@ def test_two_contexts_in_two_threads_equal_the_serial_runs(robot):
             simulator.Initialize()
             barrier.wait()
             for k in range(steps):  # sample by sample, so the threads interleave
-                simulator.AdvanceTo((k + 0.5) * robot.time_step)
+                simulator.AdvanceTo((k + 0.5) * loop.time_step)
         except Exception as error:  # reported below, not lost in the thread
             errors.append(error)
 
@@ -156,12 +188,10 @@ def test_two_contexts_in_two_threads_equal_the_serial_runs(robot):
         thread.join()
     assert not errors
     for context, alone in zip(contexts, serial):
-        for name in ("control", "learning_control", "mpc_diagnostics"):
+        logged = {"state": alone.states[:-1]} | alone.signals
+        for name in ("state", "control", "learning_control", "mpc_diagnostics"):
             data = loop.loggers[name].FindLog(context).data().T
+            expected = logged[name]
             if name == "mpc_diagnostics":  # all but the wall time
-                data, expected = np.delete(data, 2, 1), np.delete(alone[name], 2, 1)
-            else:
-                expected = alone[name]
+                data, expected = np.delete(data, 2, 1), np.delete(expected, 2, 1)
             np.testing.assert_array_equal(data, expected)
-        state = loop.plant.GetMyContextFromRoot(context).get_discrete_state_vector()
-        np.testing.assert_array_equal(state.CopyToVector(), alone.states[-1])

@@ -1,7 +1,10 @@
 """Models from Drake systems: MultibodyPlantModel and SystemModel."""
 
+import threading
+
 import numpy as np
 import pytest
+from pendulums import PendulumSystemModel
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import SpatialInertia
@@ -263,3 +266,51 @@ def test_batched_central_differences_equal_autodiff(url):
     np.testing.assert_array_equal(B, fast.nominal_jacobians_batch(X, U)[1])
     with pytest.raises(ValueError, match="jacobians='exact' is invalid"):
         _model(url, jacobians="exact")
+
+
+def _evaluations(model, seed, count=40):
+    """What the controller's systems ask of a model, at seeded knots."""
+    rng = np.random.default_rng(seed)
+    n, m = model.num_states, model.num_inputs
+    results = []
+    for _ in range(count):
+        x = rng.uniform(model.state_lower, model.state_upper)
+        u = rng.uniform(-model.u_max, model.u_max, m)
+        X = rng.uniform(model.state_lower, model.state_upper, (3, n))
+        U = rng.uniform(-model.u_max, model.u_max, (3, m))
+        results += [model.step(x, u), model.g(x), *model.step_and_jacobians(x, u)]
+        results += model.nominal_linearization_batch(X, U)
+    return results
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        PendulumSystemModel,
+        lambda: _model(PENDULUM),
+        lambda: _model(CART_POLE, jacobians="central_differences"),
+    ],
+    ids=["system", "multibody", "multibody-central-differences"],
+)
+def test_copies_with_own_scratch_in_two_threads_give_the_serial_answers(
+    make, switch_often
+):
+    model = make()
+    serial = [_evaluations(model, seed) for seed in (1, 2)]
+    copies = [model.with_own_scratch() for _ in serial]
+    threaded = [None, None]
+    barrier = threading.Barrier(2)
+
+    def run(i):
+        barrier.wait()
+        threaded[i] = _evaluations(copies[i], i + 1)
+
+    threads = [threading.Thread(target=run, args=(i,)) for i in range(2)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    for results, expected in zip(threaded, serial):
+        assert len(results) == len(expected)
+        for value, wanted in zip(results, expected):
+            np.testing.assert_array_equal(value, wanted)

@@ -173,6 +173,17 @@ class ControlAffineModel:
                 return None
         return compiled
 
+    def with_own_scratch(self):
+        """A model that gives this one's answers and shares no evaluation
+        scratch with it: each Context of a system that evaluates the model
+        uses one (``declare_model_scratch`` of
+        :mod:`drake_deepmpc.systems.context_scratch`), so two Contexts
+        evaluate in two threads as they would serially. This model itself
+        here: f, g and h keep nothing between calls. A subclass that
+        evaluates in scratch memory (a Drake Context, a preallocated buffer)
+        returns a copy with scratch of its own."""
+        return self
+
     # The model, as the subclass defines it.
     def f(self, x):
         """Known drift f(x): an n-vector."""

@@ -15,9 +15,17 @@ knot) or from central differences of the double system, every perturbed
 point of a horizon in one C++ batch call (``"central_differences"``:
 relative error near ε^{2/3} ≈ 4e-11, several times faster: the real-time
 mode's choice).
+
+Either way the model evaluates in Drake Contexts of its own, scratch memory
+that every evaluation overwrites: one model must not be evaluated from two
+threads at once. :meth:`SystemModel.with_own_scratch` gives a copy with
+Contexts of its own, and each Context of a controller's systems evaluates
+its own copy.
 """
 
 from __future__ import annotations
+
+import copy
 
 import numpy as np
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
@@ -47,12 +55,23 @@ class _Evaluator:
         self.system = system
         self.context = context
         self.continuous = continuous
+        self.dtype = dtype
         port = system.get_input_port(input_port_index)
         self.input_port_index = port.get_index()
         zeros = np.zeros(port.size()).astype(dtype)
         self._input = port.FixValue(context, zeros)
         if continuous:
             self._derivatives = system.AllocateTimeDerivatives()
+
+    def clone(self):
+        """An evaluator of the same system and parameters in a context of its own."""
+        return _Evaluator(
+            self.system,
+            self.context.Clone(),
+            self.input_port_index,
+            self.continuous,
+            self.dtype,
+        )
 
     def rate(self, x, tau):
         """ẋ (continuous) or x_{t+1} (discrete) at (x, τ)."""
@@ -178,6 +197,15 @@ class SystemModel(ControlAffineModel):
             input_names=input_names,
         )
         self._check_affine()
+
+    def with_own_scratch(self):
+        """A copy that evaluates in Contexts of its own (the same system and
+        parameters, so the same bits): what each Context of a system that
+        evaluates the model uses, so two of them can run in two threads."""
+        model = copy.copy(self)
+        model._double = self._double.clone()
+        model._autodiff = self._autodiff.clone()
+        return model
 
     # The one-step map. ``discretize`` acts on the last axis and is linear
     # in (x, rate), so it maps batches of knots and transposed Jacobians too.

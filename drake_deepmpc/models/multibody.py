@@ -99,6 +99,11 @@ class MultibodyPlantModel(SystemModel):
         self._ad_forces = MultibodyForces_[AutoDiffXd](self._ad_plant)
         self._use_inverse_dynamics = self._inverse_dynamics_matches()
 
+    def with_own_scratch(self):
+        model = super().with_own_scratch()
+        model._ad_forces = MultibodyForces_[AutoDiffXd](self._ad_plant)
+        return model
+
     def discretize(self, x, rate):
         nq = self.plant.num_positions()
         v_next = x[..., nq:] + self.time_step * rate[..., nq:]

@@ -13,6 +13,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from drake_deepmpc.learning.adaptation import make_projection, update_output_layer
 from drake_deepmpc.numerics import all_finite
+from drake_deepmpc.systems.context_scratch import declare_model_scratch
 from drake_deepmpc.systems.state_input import eval_state
 
 #: The ``learning_diagnostics`` output port: ``projection_active`` (eq. 15
@@ -139,6 +140,7 @@ class AdaptiveOutputLayer(LeafSystem):
     def __init__(self, model, config, network, initial_parameters):
         super().__init__()
         self.model = model
+        self._model = declare_model_scratch(self, model)
         self.network = network
         self.adaptation_rate = config.learning.adaptation_rate
         self.handover = config.learning.handover
@@ -201,7 +203,11 @@ class AdaptiveOutputLayer(LeafSystem):
             )
 
     def step(
-        self, memory: LearningMemory, x, hidden_parameters: HiddenParameters = None
+        self,
+        memory: LearningMemory,
+        x,
+        hidden_parameters: HiddenParameters = None,
+        model=None,
     ) -> LearningStep:
         """Algorithm 4 and the learning control for one sample, as a pure
         function.
@@ -210,8 +216,11 @@ class AdaptiveOutputLayer(LeafSystem):
             memory: K_{t−1}, the parameters of φ_j, j and the previous sample.
             x: x_t.
             hidden_parameters: The trainer's offer, or None.
+            model: The model to evaluate (None: :attr:`model`; a Context's
+                samples evaluate that Context's own copy).
         """
         start = time.perf_counter()
+        model = self.model if model is None else model
         K, active = memory.K, False
         x = np.asarray(x, dtype=float)
         if not all_finite(x):
@@ -229,8 +238,8 @@ class AdaptiveOutputLayer(LeafSystem):
             )
         if memory.previous is not None:
             x_prev, um_prev, phi_prev = memory.previous
-            residual = x - self.model.nominal_dynamics(x_prev, um_prev)
-            utilde = self.model.g_pinv(x_prev) @ residual
+            residual = x - model.nominal_dynamics(x_prev, um_prev)
+            utilde = model.g_pinv(x_prev) @ residual
             K_bar = update_output_layer(K, phi_prev, utilde, self.adaptation_rate)
             K, columns = self.projection.project(K_bar)
             active = bool(columns.any())
@@ -324,6 +333,7 @@ class AdaptiveOutputLayer(LeafSystem):
                 self.memory(context),
                 eval_state(self, self._state_port, context),
                 self._hidden_parameters(context),
+                self._model(context),
             )
         )
 

@@ -5,9 +5,10 @@ contexts at once, from two threads. A program whose bounds and coefficients
 each sample rewrites is scratch memory, so each Context gets its own, in a
 cache entry that no input or state invalidates. Drake allocates the entry's
 value once per Context (and once more for a cloned one); the value is built
-the first time that Context needs it. The same holds for any bookkeeping that
-only guards a Context's own evaluations (the MPC's record of off-sample
-solves).
+the first time that Context needs it. The same holds for a model that
+evaluates in Drake Contexts of its own (a
+:class:`~drake_deepmpc.models.SystemModel`) and for any bookkeeping that only
+guards a Context's own evaluations (the MPC's record of off-sample solves).
 """
 
 from pydrake.common.value import AbstractValue
@@ -57,4 +58,12 @@ def declare_program_scratch(system, make_program):
     Context (the governor's and the MPC's solver scratch)."""
     return declare_context_scratch(
         system, make_program, "solver scratch: one MathematicalProgram per Context"
+    )
+
+
+def declare_model_scratch(system, model):
+    """:func:`declare_context_scratch` of ``model.with_own_scratch()``: the
+    model that the callbacks of each Context evaluate."""
+    return declare_context_scratch(
+        system, model.with_own_scratch, "model evaluation scratch: one per Context"
     )

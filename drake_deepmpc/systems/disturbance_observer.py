@@ -9,6 +9,7 @@ from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
+from drake_deepmpc.systems.context_scratch import declare_model_scratch
 from drake_deepmpc.systems.state_input import eval_state
 
 #: The ``observer_diagnostics`` output port: ``raw_norm`` (||raw ŵ||_inf of
@@ -85,6 +86,7 @@ class DisturbanceObserver(LeafSystem):
         super().__init__()
         config.observer.validate()
         self.model = model
+        self._model = declare_model_scratch(self, model)
         self.gain = config.observer.gain
         self.bound = config.learning_authority
         n, m = model.num_states, model.num_inputs
@@ -120,20 +122,23 @@ class DisturbanceObserver(LeafSystem):
                 prerequisites_of_calc={self._step_cache.ticket()},
             )
 
-    def step(self, memory: ObserverMemory, x) -> ObserverStep:
+    def step(self, memory: ObserverMemory, x, model=None) -> ObserverStep:
         """The observer for one sample, as a pure function.
 
         Args:
             memory: ŵ_{t−1} and (x_{t−1}, u_{t−1}).
             x: x_t.
+            model: The model to evaluate (None: :attr:`model`; a Context's
+                samples evaluate that Context's own copy).
         """
-        m = self.model.num_inputs
+        model = self.model if model is None else model
+        m = model.num_inputs
         if not np.all(np.isfinite(x)):
             return ObserverStep(np.zeros(m), memory.estimate, None, state_fault=True)
         raw, estimate = None, memory.estimate
         if memory.previous is not None:
             x_prev, u_prev = memory.previous
-            raw = self.model.g_pinv(x_prev) @ (x - self.model.f(x_prev)) - u_prev
+            raw = model.g_pinv(x_prev) @ (x - model.f(x_prev)) - u_prev
             estimate = (1 - self.gain) * memory.estimate + self.gain * raw
         ua = np.clip(-estimate, -self.bound, self.bound)
         return ObserverStep(ua, estimate, raw)
@@ -178,7 +183,11 @@ class DisturbanceObserver(LeafSystem):
 
     def _calc_step(self, context, value):
         value.set_value(
-            self.step(self.memory(context), eval_state(self, self._state_port, context))
+            self.step(
+                self.memory(context),
+                eval_state(self, self._state_port, context),
+                self._model(context),
+            )
         )
 
     def _update(self, context, discrete_state):

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from drake_deepmpc.systems.context_scratch import declare_model_scratch
+
 
 class ControlAffinePlant(LeafSystem):
     """x_{t+1} = f(x_t) + g(x_t) (u_t + h(x_t)) (eq. 1), sampled every Ts.
@@ -38,6 +40,7 @@ class ControlAffinePlant(LeafSystem):
                 "with h, or your own plant system (the controller needs no h)"
             )
         self.model = model
+        self._model = declare_model_scratch(self, model)
         m = model.num_inputs
         self.DeclareVectorInputPort("control", m)
         state = self.DeclareDiscreteState(BasicVector(model.initial_state))
@@ -56,11 +59,11 @@ class ControlAffinePlant(LeafSystem):
     def _update(self, context, discrete_state):
         x = context.get_discrete_state_vector().CopyToVector()
         u = self.model.from_actuation(self.get_input_port(0).Eval(context))
-        discrete_state.set_value(self.model.true_dynamics(x, u))
+        discrete_state.set_value(self._model(context).true_dynamics(x, u))
 
     def _calc_disturbance(self, context, output):
         x = context.get_discrete_state_vector().CopyToVector()
-        output.SetFromVector(np.asarray(self.model.h(x), dtype=float))
+        output.SetFromVector(np.asarray(self._model(context).h(x), dtype=float))
 
 
 class DisturbanceJumpPlant(ControlAffinePlant):
@@ -103,9 +106,10 @@ class DisturbanceJumpPlant(ControlAffinePlant):
     def _update(self, context, discrete_state):
         x = context.get_discrete_state_vector().CopyToVector()
         u = self.model.from_actuation(self.get_input_port(0).Eval(context))
-        discrete_state.set_value(self.model.true_dynamics(x, u + self._jump(context)))
+        model = self._model(context)
+        discrete_state.set_value(model.true_dynamics(x, u + self._jump(context)))
 
     def _calc_disturbance(self, context, output):
         x = context.get_discrete_state_vector().CopyToVector()
-        h = np.asarray(self.model.h(x), dtype=float) + self._jump(context)
+        h = np.asarray(self._model(context).h(x), dtype=float) + self._jump(context)
         output.SetFromVector(h)

@@ -216,8 +216,9 @@ class ReferenceGovernor(LeafSystem):
         for ``backend`` (None: ``governor.solver``'s)."""
         gov = self._governor_config
         n = self.model.num_states
+        # Its own model, as for the MPC's program: one per Context.
         program = make_trajectory_program(
-            self.model,
+            self.model.with_own_scratch(),
             gov.horizon,
             self._Q,
             self._R,
@@ -251,10 +252,10 @@ class ReferenceGovernor(LeafSystem):
         x0 = np.asarray(x0, dtype=float)
         self._check_inside_x(x0)
         xs = np.asarray(target, dtype=float)
-        us = self.model.equilibrium_input(xs)
         sqp = isinstance(self._backend, Sqp)
         solver = shorthand(self._backend)
         program = program or self.make_program()
+        us = program.model.equilibrium_input(xs)
         try:
             solution = self._solve(program, x0, xs, us)
         except (RuntimeError, ValueError):
@@ -262,7 +263,7 @@ class ReferenceGovernor(LeafSystem):
                 raise
             solution = None  # the SQP raised: the fallback plans
         if sqp:
-            if solution is not None and self._converged(solution):
+            if solution is not None and self._converged(program.model, solution):
                 # x_0 and x_N exactly x_0 and x^s, every knot in X_r and U_r.
                 solution = program.clip_to_bounds(solution)
             else:
@@ -301,10 +302,11 @@ class ReferenceGovernor(LeafSystem):
         program.set_reference(np.tile(xs, (N + 1, 1)), np.tile(us, (N, 1)))
         return program.solve(np.linspace(x0, xs, N + 1), np.tile(us, (N, 1)))
 
-    def _converged(self, solution):
+    @staticmethod
+    def _converged(model, solution):
         """The SQP stopped on its tolerance on a plan that keeps f̄."""
         X, U = solution.states, solution.inputs
-        defect = X[1:] - self.model.nominal_dynamics_batch(X[:-1], U)
+        defect = X[1:] - model.nominal_dynamics_batch(X[:-1], U)
         return solution.converged and bool(
             np.all(np.abs(defect) <= _PLAN_DEFECT_TOLERANCE)
         )

@@ -230,8 +230,10 @@ class TrackingMPC(LeafSystem):
         """A new trajectory program of eq. (13), with Ū on u_{t+i|t}, i >= 1,
         for the backend ``mpc.solver`` names."""
         mpc = self._mpc_config
+        # The program evaluates a model of its own: one per Context, as the
+        # program is, so that two Contexts never share a Drake model's scratch.
         program = make_trajectory_program(
-            self.model,
+            self.model.with_own_scratch(),
             self.horizon,
             np.diag(mpc.state_weights),
             np.diag(mpc.input_weights),
@@ -296,8 +298,9 @@ class TrackingMPC(LeafSystem):
         lower0, upper0 = first_input_bounds(self.model, ua)
         measured = all_finite(x)
         x_guess = x if measured else np.asarray(state_reference[0], dtype=float)
+        program = program or self.make_program()
         guess_x, guess_u = shifted_guess(
-            self.model,
+            program.model,
             x_guess,
             ua,
             input_reference,
@@ -307,7 +310,6 @@ class TrackingMPC(LeafSystem):
         )
         solution, status = None, STATE_NOT_FINITE
         if measured:
-            program = program or self.make_program()
             program.set_state_bounds(0, x, x)
             program.set_input_bounds(0, lower0, upper0)
             program.set_reference(state_reference, input_reference)

@@ -113,6 +113,7 @@ class _Emitter:
         self._vectorized = vectorized
         self._memo = {}
         self.constants = set()  # the literals emit() returned
+        self.columns = set()  # the columns of z emit() read
         self.lines = []
         self._nodes = 0
 
@@ -122,7 +123,9 @@ class _Emitter:
         if kind == ExpressionKind.Constant:
             return self._constant(float(e.Evaluate()))
         if kind == ExpressionKind.Var:
-            return f"z{self._columns[e.Unapply()[1][0].get_id()]}"
+            column = self._columns[e.Unapply()[1][0].get_id()]
+            self.columns.add(column)
+            return f"z{column}"
         key = e.to_string()
         if key in self._memo:
             return self._memo[key]
@@ -231,10 +234,10 @@ def _batch_function(name, entries, shape, variables):
             template[index] = float(value)
         else:
             body.append(f"    out[:, {', '.join(map(str, index))}] = {value}")
-    copies = (1,) * len(shape)
     head = [f"def {name}(Z, _template=np.array({template.tolist()!r})):"]
-    head += [f"    z{j} = Z[:, {j}]" for j in range(len(variables))]
-    head += [f"    out = np.tile(_template, (Z.shape[0],) + {copies!r})"]
+    head += [f"    z{j} = Z[:, {j}]" for j in sorted(emitter.columns)]
+    # A broadcast copy costs a fraction of np.tile at a horizon's few knots.
+    head += [f"    out = np.empty((Z.shape[0],) + {shape!r})", "    out[:] = _template"]
     source = "\n".join(head + emitter.lines + body + ["    return out", ""])
     return CompiledFunction(name, source)
 

@@ -4,11 +4,24 @@ stack MPCTools is built on), for a side-by-side timing peer."""
 from __future__ import annotations
 
 import time
+import warnings
 
 import casadi as ca
 import numpy as np
 
 from drake_deepmpc.systems.tracking_mpc import shifted_guess
+
+
+def _nominal_dynamics(model, x, u):
+    """The model's own f̄(x, u) = f(x) + g(x) u on CasADi symbols: its f and g
+    are numpy code, which numpy applies to the symbols element by element."""
+    xs = np.array([x[i] for i in range(x.numel())], dtype=object)
+    us = np.array([u[i] for i in range(u.numel())], dtype=object)
+    with warnings.catch_warnings():
+        # CasADi 3.8 warns that numpy's functions on its symbols follow the
+        # legacy rule (a symbol in, a symbol out): the rule this relies on.
+        warnings.simplefilter("ignore", FutureWarning)
+        return ca.vertcat(*model.nominal_dynamics(xs, us))
 
 
 class CasadiTrackingMpc:
@@ -30,13 +43,10 @@ class CasadiTrackingMpc:
         U = ca.SX.sym("U", m, N)
         XR = ca.SX.sym("XR", n, N + 1)
         UR = ca.SX.sym("UR", m, N)
-        Ts, vr, G = model.time_step, model.reference_speed, model.g(model.initial_state)
         cost, residuals = 0, []
         for i in range(N):
             x, u = X[:, i], U[:, i]
-            speed = x[3] + vr
-            drift = ca.vertcat(speed * ca.cos(x[2]), speed * ca.sin(x[2]), x[4], 0, 0)
-            residuals.append(X[:, i + 1] - (x + Ts * drift + ca.mtimes(G, u)))
+            residuals.append(X[:, i + 1] - _nominal_dynamics(model, x, u))
             dx, du = x - XR[:, i], u - UR[:, i]
             cost += ca.mtimes([dx.T, Q, dx]) + ca.mtimes([du.T, R, du])
         dN = X[:, N] - XR[:, N]

@@ -23,7 +23,7 @@ def test_packaged_paper_config_is_the_default():
 
 def test_the_paper_numbers_have_one_source(robot):
     config = ExperimentConfig()
-    assert config.model.mass == robot.mass == 15.0
+    assert robot.config == config.model and robot.config.mass == 15.0
     np.testing.assert_array_equal(config.model.initial_state, robot.initial_state)
     assert config.controller.mpc.terminal_weights == [1e5] * 5
     assert config.controller.learning.hidden_sizes == [8, 12, 4]

@@ -5,7 +5,11 @@ from pydrake.systems.analysis import Simulator
 from drake_deepmpc.config import ControllerConfig, TrackingMpcConfig
 from drake_deepmpc.controllers import build_deep_mpc_controller
 from drake_deepmpc.models.control_affine import ControlAffineModel
-from drake_deepmpc.models.skid_steer import SkidSteerRobot
+from drake_deepmpc.models.skid_steer import (
+    SkidSteerConfig,
+    SkidSteerRobot,
+    make_skid_steer,
+)
 from drake_deepmpc.world.plant import ControlAffinePlant
 
 
@@ -47,12 +51,63 @@ def test_paper_constants(robot):
     )
 
 
-def test_analytic_jacobians_match_autodiff(robot, rng):
+def test_the_skid_steer_is_built_from_its_config():
+    config = SkidSteerConfig(
+        mass=20.0,
+        inertia=0.2,
+        wheel_distance=0.15,
+        reference_speed=0.5,
+        time_step=0.1,
+        force_max=8.0,
+        disturbance_scale=2.0,
+    )
+    robot = SkidSteerRobot(config)
+    np.testing.assert_allclose(
+        robot.g(robot.initial_state),
+        0.1 * np.array([[0, 0], [0, 0], [0, 0], [1 / 20, 1 / 20], [-0.75, 0.75]]),
+    )
+    assert (robot.time_step, robot.u_max) == (0.1, 8.0)
+    np.testing.assert_array_equal(robot.state_setpoint, [0, 0, 0, -0.5, 0])
+    x = np.array([0.1, -0.2, 0.3, 0.4, -0.5])
+    np.testing.assert_allclose(robot.h(x), -2.0 * robot.rolling_resistance(x))
+    np.testing.assert_allclose(
+        robot.f(x)[:2], x[:2] + 0.1 * 0.9 * np.array([np.cos(0.3), np.sin(0.3)])
+    )
+    # make_skid_steer is the same robot; keywords replace the config's fields;
+    # the robot keeps its own copy of the config.
+    np.testing.assert_array_equal(
+        make_skid_steer(config).nominal_dynamics(x, [1.0, 2.0]),
+        robot.nominal_dynamics(x, [1.0, 2.0]),
+    )
+    moved = SkidSteerRobot(config, initial_state=[0.0, 0.1, 0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(moved.initial_state, [0.0, 0.1, 0.0, 0.0, 0.0])
+    assert moved.u_max == 8.0
+    config.state_upper[0] = 5.0
+    assert robot.config.state_upper[0] == 1.0
+    with pytest.raises(TypeError, match="wheel_radius"):
+        SkidSteerRobot(wheel_radius=0.1)
+
+
+def test_skid_steer_jacobians_are_the_closed_form_and_autodiff(robot, rng):
+    assert robot.derivatives == "symbolic"
     X = rng.uniform(robot.state_lower, robot.state_upper, size=(8, 5))
     U = rng.uniform(-10, 10, size=(8, 2))
     A, B = robot.nominal_jacobians_batch(X, U)
+    Ts, theta, speed = 0.05, X[:, 2], X[:, 3] + 0.8
+    # Only x and y depend on the state nonlinearly: Ts·(v + v_r)·(cos θ, sin θ).
+    expected = np.tile(np.eye(5), (8, 1, 1))
+    expected[:, 2, 4] = Ts
+    expected[:, 0, 2], expected[:, 0, 3] = (
+        -Ts * speed * np.sin(theta),
+        Ts * np.cos(theta),
+    )
+    expected[:, 1, 2], expected[:, 1, 3] = (
+        Ts * speed * np.cos(theta),
+        Ts * np.sin(theta),
+    )
+    np.testing.assert_allclose(A, expected, rtol=1e-15, atol=1e-17)
     for k in range(8):
-        A_ad, B_ad = ControlAffineModel.nominal_jacobians(robot, X[k], U[k])
+        A_ad, B_ad = robot._autodiff_jacobians(X[k], U[k])
         np.testing.assert_allclose(A[k], A_ad, atol=1e-14)
         np.testing.assert_allclose(B[k], B_ad, atol=1e-14)
     np.testing.assert_allclose(

@@ -127,8 +127,12 @@ def test_skid_steer_hessians_equal_finite_differences(robot, rng):
     U = rng.uniform(-robot.u_max, robot.u_max, size=(8, 2))
     W = rng.normal(scale=100.0, size=(8, 5))
     analytic = robot.nominal_hessians_batch(X, U, W)
-    numeric = ControlAffineModel.nominal_hessians_batch(robot, X, U, W)
-    np.testing.assert_allclose(analytic, numeric, atol=1e-7)
+    # Only x and y are nonlinear, Ts·(v + v_r)·(cos θ, sin θ): in θ and v.
+    Ts, c, s, speed = 0.05, np.cos(X[:, 2]), np.sin(X[:, 2]), X[:, 3] + 0.8
+    closed_form = np.zeros((8, 7, 7))
+    closed_form[:, 2, 2] = -Ts * speed * (W[:, 0] * c + W[:, 1] * s)
+    closed_form[:, 2, 3] = closed_form[:, 3, 2] = Ts * (W[:, 1] * c - W[:, 0] * s)
+    np.testing.assert_allclose(analytic, closed_form, rtol=1e-12, atol=1e-12)
     np.testing.assert_array_equal(analytic, analytic.transpose(0, 2, 1))
     # Σ_k w_k ∇²f̄_k from second differences of f̄ itself, independently.
     h, d = 1e-4, 7

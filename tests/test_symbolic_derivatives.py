@@ -166,8 +166,20 @@ def test_a_model_that_does_not_trace_keeps_autodiff(rng):
     np.testing.assert_allclose(A[1], _Arm()._autodiff_jacobians(X[1], U[1])[0])
 
 
-def test_a_model_with_its_own_jacobians_is_not_traced():
-    assert SkidSteerRobot().derivatives == "subclass"
+def test_a_model_with_its_own_jacobians_is_not_traced(rng):
+    class _OwnJacobians(_Arm):
+        def nominal_jacobians(self, x, u):
+            return self._autodiff_jacobians(x, u)
+
+    model = _OwnJacobians()
+    assert model.derivatives == "subclass"
+    X, U = _samples(model, rng, count=2)
+    A, _ = model.nominal_jacobians_batch(X, U)
+    np.testing.assert_array_equal(A[1], model._autodiff_jacobians(X[1], U[1])[0])
+
+
+def test_the_skid_steer_is_traced_as_a_user_model_is():
+    assert SkidSteerRobot().derivatives == "symbolic"
 
 
 def test_compiled_derivatives_pickle(rng):
@@ -199,11 +211,9 @@ def test_the_linearization_is_the_dynamics_and_the_jacobians(rng):
         np.testing.assert_allclose(F, model.nominal_dynamics_batch(X, U), rtol=1e-15)
         np.testing.assert_allclose(A, A_, rtol=1e-15)
         np.testing.assert_array_equal(B, B_)
-    # The analytic model's shared sines and cosines change no bit.
-    robot = SkidSteerRobot()
-    F, A, _ = robot.nominal_linearization_batch(X, U)
-    np.testing.assert_array_equal(F, robot.nominal_dynamics_batch(X, U))
-    np.testing.assert_array_equal(A, robot.nominal_jacobians_batch(X, U)[0])
+        # One pass shares the subexpressions and changes no bit.
+        np.testing.assert_array_equal(F, model.nominal_dynamics_batch(X, U))
+        np.testing.assert_array_equal(A, A_)
 
 
 def test_the_linearization_follows_a_subclass_s_own_batches(rng):

@@ -6,6 +6,7 @@ Input u = [F_L, F_R], the left and right wheel forces.
 Forward Euler keeps the form of eq. (1): f(s) = s + Ts·a(s) and g = Ts·B.
 """
 
+import copy
 import dataclasses
 import math
 from dataclasses import dataclass, field
@@ -50,9 +51,6 @@ class SkidSteerConfig:
     disturbance_jump: list[float] = field(default_factory=list)  # Δ [N]
     disturbance_jump_sample: int = 50  # k_j
 
-    #: The fields that describe the plant, not the robot model.
-    PLANT_FIELDS = ("disturbance_jump", "disturbance_jump_sample")
-
     def validate(self, prefix="model."):
         """ValueError naming the field unless the robot can be built."""
         for name in ("mass", "inertia", "wheel_distance", "time_step", "force_max"):
@@ -92,104 +90,48 @@ class SkidSteerConfig:
 
 
 def make_skid_steer(config: SkidSteerConfig):
-    """The :class:`SkidSteerRobot` a :class:`SkidSteerConfig` describes (the
-    plant's jump, ``PLANT_FIELDS``, is :class:`DisturbanceJumpPlant`'s)."""
-    # The config's other fields are the robot's keyword arguments, one for one.
-    fields = dataclasses.asdict(config)
-    for name in SkidSteerConfig.PLANT_FIELDS:
-        del fields[name]
-    return SkidSteerRobot(**fields)
-
-
-_PAPER = SkidSteerConfig()
+    """The :class:`SkidSteerRobot` a :class:`SkidSteerConfig` describes (its
+    ``disturbance_jump`` is the plant's, :class:`DisturbanceJumpPlant`'s)."""
+    return SkidSteerRobot(config)
 
 
 class SkidSteerRobot(ControlAffineModel):
-    """Eq. (18) of the paper, discretized with forward Euler.
-
-    The defaults are :class:`SkidSteerConfig`'s, the paper's values.
-
-    Args:
-        mass: M [kg].
-        inertia: I [kg m²].
-        wheel_distance: b [m].
-        reference_speed: v_r [m/s].
-        time_step: Ts [s].
-        force_max: u_max [N], the bound on |F_L| and |F_R|.
-        state_lower: Lower corner of X.
-        state_upper: Upper corner of X.
-        initial_state: s_0.
-        disturbance_scale: h = −scale·R(s) (1: the paper's rolling resistance).
-        disturbance_sine_amplitude: a [N] of h += a·sin(ω·x)·[1, −1].
-        disturbance_sine_frequency: ω [rad/m].
+    """Eq. (18) of the paper, discretized with forward Euler: f(s) = s +
+    Ts·a(s), g = Ts·B, h(s) = −R(s) (§6's rolling resistance, scaled, plus
+    the optional wave), written once. Everything the controller evaluates
+    (f̄'s batches and rollouts, its Jacobians, the linearization, the exact
+    SQP's Hessians) is the base class's, compiled from a symbolic trace of f
+    and g, as for any user's model.
 
     The set-point is s_e = [0, 0, 0, -v_r, 0] (the robot at rest at the end of
-    the lane) with u^s = 0. The rolling resistance R of §6 gives h(s) = -R(s).
+    the lane) with u^s = 0.
+
+    Args:
+        config: A :class:`SkidSteerConfig` (default: the paper's robot). Its
+            ``disturbance_jump`` is not the robot's: h(s) cannot see time, so
+            the plant (:class:`DisturbanceJumpPlant`) applies it.
+        **changes: Fields of ``config`` to replace, as with
+            ``dataclasses.replace`` (e.g. ``initial_state=x0``).
     """
 
-    def __init__(
-        self,
-        *,
-        mass=_PAPER.mass,
-        inertia=_PAPER.inertia,
-        wheel_distance=_PAPER.wheel_distance,
-        reference_speed=_PAPER.reference_speed,
-        time_step=_PAPER.time_step,
-        force_max=_PAPER.force_max,
-        state_lower=tuple(_PAPER.state_lower),
-        state_upper=tuple(_PAPER.state_upper),
-        initial_state=tuple(_PAPER.initial_state),
-        disturbance_scale=_PAPER.disturbance_scale,
-        disturbance_sine_amplitude=_PAPER.disturbance_sine_amplitude,
-        disturbance_sine_frequency=_PAPER.disturbance_sine_frequency,
-    ):
-        SkidSteerConfig(
-            mass=mass,
-            inertia=inertia,
-            wheel_distance=wheel_distance,
-            reference_speed=reference_speed,
-            time_step=time_step,
-            force_max=force_max,
-            state_lower=list(state_lower),
-            state_upper=list(state_upper),
-            initial_state=list(initial_state),
-            disturbance_scale=disturbance_scale,
-            disturbance_sine_amplitude=disturbance_sine_amplitude,
-            disturbance_sine_frequency=disturbance_sine_frequency,
-        ).validate(prefix="")
-        self.mass = float(mass)
-        self.inertia = float(inertia)
-        self.wheel_distance = float(wheel_distance)
-        self.reference_speed = float(reference_speed)
-        self.disturbance_scale = float(disturbance_scale)
-        self.disturbance_sine_amplitude = float(disturbance_sine_amplitude)
-        self.disturbance_sine_frequency = float(disturbance_sine_frequency)
-        self._B = np.array(
-            [
-                [0.0, 0.0],
-                [0.0, 0.0],
-                [0.0, 0.0],
-                [1.0 / self.mass, 1.0 / self.mass],
-                [
-                    -self.wheel_distance / self.inertia,
-                    self.wheel_distance / self.inertia,
-                ],
-            ]
-        )
-        self._g = time_step * self._B
+    def __init__(self, config: SkidSteerConfig | None = None, **changes):
+        # A copy: the robot does not change when the caller's config does.
+        config = copy.deepcopy(config or SkidSteerConfig())
+        self.config = dataclasses.replace(config, **changes)
+        self.config.validate(prefix="")
+        c = self.config
+        B = np.zeros((5, 2))
+        B[3] = 1.0 / c.mass
+        B[4] = [-c.wheel_distance / c.inertia, c.wheel_distance / c.inertia]
+        self._g = c.time_step * B
         self._g_pinv = np.linalg.pinv(self._g)
-        # g's nonzero entries, the rows of v and ω, for the scalar steps.
-        self._input_gains = self._g[3:].ravel().tolist()
-        # The Euler step's Jacobian entries that do not depend on the state.
-        self._A_constant = np.eye(5)
-        self._A_constant[2, 4] = time_step
         super().__init__(
-            time_step=time_step,
-            state_lower=state_lower,
-            state_upper=state_upper,
-            u_max=force_max,
-            initial_state=initial_state,
-            state_setpoint=[0.0, 0.0, 0.0, -self.reference_speed, 0.0],
+            time_step=c.time_step,
+            state_lower=c.state_lower,
+            state_upper=c.state_upper,
+            u_max=c.force_max,
+            initial_state=c.initial_state,
+            state_setpoint=[0.0, 0.0, 0.0, -c.reference_speed, 0.0],
             input_setpoint=[0.0, 0.0],
             state_names=STATE_NAMES,
             input_names=INPUT_NAMES,
@@ -198,7 +140,7 @@ class SkidSteerRobot(ControlAffineModel):
     def drift(self, s):
         """The continuous-time drift a(s) of eq. (18)."""
         _, _, theta, v, omega = s
-        speed = v + self.reference_speed
+        speed = v + self.config.reference_speed
         zero = 0.0 * v
         return np.array(
             [speed * np.cos(theta), speed * np.sin(theta), omega, zero, zero]
@@ -225,90 +167,11 @@ class SkidSteerRobot(ControlAffineModel):
         )
 
     def h(self, x):
-        # 1·(−R) keeps the paper's values bit for bit.
-        h = -self.disturbance_scale * self.rolling_resistance(x)
-        if self.disturbance_sine_amplitude == 0:
-            return h  # not h + 0: the paper's values stay bit for bit
-        wave = self.disturbance_sine_amplitude * np.sin(
-            self.disturbance_sine_frequency * x[0]
+        c = self.config
+        h = -c.disturbance_scale * self.rolling_resistance(x)
+        if c.disturbance_sine_amplitude == 0:
+            return h  # no wave: no sine to evaluate
+        wave = c.disturbance_sine_amplitude * np.sin(
+            c.disturbance_sine_frequency * x[0]
         )
         return h + wave * np.array([1.0, -1.0])
-
-    def nominal_dynamics_batch(self, X, U):
-        """Vectorized f̄ over the rows of X and U."""
-        theta = X[:, 2]
-        speed = X[:, 3] + self.reference_speed
-        return self._euler_step(X, U, speed, np.cos(theta), np.sin(theta))
-
-    def _euler_step(self, X, U, speed, c, s):
-        drift = np.zeros(X.shape)
-        drift[:, 0] = speed * c
-        drift[:, 1] = speed * s
-        drift[:, 2] = X[:, 4]
-        return X + self.time_step * drift + U @ self._g.T
-
-    def nominal_linearization_batch(self, X, U):
-        """(f̄, A, B) over the rows of X and U, each sine, cosine and speed
-        once (the real-time MPC's hot path)."""
-        theta = X[:, 2]
-        speed = X[:, 3] + self.reference_speed
-        c, s = np.cos(theta), np.sin(theta)
-        return (self._euler_step(X, U, speed, c, s), *self._jacobians(speed, c, s))
-
-    def nominal_rollout(self, x, inputs):
-        """The Euler steps in scalar arithmetic (a fraction of the cost of
-        one array operation per step)."""
-        px, py, theta, v, omega = np.asarray(x, dtype=float).tolist()
-        Ts, vr = self.time_step, self.reference_speed
-        g30, g31, g40, g41 = self._input_gains
-        cos, sin = math.cos, math.sin
-        states = [px, py, theta, v, omega]
-        for u0, u1 in np.asarray(inputs, dtype=float).tolist():
-            speed = v + vr
-            px, py, theta, v, omega = (
-                px + Ts * (speed * cos(theta)),
-                py + Ts * (speed * sin(theta)),
-                theta + Ts * omega,
-                v + (g30 * u0 + g31 * u1),
-                omega + (g40 * u0 + g41 * u1),
-            )
-            states += (px, py, theta, v, omega)
-        return np.array(states).reshape(-1, 5)
-
-    def nominal_jacobians(self, x, u):
-        """Analytic (A, B) of the Euler step."""
-        A, B = self.nominal_jacobians_batch(np.atleast_2d(x), np.atleast_2d(u))
-        return A[0], B[0]
-
-    def nominal_jacobians_batch(self, X, U):
-        """Analytic A (K, 5, 5) and B (K, 5, 2) over the rows of X and U."""
-        theta = X[:, 2]
-        speed = X[:, 3] + self.reference_speed
-        return self._jacobians(speed, np.cos(theta), np.sin(theta))
-
-    def _jacobians(self, speed, c, s):
-        K = speed.shape[0]
-        Ts_speed = self.time_step * speed
-        # Broadcast copies: a fraction of np.tile's cost on the MPC's hot path.
-        A = np.empty((K, 5, 5))
-        A[:] = self._A_constant
-        # (Ts·speed)·sin θ, in this order, keeps the paper run bit for bit.
-        A[:, 0, 2] = -Ts_speed * s
-        A[:, 0, 3] = self.time_step * c
-        A[:, 1, 2] = Ts_speed * c
-        A[:, 1, 3] = self.time_step * s
-        B = np.empty((K, 5, 2))
-        B[:] = self._g
-        return A, B
-
-    def nominal_hessians_batch(self, X, U, weights):
-        """Analytic Σ_k w_k ∇²f̄_k (K, 7, 7): only the x and y rows of the
-        Euler step are nonlinear, Ts·(v + v_r)·(cos θ, sin θ), in θ and v."""
-        X, W = np.atleast_2d(X), np.atleast_2d(weights)
-        theta, speed = X[:, 2], X[:, 3] + self.reference_speed
-        c, s = np.cos(theta), np.sin(theta)
-        Ts = self.time_step
-        H = np.zeros((X.shape[0], 7, 7))
-        H[:, 2, 2] = -Ts * speed * (W[:, 0] * c + W[:, 1] * s)
-        H[:, 2, 3] = H[:, 3, 2] = Ts * (W[:, 1] * c - W[:, 0] * s)
-        return H

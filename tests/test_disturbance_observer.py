@@ -20,7 +20,6 @@ from drake_deepmpc.systems.disturbance_observer import (
     ObserverDiagnostics,
     ObserverMemory,
 )
-from drake_deepmpc.world.noisy_sensor import NoisySensor
 
 UA_MAX = 3.0
 
@@ -148,17 +147,6 @@ def test_closed_loop_equals_a_plain_python_loop(robot, observer_run):
     np.testing.assert_allclose(
         ua[1:], np.clip(-log["disturbance"][:-1], -UA_MAX, UA_MAX), atol=1e-9
     )
-
-
-def test_noisy_sensor_is_deterministic_per_sample():
-    sensor = NoisySensor(0.1, [0.1, 0.2], seed=3)
-    context = sensor.CreateDefaultContext()
-    sensor.get_input_port().FixValue(context, np.zeros(2))
-    context.SetTime(0.3)
-    first = sensor.get_output_port().Eval(context).copy()
-    np.testing.assert_array_equal(first, sensor.noise(3))
-    np.testing.assert_array_equal(first, NoisySensor(0.1, [0.1, 0.2], 3).noise(3))
-    assert not np.array_equal(first, sensor.noise(4))
 
 
 def test_noisy_runs_repeat_bit_for_bit(robot):

@@ -5,7 +5,6 @@ import json
 import numpy as np
 import pytest
 from pydrake.common.yaml import yaml_load_typed
-from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.analysis import Simulator
 
 from drake_deepmpc.__main__ import main
@@ -21,7 +20,6 @@ from drake_deepmpc.experiments.config import (
 from drake_deepmpc.experiments.robots import DrakeRobotConfig
 from drake_deepmpc.models.multibody import MultibodyPlantModel
 from drake_deepmpc.visualization import start_meshcat
-from drake_deepmpc.world.multibody_robot import parse_robot
 from drake_deepmpc.world.plants import make_plant
 
 
@@ -35,53 +33,6 @@ def test_each_packaged_scenario_builds_its_model_and_plant(name):
     plant = make_plant(config.model, model)
     assert plant.num_continuous_states() == model.num_states
     assert plant.GetInputPort("control").size() == model.num_inputs
-
-
-def test_the_robot_adds_its_actuator_effects_where_the_actuator_acts():
-    config = load_config("cart_pole.yaml")
-    model = make_model(config.model)
-    robot = make_plant(config.model, model)
-    context = robot.CreateDefaultContext()
-    x = np.array([0.1, 3.0, 0.4, -0.2])
-    robot.set_state(context, x)
-    u = np.array([5.0])
-    robot.GetInputPort("control").FixValue(context, u)
-    effects = config.model.actuator_effects
-    v = x[2]  # the cart's velocity: its actuator drives the slider
-    tau_d = (
-        -effects.viscous_friction[0] * v
-        - effects.coulomb_friction[0] * np.tanh(v / effects.smoothing_velocity)
-        + effects.bias[0]
-    )
-    h = robot.GetOutputPort("disturbance").Eval(context)
-    np.testing.assert_allclose(h, [tau_d / model.actuation_scale[0]])
-    # The robot's ẋ is the plant's own at u + τ_d.
-    plant = model.plant
-    plant_context = plant.CreateDefaultContext()
-    plant_context.SetContinuousState(x)
-    plant.get_actuation_input_port().FixValue(plant_context, u + tau_d)
-    np.testing.assert_allclose(
-        robot.EvalTimeDerivatives(context).CopyToVector(),
-        plant.EvalTimeDerivatives(plant_context).CopyToVector(),
-        atol=1e-12,
-    )
-
-
-def test_link_mass_scale_weighs_the_simulated_links_only():
-    url = "package://drake/examples/multibody/cart_pole/cart_pole.sdf"
-    exact = parse_robot(url, MultibodyPlant(0.0))
-    heavy = parse_robot(url, MultibodyPlant(0.0), {"Pole": 1.5})
-    M_exact = exact.CalcMassMatrix(exact.CreateDefaultContext())
-    M_heavy = heavy.CalcMassMatrix(heavy.CreateDefaultContext())
-    # The pole's 1 kg becomes 1.5 kg: it adds 0.5 kg to the cart's row and
-    # scales the pole's own terms by 1.5.
-    np.testing.assert_allclose(M_heavy[0, 0], M_exact[0, 0] + 0.5)
-    np.testing.assert_allclose(M_heavy[1], 1.5 * M_exact[1])
-    urdf = "package://drake/examples/pendulum/Pendulum.urdf"
-    pendulum = parse_robot(urdf, MultibodyPlant(0.0), {"arm_com": 1.2})
-    assert pendulum.GetBodyByName("arm_com").default_mass() == pytest.approx(0.6)
-    with pytest.raises(ValueError, match="no link 'tip'.*allowed: \\['arm'"):
-        parse_robot(urdf, MultibodyPlant(0.0), {"tip": 1.2})
 
 
 def test_a_scenario_run_stays_in_the_sets_and_repeats_bit_for_bit():

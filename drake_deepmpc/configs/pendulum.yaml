@@ -20,7 +20,7 @@ model: !DrakeRobotConfig
     bias: [0.8]
   link_mass_scale: {arm_com: 1.2}
 controller:
-  # Algorithm 1 on this scenario gives u^a_max = 0.8405 (`run --ua-max auto`).
+  # Algorithm 1 on this scenario gives u^a_max = 0.8404 (`run --ua-max auto`).
   learning_authority: 0.84
   mpc:
     # The real-time QP, condensed into the inputs and solved by DAQP.

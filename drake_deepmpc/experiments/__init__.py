@@ -1,4 +1,8 @@
 """Experiments: the paper's §6 run (``paper``), its configuration
-(``config``), Algorithm 1's data runs (``authority``), the authority report
-(``authority_report``), the u^a_max sweep (``sweep``) and a plain-loop
-Algorithm 3 that checks the diagram (``plain_loop``)."""
+(``config``), Drake's robots as scenarios (``robots``), Algorithm 1's data
+runs for ``--ua-max auto`` (``authority``), the learning-authority and
+solver reports printed after a run (``authority_report``,
+``solver_report``), the u^a_max sweep (``sweep``), tube vs observer vs Deep
+MPC over scenarios and seeds (``observer_study``), the long soak run with
+set-point changes and faults (``soak``) and a plain-loop Algorithm 3 that
+checks the diagram and times its parts (``plain_loop``)."""

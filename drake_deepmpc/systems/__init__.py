@@ -1,2 +1,3 @@
-"""The controller's LeafSystems, one per module: what would run on the robot
-(the simulated world is in :mod:`drake_deepmpc.world`)."""
+"""The controller's LeafSystems, one per module, and the helpers they share:
+what would run on the robot (the simulated world is in
+:mod:`drake_deepmpc.world`)."""

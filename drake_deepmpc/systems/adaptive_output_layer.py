@@ -9,11 +9,11 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from drake_deepmpc.learning.adaptation import make_projection, update_output_layer
 from drake_deepmpc.numerics import all_finite
 from drake_deepmpc.systems.context_scratch import declare_model_scratch
+from drake_deepmpc.systems.sampled_system import SampledSystem
 from drake_deepmpc.systems.state_input import eval_state
 
 #: The ``learning_diagnostics`` output port: ``projection_active`` (eq. 15
@@ -24,8 +24,8 @@ LearningDiagnostics = namedview(
     ["projection_active", "compute_time_ms", "feature_version", "state_fault"],
 )
 
-# What the layer remembers of the previous sample, beside x, u^m and φ.
-_Book = namedview("Book", ["has_previous", "feature_version"])
+# The memory groups of (x_{t−1}, u^m_{t−1}, φ_j(x_{t−1})).
+_PREVIOUS = ("previous_state", "previous_mpc_control", "previous_features")
 
 
 @dataclass
@@ -83,7 +83,7 @@ class LearningMemory:
     previous: tuple | None  # (x_{t−1}, u^m_{t−1}, φ_j(x_{t−1})) or None at t = 0
 
 
-class AdaptiveOutputLayer(LeafSystem):
+class AdaptiveOutputLayer(SampledSystem):
     """u^a_t = −K_tᵀ φ_j(x_t) with K_t from Algorithm 4.
 
     .. pydrake_system::
@@ -138,7 +138,7 @@ class AdaptiveOutputLayer(LeafSystem):
     """
 
     def __init__(self, model, config, network, initial_parameters):
-        super().__init__()
+        super().__init__(model.time_step)
         self.model = model
         self._model = declare_model_scratch(self, model)
         self.network = network
@@ -152,55 +152,40 @@ class AdaptiveOutputLayer(LeafSystem):
         self.bound = self.projection.radius
         self._K_shape = (p, m)
 
-        self._K = self.DeclareDiscreteState(p * m)
-        self._params = self.DeclareDiscreteState(BasicVector(initial_parameters))
-        self._book = self.DeclareDiscreteState(len(_Book.get_fields()))
-        self._previous_state = self.DeclareDiscreteState(n)
-        self._previous_mpc_control = self.DeclareDiscreteState(m)
-        self._previous_features = self.DeclareDiscreteState(p)
-        self.DeclarePeriodicDiscreteUpdateEvent(model.time_step, 0.0, self._update)
-
+        self.declare_memory(
+            K=p * m,
+            params=initial_parameters,
+            has_previous=1,
+            feature_version=1,
+            previous_state=n,
+            previous_mpc_control=m,
+            previous_features=p,
+        )
         self._state_port = self.DeclareVectorInputPort("state", n)
         self._mpc_port = self.DeclareVectorInputPort("mpc_control", m)
         self._params_port = self.DeclareAbstractInputPort(
             "hidden_parameters",
             AbstractValue.Make(HiddenParameters(0, np.array(initial_parameters))),
         )
-        self._step_cache = self.DeclareCacheEntry(
-            description="adaptive output layer step",
-            value_producer=ValueProducer(
-                allocate=lambda: AbstractValue.Make(object()), calc=self._calc_step
-            ),
-            prerequisites_of_calc={
-                self._state_port.ticket(),
-                self._params_port.ticket(),
-                self.xd_ticket(),
-            },
+        self.declare_step(
+            "adaptive output layer step", [self._state_port, self._params_port]
         )
-        outputs = {
-            "learning_control": (m, lambda step: step.learning_control),
-            "output_layer": (p * m, lambda step: step.K.ravel()),
-            "learning_diagnostics": (
-                len(LearningDiagnostics.get_fields()),
-                LearningStep.diagnostics,
-            ),
-            "apparent_disturbance": (m, lambda step: step.apparent_disturbance),
-            "previous_state": (
-                n,
-                lambda step: step.disturbance_sample_vectors(n, m)[0],
-            ),
-            "disturbance_estimate": (
-                m,
-                lambda step: step.disturbance_sample_vectors(n, m)[1],
-            ),
-        }
-        for name, (size, value) in outputs.items():
-            self.DeclareVectorOutputPort(
-                name,
-                size,
-                lambda c, out, value=value: out.SetFromVector(value(self._step(c))),
-                prerequisites_of_calc={self._step_cache.ticket()},
-            )
+        self.declare_step_output("learning_control", m, lambda s: s.learning_control)
+        self.declare_step_output("output_layer", p * m, lambda s: s.K.ravel())
+        self.declare_step_output(
+            "learning_diagnostics",
+            len(LearningDiagnostics.get_fields()),
+            LearningStep.diagnostics,
+        )
+        self.declare_step_output(
+            "apparent_disturbance", m, lambda s: s.apparent_disturbance
+        )
+        self.declare_step_output(
+            "previous_state", n, lambda s: s.disturbance_sample_vectors(n, m)[0]
+        )
+        self.declare_step_output(
+            "disturbance_estimate", m, lambda s: s.disturbance_sample_vectors(n, m)[1]
+        )
 
     def step(
         self,
@@ -275,81 +260,48 @@ class AdaptiveOutputLayer(LeafSystem):
             disturbance_sample=sample,
         )
 
-    def memory(self, context) -> LearningMemory:
-        """The :class:`LearningMemory` held in ``context``."""
-        book = _Book(context.get_discrete_state(self._book).CopyToVector())
+    def calc_step(self, context, memory):
+        return self.step(
+            memory,
+            eval_state(self, self._state_port, context),
+            self._hidden_parameters(context),
+            self._model(context),
+        )
+
+    def calc_next_memory(self, context, step):
+        um = self._mpc_port.Eval(context)
+        # After a corrupt sample the next one starts afresh (no update law).
+        fresh = step.state_fault or not all_finite(um)
+        previous = None if fresh else (self._state_port.Eval(context), um, step.phi)
+        return LearningMemory(step.K, step.params, step.feature_version, previous)
+
+    def memory_vectors(self, memory):
+        n, m = self.model.num_states, self.model.num_inputs
+        previous = memory.previous or (
+            np.zeros(n),
+            np.zeros(m),
+            np.zeros(self.network.num_features),
+        )
+        return {
+            "K": np.ravel(memory.K),
+            "params": memory.params,
+            "has_previous": [float(memory.previous is not None)],
+            "feature_version": [float(memory.feature_version)],
+            **dict(zip(_PREVIOUS, previous)),
+        }
+
+    def memory_from_vectors(self, vectors):
         previous = None
-        if book.has_previous:
-            previous = tuple(
-                context.get_discrete_state(group).CopyToVector()
-                for group in self._previous_groups()
-            )
+        if vectors["has_previous"][0]:
+            previous = tuple(vectors[name] for name in _PREVIOUS)
         return LearningMemory(
-            context.get_discrete_state(self._K).CopyToVector().reshape(self._K_shape),
-            context.get_discrete_state(self._params).CopyToVector(),
-            int(book.feature_version),
+            vectors["K"].reshape(self._K_shape),
+            vectors["params"],
+            int(vectors["feature_version"][0]),
             previous,
         )
-
-    def set_memory(self, context, memory: LearningMemory):
-        """Stores ``memory`` in ``context`` (e.g. a saved network)."""
-        context.SetDiscreteState(self._K, np.ravel(memory.K))
-        context.SetDiscreteState(self._params, memory.params)
-        has_previous = memory.previous is not None
-        context.SetDiscreteState(
-            self._book, self._book_vector(has_previous, memory.feature_version)
-        )
-        for group, value in zip(
-            self._previous_groups(), memory.previous or self._no_previous()
-        ):
-            context.SetDiscreteState(group, value)
-
-    def _previous_groups(self):
-        return (
-            self._previous_state,
-            self._previous_mpc_control,
-            self._previous_features,
-        )
-
-    def _no_previous(self):
-        n, m = self.model.num_states, self.model.num_inputs
-        return np.zeros(n), np.zeros(m), np.zeros(self.network.num_features)
-
-    @staticmethod
-    def _book_vector(has_previous, feature_version):
-        book = _Book(np.zeros(len(_Book.get_fields())))
-        book.has_previous = float(has_previous)
-        book.feature_version = float(feature_version)
-        return book[:]
 
     def _hidden_parameters(self, context):
         if not self._params_port.HasValue(context):
             return None
         return self._params_port.Eval(context)
-
-    def _calc_step(self, context, value):
-        value.set_value(
-            self.step(
-                self.memory(context),
-                eval_state(self, self._state_port, context),
-                self._hidden_parameters(context),
-                self._model(context),
-            )
-        )
-
-    def _step(self, context) -> LearningStep:
-        return self._step_cache.Eval(context)
-
-    def _update(self, context, discrete_state):
-        step = self._step(context)
-        x = self._state_port.Eval(context)
-        um = self._mpc_port.Eval(context)
-        discrete_state.get_mutable_vector(self._K).SetFromVector(step.K.ravel())
-        discrete_state.get_mutable_vector(self._params).SetFromVector(step.params)
-        # After a corrupt sample the next one starts afresh (no update law).
-        has_previous = not step.state_fault and bool(np.all(np.isfinite(um)))
-        discrete_state.get_mutable_vector(self._book).SetFromVector(
-            self._book_vector(has_previous, step.feature_version)
-        )
-        for group, value in zip(self._previous_groups(), (x, um, step.phi)):
-            discrete_state.get_mutable_vector(group).SetFromVector(np.nan_to_num(value))

@@ -6,19 +6,15 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.containers import namedview
-from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from drake_deepmpc.systems.context_scratch import declare_model_scratch
+from drake_deepmpc.systems.sampled_system import SampledSystem
 from drake_deepmpc.systems.state_input import eval_state
 
 #: The ``observer_diagnostics`` output port: ``raw_norm`` (||raw ŵ||_inf of
 #: this sample, NaN without a previous sample) and ``state_fault`` (x_t was
 #: not finite).
 ObserverDiagnostics = namedview("ObserverDiagnostics", ["raw_norm", "state_fault"])
-
-# What the observer remembers beside x_{t−1}, u_{t−1} and ŵ_{t−1}.
-_Book = namedview("ObserverBook", ["has_previous"])
 
 
 @dataclass
@@ -46,7 +42,7 @@ class ObserverStep:
         return view[:]
 
 
-class DisturbanceObserver(LeafSystem):
+class DisturbanceObserver(SampledSystem):
     """u^a_t = −ŵ_t, limited to the learning authority, from a filtered
     estimate of the matched disturbance.
 
@@ -83,44 +79,26 @@ class DisturbanceObserver(LeafSystem):
     """
 
     def __init__(self, model, config):
-        super().__init__()
+        super().__init__(model.time_step)
         config.observer.validate()
         self.model = model
         self._model = declare_model_scratch(self, model)
         self.gain = config.observer.gain
         self.bound = config.learning_authority
         n, m = model.num_states, model.num_inputs
-        self._estimate = self.DeclareDiscreteState(m)
-        self._previous_state = self.DeclareDiscreteState(n)
-        self._previous_control = self.DeclareDiscreteState(m)
-        self._book = self.DeclareDiscreteState(len(_Book.get_fields()))
-        self.DeclarePeriodicDiscreteUpdateEvent(model.time_step, 0.0, self._update)
+        self.declare_memory(
+            estimate=m, has_previous=1, previous_state=n, previous_control=m
+        )
         self._state_port = self.DeclareVectorInputPort("state", n)
         self._control_port = self.DeclareVectorInputPort("control", m)
-        self._step_cache = self.DeclareCacheEntry(
-            description="disturbance observer step",
-            value_producer=ValueProducer(
-                allocate=lambda: AbstractValue.Make(object()), calc=self._calc_step
-            ),
-            prerequisites_of_calc={self._state_port.ticket(), self.xd_ticket()},
+        self.declare_step("disturbance observer step", [self._state_port])
+        self.declare_step_output("learning_control", m, lambda s: s.learning_control)
+        self.declare_step_output("disturbance_estimate", m, lambda s: s.estimate)
+        self.declare_step_output(
+            "observer_diagnostics",
+            len(ObserverDiagnostics.get_fields()),
+            ObserverStep.diagnostics,
         )
-        outputs = {
-            "learning_control": (m, lambda step: step.learning_control),
-            "disturbance_estimate": (m, lambda step: step.estimate),
-            "observer_diagnostics": (
-                len(ObserverDiagnostics.get_fields()),
-                ObserverStep.diagnostics,
-            ),
-        }
-        for name, (size, value) in outputs.items():
-            self.DeclareVectorOutputPort(
-                name,
-                size,
-                lambda c, out, value=value: out.SetFromVector(
-                    value(self._step_cache.Eval(c))
-                ),
-                prerequisites_of_calc={self._step_cache.ticket()},
-            )
 
     def step(self, memory: ObserverMemory, x, model=None) -> ObserverStep:
         """The observer for one sample, as a pure function.
@@ -150,51 +128,28 @@ class DisturbanceObserver(LeafSystem):
         previous = None if fresh else (np.asarray(x, float), np.asarray(u, float))
         return ObserverMemory(step.estimate, previous)
 
-    def memory(self, context) -> ObserverMemory:
-        """The :class:`ObserverMemory` held in ``context``."""
-        book = _Book(context.get_discrete_state(self._book).CopyToVector())
-        previous = None
-        if book.has_previous:
-            previous = (
-                context.get_discrete_state(self._previous_state).CopyToVector(),
-                context.get_discrete_state(self._previous_control).CopyToVector(),
-            )
-        return ObserverMemory(
-            context.get_discrete_state(self._estimate).CopyToVector(), previous
-        )
+    def calc_step(self, context, memory):
+        x = eval_state(self, self._state_port, context)
+        return self.step(memory, x, self._model(context))
 
-    def set_memory(self, context, memory: ObserverMemory):
-        """Stores ``memory`` in ``context``."""
+    def calc_next_memory(self, context, step):
+        x, u = self._state_port.Eval(context), self._control_port.Eval(context)
+        return self.next_memory(step, x, u)
+
+    def memory_vectors(self, memory):
         n, m = self.model.num_states, self.model.num_inputs
-        self._store(context.get_mutable_discrete_state(), memory, n, m)
+        x, u = memory.previous or (np.zeros(n), np.zeros(m))
+        return {
+            # A non-finite ŵ would pass through the filter to every later
+            # sample; stored as a number, the next samples recover from it.
+            "estimate": np.nan_to_num(np.asarray(memory.estimate, dtype=float)),
+            "has_previous": [float(memory.previous is not None)],
+            "previous_state": x,
+            "previous_control": u,
+        }
 
-    def _store(self, discrete_state, memory, n, m):
-        previous = memory.previous or (np.zeros(n), np.zeros(m))
-        values = (
-            (self._estimate, memory.estimate),
-            (self._previous_state, previous[0]),
-            (self._previous_control, previous[1]),
-            (self._book, [float(memory.previous is not None)]),
-        )
-        for group, value in values:
-            discrete_state.get_mutable_vector(group).SetFromVector(
-                np.nan_to_num(np.asarray(value, dtype=float))
-            )
-
-    def _calc_step(self, context, value):
-        value.set_value(
-            self.step(
-                self.memory(context),
-                eval_state(self, self._state_port, context),
-                self._model(context),
-            )
-        )
-
-    def _update(self, context, discrete_state):
-        step = self._step_cache.Eval(context)
-        memory = self.next_memory(
-            step, self._state_port.Eval(context), self._control_port.Eval(context)
-        )
-        self._store(
-            discrete_state, memory, self.model.num_states, self.model.num_inputs
-        )
+    def memory_from_vectors(self, vectors):
+        previous = None
+        if vectors["has_previous"][0]:
+            previous = (vectors["previous_state"], vectors["previous_control"])
+        return ObserverMemory(vectors["estimate"], previous)

@@ -30,7 +30,7 @@ def network_state(controller, root_context):
     layer, trainer, buffer = _systems(controller)
     memory = layer.memory(layer.GetMyContextFromRoot(root_context))
     trained = trainer.trainer_state(trainer.GetMyContextFromRoot(root_context))
-    contents = buffer.contents(buffer.GetMyContextFromRoot(root_context))
+    contents = buffer.memory(buffer.GetMyContextFromRoot(root_context))
     return {
         "K": memory.K.copy(),
         "params": memory.params.copy(),
@@ -116,7 +116,7 @@ def set_network_state(controller, root_context, network, source="network"):
         ),
     )
     last = network["buffer_states"][-1].copy() if count else None
-    buffer.set_contents(
+    buffer.set_memory(
         buffer.GetMyMutableContextFromRoot(root_context),
         BufferContents(
             network["buffer_states"].copy(), network["buffer_labels"].copy(), last

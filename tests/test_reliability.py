@@ -223,8 +223,8 @@ def test_a_run_starts_from_a_saved_network(learned):
     assert memory.feature_version == saved.feature_version == 2
     buffer = loop.controller.buffer()
     np.testing.assert_array_equal(
-        buffer.contents(buffer.GetMyContextFromRoot(context)).states,
-        buffer.contents(buffer.GetMyContextFromRoot(log.context)).states,
+        buffer.memory(buffer.GetMyContextFromRoot(context)).states,
+        buffer.memory(buffer.GetMyContextFromRoot(log.context)).states,
     )
     again = simulate(loop, 25, context)
     # The learned K acts from the first sample: u^a_0 is already far from zero.

@@ -7,7 +7,6 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import LeafSystem
 
 from drake_deepmpc.learning.experience_selection import (
     best_replacement,
@@ -17,6 +16,7 @@ from drake_deepmpc.learning.experience_selection import (
 from drake_deepmpc.learning.features import FeatureNetwork
 from drake_deepmpc.numerics import all_finite
 from drake_deepmpc.systems.adaptive_output_layer import HiddenParameters
+from drake_deepmpc.systems.sampled_system import SampledSystem
 
 
 @dataclass
@@ -83,11 +83,8 @@ BufferDiagnostics = namedview(
     "BufferDiagnostics", ["count", "sigma_min_states", "sigma_min_features"]
 )
 
-# The buffer's bookkeeping in its discrete state, beside z_last and the slots.
-_Book = namedview("Book", ["count", "has_last"])
 
-
-class ReplayBuffer(LeafSystem):
+class ReplayBuffer(SampledSystem):
     """Stores labelled states for the feature trainer: with
     ``learning.labels: output`` (the paper) (x_t, −u^a_t), −u^a_t = K_tᵀ
     φ_j(x_t) the main network's output; with ``disturbance``
@@ -129,17 +126,14 @@ class ReplayBuffer(LeafSystem):
     """
 
     def __init__(self, model, config):
-        super().__init__()
+        super().__init__(model.time_step)
         self._n, self._m = n, m = model.num_states, model.num_inputs
         learning = config.learning
         self.capacity = learning.buffer_capacity
         self.threshold = learning.novelty_threshold
         self.selection = learning.selection
         self.network = FeatureNetwork(n, learning.hidden_sizes)
-        self._book = self.DeclareDiscreteState(len(_Book.get_fields()))
-        self._last = self.DeclareDiscreteState(n)
-        self._slots = self.DeclareDiscreteState(self.capacity * (n + m))
-        self.DeclarePeriodicDiscreteUpdateEvent(model.time_step, 0.0, self._update)
+        self.declare_memory(count=1, has_last=1, last=n, slots=self.capacity * (n + m))
         if learning.labels == "disturbance":
             self._state_port = self.DeclareVectorInputPort("previous_state", n)
             self._label_port = self.DeclareVectorInputPort("disturbance_estimate", m)
@@ -154,18 +148,21 @@ class ReplayBuffer(LeafSystem):
                 HiddenParameters(0, np.zeros(self.network.num_parameters))
             ),
         )
+        # The step is the pairs held: no input reaches the outputs but the
+        # hidden layers, which only the diagnostics read.
+        self.declare_step("replay buffer contents")
         empty = BufferContents(np.zeros((0, n)), np.zeros((0, m)), None)
         self.DeclareAbstractOutputPort(
             "replay_buffer",
             lambda: AbstractValue.Make(empty),
-            lambda context, output: output.set_value(self.contents(context)),
-            prerequisites_of_calc={self.xd_ticket()},
+            lambda context, output: output.set_value(self.eval_step(context)),
+            prerequisites_of_calc={self.step_ticket()},
         )
         self.DeclareVectorOutputPort(
             "buffer_diagnostics",
             len(BufferDiagnostics.get_fields()),
             self._calc_diagnostics,
-            prerequisites_of_calc={self.xd_ticket(), self._params_port.ticket()},
+            prerequisites_of_calc={self.step_ticket(), self._params_port.ticket()},
         )
 
     def features(self, context):
@@ -183,36 +180,39 @@ class ReplayBuffer(LeafSystem):
         params = self._params_port.Eval(context).params
         return lambda states: self.network.features_rows(params, states)
 
-    def contents(self, context) -> BufferContents:
-        """The pairs held in ``context``."""
-        book = _Book(context.get_discrete_state(self._book).CopyToVector())
-        count = int(book.count)
-        slots = context.get_discrete_state(self._slots).CopyToVector()
-        slots = slots.reshape(self.capacity, self._n + self._m)[:count]
-        last = None
-        if book.has_last:
-            last = context.get_discrete_state(self._last).CopyToVector()
-        return BufferContents(slots[:, : self._n], slots[:, self._n :], last)
+    def calc_step(self, context, memory):
+        return memory
 
-    def set_contents(self, context, contents: BufferContents):
-        """Stores ``contents`` in ``context`` (e.g. a saved buffer)."""
-        for group, value in zip(self._groups(), self._vectors(contents)):
-            context.SetDiscreteState(group, value)
+    def calc_next_memory(self, context, step):
+        return record(
+            step,
+            self._state_port.Eval(context),
+            self._sign * self._label_port.Eval(context),
+            self.capacity,
+            self.threshold,
+            self.features(context) if self.selection == "features" else None,
+        )
 
-    def _groups(self):
-        return self._book, self._last, self._slots
-
-    def _vectors(self, contents):
+    def memory_vectors(self, contents):
         count = contents.states.shape[0]
-        book = _Book(np.zeros(len(_Book.get_fields())))
-        book.count, book.has_last = count, float(contents.last is not None)
-        last = np.zeros(self._n) if contents.last is None else contents.last
         slots = np.zeros((self.capacity, self._n + self._m))
         slots[:count] = np.hstack([contents.states, contents.labels])
-        return book[:], last, slots.ravel()
+        has_last = contents.last is not None
+        return {
+            "count": [float(count)],
+            "has_last": [float(has_last)],
+            "last": contents.last if has_last else np.zeros(self._n),
+            "slots": slots.ravel(),
+        }
+
+    def memory_from_vectors(self, vectors):
+        count = int(vectors["count"][0])
+        slots = vectors["slots"].reshape(self.capacity, self._n + self._m)[:count]
+        last = vectors["last"] if vectors["has_last"][0] else None
+        return BufferContents(slots[:, : self._n], slots[:, self._n :], last)
 
     def _calc_diagnostics(self, context, output):
-        states = self.contents(context).states
+        states = self.eval_step(context).states
         view = BufferDiagnostics(np.zeros(len(BufferDiagnostics.get_fields())))
         view.count = states.shape[0]
         view.sigma_min_states = rank_margin(states)
@@ -220,15 +220,3 @@ class ReplayBuffer(LeafSystem):
         if self._params_port.HasValue(context):
             view.sigma_min_features = rank_margin(self.features(context)(states))
         output.SetFromVector(view[:])
-
-    def _update(self, context, discrete_state):
-        contents = record(
-            self.contents(context),
-            self._state_port.Eval(context),
-            self._sign * self._label_port.Eval(context),
-            self.capacity,
-            self.threshold,
-            self.features(context) if self.selection == "features" else None,
-        )
-        for group, value in zip(self._groups(), self._vectors(contents)):
-            discrete_state.get_mutable_vector(group).SetFromVector(value)

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 from pydrake.common.containers import namedview
-from pydrake.systems.framework import LeafSystem
+
+from drake_deepmpc.systems.sampled_system import SampledSystem
 
 #: The ``constraint_diagnostics`` output port: ``state_violation`` (the largest
 #: excursion of x_t outside X, 0 inside), ``input_violation`` (||u_t||_inf −
@@ -33,7 +34,7 @@ def _violated(excursion):
     return not excursion <= 0.0
 
 
-class ConstraintMonitor(LeafSystem):
+class ConstraintMonitor(SampledSystem):
     """Reports whether x_t ∈ X and u_t ∈ U, sample by sample, and counts the
     samples that were not.
 
@@ -62,21 +63,16 @@ class ConstraintMonitor(LeafSystem):
     """
 
     def __init__(self, model):
-        super().__init__()
+        super().__init__(model.time_step)
         self.model = model
+        self.declare_memory(counts=len(_Counts.get_fields()))
         self._state_port = self.DeclareVectorInputPort("state", model.num_states)
         self._control_port = self.DeclareVectorInputPort("control", model.num_inputs)
-        self._counts = self.DeclareDiscreteState(len(_Counts.get_fields()))
-        self.DeclarePeriodicDiscreteUpdateEvent(model.time_step, 0.0, self._update)
-        self.DeclareVectorOutputPort(
+        self.declare_step("constraint check", [self._state_port, self._control_port])
+        self.declare_step_output(
             "constraint_diagnostics",
             len(ConstraintDiagnostics.get_fields()),
-            self._calc_diagnostics,
-            prerequisites_of_calc={
-                self._state_port.ticket(),
-                self._control_port.ticket(),
-                self.xd_ticket(),
-            },
+            lambda diagnostics: diagnostics[:],
         )
 
     def violations(self, x, u):
@@ -85,26 +81,26 @@ class ConstraintMonitor(LeafSystem):
         state = self.model.state_violation(x) if np.all(np.isfinite(x)) else np.nan
         return state, input_violation(self.model, u)
 
-    def _current(self, context):
-        counts = _Counts(context.get_discrete_state(self._counts).CopyToVector())
+    def calc_step(self, context, counts):
         state, control = self.violations(
             self._state_port.Eval(context), self._control_port.Eval(context)
         )
-        counts.state_violations += _violated(state)
-        counts.input_violations += _violated(control)
-        return state, control, counts
-
-    def _calc_diagnostics(self, context, output):
-        state, control, counts = self._current(context)
         diagnostics = ConstraintDiagnostics(
             np.zeros(len(ConstraintDiagnostics.get_fields()))
         )
         diagnostics.state_violation = state
         diagnostics.input_violation = control
-        diagnostics.state_violations = counts.state_violations
-        diagnostics.input_violations = counts.input_violations
-        output.SetFromVector(diagnostics[:])
+        diagnostics.state_violations = counts.state_violations + _violated(state)
+        diagnostics.input_violations = counts.input_violations + _violated(control)
+        return diagnostics
 
-    def _update(self, context, discrete_state):
-        _, _, counts = self._current(context)
-        discrete_state.get_mutable_vector(self._counts).SetFromVector(counts[:])
+    def calc_next_memory(self, context, diagnostics):
+        return _Counts(
+            np.array([diagnostics.state_violations, diagnostics.input_violations])
+        )
+
+    def memory_vectors(self, counts):
+        return {"counts": counts[:]}
+
+    def memory_from_vectors(self, vectors):
+        return _Counts(vectors["counts"])

@@ -249,6 +249,14 @@ class FeatureTrainer(LeafSystem):
         )
         self._K_port = self.DeclareVectorInputPort("output_layer", p * self._m)
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
+        # Every sample, though only T_k and t_j change anything: Drake times
+        # a periodic event as offset + k·period in floating point, so events
+        # of period training_period·Ts miss the samples k·Ts by an ulp (the
+        # paper's t_2 at 1.05 + 1.0 = 2.05 s, its sample 41 at 41·0.05 =
+        # 2.0500000000000003 s). Such an event is a Simulator step of its
+        # own: it splits a continuous plant's integration (the pendulum's
+        # states move by 1e-13), and one an ulp late (training_period 8:
+        # 0.45 + 6·0.4 s after the sample at 2.85 s) trains on the next K.
         self.DeclarePeriodicUnrestrictedUpdateEvent(model.time_step, 0.0, self._update)
         deps = {self.time_ticket(), self.all_state_ticket()}
         self.DeclareAbstractOutputPort(

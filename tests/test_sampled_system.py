@@ -24,7 +24,8 @@ class Accumulator(SampledSystem):
 
     def __init__(self):
         super().__init__(0.1)
-        self.declare_memory(total=[1.0, 2.0], samples=1)
+        # A size may be a numpy integer (e.g. a product of shapes).
+        self.declare_memory(total=[1.0, 2.0], samples=np.int64(1))
         self.u = self.DeclareVectorInputPort("u", 2)
         self.w = self.DeclareVectorInputPort("w", 2)
         self.declare_step("accumulator step", [self.u])

@@ -56,9 +56,11 @@ class SampledSystem(LeafSystem):
         """Declares the memory's groups, each a discrete-state vector given by
         its size (zeros at first) or its initial values."""
         for name, value in groups.items():
-            if not isinstance(value, int):
-                value = BasicVector(np.asarray(value, dtype=float))
-            self._memory_groups[name] = self.DeclareDiscreteState(value)
+            if np.ndim(value) == 0:
+                model = int(value)
+            else:
+                model = BasicVector(np.asarray(value, dtype=float))
+            self._memory_groups[name] = self.DeclareDiscreteState(model)
 
     def declare_step(self, description, inputs=()):
         """Declares the step: :meth:`calc_step`, cached per Context, on the

@@ -8,9 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.containers import namedview
-from pydrake.common.value import AbstractValue
 from pydrake.solvers import SolutionResult
-from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from drake_deepmpc.numerics import all_finite
 from drake_deepmpc.optimization import make_trajectory_program
@@ -18,6 +16,7 @@ from drake_deepmpc.systems.context_scratch import (
     declare_context_scratch,
     declare_program_scratch,
 )
+from drake_deepmpc.systems.sampled_system import SampledSystem
 from drake_deepmpc.systems.state_input import eval_state
 
 #: The ``mpc_diagnostics`` output port: ``solved`` (1 when the solver reported
@@ -54,9 +53,6 @@ class OffSampleSolveError(RuntimeError):
     """The MPC was asked for u at a time between two samples k·Ts."""
 
 
-# The previous plan's bookkeeping in the discrete state.
-_PlanBook = namedview("PlanBook", ["has_plan", "failures"])
-
 
 def status_name(code) -> str:
     """The name of a ``status`` code: a `SolutionResult` without its ``k``
@@ -79,6 +75,15 @@ class MpcStep:
     solve_time: float  # wall time [s] of the whole sample, set-up included
     cost: float  # V_m (eq. 9); NaN when the solve failed
     iterations: int = 0  # the solver's QPs (SQP modes), 1 for an NLP, 0 unsolved
+    failures: int = 0  # failed samples so far, this one included (in a Context)
+
+
+@dataclass
+class MpcMemory:
+    """What a Context's MPC carries to the next sample."""
+
+    plan: tuple | None  # the last plan (states, inputs), None before any
+    failures: int  # failed samples so far
 
 
 def first_input_bounds(model, learning_control):
@@ -109,7 +114,7 @@ def shifted_guess(
     return model.nominal_rollout(x, inputs), inputs
 
 
-class TrackingMPC(LeafSystem):
+class TrackingMPC(SampledSystem):
     """Tracks the governor's reference with the learning control's authority
     removed from the first input (eq. 10).
 
@@ -168,7 +173,7 @@ class TrackingMPC(LeafSystem):
     """
 
     def __init__(self, model, config):
-        super().__init__()
+        super().__init__(model.time_step)
         self.model = model
         self.horizon = N = config.mpc.horizon
         self._mpc_config = config.mpc
@@ -186,44 +191,20 @@ class TrackingMPC(LeafSystem):
         self._learning_port = self.DeclareVectorInputPort("learning_control", m)
         self._xref_port = self.DeclareVectorInputPort("state_reference", (N + 1) * n)
         self._uref_port = self.DeclareVectorInputPort("input_reference", N * m)
-        self._plan_states = self.DeclareDiscreteState((N + 1) * n)
-        self._plan_inputs = self.DeclareDiscreteState(N * m)
-        self._book = self.DeclareDiscreteState(len(_PlanBook.get_fields()))
-        self.DeclarePeriodicDiscreteUpdateEvent(model.time_step, 0.0, self._update)
+        self.declare_memory(
+            plan_states=(N + 1) * n, plan_inputs=N * m, has_plan=1, failures=1
+        )
         self.DeclareInitializationDiscreteUpdateEvent(self._check_backend)
-
-        inputs = [
-            self._state_port,
-            self._learning_port,
-            self._xref_port,
-            self._uref_port,
-        ]
-        self._step_cache = self.DeclareCacheEntry(
-            description="tracking MPC solve",
-            value_producer=ValueProducer(
-                allocate=lambda: AbstractValue.Make(object()),
-                calc=self._calc_step,
-            ),
-            prerequisites_of_calc={p.ticket() for p in inputs} | {self.xd_ticket()},
+        self.declare_step(
+            "tracking MPC solve",
+            [self._state_port, self._learning_port, self._xref_port, self._uref_port],
         )
-        deps = {self._step_cache.ticket()}
-        self.DeclareVectorOutputPort(
-            "mpc_control",
-            m,
-            lambda c, out: out.SetFromVector(self._step(c).control),
-            prerequisites_of_calc=deps,
+        self.declare_step_output("mpc_control", m, lambda step: step.control)
+        self.declare_step_output(
+            "mpc_diagnostics", len(MpcDiagnostics.get_fields()), _diagnostics
         )
-        self.DeclareVectorOutputPort(
-            "mpc_diagnostics",
-            len(MpcDiagnostics.get_fields()),
-            lambda c, out: out.SetFromVector(self._diagnostics(c)),
-            prerequisites_of_calc=deps,
-        )
-        self.DeclareVectorOutputPort(
-            "predicted_states",
-            (N + 1) * n,
-            lambda c, out: out.SetFromVector(self._step(c).states.ravel()),
-            prerequisites_of_calc=deps,
+        self.declare_step_output(
+            "predicted_states", (N + 1) * n, lambda step: step.states.ravel()
         )
 
     def make_program(self):
@@ -356,20 +337,31 @@ class TrackingMPC(LeafSystem):
 
     def previous_plan(self, context):
         """The plan stored in ``context`` as ``(states, inputs)``, or None."""
-        if not self._plan_book(context).has_plan:
-            return None
-        n, m = self.model.num_states, self.model.num_inputs
-        return (
-            context.get_discrete_state(self._plan_states).CopyToVector().reshape(-1, n),
-            context.get_discrete_state(self._plan_inputs).CopyToVector().reshape(-1, m),
-        )
+        return self.memory(context).plan
 
     def failure_count(self, context):
         """Number of failed samples before the context's current one."""
-        return int(self._plan_book(context).failures)
+        return self.memory(context).failures
 
-    def _plan_book(self, context):
-        return _PlanBook(context.get_discrete_state(self._book).get_value())
+    def memory_vectors(self, memory):
+        N, n, m = self.horizon, self.model.num_states, self.model.num_inputs
+        states, inputs = memory.plan or (np.zeros((N + 1, n)), np.zeros((N, m)))
+        return {
+            "plan_states": states.ravel(),
+            "plan_inputs": inputs.ravel(),
+            "has_plan": [float(memory.plan is not None)],
+            "failures": [float(memory.failures)],
+        }
+
+    def memory_from_vectors(self, vectors):
+        n, m = self.model.num_states, self.model.num_inputs
+        plan = None
+        if vectors["has_plan"][0]:
+            plan = (
+                vectors["plan_states"].reshape(-1, n),
+                vectors["plan_inputs"].reshape(-1, m),
+            )
+        return MpcMemory(plan, int(vectors["failures"][0]))
 
     def _learning_control(self, context):
         if self._learning_port.HasValue(context):
@@ -399,7 +391,7 @@ class TrackingMPC(LeafSystem):
                 "between the controller and the plant."
             )
 
-    def _calc_step(self, context, value):
+    def calc_step(self, context, memory):
         x = eval_state(self, self._state_port, context)
         self._check_sample_time(context)
         N, n, m = self.horizon, self.model.num_states, self.model.num_inputs
@@ -408,33 +400,21 @@ class TrackingMPC(LeafSystem):
             self._learning_control(context),
             self._xref_port.Eval(context).reshape(N + 1, n),
             self._uref_port.Eval(context).reshape(N, m),
-            self.previous_plan(context),
+            memory.plan,
             self.get_program(context),
         )
-        value.set_value(step)
+        step.failures = memory.failures + (not step.solved)
+        return step
 
-    def _step(self, context) -> MpcStep:
-        return self._step_cache.Eval(context)
+    def calc_next_memory(self, context, step):
+        return MpcMemory((step.states, step.inputs), step.failures)
 
-    def _diagnostics(self, context):
-        step = self._step(context)
-        diagnostics = MpcDiagnostics(np.zeros(len(MpcDiagnostics.get_fields())))
-        diagnostics.solved = float(step.solved)
-        diagnostics.status = float(int(step.status))
-        diagnostics.solve_time_ms = 1e3 * step.solve_time
-        diagnostics.cost = step.cost
-        diagnostics.failures = self.failure_count(context) + (not step.solved)
-        return diagnostics[:]
 
-    def _update(self, context, discrete_state):
-        step = self._step(context)
-        discrete_state.get_mutable_vector(self._plan_states).SetFromVector(
-            step.states.ravel()
-        )
-        discrete_state.get_mutable_vector(self._plan_inputs).SetFromVector(
-            step.inputs.ravel()
-        )
-        book = _PlanBook(np.zeros(len(_PlanBook.get_fields())))
-        book.has_plan = 1.0
-        book.failures = self.failure_count(context) + (not step.solved)
-        discrete_state.get_mutable_vector(self._book).SetFromVector(book[:])
+def _diagnostics(step):
+    diagnostics = MpcDiagnostics(np.zeros(len(MpcDiagnostics.get_fields())))
+    diagnostics.solved = float(step.solved)
+    diagnostics.status = float(int(step.status))
+    diagnostics.solve_time_ms = 1e3 * step.solve_time
+    diagnostics.cost = step.cost
+    diagnostics.failures = step.failures
+    return diagnostics[:]

@@ -111,7 +111,7 @@ def paired_rounds(steps, rounds=ROUNDS):
         (median, p99, max), states, ratio)} of 5, {mode: Deep MPC step over
         the peer's MPC step}).
     """
-    config = _config(*MODES[0][1:])
+    config = _config(MODES[0][1])
     model = make_skid_steer(config.model)
     plan = ReferenceGovernor(model, config.controller).plan(
         model.initial_state, model.state_setpoint
@@ -121,8 +121,8 @@ def paired_rounds(steps, rounds=ROUNDS):
         seconds, failures, peer_states = _peer_run(model, config, plan, steps)
         peer_seconds.append(seconds)
         peer_failures += failures
-        for label, *mode in MODES:
-            controller = _config(*mode).controller
+        for label, backend in MODES:
+            controller = _config(backend).controller
             deep.setdefault(label, []).append(run_plain_loop(model, controller, steps))
             tube.setdefault(label, []).append(
                 run_plain_loop(model, controller, steps, learning=False)
@@ -173,9 +173,9 @@ def horizon_scaling(steps, horizons=(10, 20, 40, 80), rounds=ROUNDS):
     on every N alike): the median of the rounds' medians."""
     runs = {}
     for _ in range(rounds):
-        for label, *mode in MODES:
+        for label, backend in MODES:
             for N in horizons:
-                config = _config(*mode, horizon=N)
+                config = _config(backend, horizon=N)
                 model = make_skid_steer(config.model)
                 result = run_plain_loop(model, config.controller, steps)
                 runs.setdefault((label, N), []).append(result.controller_step_times())
@@ -185,8 +185,8 @@ def horizon_scaling(steps, horizons=(10, 20, 40, 80), rounds=ROUNDS):
 def paper_experiment_wall_time():
     """4: both controllers, T = 100, imports excluded (median of 3)."""
     out = {}
-    for label, *mode in (m for m in MODES if m[0] in ("nlp-snopt", "rt-daqp")):
-        config = _config(*mode)
+    for label, backend in (m for m in MODES if m[0] in ("nlp-snopt", "rt-daqp")):
+        config = _config(backend)
         walls = []
         for _ in range(3):
             start = time.perf_counter()
@@ -210,10 +210,10 @@ def diagram_deadlines(steps):
     training in its background thread, and for some modes in a worker
     process), per mode: p50/p99/max and misses of the Ts = 50 ms deadline;
     training rounds and the hand-over waits."""
-    runs = [(label, _config(*mode)) for label, *mode in MODES]
+    runs = [(label, _config(backend)) for label, backend in MODES]
     runs += [
-        (f"{label}, training process", _training_in_a_process(_config(*mode)))
-        for label, *mode in MODES
+        (f"{label}, training process", _training_in_a_process(_config(backend)))
+        for label, backend in MODES
         if label in PROCESS_TRAINING_MODES
     ]
     rows, samples = {}, {}
@@ -277,8 +277,8 @@ def user_model_ratios(steps, repeats=3):
     models = (SkidSteerRobot(), UntracedSkidSteer())
     assert [m.derivatives for m in models] == ["symbolic", "autodiff"]
     out = {}
-    for label, *mode in MODES:
-        controller = _config(*mode).controller
+    for label, backend in MODES:
+        controller = _config(backend).controller
         medians = np.array(
             [
                 [

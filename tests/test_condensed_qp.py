@@ -260,3 +260,22 @@ def test_a_held_program_sees_every_later_setter(robot, paper_plan):
     )
     np.testing.assert_array_equal(cost.a(), expected_cost.a())
     assert cost.b() == expected_cost.b()
+
+
+def test_daqp_settings_pass_through_and_unknown_ones_name_the_field(robot, paper_plan):
+    mpc = _mpc(robot)
+    x, ua, xr, ur = _sample(robot, mpc, paper_plan, 3, adversarial=True)
+    # Inputs pushed onto opposite bounds: DAQP needs an iteration per bound.
+    ur = np.where(np.arange(ur.size).reshape(ur.shape) % 3, 50.0, -50.0)
+    free = mpc.make_program()
+    free.solve(*_set_up(mpc, free, x, ua, xr, ur))
+    assert free.last_path == "condensed"
+    backend = Qp("daqp", options={"iter_limit": 1})
+    config = replace(ControllerConfig(), mpc=TrackingMpcConfig(solver=backend))
+    capped = TrackingMPC(robot, config)
+    program = capped.make_program()
+    program.solve(*_set_up(capped, program, x, ua, xr, ur))
+    assert program.last_path == "full"  # DAQP stopped: Clarabel solved it
+    unknown = TrackingMpcConfig(solver=Qp("daqp", options={"max_iter": 5}))
+    with pytest.raises(ValueError, match=r"mpc\.solver\.options='max_iter'"):
+        unknown.validate(robot)

@@ -52,10 +52,15 @@ def estimate_disturbance_bounds(trajectories, model):
     return w_max, ua_max
 
 
+def _is_record(item):
+    """Whether ``item`` carries its trajectory as ``states`` and ``inputs``."""
+    return hasattr(item, "states") and hasattr(item, "inputs")
+
+
 def _is_trajectory(item):
     """Whether ``item`` is one trajectory (a record or a pair of arrays or
     logs), not a list of them."""
-    if hasattr(item, "states") and hasattr(item, "inputs"):
+    if _is_record(item):
         return True
     return (
         isinstance(item, tuple)
@@ -67,7 +72,7 @@ def _is_trajectory(item):
 def _transitions(index, trajectory, model):
     """States (K+1, n) and inputs (K, m) of the K transitions ``trajectory``
     records."""
-    if hasattr(trajectory, "states") and hasattr(trajectory, "inputs"):
+    if _is_record(trajectory):
         trajectory = (trajectory.states, trajectory.inputs)
     states, inputs = (
         item.data().T if isinstance(item, VectorLog) else np.asarray(item, float)

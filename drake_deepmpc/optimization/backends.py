@@ -25,12 +25,16 @@ reports no solution, or the exact SQP's reduced Hessian is not positive
 definite), that one QP is solved whole by Clarabel.
 
 ``options`` pass through to Drake's `SolverOptions` untouched, keyed by the
-solver's own option names. A YAML number without a dot or exponent sign
-(``1e-3``) reads as a string; such strings are passed as numbers.
+solver's own option names (DAQP's to `daqp.solve` as its settings; the whole
+QPs Clarabel solves under DAQP take Clarabel's defaults). A YAML number
+without a dot or exponent sign (``1e-3``) reads as a string; such strings are
+passed as numbers.
 """
 
+import inspect
 from dataclasses import dataclass, field
 
+import daqp
 from pydrake.solvers import (
     ClarabelSolver,
     IpoptSolver,
@@ -45,6 +49,13 @@ from drake_deepmpc.validation import require
 QP_SOLVERS = ("daqp", "clarabel", "osqp")
 #: The QP solvers of a program with bounded states (the governor's).
 WHOLE_QP_SOLVERS = ("clarabel", "osqp")
+#: The settings ``options`` may give DAQP: the keyword arguments of
+#: `daqp.solve` after its problem data and warm starts.
+DAQP_SETTINGS = tuple(
+    name
+    for name in list(inspect.signature(daqp.solve).parameters)[8:]
+    if name not in ("primal_start", "dual_start")
+)
 
 Options = dict[str, float | int | str]
 
@@ -63,7 +74,15 @@ class Sqp:
     qp_options: Options = field(default_factory=dict)  # the QP solver's
 
     def validate(self, prefix):
-        _validate_qp(self.qp, self.iterations, self.tolerance, prefix, "qp")
+        _validate_qp(
+            self.qp,
+            self.iterations,
+            self.tolerance,
+            prefix,
+            "qp",
+            self.qp_options,
+            "qp_options",
+        )
 
 
 @dataclass
@@ -80,7 +99,15 @@ class Qp:
     options: Options = field(default_factory=dict)
 
     def validate(self, prefix):
-        _validate_qp(self.solver, self.iterations, self.tolerance, prefix, "solver")
+        _validate_qp(
+            self.solver,
+            self.iterations,
+            self.tolerance,
+            prefix,
+            "solver",
+            self.options,
+            "options",
+        )
 
 
 @dataclass
@@ -130,10 +157,20 @@ SolverChoice = str | Sqp | Qp | Snopt | Ipopt
 SHORTHANDS = ("sqp", "daqp", "clarabel", "osqp", "snopt", "ipopt")
 
 
-def _validate_qp(solver, iterations, tolerance, prefix, name):
+def _validate_qp(solver, iterations, tolerance, prefix, name, options, options_name):
     require(
         solver in QP_SOLVERS, f"{prefix}.{name}", solver, f"one of {QP_SOLVERS}"
     )
+    if solver == "daqp":
+        # DAQP takes its settings as keyword arguments: an unknown one would
+        # raise a TypeError in the first sample, not a failed solve.
+        for key in options:
+            require(
+                key in DAQP_SETTINGS,
+                f"{prefix}.{options_name}",
+                key,
+                f"DAQP's settings {DAQP_SETTINGS}",
+            )
     require(iterations >= 1, f"{prefix}.iterations", iterations, "an integer >= 1")
     require(tolerance >= 0, f"{prefix}.tolerance", tolerance, "[0, inf)")
 
@@ -170,17 +207,11 @@ def shorthand(backend) -> str:
     return type(backend).__name__.lower()
 
 
-def is_condensed(backend) -> bool:
-    """Whether ``backend`` solves condensed QPs (by DAQP)."""
-    return (isinstance(backend, Sqp) and backend.qp == "daqp") or (
-        isinstance(backend, Qp) and backend.solver == "daqp"
-    )
-
-
-def whole_qp_solver(backend) -> str:
-    """The Drake solver of ``backend``'s whole QPs (Clarabel under DAQP)."""
-    name = backend.qp if isinstance(backend, Sqp) else backend.solver
-    return "clarabel" if name == "daqp" else name
+def qp_solver(backend):
+    """(name, options) of the QP solver of an :class:`Sqp` or :class:`Qp`."""
+    if isinstance(backend, Sqp):
+        return backend.qp, backend.qp_options
+    return backend.solver, backend.options
 
 
 _DRAKE_SOLVERS = {
@@ -208,8 +239,8 @@ def make_solver(name, options):
     if not solver.available():
         raise ValueError(f"solver={name!r} is not available in this Drake build")
     solver_options = SolverOptions()
-    for key, value in options.items():
-        solver_options.SetOption(solver.id(), key, _option_value(value))
+    for key, value in option_values(options).items():
+        solver_options.SetOption(solver.id(), key, value)
     return solver, solver_options
 
 
@@ -225,6 +256,11 @@ def nlp_options(backend, degrees_of_freedom):
         memory = max(30, int(degrees_of_freedom))
         return {"limited_memory_max_history": memory, **backend.options}
     return dict(backend.options)
+
+
+def option_values(options):
+    """``options`` with each numeric string (YAML's ``1e-3``) a number."""
+    return {key: _option_value(value) for key, value in options.items()}
 
 
 def _option_value(value):

@@ -22,6 +22,7 @@ import numpy as np
 from pydrake.solvers import SolutionResult
 
 from drake_deepmpc.numerics import cholesky_or_none
+from drake_deepmpc.optimization.backends import option_values
 from drake_deepmpc.optimization.problem import TrajectorySolution
 
 #: From this horizon on, the condensed Hessian is formed by the adjoint
@@ -37,9 +38,12 @@ class CondensedQp:
         horizon, num_states, num_inputs: N, n, m.
         state_weights: W_1..W_N (N, n, n), the tracking cost's state weights.
         input_weight: R (m, m).
+        settings: DAQP's settings (keyword arguments of `daqp.solve`).
     """
 
-    def __init__(self, horizon, num_states, num_inputs, state_weights, input_weight):
+    def __init__(
+        self, horizon, num_states, num_inputs, state_weights, input_weight, settings
+    ):
         N, n, m = horizon, num_states, num_inputs
         self._shape = (N, n, m)
         self._state_weights_1 = np.ascontiguousarray(state_weights)
@@ -66,6 +70,7 @@ class CondensedQp:
         for i in range(N):
             self._stage_map[i, n:, i * m : (i + 1) * m] = np.eye(m)
         self._no_constraints = np.zeros((0, N * m))
+        self._settings = option_values(settings)
         self._terms = None  # (A, D, X̄, Ū) of the last exact condensed QP
 
     def solve(self, program, X, U, rollout=False, multipliers=None):
@@ -138,7 +143,9 @@ class CondensedQp:
                 return None
         lower = (program._input_lower - U).ravel()
         upper = (program._input_upper - U).ravel()
-        v, _, exitflag, _ = daqp.solve(H, g, self._no_constraints, upper, lower)
+        v, _, exitflag, _ = daqp.solve(
+            H, g, self._no_constraints, upper, lower, **self._settings
+        )
         if exitflag != 1:
             return None
         # DAQP meets an active bound to rounding (~1e-16): exactly, as Ū.

@@ -29,8 +29,9 @@ class TrajectorySolution:
     cost: float
     solve_time: float  # wall time [s] of the solver call
     iterations: int = 1  # QPs solved (SQP); 1 for an NLP (one solver call)
-    # An NLP: its solver's success. The SQP: it stopped on its step
-    # tolerance, not on its QP limit (never with tolerance 0).
+    # The solve did what its backend asks. An NLP: its solver's success. The
+    # SQP: it stopped on its step tolerance, not on its QP limit, or, with
+    # tolerance 0 (the real-time iteration), took its k QPs.
     converged: bool = False
 
 
@@ -213,6 +214,10 @@ class TrajectoryProblem:
             gradient = -2.0 * np.concatenate([Wx.ravel(), Wu.ravel()])
             self._reference_terms = (gradient, constant)
         return self._reference_terms
+
+    def check_backend(self):
+        """ValueError unless the backend can solve the program as it stands;
+        a backend that solves the program whole always can."""
 
     def _solve_once(self, solver, options, guess) -> TrajectorySolution:
         return self._solve_with_result(solver, options, guess)[0]

@@ -9,10 +9,9 @@ import numpy as np
 from drake_deepmpc.numerics import cholesky_or_none
 from drake_deepmpc.optimization.backends import (
     Sqp,
-    is_condensed,
     make_solver,
     qp_options,
-    whole_qp_solver,
+    qp_solver,
 )
 from drake_deepmpc.optimization.condensing import CondensedQp
 from drake_deepmpc.optimization.nlp import _dynamics_jacobian, _jacobian_pattern
@@ -88,10 +87,12 @@ class LinearizedTrajectoryProgram(TrajectoryProblem):
         super().__init__(model, horizon, Q, R, Qf, one_tracking_cost=True)
         self.backend = backend
         self.exact_hessian = isinstance(backend, Sqp)
-        options = backend.qp_options if self.exact_hessian else backend.options
-        name = whole_qp_solver(backend)
+        name, options = qp_solver(backend)
+        condensed = name == "daqp"
+        # The whole QPs DAQP leaves unsolved go to Clarabel, on its defaults.
+        whole = "clarabel" if condensed else name
         self._solver, self._options = make_solver(
-            name, qp_options(name, options if name != "daqp" else {})
+            whole, qp_options(whole, {} if condensed else options)
         )
         self._jac_rows, self._jac_cols = _jacobian_pattern(
             self.horizon, self._n, self._m
@@ -145,8 +146,8 @@ class LinearizedTrajectoryProgram(TrajectoryProblem):
         self.last_path = None
         self._counts = self._program_counts()
         self._condensed = (
-            CondensedQp(N, n, m, self._state_weights[1:], self._input_weight)
-            if is_condensed(backend)
+            CondensedQp(N, n, m, self._state_weights[1:], self._input_weight, options)
+            if condensed
             else None
         )
         # The errors (x − x^r, u − u^r) of the cost, in one flat buffer.
@@ -349,7 +350,9 @@ class LinearizedTrajectoryProgram(TrajectoryProblem):
                 )
             last = qps == self.iterations
             if last and self.tolerance == 0.0:
-                break  # k QPs, no test (the real-time mode)
+                # k QPs, no test (the real-time mode): what the backend asks.
+                converged = True
+                break
             step = max(np.max(np.abs(X - X_guess)), np.max(np.abs(U - U_guess)))
             if step <= self.tolerance or (
                 self.exact_hessian

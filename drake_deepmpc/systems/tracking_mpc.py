@@ -239,9 +239,7 @@ class TrackingMPC(SampledSystem):
         return self._program(context)
 
     def _check_backend(self, context, discrete_state):
-        check = getattr(self.get_program(context), "check_backend", None)
-        if check is not None:
-            check()
+        self.get_program(context).check_backend()
         discrete_state.SetFrom(context.get_discrete_state())
 
     def solve(
@@ -302,7 +300,7 @@ class TrackingMPC(SampledSystem):
                 status = solution.status
                 if status == SolutionResult.kSolutionFound and not solution.success:
                     status = SOLUTION_NOT_FINITE
-                elif solution.success and not self._converged(solution):
+                elif solution.success and not solution.converged:
                     status = NOT_CONVERGED
         if solution is not None and solution.success:
             # Clip away the solver's constraint tolerance: u ∈ U exactly.
@@ -328,12 +326,6 @@ class TrackingMPC(SampledSystem):
             time.perf_counter() - start,
             np.nan,
         )
-
-    def _converged(self, solution):
-        # A !Qp without a tolerance takes its k QPs by design (the real-time
-        # iteration); an NLP reports its own convergence as its success.
-        tolerance = getattr(self._backend, "tolerance", None)
-        return tolerance == 0.0 or tolerance is None or solution.converged
 
     def previous_plan(self, context):
         """The plan stored in ``context`` as ``(states, inputs)``, or None."""

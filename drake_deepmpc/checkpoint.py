@@ -12,9 +12,11 @@ from drake_deepmpc.systems.adaptive_output_layer import LearningMemory
 from drake_deepmpc.systems.feature_trainer import TrainerState
 from drake_deepmpc.systems.replay_buffer import BufferContents
 
-#: 2: the parameters are named ``params`` (format 1 said ``theta``).
-FORMAT_VERSION = 2
-_ARRAYS = ("K", "params", "trainer_params", "buffer_states", "buffer_labels")
+#: 3: the network's signature and its state_dict (``state_dict/<name>``, a
+#: torch module's names) in place of the flat ``params`` of format 2.
+FORMAT_VERSION = 3
+_ARRAYS = ("K", "trainer_params", "buffer_states", "buffer_labels")
+_STATE_DICT = "state_dict/"
 
 
 def _systems(controller):
@@ -43,11 +45,19 @@ def network_state(controller, root_context):
 
 def save_network(path, controller, root_context):
     """Writes :func:`network_state` of ``controller`` at ``root_context`` to
-    ``path`` (.npz)."""
+    ``path`` (.npz): the feature map's signature, φ_j as a state_dict
+    (``state_dict/<name>``: for a torch network,
+    ``module.load_state_dict({k: torch.from_numpy(v) ...})`` takes it), K,
+    the trainer's parameters and the replay buffer."""
+    state = network_state(controller, root_context)
+    network = controller.layer().network
+    arrays = network.state_dict(state.pop("params"))
     np.savez(
         path,
         format_version=FORMAT_VERSION,
-        **network_state(controller, root_context),
+        network=np.array(network.signature()),
+        **state,
+        **{_STATE_DICT + name: value for name, value in arrays.items()},
     )
     return Path(path)
 
@@ -59,11 +69,26 @@ def load_network(path, controller, root_context):
 
     Raises:
         ValueError: if the file is missing, truncated or not a network file,
-            or if an array's shape does not fit ``controller``.
+            if it was saved from another network (its signature, or a torch
+            network's constant buffers, differ) or if an array's shape does
+            not fit ``controller``.
     """
-    set_network_state(
-        controller, root_context, _read(path), f"network file {str(path)!r}"
-    )
+    source = f"network file {str(path)!r}"
+    data = _read(path)
+    network = controller.layer().network
+    saved = str(data.pop("network"))
+    if saved != network.signature():
+        raise ValueError(
+            f"{source} was saved from the network {saved}; this controller's "
+            f"is {network.signature()}"
+        )
+    state_dict = {
+        name[len(_STATE_DICT) :]: data.pop(name)
+        for name in list(data)
+        if name.startswith(_STATE_DICT)
+    }
+    data["params"] = network.parameters_from_state_dict(state_dict, source)
+    set_network_state(controller, root_context, data, source)
 
 
 def set_network_state(controller, root_context, network, source="network"):
@@ -131,8 +156,11 @@ def _read(path):
     try:
         with np.load(path, allow_pickle=False) as archive:
             version = int(archive["format_version"])
-            names = ("feature_version", *_ARRAYS) if version == FORMAT_VERSION else ()
-            data = {name: np.array(archive[name]) for name in names}
+            names = ("network", "feature_version", *_ARRAYS)
+            names += tuple(n for n in archive.files if n.startswith(_STATE_DICT))
+            data = {}
+            if version == FORMAT_VERSION:
+                data = {name: np.array(archive[name]) for name in names}
     except (zipfile.BadZipFile, EOFError, OSError, ValueError) as error:
         raise ValueError(
             f"network file {str(path)!r} is truncated or not a network file ({error})"
@@ -146,7 +174,7 @@ def _read(path):
             f"network file {str(path)!r} has format {version}; this version "
             f"reads format {FORMAT_VERSION}"
         )
-    for name in _ARRAYS:
+    for name in [*_ARRAYS, *(n for n in data if n.startswith(_STATE_DICT))]:
         if not np.all(np.isfinite(data[name])):
             raise ValueError(f"network file {str(path)!r}: {name} is not finite")
     return data

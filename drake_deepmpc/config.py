@@ -196,7 +196,18 @@ class LearningConfig:
 
     enabled: bool = True
     adaptation_rate: float = 0.5  # θ of eq. (14)
+    # The built-in MLP's hidden layers: ReLU, …, then n_2 tanh units.
     hidden_sizes: list[int] = field(default_factory=lambda: [8, 12, 4])
+    # A torch network in place of the built-in MLP: "package.module:factory",
+    # factory(num_states) -> torch.nn.Module, called with torch seeded by
+    # `seed` (docs/own_network.md). Python code may instead pass the module
+    # itself: build_deep_mpc_controller(..., network=module).
+    network: str = ""
+    # The torch.optim optimizer a torch network trains with, by class name,
+    # at sgd_learning_rate, with these keyword options. "SGD" without
+    # options is the paper's plain step, the only one the built-in MLP has.
+    optimizer: str = "SGD"
+    optimizer_options: dict[str, float] = field(default_factory=dict)
     training_period: int = 20  # T_{k+1} − T_k [steps]
     transfer_delay: int = 1  # t_j − T_k [steps]
     sgd_learning_rate: float = 0.01
@@ -246,11 +257,22 @@ class LearningConfig:
             self.adaptation_rate,
             "(0, 1)",
         )
+        sizes = self.hidden_sizes
         require(
-            len(self.hidden_sizes) >= 1 and min(self.hidden_sizes) >= 1,
+            isinstance(sizes, (list, tuple))
+            and len(sizes) >= 1
+            and all(isinstance(s, int) and s >= 1 for s in sizes),
             "learning.hidden_sizes",
-            list(self.hidden_sizes),
-            "a non-empty list of positive layer sizes",
+            sizes,
+            "a non-empty list of positive layer sizes (a network of your own: "
+            "learning.network, or build_deep_mpc_controller(..., network=module))",
+        )
+        require(
+            isinstance(self.network, str),
+            "learning.network",
+            self.network,
+            "'' or 'package.module:factory' (a module object goes to "
+            "build_deep_mpc_controller(..., network=module))",
         )
         _require_at_least_one(
             self,

@@ -21,7 +21,7 @@ from pydrake.systems.primitives import (
     ZeroOrderHold,
 )
 
-from drake_deepmpc.learning.features import FeatureNetwork
+from drake_deepmpc.learning.feature_map import make_feature_map
 from drake_deepmpc.systems.adaptive_output_layer import AdaptiveOutputLayer
 from drake_deepmpc.systems.constraint_monitor import ConstraintMonitor
 from drake_deepmpc.systems.disturbance_observer import DisturbanceObserver
@@ -277,10 +277,24 @@ class DeepMpcController(_GovernedMpc):
         name: The diagram's name (none: Drake names it when it is added).
         reference_plan: As for :class:`TubeMpcController`.
         continuous_plant: As for :class:`TubeMpcController`.
+        network: The feature map φ: a ``torch.nn.Module`` of the user's
+            (wrapped in a
+            :class:`~drake_deepmpc.learning.torch_feature_map.TorchFeatureMap`)
+            or a :class:`~drake_deepmpc.learning.feature_map.FeatureMap`;
+            None: ``learning.network``'s, else the built-in MLP of
+            ``learning.hidden_sizes``. The one object reaches the layer, the
+            buffer and the trainer.
     """
 
     def __init__(
-        self, model, config, name=None, reference_plan=None, *, continuous_plant=False
+        self,
+        model,
+        config,
+        name=None,
+        reference_plan=None,
+        *,
+        continuous_plant=False,
+        network=None,
     ):
         super().__init__()
         if not config.learning.enabled:
@@ -291,14 +305,14 @@ class DeepMpcController(_GovernedMpc):
         builder = DiagramBuilder()
         self._add_governor_and_mpc(builder, model, config, reference_plan)
         learning = config.learning
-        network = FeatureNetwork(model.num_states, learning.hidden_sizes)
+        network = make_feature_map(learning, model.num_states, network)
         params0 = network.initial_parameters(learning.seed)
         self._layer = builder.AddNamedSystem(
             "adaptive_output_layer",
             AdaptiveOutputLayer(model, config, network, params0),
         )
         self._buffer = builder.AddNamedSystem(
-            "replay_buffer", ReplayBuffer(model, config)
+            "replay_buffer", ReplayBuffer(model, config, network)
         )
         self._trainer = builder.AddNamedSystem(
             "feature_trainer", FeatureTrainer(model, config, network, params0)
@@ -477,13 +491,30 @@ def build_tube_mpc_controller(
 
 
 def build_deep_mpc_controller(
-    model, config, name=None, reference_plan=None, *, continuous_plant=False
+    model,
+    config,
+    name=None,
+    reference_plan=None,
+    *,
+    continuous_plant=False,
+    network=None,
 ):
-    """A :class:`DeepMpcController`, or with ``config.learning.enabled``
+    """A :class:`DeepMpcController` (``network``: its feature map, a torch
+    module of your own for instance), or with ``config.learning.enabled``
     false the :class:`TubeMpcController` (ports ``state`` → ``control``;
     ``continuous_plant`` as for :class:`TubeMpcController`)."""
-    kind = DeepMpcController if config.learning.enabled else TubeMpcController
-    return kind(model, config, name, reference_plan, continuous_plant=continuous_plant)
+    if not config.learning.enabled:
+        return TubeMpcController(
+            model, config, name, reference_plan, continuous_plant=continuous_plant
+        )
+    return DeepMpcController(
+        model,
+        config,
+        name,
+        reference_plan,
+        continuous_plant=continuous_plant,
+        network=network,
+    )
 
 
 def build_observer_mpc_controller(

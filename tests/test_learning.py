@@ -13,10 +13,10 @@ from drake_deepmpc.learning.adaptation import (
     update_output_layer,
 )
 from drake_deepmpc.learning.disturbance_bounds import estimate_disturbance_bounds
+from drake_deepmpc.learning.feature_map import TrainingSettings
 from drake_deepmpc.learning.features import FeatureNetwork
 from drake_deepmpc.learning.training import (
     feature_loss,
-    loss_and_gradient,
     train_hidden_layers,
     train_jointly,
 )
@@ -88,7 +88,7 @@ def test_features_start_with_one_and_are_bounded():
     assert network.num_parameters == 5 * 8 + 8 + 8 * 12 + 12 + 12 * 4 + 4
     params = network.initial_parameters(0)
     X = np.random.default_rng(0).normal(scale=3, size=(20, 5))
-    phi = network.features_batch(params, X)
+    phi = network.features_rows(params, X)
     assert phi.shape == (20, 5)
     np.testing.assert_array_equal(phi[:, 0], 1.0)
     assert np.all(np.abs(phi[:, 1:]) <= 1)
@@ -106,9 +106,8 @@ def test_trainer_with_frozen_output_layer_reduces_the_loss():
 
     def train():
         return train_hidden_layers(
-            network, params, K, X, labels,
-            iterations=300, batch_size=16, learning_rate=0.01, seed=(0, 1),
-        )  # fmt: skip
+            network, params, K, X, labels, TrainingSettings(300, 16, 0.01, (0, 1))
+        )
 
     before = feature_loss(network, params, K, X, labels)
     trained = train()
@@ -187,69 +186,6 @@ def test_algorithm1_reads_logs_with_equal_counts(robot, tube_run):
     assert estimate_disturbance_bounds([arrays], robot) == expected
 
 
-def test_numpy_features_equal_the_torch_network():
-    network = FeatureNetwork(5, (8, 12, 4))
-    rng = np.random.default_rng(11)
-    for seed in range(3):
-        params = network.initial_parameters(seed) + rng.normal(scale=0.3, size=208)
-        X = rng.normal(scale=2, size=(10, 5))
-        torch_phi = network.features_batch(params, X)
-        numpy_phi = np.array([network.features(params, x) for x in X])
-        np.testing.assert_allclose(numpy_phi, torch_phi, rtol=0, atol=1e-14)
-        rows_phi = network.features_rows(params, X)
-        np.testing.assert_allclose(rows_phi, numpy_phi, rtol=0, atol=1e-14)
-
-
-def _training_problem(seed, parameter_seed):
-    """The paper's network, its initial parameters, a K and 16 labelled
-    points."""
-    network = FeatureNetwork(5, (8, 12, 4))
-    rng = np.random.default_rng(seed)
-    params = network.initial_parameters(parameter_seed)
-    K = rng.normal(size=(5, 2))
-    X, labels = rng.uniform(-2, 2, size=(16, 5)), rng.normal(size=(16, 2))
-    return network, params, K, X, labels
-
-
-def test_loss_gradient_equals_torch_autograd():
-    import torch
-
-    network, params, K, X, labels = _training_problem(11, 3)
-    loss, gradient = loss_and_gradient(network, params, K, X, labels)
-    weights = torch.tensor(params, requires_grad=True)
-    phi = network.features_torch(weights, torch.tensor(X))
-    reference = torch.mean(
-        torch.sum((phi @ torch.tensor(K) - torch.tensor(labels)) ** 2, 1)
-    )
-    reference.backward()
-    assert loss == pytest.approx(reference.item(), rel=1e-14)
-    np.testing.assert_allclose(gradient, weights.grad.numpy(), rtol=0, atol=1e-14)
-
-
-def test_training_equals_torch_sgd_on_autograd():
-    import torch
-
-    network = FeatureNetwork(5, (8, 12, 4))
-    rng = np.random.default_rng(12)
-    params, K = network.initial_parameters(0), rng.normal(size=(5, 2))
-    X, labels = rng.uniform(-1, 1, size=(30, 5)), rng.normal(size=(30, 2))
-    trained = train_hidden_layers(
-        network, params, K, X, labels,
-        iterations=50, batch_size=8, learning_rate=0.05, seed=(1, 2),
-    )  # fmt: skip
-    weights = torch.tensor(params, requires_grad=True)
-    optimizer = torch.optim.SGD([weights], lr=0.05)
-    draws = np.random.default_rng((1, 2))
-    for _ in range(50):
-        batch = draws.choice(30, size=8, replace=False)
-        optimizer.zero_grad()
-        phi = network.features_torch(weights, torch.tensor(X[batch]))
-        error = phi @ torch.tensor(K) - torch.tensor(labels[batch])
-        torch.mean(torch.sum(error**2, 1)).backward()
-        optimizer.step()
-    np.testing.assert_allclose(trained, weights.detach().numpy(), rtol=0, atol=1e-12)
-
-
 def test_initial_parameters_are_torch_linear_init_bit_for_bit():
     import torch
 
@@ -316,22 +252,6 @@ def test_the_l1_bound_is_reached_and_the_paper_one_is_not():
         make_projection("linf", ua_max, 2, 4)
 
 
-def test_output_layer_gradient_equals_torch_autograd():
-    import torch
-
-    network, params, K, X, labels = _training_problem(12, 2)
-    loss, gradient, K_gradient = loss_and_gradient(
-        network, params, K, X, labels, output_gradient=True
-    )
-    np.testing.assert_array_equal(
-        gradient, loss_and_gradient(network, params, K, X, labels)[1]
-    )
-    weights = torch.tensor(K, requires_grad=True)
-    phi = network.features_torch(torch.tensor(params), torch.tensor(X))
-    torch.mean(torch.sum((phi @ weights - torch.tensor(labels)) ** 2, 1)).backward()
-    np.testing.assert_allclose(K_gradient, weights.grad.numpy(), rtol=0, atol=1e-14)
-
-
 @pytest.mark.parametrize("kind", ["paper", "l1"])
 def test_joint_training_fits_better_and_keeps_k_in_the_projection_set(kind):
     network = FeatureNetwork(5, (8, 12, 4))
@@ -341,15 +261,15 @@ def test_joint_training_fits_better_and_keeps_k_in_the_projection_set(kind):
     K = projection.project(rng.normal(size=(5, 2)))[0]
     X = rng.uniform(-1, 1, size=(40, 5))
     labels = np.stack([np.sin(2 * X[:, 0]), np.cos(X[:, 2]) - X[:, 1]], axis=1)
-    settings = dict(iterations=300, batch_size=16, learning_rate=0.01, seed=(0, 1))
+    settings = TrainingSettings(300, 16, 0.01, (0, 1))
     trained, K_trained = train_jointly(
-        network, params, K, X, labels, projection.project, **settings
+        network, params, K, X, labels, settings, projection.project
     )
-    frozen = train_hidden_layers(network, params, K, X, labels, **settings)
+    frozen = train_hidden_layers(network, params, K, X, labels, settings)
     joint_loss = feature_loss(network, trained, K_trained, X, labels)
     assert joint_loss < feature_loss(network, frozen, K, X, labels)
     assert np.all(projection.norms(K_trained) <= projection.radius * (1 + 1e-12))
-    again = train_jointly(network, params, K, X, labels, projection.project, **settings)
+    again = train_jointly(network, params, K, X, labels, settings, projection.project)
     np.testing.assert_array_equal(trained, again[0])  # seeded minibatches
     np.testing.assert_array_equal(K_trained, again[1])
 

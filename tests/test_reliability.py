@@ -256,5 +256,5 @@ def test_bad_network_files_are_clear_errors(learned, robot, tmp_path):
         learning=LearningConfig(hidden_sizes=[8, 6], training_period=10),
     )
     small = build_deep_mpc_controller(robot, other)
-    with pytest.raises(ValueError, match="K has shape"):
+    with pytest.raises(ValueError, match=r"saved from the network .*\[8, 12, 4\]"):
         load_network(path, small, small.CreateDefaultContext())

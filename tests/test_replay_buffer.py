@@ -19,6 +19,12 @@ from drake_deepmpc.systems.replay_buffer import (
 )
 
 
+def _buffer(robot, config):
+    """The system, on the built-in MLP of the config's hidden_sizes."""
+    network = FeatureNetwork(robot.num_states, config.learning.hidden_sizes)
+    return ReplayBuffer(robot, config, network)
+
+
 def test_selection_never_decreases_sigma_min_and_respects_capacity():
     rng = np.random.default_rng(3)
     capacity = 8
@@ -54,7 +60,7 @@ def test_pairs_that_are_not_finite_are_never_recorded():
 
 def test_the_system_records_minus_the_learning_control(robot):
     config = replace(ControllerConfig(), learning=LearningConfig(buffer_capacity=3))
-    buffer = ReplayBuffer(robot, config)
+    buffer = _buffer(robot, config)
     assert feedthroughs(buffer) == {("hidden_parameters", "buffer_diagnostics")}
     context = buffer.CreateDefaultContext()
     # Points in general position: on a line, σ_min would be rounding noise and
@@ -74,7 +80,7 @@ def test_the_system_records_minus_the_learning_control(robot):
 
 
 def test_contents_round_trip_through_the_context(robot):
-    buffer = ReplayBuffer(robot, ControllerConfig())
+    buffer = _buffer(robot, ControllerConfig())
     context = buffer.CreateDefaultContext()
     empty = buffer.memory(context)
     assert empty.states.shape == (0, 5) and empty.last is None
@@ -89,7 +95,7 @@ def test_contents_round_trip_through_the_context(robot):
 
 def test_disturbance_labels_record_the_previous_state_and_h(robot):
     learning = LearningConfig(buffer_capacity=3, labels="disturbance")
-    buffer = ReplayBuffer(robot, replace(ControllerConfig(), learning=learning))
+    buffer = _buffer(robot, replace(ControllerConfig(), learning=learning))
     assert not buffer.HasInputPort("state")
     context = buffer.CreateDefaultContext()
     buffer.GetInputPort("previous_state").FixValue(context, robot.initial_state)
@@ -163,7 +169,7 @@ def _offer(buffer, context, x, ua):
 
 def test_the_system_selects_on_the_features_of_its_hidden_parameters(robot):
     learning = LearningConfig(buffer_capacity=6, selection="features")
-    buffer = ReplayBuffer(robot, replace(ControllerConfig(), learning=learning))
+    buffer = _buffer(robot, replace(ControllerConfig(), learning=learning))
     # Only the diagnostics read θ in the sample; x and u^a are only stored.
     assert feedthroughs(buffer) == {("hidden_parameters", "buffer_diagnostics")}
     network = FeatureNetwork(5, learning.hidden_sizes)
@@ -195,7 +201,7 @@ def test_the_system_selects_on_the_features_of_its_hidden_parameters(robot):
 
 def test_features_selection_needs_the_hidden_parameters(robot):
     learning = LearningConfig(selection="features")
-    buffer = ReplayBuffer(robot, replace(ControllerConfig(), learning=learning))
+    buffer = _buffer(robot, replace(ControllerConfig(), learning=learning))
     context = buffer.CreateDefaultContext()
     with pytest.raises(RuntimeError, match="hidden_parameters.*features"):
         _offer(buffer, context, robot.initial_state, np.zeros(2))
@@ -205,7 +211,7 @@ def test_state_selection_ignores_the_hidden_parameters(robot):
     """The default path: the buffer, whatever its hidden_parameters, holds
     what the pre-φ selection (record without features) holds, bit for bit."""
     config = replace(ControllerConfig(), learning=LearningConfig(buffer_capacity=5))
-    buffer = ReplayBuffer(robot, config)
+    buffer = _buffer(robot, config)
     network = FeatureNetwork(5, config.learning.hidden_sizes)
     unconnected, connected = (
         buffer.CreateDefaultContext(),

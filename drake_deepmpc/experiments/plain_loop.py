@@ -13,7 +13,7 @@ from functools import partial
 
 import numpy as np
 
-from drake_deepmpc.learning.features import FeatureNetwork
+from drake_deepmpc.learning.feature_map import make_feature_map
 from drake_deepmpc.systems.adaptive_output_layer import (
     AdaptiveOutputLayer,
     LearningMemory,
@@ -51,11 +51,14 @@ class PlainLoopResult:
         return sum(np.asarray(t) for t in self.times.values())
 
 
-def run_plain_loop(model, config, steps, learning=True, x0=None, observer=False):
+def run_plain_loop(
+    model, config, steps, learning=True, x0=None, observer=False, network=None
+):
     """Runs Algorithm 3 (``learning``), observer MPC (``observer``, with
     ``learning`` false) or tube MPC for ``steps`` samples on the true plant,
     with the same systems' pure functions (and the same programs) the
-    diagram uses.
+    diagram uses; ``network`` as for
+    :func:`~drake_deepmpc.controllers.build_deep_mpc_controller`.
 
     Returns:
         A :class:`PlainLoopResult`.
@@ -67,7 +70,7 @@ def run_plain_loop(model, config, steps, learning=True, x0=None, observer=False)
     plan = governor.plan(x, model.state_setpoint)
     lc = config.learning
     if learning:
-        network = FeatureNetwork(model.num_states, lc.hidden_sizes)
+        network = make_feature_map(lc, model.num_states, network)
         params0 = network.initial_parameters(lc.seed)
         layer = AdaptiveOutputLayer(model, config, network, params0)
         trainer = FeatureTrainer(model, config, network, params0)

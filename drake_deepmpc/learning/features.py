@@ -4,13 +4,13 @@ Hidden layers: ReLU, ReLU, …, then n_2 tanh units (the bounded activation the
 projection bound of eq. (16) relies on). The linear output layer K is not part
 of this module: the adaptive output layer keeps it, and u^a = −Kᵀφ(x).
 
-The network holds no weights: every function here takes the flattened
-hidden-layer parameters ``params`` (a state in some Context) and evaluates
-the layers with them, in numpy (in the loop and for training,
-:mod:`drake_deepmpc.learning.training`) or torch (differentiable, the
-reference the tests hold both to). No torch module is shared either, since
-``torch.func.functional_call`` swaps a module's parameters in place and two
-contexts may evaluate at once.
+The built-in :class:`~drake_deepmpc.learning.feature_map.FeatureMap`, the
+default. It holds no weights: every method takes the flattened hidden-layer
+parameters ``params`` (a state in some Context) and evaluates the layers
+with them in numpy, whose per-call cost is a fifth of torch's on networks
+this small (``make bench``). The tests hold it equal to its torch twin
+(:meth:`FeatureNetwork.torch_module` in a
+:class:`~drake_deepmpc.learning.torch_feature_map.TorchFeatureMap`).
 """
 
 from __future__ import annotations
@@ -82,25 +82,11 @@ class FeatureNetwork:
             for w, b, end, shape in self._slices
         ]
 
-    def features_torch(self, params, X):
-        """φ for a (K, n) tensor X with parameters ``params`` (a torch tensor,
-        differentiable): a (K, n_2+1) tensor."""
-        import torch
-        from torch.nn import functional
-
-        h = X
-        last = len(self._layers) - 1
-        for i, (W, b) in enumerate(self.layers(params)):
-            h = functional.linear(h, W, b)
-            h = torch.tanh(h) if i == last else torch.relu(h)
-        return torch.cat([torch.ones(X.shape[0], 1, dtype=X.dtype), h], dim=1)
-
     def features(self, params, x) -> np.ndarray:
         """φ(x) for one state: an (n_2+1,) float64 array with φ[0] = 1.
 
-        This is the main loop's hot path, so it evaluates the same layers with
-        numpy (torch's per-operation overhead is ~10x the arithmetic here);
-        the tests hold it equal to :meth:`features_batch` (torch).
+        The main loop's hot path: the layers of :meth:`layers`, sliced in
+        place.
         """
         h = np.asarray(x, dtype=float)
         params = np.asarray(params)
@@ -128,11 +114,64 @@ class FeatureNetwork:
             H = np.tanh(H) if i == last else np.maximum(H, 0.0)
         return np.hstack([np.ones((H.shape[0], 1)), H])
 
-    def features_batch(self, params, X) -> np.ndarray:
-        """φ for each row of X: a (K, n_2+1) array (evaluated with torch)."""
-        import torch
+    def train(self, params, K, states, labels, settings, project=None):
+        """The round of :meth:`FeatureMap.train
+        <drake_deepmpc.learning.feature_map.FeatureMap.train>`: plain SGD
+        with the gradient written out in numpy
+        (:mod:`~drake_deepmpc.learning.training`)."""
+        from drake_deepmpc.learning.training import train_hidden_layers, train_jointly
 
-        with torch.no_grad():
-            X = torch.as_tensor(np.asarray(X, dtype=float))
-            params = torch.as_tensor(params, dtype=torch.float64)
-            return self.features_torch(params, X).numpy()
+        if project is None:
+            params = train_hidden_layers(self, params, K, states, labels, settings)
+            return params, np.array(K, dtype=float)
+        return train_jointly(self, params, K, states, labels, settings, project)
+
+    def check_optimizer(self, name, options):
+        """The built-in MLP trains with the paper's SGD only."""
+        if name != "SGD" or options:
+            raise ValueError(
+                f"learning.optimizer={name!r} with options {dict(options)!r} is "
+                "invalid for the built-in MLP; allowed: 'SGD' without options "
+                "(a torch network, learning.network or network=, trains with any "
+                "torch.optim optimizer)"
+            )
+
+    def torch_module(self):
+        """The MLP's torch twin, ``nn.Sequential`` of Linear and ReLU layers
+        then Linear and Tanh, float64: its flat parameters are this
+        network's ``params`` (``TorchFeatureMap(network.torch_module(), n)``
+        gives the same φ)."""
+        from torch import nn
+
+        layers = []
+        for i, (rows, cols) in enumerate(self._layers):
+            last = i == len(self._layers) - 1
+            layers += [nn.Linear(cols, rows), nn.Tanh() if last else nn.ReLU()]
+        return nn.Sequential(*layers).double()
+
+    def signature(self) -> str:
+        sizes = [rows for rows, _ in self._layers]
+        return f"FeatureNetwork(n={self.num_states}, hidden_sizes={sizes})"
+
+    def state_dict(self, params) -> dict:
+        """The arrays of :meth:`torch_module`'s state_dict at ``params``."""
+        arrays = {}
+        for i, (W, b) in enumerate(self.layers(np.asarray(params, dtype=float))):
+            arrays[f"{2 * i}.weight"], arrays[f"{2 * i}.bias"] = W.copy(), b.copy()
+        return arrays
+
+    def parameters_from_state_dict(self, arrays, source) -> np.ndarray:
+        expected = self.state_dict(np.zeros(self.num_parameters))
+        shapes = {name: np.shape(value) for name, value in arrays.items()}
+        if shapes != {name: value.shape for name, value in expected.items()}:
+            raise ValueError(
+                f"{source}: its network has the tensors {shapes}; this "
+                f"controller's network is {self.signature()}"
+            )
+        return np.concatenate(
+            [
+                np.ravel(arrays[f"{2 * i}.{kind}"])
+                for i in range(len(self._layers))
+                for kind in ("weight", "bias")
+            ]
+        )

@@ -1,10 +1,12 @@
 """Supervised training of the hidden layers with the output layer frozen.
 
-The loss and its gradient are written out in numpy: a round (200 SGD steps
-on the paper's 5-8-12-4 network) then takes ≈ 30 ms, inside the 50 ms window
-of a one-sample transfer delay, where torch's autograd, at ≈ 0.8 ms of
-per-operation overhead a step, took ≈ 160 ms. The tests hold the gradient
-equal to torch autograd's on :meth:`FeatureNetwork.features_torch`.
+The built-in MLP's loss and gradient are written out in numpy: a round (200
+SGD steps on the paper's 5-8-12-4 network) then takes ≈ 30 ms, inside the 50
+ms window of a one-sample transfer delay, where torch's autograd pays its
+per-operation overhead every step (``make bench`` times both). The tests
+hold this gradient equal to autograd's on the MLP's torch twin. Any other
+network trains by autograd
+(:class:`~drake_deepmpc.learning.torch_feature_map.TorchFeatureMap`).
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ def loss_and_gradient(network, params, K, states, labels, output_gradient=False)
     """L = mean over the points of ||Kᵀ φ(x) − label||² and dL/dparams.
 
     Args:
-        network: The :class:`FeatureNetwork`.
+        network: The built-in MLP, a :class:`FeatureNetwork`.
         params: Hidden-layer parameters (flat).
         K: The frozen output layer, (n_2+1, m).
         states: Inputs x, (p, n).
@@ -61,103 +63,61 @@ def feature_loss(network, params, K, states, labels):
     return loss_and_gradient(network, params, K, states, labels)[0]
 
 
-def train_hidden_layers(
-    network, params, K, states, labels, *, iterations, batch_size, learning_rate, seed
-):
-    """SGD on the hidden-layer parameters of the second network (Algorithm 3, T_k).
-
-    The output layer is frozen at K = K_{T_k}; each iteration draws a
-    minibatch of the buffer with ``numpy.random.default_rng(seed)`` and takes
-    one plain SGD step on mean ||Kᵀ φ(x) − label||².
-
-    Args:
-        network: The :class:`FeatureNetwork`.
-        params: Starting hidden-layer parameters (the trainer's own, which
-            persist between trainings).
-        K: Frozen output layer, (n_2+1, m).
-        states: Buffer inputs x, (p, n).
-        labels: Buffer labels Kᵀφ(x) = −u^a, (p, m).
-        iterations, batch_size, learning_rate: SGD settings.
-        seed: Minibatch RNG seed (a sequence of ints works too).
+def train_hidden_layers(network, params, K, states, labels, settings):
+    """SGD on the hidden-layer parameters of the built-in MLP (Algorithm 3,
+    T_k): the output layer frozen at K = K_{T_k}, one plain SGD step on mean
+    ||Kᵀ φ(x) − label||² per minibatch of ``settings``
+    (:class:`~drake_deepmpc.learning.feature_map.TrainingSettings`).
 
     Returns:
         The trained parameters as a new float64 array.
     """
-    rng = np.random.default_rng(seed)
     weights = np.array(params, dtype=float)
     states, labels = np.asarray(states, float), np.asarray(labels, float)
     K = np.asarray(K, dtype=float)
-    count = states.shape[0]
-    if count == 0:
-        return weights
-    size = min(batch_size, count)
-    for _ in range(iterations):
-        batch = rng.choice(count, size=size, replace=False)
+    for batch in settings.minibatches(states.shape[0]):
         _, gradient = loss_and_gradient(
             network, weights, K, states[batch], labels[batch]
         )
-        weights -= learning_rate * gradient
+        weights -= settings.learning_rate * gradient
     return weights
 
 
-def train_jointly(
-    network,
-    params,
-    K,
-    states,
-    labels,
-    project,
-    *,
-    iterations,
-    batch_size,
-    learning_rate,
-    seed,
-):
-    """SGD on the hidden layers and the output layer together
-    (``learning.training_target: joint``).
-
-    The same minibatches and loss as :func:`train_hidden_layers`, but K
-    starts at K_{T_k} and moves too, and is projected onto the output
-    layer's set (``project``, e.g. :meth:`Projection.project`) after every
-    step, so that the K handed to the main loop keeps ||u^a||_inf within the
-    projection's bound.
+def train_jointly(network, params, K, states, labels, settings, project):
+    """SGD on the built-in MLP's hidden layers and the output layer together
+    (``learning.training_target: joint``): the minibatches and loss of
+    :func:`train_hidden_layers`, but K starts at K_{T_k}, moves too, and is
+    projected onto the output layer's set (``project``, e.g.
+    :meth:`Projection.project`) after every step, so that the K handed to
+    the main loop keeps ||u^a||_inf within the projection's bound.
 
     Returns:
         (params, K): new float64 arrays.
     """
-    rng = np.random.default_rng(seed)
     weights = np.array(params, dtype=float)
     K = np.array(K, dtype=float)
     states, labels = np.asarray(states, float), np.asarray(labels, float)
-    count = states.shape[0]
-    if count == 0:
-        return weights, K
-    size = min(batch_size, count)
-    for _ in range(iterations):
-        batch = rng.choice(count, size=size, replace=False)
+    rate = settings.learning_rate
+    for batch in settings.minibatches(states.shape[0]):
         _, gradient, K_gradient = loss_and_gradient(
             network, weights, K, states[batch], labels[batch], output_gradient=True
         )
-        weights -= learning_rate * gradient
-        K = project(K - learning_rate * K_gradient)[0]
+        weights -= rate * gradient
+        K = project(K - rate * K_gradient)[0]
     return weights, K
 
 
 def training_round(network, params, K, states, labels, settings, projection=None):
     """One round of Algorithm 3's second network, a pure function of
-    picklable arguments (a worker process runs it as it is): SGD on the
-    hidden layers with K frozen (:func:`train_hidden_layers`) or, given the
-    output layer's ``projection`` (``training_target: joint``), on both
-    (:func:`train_jointly`; the result is the parameters followed by K row
-    by row). ``settings`` are the SGD's keyword arguments. A round that
-    raises returns NaN, which the trainer rejects."""
+    picklable arguments (a worker process runs it as it is): the feature
+    map's :meth:`~drake_deepmpc.learning.feature_map.FeatureMap.train` with
+    K frozen or, given the output layer's ``projection`` (``training_target:
+    joint``), trained too (the result is then the parameters followed by K
+    row by row). A round that raises returns NaN, which the trainer rejects."""
     try:
-        if projection is None:
-            return train_hidden_layers(network, params, K, states, labels, **settings)
-        params, K = train_jointly(
-            network, params, K, states, labels, projection.project, **settings
-        )
-        return np.concatenate([params, K.ravel()])
+        project = None if projection is None else projection.project
+        params, K = network.train(params, K, states, labels, settings, project)
+        return params if projection is None else np.concatenate([params, K.ravel()])
     except (RuntimeError, ValueError, FloatingPointError):
         size = np.size(params) + (0 if projection is None else np.size(K))
         return np.full(size, np.nan)
@@ -169,6 +129,7 @@ def timed_training_round(*args):
     return training_round(*args), time.perf_counter() - start
 
 
-def worker_ready():
-    """What a new training process runs first: importing this module."""
-    return True
+def worker_ready(network=None):
+    """What a new training process runs first (importing this module), and
+    what shows that a feature map reaches it: its parameter count."""
+    return True if network is None else network.num_parameters

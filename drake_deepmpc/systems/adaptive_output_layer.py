@@ -18,10 +18,17 @@ from drake_deepmpc.systems.state_input import eval_state
 
 #: The ``learning_diagnostics`` output port: ``projection_active`` (eq. 15
 #: scaled a column of K̄_t), ``compute_time_ms``, ``feature_version`` (j of
-#: the features φ_j in use) and ``state_fault`` (x_t was not finite).
+#: the features φ_j in use), ``state_fault`` (x_t was not finite) and
+#: ``clipped`` (a feature beyond ±1 took u^a_t past the projection's bound).
 LearningDiagnostics = namedview(
     "LearningDiagnostics",
-    ["projection_active", "compute_time_ms", "feature_version", "state_fault"],
+    [
+        "projection_active",
+        "compute_time_ms",
+        "feature_version",
+        "state_fault",
+        "clipped",
+    ],
 )
 
 # The memory groups of (x_{t−1}, u^m_{t−1}, φ_j(x_{t−1})).
@@ -34,7 +41,7 @@ class HiddenParameters:
     them on its ``hidden_parameters`` port."""
 
     version: int  # j
-    params: np.ndarray  # flat, as FeatureNetwork.features takes them
+    params: np.ndarray  # flat, as the feature map takes them
     # learning.training_target "joint": K trained with φ_j (flat, inside the
     # output layer's set), which the main loop takes at t_j; None otherwise.
     output_layer: np.ndarray | None = None
@@ -53,6 +60,7 @@ class LearningStep:
     apparent_disturbance: np.ndarray  # ũ_{t−1} (zeros at t = 0)
     compute_time: float  # [s]
     state_fault: bool = False  # x_t was not finite: u^a_t = 0, K kept
+    clipped: bool = False  # −K_tᵀφ_j(x_t) exceeded the projection's bound
     # (x_{t−1}, ĥ(x_{t−1}) = ũ_{t−1} − u^a_{t−1}): the disturbance the last
     # sample met, where the update law could compute it; None otherwise.
     disturbance_sample: tuple | None = None
@@ -70,6 +78,7 @@ class LearningStep:
         view.compute_time_ms = 1e3 * self.compute_time
         view.feature_version = float(self.feature_version)
         view.state_fault = float(self.state_fault)
+        view.clipped = float(self.clipped)
         return view[:]
 
 
@@ -115,14 +124,17 @@ class AdaptiveOutputLayer(SampledSystem):
     takes one step of eq. (14) with θ = 1 on φ_{j+1}(x_t) toward the output
     the old features gave, K_tᵀ φ_j(x_t), and is projected: u^a_t does not
     jump at t_j while the projection does not bind. Then
-    u^a_t = −K_tᵀ φ_j(x_t).
+    u^a_t = −K_tᵀ φ_j(x_t), clipped at the bound the projection guarantees
+    for features in [−1, 1] (it binds only for a network whose features
+    exceed them, and sets ``clipped``).
 
     ``learning_control`` is direct feedthrough of ``state`` (no extra sample
     of delay); ``mpc_control`` (u^m_t) is only stored for the next sample, so
     it has no feedthrough and closes no algebraic loop with the MPC.
     ``output_layer`` is K_t flattened row by row (row k: the weights of
     feature φ_k); ``learning_diagnostics`` is a :data:`LearningDiagnostics`
-    [projection_active, compute_time_ms, feature_version, state_fault];
+    [projection_active, compute_time_ms, feature_version, state_fault,
+    clipped];
     ``apparent_disturbance`` is ũ_{t−1}; ``previous_state`` and
     ``disturbance_estimate`` are x_{t−1} and ĥ(x_{t−1}) = ũ_{t−1} − u^a_{t−1}
     (on eq. (1), h(x_{t−1}) itself), the labelled pair the replay buffer
@@ -133,7 +145,8 @@ class AdaptiveOutputLayer(SampledSystem):
     Args:
         model: The :class:`ControlAffineModel` (f̄, g^†).
         config: A :class:`ControllerConfig` (``learning`` and u^a_max).
-        network: The :class:`~drake_deepmpc.learning.FeatureNetwork`.
+        network: The feature map φ, a
+            :class:`~drake_deepmpc.learning.feature_map.FeatureMap`.
         initial_parameters: The hidden-layer parameters of φ_0.
     """
 
@@ -248,8 +261,11 @@ class AdaptiveOutputLayer(SampledSystem):
                     0
                 ]
         phi = self.network.features(params, x)
+        ua = -K.T @ phi
+        bound = self.projection.learning_control_bound
+        clipped = bool(np.any(np.abs(ua) > bound))
         return LearningStep(
-            -K.T @ phi,
+            np.clip(ua, -bound, bound) if clipped else ua,
             K,
             params,
             version,
@@ -258,6 +274,7 @@ class AdaptiveOutputLayer(SampledSystem):
             utilde,
             time.perf_counter() - start,
             disturbance_sample=sample,
+            clipped=clipped,
         )
 
     def calc_step(self, context, memory):

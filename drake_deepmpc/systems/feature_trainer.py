@@ -17,6 +17,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from drake_deepmpc.learning.adaptation import make_projection
+from drake_deepmpc.learning.feature_map import TrainingSettings
 from drake_deepmpc.learning.training import (
     timed_training_round,
     training_round,
@@ -60,6 +61,20 @@ def _started_training_process():
             "`if __name__ == \"__main__\":`, or use training_worker 'thread'"
         ) from None
     return pool
+
+
+def _check_reaches_worker(pool, network):
+    try:
+        pool.submit(worker_ready, network).result()
+    except BrokenProcessPool:
+        raise
+    except Exception as error:
+        raise ValueError(
+            f"network does not reach the training worker process ({error!r}); "
+            "expected, with learning.training_worker 'process', a feature map "
+            "that pickles: a module whose class is defined in an importable "
+            "file (not in a notebook or __main__), or training_worker 'thread'"
+        ) from None
 
 
 def _restarted_training_process(broken) -> ProcessPoolExecutor:
@@ -183,8 +198,9 @@ class FeatureTrainer(LeafSystem):
         - training_diagnostics
 
     At T_k = k·``training_period`` (k >= 1) it trains its own copy of the
-    hidden layers by SGD (:func:`train_hidden_layers`; minibatches from the
-    seed (``learning.seed``, k)) on the buffer's pairs (``replay_buffer``, an
+    hidden layers (the feature map's ``train``: the built-in MLP's SGD, or
+    autograd and ``learning.optimizer`` for a torch network; minibatches from
+    the seed (``learning.seed``, k)) on the buffer's pairs (``replay_buffer``, an
     abstract :class:`~drake_deepmpc.systems.replay_buffer.BufferContents`)
     with the output layer frozen at K_{T_k} (``output_layer``). The result is
     offered on ``hidden_parameters`` (an abstract
@@ -195,22 +211,24 @@ class FeatureTrainer(LeafSystem):
     or with ``learning.training_worker: process`` in a worker process (no
     round then shares the interpreter's lock with the loop; one that dies
     is rejected; the process runs
-    :func:`~drake_deepmpc.learning.training.training_round`, not an
-    override of :meth:`train`); the result is the same. A round whose parameters are not
+    :func:`~drake_deepmpc.learning.training.training_round` on a pickled
+    copy of the feature map, not an override of :meth:`train`); the result
+    is the same. A round whose parameters are not
     finite or exceed ``learning.max_parameter_magnitude`` is rejected: the
     previous features stay. With ``learning.training_target: joint`` a
-    round trains K too
-    (:func:`~drake_deepmpc.learning.training.train_jointly`, from K_{T_k},
-    projected onto the output layer's set every step) and the offer carries
-    it (``HiddenParameters.output_layer``); the round's result is then the
-    parameters followed by K row by row. ``training_diagnostics`` is a
-    :data:`TrainingDiagnostics` [released, rejected]. The outputs depend
+    round trains K too (from K_{T_k}, projected onto the output layer's set
+    every step) and the offer carries it (``HiddenParameters.output_layer``);
+    the round's result is then the parameters followed by K row by row.
+    ``training_diagnostics`` is a :data:`TrainingDiagnostics` [released,
+    rejected, round_ms_max, overruns]. The outputs depend
     only on the trainer's state and the time: no feedthrough.
 
     Args:
         model: The :class:`ControlAffineModel` (Ts, n, m).
         config: A :class:`ControllerConfig` (``learning`` section).
-        network: The :class:`~drake_deepmpc.learning.FeatureNetwork`.
+        network: The feature map φ, a
+            :class:`~drake_deepmpc.learning.feature_map.FeatureMap` (with
+            ``training_worker: process``, one that pickles).
         initial_parameters: The parameters of φ_0, shared with the main loop.
     """
 
@@ -232,7 +250,9 @@ class FeatureTrainer(LeafSystem):
         # in the shared worker process (see :func:`training_process`).
         self._threads, self._in_process = None, False
         if learning.background_training and learning.training_worker == "process":
-            training_process()  # spawned and ready before the first sample
+            # Spawned and ready before the first sample, and the feature map
+            # shown to reach it.
+            _check_reaches_worker(training_process(), network)
             self._in_process = True
         elif learning.background_training:
             self._threads = ThreadPoolExecutor(
@@ -287,12 +307,14 @@ class FeatureTrainer(LeafSystem):
 
     def _round_arguments(self, params, K, states, labels, round_index):
         """:func:`~drake_deepmpc.learning.training.training_round`'s arguments."""
-        settings = {
-            "iterations": self.learning.sgd_iterations,
-            "batch_size": self.learning.batch_size,
-            "learning_rate": self.learning.sgd_learning_rate,
-            "seed": (self.learning.seed, round_index),
-        }
+        settings = TrainingSettings(
+            self.learning.sgd_iterations,
+            self.learning.batch_size,
+            self.learning.sgd_learning_rate,
+            (self.learning.seed, round_index),
+            self.learning.optimizer,
+            dict(self.learning.optimizer_options),
+        )
         joint = self.learning.training_target == "joint"
         projection = self.projection if joint else None
         return (self.network, params, K, states, labels, settings, projection)

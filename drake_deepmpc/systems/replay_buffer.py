@@ -13,7 +13,6 @@ from drake_deepmpc.learning.experience_selection import (
     is_novel,
     rank_margin,
 )
-from drake_deepmpc.learning.features import FeatureNetwork
 from drake_deepmpc.numerics import all_finite
 from drake_deepmpc.systems.adaptive_output_layer import HiddenParameters
 from drake_deepmpc.systems.sampled_system import SampledSystem
@@ -121,18 +120,19 @@ class ReplayBuffer(SampledSystem):
     Args:
         model: The :class:`ControlAffineModel` (for n and m).
         config: A :class:`ControllerConfig` (``learning.buffer_capacity``,
-            ``learning.novelty_threshold``, ``learning.selection``,
-            ``learning.hidden_sizes`` for φ).
+            ``learning.novelty_threshold``, ``learning.selection``).
+        network: The feature map φ the layer uses, a
+            :class:`~drake_deepmpc.learning.feature_map.FeatureMap`.
     """
 
-    def __init__(self, model, config):
+    def __init__(self, model, config, network):
         super().__init__(model.time_step)
         self._n, self._m = n, m = model.num_states, model.num_inputs
         learning = config.learning
         self.capacity = learning.buffer_capacity
         self.threshold = learning.novelty_threshold
         self.selection = learning.selection
-        self.network = FeatureNetwork(n, learning.hidden_sizes)
+        self.network = network
         self.declare_memory(count=1, has_last=1, last=n, slots=self.capacity * (n + m))
         if learning.labels == "disturbance":
             self._state_port = self.DeclareVectorInputPort("previous_state", n)

@@ -1,0 +1,147 @@
+"""The feature map φ of Deep MPC: what the output layer, the replay buffer and
+the trainer need of a network, and the one place a network is made.
+
+A feature map holds no weights that change: its hidden-layer parameters are
+a flat float64 vector that lives in the Contexts (the layer's memory, the
+trainer's state, the buffer's input), and every method takes them as an
+argument. Two implementations: the built-in MLP
+(:class:`~drake_deepmpc.learning.features.FeatureNetwork`, numpy, the
+default) and :class:`~drake_deepmpc.learning.torch_feature_map.TorchFeatureMap`
+for any ``torch.nn.Module``. Nothing outside ``learning/`` knows a network's
+layout.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+
+@dataclass
+class TrainingSettings:
+    """One training round's settings (``learning.sgd_*``, ``learning.optimizer``)."""
+
+    iterations: int
+    batch_size: int
+    learning_rate: float
+    seed: object  # the minibatch RNG's seed (an int or a sequence of ints)
+    optimizer: str = "SGD"
+    optimizer_options: dict = field(default_factory=dict)
+
+    def minibatches(self, count):
+        """The row indices of each iteration's minibatch of ``count`` points,
+        drawn without replacement from ``numpy.random.default_rng(seed)``
+        (the same for every feature map)."""
+        if count == 0:
+            return
+        rng = np.random.default_rng(self.seed)
+        size = min(self.batch_size, count)
+        for _ in range(self.iterations):
+            yield rng.choice(count, size=size, replace=False)
+
+
+class FeatureMap(Protocol):
+    """φ_j: R^n → R^p, φ[0] = 1, of hidden-layer parameters ``params``.
+
+    The output layer bounds u^a (eqs. (15)–(16), or the ℓ1 projection) on
+    the assumption |φ_k| <= 1: end the network in tanh, sin or cos. The
+    layer clips u^a at the projection's bound should a feature exceed it.
+    """
+
+    num_states: int  # n
+    num_features: int  # p = n_2 + 1, the constant 1 included
+    num_parameters: int  # the size of ``params``
+
+    def initial_parameters(self, seed: int) -> np.ndarray:
+        """The parameters of φ_0."""
+
+    def features(self, params, x) -> np.ndarray:
+        """φ(x) for one state: a (p,) array with φ[0] = 1."""
+
+    def features_rows(self, params, X) -> np.ndarray:
+        """φ for each row of a (K, n) X: a (K, p) array."""
+
+    def train(self, params, K, states, labels, settings, project=None):
+        """One training round: minimize the mean of ||Kᵀφ(x) − label||² over
+        ``settings.minibatches``; K frozen, or with ``project`` (the output
+        layer's projection, K → K) trained too and projected every step.
+
+        Returns:
+            (params, K): new float64 arrays.
+        """
+
+    def check_optimizer(self, name, options):
+        """ValueError naming ``learning.optimizer`` unless it can train this map."""
+
+    def signature(self) -> str:
+        """The architecture, as a checkpoint records it."""
+
+    def state_dict(self, params) -> dict:
+        """Named arrays of the network at ``params`` (a torch state_dict's
+        names), as a checkpoint stores them."""
+
+    def parameters_from_state_dict(self, arrays, source) -> np.ndarray:
+        """``params`` of a :meth:`state_dict`; ValueError naming ``source``
+        if the arrays are not this network's."""
+
+
+def load_factory(path):
+    """The callable at ``path``, "package.module:name"."""
+    module_name, _, name = path.partition(":")
+    try:
+        factory = getattr(importlib.import_module(module_name), name)
+    except (ImportError, AttributeError, ValueError) as error:
+        raise ValueError(
+            f"learning.network={path!r} is invalid ({error}); allowed: "
+            "'package.module:factory', a function of num_states returning a "
+            "torch.nn.Module"
+        ) from None
+    if not callable(factory):
+        raise ValueError(f"learning.network={path!r} is not callable")
+    return factory
+
+
+def make_feature_map(learning, num_states, network=None) -> FeatureMap:
+    """The feature map of a controller: ``network`` (a :class:`FeatureMap`
+    or a ``torch.nn.Module``), else the module ``learning.network``'s factory
+    makes (called with torch's RNG seeded by ``learning.seed``), else the
+    built-in MLP of ``learning.hidden_sizes``; checked against n and
+    ``learning.optimizer``.
+
+    Raises:
+        ValueError: naming ``network`` (or the field) if it does not fit.
+    """
+    from drake_deepmpc.learning.features import FeatureNetwork
+
+    if network is not None and learning.network:
+        raise ValueError(
+            f"network is given twice: as an argument and as "
+            f"learning.network={learning.network!r}; allowed: one of them"
+        )
+    if network is None and learning.network:
+        network = _module_from_factory(learning, num_states)
+    if network is None:
+        network = FeatureNetwork(num_states, learning.hidden_sizes)
+    elif not hasattr(network, "features_rows"):
+        from drake_deepmpc.learning.torch_feature_map import TorchFeatureMap
+
+        network = TorchFeatureMap(network, num_states)
+    if network.num_states != num_states:
+        raise ValueError(
+            f"network takes states of size {network.num_states}; allowed: the "
+            f"model's n = {num_states}"
+        )
+    network.check_optimizer(learning.optimizer, learning.optimizer_options)
+    return network
+
+
+def _module_from_factory(learning, num_states):
+    import torch
+
+    factory = load_factory(learning.network)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(learning.seed)
+        return factory(num_states)

@@ -128,6 +128,16 @@ def _skid_steer_loop(robot):
     return build_closed_loop(robot, controller), [robot.initial_state, shifted], 18
 
 
+def _torch_network_loop(robot):
+    from own_networks import residual_softsign
+
+    controller = build_deep_mpc_controller(
+        robot, _config(), name="deep", network=residual_softsign(5)
+    )
+    shifted = robot.initial_state + [0.05, 0.05, -0.05, 0, 0.1]
+    return build_closed_loop(robot, controller), [robot.initial_state, shifted], 18
+
+
 def _pendulum_config(config):
     return replace(config, learning=replace(LEARNING, projection="l1"))
 
@@ -150,15 +160,21 @@ def _system_pendulum_loop(robot):
 
 @pytest.mark.parametrize(
     "make_loop",
-    [_skid_steer_loop, _multibody_pendulum_loop, _system_pendulum_loop],
-    ids=["skid-steer", "multibody-plant-model", "system-model"],
+    [
+        _skid_steer_loop,
+        _torch_network_loop,
+        _multibody_pendulum_loop,
+        _system_pendulum_loop,
+    ],
+    ids=["skid-steer", "torch-network", "multibody-plant-model", "system-model"],
 )
 def test_two_contexts_in_two_threads_equal_the_serial_runs(
     robot, make_loop, switch_often
 ):
-    """Every solver program and every model's evaluation scratch is per
-    context: two contexts of one diagram simulated at once from two threads
-    give the serial results bit for bit."""
+    """Every solver program, every model's evaluation scratch and a torch
+    network's module is per context (per thread): two contexts of one
+    diagram simulated at once from two threads give the serial results bit
+    for bit."""
     loop, starts, steps = make_loop(robot)
 
     def context_from(x0):

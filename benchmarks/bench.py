@@ -27,6 +27,9 @@ from drake_deepmpc.experiments.config import load_config, make_skid_steer
 from drake_deepmpc.experiments.paper import run_experiment
 from drake_deepmpc.experiments.plain_loop import run_plain_loop
 from drake_deepmpc.experiments.soak import run_soak
+from drake_deepmpc.learning.feature_map import TrainingSettings
+from drake_deepmpc.learning.features import FeatureNetwork
+from drake_deepmpc.learning.torch_feature_map import TorchFeatureMap
 from drake_deepmpc.models.skid_steer import SkidSteerRobot
 from drake_deepmpc.optimization.backends import Qp, Snopt, Sqp
 from drake_deepmpc.systems.reference_governor import (
@@ -348,6 +351,59 @@ def soak(samples):
     return run_soak(make_skid_steer(config.model), controller, samples)
 
 
+def feature_map_costs(steps, rounds=ROUNDS, training_rounds=20):
+    """11: the built-in MLP against its torch twin of the same size and
+    weights (a TorchFeatureMap): u^a's per-sample cost (the adaptive layer's
+    step in the plain loop, real-time mode), a training round (the paper's
+    200 SGD steps of 16 on a full buffer of 40), alternated; and how far
+    the two loops' u_t lie apart."""
+    config = _config(Qp("daqp"))
+    controller = config.controller
+    model = make_skid_steer(config.model)
+    learning = controller.learning
+    builtin = FeatureNetwork(model.num_states, learning.hidden_sizes)
+    params = builtin.initial_parameters(learning.seed)
+    maps = {
+        "built-in MLP (numpy)": builtin,
+        "torch MLP (TorchFeatureMap)": TorchFeatureMap(
+            builtin.torch_module(params), model.num_states
+        ),
+    }
+    rng = np.random.default_rng(0)
+    lower, upper = np.asarray(model.state_lower), np.asarray(model.state_upper)
+    states = rng.uniform(lower, upper, size=(learning.buffer_capacity, lower.size))
+    labels = rng.normal(size=(learning.buffer_capacity, model.num_inputs))
+    K = rng.normal(scale=0.2, size=(builtin.num_features, model.num_inputs))
+    samples = {label: [] for label in maps}
+    round_times = {label: [] for label in maps}
+    controls = {}
+    for k in range(max(rounds, training_rounds)):
+        for label, network in maps.items():
+            if k < rounds:
+                result = run_plain_loop(model, controller, steps, network=network)
+                samples[label].append(result.times["adaptation"])
+                controls[label] = result.controls
+            if k < training_rounds:
+                settings = TrainingSettings(
+                    learning.sgd_iterations,
+                    learning.batch_size,
+                    learning.sgd_learning_rate,
+                    (learning.seed, k),
+                )
+                start = time.perf_counter()
+                network.train(params, K, states, labels, settings)
+                round_times[label].append(time.perf_counter() - start)
+    first, second = controls.values()
+    return (
+        {
+            label: (_pooled(samples[label]), _pooled([round_times[label]]))
+            for label in maps
+        },
+        float(np.max(np.abs(first - second))),
+        1e3 * learning.transfer_delay * model.time_step,
+    )
+
+
 def machine():
     cpu = "unknown CPU"
     try:
@@ -527,11 +583,40 @@ def report(steps, scaling_steps, soak_samples):
         f"{soaked.wall_time:.0f} s. Logs are streamed (cleared every 1,000 samples).",
         "",
     ]
+    lines += feature_map_section(steps)
     lines += targets(
         rows, table, horizons, walls, ours, deep_ratios, deadlines, ratios, startup,
         soak_figures,
     )  # fmt: skip
     return "\n".join(lines)
+
+
+def feature_map_section(steps):
+    costs, distance, window = feature_map_costs(steps)
+    lines = [
+        f"## 11. Feature maps: the built-in MLP against a torch MLP of the same size and weights (5-8-12-4), {steps} samples, {ROUNDS} rounds",
+        "",
+        "u^a per sample: the adaptive layer's step (φ, eq. 14, the projection) in the "
+        "plain loop, real-time mode. Training round: 200 SGD steps of 16 on a full "
+        f"buffer of 40 (the paper's), 20 rounds; its window is transfer_delay·Ts = {window:.0f} ms.",
+        "",
+        "| feature map | u^a p50 [ms] | p99 | max | round p50 [ms] | p99 | max | rounds inside the window |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
+    ]
+    for label, ((a50, a99, amax), (r50, r99, rmax)) in costs.items():
+        lines.append(
+            f"| {label} | {a50:.3f} | {a99:.3f} | {amax:.3f} | {r50:.1f} | {r99:.1f} "
+            f"| {rmax:.1f} | {'all' if rmax <= window else 'not all'} |"
+        )
+    builtin, torchs = costs.values()
+    lines += [
+        "",
+        f"- Ratios torch / built-in: u^a p50 {torchs[0][0] / builtin[0][0]:.1f}x, "
+        f"round p50 {torchs[1][0] / builtin[1][0]:.1f}x.",
+        f"- The two loops' u_t (training handed over every 20 samples): max |Δu| {distance:.1e}.",
+        "",
+    ]
+    return lines
 
 
 def targets(

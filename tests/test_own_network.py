@@ -157,3 +157,16 @@ def test_run_and_sweep_take_a_network_by_its_factory(tmp_path, capsys):
     sweep = ["sweep", config, *common, "--ua-values", "0.6", "--seeds", "1"]
     assert main([*sweep, "--jobs", "1", "--out", str(tmp_path / "c")]) == 0
     assert "0.600" in capsys.readouterr().out
+
+
+def test_the_builtin_mlp_and_its_torch_twin_give_the_same_u(robot):
+    """The same architecture and weights in closed loop, with two training
+    rounds handed over: u to 1e-10."""
+    from drake_deepmpc.learning.features import FeatureNetwork
+
+    builtin = FeatureNetwork(5, LEARNING.hidden_sizes)
+    twin = builtin.torch_module(builtin.initial_parameters(LEARNING.seed))
+    _, ours = _run(robot, None)
+    _, torchs = _run(robot, twin)
+    np.testing.assert_allclose(torchs["control"], ours["control"], rtol=0, atol=1e-10)
+    assert np.max(np.abs(ours["learning_control"][-1])) > 0.1

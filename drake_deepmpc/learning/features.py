@@ -136,18 +136,25 @@ class FeatureNetwork:
                 "torch.optim optimizer)"
             )
 
-    def torch_module(self):
+    def torch_module(self, params=None):
         """The MLP's torch twin, ``nn.Sequential`` of Linear and ReLU layers
-        then Linear and Tanh, float64: its flat parameters are this
-        network's ``params`` (``TorchFeatureMap(network.torch_module(), n)``
-        gives the same φ)."""
+        then Linear and Tanh, float64, with ``params`` as its weights (None:
+        torch's own initialization): its flat parameters are this network's
+        (``TorchFeatureMap(network.torch_module(params), n)`` gives the same
+        φ)."""
+        import torch
         from torch import nn
 
         layers = []
         for i, (rows, cols) in enumerate(self._layers):
             last = i == len(self._layers) - 1
             layers += [nn.Linear(cols, rows), nn.Tanh() if last else nn.ReLU()]
-        return nn.Sequential(*layers).double()
+        module = nn.Sequential(*layers).double()
+        if params is not None:
+            torch.nn.utils.vector_to_parameters(
+                torch.tensor(params, dtype=torch.float64), module.parameters()
+            )
+        return module
 
     def signature(self) -> str:
         sizes = [rows for rows, _ in self._layers]

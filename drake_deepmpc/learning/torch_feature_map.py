@@ -129,24 +129,33 @@ class TorchFeatureMap:
         """The round of :meth:`FeatureMap.train
         <drake_deepmpc.learning.feature_map.FeatureMap.train>` with torch's
         autograd and ``torch.optim.<settings.optimizer>`` (default SGD: the
-        paper's plain step) on the flat parameters (and K)."""
-        flat = torch.tensor(params, dtype=torch.float64, requires_grad=True)
+        paper's plain step).
+
+        The round trains this thread's copy of the module in place, not
+        through ``functional_call``, whose re-parametrization every step
+        costs more than the step; evaluation always passes every parameter,
+        so what the copy holds afterwards changes no φ."""
+        module = self._thread_module()
+        weights = list(module.parameters())
+        torch.nn.utils.vector_to_parameters(
+            torch.tensor(params, dtype=torch.float64), weights
+        )
         output = torch.tensor(K, dtype=torch.float64, requires_grad=project is not None)
         X, Y = torch.tensor(states, dtype=torch.float64), torch.tensor(labels)
-        variables = [flat, output] if project is not None else [flat]
+        variables = [*weights, output] if project is not None else weights
         optimizer = getattr(torch.optim, settings.optimizer)(
             variables, lr=settings.learning_rate, **settings.optimizer_options
         )
         for batch in settings.minibatches(X.shape[0]):
             optimizer.zero_grad()
-            hidden = self._call(flat, X[batch])
-            error = output[0] + hidden @ output[1:] - Y[batch]
+            error = output[0] + module(X[batch]) @ output[1:] - Y[batch]
             (torch.sum(error**2) / len(batch)).backward()
             optimizer.step()
             if project is not None:
                 with torch.no_grad():
                     output.copy_(torch.from_numpy(project(output.detach().numpy())[0]))
-        return flat.detach().numpy().copy(), output.detach().numpy().copy()
+        trained = torch.nn.utils.parameters_to_vector(weights).detach().numpy()
+        return trained.copy(), output.detach().numpy().copy()
 
     def check_optimizer(self, name, options):
         """ValueError naming ``learning.optimizer`` (or its options) unless
@@ -157,13 +166,18 @@ class TorchFeatureMap:
                 f"learning.optimizer={name!r} is invalid; allowed: the name of a "
                 "torch.optim optimizer, e.g. 'SGD' (the paper's), 'Adam'"
             )
+        weight = torch.zeros(1, requires_grad=True)
         try:
-            kind([torch.zeros(1, requires_grad=True)], lr=1.0, **dict(options))
+            optimizer = kind([weight], lr=1.0, **dict(options))
         except (TypeError, ValueError) as error:
             raise ValueError(
                 f"learning.optimizer_options={dict(options)!r} is invalid for "
                 f"torch.optim.{name} ({error})"
             ) from None
+        # torch imports its optimizers' machinery at the first step (≈ 2.5
+        # s): now, not in the first training round, which would overrun.
+        weight.sum().backward()
+        optimizer.step()
 
     def signature(self) -> str:
         kind = type(self._module)

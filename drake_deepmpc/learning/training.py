@@ -15,6 +15,8 @@ import time
 
 import numpy as np
 
+from drake_deepmpc.learning.feature_map import TrainingSettings
+
 
 def loss_and_gradient(network, params, K, states, labels, output_gradient=False):
     """L = mean over the points of ||Kᵀ φ(x) − label||² and dL/dparams.
@@ -131,5 +133,14 @@ def timed_training_round(*args):
 
 def worker_ready(network=None):
     """What a new training process runs first (importing this module), and
-    what shows that a feature map reaches it: its parameter count."""
-    return True if network is None else network.num_parameters
+    what shows that a feature map reaches it: one round of one step on it,
+    so that the first real round pays no import (torch's optimizers load
+    their machinery at the first step). Returns True."""
+    if network is not None:
+        n, p = network.num_states, network.num_features
+        settings = TrainingSettings(1, 1, 0.0, 0)
+        params = network.initial_parameters(0)
+        network.train(
+            params, np.zeros((p, 1)), np.zeros((1, n)), np.zeros((1, 1)), settings
+        )
+    return True

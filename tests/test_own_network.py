@@ -155,7 +155,7 @@ def test_run_and_sweep_take_a_network_by_its_factory(tmp_path, capsys):
     again = json.loads((tmp_path / "b" / "metrics.json").read_text())["deep"]
     assert again["tracking_rms"] != first["tracking_rms"]
     sweep = ["sweep", config, *common, "--ua-values", "0.6", "--seeds", "1"]
-    assert main([*sweep, "--jobs", "1", "--out", str(tmp_path / "c")]) == 0
+    assert main([*sweep, "--jobs", "2", "--out", str(tmp_path / "c")]) == 0
     assert "0.600" in capsys.readouterr().out
 
 

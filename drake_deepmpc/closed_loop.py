@@ -13,6 +13,7 @@ from pydrake.systems.framework import DiagramBuilder, PortDataType
 from pydrake.systems.primitives import Gain, LogVectorOutput
 from tqdm import tqdm
 
+from drake_deepmpc.world.actuator_dynamics import ActuatedPlant
 from drake_deepmpc.world.plant import ControlAffinePlant
 
 # Previews of the whole horizon that no metric or figure reads; logging them
@@ -117,10 +118,14 @@ def set_initial_state(loop: ClosedLoop, context, x0):
     """Sets the plant's x_0 in ``context`` (the loop's): the discrete state of
     a :class:`ControlAffinePlant`, the continuous state of a continuous plant
     (e.g. a :class:`~drake_deepmpc.world.multibody_robot.MultibodyRobot`,
-    whose only continuous state is [q; v])."""
+    whose only continuous state is [q; v]), the driven plant's state of an
+    :class:`~drake_deepmpc.world.actuator_dynamics.ActuatedPlant`."""
     plant_context = loop.plant.GetMyMutableContextFromRoot(context)
     if plant_context.num_continuous_states():
         plant_context.SetContinuousState(x0)
+    elif isinstance(loop.plant, ActuatedPlant):
+        # Its actuator's memory is discrete state too: x_0 is only part of it.
+        loop.plant.set_state(context, x0)
     else:
         plant_context.SetDiscreteState(x0)
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from drake_deepmpc.models.control_affine import ControlAffineModel
+from drake_deepmpc.validation import require
 
 STATE_NAMES = ["x [m]", "y [m]", "θ [rad]", "v [m/s]", "ω [rad/s]"]
 INPUT_NAMES = ["F_L [N]", "F_R [N]"]
@@ -50,6 +51,12 @@ class SkidSteerConfig:
     # (DisturbanceJumpPlant), not the robot model.
     disturbance_jump: list[float] = field(default_factory=list)  # Δ [N]
     disturbance_jump_sample: int = 50  # k_j
+    # What the actuators do to the command before the robot feels it, which
+    # the controller's model does not know (the plant's ActuatorDynamics):
+    # u_{k−d} is applied at sample k (zeros before), then lagged,
+    # v_k = a v_{k−1} + (1 − a) u_{k−d} with a = exp(−Ts/τ) (τ = 0: none).
+    input_delay: int = 0  # d [samples]
+    input_lag: float = 0.0  # τ [s]
 
     def validate(self, prefix="model."):
         """ValueError naming the field unless the robot can be built."""
@@ -80,6 +87,18 @@ class SkidSteerConfig:
                 f"{prefix}disturbance_jump_sample={self.disturbance_jump_sample!r} "
                 "is invalid; allowed: an integer >= 0"
             )
+        require(
+            isinstance(self.input_delay, int) and self.input_delay >= 0,
+            f"{prefix}input_delay",
+            self.input_delay,
+            "an integer >= 0",
+        )
+        require(
+            0 <= self.input_lag < math.inf,
+            f"{prefix}input_lag",
+            self.input_lag,
+            "[0, inf) (τ [s]; 0: no lag)",
+        )
         for name in ("state_lower", "state_upper", "initial_state"):
             value = list(getattr(self, name))
             if len(value) != len(STATE_NAMES):

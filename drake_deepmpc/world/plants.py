@@ -3,8 +3,9 @@
 import numpy as np
 
 from drake_deepmpc.models.skid_steer import SkidSteerConfig
+from drake_deepmpc.world.actuator_dynamics import ActuatedPlant, ActuatorDynamics
 from drake_deepmpc.world.multibody_robot import MultibodyRobot
-from drake_deepmpc.world.plant import DisturbanceJumpPlant
+from drake_deepmpc.world.plant import ControlAffinePlant, DisturbanceJumpPlant
 
 
 def make_plant(model_config, model):
@@ -13,12 +14,31 @@ def make_plant(model_config, model):
     Drake robot; for the skid-steer a
     :class:`~drake_deepmpc.world.plant.DisturbanceJumpPlant` if its
     ``disturbance_jump`` is set, else None (the loop then simulates eq. (1)
-    with its h)."""
+    with its h), behind
+    :class:`~drake_deepmpc.world.actuator_dynamics.ActuatorDynamics` in an
+    :class:`~drake_deepmpc.world.actuator_dynamics.ActuatedPlant` if its
+    ``input_delay`` or ``input_lag`` is set."""
     if not isinstance(model_config, SkidSteerConfig):
         return make_robot_plant(model_config, model)
-    if len(model_config.disturbance_jump):
+    plant = make_skid_steer_plant(model_config, model)
+    if not (model_config.input_delay or model_config.input_lag):
+        return plant
+    actuator = ActuatorDynamics(
+        model.time_step,
+        model.num_inputs,
+        model_config.input_delay,
+        model_config.input_lag,
+    )
+    return ActuatedPlant(plant or ControlAffinePlant(model), actuator)
+
+
+def make_skid_steer_plant(config, model):
+    """The skid-steer's plant without its actuator dynamics: a
+    :class:`~drake_deepmpc.world.plant.DisturbanceJumpPlant` if h jumps,
+    else None (eq. 1 with the model's h)."""
+    if len(config.disturbance_jump):
         return DisturbanceJumpPlant(
-            model, model_config.disturbance_jump, model_config.disturbance_jump_sample
+            model, config.disturbance_jump, config.disturbance_jump_sample
         )
     return None
 

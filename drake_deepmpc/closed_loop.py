@@ -68,6 +68,10 @@ def build_closed_loop(model, controller, plant=None, sensor=None):
         builder.Connect(measured, sensor.GetInputPort("state"))
         measured = sensor.GetOutputPort("measured_state")
     builder.Connect(measured, controller.GetInputPort("state"))
+    if controller.HasInputPort("disturbance"):  # an oracle reads the truth
+        builder.Connect(
+            plant.GetOutputPort("disturbance"), controller.GetInputPort("disturbance")
+        )
     builder.Connect(controller.GetOutputPort("control"), plant.GetInputPort("control"))
     Ts = model.time_step
     loggers = {

@@ -18,6 +18,7 @@ from pydrake.systems.primitives import (
     Adder,
     ConstantVectorSource,
     Gain,
+    Saturation,
     ZeroOrderHold,
 )
 
@@ -26,6 +27,7 @@ from drake_deepmpc.systems.adaptive_output_layer import AdaptiveOutputLayer
 from drake_deepmpc.systems.constraint_monitor import ConstraintMonitor
 from drake_deepmpc.systems.disturbance_observer import DisturbanceObserver
 from drake_deepmpc.systems.feature_trainer import FeatureTrainer
+from drake_deepmpc.systems.hybrid_learning_control import HybridLearningControl
 from drake_deepmpc.systems.reference_governor import ReferenceGovernor
 from drake_deepmpc.systems.replay_buffer import ReplayBuffer
 from drake_deepmpc.systems.tracking_mpc import TrackingMPC
@@ -317,14 +319,9 @@ class DeepMpcController(_GovernedMpc):
         self._trainer = builder.AddNamedSystem(
             "feature_trainer", FeatureTrainer(model, config, network, params0)
         )
-        self._wire(builder, model, continuous_plant)
+        self._wire(builder, model, config, continuous_plant)
         self._export_diagnostics(builder)
-        for name_ in (
-            "learning_control",
-            "output_layer",
-            "learning_diagnostics",
-            "apparent_disturbance",
-        ):
+        for name_ in ("output_layer", "learning_diagnostics", "apparent_disturbance"):
             builder.ExportOutput(self._layer.GetOutputPort(name_), name_)
         builder.ExportOutput(
             self._trainer.GetOutputPort("training_diagnostics"), "training_diagnostics"
@@ -334,24 +331,19 @@ class DeepMpcController(_GovernedMpc):
         )
         self._build(builder, name)
 
-    def _wire(self, builder, model, continuous_plant):
-        layer, buffer, trainer, mpc = (
-            self._layer,
-            self._buffer,
-            self._trainer,
-            self._mpc,
-        )
+    def _wire(self, builder, model, config, continuous_plant):
+        layer, buffer, trainer = self._layer, self._buffer, self._trainer
         builder.ConnectInput("state", layer.GetInputPort("state"))
-        ua = layer.GetOutputPort("learning_control")
-        um = mpc.GetOutputPort("mpc_control")
-        self._add_control_sum(builder, model, ua, continuous_plant)
+        ua = self._add_learning_control(builder, model, config)
+        adder = self._add_control_sum(builder, model, ua, continuous_plant)
+        self._connect_layer_input(builder, adder)
+        network_output = layer.GetOutputPort("learning_control")
         if buffer.HasInputPort("state"):  # labels: the network's output
             builder.ConnectInput("state", buffer.GetInputPort("state"))
-            builder.Connect(ua, buffer.GetInputPort("learning_control"))
+            builder.Connect(network_output, buffer.GetInputPort("learning_control"))
         else:  # labels: the measured disturbance
             for name in ("previous_state", "disturbance_estimate"):
                 builder.Connect(layer.GetOutputPort(name), buffer.GetInputPort(name))
-        builder.Connect(um, layer.GetInputPort("mpc_control"))
         builder.Connect(
             buffer.GetOutputPort("replay_buffer"), trainer.GetInputPort("replay_buffer")
         )
@@ -365,6 +357,21 @@ class DeepMpcController(_GovernedMpc):
                 trainer.GetOutputPort("hidden_parameters"),
                 system.GetInputPort("hidden_parameters"),
             )
+
+    def _add_learning_control(self, builder, model, config):
+        """The u^a_t port the MPC and the control sum read (exported as
+        ``learning_control``): the layer's."""
+        ua = self._layer.GetOutputPort("learning_control")
+        builder.ExportOutput(ua, "learning_control")
+        return ua
+
+    def _connect_layer_input(self, builder, adder):
+        """The layer's ``mpc_control``: u^m_t, the input its eq. (14)
+        subtracts with f̄."""
+        builder.Connect(
+            self._mpc.GetOutputPort("mpc_control"),
+            self._layer.GetInputPort("mpc_control"),
+        )
 
     def layer(self) -> AdaptiveOutputLayer:
         """The :class:`AdaptiveOutputLayer`."""
@@ -480,6 +487,173 @@ class ObserverMpcController(_GovernedMpc):
     )
 
 
+class HybridMpcController(DeepMpcController):
+    """Deep MPC's learned map plus a one-step observer on what the map
+    misses: u^a_t = clip(−K_tᵀφ_j(x_t) − ŵ_t, ±u^a_max).
+
+    .. pydrake_system::
+
+        name: HybridMpcController
+        input_ports:
+        - state
+        - target (optional)
+        output_ports:
+        - control
+        - constraint_diagnostics
+        - mpc_control
+        - mpc_diagnostics
+        - predicted_states
+        - state_reference
+        - input_reference
+        - governor_diagnostics
+        - learning_control
+        - map_control
+        - observer_part
+        - output_layer
+        - learning_diagnostics
+        - apparent_disturbance
+        - training_diagnostics
+        - buffer_diagnostics
+        - disturbance_estimate
+        - observer_diagnostics
+
+    The systems of :class:`DeepMpcController` and of
+    :class:`ObserverMpcController`, joined by a :class:`HybridLearningControl`:
+    the map (layer, buffer, trainer) learns h as in Deep MPC, measured
+    against u_t − u^map_t so that its update law (eq. 14) and its labels see
+    its own error whatever the observer cancels; the observer (gain
+    ``observer.gain``) estimates the map's miss h(x_{t−1}) − K_{t−1}ᵀφ(x_{t−1})
+    from the same input and adds −ŵ_t. The sum is clipped to the learning
+    authority, which also bounds the MPC's u^m_t by eq. (10).
+    ``learning_control`` is that u^a_t, ``map_control`` the map's part
+    −K_tᵀφ_j(x_t) and ``observer_part`` the observer's part after the clip;
+    ``disturbance_estimate`` is ŵ_t. A lag-one observer cancels only what
+    stays from one sample to the next; the map cancels what it has learned
+    at x_t itself, and the observer takes the rest.
+
+    Args:
+        model, config, name, reference_plan, continuous_plant, network: As
+            for :class:`DeepMpcController` (``config.observer`` too).
+    """
+
+    def _add_learning_control(self, builder, model, config):
+        self._observer = builder.AddNamedSystem(
+            "disturbance_observer", DisturbanceObserver(model, config)
+        )
+        self._hybrid = builder.AddNamedSystem(
+            "hybrid_learning_control",
+            HybridLearningControl(model.num_inputs, config.learning_authority),
+        )
+        builder.ConnectInput("state", self._observer.GetInputPort("state"))
+        builder.Connect(
+            self._layer.GetOutputPort("learning_control"),
+            self._hybrid.GetInputPort("map_control"),
+        )
+        builder.Connect(
+            self._observer.GetOutputPort("learning_control"),
+            self._hybrid.GetInputPort("observer_control"),
+        )
+        ua = self._hybrid.GetOutputPort("learning_control")
+        builder.ExportOutput(ua, "learning_control")
+        builder.ExportOutput(
+            self._layer.GetOutputPort("learning_control"), "map_control"
+        )
+        builder.ExportOutput(
+            self._hybrid.GetOutputPort("observer_part"), "observer_part"
+        )
+        for name_ in ("disturbance_estimate", "observer_diagnostics"):
+            builder.ExportOutput(self._observer.GetOutputPort(name_), name_)
+        return ua
+
+    def _connect_layer_input(self, builder, adder):
+        builder.Connect(adder.get_output_port(), self._hybrid.GetInputPort("control"))
+        residual = self._hybrid.GetOutputPort("residual_control")
+        builder.Connect(residual, self._layer.GetInputPort("mpc_control"))
+        builder.Connect(residual, self._observer.GetInputPort("control"))
+
+    def observer(self) -> DisturbanceObserver:
+        """The :class:`DisturbanceObserver` (of the map's miss)."""
+        return self._observer
+
+    def hybrid(self) -> HybridLearningControl:
+        """The :class:`HybridLearningControl` that sums the two parts."""
+        return self._hybrid
+
+    get_output_port_learning_control = _port_accessor(
+        "output", "learning_control", "u^a_t = clip(u^map_t + u^obs_t, ±u^a_max)."
+    )
+    get_output_port_map_control = _port_accessor(
+        "output", "map_control", "The learned map's part, −K_tᵀφ_j(x_t)."
+    )
+    get_output_port_observer_part = _port_accessor(
+        "output", "observer_part", "The observer's part of u^a_t, after the clip."
+    )
+    get_output_port_disturbance_estimate = _port_accessor(
+        "output", "disturbance_estimate", "ŵ_t, the observer's estimate of the miss."
+    )
+    get_output_port_observer_diagnostics = _port_accessor(
+        "output", "observer_diagnostics", "The observer's ``ObserverDiagnostics``."
+    )
+
+
+class OracleMpcController(_GovernedMpc):
+    """The lower bound a learned u^a is measured against: u^a_t =
+    clip(−h(x_t), ±u^a_max) from the true disturbance, which no robot
+    measures (a study's reference row, not a controller to deploy).
+
+    .. pydrake_system::
+
+        name: OracleMpcController
+        input_ports:
+        - state
+        - target (optional)
+        - disturbance
+        output_ports:
+        - control
+        - constraint_diagnostics
+        - mpc_control
+        - mpc_diagnostics
+        - predicted_states
+        - state_reference
+        - input_reference
+        - governor_diagnostics
+        - learning_control
+
+    The reference governor and tracking MPC of :class:`TubeMpcController`
+    with u^a_t from ``disturbance``, the plant's h(x_t) in the model's input
+    units (:func:`~drake_deepmpc.closed_loop.build_closed_loop` connects it),
+    negated and clipped to the learning authority, so eq. (10) bounds u^m_t
+    as in Deep MPC.
+
+    Args:
+        model, config, name, reference_plan, continuous_plant: As for
+            :class:`TubeMpcController`.
+    """
+
+    def __init__(
+        self, model, config, name=None, reference_plan=None, *, continuous_plant=False
+    ):
+        super().__init__()
+        builder = DiagramBuilder()
+        self._add_governor_and_mpc(builder, model, config, reference_plan)
+        m, bound = model.num_inputs, config.learning_authority
+        negate = builder.AddNamedSystem("negate", Gain(-1.0, m))
+        clip = builder.AddNamedSystem(
+            "authority", Saturation(np.full(m, -bound), np.full(m, bound))
+        )
+        builder.ExportInput(negate.get_input_port(), "disturbance")
+        builder.Connect(negate.get_output_port(), clip.get_input_port())
+        ua = clip.get_output_port()
+        self._add_control_sum(builder, model, ua, continuous_plant)
+        builder.ExportOutput(ua, "learning_control")
+        self._export_diagnostics(builder)
+        self._build(builder, name)
+
+    get_input_port_disturbance = _port_accessor(
+        "input", "disturbance", "The true h(x_t), in the model's input units."
+    )
+
+
 def build_tube_mpc_controller(
     model, config, name=None, reference_plan=None, *, continuous_plant=False
 ) -> TubeMpcController:
@@ -517,6 +691,38 @@ def build_deep_mpc_controller(
     )
 
 
+def build_hybrid_mpc_controller(
+    model,
+    config,
+    name=None,
+    reference_plan=None,
+    *,
+    continuous_plant=False,
+    network=None,
+) -> HybridMpcController:
+    """A :class:`HybridMpcController`: Deep MPC's learned map plus a one-step
+    observer on its miss (ports ``state`` → ``control``; the other arguments
+    as for :func:`build_deep_mpc_controller`)."""
+    return HybridMpcController(
+        model,
+        config,
+        name,
+        reference_plan,
+        continuous_plant=continuous_plant,
+        network=network,
+    )
+
+
+def build_oracle_mpc_controller(
+    model, config, name=None, reference_plan=None, *, continuous_plant=False
+) -> OracleMpcController:
+    """An :class:`OracleMpcController` (ports ``state`` and ``disturbance``
+    → ``control``), the lower bound of a study; not in :data:`CONTROLLERS`."""
+    return OracleMpcController(
+        model, config, name, reference_plan, continuous_plant=continuous_plant
+    )
+
+
 def build_observer_mpc_controller(
     model, config, name=None, reference_plan=None, *, continuous_plant=False
 ) -> ObserverMpcController:
@@ -532,4 +738,5 @@ CONTROLLERS = {
     "tube": build_tube_mpc_controller,
     "deep": build_deep_mpc_controller,
     "observer": build_observer_mpc_controller,
+    "hybrid": build_hybrid_mpc_controller,
 }

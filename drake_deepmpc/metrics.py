@@ -153,6 +153,20 @@ def _learning_control_metrics(log, ua_max):
     }
 
 
+def hybrid_metrics(log) -> dict:
+    """The hybrid's split of u^a: ``map_part_rms`` and ``observer_part_rms``,
+    sqrt(mean ||·||²) over the run of the learned map's part and the
+    observer's part of u^a_t (``map_control``, ``observer_part``)."""
+
+    def rms(values):
+        return float(np.sqrt(np.mean(np.sum(values**2, axis=1))))
+
+    return {
+        "map_part_rms": rms(log["map_control"]),
+        "observer_part_rms": rms(log["observer_part"]),
+    }
+
+
 def observer_metrics(log, ua_max):
     """Metrics of the disturbance observer in an observer-MPC run, named as
     their :func:`learning_metrics` counterparts.

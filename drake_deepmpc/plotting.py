@@ -11,12 +11,16 @@ COLORS = {
     "tube": "tab:blue",
     "deep": "tab:red",
     "observer": "tab:olive",
+    "hybrid": "tab:purple",
+    "oracle": "tab:gray",
 }
 LABELS = {
     "reference": "reference $x^r$",
     "tube": "tube MPC",
     "deep": "Deep MPC",
     "observer": "observer MPC",
+    "hybrid": "hybrid MPC (map + observer)",
+    "oracle": "oracle, u^a = −h(x)",
 }
 
 
@@ -62,6 +66,30 @@ def plot_states(model, results):
         ax.grid(alpha=0.3)
     axes[0].legend(loc="best", fontsize=8)
     axes[-1].set_xlabel("time [s]")
+    _fit_margins(fig)
+    return fig
+
+
+def plot_tracking_error(model, results):
+    """||x_t − x^r_t|| of every controller against time, on a log scale: a
+    3× difference between controllers, lost in the states plot, is a
+    visible gap here."""
+    fig, ax = plt.subplots(figsize=(7, 3.2))
+    for name, r in results.items():
+        error = np.linalg.norm(r.log.states - r.reference_states, axis=1)
+        t = np.arange(error.size) * model.time_step
+        # A zero error (x_0 on the reference) has no place on a log axis.
+        ax.semilogy(
+            t,
+            np.maximum(error, 1e-12),
+            color=COLORS.get(name),
+            label=LABELS.get(name, name),
+        )
+    ax.set_title("Tracking error")
+    ax.set_ylabel(r"$\|x_t - x^r_t\|$")
+    ax.set_xlabel("time [s]")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(loc="best", fontsize=8)
     _fit_margins(fig)
     return fig
 
@@ -128,11 +156,13 @@ def plot_learning(model, result, ua_max):
 
 
 def save_figures(model, results, out_dir, ua_max=None):
-    """Writes ``states.png``, ``inputs.png`` and, with a Deep MPC run,
-    ``learning.png`` into ``out_dir``; returns the paths."""
+    """Writes ``states.png``, ``tracking_error.png``, ``inputs.png`` and,
+    with a Deep MPC run, ``learning.png`` into ``out_dir``; returns the
+    paths."""
     paths = []
     figures = [
         ("states.png", plot_states(model, results)),
+        ("tracking_error.png", plot_tracking_error(model, results)),
         ("inputs.png", plot_inputs(model, results)),
     ]
     if "deep" in results and "learning_control" in results["deep"].log.signals:

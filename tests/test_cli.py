@@ -35,7 +35,7 @@ def test_run_writes_metrics_logs_and_figures(tmp_path, capsys):
         }
         log = np.load(tmp_path / f"{name}.npz")
         assert log["states"].shape == (9, 5)
-    assert set(metrics) == {"tube", "deep", "observer"}
+    assert set(metrics) == {"tube", "deep", "observer", "hybrid"}
     assert metrics["observer"]["ua_peak_ratio"] <= 1 + 1e-9
     assert set(metrics["deep"]) >= {
         "utilde_rms",
@@ -110,7 +110,7 @@ def test_a_run_whose_solver_fails_warns_and_records_the_statuses(tmp_path, capsy
     assert main([*args, "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     warnings = [line for line in out.splitlines() if "solver snopt failed" in line]
-    assert len(warnings) == 3  # tube, deep and observer
+    assert len(warnings) == 4  # tube, deep, observer and hybrid
     assert "IterationLimit ×" in warnings[0] and "of 6 samples" in warnings[0]
     # The authority is not blamed for the solver's failures.
     assert "Lower the learning authority" not in out
@@ -162,7 +162,7 @@ def test_a_run_whose_sqp_does_not_converge_warns_and_counts_it(tmp_path, capsys)
     assert main([*args, "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     warnings = [line for line in out.splitlines() if "did not converge" in line]
-    assert len(warnings) == 3  # tube, deep and observer
+    assert len(warnings) == 4  # tube, deep, observer and hybrid
     assert "status NotConverged" in warnings[0] and "applied the last" in warnings[0]
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     for name in ("tube", "deep", "observer"):

@@ -163,4 +163,4 @@ def test_noisy_runs_repeat_bit_for_bit(robot):
         assert key in runs[0].metrics
     fake = {name: RunResult(name, None, runs[0].metrics, None) for name in CONTROLLERS}
     header = format_table(fake).splitlines()[0].split()
-    assert header == ["metric", "tube", "deep", "observer"]
+    assert header == ["metric", "tube", "deep", "observer", "hybrid"]

@@ -27,7 +27,11 @@ def episodes():
 
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(paper, "simulate", recording)
-        runs = paper.run_episodes(replace(load_config(), steps=25), 2)
+        runs = paper.run_episodes(
+            replace(load_config(), steps=25),
+            2,
+            controllers=["tube", "deep", "observer"],
+        )
     return runs, starts
 
 
@@ -81,7 +85,8 @@ def test_cli_writes_per_episode_metrics_and_logs(tmp_path, capsys):
     table = capsys.readouterr().out
     assert "deep_episode_2" in table
     metrics = json.loads((tmp_path / "metrics.json").read_text())
-    names = [f"{n}_episode_{k}" for n in ("tube", "deep", "observer") for k in (1, 2)]
+    controllers = ("tube", "deep", "observer", "hybrid")
+    names = [f"{n}_episode_{k}" for n in controllers for k in (1, 2)]
     assert sorted(metrics) == sorted(names)
     for name in names:
         assert np.load(tmp_path / f"{name}.npz")["states"].shape == (6, 5)

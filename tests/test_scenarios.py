@@ -106,7 +106,7 @@ def test_cli_runs_a_packaged_scenario(tmp_path, capsys):
     args = ["run", "pendulum.yaml", "--steps", "6", "--out", str(tmp_path)]
     assert main([*args, "--quiet", "--meshcat-html", str(html)]) == 0
     metrics = json.loads((tmp_path / "metrics.json").read_text())
-    assert set(metrics) == {"tube", "deep", "observer"}
+    assert set(metrics) == {"tube", "deep", "observer", "hybrid"}
     for name, values in metrics.items():
         assert values["max_state_violation"] == 0.0
         assert np.load(tmp_path / f"{name}.npz")["states"].shape == (7, 2)

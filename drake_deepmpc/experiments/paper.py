@@ -22,17 +22,24 @@ from drake_deepmpc.closed_loop import (
     simulate,
 )
 from drake_deepmpc.config import replace
-from drake_deepmpc.controllers import CONTROLLERS
+from drake_deepmpc.controllers import CONTROLLERS, build_oracle_mpc_controller
 from drake_deepmpc.experiments.authority import estimate_learning_authority
 from drake_deepmpc.experiments.config import ExperimentConfig, make_model
 from drake_deepmpc.metrics import (
     closed_loop_metrics,
+    hybrid_metrics,
     learning_metrics,
     observer_metrics,
 )
 from drake_deepmpc.validation import require
 from drake_deepmpc.world.noisy_sensor import NoisySensor
 from drake_deepmpc.world.plants import make_plant
+
+#: The controllers with a learned map, which an episode hands to the next.
+LEARNING_CONTROLLERS = ("deep", "hybrid")
+#: What :func:`run_controller` builds: :data:`CONTROLLERS` and a study's
+#: lower bound, u^a = −h(x_t) from the true plant.
+BUILDERS = {**CONTROLLERS, "oracle": build_oracle_mpc_controller}
 
 
 @dataclass
@@ -66,15 +73,15 @@ def run_controller(
     plant=None,
     start_network=None,
 ) -> RunResult:
-    """Builds controller ``name`` ("tube", "deep" or "observer"), closes the loop on
-    ``model``'s plant and runs ``steps`` samples with the Simulator (with a
-    progress bar on stderr if ``progress``).
+    """Builds controller ``name`` (one of :data:`BUILDERS`), closes the loop
+    on ``model``'s plant and runs ``steps`` samples with the
+    Simulator (with a progress bar on stderr if ``progress``).
 
     Args:
         load_from: Deep MPC only: start from a network saved by
             :func:`~drake_deepmpc.checkpoint.save_network` in this file.
         save_to: Deep MPC only: save the learned network to this file.
-        start_network: Deep MPC only: start from this network, e.g. the
+        start_network: Deep or hybrid MPC: start from this network, e.g. the
             ``network`` of an earlier :class:`RunResult` (instead of
             ``load_from``).
         realtime: Pace the simulation at the wall clock.
@@ -89,7 +96,7 @@ def run_controller(
             model's h); a continuous one gets a controller built with
             ``continuous_plant=True``.
     """
-    controller = CONTROLLERS[name](
+    controller = BUILDERS[name](
         model,
         controller_config,
         name=f"{name}_mpc_controller",
@@ -126,6 +133,8 @@ def run_controller(
             log, controller_config.learning_authority, projection
         )
         network = network_state(loop.controller, log.context)
+    if hasattr(loop.controller, "hybrid"):
+        metrics |= hybrid_metrics(log)
     elif hasattr(loop.controller, "observer"):
         metrics |= observer_metrics(log, controller_config.learning_authority)
     return RunResult(
@@ -164,11 +173,12 @@ def run_episodes(
         network = None
         for k, results in enumerate(runs):
             options = {}
+            if name in LEARNING_CONTROLLERS:
+                options = {"start_network": network}
             if name == "deep":
-                options = {
+                options |= {
                     "load_from": load_network_from if k == 0 else None,
                     "save_to": save_network_to if k == episodes - 1 else None,
-                    "start_network": network,
                 }
             results[name] = run_controller(
                 name,

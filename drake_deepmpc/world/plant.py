@@ -21,9 +21,10 @@ class ControlAffinePlant(LeafSystem):
         - disturbance
 
     ``state`` is the discrete state x_t (no direct feedthrough from
-    ``control``); ``disturbance`` is h(x_t), for logging only. ``control`` is
-    in the actuators' units, τ = S u (``model.actuation_scale``), as the
-    controllers output it; the plant applies u = S⁻¹ τ.
+    ``control``); ``disturbance`` is h(x_t), for logging and a study's
+    oracle. ``control`` is in the actuators' units, τ = S u
+    (``model.actuation_scale``), as the controllers output it; the plant
+    applies u = S⁻¹ τ.
 
     Args:
         model: A :class:`~drake_deepmpc.models.ControlAffineModel`; the plant

@@ -40,21 +40,25 @@ def small_grids(monkeypatch):
     monkeypatch.setattr(fair_study, "DEEP_GRID", grid)
     monkeypatch.setattr(fair_study, "OBSERVER_GAINS", (1.0, 0.3))
     monkeypatch.setattr(fair_study, "DEEP_RATES", (0.5, 0.9))
+    monkeypatch.setattr(fair_study, "HYBRID_RATES", (0.5,))
+    monkeypatch.setattr(fair_study, "HYBRID_GAINS", (1.0, 0.3))
 
 
 def test_stage_1_picks_the_least_score_of_the_declared_grid(config, small_grids):
     structure, scores = tune_structure(config)
     assert len(scores) == 2 and scores[structure] == min(scores.values())
+    assert all(dict(option)["projection"] in ("paper", "l1") for option in scores)
     assert dict(structure)["labels"] == "disturbance"
 
 
 def test_stage_2_and_the_report(config, small_grids):
     structure = (("labels", "disturbance"), ("projection", "l1"))
     scenario = Scenario("paper", episodes=2)
-    picks = tune_gains(config, scenario, structure)
-    assert picks["observer"][1] in (1.0, 0.3) and picks["hybrid"][0] == structure
+    picks = tune_gains({"paper": config}, [scenario], structure)["paper"]
+    assert picks["observer"][1] in (1.0, 0.3) and picks["hybrid"][1] in (1.0, 0.3)
+    assert dict(picks["hybrid"][0]) == dict(structure) | {"adaptation_rate": 0.5}
     assert dict(picks["deep"][0])["adaptation_rate"] in (0.5, 0.9)
-    table = report(config, scenario, picks)
+    table = report({"paper": config}, [scenario], {"paper": picks})["paper"]
     assert set(table) == {"tube", "oracle", "observer", "deep", "hybrid"}
     for family, values in table.items():
         assert values.shape == (2, 2)  # held-out seeds × episodes

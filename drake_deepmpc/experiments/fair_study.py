@@ -10,9 +10,10 @@ The procedure, declared before any number is seen:
    lowest mean tracking_rms of the last episode picks them. The hybrid takes
    Deep's pick for its map.
 2. **Gains, per scenario.** On the same tuning seeds of each scenario the
-   observer picks γ from :data:`OBSERVER_GAINS`, the hybrid its observer's γ
-   from the same list, Deep MPC its θ from :data:`DEEP_RATES` (the last
-   episode of :data:`TUNING_EPISODES`, the observer's one run).
+   observer picks γ from :data:`OBSERVER_GAINS`, Deep MPC its θ from
+   :data:`DEEP_RATES`, the hybrid its map's θ and its observer's γ from
+   :data:`HYBRID_RATES` × :data:`HYBRID_GAINS` (the last of up to
+   :data:`TUNING_EPISODES` episodes; the observer's one run).
 3. **Report, on held-out seeds** (:data:`HELD_OUT_SEEDS`, other x_0 and
    networks): every family's pick, tube MPC (no u^a) and the oracle
    (u^a = −h(x_t), the lower bound), each scenario's episodes.
@@ -48,8 +49,12 @@ DEEP_GRID = {
     "handover": ("switch", "continuous"),
     "projection": ("paper", "l1"),
 }
-OBSERVER_GAINS = (1.0, 0.7, 0.5, 0.3)
-DEEP_RATES = (0.5, 0.9)
+#: Stage 2's grids: 8 observer gains, 4 adaptation rates for Deep MPC (on
+#: top of stage 1's 32 configurations), 3 × 3 (θ, γ) for the hybrid.
+OBSERVER_GAINS = (1.0, 0.85, 0.7, 0.55, 0.4, 0.3, 0.2, 0.1)
+DEEP_RATES = (0.1, 0.3, 0.5, 0.9)
+HYBRID_RATES = (0.1, 0.5, 0.9)
+HYBRID_GAINS = (1.0, 0.5, 0.3)
 #: The fast-varying h: a period of 0.52 m of lane, about 13 samples at v_r.
 FAST = {"disturbance_sine_amplitude": 1.5, "disturbance_sine_frequency": 12.0}
 JUMP = {"disturbance_jump": [1.5, -1.5], "disturbance_jump_sample": 50}
@@ -180,69 +185,77 @@ def _episode_from(config, name, network):
     return result.metrics["tracking_rms"]
 
 
-def _map(config, tasks, executor):
+def _run_all(jobs, executor):
+    """run_task of every (config, task) in ``jobs``, all submitted at once."""
     if executor is None:
-        return [run_task(config, task) for task in tasks]
-    futures = [executor.submit(run_task, config, task) for task in tasks]
+        return [run_task(config, task) for config, task in jobs]
+    futures = [executor.submit(run_task, config, task) for config, task in jobs]
     return [future.result() for future in futures]
 
 
-def _score(results):
-    """Mean over seeds of the last episode."""
-    return float(np.mean([r[-1] for r in results]))
-
-
-def _pick(config, candidates, executor):
-    """The candidate (family, learning, gain) of least score on the tuning
-    seeds, and every candidate's score."""
-    tasks, keys = [], []
-    for key, make in candidates:
+def _picks(config_of, candidates, executor):
+    """{(scenario label, family): the option of least mean last-episode
+    tracking_rms on the tuning seeds} over ``candidates``, (scenario, family,
+    (learning, gain), episodes) tuples."""
+    jobs, keys = [], []
+    for scenario, family, option, episodes in candidates:
         for seed in TUNING_SEEDS:
-            tasks.append(make(seed))
-            keys.append(key)
-    results = _map(config, tasks, executor)
+            task = Task(scenario, family, seed, option[0], option[1], episodes)
+            jobs.append((config_of[scenario.label], task))
+            keys.append((scenario.label, family, option))
     scores = {}
-    for key in dict.fromkeys(keys):
-        scores[key] = _score([r for k, r in zip(keys, results) if k == key])
-    return min(scores, key=scores.get), scores
+    for key, result in zip(keys, _run_all(jobs, executor)):
+        scores.setdefault(key, []).append(result[-1])
+    best, picks = {}, {}
+    for (label, family, option), values in scores.items():
+        score = float(np.mean(values))
+        if score < best.get((label, family), np.inf):
+            best[(label, family)], picks[(label, family)] = score, option
+    return picks, {key: float(np.mean(v)) for key, v in scores.items()}
 
 
 def tune_structure(config, executor=None):
-    """Stage 1: Deep MPC's options on the paper task (see the module doc)."""
+    """Stage 1: Deep MPC's options on the paper task (see the module doc).
+
+    Returns:
+        (the pick, as sorted learning-config items; {pick: score})."""
     paper = Scenario("paper")
     candidates = [
-        (
-            tuple(sorted(changes.items())),
-            lambda seed, c=changes: Task(
-                paper, "deep", seed, tuple(sorted(c.items())), 1.0, TUNING_EPISODES
-            ),
-        )
+        (paper, "deep", (tuple(sorted(changes.items())), 1.0), TUNING_EPISODES)
         for changes in deep_grid()
     ]
-    return _pick(config, candidates, executor)
+    picks, scores = _picks({"paper": config}, candidates, executor)
+    return picks[("paper", "deep")][0], {k[2][0]: v for k, v in scores.items()}
 
 
-def tune_gains(config, scenario, structure, executor=None):
-    """Stage 2: {family: (learning, gain)} on ``scenario``'s tuning seeds."""
-    episodes = min(scenario.episodes, TUNING_EPISODES)
-    picks = {"tube": ((), 1.0), "oracle": ((), 1.0)}
-    families = {
+def gain_options(structure):
+    """Stage 2's grid per family: (learning changes, observer gain)."""
+    return {
         "observer": [((), gain) for gain in OBSERVER_GAINS],
-        "hybrid": [(structure, gain) for gain in OBSERVER_GAINS],
         "deep": [(_with_rate(structure, rate), 1.0) for rate in DEEP_RATES],
+        "hybrid": [
+            (_with_rate(structure, rate), gain)
+            for rate in HYBRID_RATES
+            for gain in HYBRID_GAINS
+        ],
     }
-    for family, options in families.items():
-        candidates = [
-            (
-                option,
-                lambda seed, o=option, f=family: Task(
-                    scenario, f, seed, o[0], o[1], episodes
-                ),
-            )
-            for option in options
-        ]
-        picks[family] = _pick(config, candidates, executor)[0]
-    return picks
+
+
+def tune_gains(config_of, scenarios, structure, executor=None):
+    """Stage 2: {scenario label: {family: (learning, gain)}}, every
+    scenario's tuning runs at once."""
+    options = gain_options(structure)
+    candidates = [
+        (scenario, family, option, min(scenario.episodes, TUNING_EPISODES))
+        for scenario in scenarios
+        for family, family_options in options.items()
+        for option in family_options
+    ]
+    picks, _ = _picks(config_of, candidates, executor)
+    untuned = {"tube": ((), 1.0), "oracle": ((), 1.0)}
+    return {
+        s.label: untuned | {f: picks[(s.label, f)] for f in options} for s in scenarios
+    }
 
 
 def _with_rate(structure, rate):
@@ -250,26 +263,30 @@ def _with_rate(structure, rate):
     return tuple(sorted(changes.items()))
 
 
-def report(config, scenario, picks, executor=None):
-    """{family: (held-out seeds, episodes) array of tracking_rms}."""
-    tasks = [
-        Task(scenario, family, seed, learning, gain, scenario.episodes)
-        for family, (learning, gain) in picks.items()
+def report(config_of, scenarios, picks, executor=None):
+    """{scenario label: {family: (held-out seeds, episodes) array of
+    tracking_rms}}, every run at once."""
+    jobs = [
+        (config_of[s.label], Task(s, family, seed, learning, gain, s.episodes))
+        for s in scenarios
+        for family, (learning, gain) in picks[s.label].items()
         for seed in HELD_OUT_SEEDS
     ]
-    results = _map(config, tasks, executor)
-    table = {}
-    for task, result in zip(tasks, results):
-        table.setdefault(task.family, []).append(result)
-    return {family: np.array(rows) for family, rows in table.items()}
+    tables = {}
+    for (_, task), result in zip(jobs, _run_all(jobs, executor)):
+        family = tables.setdefault(task.scenario.label, {})
+        family.setdefault(task.family, []).append(result)
+    return {
+        label: {f: np.array(rows) for f, rows in table.items()}
+        for label, table in tables.items()
+    }
 
 
 def study_config():
     """The paper's experiment at Algorithm 1's u^a_max, real-time solver."""
     config = load_config()
     mpc = replace(config.controller.mpc, solver="daqp")
-    config = replace(config, controller=replace(config.controller, mpc=mpc))
-    return with_estimated_authority(config)[0]
+    return replace(config, controller=replace(config.controller, mpc=mpc))
 
 
 def _authority(config, scenario):
@@ -279,21 +296,36 @@ def _authority(config, scenario):
 
 
 def run_study(scenarios=SCENARIOS, executor=None):
-    """Stage 1, then stages 2 and 3 per scenario.
+    """Stage 1, then stages 2 and 3 for every scenario.
 
     Returns:
         (structure pick, its scores, {scenario label: (picks, table, u^a_max)}).
     """
     config = study_config()
-    structure, scores = tune_structure(config, executor)
-    results = {}
-    for scenario in scenarios:
-        scenario_config = _authority(config, scenario)
-        picks = tune_gains(scenario_config, scenario, structure, executor)
-        table = report(scenario_config, scenario, picks, executor)
-        ua_max = scenario_config.controller.learning_authority
-        results[scenario.label] = (picks, table, ua_max)
-    return structure, scores, results
+    plants = {}  # Algorithm 1 once per plant: the noise columns share one
+
+    def configured(scenario):
+        key = repr(sorted(scenario.model.items()))
+        if key not in plants:
+            plants[key] = _authority(config, scenario)
+        return plants[key]
+
+    config_of = {s.label: configured(s) for s in scenarios}
+    structure, scores = tune_structure(configured(Scenario("paper")), executor)
+    picks = tune_gains(config_of, scenarios, structure, executor)
+    tables = report(config_of, scenarios, picks, executor)
+    return (
+        structure,
+        scores,
+        {
+            s.label: (
+                picks[s.label],
+                tables[s.label],
+                config_of[s.label].controller.learning_authority,
+            )
+            for s in scenarios
+        },
+    )
 
 
 def format_table(results):

@@ -22,8 +22,10 @@ from drake_deepmpc.models.skid_steer import SkidSteerConfig, make_skid_steer
 from drake_deepmpc.validation import require, require_length
 
 __all__ = [
+    "PACKAGED",
     "PAPER_CONFIG",
     "SCENARIOS",
+    "TUNED_CONFIG",
     "AuthorityEstimationConfig",
     "DrakeRobotConfig",
     "ExperimentConfig",
@@ -114,8 +116,13 @@ class ExperimentConfig:
 
 
 PAPER_CONFIG = "paper.yaml"
+#: The paper's experiment with the learning options the fair study picked
+#: (``python -m drake_deepmpc.experiments.fair_study``, docs/observer.md).
+TUNED_CONFIG = "deep_mpc_tuned.yaml"
 #: The packaged Drake-robot scenarios (``configs/<name>``).
 SCENARIOS = ("pendulum.yaml", "cart_pole.yaml")
+#: Every packaged config, by the name ``load_config`` and ``run`` take.
+PACKAGED = (PAPER_CONFIG, TUNED_CONFIG, *SCENARIOS)
 
 
 def make_model(model_config):
@@ -127,8 +134,8 @@ def make_model(model_config):
 
 def load_config(path: str | Path | None = None) -> ExperimentConfig:
     """Loads an :class:`ExperimentConfig` from YAML and validates it:
-    ``path`` is a file, the name of a packaged config (``"paper.yaml"``, one
-    of :data:`SCENARIOS`), or None for the paper's.
+    ``path`` is a file, the name of a packaged config (one of
+    :data:`PACKAGED`), or None for the paper's.
 
     Raises:
         ValueError: for a missing file, bad YAML, an unknown key (Drake's
@@ -136,7 +143,7 @@ def load_config(path: str | Path | None = None) -> ExperimentConfig:
     """
     packaged = resources.files("drake_deepmpc.configs")
     if path is None or (
-        not Path(path).is_file() and str(path) in (PAPER_CONFIG, *SCENARIOS)
+        not Path(path).is_file() and str(path) in PACKAGED
     ):
         text = packaged.joinpath(str(path or PAPER_CONFIG)).read_text()
         config = yaml_load_typed(schema=ExperimentConfig, data=text)
@@ -145,7 +152,7 @@ def load_config(path: str | Path | None = None) -> ExperimentConfig:
         if not path.is_file():
             raise ValueError(
                 f"config file {str(path)!r} does not exist; allowed: a YAML "
-                f"file or a packaged config {(PAPER_CONFIG, *SCENARIOS)}"
+                f"file or a packaged config {PACKAGED}"
             )
         try:
             config = yaml_load_typed(schema=ExperimentConfig, filename=str(path))

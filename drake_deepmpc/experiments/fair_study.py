@@ -50,11 +50,11 @@ DEEP_GRID = {
     "projection": ("paper", "l1"),
 }
 #: Stage 2's grids: 8 observer gains, 4 adaptation rates for Deep MPC (on
-#: top of stage 1's 32 configurations), 3 × 3 (θ, γ) for the hybrid.
+#: top of stage 1's 32 configurations), 3 × 4 (θ, γ) for the hybrid.
 OBSERVER_GAINS = (1.0, 0.85, 0.7, 0.55, 0.4, 0.3, 0.2, 0.1)
 DEEP_RATES = (0.1, 0.3, 0.5, 0.9)
 HYBRID_RATES = (0.1, 0.5, 0.9)
-HYBRID_GAINS = (1.0, 0.5, 0.3)
+HYBRID_GAINS = (1.0, 0.5, 0.3, 0.1)
 #: The fast-varying h: a period of 0.52 m of lane, about 13 samples at v_r.
 FAST = {"disturbance_sine_amplitude": 1.5, "disturbance_sine_frequency": 12.0}
 JUMP = {"disturbance_jump": [1.5, -1.5], "disturbance_jump_sample": 50}
@@ -355,10 +355,11 @@ def format_table(results):
 def format_picks(structure, results):
     lines = [f"stage 1 (paper task, seeds {TUNING_SEEDS}): Deep MPC {dict(structure)}"]
     for label, (picks, _, _) in results.items():
+        rate = {f: dict(picks[f][0])["adaptation_rate"] for f in ("deep", "hybrid")}
         lines.append(
-            f"stage 2, {label}: observer γ = {picks['observer'][1]:g}, hybrid γ = "
-            f"{picks['hybrid'][1]:g}, Deep θ = "
-            f"{dict(picks['deep'][0])['adaptation_rate']:g}"
+            f"stage 2, {label}: observer γ = {picks['observer'][1]:g}; Deep θ = "
+            f"{rate['deep']:g}; hybrid θ = {rate['hybrid']:g}, γ = "
+            f"{picks['hybrid'][1]:g}"
         )
     return "\n".join(lines)
 

@@ -147,3 +147,21 @@ governor:
     shorthand = yaml_load_typed(schema=ControllerConfig, data="mpc: {solver: osqp}")
     assert shorthand.mpc.backend() == Qp("osqp")
     assert ControllerConfig().mpc.backend() == Sqp(qp="daqp")
+
+
+def test_the_tuned_preset_is_the_paper_with_the_studys_picks():
+    from drake_deepmpc.experiments.config import load_config
+
+    paper, tuned = load_config(), load_config("deep_mpc_tuned.yaml")
+    picked = {
+        "adaptation_rate": 0.9,
+        "projection": "l1",
+        "training_target": "joint",
+        "handover": "continuous",
+    }
+    assert tuned.controller.learning == replace(paper.controller.learning, **picked)
+    assert (tuned.model, tuned.steps) == (paper.model, paper.steps)
+    assert tuned.controller.learning_authority == 3.0701
+    # The paper's defaults stay the paper's.
+    assert paper.controller.learning.adaptation_rate == 0.5
+    assert paper.controller.learning.projection == "paper"

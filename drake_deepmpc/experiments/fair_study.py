@@ -366,15 +366,23 @@ def format_picks(structure, results):
 
 def plot_learning_curves(results, path):
     """tracking_rms against episode, mean ± std over the held-out seeds, one
-    band per family, one panel per scenario of more than one episode."""
+    band per family, one panel per scenario of more episodes than the
+    tuning ran. An oracle that cancels h exactly (rms at rounding level) has
+    no place on the log axis and is left out."""
     import matplotlib.pyplot as plt
 
     from drake_deepmpc.plotting import COLORS
 
-    shown = {k: v for k, v in results.items() if v[1]["deep"].shape[1] > 1}
-    fig, axes = plt.subplots(1, len(shown), figsize=(4.5 * len(shown), 3.6))
-    for ax, (label, (_, table, _)) in zip(np.atleast_1d(axes), shown.items()):
+    shown = {
+        k: v for k, v in results.items() if v[1]["deep"].shape[1] > TUNING_EPISODES
+    }
+    fig, axes = plt.subplots(
+        1, len(shown), figsize=(5 * len(shown), 3.6), squeeze=False
+    )
+    for ax, (label, (_, table, _)) in zip(axes[0], shown.items()):
         for family, values in table.items():
+            if values.mean() < 1e-9:
+                continue
             episodes = np.arange(1, values.shape[1] + 1)
             mean, std = values.mean(axis=0), values.std(axis=0)
             ax.semilogy(episodes, mean, color=COLORS.get(family), label=family)
@@ -383,8 +391,8 @@ def plot_learning_curves(results, path):
         ax.set_title(label)
         ax.set_xlabel("episode")
         ax.grid(alpha=0.3, which="both")
-    np.atleast_1d(axes)[0].set_ylabel("tracking_rms")
-    np.atleast_1d(axes)[0].legend(fontsize=8)
+    axes[0, 0].set_ylabel("tracking_rms")
+    axes[0, 0].legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -20,7 +20,8 @@ The procedure, declared before any number is seen:
 
 ``python -m drake_deepmpc.experiments.fair_study [--jobs J] [--frequencies]
 [--out DIR]`` prints the picks, the table (the last episode; ratios to the
-best observer) and its wall time, and writes the learning curves
+best observer) and its wall time, and writes the learning curves of the
+scenarios of more than :data:`TUNING_EPISODES` episodes
 (``learning_curves.png``) and the numbers (``fair_study.json``).
 """
 
@@ -376,6 +377,8 @@ def plot_learning_curves(results, path):
     shown = {
         k: v for k, v in results.items() if v[1]["deep"].shape[1] > TUNING_EPISODES
     }
+    if not shown:
+        return
     fig, axes = plt.subplots(
         1, len(shown), figsize=(5 * len(shown), 3.6), squeeze=False
     )

@@ -27,9 +27,9 @@ from drake_deepmpc.experiments.config import load_config, make_skid_steer
 from drake_deepmpc.experiments.paper import run_experiment
 from drake_deepmpc.experiments.plain_loop import run_plain_loop
 from drake_deepmpc.experiments.soak import run_soak
-from drake_deepmpc.learning.feature_map import TrainingSettings
 from drake_deepmpc.learning.features import FeatureNetwork
 from drake_deepmpc.learning.torch_feature_map import TorchFeatureMap
+from drake_deepmpc.learning.training import TrainingSettings
 from drake_deepmpc.models.skid_steer import SkidSteerRobot
 from drake_deepmpc.optimization.backends import Qp, Snopt, Sqp
 from drake_deepmpc.systems.reference_governor import (

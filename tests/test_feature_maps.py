@@ -15,11 +15,11 @@ from own_networks import (
 
 from drake_deepmpc.config import ControllerConfig, LearningConfig, replace
 from drake_deepmpc.learning.adaptation import make_projection
-from drake_deepmpc.learning.feature_map import TrainingSettings, make_feature_map
+from drake_deepmpc.learning.feature_map import make_feature_map
 from drake_deepmpc.learning.features import FeatureNetwork
 from drake_deepmpc.learning.networks import skid_steer_fourier_features
 from drake_deepmpc.learning.torch_feature_map import TorchFeatureMap
-from drake_deepmpc.learning.training import loss_and_gradient
+from drake_deepmpc.learning.training import TrainingSettings, loss_and_gradient
 from drake_deepmpc.systems.adaptive_output_layer import (
     AdaptiveOutputLayer,
     LearningDiagnostics,

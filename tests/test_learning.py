@@ -13,9 +13,9 @@ from drake_deepmpc.learning.adaptation import (
     update_output_layer,
 )
 from drake_deepmpc.learning.disturbance_bounds import estimate_disturbance_bounds
-from drake_deepmpc.learning.feature_map import TrainingSettings
 from drake_deepmpc.learning.features import FeatureNetwork
 from drake_deepmpc.learning.training import (
+    TrainingSettings,
     feature_loss,
     train_hidden_layers,
     train_jointly,

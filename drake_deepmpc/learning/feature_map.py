@@ -14,33 +14,11 @@ layout.
 from __future__ import annotations
 
 import importlib
-from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
 
-
-@dataclass
-class TrainingSettings:
-    """One training round's settings (``learning.sgd_*``, ``learning.optimizer``)."""
-
-    iterations: int
-    batch_size: int
-    learning_rate: float
-    seed: object  # the minibatch RNG's seed (an int or a sequence of ints)
-    optimizer: str = "SGD"
-    optimizer_options: dict = field(default_factory=dict)
-
-    def minibatches(self, count):
-        """The row indices of each iteration's minibatch of ``count`` points,
-        drawn without replacement from ``numpy.random.default_rng(seed)``
-        (the same for every feature map)."""
-        if count == 0:
-            return
-        rng = np.random.default_rng(self.seed)
-        size = min(self.batch_size, count)
-        for _ in range(self.iterations):
-            yield rng.choice(count, size=size, replace=False)
+from drake_deepmpc.learning.features import FeatureNetwork
 
 
 class FeatureMap(Protocol):
@@ -66,8 +44,10 @@ class FeatureMap(Protocol):
 
     def train(self, params, K, states, labels, settings, project=None):
         """One training round: minimize the mean of ||Kᵀφ(x) − label||² over
-        ``settings.minibatches``; K frozen, or with ``project`` (the output
-        layer's projection, K → K) trained too and projected every step.
+        ``settings.minibatches`` (a
+        :class:`~drake_deepmpc.learning.training.TrainingSettings`); K
+        frozen, or with ``project`` (the output layer's projection, K → K)
+        trained too and projected every step.
 
         Returns:
             (params, K): new float64 arrays.
@@ -114,8 +94,6 @@ def make_feature_map(learning, num_states, network=None) -> FeatureMap:
     Raises:
         ValueError: naming ``network`` (or the field) if it does not fit.
     """
-    from drake_deepmpc.learning.features import FeatureNetwork
-
     if network is not None and learning.network:
         raise ValueError(
             f"network is given twice: as an argument and as "

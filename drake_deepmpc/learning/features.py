@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from drake_deepmpc.learning.training import train_hidden_layers, train_jointly
+
 
 def _torch_uniform(engine, size):
     """``size`` doubles in [0, 1) as torch's CPU generator draws them: two
@@ -119,8 +121,6 @@ class FeatureNetwork:
         <drake_deepmpc.learning.feature_map.FeatureMap.train>`: plain SGD
         with the gradient written out in numpy
         (:mod:`~drake_deepmpc.learning.training`)."""
-        from drake_deepmpc.learning.training import train_hidden_layers, train_jointly
-
         if project is None:
             params = train_hidden_layers(self, params, K, states, labels, settings)
             return params, np.array(K, dtype=float)

@@ -12,10 +12,32 @@ network trains by autograd
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from drake_deepmpc.learning.feature_map import TrainingSettings
+
+@dataclass
+class TrainingSettings:
+    """One training round's settings (``learning.sgd_*``, ``learning.optimizer``)."""
+
+    iterations: int
+    batch_size: int
+    learning_rate: float
+    seed: object  # the minibatch RNG's seed (an int or a sequence of ints)
+    optimizer: str = "SGD"
+    optimizer_options: dict = field(default_factory=dict)
+
+    def minibatches(self, count):
+        """The row indices of each iteration's minibatch of ``count`` points,
+        drawn without replacement from ``numpy.random.default_rng(seed)``
+        (the same for every feature map)."""
+        if count == 0:
+            return
+        rng = np.random.default_rng(self.seed)
+        size = min(self.batch_size, count)
+        for _ in range(self.iterations):
+            yield rng.choice(count, size=size, replace=False)
 
 
 def loss_and_gradient(network, params, K, states, labels, output_gradient=False):
@@ -69,7 +91,7 @@ def train_hidden_layers(network, params, K, states, labels, settings):
     """SGD on the hidden-layer parameters of the built-in MLP (Algorithm 3,
     T_k): the output layer frozen at K = K_{T_k}, one plain SGD step on mean
     ||Kᵀ φ(x) − label||² per minibatch of ``settings``
-    (:class:`~drake_deepmpc.learning.feature_map.TrainingSettings`).
+    (:class:`TrainingSettings`).
 
     Returns:
         The trained parameters as a new float64 array.

@@ -17,8 +17,8 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from drake_deepmpc.learning.adaptation import make_projection
-from drake_deepmpc.learning.feature_map import TrainingSettings
 from drake_deepmpc.learning.training import (
+    TrainingSettings,
     timed_training_round,
     training_round,
     worker_ready,

@@ -58,7 +58,7 @@ def test_logs_hold_every_signal_per_sample(robot, tube_log):
         ("disturbance", 2),
         ("state_reference", 55),
         ("mpc_diagnostics", 5),
-        ("governor_diagnostics", 5),
+        ("governor_diagnostics", 6),
     ]:
         assert tube_log[name].shape == (STEPS, size)
     np.testing.assert_array_equal(tube_log["control"], tube_log["mpc_control"])

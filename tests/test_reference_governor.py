@@ -63,7 +63,7 @@ def test_ports_and_no_feedthrough(governor):
     ]
     assert governor.GetOutputPort("state_reference").size() == 11 * 5
     assert governor.GetOutputPort("input_reference").size() == 10 * 2
-    assert governor.GetOutputPort("governor_diagnostics").size() == 5
+    assert governor.GetOutputPort("governor_diagnostics").size() == 6
     assert not governor.HasAnyDirectFeedthrough()
 
 
@@ -114,6 +114,38 @@ def test_replans_from_the_next_reference_point_when_the_target_changes(
     assert (book.step, book.plan_start, book.failed_replans) == (11, 11, 0)
     assert book.fallback_plans == 0
     assert book.plan_cost == pytest.approx(governor.get_plan(context).cost)
+
+
+def test_a_target_that_is_not_finite_is_refused_and_the_plan_kept(
+    robot, governor, paper_plan
+):
+    """A NaN set-point once ended the process (Drake's beq.allFinite()
+    assertion inside the re-plan); now each sample it is on the port is
+    refused and counted, and the next finite target re-plans."""
+    context = governor.CreateDefaultContext()
+    governor.GetInputPort("state").FixValue(context, robot.initial_state)
+    target = governor.GetInputPort("target").FixValue(context, robot.state_setpoint)
+    simulator = Simulator(governor, context)
+    simulator.Initialize()
+    bad = robot.state_setpoint + np.array([np.nan, 0.0, 0.0, 0.0, 0.0])
+    target.GetMutableData().set_value(bad)
+    simulator.AdvanceTo(2.5 * robot.time_step)  # the updates at t = 0, 1, 2
+    book = GovernorDiagnostics(
+        governor.GetOutputPort("governor_diagnostics").Eval(context)
+    )
+    assert (book.refused_targets, book.failed_replans, book.plan_start) == (3, 0, 0)
+    np.testing.assert_array_equal(governor.get_plan(context).states, paper_plan.states)
+    new_target = robot.state_setpoint + np.array([0.0, 0.2, 0.0, 0.0, 0.0])
+    target.GetMutableData().set_value(new_target)
+    simulator.AdvanceTo(3.5 * robot.time_step)
+    np.testing.assert_allclose(
+        governor.get_plan(context).states[-1], new_target, atol=1e-9
+    )
+    fresh = governor.CreateDefaultContext()
+    governor.GetInputPort("state").FixValue(fresh, robot.initial_state)
+    governor.GetInputPort("target").FixValue(fresh, bad)
+    with pytest.raises(ValueError, match="target=.* is invalid at initialization"):
+        Simulator(governor, fresh).Initialize()
 
 
 def test_the_sqp_plan_is_at_least_as_good_as_snopts(robot, controller_config):
@@ -171,9 +203,7 @@ def test_an_sqp_that_raises_falls_back(robot, governor, paper_plan, monkeypatch)
 def test_a_dropped_program_is_freed(governor, robot, solver):
     # The NLP's dynamics constraint is a Python function held by C++: were it
     # a method of the program, each fallback re-plan would leak a program.
-    program = governor.make_program(
-        ReferenceGovernorConfig(solver=solver).backend()
-    )
+    program = governor.make_program(ReferenceGovernorConfig(solver=solver).backend())
     program.solve(np.tile(robot.initial_state, (101, 1)), np.zeros((100, 2)))
     alive = weakref.ref(program)
     del program

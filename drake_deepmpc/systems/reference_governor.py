@@ -8,6 +8,7 @@ import numpy as np
 from pydrake.common.containers import namedview
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
+from drake_deepmpc.numerics import all_finite
 from drake_deepmpc.optimization import make_trajectory_program
 from drake_deepmpc.optimization.backends import Sqp, shorthand
 from drake_deepmpc.systems.context_scratch import declare_program_scratch
@@ -26,7 +27,14 @@ _PLAN_DEFECT_TOLERANCE = 1e-6
 #: solver found after the exact SQP did not converge).
 GovernorDiagnostics = namedview(
     "GovernorDiagnostics",
-    ["step", "plan_start", "failed_replans", "plan_cost", "fallback_plans"],
+    [
+        "step",
+        "plan_start",
+        "failed_replans",
+        "plan_cost",
+        "fallback_plans",
+        "refused_targets",
+    ],
 )
 
 
@@ -127,7 +135,10 @@ class ReferenceGovernor(LeafSystem):
     ``state_reference`` stacks x^r_{t..t+N} ((N+1)·n) and ``input_reference``
     stacks u^r_{t..t+N−1} (N·m), holding the final point past the plan's end;
     ``governor_diagnostics`` is a :data:`GovernorDiagnostics` [step,
-    plan_start, failed_replans, plan_cost, fallback_plans]. Each Context has
+    plan_start, failed_replans, plan_cost, fallback_plans, refused_targets]:
+    a ``target`` that is not finite is refused each sample it is on the port
+    (counted in ``refused_targets``; the plan is kept), and at
+    initialization is a ``ValueError``. Each Context has
     its own programs for re-plans (the solver's and, for the SQP, the
     fallback's), built at initialization when ``target`` is connected.
 
@@ -385,6 +396,11 @@ class ReferenceGovernor(LeafSystem):
             self._programs(context)
         x0 = eval_state(self, self._state_port, context)
         target = self._target_value(context)
+        if not all_finite(target):
+            raise ValueError(
+                f"target={target.tolist()} is invalid at initialization; allowed: "
+                "a finite set-point x^s"
+            )
         if np.array_equal(x0, self.model.initial_state) and np.array_equal(
             target, self.model.state_setpoint
         ):
@@ -403,6 +419,12 @@ class ReferenceGovernor(LeafSystem):
         book.step += 1
         target = self._target_value(context)
         if not np.array_equal(target, context.get_discrete_state(self._target).value()):
+            if not all_finite(target):
+                # A NaN reaches the program's constraints, where Drake asserts
+                # and ends the process: refused, the plan kept, each sample.
+                book.refused_targets += 1
+                discrete_state.get_mutable_vector(self._book).SetFromVector(book[:])
+                return
             # Re-plan from the reference point the MPC would track next.
             x_next = self._preview(context, book.step)[0][0]
             try:

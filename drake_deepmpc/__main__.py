@@ -254,7 +254,10 @@ def _run(args):
         with_estimated_authority,
         write_results,
     )
-    from drake_deepmpc.experiments.solver_report import solver_warning
+    from drake_deepmpc.experiments.solver_report import (
+        deadline_warning,
+        solver_warning,
+    )
 
     config = _configure(args)
     model = make_model(config.model)
@@ -286,10 +289,14 @@ def _run(args):
     )
     print(format_table(results))
     solver = shorthand(config.controller.mpc.backend())
+    deadline = config.deadline or model.time_step
     for name, result in results.items():
-        warning = solver_warning(name, solver, result.log, config.mpc_failure_warning)
-        if warning is not None:
-            print(f"warning: {warning}")
+        for warning in (
+            solver_warning(name, solver, result.log, config.mpc_failure_warning),
+            deadline_warning(name, solver, result.log, deadline),
+        ):
+            if warning is not None:
+                print(f"warning: {warning}")
     if "deep" in runs[-1]:
         deep = runs[-1]["deep"]
         report = authority_report(

@@ -170,3 +170,20 @@ def test_a_run_whose_sqp_does_not_converge_warns_and_counts_it(tmp_path, capsys)
         assert metrics[name]["mpc_not_converged"] >= 3
         statuses = metrics[name]["mpc_statuses"]
         assert statuses["NotConverged"] == metrics[name]["mpc_not_converged"]
+
+
+def test_a_run_that_misses_its_deadline_warns_with_the_times_and_the_fix(
+    tmp_path, capsys
+):
+    config = tmp_path / "config.yaml"
+    config.write_text("deadline: 1.0e-6\n")
+    args = ["run", str(config), "--steps", "3", "--solver", "daqp", "--quiet"]
+    assert main([*args, "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    warnings = [line for line in out.splitlines() if "missed their" in line]
+    assert len(warnings) == 4  # every controller
+    assert "3 of 3 samples of tube missed their 0.001 ms deadline" in warnings[0]
+    assert "p99" in warnings[0] and "learning.training_worker: process" in warnings[0]
+    assert "--solver daqp" not in warnings[0]  # already the real-time backend
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["tube"]["deadline_misses"] == 3

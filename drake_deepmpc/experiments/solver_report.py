@@ -1,7 +1,10 @@
-"""What the tracking MPC's solver did in a run: its statuses, and a warning
-when it fell back in more than a few percent of the samples."""
+"""What the tracking MPC's solver did in a run: its statuses, a warning when
+it fell back in more than a few percent of the samples, and one when samples
+missed their deadline."""
 
 from __future__ import annotations
+
+import numpy as np
 
 from drake_deepmpc.metrics import failure_counts, status_counts
 
@@ -52,3 +55,30 @@ def solver_warning(controller, solver, log, threshold):
             "mpc.solver's iterations or its tolerance."
         )
     return "\n".join(lines) or None
+
+
+def deadline_warning(controller, solver, log, deadline):
+    """A warning when some sample of ``controller``'s run took longer than
+    ``deadline`` [s] (``log.step_ms``, hand-over waits excluded), or None.
+
+    It names the misses, the measured p99 and maximum, and what makes a
+    sample faster."""
+    step_ms = np.asarray(log.step_ms)
+    budget_ms = 1e3 * deadline
+    misses = int(np.sum(step_ms > budget_ms))
+    if misses == 0:
+        return None
+    fixes = [] if solver == "daqp" else ["--solver daqp (one condensed QP a sample)"]
+    fixes += [
+        "jacobians: central_differences for a Drake model",
+        "learning.training_worker: process (a round then shares no interpreter "
+        "with the loop)",
+        "a longer deadline",
+    ]
+    return (
+        f"{misses} of {step_ms.size} samples of {controller} missed their "
+        f"{budget_ms:g} ms deadline (p99 {np.percentile(step_ms, 99):.1f} ms, max "
+        f"{step_ms.max():.1f} ms, solver {solver}). To fix it: "
+        + "; ".join(fixes)
+        + "."
+    )

@@ -142,9 +142,7 @@ def load_config(path: str | Path | None = None) -> ExperimentConfig:
             typed loader refuses it) or an invalid value.
     """
     packaged = resources.files("drake_deepmpc.configs")
-    if path is None or (
-        not Path(path).is_file() and str(path) in PACKAGED
-    ):
+    if path is None or (not Path(path).is_file() and str(path) in PACKAGED):
         text = packaged.joinpath(str(path or PAPER_CONFIG)).read_text()
         config = yaml_load_typed(schema=ExperimentConfig, data=text)
     else:

@@ -36,8 +36,13 @@ import numpy as np
 
 from drake_deepmpc.config import replace
 from drake_deepmpc.experiments.config import load_config, make_skid_steer
-from drake_deepmpc.experiments.paper import run_episodes, with_estimated_authority
-from drake_deepmpc.experiments.sweep import default_executor, initial_state
+from drake_deepmpc.experiments.paper import (
+    LEARNING_CONTROLLERS,
+    episode_metrics,
+    run_episodes,
+    with_estimated_authority,
+)
+from drake_deepmpc.experiments.sweep import default_executor, seeded_start
 
 TUNING_SEEDS = (100, 101)
 HELD_OUT_SEEDS = (0, 1, 2, 3, 4)
@@ -88,14 +93,8 @@ SCENARIOS = (
     Scenario("new lane", episodes=5, new_lane=True),
 )
 
-#: Family name → the controller it runs.
-FAMILIES = {
-    "tube": "tube",
-    "oracle": "oracle",
-    "observer": "observer",
-    "deep": "deep",
-    "hybrid": "hybrid",
-}
+#: The controller families, each run by its controller's name.
+FAMILIES = ("tube", "oracle", "observer", "deep", "hybrid")
 
 
 def deep_grid():
@@ -128,31 +127,24 @@ def _with_learning(controller, seed, learning, gain):
 
 def run_task(config, task: Task):
     """tracking_rms of each episode of ``task`` (a pure function of its
-    arguments). Families that keep nothing between episodes run once; their
-    one run is every episode's."""
+    arguments; see :func:`~drake_deepmpc.experiments.paper.episode_metrics`)."""
     scenario = task.scenario
-    model_config = replace(config.model, **scenario.model)
-    base = make_skid_steer(model_config)
+    scenario_config = replace(config, model=replace(config.model, **scenario.model))
     controller = _with_learning(config.controller, task.seed, task.learning, task.gain)
-    spread = np.asarray(config.authority_estimation.initial_state_spread, float)
-    x0 = initial_state(base, controller, task.seed, spread)
+    run_config = seeded_start(scenario_config, controller, task.seed)
+    base = make_skid_steer(run_config.model)
     half_width = (np.asarray(base.state_upper) - np.asarray(base.state_lower)) / 2
     noise = (scenario.noise_fraction * half_width).tolist()
     run_config = replace(
-        config,
-        model=replace(model_config, initial_state=x0.tolist()),
-        controller=controller,
+        run_config,
         measurement_noise=noise if scenario.noise_fraction else [],
         noise_seed=task.seed,
     )
-    name = FAMILIES[task.family]
-    learns = name in ("deep", "hybrid")
-    episodes = task.episodes if learns else 1
+    name = task.family
     if scenario.new_lane:
-        return [_new_lane(run_config, name, episodes if learns else 0)]
-    runs = run_episodes(run_config, episodes, controllers=[name])
-    rms = [run[name].metrics["tracking_rms"] for run in runs]
-    return rms + rms[-1:] * (task.episodes - episodes)
+        learned = task.episodes if name in LEARNING_CONTROLLERS else 0
+        return [_new_lane(run_config, name, learned)]
+    return [m["tracking_rms"] for m in episode_metrics(run_config, name, task.episodes)]
 
 
 def _new_lane(config, name, episodes):

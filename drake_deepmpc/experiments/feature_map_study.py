@@ -15,12 +15,11 @@ import time
 import numpy as np
 
 from drake_deepmpc.config import replace
-from drake_deepmpc.experiments.config import load_config, make_skid_steer
-from drake_deepmpc.experiments.paper import run_episodes, with_estimated_authority
-from drake_deepmpc.experiments.sweep import default_executor, initial_state
+from drake_deepmpc.experiments.config import load_config
+from drake_deepmpc.experiments.fair_study import FAST
+from drake_deepmpc.experiments.paper import episode_metrics, with_estimated_authority
+from drake_deepmpc.experiments.sweep import default_executor, seeded_start
 
-#: The fast-varying h: a period of 0.52 m of lane, about 13 samples at v_r.
-FAST = {"disturbance_sine_amplitude": 1.5, "disturbance_sine_frequency": 12.0}
 FOURIER = "drake_deepmpc.learning.networks:skid_steer_fourier_features"
 #: The learning options every Deep MPC row shares: the ℓ1 projection (u^a
 #: gets its whole authority), the measured disturbance as labels
@@ -64,26 +63,17 @@ def study_config(steps=None):
 def run_row(config, name, changes, seed, episodes):
     """(tracking_rms per episode, the longest training round [ms], rounds
     over their window) of one row on seed ``seed``'s x_0 (a pure function:
-    the executor's task). The observer keeps nothing between episodes: its
-    one run is every episode's."""
+    the executor's task)."""
     controller = replace(
         config.controller,
         learning=replace(config.controller.learning, seed=seed, **changes),
     )
-    spread = np.asarray(config.authority_estimation.initial_state_spread, float)
-    x0 = initial_state(make_skid_steer(config.model), controller, seed, spread)
-    run_config = replace(
-        config,
-        model=replace(config.model, initial_state=x0.tolist()),
-        controller=controller,
+    metrics = episode_metrics(seeded_start(config, controller, seed), name, episodes)
+    return (
+        [m["tracking_rms"] for m in metrics],
+        max(m.get("training_round_ms_max", 0.0) for m in metrics),
+        sum(m.get("training_overruns", 0) for m in metrics),
     )
-    count = episodes if name == "deep" else 1
-    runs = run_episodes(run_config, count, controllers=[name])
-    metrics = [run[name].metrics for run in runs]
-    rms = [m["tracking_rms"] for m in metrics]
-    rounds = [m.get("training_round_ms_max", 0.0) for m in metrics]
-    overruns = sum(m.get("training_overruns", 0) for m in metrics)
-    return rms + rms[-1:] * (episodes - count), max(rounds), overruns
 
 
 def study(config, seeds, episodes, executor=None):

@@ -199,6 +199,15 @@ def run_episodes(
     return runs
 
 
+def episode_metrics(config, name, episodes):
+    """The metrics of each of ``episodes`` episodes of controller ``name``
+    (:func:`run_episodes`). A controller that keeps nothing between episodes
+    runs once: its one run is every episode's."""
+    count = episodes if name in LEARNING_CONTROLLERS else 1
+    metrics = [run[name].metrics for run in run_episodes(config, count, [name])]
+    return metrics + metrics[-1:] * (episodes - count)
+
+
 def episode_results(runs):
     """The runs of :func:`run_episodes` as one dict: name -> result for one
     episode, ``<name>_episode_<k>`` (k = 1..K) -> result for K > 1."""

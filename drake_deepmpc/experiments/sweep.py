@@ -76,6 +76,16 @@ def initial_state(model, controller_config, seed, spread):
     return perturbed_initial_states(model, controller_config, rng, spread, 1)[0]
 
 
+def seeded_start(config, controller, seed):
+    """``config`` with ``controller`` and the x_0 of ``seed``
+    (:func:`initial_state` with the config's spread): where each seed of a
+    study starts."""
+    spread = np.asarray(config.authority_estimation.initial_state_spread, float)
+    x0 = initial_state(make_skid_steer(config.model), controller, seed, spread)
+    model = replace(config.model, initial_state=x0.tolist())
+    return replace(config, model=model, controller=controller)
+
+
 def _scaled(model_config, point, x0=None):
     scale = model_config.disturbance_scale * point.disturbance_scale
     changes = {"disturbance_scale": scale}

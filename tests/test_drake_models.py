@@ -5,11 +5,14 @@ import threading
 import numpy as np
 import pytest
 from pendulums import PendulumSystemModel
+from pydrake.autodiffutils import AutoDiffXd
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import SpatialInertia
 from pydrake.symbolic import Variable
+from pydrake.systems.framework import LeafSystem_
 from pydrake.systems.primitives import LinearSystem, SymbolicVectorSystem
+from pydrake.systems.scalar_conversion import TemplateSystem
 
 from drake_deepmpc.models.drake_system import SystemModel
 from drake_deepmpc.models.multibody import MultibodyPlantModel
@@ -74,7 +77,7 @@ def test_model_is_the_plants_euler_step(url):
 @pytest.mark.parametrize("url", [PENDULUM, CART_POLE, ACROBOT])
 def test_jacobians_equal_finite_differences(url):
     model = _model(url)
-    assert model._use_inverse_dynamics
+    assert model.derivatives == "symbolic"
     rng = np.random.default_rng(4)
     X = rng.uniform(model.state_lower, model.state_upper, (4, model.num_states))
     U = rng.uniform(-model.u_max, model.u_max, (4, model.num_inputs))
@@ -178,6 +181,27 @@ def _model_from(plant):
     )
 
 
+@TemplateSystem.define("python_oscillator_", T_list=(float, AutoDiffXd))
+def python_oscillator_(T):
+    """q̈ = −q + u in Python: it converts to AutoDiffXd, not to Expression."""
+
+    class Impl(LeafSystem_[T]):
+        def _construct(self, converter=None):
+            LeafSystem_[T].__init__(self, converter)
+            self.DeclareVectorInputPort("u", 1)
+            self.DeclareContinuousState(1, 1, 0)
+
+        def _construct_copy(self, other, converter=None):
+            Impl._construct(self, converter=converter)
+
+        def DoCalcTimeDerivatives(self, context, derivatives):  # noqa: N802
+            q, v = context.get_continuous_state_vector().CopyToVector()
+            u = self.get_input_port(0).Eval(context)[0]
+            derivatives.get_mutable_vector().SetFromVector([v, -q + u])
+
+    return Impl
+
+
 def _linear_model(time_step):
     A = np.array([[1.0, 0.1], [0.0, 0.9]])
     B = np.array([[0.0], [0.2]])
@@ -244,9 +268,68 @@ def test_system_model_needs_a_time_step_for_a_continuous_system():
         )
 
 
+@pytest.mark.parametrize("url", [PENDULUM, CART_POLE, ACROBOT])
+def test_compiled_derivatives_equal_autodiff(url):
+    exact, compiled = _model(url, jacobians="autodiff"), _model(url)
+    rng = np.random.default_rng(6)
+    X = rng.uniform(exact.state_lower, exact.state_upper, (6, exact.num_states))
+    U = rng.uniform(-exact.u_max, exact.u_max, (6, exact.num_inputs))
+    W = rng.standard_normal(X.shape)
+    for a, b in zip(
+        exact.nominal_linearization_batch(X, U),
+        compiled.nominal_linearization_batch(X, U),
+    ):
+        np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        compiled.nominal_hessians_batch(X, U, W),
+        exact.nominal_hessians_batch(X, U, W),
+        rtol=1e-6,
+        atol=1e-7,
+    )
+    x, u = X[0], U[0]
+    for a, b in zip(exact.step_and_jacobians(x, u), compiled.step_and_jacobians(x, u)):
+        np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12)
+
+
+def test_a_system_model_compiles_its_systems_symbolic_copy():
+    exact, compiled = PendulumSystemModel("autodiff"), PendulumSystemModel(None)
+    assert compiled.derivatives == "symbolic"
+    rng = np.random.default_rng(7)
+    X = rng.uniform(exact.state_lower, exact.state_upper, (5, 2))
+    U = rng.uniform(-exact.u_max, exact.u_max, (5, 1))
+    W = rng.standard_normal(X.shape)
+    for a, b in zip(
+        exact.nominal_linearization_batch(X, U),
+        compiled.nominal_linearization_batch(X, U),
+    ):
+        np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12)
+    # Exact Hessians, compiled, against autodiff's central differences.
+    np.testing.assert_allclose(
+        compiled.nominal_hessians_batch(X, U, W),
+        exact.nominal_hessians_batch(X, U, W),
+        rtol=1e-6,
+        atol=1e-7,
+    )
+
+
+def test_a_system_without_a_symbolic_copy_gets_central_differences():
+    system = python_oscillator_[None]()
+    kwargs = dict(
+        time_step=TS,
+        state_lower=[-2.0, -4.0],
+        state_upper=[2.0, 4.0],
+        u_max=3.0,
+        initial_state=[0.1, 0.0],
+        state_setpoint=[0.0, 0.0],
+    )
+    assert SystemModel(system, **kwargs).derivatives == "central_differences"
+    with pytest.raises(ValueError, match="jacobians='symbolic' is invalid"):
+        SystemModel(system, jacobians="symbolic", **kwargs)
+
+
 @pytest.mark.parametrize("url", [PENDULUM, CART_POLE])
 def test_batched_central_differences_equal_autodiff(url):
-    exact = _model(url)
+    exact = _model(url, jacobians="autodiff")
     fast = _model(url, jacobians="central_differences")
     rng = np.random.default_rng(5)
     X = rng.uniform(exact.state_lower, exact.state_upper, (6, exact.num_states))
@@ -289,8 +372,14 @@ def _evaluations(model, seed, count=40):
         PendulumSystemModel,
         lambda: _model(PENDULUM),
         lambda: _model(CART_POLE, jacobians="central_differences"),
+        lambda: _model(ACROBOT, jacobians="autodiff"),
     ],
-    ids=["system", "multibody", "multibody-central-differences"],
+    ids=[
+        "system",
+        "multibody",
+        "multibody-central-differences",
+        "multibody-autodiff",
+    ],
 )
 def test_copies_with_own_scratch_in_two_threads_give_the_serial_answers(
     make, switch_often

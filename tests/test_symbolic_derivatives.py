@@ -200,7 +200,7 @@ def test_an_untraceable_function_is_refused_by_name():
     # floor traces (and compiles); an uninterpreted construct would not.
     assert _Floor().derivatives == "symbolic"
     with pytest.raises(ValueError, match="does not trace"):
-        SymbolicDerivatives(_Branching())
+        SymbolicDerivatives.of_model(_Branching())
 
 
 def test_the_linearization_is_the_dynamics_and_the_jacobians(rng):

@@ -11,8 +11,6 @@ model: !DrakeRobotConfig
   state_setpoint: [0.0, 3.1415926535897931, 0.0, 0.0]
   state_lower: [-1.5, 2.3415926535897931, -2.0, -4.0]
   state_upper: [1.5, 3.9415926535897931, 2.0, 4.0]
-  # The real-time mode: batched Jacobians and one condensed QP a sample.
-  jacobians: central_differences
   effort_limits: [30.0]
   actuator_effects:
     viscous_friction: [4.0]

@@ -11,8 +11,6 @@ model: !DrakeRobotConfig
   state_setpoint: [3.1415926535897931, 0.0]
   state_lower: [1.6415926535897931, -6.0]
   state_upper: [4.6415926535897931, 6.0]
-  # The real-time mode: batched Jacobians and one condensed QP a sample.
-  jacobians: central_differences
   effort_limits: [5.0]
   actuator_effects:
     viscous_friction: [0.3]

@@ -34,9 +34,9 @@ class DrakeRobotConfig:
     state_upper: list[float] = field(default_factory=list)
     # |τ_i| <= effort_limits[i]; empty: the plant's effort limits.
     effort_limits: list[float] = field(default_factory=list)
-    # The model's Jacobians: "autodiff" (exact) or "central_differences"
-    # (batched, several times faster; the real-time mode's choice).
-    jacobians: str = "autodiff"
+    # The model's derivatives: "symbolic", "central_differences" or
+    # "autodiff"; None: the fastest the plant allows (SystemModel's docs).
+    jacobians: str | None = None
     actuator_effects: ActuatorEffectsConfig = field(
         default_factory=ActuatorEffectsConfig
     )
@@ -61,10 +61,10 @@ class DrakeRobotConfig:
                 + ("" if name == "state_setpoint" else ", or empty"),
             )
         require(
-            self.jacobians in JACOBIANS,
+            self.jacobians is None or self.jacobians in JACOBIANS,
             f"{prefix}jacobians",
             self.jacobians,
-            f"one of {JACOBIANS}",
+            f"null or one of {JACOBIANS}",
         )
         self.actuator_effects.validate(f"{prefix}actuator_effects.")
         for link, factor in self.link_mass_scale.items():

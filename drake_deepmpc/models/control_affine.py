@@ -151,7 +151,7 @@ class ControlAffineModel:
         ):
             return None
         try:
-            compiled = SymbolicDerivatives(self)
+            compiled = SymbolicDerivatives.of_model(self)
             rng = np.random.default_rng(0)
             X = rng.uniform(self.state_lower, self.state_upper, (4, self.num_states))
             U = rng.uniform(-self.u_max, self.u_max, (4, self.num_inputs))

@@ -9,12 +9,20 @@ The one-step map F(x, u) of the system is
   semi-implicit variant for x = [q; v]).
 
 Eq. (1) needs F affine in u: f(x) = F(x, 0) and g(x) = ∂F/∂u, checked at
-sampled states and inputs. Jacobians come either from the system's own
-``ToAutoDiffXd()`` copy (``jacobians="autodiff"``: exact, one evaluation per
-knot) or from central differences of the double system, every perturbed
-point of a horizon in one C++ batch call (``"central_differences"``:
-relative error near ε^{2/3} ≈ 4e-11, several times faster: the real-time
-mode's choice).
+sampled states and inputs. The derivatives (``jacobians=``) come from
+
+- ``"symbolic"``: the system's ``ToSymbolic()`` copy traced once on symbolic
+  (x, u), compiled to vectorized numpy (:mod:`drake_deepmpc.models.symbolic`,
+  as for a hand-written model): a horizon's Jacobians, and the exact SQP's
+  Hessians, in one array pass;
+- ``"central_differences"``: the double system, every perturbed point of a
+  horizon in one C++ batch call (relative error near ε^{2/3} ≈ 4e-11);
+- ``"autodiff"``: the system's ``ToAutoDiffXd()`` copy, exact, one
+  evaluation per knot (the slowest: 0.1–0.4 ms a knot).
+
+The default (None) is the first of the two fast ones the system allows:
+symbolic where it traces and the compiled result matches autodiff at seeded
+samples, central differences otherwise; ``model.derivatives`` says which.
 
 Either way the model evaluates in Drake Contexts of its own, scratch memory
 that every evaluation overwrites: one model must not be evaluated from two
@@ -30,18 +38,20 @@ import copy
 import numpy as np
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 from pydrake.common import Parallelism
+from pydrake.symbolic import Expression, MakeVectorVariable
 from pydrake.systems.analysis import (
     BatchEvalTimeDerivatives,
     BatchEvalUniquePeriodicDiscreteUpdate,
 )
 
 from drake_deepmpc.models.control_affine import ControlAffineModel
+from drake_deepmpc.models.symbolic import NotTraceableError, SymbolicDerivatives
 
 # F(x, u) − F(x, 0) − g(x) u may differ by rounding only: this many ulps of
 # the largest term.
 _AFFINE_TOLERANCE = 1e-8
-#: The values of ``jacobians``.
-JACOBIANS = ("autodiff", "central_differences")
+#: The values of ``jacobians`` (None: the first of the first two the system allows).
+JACOBIANS = ("symbolic", "central_differences", "autodiff")
 # One thread: the batch runs inside a control sample, next to a training
 # thread, and must give the same bits every run.
 _SERIAL = Parallelism(1)
@@ -121,8 +131,8 @@ class SystemModel(ControlAffineModel):
         initial_state: x_0.
         state_setpoint: x^s.
         input_port: The index of the input u (None: the only input port).
-        jacobians: "autodiff" or "central_differences" (see the module
-            docstring).
+        jacobians: "symbolic", "central_differences" or "autodiff", or None
+            for the fastest the system allows (see the module docstring).
         context: A context of ``system`` whose parameters the model uses
             (None: the defaults).
         actuation_scale: S: the system's input is S u (None: ones); per-input
@@ -150,7 +160,7 @@ class SystemModel(ControlAffineModel):
         state_setpoint,
         time_step=None,
         input_port=None,
-        jacobians="autodiff",
+        jacobians=None,
         context=None,
         actuation_scale=None,
         input_setpoint=None,
@@ -158,11 +168,13 @@ class SystemModel(ControlAffineModel):
         input_names=None,
     ):
         self.system = system
-        if jacobians not in JACOBIANS:
+        if jacobians is not None and jacobians not in JACOBIANS:
             raise ValueError(
-                f"jacobians={jacobians!r} is invalid; allowed: one of {JACOBIANS}"
+                f"jacobians={jacobians!r} is invalid; allowed: None or one of "
+                f"{JACOBIANS}"
             )
-        self.jacobians = jacobians
+        # The base class's checks evaluate g by autodiff, before the trace.
+        self.jacobians = "autodiff"
         continuous, time_step = _state_kind(system, time_step)
         self.continuous = continuous
         port_index = _input_port_index(system, input_port)
@@ -197,6 +209,80 @@ class SystemModel(ControlAffineModel):
             input_names=input_names,
         )
         self._check_affine()
+        self._compiled = self._hessian = None
+        self.jacobians = self._choose_jacobians(jacobians)
+
+    @property
+    def derivatives(self) -> str:
+        """How F's derivatives are computed: "symbolic", "central_differences"
+        or "autodiff" (see the module docstring)."""
+        return self.jacobians
+
+    def _choose_jacobians(self, requested):
+        if requested in ("central_differences", "autodiff"):
+            return requested
+        try:
+            self._compiled = self._trace_linearization()
+            self._check_compiled()
+        except NotTraceableError as error:
+            self._compiled = None
+            if requested == "symbolic":
+                raise ValueError(
+                    f"jacobians='symbolic' is invalid for system "
+                    f"{self.system.get_name()!r}: {error}; allowed: "
+                    "'central_differences' or 'autodiff'"
+                ) from error
+            return "central_differences"
+        return "symbolic"
+
+    def _trace_linearization(self):
+        """(F, A, B) of rows X, U, compiled from the system's symbolic copy.
+
+        Raises:
+            NotTraceableError: when the system has no symbolic copy, its step
+                does not evaluate on symbolic variables or does not compile.
+        """
+        n, m = self.num_states, self.num_inputs
+        z = MakeVectorVariable(n + m, "z")
+        e = np.array([Expression(v) for v in z])
+        try:
+            system = self.system.ToSymbolic()
+            context = system.CreateDefaultContext()
+            context.SetTimeStateAndParametersFrom(self._double.context)
+            evaluator = _Evaluator(
+                system, context, self._double.input_port_index, self.continuous, object
+            )
+            # numpy's object loops report flags Drake's symbolic arithmetic
+            # leaves behind; they say nothing here.
+            with np.errstate(all="ignore"):
+                rate = evaluator.rate(e[:n], self._scale * e[n:])
+                fbar = self.discretize(e[:n], rate)
+        except (RuntimeError, TypeError, ValueError) as error:
+            raise NotTraceableError(f"its step does not trace ({error})") from error
+        compiled = SymbolicDerivatives(fbar, z)
+        self._hessian = compiled.hessian
+
+        def linearization(X, U):
+            L = compiled.linearization(np.hstack([X, U]))
+            return L[:, :, 0], L[:, :, 1 : 1 + n], L[:, :, 1 + n :]
+
+        return linearization
+
+    def _check_compiled(self):
+        # The compiled trace must be the system's own step: compare it with
+        # the double step and autodiff at seeded samples of X × U.
+        rng = np.random.default_rng(0)
+        X = rng.uniform(self.state_lower, self.state_upper, (4, self.num_states))
+        U = rng.uniform(-self.u_max, self.u_max, (4, self.num_inputs))
+        F, A, B = self._compiled(X, U)
+        for k, (x, u) in enumerate(zip(X, U)):
+            for actual, wanted in zip(
+                (F[k], A[k], B[k]), self._step_and_autodiff(x, u)
+            ):
+                if not np.allclose(actual, wanted, rtol=1e-9, atol=1e-9):
+                    raise NotTraceableError(
+                        f"its compiled trace differs from the system at x={x.tolist()}"
+                    )
 
     def with_own_scratch(self):
         """A copy that evaluates in Contexts of its own (the same system and
@@ -223,6 +309,13 @@ class SystemModel(ControlAffineModel):
         return self.discretize(x, self._double.rate(x, tau))
 
     def step_and_jacobians(self, x, u):
+        """(F(x, u), ∂F/∂x, ∂F/∂u) by the model's ``jacobians``."""
+        if self.jacobians == "autodiff":
+            return self._step_and_autodiff(x, u)
+        F, A, B = self.nominal_linearization_batch(np.atleast_2d(x), np.atleast_2d(u))
+        return F[0], A[0], B[0]
+
+    def _step_and_autodiff(self, x, u):
         """(F(x, u), ∂F/∂x, ∂F/∂u), the system's rate by one AutoDiffXd
         evaluation in (x, τ)."""
         n = self.num_states
@@ -239,7 +332,7 @@ class SystemModel(ControlAffineModel):
         return self.step(x, np.zeros(self._scale.size))
 
     def g(self, x):
-        return self.step_and_jacobians(
+        return self._step_and_autodiff(
             np.asarray(x, dtype=float), np.zeros(self._scale.size)
         )[2]
 
@@ -262,19 +355,27 @@ class SystemModel(ControlAffineModel):
 
     def nominal_jacobians_batch(self, X, U):
         X, U = np.atleast_2d(X).astype(float), np.atleast_2d(U).astype(float)
-        if self.jacobians == "central_differences":
-            return self._linearization_by_differences(X, U)[1:]
+        if self.jacobians != "autodiff":
+            return self.nominal_linearization_batch(X, U)[1:]
         n, m = self.num_states, self.num_inputs
         A, B = np.empty((len(X), n, n)), np.empty((len(X), n, m))
         for k, (x, u) in enumerate(zip(X, U)):
-            _, A[k], B[k] = self.step_and_jacobians(x, u)
+            _, A[k], B[k] = self._step_and_autodiff(x, u)
         return A, B
 
     def nominal_linearization_batch(self, X, U):
         X, U = np.atleast_2d(X).astype(float), np.atleast_2d(U).astype(float)
+        if self.jacobians == "symbolic":
+            return self._compiled(X, U)
         if self.jacobians == "central_differences":
             return self._linearization_by_differences(X, U)
         return super().nominal_linearization_batch(X, U)
+
+    def nominal_hessians_batch(self, X, U, weights):
+        if self.jacobians == "symbolic" and self._hessian is not None:
+            X, U = np.atleast_2d(X).astype(float), np.atleast_2d(U).astype(float)
+            return self._hessian(np.hstack([X, U, np.atleast_2d(weights)]))
+        return super().nominal_hessians_batch(X, U, weights)
 
     def _linearization_by_differences(self, X, U):
         """(F, A, B) with the Jacobians by central differences in z = (x, τ),

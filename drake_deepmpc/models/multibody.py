@@ -19,10 +19,11 @@ horizon. It needs q̇ = v (no quaternion floating base).
 from __future__ import annotations
 
 import numpy as np
-from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, InitializeAutoDiff
 from pydrake.multibody.tree import MultibodyForces_
+from pydrake.symbolic import Expression, Jacobian, MakeVectorVariable
 
 from drake_deepmpc.models.drake_system import SystemModel
+from drake_deepmpc.models.symbolic import NotTraceableError, compile_rows
 
 
 class MultibodyPlantModel(SystemModel):
@@ -46,8 +47,9 @@ class MultibodyPlantModel(SystemModel):
             plant's effort limits), one per actuator.
         plant_context: A context of ``plant`` whose parameters (masses,
             lengths) the model uses (None: the plant's defaults).
-        jacobians: "autodiff" (exact) or "central_differences" (batched,
-            faster), as for :class:`SystemModel`.
+        jacobians: "symbolic" (compiled from the plant's inverse dynamics),
+            "central_differences" or "autodiff", or None for the fastest the
+            plant allows, as for :class:`SystemModel`.
         input_setpoint: u^s in the model's units (None: from x^s).
 
     Raises:
@@ -69,7 +71,7 @@ class MultibodyPlantModel(SystemModel):
         effort_limits=None,
         plant_context=None,
         input_setpoint=None,
-        jacobians="autodiff",
+        jacobians=None,
     ):
         _check_plant(plant)
         self.plant = plant
@@ -93,70 +95,70 @@ class MultibodyPlantModel(SystemModel):
             state_names=plant.GetStateNames(False),
             input_names=plant.GetActuatorNames(False),
         )
-        self._Bs = self._B * self._scale
-        self._identity_v = np.eye(plant.num_velocities())
-        self._ad_plant = self._autodiff.system
-        self._ad_forces = MultibodyForces_[AutoDiffXd](self._ad_plant)
-        self._use_inverse_dynamics = self._inverse_dynamics_matches()
-
-    def with_own_scratch(self):
-        model = super().with_own_scratch()
-        model._ad_forces = MultibodyForces_[AutoDiffXd](self._ad_plant)
-        return model
 
     def discretize(self, x, rate):
         nq = self.plant.num_positions()
         v_next = x[..., nq:] + self.time_step * rate[..., nq:]
         return np.concatenate([x[..., :nq] + self.time_step * v_next, v_next], axis=-1)
 
-    def step_and_jacobians(self, x, u):
-        if self._use_inverse_dynamics:
-            return self._step_and_jacobians_by_inverse_dynamics(x, u)
-        return super().step_and_jacobians(x, u)
+    def _trace_linearization(self):
+        """(F, A, B) of rows X, U from the plant's inverse dynamics, traced
+        on symbolic (q, v, v̇) and compiled: Drake's symbolic forward
+        dynamics needs numbers (it factors M), its inverse dynamics does
+        not. With ID(q, v, v̇) = M(q) v̇ + C(q, v) − τ_elements(q, v):
 
-    def _step_and_jacobians_by_inverse_dynamics(self, x, u):
-        """∂v̇/∂x by the implicit function theorem on the inverse dynamics,
-        ID(q, v, v̇) = B τ: ∂v̇/∂x = −M⁻¹ ∂ID/∂x at the plant's own v̇, and
-        ∂v̇/∂τ = M⁻¹B. Autodiff of ID is cheaper than autodiff of the forward
-        dynamics (a knot: 142 against 216 µs for the cart-pole, 189 against
-        213 µs for the pendulum, here)."""
-        x = np.asarray(x, dtype=float)
-        n, nq, Ts = self.num_states, self.plant.num_positions(), self.time_step
-        rate = self._double.rate(x, self._scale * np.asarray(u, dtype=float))
-        M = self.plant.CalcMassMatrix(self._double.context)
-        rhs = np.hstack([-self._inverse_dynamics_gradient(x, rate[nq:]), self._Bs])
-        # The semi-implicit step's chain rule: ∂v'/∂z = [0 I 0] + Ts ∂v̇/∂z,
-        # ∂q'/∂z = [I 0 0] + Ts ∂v'/∂z.
-        J = np.empty((n, rhs.shape[1]))
-        J[nq:] = Ts * np.linalg.solve(M, rhs)
-        J[nq:, nq:n] += self._identity_v
-        J[:nq] = Ts * J[nq:]
-        J[:nq, :nq] += self._identity_v
-        return self.discretize(x, rate), J[:, :n], J[:, n:]
+            v̇ = M⁻¹(B S u − ID(q, v, 0)),
+            ∂v̇/∂x = −M⁻¹ ∂ID/∂x at v̇,   ∂v̇/∂u = M⁻¹ B S
 
-    def _inverse_dynamics_gradient(self, x, vdot):
-        """∂/∂x of ID(q, v, v̇) − τ_elements(q, v) at fixed v̇."""
-        context = self._autodiff.context
-        context.SetContinuousState(InitializeAutoDiff(x).ravel())
-        self._ad_plant.CalcForceElementsContribution(context, self._ad_forces)
-        vdot = np.array([AutoDiffXd(value) for value in vdot])
-        return ExtractGradient(
-            self._ad_plant.CalcInverseDynamics(context, vdot, self._ad_forces)
-        )
+        (the implicit function theorem on ID(q, v, v̇) = B S u), each knot's
+        M solved numerically, a horizon in one batched solve.
 
-    def _inverse_dynamics_matches(self):
-        # The fast Jacobians hold when ID + the force elements are the whole
-        # of the plant's v̇ (true for gravity, joint damping and force
-        # elements); check it, and fall back to autodiff of v̇ otherwise.
-        rng = np.random.default_rng(0)
-        for x in rng.uniform(self.state_lower, self.state_upper, (4, self.num_states)):
-            u = rng.uniform(-self.u_max, self.u_max, self.num_inputs)
-            fast = self._step_and_jacobians_by_inverse_dynamics(x, u)
-            exact = super().step_and_jacobians(x, u)
-            for a, b in zip(fast[1:], exact[1:]):
-                if not np.allclose(a, b, rtol=1e-9, atol=1e-12):
-                    return False
-        return True
+        Raises:
+            NotTraceableError: when the plant has no symbolic copy or its
+                inverse dynamics does not compile.
+        """
+        n, nq = self.num_states, self.plant.num_positions()
+        x, vdot = MakeVectorVariable(n, "x"), MakeVectorVariable(n - nq, "a")
+        try:
+            plant = self.plant.ToSymbolic()
+            context = plant.CreateDefaultContext()
+            context.SetTimeStateAndParametersFrom(self._double.context)
+            context.SetContinuousState([Expression(v) for v in x])
+            forces = MultibodyForces_[Expression](plant)
+            plant.CalcForceElementsContribution(context, forces)
+            ID = plant.CalcInverseDynamics(
+                context, [Expression(v) for v in vdot], forces
+            )
+            M = plant.CalcMassMatrix(context)
+        except (RuntimeError, TypeError, ValueError) as error:
+            raise NotTraceableError(f"its dynamics do not trace ({error})") from error
+        xa = np.concatenate([x, vdot])
+        mass = compile_rows("mass_matrix", M, x)
+        inverse_dynamics = compile_rows("inverse_dynamics", ID, xa)
+        gradient = compile_rows("inverse_dynamics_gradient", Jacobian(ID, x), xa)
+        Bs, Ts = self._B * self._scale, self.time_step
+        identity = np.eye(n - nq)
+
+        def linearization(X, U):
+            K = len(X)
+            M = mass(X)
+            bias = inverse_dynamics(np.hstack([X, np.zeros((K, n - nq))]))
+            a = np.linalg.solve(M, (U @ Bs.T - bias)[:, :, None])[:, :, 0]
+            rhs = np.concatenate(
+                [-gradient(np.hstack([X, a])), np.broadcast_to(Bs, (K, *Bs.shape))],
+                axis=2,
+            )
+            # The semi-implicit step's chain rule: ∂v'/∂z = [0 I 0] + Ts ∂v̇/∂z,
+            # ∂q'/∂z = [I 0 0] + Ts ∂v'/∂z.
+            J = np.empty((K, n, rhs.shape[2]))
+            J[:, nq:] = Ts * np.linalg.solve(M, rhs)
+            J[:, nq:, nq:n] += identity
+            J[:, :nq] = Ts * J[:, nq:]
+            J[:, :nq, :nq] += identity
+            F = self.discretize(X, np.hstack([X[:, nq:], a]))
+            return F, J[:, :, :n], J[:, :, n:]
+
+        return linearization
 
     def g(self, x):
         # Exact and cheaper than autodiff: v̇ is affine in τ with slope M⁻¹B.

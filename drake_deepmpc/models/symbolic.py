@@ -255,42 +255,37 @@ def _scalar_function(name, expressions, variables):
     return CompiledFunction(name, source)
 
 
-class SymbolicDerivatives:
-    """f̄, its Jacobian and its weighted Hessians, compiled from a trace of a
-    model's f and g.
+def compile_rows(name, expressions, variables):
+    """A numpy function of Z (K, len(variables)) returning (K, *shape) of the
+    array ``expressions`` evaluated at each row (one knot) of Z.
 
     Raises:
-        NotTraceableError: when f or g cannot be evaluated on symbolic variables
-            or the result has no numpy counterpart.
+        NotTraceableError: for an expression without a numpy counterpart.
+    """
+    expressions = np.asarray(expressions, dtype=object)
+    entries = [(index, _as_expression(e)) for index, e in np.ndenumerate(expressions)]
+    return _batch_function(name, entries, expressions.shape, variables)
+
+
+class SymbolicDerivatives:
+    """f̄, its Jacobian and its weighted Hessians, compiled from symbolic
+    expressions ``fbar`` (n,) of the variables ``z`` = (x, u).
+
+    :meth:`of_model` traces them from a model's f and g.
+
+    Raises:
+        NotTraceableError: when an expression has no numpy counterpart.
     """
 
-    def __init__(self, model):
-        n, m = model.num_states, model.num_inputs
-        self._z = MakeVectorVariable(n + m, "z")
-        z = np.array([Expression(v) for v in self._z])
-        try:
-            # numpy's object loops report floating-point flags that Drake's
-            # symbolic arithmetic leaves behind; they say nothing here.
-            with np.errstate(all="ignore"):
-                fbar = model.f(z[:n]) + np.asarray(model.g(z[:n])) @ z[n:]
-            fbar = np.array([_as_expression(e) for e in np.ravel(fbar)])
-        except (TypeError, RuntimeError, ValueError, AttributeError) as error:
-            raise NotTraceableError(f"f or g does not trace: {error}") from error
-        if fbar.shape != (n,):
-            raise NotTraceableError(f"f̄ traces to shape {fbar.shape}")
-        z = self._z
+    def __init__(self, fbar, z):
+        n = len(fbar)
+        fbar = np.array([_as_expression(e) for e in fbar])
         jacobian = Jacobian(fbar, z)
-        self.dynamics = _batch_function(
-            "dynamics", [((i,), e) for i, e in enumerate(fbar)], (n,), z
-        )
-        entries = [((i, j), e) for (i, j), e in np.ndenumerate(jacobian)]
-        self.jacobian = _batch_function("jacobian", entries, (n, n + m), z)
+        self.dynamics = compile_rows("dynamics", fbar, z)
+        self.jacobian = compile_rows("jacobian", jacobian, z)
         # f̄ and its Jacobian in one pass: [f̄ | ∂f̄/∂z], (n, 1 + n + m).
-        entries = [((i, 0), e) for i, e in enumerate(fbar)] + [
-            ((i, 1 + j), e) for (i, j), e in np.ndenumerate(jacobian)
-        ]
-        self.linearization = _batch_function(
-            "linearization", entries, (n, 1 + n + m), z
+        self.linearization = compile_rows(
+            "linearization", np.hstack([fbar.reshape(n, 1), jacobian]), z
         )
         self.step = _scalar_function("step", fbar, z)
         #: Σ_k w_k ∇²f̄_k of the rows of [Z, W], or None where Drake cannot
@@ -300,7 +295,30 @@ class SymbolicDerivatives:
             self.hessian = _hessian_function(jacobian, z)
         except (RuntimeError, NotTraceableError):
             pass
-        del self._z  # only compiled functions stay: they pickle
+
+    @classmethod
+    def of_model(cls, model):
+        """The derivatives of ``model``'s f̄(x, u) = f(x) + g(x) u, traced on
+        symbolic variables.
+
+        Raises:
+            NotTraceableError: when f or g cannot be evaluated on symbolic
+                variables or the result has no numpy counterpart.
+        """
+        n, m = model.num_states, model.num_inputs
+        z = MakeVectorVariable(n + m, "z")
+        e = np.array([Expression(v) for v in z])
+        try:
+            # numpy's object loops report floating-point flags that Drake's
+            # symbolic arithmetic leaves behind; they say nothing here.
+            with np.errstate(all="ignore"):
+                fbar = model.f(e[:n]) + np.asarray(model.g(e[:n])) @ e[n:]
+            fbar = np.array([_as_expression(v) for v in np.ravel(fbar)])
+        except (TypeError, RuntimeError, ValueError, AttributeError) as error:
+            raise NotTraceableError(f"f or g does not trace: {error}") from error
+        if fbar.shape != (n,):
+            raise NotTraceableError(f"f̄ traces to shape {fbar.shape}")
+        return cls(fbar, z)
 
 
 def _hessian_function(jacobian, z):

@@ -293,7 +293,7 @@ def _run(args):
     for name, result in results.items():
         for warning in (
             solver_warning(name, solver, result.log, config.mpc_failure_warning),
-            deadline_warning(name, solver, result.log, deadline),
+            deadline_warning(name, solver, result.log, deadline, model.derivatives),
         ):
             if warning is not None:
                 print(f"warning: {warning}")

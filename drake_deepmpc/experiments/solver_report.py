@@ -57,20 +57,24 @@ def solver_warning(controller, solver, log, threshold):
     return "\n".join(lines) or None
 
 
-def deadline_warning(controller, solver, log, deadline):
+def deadline_warning(controller, solver, log, deadline, derivatives):
     """A warning when some sample of ``controller``'s run took longer than
     ``deadline`` [s] (``log.step_ms``, hand-over waits excluded), or None.
 
     It names the misses, the measured p99 and maximum, and what makes a
-    sample faster."""
+    sample faster (``derivatives``: the model's, ``model.derivatives``)."""
     step_ms = np.asarray(log.step_ms)
     budget_ms = 1e3 * deadline
     misses = int(np.sum(step_ms > budget_ms))
     if misses == 0:
         return None
     fixes = [] if solver == "daqp" else ["--solver daqp (one condensed QP a sample)"]
+    if derivatives == "autodiff":
+        fixes.append(
+            "derivatives that compile: the model's f and g traced symbolically "
+            "(no Python if/min/max on the state), or jacobians: null for a Drake model"
+        )
     fixes += [
-        "jacobians: central_differences for a Drake model",
         "learning.training_worker: process (a round then shares no interpreter "
         "with the loop)",
         "a longer deadline",

@@ -3,8 +3,29 @@ from recorded trajectories."""
 
 from __future__ import annotations
 
+import warnings
+from dataclasses import dataclass
+
 import numpy as np
 from pydrake.systems.primitives import VectorLog
+
+#: Above this RMS share of the model error outside range(g), Algorithm 1
+#: warns. Below a fifth, a learning control that cancels the matched part
+#: removes at least 80 % of w and what remains is a small part of the tube;
+#: above it, the floor the unmatched part leaves is enough to keep Deep MPC
+#: visibly off target.
+UNMATCHED_SHARE_WARNING = 0.2
+
+#: A transition whose box-scaled ||w|| is at most this is rounding (f̄
+#: reproduces the plant), and the direction of rounding says nothing about
+#: the model.
+NEGLIGIBLE_ERROR = 1e-9
+
+#: ... nor does one whose ||w|| is below this share of the RMS ||w||: near an
+#: equilibrium f̄ may be nearly exact, and the ratio of two tiny vectors there
+#: would set the maximum share. Relative to the RMS, not the largest ||w||,
+#: so that one outlier does not drop every other transition.
+NEGLIGIBLE_SHARE_OF_RMS = 0.01
 
 
 def estimate_disturbance_bounds(trajectories, model):
@@ -50,6 +71,108 @@ def estimate_disturbance_bounds(trajectories, model):
             w_max = max(w_max, float(np.linalg.norm(w)))
             ua_max = max(ua_max, float(np.max(np.abs(wa))))
     return w_max, ua_max
+
+
+class UnmatchedUncertaintyWarning(UserWarning):
+    """The model error has a large part outside range(g(x)), which eq. (1)
+    assumes away and no learning control u^a can cancel."""
+
+
+@dataclass(frozen=True)
+class DisturbanceReport:
+    """Algorithm 1 and how much of the model error is unmatched.
+
+    The unmatched part of w is what is left of it after the best matched
+    correction, min over a of ||w − g(x) a||. Measured in the Euclidean norm
+    of raw states it would depend on their units (metres or millimetres, rad
+    or deg), so it is measured in states scaled by the box widths of X,
+    x̃_i = x_i / (upper_i − lower_i): the range X the model is asked to cover
+    sets what counts as a large error in each coordinate, and a change of
+    units changes X alike, so the shares do not change. The projector is the
+    orthogonal one onto range(D g) in these coordinates (D = diag(1/width)),
+    so a share lies in [0, 1]; with equal widths it is (I − g g^†) w with the
+    model's Euclidean g^†, and for a g whose columns lie along state axes
+    (g = Ts·[0; M⁻¹] of a mechanical model, say) the two agree for any box.
+    """
+
+    w_max: float  # largest ||w||_2, as estimate_disturbance_bounds
+    ua_max: float  # largest ||g^† w||_inf, as estimate_disturbance_bounds
+    #: sqrt(Σ ||w̃_⊥||² / Σ ||w̃||²) over the counted transitions.
+    unmatched_share: float
+    #: The largest ||w̃_⊥|| / ||w̃|| of one counted transition.
+    unmatched_share_max: float
+    #: Transitions counted: ||w̃|| above NEGLIGIBLE_ERROR and
+    #: NEGLIGIBLE_SHARE_OF_RMS of the RMS (none: both shares 0).
+    transitions: int
+
+    @property
+    def unmatched(self) -> bool:
+        """The unmatched share is above :data:`UNMATCHED_SHARE_WARNING`."""
+        return self.unmatched_share > UNMATCHED_SHARE_WARNING
+
+    def share_text(self) -> str:
+        """The unmatched share in words, for a printed report."""
+        return (
+            f"unmatched share of w = {100 * self.unmatched_share:.1f} % (RMS over "
+            f"{self.transitions} transitions, states scaled by X; at most "
+            f"{100 * self.unmatched_share_max:.1f} % in one)"
+        )
+
+    def warning(self) -> str | None:
+        """What to do about a large unmatched share, or None."""
+        if not self.unmatched:
+            return None
+        return (
+            f"{100 * self.unmatched_share:.0f} % of the model error w = x_{{t+1}} "
+            "− f(x_t) − g(x_t) u_t lies outside the range of g(x_t) (RMS over "
+            f"{self.transitions} transitions, states scaled by X). This part "
+            "is unmatched uncertainty, which eq. (1) assumes away and no "
+            "learning control u^a can cancel, so Deep MPC keeps the tracking "
+            "error it causes. Improve the model's f and g (its dynamics, parameters, "
+            "discretization), or accept that tracking floor."
+        )
+
+
+def disturbance_report(trajectories, model, *, warn=True) -> DisturbanceReport:
+    """Algorithm 1 (:func:`estimate_disturbance_bounds`) and the unmatched
+    share of the model error w on the same data (see
+    :class:`DisturbanceReport`).
+
+    Args:
+        trajectories: As for :func:`estimate_disturbance_bounds`.
+        model: The :class:`ControlAffineModel` (f, g).
+        warn: Issue an :class:`UnmatchedUncertaintyWarning` when the
+            unmatched share is above :data:`UNMATCHED_SHARE_WARNING`; a
+            caller that reports the share itself turns this off.
+    """
+    trajectories = (
+        [trajectories] if _is_trajectory(trajectories) else list(trajectories)
+    )
+    w_max, ua_max = estimate_disturbance_bounds(trajectories, model)
+    widths = model.state_upper - model.state_lower
+    errors, unmatched = [], []
+    for index, trajectory in enumerate(trajectories):
+        states, inputs = _transitions(index, trajectory, model)
+        for x, u, x_next in zip(states[:-1], inputs, states[1:]):
+            g = np.asarray(model.g(x), float)
+            w = (x_next - model.f(x) - g @ u) / widths
+            basis, _ = np.linalg.qr(g / widths[:, None])  # of range(D g)
+            errors.append(np.linalg.norm(w))
+            unmatched.append(np.linalg.norm(w - basis @ (basis.T @ w)))
+    errors, unmatched = np.array(errors), np.array(unmatched)
+    rms = np.sqrt(np.mean(errors**2)) if errors.size else 0.0
+    counted = errors > max(NEGLIGIBLE_ERROR, NEGLIGIBLE_SHARE_OF_RMS * rms)
+    share, share_max = 0.0, 0.0
+    if np.any(counted):
+        errors, unmatched = errors[counted], unmatched[counted]
+        share = float(np.sqrt(np.sum(unmatched**2) / np.sum(errors**2)))
+        share_max = float(np.max(unmatched / errors))
+    report = DisturbanceReport(
+        w_max, ua_max, share, share_max, int(np.count_nonzero(counted))
+    )
+    if warn and report.unmatched:
+        warnings.warn(report.warning(), UnmatchedUncertaintyWarning, stacklevel=2)
+    return report
 
 
 def _is_record(item):

@@ -251,7 +251,7 @@ def _run(args):
         episode_results,
         format_table,
         run_episodes,
-        with_estimated_authority,
+        with_algorithm1_report,
         write_results,
     )
     from drake_deepmpc.experiments.solver_report import (
@@ -262,11 +262,12 @@ def _run(args):
     config = _configure(args)
     model = make_model(config.model)
     if args.ua_max == "auto":
-        config, w_max = with_estimated_authority(config, model)
+        config, algorithm1 = with_algorithm1_report(config, model)
         print(
-            f"Algorithm 1: w_max = {w_max:.4f}, u^a_max = "
+            f"Algorithm 1: w_max = {algorithm1.w_max:.4f}, u^a_max = "
             f"{config.controller.learning_authority:.4f} (margin "
-            f"{config.authority_estimation.margin:g}), used for Deep MPC"
+            f"{config.authority_estimation.margin:g}), used for Deep MPC; "
+            f"{algorithm1.share_text()}"
         )
     else:
         print(f"u^a_max = {config.controller.learning_authority:g}")

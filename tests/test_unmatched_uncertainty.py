@@ -1,12 +1,16 @@
 """The unmatched share of the model error: ≈ 0 on the paper's robot (matched
 by construction), the analytic share of a plant that drifts where no input
-acts, and a warning above the threshold."""
+acts, a warning above the threshold, from Algorithm 1's entry points too."""
 
 import warnings
 
 import numpy as np
 import pytest
 
+from drake_deepmpc.__main__ import main
+from drake_deepmpc.config import ControllerConfig, TrackingMpcConfig
+from drake_deepmpc.experiments.authority import estimate_learning_authority
+from drake_deepmpc.experiments.config import AuthorityEstimationConfig
 from drake_deepmpc.learning.disturbance_bounds import (
     UNMATCHED_SHARE_WARNING,
     UnmatchedUncertaintyWarning,
@@ -14,6 +18,7 @@ from drake_deepmpc.learning.disturbance_bounds import (
     estimate_disturbance_bounds,
 )
 from drake_deepmpc.models.control_affine import ControlAffineModel
+from drake_deepmpc.world.plant import ControlAffinePlant
 
 TS = 0.1
 
@@ -150,3 +155,39 @@ def test_tiny_errors_do_not_set_the_largest_share():
     report = _no_unmatched_warning(matched + tiny, model)
     assert report.transitions == 40
     assert report.unmatched_share_max < 1e-12
+
+
+CONFIG = ControllerConfig(
+    learning_authority=0.3,
+    mpc=TrackingMpcConfig(
+        horizon=10,
+        state_weights=[1.0, 1.0],
+        input_weights=[0.1],
+        terminal_weights=[10.0, 10.0],
+        solver="clarabel",
+    ),
+)
+
+
+def test_algorithm1_from_tube_runs_warns_of_an_unmatched_plant():
+    estimation = AuthorityEstimationConfig(
+        trajectories=2, steps=10, initial_state_spread=[0.1, 0.1]
+    )
+    plant = ControlAffinePlant(DriftingIntegrator(drift=0.003, h=0.04))
+    with pytest.warns(UnmatchedUncertaintyWarning, match="60 % of the model error"):
+        _, ua_max = estimate_learning_authority(
+            DriftingIntegrator(), CONFIG, estimation, plant
+        )
+    assert ua_max == pytest.approx(0.04, rel=1e-9)
+
+
+def test_the_cli_prints_the_share_of_algorithm1(tmp_path, capsys):
+    config = tmp_path / "config.yaml"
+    config.write_text("authority_estimation: {trajectories: 1, steps: 4}\n")
+    args = ["run", str(config), "--ua-max", "auto", "--steps", "3", "--quiet"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UnmatchedUncertaintyWarning)
+        assert main([*args, "--solver", "clarabel", "--out", str(tmp_path)]) == 0
+    (line,) = [s for s in capsys.readouterr().out.splitlines() if "w_max" in s]
+    assert line.startswith("Algorithm 1: w_max = ")
+    assert "used for Deep MPC; unmatched share of w = 0.0 % (RMS over 4" in line

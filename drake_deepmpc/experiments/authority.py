@@ -12,7 +12,7 @@ from drake_deepmpc.closed_loop import (
 )
 from drake_deepmpc.config import replace
 from drake_deepmpc.controllers import build_tube_mpc_controller
-from drake_deepmpc.learning.disturbance_bounds import estimate_disturbance_bounds
+from drake_deepmpc.learning.disturbance_bounds import disturbance_report
 from drake_deepmpc.systems.reference_governor import tightened_sets
 
 
@@ -59,15 +59,27 @@ def collect_tube_trajectories(model, controller_config, estimation, plant=None):
     return trajectories
 
 
-def estimate_learning_authority(model, controller_config, estimation, plant=None):
+def algorithm1_report(model, controller_config, estimation, plant=None):
     """Algorithm 1 on tube-MPC data (of ``plant``, as
-    :func:`collect_tube_trajectories`), times ``estimation.margin``.
+    :func:`collect_tube_trajectories`), with the unmatched share of the model
+    error; warns (:class:`UnmatchedUncertaintyWarning`) when it is large.
 
     Returns:
-        (w_max, u^a_max·margin).
+        A :class:`DisturbanceReport`; its u^a_max is without
+        ``estimation.margin``.
     """
     trajectories = collect_tube_trajectories(
         model, controller_config, estimation, plant
     )
-    w_max, ua_max = estimate_disturbance_bounds(trajectories, model)
-    return w_max, ua_max * estimation.margin
+    return disturbance_report(trajectories, model)
+
+
+def estimate_learning_authority(model, controller_config, estimation, plant=None):
+    """Algorithm 1 on tube-MPC data (:func:`algorithm1_report`), times
+    ``estimation.margin``.
+
+    Returns:
+        (w_max, u^a_max·margin).
+    """
+    report = algorithm1_report(model, controller_config, estimation, plant)
+    return report.w_max, report.ua_max * estimation.margin

@@ -23,7 +23,7 @@ from drake_deepmpc.closed_loop import (
 )
 from drake_deepmpc.config import replace
 from drake_deepmpc.controllers import CONTROLLERS, build_oracle_mpc_controller
-from drake_deepmpc.experiments.authority import estimate_learning_authority
+from drake_deepmpc.experiments.authority import algorithm1_report
 from drake_deepmpc.experiments.config import ExperimentConfig, make_model
 from drake_deepmpc.metrics import (
     closed_loop_metrics,
@@ -259,21 +259,34 @@ def run_experiment(
 
 def with_estimated_authority(config: ExperimentConfig, model=None):
     """``config`` with u^a_max from Algorithm 1 (see
-    :func:`~drake_deepmpc.experiments.authority.estimate_learning_authority`);
-    ``model`` is ``make_model(config.model)`` if the caller has built it.
+    :func:`with_algorithm1_report`).
 
     Returns:
         (new config, w_max).
     """
+    config, report = with_algorithm1_report(config, model)
+    return config, report.w_max
+
+
+def with_algorithm1_report(config: ExperimentConfig, model=None):
+    """``config`` with u^a_max from Algorithm 1 on tube-MPC runs of the true
+    plant, times ``config.authority_estimation.margin`` (see
+    :func:`~drake_deepmpc.experiments.authority.algorithm1_report`, which
+    warns when the model error is largely unmatched); ``model`` is
+    ``make_model(config.model)`` if the caller has built it.
+
+    Returns:
+        (new config, the :class:`DisturbanceReport` of the runs).
+    """
     model = make_model(config.model) if model is None else model
-    w_max, ua_max = estimate_learning_authority(
-        model,
-        config.controller,
-        config.authority_estimation,
-        make_plant(config.model, model),
+    estimation = config.authority_estimation
+    report = algorithm1_report(
+        model, config.controller, estimation, make_plant(config.model, model)
     )
-    controller = replace(config.controller, learning_authority=ua_max)
-    return replace(config, controller=controller), w_max
+    controller = replace(
+        config.controller, learning_authority=report.ua_max * estimation.margin
+    )
+    return replace(config, controller=controller), report
 
 
 def write_results(model, results, out_dir: Path, ua_max, figures_of=None):

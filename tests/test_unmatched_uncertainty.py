@@ -1,6 +1,6 @@
 """The unmatched share of the model error: ≈ 0 on the paper's robot (matched
 by construction), the analytic share of a plant that drifts where no input
-acts, a warning above the threshold, from Algorithm 1's entry points too."""
+acts, a warning above the threshold, and the authority report's line."""
 
 import warnings
 
@@ -8,8 +8,11 @@ import numpy as np
 import pytest
 
 from drake_deepmpc.__main__ import main
+from drake_deepmpc.closed_loop import build_closed_loop, simulate
 from drake_deepmpc.config import ControllerConfig, TrackingMpcConfig
+from drake_deepmpc.controllers import build_deep_mpc_controller
 from drake_deepmpc.experiments.authority import estimate_learning_authority
+from drake_deepmpc.experiments.authority_report import authority_report
 from drake_deepmpc.experiments.config import AuthorityEstimationConfig
 from drake_deepmpc.learning.disturbance_bounds import (
     UNMATCHED_SHARE_WARNING,
@@ -191,3 +194,33 @@ def test_the_cli_prints_the_share_of_algorithm1(tmp_path, capsys):
     (line,) = [s for s in capsys.readouterr().out.splitlines() if "w_max" in s]
     assert line.startswith("Algorithm 1: w_max = ")
     assert "used for Deep MPC; unmatched share of w = 0.0 % (RMS over 4" in line
+
+
+def _deep_run(plant_model, steps=15):
+    """A Deep MPC run of ``plant_model`` on the nominal DriftingIntegrator."""
+    model = DriftingIntegrator()
+    controller = build_deep_mpc_controller(model, CONFIG)
+    loop = build_closed_loop(model, controller, plant=ControlAffinePlant(plant_model))
+    return model, simulate(loop, steps)
+
+
+def test_the_authority_report_names_an_unmatched_model_error():
+    model, log = _deep_run(DriftingIntegrator(drift=0.003, h=0.04))
+    with warnings.catch_warnings():
+        # The report says it in its text, not as a second Python warning.
+        warnings.simplefilter("error", UnmatchedUncertaintyWarning)
+        report = authority_report(model, log, CONFIG.learning_authority)
+    assert report.unmatched
+    assert report.unmatched_share == pytest.approx(0.6, rel=1e-6)
+    text = report.text()
+    assert "of the model error 60.0 % unmatched" in text
+    assert "warning: 60 % of the model error" in text
+    assert "no learning control u^a can cancel" in text
+
+
+def test_the_authority_report_of_a_matched_error_has_no_such_line():
+    model, log = _deep_run(DriftingIntegrator(h=0.04))
+    report = authority_report(model, log, CONFIG.learning_authority)
+    assert not report.unmatched and report.unmatched_share < 1e-12
+    assert "of the model error 0.0 % unmatched" in report.text()
+    assert "outside the range of g" not in report.text()

@@ -8,7 +8,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from drake_deepmpc.experiments.solver_report import infeasible_failures
-from drake_deepmpc.learning.disturbance_bounds import estimate_disturbance_bounds
+from drake_deepmpc.learning.disturbance_bounds import (
+    UNMATCHED_SHARE_WARNING,
+    disturbance_report,
+)
 from drake_deepmpc.systems.adaptive_output_layer import LearningDiagnostics
 
 #: Above this share of samples with an active projection, learning is starved.
@@ -25,11 +28,20 @@ class AuthorityReport:
     mpc_failures: int  # samples in which eq. (13) was infeasible
     warnings: list = field(default_factory=list)
     binding: str = ""  # which bound limits u^a, in words
+    # The run's model error outside range(g) (DisturbanceReport), which no
+    # u^a can cancel; NaN when the run has no data.
+    unmatched_share: float = float("nan")
 
     @property
     def starved(self):
         """Learning lacked authority (the paper's 0.6 case)."""
         return any(w.startswith("learning is starved") for w in self.warnings)
+
+    @property
+    def unmatched(self):
+        """The model error is largely outside range(g): Deep MPC keeps a
+        tracking floor that no authority removes."""
+        return self.unmatched_share > UNMATCHED_SHARE_WARNING
 
     @property
     def mpc_short_of_authority(self):
@@ -42,7 +54,8 @@ class AuthorityReport:
             f"learning authority u^a_max = {self.ua_max:.4g}: projection active in "
             f"{100 * self.projection_active_fraction:.0f} % of the samples; "
             "Algorithm 1 on this run's data gives u^a_max = "
-            f"{self.estimated_ua_max:.4g}"
+            f"{self.estimated_ua_max:.4g}, of the model error "
+            f"{100 * self.unmatched_share:.1f} % unmatched"
         ]
         if self.binding:
             lines.append(self.binding)
@@ -59,14 +72,20 @@ def authority_report(model, log, ua_max, projection=None) -> AuthorityReport:
     paper's 0.6 case). The MPC is *short of authority* when eq. (13) was
     infeasible while u^a_max took more than the run's data need, leaving Ū
     too small. Other solver failures are the solver's, not the authority's
-    (:mod:`~drake_deepmpc.experiments.solver_report` reports them). Given
-    the layer's ``projection``, the report says which bound limits u^a.
+    (:mod:`~drake_deepmpc.experiments.solver_report` reports them). The
+    model error is *unmatched* when much of it lies outside range(g(x))
+    (:class:`~drake_deepmpc.learning.disturbance_bounds.DisturbanceReport`):
+    no u^a cancels that part, whatever the authority. Given the layer's
+    ``projection``, the report says which bound limits u^a.
     """
     mpc_failures = infeasible_failures(log)
     active = LearningDiagnostics(log["learning_diagnostics"].T).projection_active
     share = float(np.mean(active))
-    _, estimate = estimate_disturbance_bounds([(log.states, log["control"])], model)
+    # The report says it in its text; a Python warning too would say it twice.
+    data = disturbance_report([(log.states, log["control"])], model, warn=False)
+    estimate = data.ua_max
     report = AuthorityReport(ua_max, share, estimate, int(mpc_failures))
+    report.unmatched_share = data.unmatched_share
     if projection is not None and ua_max > 0:
         report.binding = _binding(model, log, ua_max, share, projection)
     if share > STARVED_PROJECTION_SHARE and ua_max < estimate:
@@ -82,6 +101,8 @@ def authority_report(model, log, ua_max, projection=None) -> AuthorityReport:
             f"{u_bar:.3g} of u_max = {model.u_max:.3g} left to it. Lower the "
             f"learning authority towards {estimate:.3g} (now {ua_max:.3g})."
         )
+    if data.unmatched:
+        report.warnings.append(data.warning())
     return report
 
 

@@ -10,10 +10,10 @@ import numpy as np
 from pydrake.systems.primitives import VectorLog
 
 #: Above this RMS share of the model error outside range(g), Algorithm 1
-#: warns. Below a fifth, a learning control that cancels the matched part
-#: removes at least 80 % of w and what remains is a small part of the tube;
-#: above it, the floor the unmatched part leaves is enough to keep Deep MPC
-#: visibly off target.
+#: warns. Below a fifth, cancelling the matched part leaves at most a fifth of
+#: ||w|| (RMS), small next to what learning removes; above it, the floor left
+#: is enough to keep Deep MPC visibly off target. Explicit Euler's own
+#: position error gives the packaged Drake scenarios about 5 %, well below.
 UNMATCHED_SHARE_WARNING = 0.2
 
 #: A transition whose box-scaled ||w|| is at most this is rounding (f̄

@@ -9,6 +9,7 @@ from pathlib import Path
 from drake_deepmpc.config import replace
 from drake_deepmpc.experiments.config import (
     DrakeRobotConfig,
+    SkidSteerConfig,
     dump_config,
     load_config,
     make_model,
@@ -197,7 +198,7 @@ def _sweep(args):
     from drake_deepmpc.experiments import sweep as grid
 
     config = _configure(args)
-    if isinstance(config.model, DrakeRobotConfig):
+    if not isinstance(config.model, SkidSteerConfig):
         raise ValueError(
             "sweep: the config's model is a Drake robot; the sweep's "
             "disturbance scales are the skid-steer's (use `run` for a scenario)"

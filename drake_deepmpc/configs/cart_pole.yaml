@@ -31,5 +31,12 @@ controller:
     # The bound ||k_i||_1 <= u^a_max lets u^a reach u^a_max (eq. 16's
     # Frobenius bound reaches about half of it; see docs/learning.md).
     projection: l1
+    # The fair study's picks (deep_mpc_tuned.yaml, docs/observer.md): the
+    # faster update law, the output layer trained with the hidden ones, K
+    # carried over the hand-over. Tracking 0.0099 against the paper's
+    # learning options' 0.0117 (tube: 0.0208).
+    adaptation_rate: 0.9
+    training_target: joint
+    handover: continuous
 authority_estimation:
   initial_state_spread: [0.1, 0.05, 0.05, 0.05]

@@ -17,7 +17,8 @@ from typing import Union
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
 from drake_deepmpc.config import ControllerConfig
-from drake_deepmpc.experiments.robots import DrakeRobotConfig, make_robot_model
+from drake_deepmpc.experiments.quadrotor import QuadrotorConfig
+from drake_deepmpc.experiments.robots import DrakeRobotConfig
 from drake_deepmpc.models.skid_steer import SkidSteerConfig, make_skid_steer
 from drake_deepmpc.validation import require, require_length
 
@@ -29,6 +30,7 @@ __all__ = [
     "AuthorityEstimationConfig",
     "DrakeRobotConfig",
     "ExperimentConfig",
+    "QuadrotorConfig",
     "SkidSteerConfig",
     "dump_config",
     "load_config",
@@ -69,7 +71,7 @@ class ExperimentConfig:
     steps: int = 100  # T
     # Drake's typed YAML reads a tagged union (!DrakeRobotConfig) only as a
     # typing.Union, not as X | Y.
-    model: Union[SkidSteerConfig, DrakeRobotConfig] = field(  # noqa: UP007
+    model: Union[SkidSteerConfig, DrakeRobotConfig, QuadrotorConfig] = field(  # noqa: UP007
         default_factory=SkidSteerConfig
     )
     controller: ControllerConfig = field(default_factory=ControllerConfig)
@@ -120,16 +122,16 @@ PAPER_CONFIG = "paper.yaml"
 #: (``python -m drake_deepmpc.experiments.fair_study``, docs/observer.md).
 TUNED_CONFIG = "deep_mpc_tuned.yaml"
 #: The packaged Drake-robot scenarios (``configs/<name>``).
-SCENARIOS = ("pendulum.yaml", "cart_pole.yaml")
+SCENARIOS = ("pendulum.yaml", "cart_pole.yaml", "acrobot.yaml")
 #: Every packaged config, by the name ``load_config`` and ``run`` take.
 PACKAGED = (PAPER_CONFIG, TUNED_CONFIG, *SCENARIOS)
 
 
 def make_model(model_config):
     """The controller's model a ``model`` section describes."""
-    if isinstance(model_config, DrakeRobotConfig):
-        return make_robot_model(model_config)
-    return make_skid_steer(model_config)
+    if isinstance(model_config, SkidSteerConfig):
+        return make_skid_steer(model_config)
+    return model_config.make_model()
 
 
 def load_config(path: str | Path | None = None) -> ExperimentConfig:

@@ -11,13 +11,14 @@ ship in ``drake_deepmpc/configs/``.
 
 from dataclasses import dataclass, field
 
+import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 
 from drake_deepmpc.models.drake_system import JACOBIANS
 from drake_deepmpc.models.multibody import MultibodyPlantModel
 from drake_deepmpc.validation import require
 from drake_deepmpc.world.actuator_effects import ActuatorEffectsConfig
-from drake_deepmpc.world.multibody_robot import parse_robot
+from drake_deepmpc.world.multibody_robot import MultibodyRobot, parse_robot
 
 
 @dataclass
@@ -74,6 +75,21 @@ class DrakeRobotConfig:
                 factor,
                 "(0, inf)",
             )
+
+
+    def make_model(self) -> MultibodyPlantModel:
+        """The controller's model of the file's plant."""
+        return make_robot_model(self)
+
+    def make_plant(self, model) -> MultibodyRobot:
+        """A fresh simulated robot for one closed loop."""
+        return MultibodyRobot(
+            self.file,
+            self.actuator_effects,
+            model.actuation_scale,
+            np.asarray(self.initial_state, dtype=float),
+            self.link_mass_scale,
+        )
 
 
 def make_robot_model(config: DrakeRobotConfig) -> MultibodyPlantModel:

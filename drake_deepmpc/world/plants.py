@@ -1,17 +1,16 @@
 """The true plant of one closed loop, from an experiment's ``model`` section."""
 
-import numpy as np
-
 from drake_deepmpc.models.skid_steer import SkidSteerConfig
 from drake_deepmpc.world.actuator_dynamics import ActuatedPlant, ActuatorDynamics
-from drake_deepmpc.world.multibody_robot import MultibodyRobot
 from drake_deepmpc.world.plant import ControlAffinePlant, DisturbanceJumpPlant
 
 
 def make_plant(model_config, model):
-    """A fresh true plant for one closed loop: a continuous
-    :class:`~drake_deepmpc.world.multibody_robot.MultibodyRobot` for a
-    Drake robot; for the skid-steer a
+    """A fresh true plant for one closed loop: for a Drake robot the
+    continuous plant its config makes (``model_config.make_plant(model)``:
+    a :class:`~drake_deepmpc.world.multibody_robot.MultibodyRobot`, a
+    :class:`~drake_deepmpc.world.quadrotor_robot.QuadrotorRobot`); for the
+    skid-steer a
     :class:`~drake_deepmpc.world.plant.DisturbanceJumpPlant` if its
     ``disturbance_jump`` is set, else None (the loop then simulates eq. (1)
     with its h), behind
@@ -19,7 +18,7 @@ def make_plant(model_config, model):
     :class:`~drake_deepmpc.world.actuator_dynamics.ActuatedPlant` if its
     ``input_delay`` or ``input_lag`` is set."""
     if not isinstance(model_config, SkidSteerConfig):
-        return make_robot_plant(model_config, model)
+        return model_config.make_plant(model)
     plant = make_skid_steer_plant(model_config, model)
     if not (model_config.input_delay or model_config.input_lag):
         return plant
@@ -41,14 +40,3 @@ def make_skid_steer_plant(config, model):
             model, config.disturbance_jump, config.disturbance_jump_sample
         )
     return None
-
-
-def make_robot_plant(config, model) -> MultibodyRobot:
-    """A fresh simulated robot for one closed loop."""
-    return MultibodyRobot(
-        config.file,
-        config.actuator_effects,
-        model.actuation_scale,
-        np.asarray(config.initial_state, dtype=float),
-        config.link_mass_scale,
-    )

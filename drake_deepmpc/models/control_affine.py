@@ -33,7 +33,8 @@ class ControlAffineModel:
         time_step: Sampling time Ts [s] of the discrete model.
         state_lower: Lower corner of the state box X.
         state_upper: Upper corner of the state box X.
-        u_max: Input bound, U = {u : ||u||_inf <= u_max}.
+        u_max: The symmetric input bound, U = {u : ||u||_inf <= u_max}:
+            give it, or ``input_lower`` and ``input_upper``, not both.
         initial_state: x_0.
         state_setpoint: x^s.
         input_setpoint: u^s; computed as g(x^s)^† (x^s - f(x^s)) if omitted.
@@ -41,12 +42,23 @@ class ControlAffineModel:
         input_names: Optional names of the input coordinates (for plots).
         actuation_scale: Optional m positive numbers S = diag(actuation_scale)
             mapping u to the actuators' units, τ = S u (ones when omitted).
+        input_lower: Optional m numbers: U = {input_lower <= u <= input_upper}
+            per component (e.g. a thrust u >= 0), with ``input_upper``; then
+            ``u_max`` is omitted and set to max_i max(|lower_i|, |upper_i|),
+            the smallest ||u||_inf bound of that box.
+        input_upper: See ``input_lower``.
+
+    Either way the box is exposed as ``input_lower`` and ``input_upper``
+    (m-vectors; −u_max and +u_max for ``u_max``), which the controllers and
+    the constraint monitor read, and ``u_max`` is the ||u||_inf bound of U.
 
     Raises:
         ValueError: when a shape is wrong (of an argument, or of f(x), g(x)
-            or a defined h(x) at x^s), X is empty, ``u_max`` is not
-            positive, g(x) is not left-invertible, or (x^s, u^s) is not an
-            equilibrium of the nominal dynamics.
+            or a defined h(x) at x^s), X is empty, ``u_max`` is not in
+            (0, inf) or given with the bounds, only one bound is given, a
+            bound is not finite or ``input_lower`` is not below
+            ``input_upper``, g(x) is not left-invertible, or (x^s, u^s) is
+            not an equilibrium of the nominal dynamics.
     """
 
     def __init__(
@@ -55,26 +67,26 @@ class ControlAffineModel:
         time_step: float,
         state_lower,
         state_upper,
-        u_max: float,
+        u_max: float | None = None,
         initial_state,
         state_setpoint,
         input_setpoint=None,
         state_names=None,
         input_names=None,
         actuation_scale=None,
+        input_lower=None,
+        input_upper=None,
     ):
         self.state_lower = np.asarray(state_lower, dtype=float)
         self.state_upper = np.asarray(state_upper, dtype=float)
         self.num_states = self.state_lower.size
         self.time_step = float(time_step)
-        self.u_max = float(u_max)
         self.initial_state = np.asarray(initial_state, dtype=float)
         self.state_setpoint = np.asarray(state_setpoint, dtype=float)
         n = self.num_states
         if self.time_step <= 0:
             raise ValueError(f"time_step={time_step} must be > 0")
-        if self.u_max <= 0:
-            raise ValueError(f"u_max={u_max} must be > 0")
+        _check_u_max(u_max, input_lower, input_upper)
         _check_shape("state_upper", self.state_upper, (n,))
         _check_shape("initial_state", self.initial_state, (n,))
         _check_shape("state_setpoint", self.state_setpoint, (n,))
@@ -101,6 +113,14 @@ class ControlAffineModel:
                     f"[{self.state_lower.tolist()}, {self.state_upper.tolist()}]"
                 )
         self._check_model_shapes()
+        self.input_lower, self.input_upper = input_box(
+            input_lower, input_upper, self.num_inputs, u_max
+        )
+        self.u_max = (
+            float(u_max)
+            if u_max is not None
+            else float(np.max(np.maximum(-self.input_lower, self.input_upper)))
+        )
         self.state_names = list(state_names or [f"x{i}" for i in range(n)])
         self.input_names = list(
             input_names or [f"u{i}" for i in range(self.num_inputs)]
@@ -154,7 +174,7 @@ class ControlAffineModel:
             compiled = SymbolicDerivatives(self)
             rng = np.random.default_rng(0)
             X = rng.uniform(self.state_lower, self.state_upper, (4, self.num_states))
-            U = rng.uniform(-self.u_max, self.u_max, (4, self.num_inputs))
+            U = rng.uniform(self.input_lower, self.input_upper, (4, self.num_inputs))
             expected = [self.nominal_dynamics(x, u) for x, u in zip(X, U)]
             jacobians = [
                 np.hstack(self._autodiff_jacobians(x, u)) for x, u in zip(X, U)
@@ -339,6 +359,14 @@ class ControlAffineModel:
         )
 
     @property
+    def input_half_width(self) -> float:
+        """min_i (input_upper_i − input_lower_i) / 2: half the narrowest
+        range of U (u_max for the symmetric box). A learning authority u^a_max
+        must stay below it, or Ū = [input_lower + u^a_max, input_upper −
+        u^a_max] is empty."""
+        return float(np.min(self.input_upper - self.input_lower) / 2)
+
+    @property
     def has_h(self) -> bool:
         """Whether the subclass defines :meth:`h`; only the simulated plant
         (:meth:`true_dynamics`) needs it, never the controller."""
@@ -390,6 +418,61 @@ class ControlAffineModel:
     def from_actuation(self, tau):
         """u = S⁻¹ τ: actuator commands (an m-vector, or rows) in the model's units."""
         return np.asarray(tau, dtype=float) / self.actuation_scale
+
+
+def _check_u_max(u_max, input_lower, input_upper):
+    bounds = input_lower is not None or input_upper is not None
+    if u_max is None and not bounds:
+        raise ValueError(
+            "u_max is required; allowed: a number in (0, inf), or omit it and "
+            "give input_lower and input_upper"
+        )
+    if u_max is not None and bounds:
+        raise ValueError(
+            f"u_max={u_max} is given with input_lower/input_upper; allowed: one "
+            "of the two (u_max is the symmetric box, and is derived from the "
+            "bounds when they are given)"
+        )
+    if u_max is not None and not 0 < float(u_max) < np.inf:
+        raise ValueError(f"u_max={u_max} is invalid; allowed: (0, inf)")
+
+
+def input_box(input_lower, input_upper, num_inputs, u_max=None):
+    """(lower, upper): the per-component input box, checked.
+
+    Both None gives [−u_max, u_max] in each of the ``num_inputs``
+    components; otherwise both must be ``num_inputs`` finite numbers with
+    lower < upper.
+
+    Raises:
+        ValueError: naming ``input_lower`` or ``input_upper`` when only one
+            is given, one has the wrong length or is not finite, or a lower
+            bound is not below its upper bound.
+    """
+    if input_lower is None and input_upper is None:
+        return np.full(num_inputs, -float(u_max)), np.full(num_inputs, float(u_max))
+    box = {"input_lower": input_lower, "input_upper": input_upper}
+    for name, value in box.items():
+        if value is None:
+            other = "input_upper" if name == "input_lower" else "input_lower"
+            raise ValueError(
+                f"{name} is required with {other}; allowed: both bounds of U, "
+                "or neither (the symmetric box of u_max)"
+            )
+        box[name] = np.asarray(value, dtype=float)
+        if box[name].shape != (num_inputs,) or not np.all(np.isfinite(box[name])):
+            raise ValueError(
+                f"{name}={np.asarray(value).tolist()} is invalid; allowed: "
+                f"{num_inputs} finite numbers, one per input"
+            )
+    lower, upper = box["input_lower"], box["input_upper"]
+    if np.any(lower >= upper):
+        raise ValueError(
+            f"input_lower={lower.tolist()}, input_upper={upper.tolist()} is "
+            "invalid: the input box U is empty; allowed: input_lower < "
+            "input_upper in every component"
+        )
+    return lower, upper
 
 
 def _check_shape(name, value, shape):

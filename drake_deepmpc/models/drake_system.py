@@ -35,7 +35,7 @@ from pydrake.systems.analysis import (
     BatchEvalUniquePeriodicDiscreteUpdate,
 )
 
-from drake_deepmpc.models.control_affine import ControlAffineModel
+from drake_deepmpc.models.control_affine import ControlAffineModel, input_box
 
 # F(x, u) − F(x, 0) − g(x) u may differ by rounding only: this many ulps of
 # the largest term.
@@ -117,7 +117,8 @@ class SystemModel(ControlAffineModel):
             the update period of a discrete one (None: that period).
         state_lower, state_upper: The state box X.
         u_max: The bound of ||u||∞ in the model's units (see
-            ``actuation_scale``).
+            ``actuation_scale``); or give ``input_lower`` and
+            ``input_upper`` instead.
         initial_state: x_0.
         state_setpoint: x^s.
         input_port: The index of the input u (None: the only input port).
@@ -127,6 +128,9 @@ class SystemModel(ControlAffineModel):
             (None: the defaults).
         actuation_scale: S: the system's input is S u (None: ones); per-input
             limits |τ_i| ≤ s_i·u_max become ||u||∞ ≤ u_max.
+        input_lower, input_upper: Per-input bounds τ_lower ≤ τ ≤ τ_upper on
+            the system's own input (N, N·m), instead of ``u_max``: the
+            model's U is [τ_lower / s_i, τ_upper / s_i] per component.
         input_setpoint, state_names, input_names: As for
             :class:`ControlAffineModel`.
 
@@ -135,8 +139,9 @@ class SystemModel(ControlAffineModel):
             or several vector inputs and ``input_port`` is None, has a state
             that is neither one continuous vector nor one discrete group, when
             ``time_step`` is missing or disagrees with the update period, when
-            F is not affine in u, or for any :class:`ControlAffineModel`
-            check.
+            F is not affine in u, for bounds that are not finite with
+            ``input_lower`` < ``input_upper``, one per input, or for any
+            :class:`ControlAffineModel` check.
     """
 
     def __init__(
@@ -145,7 +150,7 @@ class SystemModel(ControlAffineModel):
         *,
         state_lower,
         state_upper,
-        u_max,
+        u_max=None,
         initial_state,
         state_setpoint,
         time_step=None,
@@ -156,6 +161,8 @@ class SystemModel(ControlAffineModel):
         input_setpoint=None,
         state_names=None,
         input_names=None,
+        input_lower=None,
+        input_upper=None,
     ):
         self.system = system
         if jacobians not in JACOBIANS:
@@ -167,6 +174,9 @@ class SystemModel(ControlAffineModel):
         self.continuous = continuous
         port_index = _input_port_index(system, input_port)
         self._scale = _scale(actuation_scale, system.get_input_port(port_index).size())
+        if input_lower is not None or input_upper is not None:
+            lower, upper = input_box(input_lower, input_upper, self._scale.size)
+            input_lower, input_upper = lower / self._scale, upper / self._scale
         context = context.Clone() if context else system.CreateDefaultContext()
         try:
             ad_system = system.ToAutoDiffXd()
@@ -189,6 +199,8 @@ class SystemModel(ControlAffineModel):
             state_lower=state_lower,
             state_upper=state_upper,
             u_max=u_max,
+            input_lower=input_lower,
+            input_upper=input_upper,
             initial_state=initial_state,
             state_setpoint=state_setpoint,
             input_setpoint=input_setpoint,
@@ -302,7 +314,7 @@ class SystemModel(ControlAffineModel):
         rng = np.random.default_rng(0)
         n, m = self.num_states, self.num_inputs
         states = rng.uniform(self.state_lower, self.state_upper, size=(8, n))
-        inputs = rng.uniform(-self.u_max, self.u_max, size=(8, m))
+        inputs = rng.uniform(self.input_lower, self.input_upper, size=(8, m))
         for x, u in zip(np.vstack([self.state_setpoint, states]), inputs):
             f, g, F = self.f(x), self.g(x), self.step(x, u)
             error = np.max(np.abs(F - f - g @ u))
@@ -363,4 +375,12 @@ def _input_port_index(system, input_port):
 def _scale(actuation_scale, size):
     if actuation_scale is None:
         return np.ones(size)
-    return np.asarray(actuation_scale, dtype=float)
+    scale = np.asarray(actuation_scale, dtype=float)
+    # Checked here, not only by the base class: the input bounds are divided
+    # by S before it runs.
+    if scale.shape != (size,) or not np.all(np.isfinite(scale) & (scale > 0)):
+        raise ValueError(
+            f"actuation_scale={scale.tolist()} is invalid; allowed: {size} "
+            "finite numbers > 0"
+        )
+    return scale

@@ -22,6 +22,7 @@ import numpy as np
 from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, InitializeAutoDiff
 from pydrake.multibody.tree import MultibodyForces_
 
+from drake_deepmpc.models.control_affine import input_box
 from drake_deepmpc.models.drake_system import SystemModel
 
 
@@ -36,6 +37,14 @@ class MultibodyPlantModel(SystemModel):
     τ_max,i / u_max. The controllers convert back at their ``control`` port
     (:meth:`to_actuation`), so the plant receives newtons or newton-metres.
 
+    Drake's effort limits are symmetric (one ``effort_limit`` per
+    ``JointActuator``: ``GetEffortLowerLimits()`` is
+    −``GetEffortUpperLimits()``), so a one-sided bound, e.g. a thrust
+    τ ≥ 0, is given by ``input_lower`` and ``input_upper``: the box
+    τ_lower ≤ τ ≤ τ_upper, inside the effort limits, with τ_max,i =
+    max(|τ_lower,i|, |τ_upper,i|) in S and the model's U = [τ_lower / s_i,
+    τ_upper / s_i] per component.
+
     Args:
         plant: A finalized `MultibodyPlant` with time_step 0.
         time_step: Ts [s] of the controller.
@@ -44,6 +53,9 @@ class MultibodyPlantModel(SystemModel):
         state_lower, state_upper: Override X (None: the plant's limits).
         effort_limits: Override the actuators' bounds τ_max (None: the
             plant's effort limits), one per actuator.
+        input_lower, input_upper: The per-actuator box τ_lower ≤ τ ≤ τ_upper
+            [N or N·m] instead of ±τ_max (None: ±τ_max); it must lie inside
+            the effort limits where those are finite.
         plant_context: A context of ``plant`` whose parameters (masses,
             lengths) the model uses (None: the plant's defaults).
         jacobians: "autodiff" (exact) or "central_differences" (batched,
@@ -54,7 +66,9 @@ class MultibodyPlantModel(SystemModel):
         ValueError: for a plant that is not finalized, is discrete, has
             q̇ ≠ v (e.g. a quaternion floating base), has no actuators or an
             actuation matrix B without full column rank, for infinite limits
-            that are not overridden, or for any :class:`SystemModel` check.
+            that are not overridden (by ``effort_limits`` or the box), for a
+            box outside the effort limits, or for any :class:`SystemModel`
+            check.
     """
 
     def __init__(
@@ -70,25 +84,33 @@ class MultibodyPlantModel(SystemModel):
         plant_context=None,
         input_setpoint=None,
         jacobians="autodiff",
+        input_lower=None,
+        input_upper=None,
     ):
         _check_plant(plant)
         self.plant = plant
         self._B = plant.MakeActuationMatrix()
-        limits = _effort_limits(plant, effort_limits)
+        bounded = input_lower is not None or input_upper is not None
+        limits = _effort_limits(plant, effort_limits, bounded)
+        box = _actuator_box(plant, limits, input_lower, input_upper)
         self.effort_limits = limits
+        reach = limits if box is None else np.maximum(-box[0], box[1])
         lower, upper = _state_box(plant, state_lower, state_upper)
         super().__init__(
             plant,
             time_step=time_step,
             state_lower=lower,
             state_upper=upper,
-            u_max=float(np.max(limits)),
+            # The symmetric default passes u_max, so U is exactly ±u_max.
+            u_max=float(np.max(limits)) if box is None else None,
+            input_lower=None if box is None else box[0],
+            input_upper=None if box is None else box[1],
             initial_state=initial_state,
             state_setpoint=state_setpoint,
             input_port=plant.get_actuation_input_port().get_index(),
             jacobians=jacobians,
             context=plant_context,
-            actuation_scale=limits / np.max(limits),
+            actuation_scale=reach / np.max(reach),
             input_setpoint=input_setpoint,
             state_names=plant.GetStateNames(False),
             input_names=plant.GetActuatorNames(False),
@@ -150,7 +172,7 @@ class MultibodyPlantModel(SystemModel):
         # elements); check it, and fall back to autodiff of v̇ otherwise.
         rng = np.random.default_rng(0)
         for x in rng.uniform(self.state_lower, self.state_upper, (4, self.num_states)):
-            u = rng.uniform(-self.u_max, self.u_max, self.num_inputs)
+            u = rng.uniform(self.input_lower, self.input_upper, self.num_inputs)
             fast = self._step_and_jacobians_by_inverse_dynamics(x, u)
             exact = super().step_and_jacobians(x, u)
             for a, b in zip(fast[1:], exact[1:]):
@@ -204,10 +226,15 @@ def _qdot_is_v(plant):
     return True
 
 
-def _effort_limits(plant, effort_limits):
+def _effort_limits(plant, effort_limits, bounded=False):
+    """τ_max, checked: the given or the plant's limits; the plant's may be
+    infinite when a box (``bounded``) bounds the actuators instead."""
     name = "effort_limits"
     if effort_limits is None:
-        effort_limits, name = plant.GetEffortUpperLimits(), "plant effort limits"
+        limits = plant.GetEffortUpperLimits()
+        if bounded:
+            return limits
+        effort_limits, name = limits, "plant effort limits"
     limits = np.asarray(effort_limits, dtype=float)
     if limits.shape != (plant.num_actuators(),):
         raise ValueError(
@@ -220,6 +247,21 @@ def _effort_limits(plant, effort_limits):
             "actuator (give effort_limits= for a plant without effort limits)"
         )
     return limits
+
+
+def _actuator_box(plant, limits, input_lower, input_upper):
+    """(τ_lower, τ_upper) of the given box, checked inside the effort
+    ``limits``, or None without one."""
+    if input_lower is None and input_upper is None:
+        return None
+    lower, upper = input_box(input_lower, input_upper, plant.num_actuators())
+    if np.any(lower < -limits) or np.any(upper > limits):
+        raise ValueError(
+            f"input_lower={lower.tolist()}, input_upper={upper.tolist()} is "
+            f"invalid: outside the effort limits ±{limits.tolist()}; allowed: "
+            "inside [−τ_max, τ_max] per actuator"
+        )
+    return lower, upper
 
 
 def _state_box(plant, state_lower, state_upper):

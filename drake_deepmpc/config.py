@@ -358,8 +358,15 @@ class ControllerConfig:
     def validate(self, model):
         """ValueError naming the field unless this config fits ``model``."""
         ua = self.learning_authority
+        # Ū = [input_lower + u^a_max, input_upper − u^a_max] must not be empty:
+        # 2·u^a_max < min(input_upper − input_lower).
+        limit = model.input_half_width
         require(
-            0 <= ua < model.u_max, "learning_authority", ua, f"[0, u_max={model.u_max})"
+            0 <= ua < limit,
+            "learning_authority",
+            ua,
+            f"[0, {limit:g}): below half the narrowest input range, "
+            "min(input_upper − input_lower)/2 (u_max for U = [−u_max, u_max])",
         )
         self.mpc.validate(model)
         self.governor.validate()

@@ -202,8 +202,9 @@ class TubeMpcController(_GovernedMpc):
     Args:
         model: A :class:`~drake_deepmpc.models.ControlAffineModel`.
         config: A :class:`~drake_deepmpc.config.ControllerConfig`; its
-            ``learning_authority`` sets Ū = {||u||_inf <= u_max − u^a_max}, so
-            a tube baseline can share Deep MPC's reference and Ū.
+            ``learning_authority`` sets Ū = [input_lower + u^a_max,
+            input_upper − u^a_max] per component, so a tube baseline can
+            share Deep MPC's reference and Ū.
         name: The diagram's name (none: Drake names it when it is added).
         reference_plan: The governor's plan from x_0 to x^s if the caller has
             it (``other.governor().default_plan`` of a controller on the same

@@ -94,7 +94,8 @@ def test_active_input_bounds_hold_and_are_met(robot, paper_plan, seed):
     assert program.last_path == "condensed" and solution.success
     lower, upper = first_input_bounds(robot, ua)
     assert np.all(solution.inputs[0] >= lower) and np.all(solution.inputs[0] <= upper)
-    assert np.max(np.abs(solution.inputs[1:])) <= mpc.u_bar
+    assert np.all(solution.inputs[1:] >= mpc.u_bar[0])
+    assert np.all(solution.inputs[1:] <= mpc.u_bar[1])
     full = _mpc(robot, "osqp").make_program()
     reference = full.solve(*_set_up(mpc, full, x, ua, xr, ur))
     np.testing.assert_allclose(solution.inputs, reference.inputs, atol=1e-6)
@@ -108,7 +109,8 @@ def test_mpc_samples_through_the_condensed_qp_keep_eq10_and_eq12(robot, paper_pl
         step = mpc.solve(x, ua, xr, ur, None, program)
         assert step.solved and program.last_path == "condensed"
         assert np.max(np.abs(step.inputs[0] + ua)) <= robot.u_max + 1e-12
-        assert np.max(np.abs(step.inputs[1:])) <= mpc.u_bar + 1e-12
+        assert np.all(step.inputs[1:] >= mpc.u_bar[0] - 1e-12)
+        assert np.all(step.inputs[1:] <= mpc.u_bar[1] + 1e-12)
 
 
 def test_a_user_extended_program_is_refused_by_daqp_and_solved_whole_by_clarabel(

@@ -44,11 +44,13 @@ def test_plan_satisfies_every_constraint_of_eq8(robot, controller_config, paper_
     np.testing.assert_allclose(
         X[1:], robot.nominal_dynamics_batch(X[:-1], U[:-1]), atol=1e-8
     )
-    lo, hi, u_bound = tightened_sets(robot, controller_config)
+    lo, hi, (u_lo, u_hi) = tightened_sets(robot, controller_config)
     np.testing.assert_allclose(lo, 0.9 * robot.state_lower)
-    assert u_bound == pytest.approx(0.9 * (10 - 0.6))
+    # The paper's U_r = 0.9 Ū, Ū = {||u||_inf <= 10 − 0.6}, to the bit.
+    np.testing.assert_array_equal(u_hi, np.full(2, 0.9 * (10 - 0.6)))
+    np.testing.assert_array_equal(u_lo, -u_hi)
     assert np.all(X[1:] >= lo - 1e-9) and np.all(X[1:] <= hi + 1e-9)
-    assert np.all(np.abs(U[:-1]) <= u_bound + 1e-9)
+    assert np.all(U[:-1] >= u_lo - 1e-9) and np.all(U[:-1] <= u_hi + 1e-9)
     np.testing.assert_array_equal(U[N], robot.input_setpoint)
     Q = np.diag(controller_config.mpc.state_weights)
     dx = X[:N] - robot.state_setpoint
@@ -320,10 +322,11 @@ def _upright_config(center):
 def test_tightening_about_a_centre_inside_x(center, c):
     model = _UprightPendulum()
     config = _upright_config(center)
-    lo, hi, u_bound = tightened_sets(model, config)
+    lo, hi, (u_lo, u_hi) = tightened_sets(model, config)
     np.testing.assert_allclose(lo, c + 0.9 * (model.state_lower - c))
     np.testing.assert_allclose(hi, c + 0.9 * (model.state_upper - c))
-    assert u_bound == pytest.approx(0.9 * (3.0 - 0.5))
+    np.testing.assert_array_equal(u_hi, [0.9 * (3.0 - 0.5)])
+    np.testing.assert_array_equal(u_lo, -u_hi)
     plan = ReferenceGovernor(model, config).default_plan
     X = plan.states[1:]
     assert np.all(X >= lo - 1e-9) and np.all(X <= hi + 1e-9)

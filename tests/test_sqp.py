@@ -72,7 +72,9 @@ def test_exact_sqp_solves_the_nlp_in_few_qps(
         atol=1e-8,
     )
     assert np.max(np.abs(exact.inputs[0] + ua)) <= robot.u_max + 1e-6
-    assert np.max(np.abs(exact.inputs[1:])) <= exact_sqp.u_bar + 1e-6
+    lower, upper = exact_sqp.u_bar
+    assert np.all(exact.inputs[1:] >= lower - 1e-6)
+    assert np.all(exact.inputs[1:] <= upper + 1e-6)
     # Quadratic convergence: a handful of QPs, against the plain SQP's many.
     assert exact.iterations <= 5
     assert plain.iterations >= 2 * exact.iterations
@@ -206,9 +208,7 @@ def test_exact_sqp_runs_a_user_model(paper_plan):
     config.validate(model)
     plain = replace(
         config,
-        mpc=replace(
-            config.mpc, solver=Qp("clarabel", iterations=60, tolerance=1e-12)
-        ),
+        mpc=replace(config.mpc, solver=Qp("clarabel", iterations=60, tolerance=1e-12)),
     )
     xr = np.linspace(model.initial_state, model.state_setpoint, 11)
     ur = np.tile(model.input_setpoint, (10, 1))

@@ -49,7 +49,9 @@ def test_eq10_and_eq12_hold_for_adversarial_learning_control(
     step = mpc.solve(x, ua, xr, ur)
     assert step.solved
     assert np.max(np.abs(step.inputs[0] + ua)) <= robot.u_max + 1e-6
-    assert np.max(np.abs(step.inputs[1:])) <= mpc.u_bar + 1e-6
+    lower, upper = mpc.u_bar
+    assert np.all(step.inputs[1:] >= lower - 1e-6)
+    assert np.all(step.inputs[1:] <= upper + 1e-6)
     np.testing.assert_allclose(step.states[0], x, rtol=0, atol=1e-12)
     np.testing.assert_allclose(
         step.states[1:],
@@ -71,7 +73,9 @@ def test_first_input_uses_only_the_authority_learning_leaves(robot, paper_plan):
     step = mpc.solve(xr[0], ua, xr, ur)
     assert step.solved
     np.testing.assert_allclose(step.inputs[0], robot.u_max - ua, atol=1e-6)
-    np.testing.assert_allclose(step.inputs[1:], mpc.u_bar, atol=1e-6)
+    np.testing.assert_allclose(
+        step.inputs[1:], np.tile(mpc.u_bar[1], (9, 1)), atol=1e-6
+    )
 
 
 def test_failed_solve_falls_back_to_the_previous_plan_within_bounds(robot, paper_plan):
@@ -153,7 +157,9 @@ def test_real_time_mode_keeps_eq10_and_eq12(robot, real_time_mpc, paper_plan, se
     step = real_time_mpc.solve(x, ua, xr, ur)
     assert step.solved
     assert np.max(np.abs(step.inputs[0] + ua)) <= robot.u_max + 1e-6
-    assert np.max(np.abs(step.inputs[1:])) <= real_time_mpc.u_bar + 1e-6
+    lower, upper = real_time_mpc.u_bar
+    assert np.all(step.inputs[1:] >= lower - 1e-6)
+    assert np.all(step.inputs[1:] <= upper + 1e-6)
     np.testing.assert_allclose(step.states[0], x, atol=1e-7)
 
 

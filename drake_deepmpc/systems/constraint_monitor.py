@@ -9,9 +9,10 @@ from pydrake.common.containers import namedview
 from drake_deepmpc.systems.sampled_system import SampledSystem
 
 #: The ``constraint_diagnostics`` output port: ``state_violation`` (the largest
-#: excursion of x_t outside X, 0 inside), ``input_violation`` (||u_t||_inf −
-#: u_max, 0 inside U), and ``state_violations`` / ``input_violations`` (the
-#: samples so far, this one included, with x outside X / u outside U).
+#: excursion of x_t outside X, 0 inside), ``input_violation`` (the largest
+#: excursion of u_t outside the box U, 0 inside), and ``state_violations`` /
+#: ``input_violations`` (the samples so far, this one included, with x outside
+#: X / u outside U).
 ConstraintDiagnostics = namedview(
     "ConstraintDiagnostics",
     ["state_violation", "input_violation", "state_violations", "input_violations"],
@@ -22,11 +23,14 @@ _Counts = namedview("ConstraintCounts", ["state_violations", "input_violations"]
 
 
 def input_violation(model, u) -> float:
-    """||u||_inf − u_max when u lies outside U, else 0 (NaN for a non-finite u)."""
+    """The largest excursion of u outside U = [input_lower, input_upper]
+    (||u||_inf − u_max for the symmetric box), 0 inside (NaN for a
+    non-finite u)."""
     u = np.asarray(u, dtype=float)
     if not np.all(np.isfinite(u)):
         return np.nan
-    return float(max(np.max(np.abs(u)) - model.u_max, 0.0))
+    excursion = np.maximum(model.input_lower - u, u - model.input_upper)
+    return float(max(np.max(excursion), 0.0))
 
 
 def _violated(excursion):
@@ -59,7 +63,8 @@ class ConstraintMonitor(SampledSystem):
 
     Args:
         model: The :class:`~drake_deepmpc.models.ControlAffineModel` whose
-            X (``state_lower``, ``state_upper``) and ``u_max`` are watched.
+            X (``state_lower``, ``state_upper``) and U (``input_lower``,
+            ``input_upper``) are watched.
     """
 
     def __init__(self, model):

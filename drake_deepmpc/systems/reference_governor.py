@@ -13,6 +13,8 @@ from drake_deepmpc.optimization import make_trajectory_program
 from drake_deepmpc.optimization.backends import Sqp, shorthand
 from drake_deepmpc.systems.context_scratch import declare_program_scratch
 from drake_deepmpc.systems.state_input import eval_state
+from drake_deepmpc.systems.tracking_mpc import reduced_input_bounds
+from drake_deepmpc.validation import box_text
 
 #: The largest defect |x_{i+1} − f̄(x_i, u_i)| an SQP plan may keep (its last
 #: QP holds the dynamics linearized about the previous iterate, exact to
@@ -60,12 +62,14 @@ class ReferencePlan:
 
 
 def tightened_sets(model, config):
-    """(x_lower, x_upper, u_bound) of X_r and U_r (§4 heuristic).
+    """(x_lower, x_upper, (u_lower, u_upper)) of X_r and U_r (§4 heuristic).
 
     X_r = c + tightening·(X − c) shrinks the box X about the centre c of
     ``governor.tightening_center``: the origin (the paper's X_r = 0.9 X), the
-    centre of X or the set-point x^s. U_r is Ū = {||u||_inf <= u_max −
-    u^a_max} scaled by the same factor (Ū is symmetric about 0).
+    centre of X or the set-point x^s. U_r = c_u + tightening·(Ū − c_u)
+    shrinks Ū = [input_lower + u^a_max, input_upper − u^a_max] by the same
+    factor about its own centre c_u, per component: for the paper's
+    symmetric U that centre is 0, so U_r = tightening·Ū.
 
     Raises:
         ValueError: if the ``governor`` section is invalid.
@@ -79,17 +83,25 @@ def tightened_sets(model, config):
         "box_center": (lower + upper) / 2,
         "setpoint": model.state_setpoint,
     }[gov.tightening_center]
-    u_bar = model.u_max - config.learning_authority
+    # About Ū's centre, not the origin or u^s: a one-sided Ū (a thrust in
+    # [0, u_upper]) need not contain the origin, and scaling about u^s would
+    # move the symmetric paper box's U_r wherever u^s ≠ 0; the centre keeps
+    # every component's margin a fixed share of its range.
+    u_lower, u_upper = reduced_input_bounds(model, config.learning_authority)
+    u_center = (u_lower + u_upper) / 2
     return (
         center + factor * (lower - center),
         center + factor * (upper - center),
-        factor * u_bar,
+        (
+            u_center + factor * (u_lower - u_center),
+            u_center + factor * (u_upper - u_center),
+        ),
     )
 
 
 def check_tightened_sets(model, config):
     """ValueError unless the tightening shrinks X (about the origin, X must
-    contain it) and the set-point lies in X_r."""
+    contain it), the set-point lies in X_r and its input u^s in U_r."""
     outside = np.any(model.state_lower > 0) or np.any(model.state_upper < 0)
     if config.governor.tightening_center == "origin" and outside:
         raise ValueError(
@@ -98,13 +110,21 @@ def check_tightened_sets(model, config):
             f"state_upper={model.state_upper}; allowed: X containing the origin, "
             "or governor.tightening_center 'box_center' or 'setpoint'"
         )
-    lo, hi, _ = tightened_sets(model, config)
+    lo, hi, (u_lo, u_hi) = tightened_sets(model, config)
     xs = model.state_setpoint
     if np.any(xs < lo) or np.any(xs > hi):
         raise ValueError(
             f"state_setpoint={xs.tolist()} lies outside the tightened "
             f"X_r=[{lo.tolist()}, {hi.tolist()}]; allowed: inside X_r (raise "
             "governor.tightening towards 1)"
+        )
+    us = model.input_setpoint
+    if np.any(us < u_lo) or np.any(us > u_hi):
+        raise ValueError(
+            f"input_setpoint u^s={np.round(us, 6).tolist()} lies outside the "
+            f"tightened U_r={box_text(u_lo, u_hi)}; allowed: inside U_r, which "
+            "holding x^s needs (raise governor.tightening towards 1, lower "
+            "learning_authority, or widen input_lower/input_upper)"
         )
 
 
@@ -143,7 +163,7 @@ class ReferenceGovernor(LeafSystem):
     fallback's), built at initialization when ``target`` is connected.
 
     Args:
-        model: The :class:`ControlAffineModel` (its f̄, X, u_max, x^s, u^s).
+        model: The :class:`ControlAffineModel` (its f̄, X, U, x^s, u^s).
         config: A :class:`ControllerConfig` (governor horizon and tightening,
             the MPC's Q and R, and u^a_max for Ū).
         default_plan: The plan from x_0 to x^s if the caller has it (another
@@ -236,12 +256,11 @@ class ReferenceGovernor(LeafSystem):
             np.zeros((n, n)),
             backend or self._backend,
         )
-        lo, hi, u_bound = self._sets
+        lo, hi, u_bounds = self._sets
         for i in range(1, gov.horizon):
             program.set_state_bounds(i, lo, hi)
-        bound = np.full(self.model.num_inputs, u_bound)
         for i in range(gov.horizon):
-            program.set_input_bounds(i, -bound, bound)
+            program.set_input_bounds(i, *u_bounds)
         return program
 
     def plan(self, x0, target, program=None, fallback_program=None) -> ReferencePlan:
@@ -257,8 +276,8 @@ class ReferenceGovernor(LeafSystem):
                 ``make_program(governor.fallback)``); a new one when None.
 
         Raises:
-            InfeasibleReferenceError: if ``x0`` lies outside X or eq. (8) has
-                no solution.
+            InfeasibleReferenceError: if ``x0`` lies outside X, the target's
+                u^s outside U_r, or eq. (8) has no solution.
         """
         x0 = np.asarray(x0, dtype=float)
         self._check_inside_x(x0)
@@ -267,6 +286,7 @@ class ReferenceGovernor(LeafSystem):
         solver = shorthand(self._backend)
         program = program or self.make_program()
         us = program.model.equilibrium_input(xs)
+        self._check_setpoint_input(xs, us)
         try:
             solution = self._solve(program, x0, xs, us)
         except (RuntimeError, ValueError):
@@ -284,13 +304,13 @@ class ReferenceGovernor(LeafSystem):
                 solution = self._solve(fallback_program, x0, xs, us)
         N = program.horizon
         if not solution.success:
-            lo, hi, u_bound = self._sets
+            lo, hi, (u_lo, u_hi) = self._sets
             raise InfeasibleReferenceError(
                 f"the reference governor (eq. 8) found no trajectory from "
                 f"x0={np.round(x0, 4).tolist()} to x^s={xs.tolist()} in {N} steps "
                 f"({solution.status.name.removeprefix('k')}, {solver}) within "
                 f"X_r=[{np.round(lo, 4).tolist()}, {np.round(hi, 4).tolist()}] and "
-                f"U_r=[-{u_bound:g}, {u_bound:g}]. "
+                f"U_r={box_text(u_lo, u_hi)}. "
                 "Relax X_r/U_r (governor.tightening closer to 1), leave the MPC more "
                 "authority (lower learning_authority, which enlarges Ū ⊃ U_r), "
                 "or lengthen governor.horizon."
@@ -321,6 +341,17 @@ class ReferenceGovernor(LeafSystem):
         return solution.converged and bool(
             np.all(np.abs(defect) <= _PLAN_DEFECT_TOLERANCE)
         )
+
+    def _check_setpoint_input(self, xs, us):
+        # The plan ends holding (x^s, u^s), which U_r must allow.
+        _, _, (u_lo, u_hi) = self._sets
+        if np.any(us < u_lo) or np.any(us > u_hi):
+            raise InfeasibleReferenceError(
+                f"the target x^s={xs.tolist()} needs u^s={np.round(us, 6).tolist()}, "
+                f"outside U_r={box_text(u_lo, u_hi)}; allowed: a target held "
+                "by an input inside U_r (or relax U_r: governor.tightening "
+                "closer to 1, lower learning_authority)"
+            )
 
     def _check_inside_x(self, x0):
         # Outside X eq. (8) is infeasible whatever X_r, U_r and N, so say

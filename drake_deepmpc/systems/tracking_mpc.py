@@ -53,7 +53,6 @@ class OffSampleSolveError(RuntimeError):
     """The MPC was asked for u at a time between two samples k·Ts."""
 
 
-
 def status_name(code) -> str:
     """The name of a ``status`` code: a `SolutionResult` without its ``k``
     (e.g. "IterationLimit"), or one of this module's own."""
@@ -87,8 +86,19 @@ class MpcMemory:
 
 
 def first_input_bounds(model, learning_control):
-    """Eq. (10): u_{t|t} ∈ U − u^a_t, i.e. [−u_max − u^a, u_max − u^a]."""
-    return -model.u_max - learning_control, model.u_max - learning_control
+    """Eq. (10): u_{t|t} ∈ U − u^a_t, i.e. [input_lower − u^a, input_upper −
+    u^a] per component."""
+    return model.input_lower - learning_control, model.input_upper - learning_control
+
+
+def reduced_input_bounds(model, learning_authority):
+    """Ū = [input_lower + u^a_max, input_upper − u^a_max] per component: what
+    the MPC keeps of U for u_{t+i|t}, i ≥ 1 (eq. 12), whatever u^a ∈
+    [−u^a_max, u^a_max] is added to it. Returns (lower, upper)."""
+    return (
+        model.input_lower + learning_authority,
+        model.input_upper - learning_authority,
+    )
 
 
 def shifted_guess(
@@ -96,7 +106,8 @@ def shifted_guess(
 ):
     """The warm start: the previous plan's inputs shifted by one step (u^r
     before any plan), clipped into eq. (10) (``bounds``, when the caller has
-    them: :func:`first_input_bounds`) and Ū, rolled out from x with f̄.
+    them: :func:`first_input_bounds`) and Ū (``u_bar``: its (lower, upper),
+    :func:`reduced_input_bounds`), rolled out from x with f̄.
 
     Returns:
         (states (N+1, n), inputs (N, m)).
@@ -109,7 +120,7 @@ def shifted_guess(
     # np.minimum/np.maximum, not np.clip: the same values at a third of the
     # cost on arrays this small.
     later = inputs[1:]
-    np.minimum(np.maximum(later, -u_bar, out=later), u_bar, out=later)
+    np.minimum(np.maximum(later, u_bar[0], out=later), u_bar[1], out=later)
     inputs[0] = np.minimum(np.maximum(inputs[0], lower0), upper0)
     return model.nominal_rollout(x, inputs), inputs
 
@@ -170,6 +181,9 @@ class TrackingMPC(SampledSystem):
     Args:
         model: The :class:`ControlAffineModel`.
         config: A :class:`ControllerConfig` (``mpc`` section and u^a_max).
+
+    Attributes:
+        u_bar: Ū as (lower, upper) m-vectors (:func:`reduced_input_bounds`).
     """
 
     def __init__(self, model, config):
@@ -179,7 +193,7 @@ class TrackingMPC(SampledSystem):
         self._mpc_config = config.mpc
         self._backend = config.mpc.backend()
         n, m = model.num_states, model.num_inputs
-        self.u_bar = model.u_max - config.learning_authority
+        self.u_bar = reduced_input_bounds(model, config.learning_authority)
         self._program = declare_program_scratch(self, self.make_program)
         # The sample interval and time of the last solve between samples, per
         # Context: scratch like the program, read only to refuse a second one.
@@ -221,9 +235,8 @@ class TrackingMPC(SampledSystem):
             np.diag(mpc.terminal_weights),
             self._backend,
         )
-        bound = np.full(self.model.num_inputs, self.u_bar)
         for i in range(1, self.horizon):
-            program.set_input_bounds(i, -bound, bound)
+            program.set_input_bounds(i, *self.u_bar)
         # x_0 pinned from the first sample on: what a condensed backend needs.
         x0 = np.asarray(self.model.initial_state, dtype=float)
         program.set_state_bounds(0, x0, x0)
@@ -268,7 +281,7 @@ class TrackingMPC(SampledSystem):
         start = time.perf_counter()
         x = np.asarray(x, dtype=float)
         # A non-finite u^a never enters the bounds (the layer outputs zero
-        # then). No clipping: U − u^a always has width 2 u_max, and the adder
+        # then). No clipping: U − u^a always has U's widths, and the adder
         # applies u^a as it is, so u^a + u^m ∈ U needs the bounds of the very
         # u^a the plant gets.
         ua = np.asarray(learning_control, dtype=float)

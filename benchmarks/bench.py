@@ -36,6 +36,7 @@ from drake_deepmpc.systems.reference_governor import (
     ReferenceGovernor,
     reference_preview,
 )
+from drake_deepmpc.systems.tracking_mpc import reduced_input_bounds
 
 sys.path.insert(0, str(Path(__file__).parent))
 from casadi_peer import CasadiTrackingMpc  # noqa: E402
@@ -87,7 +88,7 @@ def _peer_run(model, config, plan, steps):
         np.diag(mpc.state_weights),
         np.diag(mpc.input_weights),
         np.diag(mpc.terminal_weights),
-        model.u_max - config.controller.learning_authority,
+        reduced_input_bounds(model, config.controller.learning_authority),
     )
     x, previous, seconds, states, failures = model.initial_state.copy(), None, [], [], 0
     ua = np.zeros(model.num_inputs)

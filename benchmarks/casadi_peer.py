@@ -9,7 +9,7 @@ import warnings
 import casadi as ca
 import numpy as np
 
-from drake_deepmpc.systems.tracking_mpc import shifted_guess
+from drake_deepmpc.systems.tracking_mpc import first_input_bounds, shifted_guess
 
 
 def _nominal_dynamics(model, x, u):
@@ -32,7 +32,7 @@ class CasadiTrackingMpc:
         model: The :class:`SkidSteerRobot`.
         horizon: N.
         Q, R, Qf: Weights (n x n, m x m, n x n).
-        u_bar: Ū's bound u_max − u^a_max.
+        u_bar: Ū as (lower, upper) m-vectors (``reduced_input_bounds``).
     """
 
     def __init__(self, model, horizon, Q, R, Qf, u_bar):
@@ -66,15 +66,13 @@ class CasadiTrackingMpc:
         """One sample; returns (u^m_t, (states, inputs), success, seconds)."""
         n, m, N = self.n, self.m, self.N
         guess_x, guess_u = shifted_guess(self.model, x, ua, ur, previous, self.u_bar)
-        u_max = self.model.u_max
-        lbx = np.concatenate(
-            [np.full((N + 1) * n, -np.inf), np.full(N * m, -self.u_bar)]
-        )
-        ubx = np.concatenate([np.full((N + 1) * n, np.inf), np.full(N * m, self.u_bar)])
+        lbx = np.concatenate([np.full((N + 1) * n, -np.inf), np.tile(self.u_bar[0], N)])
+        ubx = np.concatenate([np.full((N + 1) * n, np.inf), np.tile(self.u_bar[1], N)])
         lbx[:n] = ubx[:n] = x
         first = (N + 1) * n
-        lbx[first : first + m] = -u_max - ua
-        ubx[first : first + m] = u_max - ua
+        lbx[first : first + m], ubx[first : first + m] = first_input_bounds(
+            self.model, ua
+        )
         # CasADi reshapes column-major: X[:, i] is contiguous.
         z0 = np.concatenate([guess_x.ravel(), guess_u.ravel()])
         p = np.concatenate([np.asarray(xr).ravel(), np.asarray(ur).ravel()])

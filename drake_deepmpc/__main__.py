@@ -79,7 +79,10 @@ def _parser():
         "--ua-values",
         type=float,
         nargs="+",
-        help="u^a_max values (default: 0 to 0.9 u_max with 0.6 and Algorithm 1's)",
+        help=(
+            "u^a_max values (default: 0 to 0.9 of half the narrowest input "
+            "range, u_max for a symmetric U, with 0.6 and Algorithm 1's)"
+        ),
     )
     grid.add_argument("--seeds", type=int, default=3, help="seeds per u^a_max value")
     grid.add_argument(

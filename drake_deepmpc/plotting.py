@@ -95,7 +95,7 @@ def plot_tracking_error(model, results):
 
 
 def plot_inputs(model, results):
-    """u_t of every controller with the bound ±u_max."""
+    """u_t of every controller with U's bounds, input_lower and input_upper."""
     m = model.num_inputs
     fig, axes = plt.subplots(m, 1, figsize=(7, 1.8 * m + 0.6), sharex=True)
     axes = np.atleast_1d(axes)
@@ -111,8 +111,10 @@ def plot_inputs(model, results):
                 color=COLORS.get(name),
                 label=LABELS.get(name, name),
             )
-        ax.axhline(model.u_max, color="gray", lw=0.8, ls=":", label=r"$\pm u_{max}$")
-        ax.axhline(-model.u_max, color="gray", lw=0.8, ls=":")
+        ax.axhline(
+            model.input_upper[i], color="gray", lw=0.8, ls=":", label="bounds of U"
+        )
+        ax.axhline(model.input_lower[i], color="gray", lw=0.8, ls=":")
         ax.set_ylabel(model.input_names[i])
         ax.grid(alpha=0.3)
     axes[0].legend(loc="best", fontsize=8)

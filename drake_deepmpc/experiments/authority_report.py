@@ -10,6 +10,8 @@ import numpy as np
 from drake_deepmpc.experiments.solver_report import infeasible_failures
 from drake_deepmpc.learning.disturbance_bounds import estimate_disturbance_bounds
 from drake_deepmpc.systems.adaptive_output_layer import LearningDiagnostics
+from drake_deepmpc.systems.tracking_mpc import reduced_input_bounds
+from drake_deepmpc.validation import box_text
 
 #: Above this share of samples with an active projection, learning is starved.
 STARVED_PROJECTION_SHARE = 0.5
@@ -33,7 +35,7 @@ class AuthorityReport:
 
     @property
     def mpc_short_of_authority(self):
-        """The MPC failed with too little of u_max left to it."""
+        """The MPC failed with too little of U left to it."""
         return any(w.startswith("the MPC failed") for w in self.warnings)
 
     def text(self):
@@ -76,10 +78,10 @@ def authority_report(model, log, ua_max, projection=None) -> AuthorityReport:
             f"(now {ua_max:.3g}), e.g. with --ua-max auto."
         )
     if mpc_failures > 0 and ua_max > estimate:
-        u_bar = model.u_max - ua_max
         report.warnings.append(
             f"the MPC failed in {mpc_failures} samples (infeasible) with only Ū = "
-            f"{u_bar:.3g} of u_max = {model.u_max:.3g} left to it. Lower the "
+            f"{_reduced_box(model, ua_max)} of U = "
+            f"{box_text(model.input_lower, model.input_upper)} left to it. Lower the "
             f"learning authority towards {estimate:.3g} (now {ua_max:.3g})."
         )
     return report
@@ -87,9 +89,9 @@ def authority_report(model, log, ua_max, projection=None) -> AuthorityReport:
 
 def _binding(model, log, ua_max, share, projection):
     peak = float(np.max(np.abs(log["learning_control"])))
-    saturated = int(
-        np.sum(np.max(np.abs(log["control"]), axis=1) >= model.u_max - 1e-9)
-    )
+    u = log["control"]
+    on_edge = (u >= model.input_upper - 1e-9) | (u <= model.input_lower + 1e-9)
+    saturated = int(np.sum(np.any(on_edge, axis=1)))
     text = f"u^a peaked at {peak:.3g} = {peak / ua_max:.2f}·u^a_max; "
     if share <= STARVED_PROJECTION_SHARE:
         text += "no bound held it most of the time"
@@ -114,7 +116,11 @@ def infeasible_report(model, ua_max, error) -> AuthorityReport:
     report = AuthorityReport(ua_max, float("nan"), float("nan"), 0)
     report.warnings.append(
         f"the MPC failed before it started: with u^a_max = {ua_max:.3g} only Ū = "
-        f"{model.u_max - ua_max:.3g} is left and the reference governor found no "
+        f"{_reduced_box(model, ua_max)} is left and the reference governor found no "
         f"trajectory. Lower the learning authority. ({error})"
     )
     return report
+
+
+def _reduced_box(model, ua_max):
+    return box_text(*reduced_input_bounds(model, ua_max))

@@ -9,6 +9,7 @@ and the ``link_mass_scale`` mass errors that the model lacks. The scenarios
 ship in ``drake_deepmpc/configs/``.
 """
 
+import math
 from dataclasses import dataclass, field
 
 from pydrake.multibody.plant import MultibodyPlant
@@ -34,6 +35,11 @@ class DrakeRobotConfig:
     state_upper: list[float] = field(default_factory=list)
     # |τ_i| <= effort_limits[i]; empty: the plant's effort limits.
     effort_limits: list[float] = field(default_factory=list)
+    # The box input_lower[i] <= τ_i <= input_upper[i] [N or N·m] inside the
+    # effort limits, e.g. a thrust τ >= 0 (Drake's own limits are symmetric);
+    # both empty: ±effort limits.
+    input_lower: list[float] = field(default_factory=list)
+    input_upper: list[float] = field(default_factory=list)
     # The model's Jacobians: "autodiff" (exact) or "central_differences"
     # (batched, several times faster; the real-time mode's choice).
     jacobians: str = "autodiff"
@@ -60,6 +66,26 @@ class DrakeRobotConfig:
                 f"a list of {n} numbers (as initial_state)"
                 + ("" if name == "state_setpoint" else ", or empty"),
             )
+        lower, upper = list(self.input_lower), list(self.input_upper)
+        require(
+            len(lower) == len(upper),
+            f"{prefix}input_upper",
+            upper,
+            f"a list of {len(lower)} numbers (as input_lower), or both empty",
+        )
+        for name, value in (("input_lower", lower), ("input_upper", upper)):
+            require(
+                all(math.isfinite(v) for v in value),
+                f"{prefix}{name}",
+                value,
+                "finite numbers, one per actuator",
+            )
+        require(
+            all(lo < hi for lo, hi in zip(lower, upper)),
+            f"{prefix}input_lower",
+            lower,
+            f"below input_upper={upper} in every component",
+        )
         require(
             self.jacobians in JACOBIANS,
             f"{prefix}jacobians",
@@ -87,6 +113,8 @@ def make_robot_model(config: DrakeRobotConfig) -> MultibodyPlantModel:
         state_lower=config.state_lower or None,
         state_upper=config.state_upper or None,
         effort_limits=config.effort_limits or None,
+        input_lower=config.input_lower or None,
+        input_upper=config.input_upper or None,
         jacobians=config.jacobians,
     )
     config.actuator_effects.check_actuators(model.num_inputs)

@@ -64,10 +64,13 @@ class SweepResult:
 
 
 def default_ua_grid(model, algorithm1_value, count=7):
-    """0 to 0.9·u_max, with the paper's 0.6 and the Algorithm 1 value."""
-    grid = set(np.round(np.linspace(0.0, 0.9 * model.u_max, count), 6).tolist())
+    """0 to 0.9 of the largest admissible u^a_max (half the narrowest input
+    range: u_max for the symmetric box), with the paper's 0.6 and the
+    Algorithm 1 value, each kept only where admissible."""
+    limit = model.input_half_width
+    grid = set(np.round(np.linspace(0.0, 0.9 * limit, count), 6).tolist())
     grid |= {0.6, round(float(algorithm1_value), 6)}
-    return sorted(v for v in grid if v < model.u_max)
+    return sorted(v for v in grid if v < limit)
 
 
 def initial_state(model, controller_config, seed, spread):

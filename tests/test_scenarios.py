@@ -10,14 +10,19 @@ from pydrake.systems.analysis import Simulator
 from drake_deepmpc.__main__ import main
 from drake_deepmpc.closed_loop import build_closed_loop, set_initial_state, simulate
 from drake_deepmpc.config import replace
-from drake_deepmpc.controllers import build_deep_mpc_controller
+from drake_deepmpc.controllers import (
+    build_deep_mpc_controller,
+    build_tube_mpc_controller,
+)
 from drake_deepmpc.experiments.config import (
     SCENARIOS,
     ExperimentConfig,
     load_config,
     make_model,
 )
+from drake_deepmpc.experiments.quadrotor import QuadrotorConfig
 from drake_deepmpc.experiments.robots import DrakeRobotConfig
+from drake_deepmpc.models.drake_system import SystemModel
 from drake_deepmpc.models.multibody import MultibodyPlantModel
 from drake_deepmpc.visualization import start_meshcat
 from drake_deepmpc.world.plants import make_plant
@@ -26,9 +31,12 @@ from drake_deepmpc.world.plants import make_plant
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_each_packaged_scenario_builds_its_model_and_plant(name):
     config = load_config(name)
-    assert isinstance(config.model, DrakeRobotConfig)
     model = make_model(config.model)
-    assert isinstance(model, MultibodyPlantModel)
+    kind = MultibodyPlantModel if name != "quadrotor.yaml" else SystemModel
+    assert type(model) is kind
+    assert isinstance(config.model, (DrakeRobotConfig, QuadrotorConfig))
+    # The robots' derivatives compile: the default, fast on every robot.
+    assert model.derivatives == "symbolic"
     config.controller.validate(model)
     plant = make_plant(config.model, model)
     assert plant.num_continuous_states() == model.num_states
@@ -56,6 +64,36 @@ def test_a_scenario_run_stays_in_the_sets_and_repeats_bit_for_bit():
     assert np.all(log["constraint_diagnostics"][:, 2:] == 0)  # no counted violations
     np.testing.assert_array_equal(log.states, logs[1].states)
     np.testing.assert_array_equal(log["control"], logs[1]["control"])
+
+
+def test_the_quadrotor_never_pulls_and_learns_its_payload():
+    config = load_config("quadrotor.yaml")
+    model = make_model(config.model)
+    np.testing.assert_array_equal(model.input_lower, np.zeros(4))
+    np.testing.assert_array_equal(model.input_upper, np.full(4, 4.0))
+    controller_config = replace(
+        config.controller,
+        learning=replace(config.controller.learning, training_worker="thread"),
+    )
+    logs = {}
+    for name, build in (
+        ("tube", build_tube_mpc_controller),
+        ("deep", build_deep_mpc_controller),
+    ):
+        controller = build(model, controller_config, continuous_plant=True)
+        loop = build_closed_loop(
+            model, controller, plant=make_plant(config.model, model)
+        )
+        context = loop.diagram.CreateDefaultContext()
+        set_initial_state(loop, context, model.initial_state)
+        logs[name] = simulate(loop, 120, context)
+    for log in logs.values():
+        assert np.min(log["control"]) >= 0.0  # thrust >= 0, every sample
+        assert np.max(log["control"]) <= 4.0 + 1e-9
+        assert max(model.state_violation(x) for x in log.states) == 0.0
+    # The payload makes the tube sag below the point; Deep MPC learns it.
+    sag = {name: abs(log.states[-1][2] - 1.5) for name, log in logs.items()}
+    assert sag["deep"] < 0.2 * sag["tube"]
 
 
 def test_initialize_plans_from_a_state_set_in_the_robot():

@@ -122,7 +122,7 @@ PAPER_CONFIG = "paper.yaml"
 #: (``python -m drake_deepmpc.experiments.fair_study``, docs/observer.md).
 TUNED_CONFIG = "deep_mpc_tuned.yaml"
 #: The packaged Drake-robot scenarios (``configs/<name>``).
-SCENARIOS = ("pendulum.yaml", "cart_pole.yaml", "acrobot.yaml")
+SCENARIOS = ("pendulum.yaml", "cart_pole.yaml", "acrobot.yaml", "quadrotor.yaml")
 #: Every packaged config, by the name ``load_config`` and ``run`` take.
 PACKAGED = (PAPER_CONFIG, TUNED_CONFIG, *SCENARIOS)
 

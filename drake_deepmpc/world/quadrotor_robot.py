@@ -1,11 +1,10 @@
 """Drake's quadrotor as a true plant: `QuadrotorPlant` heavier than its
-model, with its geometry for a `MeshcatVisualizer`."""
+model."""
 
 from __future__ import annotations
 
 import numpy as np
-from pydrake.examples import QuadrotorGeometry, QuadrotorPlant
-from pydrake.geometry import SceneGraph
+from pydrake.examples import QuadrotorPlant
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
@@ -34,14 +33,14 @@ class QuadrotorRobot(Diagram):
         output_ports:
         - state
         - disturbance
-        - query_object
 
     ``control`` is the four rotor thrusts [N]; ``state`` is Drake's
     quadrotor state x = [position, roll-pitch-yaw, their rates] (12);
     ``disturbance`` is zero: the extra mass changes the response to u
     itself, so eq. (1)'s h is not a function of x alone (as for
-    ``MultibodyRobot``'s ``link_mass_scale``); ``query_object`` is for a
-    `MeshcatVisualizer`.
+    ``MultibodyRobot``'s ``link_mass_scale``). No geometry: Drake's
+    `QuadrotorGeometry` loads its mesh from the drake_models package, a
+    download; recordings draw the quadrotor from the logged states.
 
     Its only continuous state is the quadrotor's x, which
     ``closed_loop.set_initial_state`` sets.
@@ -54,15 +53,12 @@ class QuadrotorRobot(Diagram):
         super().__init__()
         builder = DiagramBuilder()
         plant = builder.AddNamedSystem("quadrotor", heavier_quadrotor(mass_scale))
-        scene_graph = builder.AddNamedSystem("scene_graph", SceneGraph())
-        QuadrotorGeometry.AddToBuilder(builder, plant.get_output_port(0), scene_graph)
         zero = builder.AddNamedSystem(
             "no_matched_disturbance", ConstantVectorSource(np.zeros(4))
         )
         builder.ExportInput(plant.get_input_port(0), "control")
         builder.ExportOutput(plant.get_output_port(0), "state")
         builder.ExportOutput(zero.get_output_port(), "disturbance")
-        builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
         builder.BuildInto(self)
         self._plant = plant
 

@@ -30,7 +30,7 @@ from drake_deepmpc.systems.constraint_monitor import ConstraintDiagnostics
 from drake_deepmpc.systems.tracking_mpc import MpcDiagnostics
 
 HEADER = (
-    "| scenario | controller | tracking RMS | final error | max ‖u‖∞ / u_max "
+    "| scenario | controller | tracking RMS | final error | u min / max [box] "
     "| samples outside X / U | step ms p50 / p99 / max "
     "| controller ms p50 / p99 / max | solve ms p50 | deadline misses "
     "| MPC failures |\n"
@@ -62,6 +62,15 @@ def controller_step_ms(name, model, controller_config, result):
     return np.array(step_ms)
 
 
+def _input_range(control, model):
+    """u's smallest and largest entry over the run, and U's (a thrust box
+    shows that u stayed >= 0)."""
+    return (
+        f"{control.min():.2f} / {control.max():.2f} "
+        f"[{model.input_lower.min():g}, {model.input_upper.max():g}]"
+    )
+
+
 def _p50_p99_max(values):
     return " / ".join(f"{v:.2f}" for v in np.percentile(values, [50, 99, 100]))
 
@@ -81,7 +90,7 @@ def scenario_rows(name, steps=None):
         alone = controller_step_ms(controller, model, config.controller, result)
         rows.append(
             f"| {name} | {controller} | {m['tracking_rms']:.4f} "
-            f"| {m['final_error']:.4f} | {m['max_abs_u'] / model.u_max:.3f} "
+            f"| {m['final_error']:.4f} | {_input_range(log['control'], model)} "
             f"| {int(monitor.state_violations)} / {int(monitor.input_violations)} "
             f"| {m['controller_step_ms_median']:.2f} / "
             f"{m['controller_step_ms_p99']:.2f} / {m['controller_step_ms_max']:.2f} "

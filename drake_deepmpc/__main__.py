@@ -298,7 +298,14 @@ def _run(args):
     for name, result in results.items():
         for warning in (
             solver_warning(name, solver, result.log, config.mpc_failure_warning),
-            deadline_warning(name, solver, result.log, deadline, model.derivatives),
+            deadline_warning(
+                name,
+                solver,
+                result.log,
+                deadline,
+                model.derivatives,
+                config.controller.learning.training_worker,
+            ),
         ):
             if warning is not None:
                 print(f"warning: {warning}")

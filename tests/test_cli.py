@@ -183,7 +183,10 @@ def test_a_run_that_misses_its_deadline_warns_with_the_times_and_the_fix(
     warnings = [line for line in out.splitlines() if "missed their" in line]
     assert len(warnings) == 4  # every controller
     assert "3 of 3 samples of tube missed their 0.001 ms deadline" in warnings[0]
-    assert "p99" in warnings[0] and "learning.training_worker: process" in warnings[0]
+    assert "p99" in warnings[0]
+    # Training in a thread is a fix for a learner only.
+    assert "learning.training_worker: process" not in warnings[0]
+    assert "learning.training_worker: process" in warnings[1]
     assert "--solver daqp" not in warnings[0]  # already the real-time backend
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["tube"]["deadline_misses"] == 3

@@ -57,12 +57,13 @@ def solver_warning(controller, solver, log, threshold):
     return "\n".join(lines) or None
 
 
-def deadline_warning(controller, solver, log, deadline, derivatives):
+def deadline_warning(controller, solver, log, deadline, derivatives, worker):
     """A warning when some sample of ``controller``'s run took longer than
     ``deadline`` [s] (``log.step_ms``, hand-over waits excluded), or None.
 
     It names the misses, the measured p99 and maximum, and what makes a
-    sample faster (``derivatives``: the model's, ``model.derivatives``)."""
+    sample faster (``derivatives``: the model's, ``model.derivatives``;
+    ``worker``: ``learning.training_worker``)."""
     step_ms = np.asarray(log.step_ms)
     budget_ms = 1e3 * deadline
     misses = int(np.sum(step_ms > budget_ms))
@@ -74,11 +75,12 @@ def deadline_warning(controller, solver, log, deadline, derivatives):
             "derivatives that compile: the model's f and g traced symbolically "
             "(no Python if/min/max on the state), or jacobians: null for a Drake model"
         )
-    fixes += [
-        "learning.training_worker: process (a round then shares no interpreter "
-        "with the loop)",
-        "a longer deadline",
-    ]
+    if worker == "thread" and "training_diagnostics" in log.signals:
+        fixes.append(
+            "learning.training_worker: process (a round then shares no "
+            "interpreter with the loop)"
+        )
+    fixes.append("a longer deadline")
     return (
         f"{misses} of {step_ms.size} samples of {controller} missed their "
         f"{budget_ms:g} ms deadline (p99 {np.percentile(step_ms, 99):.1f} ms, max "

@@ -27,6 +27,8 @@ class DrakeRobotConfig:
     """A robot from a URDF/SDF: its model, X, the effort limits and the
     effects the simulated plant adds."""
 
+    # A path, a package:// URL, or the URDF/SDF's own text (a value that
+    # begins with '<', e.g. a YAML block scalar `file: |`).
     file: str = "package://drake/examples/pendulum/Pendulum.urdf"
     time_step: float = 0.05  # Ts [s]
     initial_state: list[float] = field(default_factory=lambda: [0.0, 0.0])  # x_0
@@ -54,7 +56,12 @@ class DrakeRobotConfig:
     def validate(self, prefix="model."):
         """ValueError naming the field unless the fields are usable (the
         plant's own sizes are checked when the model is built)."""
-        require(bool(self.file), f"{prefix}file", self.file, "a URDF/SDF path or URL")
+        require(
+            bool(self.file.strip()),
+            f"{prefix}file",
+            self.file,
+            "a URDF/SDF path or URL, or its text",
+        )
         require(self.time_step > 0, f"{prefix}time_step", self.time_step, "(0, inf)")
         n = len(self.initial_state)
         for name in ("state_setpoint", "state_lower", "state_upper"):
@@ -119,7 +126,8 @@ class DrakeRobotConfig:
 
 
 def make_robot_model(config: DrakeRobotConfig) -> MultibodyPlantModel:
-    """The controller's model of ``config.file``'s plant."""
+    """The controller's model of ``config.file``'s plant (a file's, or
+    that of the text it holds)."""
     plant = parse_robot(config.file, MultibodyPlant(0.0))
     model = MultibodyPlantModel(
         plant,

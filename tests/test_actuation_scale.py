@@ -11,6 +11,7 @@ from double_integrator import (
 from drake_deepmpc.closed_loop import build_closed_loop, simulate
 from drake_deepmpc.config import replace
 from drake_deepmpc.controllers import CONTROLLERS, build_tube_mpc_controller
+from drake_deepmpc.learning.disturbance_bounds import estimate_disturbance_bounds
 from drake_deepmpc.systems.constraint_monitor import ConstraintDiagnostics
 from drake_deepmpc.world.plant import ControlAffinePlant
 
@@ -88,3 +89,36 @@ def test_a_scaled_model_runs_the_same_loop_as_unscaled(name, continuous):
     assert np.all(
         ConstraintDiagnostics(scaled["constraint_diagnostics"].T).input_violations == 0
     )
+
+
+def test_algorithm1_takes_u_and_refuses_a_log_of_tau_by_name():
+    model = DoubleIntegrator(disturbance=[0.3, -0.2], actuation_scale=SCALE)
+    loop = build_closed_loop(
+        model, build_tube_mpc_controller(model, double_integrator_config())
+    )
+    log = simulate(loop, STEPS)
+    # What a logger on the controller's control port would hold: τ = S u,
+    # which leaves U (τ_1 = 2 u_1; see the test above).
+    tau = model.to_actuation(log["control"])
+    expected = estimate_disturbance_bounds(log, model)
+    # On eq. (1), w^a_j = h = [0.3, -0.2] at every sample.
+    assert expected[1] == pytest.approx(0.3, abs=1e-9)
+    with pytest.raises(
+        ValueError,
+        match=r"trajectory 0: inputs reach \|\|u\|\|_inf = .* outside U \(u_max = 1\)"
+        r".*pass model.from_actuation\(tau\), which lies in U",
+    ):
+        estimate_disturbance_bounds((log.states, tau), model)
+    converted = (log.states, model.from_actuation(tau))
+    assert estimate_disturbance_bounds(converted, model) == expected
+
+
+def test_algorithm1_allows_rounding_at_u_max_but_not_inputs_outside_u():
+    model = DoubleIntegrator(actuation_scale=SCALE)
+    x = np.zeros((2, 4))
+    at_the_bound = np.array([[model.u_max * (1 + 1e-12), -model.u_max]])
+    estimate_disturbance_bounds((x, at_the_bound), model)
+    # Outside U in both units: converting would not help, and it says so.
+    with pytest.raises(ValueError, match="at sample 1.*leave U in either units"):
+        inputs = np.array([[0.1, 0.0], [0.0, 3.0]])
+        estimate_disturbance_bounds((np.zeros((3, 4)), inputs), model)

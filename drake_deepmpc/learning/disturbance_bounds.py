@@ -51,6 +51,15 @@ def estimate_disturbance_bounds(trajectories, model):
               logged, so only the transitions j = 0..T−2 are known;
             - a (states, inputs) pair of Drake ``VectorLog`` (``data()`` is
               (size, T), one column a sample), with the same counts.
+
+            The inputs are u in the MODEL's units, the u of eq. (1) that g
+            multiplies, inside U = {||u||_inf <= u_max}. A model with an
+            ``actuation_scale`` S ≠ 1 (a ``MultibodyPlantModel`` whose
+            actuators' effort limits differ) has u = S⁻¹τ: the controller's
+            ``control`` port outputs τ = S u in N or N·m, so a log of that
+            port is converted first, ``model.from_actuation(tau)`` (rows of
+            τ). A :func:`~drake_deepmpc.closed_loop.simulate` log already
+            holds u: the closed loop converts the ``control`` it logs.
         model: The :class:`ControlAffineModel` (f, g).
 
     Returns:
@@ -58,7 +67,9 @@ def estimate_disturbance_bounds(trajectories, model):
 
     Raises:
         ValueError: when a trajectory's arrays have the wrong number of
-            columns or inconsistent sample counts.
+            columns or inconsistent sample counts, or when its inputs leave
+            U by more than rounding (they then look like τ in the
+            actuators' units, see above).
     """
     if _is_trajectory(trajectories):
         trajectories = [trajectories]
@@ -217,4 +228,35 @@ def _transitions(index, trajectory, model):
             "(x_0..x_T with u_0..u_{T−1}) or as many, at least one (the last "
             "input is dropped)"
         )
+    _check_model_units(index, inputs, model)
     return states, inputs
+
+
+#: The relative excess over u_max that rounding explains: the controllers
+#: clip u^m into U − u^a exactly, so u = u^m + u^a leaves U by one rounding.
+_ROUNDING = 1e-9
+
+
+def _check_model_units(index, inputs, model):
+    """ValueError if ``inputs`` leave U = {||u||_inf <= u_max} by more than
+    rounding: what a log of τ = S u (the controller's ``control`` port, in
+    the actuators' units) instead of u looks like when S ≠ 1."""
+    if not inputs.size:
+        return
+    peaks = np.max(np.abs(inputs), axis=1)
+    sample = int(np.argmax(peaks))
+    if peaks[sample] > model.u_max * (1 + _ROUNDING):
+        converted = np.max(np.abs(model.from_actuation(inputs)))
+        hint = (
+            "they look like the actuators' units (τ = S u, the controller's "
+            "control port): pass model.from_actuation(tau), which lies in U"
+            if converted <= model.u_max * (1 + _ROUNDING)
+            else "inputs in the actuators' units (τ = S u, the controller's "
+            "control port) are converted by model.from_actuation(tau), but "
+            "these leave U in either units"
+        )
+        raise ValueError(
+            f"trajectory {index}: inputs reach ||u||_inf = {peaks[sample]:.6g} "
+            f"at sample {sample}, outside U (u_max = {model.u_max:.6g}); allowed: "
+            f"u in the model's units, within U; {hint}"
+        )

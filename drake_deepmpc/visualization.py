@@ -1,35 +1,49 @@
 """Pictures of the system: diagram renderings, a Meshcat animation of the
 skid-steer robot driving between two crop rows, and of a Drake robot drawn
-from its own URDF/SDF geometry."""
+from its own URDF/SDF geometry, one per run, side by side and labelled."""
 
 from __future__ import annotations
 
+import base64
+import io
+import itertools
+import json
 import shutil
+import struct
 import subprocess
+import tempfile
+import textwrap
 from pathlib import Path
 
 import numpy as np
+from matplotlib.figure import Figure
 from pydrake.geometry import (
     Box,
+    CalcObb,
+    Mesh,
     Meshcat,
     MeshcatParams,
     MeshcatVisualizer,
     MeshcatVisualizerParams,
     Rgba,
+    Role,
 )
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.systems.framework import DiagramBuilder
 
+from drake_deepmpc.plotting import LABELS
 from drake_deepmpc.world.multibody_robot import parse_robot
 
 #: Lateral position of the crop rows [m]: just outside the lane y ∈ [−0.5, 0.5].
 CROP_ROW_Y = 0.6
 ROBOT_SIZE = (0.5, 0.35, 0.2)  # length, width, height [m]
+#: Each run's colour, its colour in the figures (plotting.COLORS).
 RUN_COLORS = {
     "tube": Rgba(0.12, 0.47, 0.71, 1),
     "deep": Rgba(0.84, 0.15, 0.16, 1),
     "observer": Rgba(0.74, 0.74, 0.13, 1),
+    "hybrid": Rgba(0.58, 0.40, 0.74, 1),
 }
 
 
@@ -106,7 +120,7 @@ def animate_runs(meshcat, model, results):
     )
     for name, result in results.items():
         body = f"robots/{name}/body"
-        color = RUN_COLORS.get(name, Rgba(0.5, 0.5, 0.5, 1))
+        color = run_color(name)
         meshcat.SetObject(body, Box(*ROBOT_SIZE), color)
         meshcat.SetObject(
             f"robots/{name}/body/heading", Box(0.25, 0.05, 0.05), Rgba(1, 1, 1, 1)
@@ -127,36 +141,287 @@ def animate_runs(meshcat, model, results):
     meshcat.PublishRecording()
 
 
-#: The spacing [m] of the runs' robots side by side in one animation.
-ROBOT_SPACING = 1.5
+#: The gap between two runs' robots side by side, a fraction of the widest
+#: robot's swept width.
+ROBOT_GAP = 0.25
+#: Meshcat's default camera has a vertical field of view of 75°; the framing
+#: assumes a window at least this much wider than high.
+_CAMERA_FOV = np.radians(75.0)
+_MIN_ASPECT = 4 / 3
+#: A label's height, a fraction of the tallest robot's swept height.
+LABEL_HEIGHT = 0.3
+#: A label's longest line, in characters (a longer name wraps).
+LABEL_CHARACTERS = 16
+#: Room [m] around each robot's swept box.
+_PAD = 0.05
+
+
+def run_color(name):
+    """The colour of run ``name``'s robot: its colour in the figures."""
+    return RUN_COLORS.get(name, Rgba(0.5, 0.5, 0.5, 1))
 
 
 def animate_robot_runs(meshcat, file, model, results):
     """Records every run's robot, drawn by Drake's `MeshcatVisualizer` from
-    the geometry of ``file`` (its URDF/SDF), replaying the logged states; the
-    runs stand side by side along y, in the order of ``results``."""
+    the geometry of ``file`` (its URDF/SDF), replaying the logged states.
+
+    The robots stand side by side across the camera's view, in the order of
+    ``results`` (left to right in a row, top to bottom in a column), each in
+    its run's colour (:func:`run_color`) where the file gives its geometry
+    none and labelled with its name in the figures. Each is shifted by the
+    space its geometry sweeps over the whole recording, so no robot ever
+    covers another, and the camera looks along +y at all of them and their
+    labels (:func:`frame_camera`).
+    """
     meshcat.StartRecording(
         frames_per_second=1.0 / model.time_step,
         set_visualizations_while_recording=False,
     )
-    for index, (name, result) in enumerate(results.items()):
-        builder = DiagramBuilder()
-        plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
-        parse_robot(file, plant)
-        prefix = f"robots/{name}"
-        MeshcatVisualizer.AddToBuilder(
-            builder, scene_graph, meshcat, MeshcatVisualizerParams(prefix=prefix)
-        )
-        diagram = builder.Build()
-        meshcat.SetTransform(prefix, RigidTransform([0.0, index * ROBOT_SPACING, 0.0]))
-        context = diagram.CreateDefaultContext()
-        plant_context = plant.GetMyMutableContextFromRoot(context)
-        for k, state in enumerate(result.log.states):
-            context.SetTime(k * model.time_step)
-            plant.SetPositionsAndVelocities(plant_context, state)
-            diagram.ForcedPublish(context)
+    swept = [
+        _replay(meshcat, file, model, name, result) for name, result in results.items()
+    ]
     meshcat.StopRecording()
+    # A row along x or a column along z (both across the view): whichever
+    # lets the camera come closer, so the robots are drawn larger. A
+    # cart-pole, wide where it slides, stacks; a tall arm stands in a row.
+    axis, boxes = min(
+        ((axis, _side_by_side(swept, axis)) for axis in (0, 2)),
+        key=lambda layout: _distance(*_union(layout[1])),
+    )
+    for name, (lower, _), (own_lower, _) in zip(results, boxes, swept):
+        meshcat.SetTransform(f"robots/{name}", RigidTransform(lower - own_lower))
+    # The world's axes would mark where the first robot would stand alone.
+    meshcat.SetProperty("/Axes", "visible", False)
+    labels = add_labels(meshcat, list(results), boxes, axis)
+    frame_camera(meshcat, *_union(boxes + labels))
     meshcat.PublishRecording()
+
+
+def _side_by_side(swept, axis):
+    """The boxes ``swept`` shifted one after another along ``axis``,
+    ROBOT_GAP of the largest apart: x, left to right from the first where
+    it would stand alone; z, top to bottom down to the last where it would
+    stand alone (so none is lower)."""
+    gap = ROBOT_GAP * max(upper[axis] - lower[axis] for lower, upper in swept)
+    ordered = swept if axis == 0 else swept[::-1]
+    boxes, edge = [], ordered[0][0][axis]
+    for lower, upper in ordered:
+        shift = np.zeros(3)
+        shift[axis] = edge - lower[axis]
+        boxes.append((lower + shift, upper + shift))
+        edge = upper[axis] + shift[axis] + gap
+    return boxes if axis == 0 else boxes[::-1]
+
+
+def _union(boxes):
+    """The (lower, upper) corners of the box around all of ``boxes``."""
+    return np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
+
+
+def _replay(meshcat, file, model, name, result):
+    """Records run ``name``'s robot replaying its logged states under
+    ``robots/<name>``; returns the (lower, upper) corners of the box its
+    drawn geometry sweeps, in its own world frame."""
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
+    parse_robot(file, plant)
+    MeshcatVisualizer.AddToBuilder(
+        builder,
+        scene_graph,
+        meshcat,
+        MeshcatVisualizerParams(prefix=f"robots/{name}", default_color=run_color(name)),
+    )
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    plant_context = plant.GetMyMutableContextFromRoot(context)
+    query = scene_graph.get_query_output_port()
+    scene_context = scene_graph.GetMyContextFromRoot(context)
+    inspector = scene_graph.model_inspector()
+    boxes = [
+        (geometry, CalcObb(inspector.GetShape(geometry)))
+        for geometry in inspector.GetAllGeometryIds(Role.kIllustration)
+    ]
+    # Each box's corners in its geometry's frame (a half space has no box).
+    corners = [
+        (geometry, box.pose().multiply((_CORNERS * box.half_width()).T))
+        for geometry, box in boxes
+        if box is not None
+    ]
+    lower, upper = np.full(3, np.inf), np.full(3, -np.inf)
+    for k, state in enumerate(result.log.states):
+        context.SetTime(k * model.time_step)
+        plant.SetPositionsAndVelocities(plant_context, state)
+        diagram.ForcedPublish(context)
+        poses = query.Eval(scene_context)
+        for geometry, points in corners:
+            points = poses.GetPoseInWorld(geometry).multiply(points)
+            lower = np.minimum(lower, points.min(axis=1))
+            upper = np.maximum(upper, points.max(axis=1))
+    if not corners:  # nothing drawn: the robot is its frame's origin
+        lower, upper = np.zeros(3), np.zeros(3)
+    return lower - _PAD, upper + _PAD
+
+
+_CORNERS = np.array(list(itertools.product((-1.0, 1.0), repeat=3)))
+
+
+def _distance(lower, upper):
+    """How far from the box [lower, upper]'s centre, along y, Meshcat's
+    default camera sees all of it, in a window at least 4:3."""
+    half = (upper - lower) / 2
+    tan_half_fov = np.tan(_CAMERA_FOV / 2)
+    return half[1] + 1.1 * max(
+        half[0] / (tan_half_fov * _MIN_ASPECT), half[2] / tan_half_fov
+    )
+
+
+def frame_camera(meshcat, lower, upper):
+    """Places Meshcat's default camera on the −y side of the box [lower,
+    upper], looking along +y (x to the right, z up) at its centre from just
+    far enough that the whole box is in view (:func:`_distance`)."""
+    center = (lower + upper) / 2
+    distance = _distance(lower, upper)
+    # A little above the centre: the robots' tops and the floor both show.
+    camera = center + np.array([0.0, -distance, 0.2 * distance])
+    meshcat.SetCameraPose(camera, center)
+
+
+def add_labels(meshcat, names, boxes, axis):
+    """Draws each run's name in the figures (``plotting.LABELS``, wrapped at
+    :data:`LABEL_CHARACTERS`), in its colour, on a plate facing the camera
+    beside its robot's box: left of it in a column (``axis`` 2), above it in
+    a row (``axis`` 0), no wider there than its share of the row. All the
+    names are drawn at one size, so none looks more important.
+
+    Returns:
+        The plates' (lower, upper) boxes.
+    """
+    pngs = [
+        _text_png(
+            textwrap.fill(LABELS.get(name, name), LABEL_CHARACTERS), run_color(name)
+        )
+        for name in names
+    ]
+    # Each PNG's (width, height) in pixels, from its IHDR chunk; the text's
+    # size in pixels is the same in all of them.
+    pixels = np.array([struct.unpack(">II", png[16:24]) for png in pngs], float)
+    sizes = np.array([upper - lower for lower, upper in boxes])
+    # Metres per pixel: a one-line name LABEL_HEIGHT of the tallest robot
+    # high, but each plate within its robot's height...
+    scale = min(
+        LABEL_HEIGHT * sizes[:, 2].max() / pixels[:, 1].min(),
+        np.min(sizes[:, 2] / pixels[:, 1]),
+    )
+    if axis == 0:
+        # ... and in a row within its robot's width and the gap, so that
+        # neighbours' labels never overlap.
+        room = sizes[:, 0] + ROBOT_GAP * sizes[:, 0].max()
+        scale = min(scale, np.min(room / pixels[:, 0]))
+    plates = []
+    # Meshcat reads a mesh's file when it is set: the folder can go after.
+    with tempfile.TemporaryDirectory() as folder:
+        for name, png, (width, height), (lower, upper) in zip(
+            names, pngs, scale * pixels, boxes
+        ):
+            margin = 0.1 * height
+            # At the front of the box (its lowest y): the robot hides no part.
+            if axis == 0:
+                x, z = (lower[0] + upper[0]) / 2, upper[2] + margin + height / 2
+            else:
+                x, z = lower[0] - margin - width / 2, (lower[2] + upper[2]) / 2
+            center = np.array([x, lower[1], z])
+            path = Path(folder) / f"{name}.gltf"
+            path.write_text(_plate_gltf(png, width, height))
+            meshcat.SetObject(f"labels/{name}", Mesh(str(path)), Rgba(1, 1, 1, 1))
+            meshcat.SetTransform(f"labels/{name}", RigidTransform(center))
+            half = np.array([width, 0.0, height]) / 2
+            plates.append((center - half, center + half))
+    return plates
+
+
+def _text_png(text, color):
+    """``text`` in ``color`` on a PNG cropped to it."""
+    figure = Figure()
+    # Bold on a pale backing: legible on Meshcat's grey in every run colour.
+    figure.text(
+        0,
+        0,
+        text,
+        fontsize=48,
+        fontweight="bold",
+        color=(color.r(), color.g(), color.b()),
+        bbox={"facecolor": "white", "alpha": 0.8, "edgecolor": "none"},
+    )
+    buffer = io.BytesIO()
+    figure.savefig(
+        buffer, format="png", transparent=True, bbox_inches="tight", pad_inches=0.02
+    )
+    return buffer.getvalue()
+
+
+def _plate_gltf(png, width, height):
+    """A glTF (its data inline) of a ``width`` × ``height`` plate showing the
+    ``png``, unlit so the text keeps its colour. glTF is y-up; Drake turns it
+    z-up, so the plate stands in the x-z plane facing −y, the camera."""
+    w, h = width / 2, height / 2
+    positions = np.array([[-w, -h, 0], [w, -h, 0], [w, h, 0], [-w, h, 0]], np.float32)
+    uvs = np.array([[0, 1], [1, 1], [1, 0], [0, 0]], np.float32)
+    indices = np.array([0, 1, 2, 0, 2, 3], np.uint16)
+    data = positions.tobytes() + uvs.tobytes() + indices.tobytes()
+
+    def uri(kind, content):
+        return f"data:{kind};base64,{base64.b64encode(content).decode()}"
+
+    views = [(0, 48), (48, 32), (80, 12)]  # (offset, length) of the three arrays
+    return json.dumps(
+        {
+            "asset": {"version": "2.0"},
+            "extensionsUsed": ["KHR_materials_unlit"],
+            "scene": 0,
+            "scenes": [{"nodes": [0]}],
+            "nodes": [{"mesh": 0}],
+            "meshes": [
+                {
+                    "primitives": [
+                        {
+                            "attributes": {"POSITION": 0, "TEXCOORD_0": 1},
+                            "indices": 2,
+                            "material": 0,
+                        }
+                    ]
+                }
+            ],
+            "materials": [
+                {
+                    "pbrMetallicRoughness": {"baseColorTexture": {"index": 0}},
+                    "alphaMode": "BLEND",
+                    "doubleSided": True,
+                    "extensions": {"KHR_materials_unlit": {}},
+                }
+            ],
+            "textures": [{"source": 0}],
+            "images": [{"uri": uri("image/png", png)}],
+            "buffers": [
+                {"byteLength": len(data), "uri": uri("application/octet-stream", data)}
+            ],
+            "bufferViews": [
+                {"buffer": 0, "byteOffset": offset, "byteLength": length}
+                for offset, length in views
+            ],
+            "accessors": [
+                {
+                    "bufferView": 0,
+                    "componentType": 5126,  # float
+                    "count": 4,
+                    "type": "VEC3",
+                    "min": [-w, -h, 0],
+                    "max": [w, h, 0],
+                },
+                {"bufferView": 1, "componentType": 5126, "count": 4, "type": "VEC2"},
+                {"bufferView": 2, "componentType": 5123, "count": 6, "type": "SCALAR"},
+            ],
+        }
+    )
 
 
 def save_meshcat_html(model, results, path, meshcat=None, robot_file=None):

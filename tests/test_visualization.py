@@ -1,8 +1,16 @@
 import shutil
+import subprocess
+from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from matplotlib.colors import rgb_to_hsv
+from matplotlib.image import imread
+from pydrake.multibody.parsing import PackageMap
 
+from drake_deepmpc import visualization
+from drake_deepmpc.__main__ import main
 from drake_deepmpc.closed_loop import SimulationLog
 from drake_deepmpc.controllers import build_tube_mpc_controller
 from drake_deepmpc.experiments.paper import RunResult
@@ -39,3 +47,132 @@ def test_meshcat_recording_saves_standalone_html(robot, tmp_path):
     html = path.read_text()
     assert html.startswith("<!DOCTYPE html>")
     assert len(html) > empty + 1000  # the scene and the recording are embedded
+
+
+CART_POLE = "package://drake/examples/multibody/cart_pole/cart_pole.sdf"
+RUNS = ("tube", "deep", "observer", "hybrid")
+
+
+def _swinging_runs(steps=30):
+    """A run per controller of the cart-pole: the cart over the whole rail,
+    the pole swinging, each run in its own phase."""
+    t = np.linspace(0.0, 3.0, steps)
+    runs = {}
+    for i, name in enumerate(RUNS):
+        states = np.zeros((steps, 4))
+        states[:, 0] = 1.5 * np.sin(2 * t + i)
+        states[:, 1] = np.pi + 0.5 * np.sin(t + i)
+        runs[name] = RunResult(name, SimulationLog(t[:-1], states, {}), {}, states)
+    return runs
+
+
+def test_robots_stand_side_by_side_their_gap_apart():
+    box = (np.array([-1.0, -0.1, 0.2]), np.array([1.0, 0.1, 0.7]))
+    # A row rightwards from the first, where it would stand alone; the gap
+    # is ROBOT_GAP (0.25) of the widest.
+    row = visualization._side_by_side([box] * 3, 0)
+    np.testing.assert_allclose(
+        [lower for lower, _ in row],
+        [[-1.0, -0.1, 0.2], [1.5, -0.1, 0.2], [4.0, -0.1, 0.2]],
+    )
+    # A column downwards to the last, where it would stand alone.
+    column = visualization._side_by_side([box] * 3, 2)
+    np.testing.assert_allclose([upper[2] for _, upper in column], [1.95, 1.325, 0.7])
+
+
+def test_a_robot_recording_of_model_text_labels_every_run(tmp_path):
+    meshcat = start_meshcat()
+    text = Path(PackageMap().ResolveUrl(CART_POLE)).read_text()
+    runs = _swinging_runs()
+    model = SimpleNamespace(time_step=0.05)
+    save_meshcat_html(model, runs, tmp_path / "run.html", meshcat, robot_file=text)
+    for name in RUNS:
+        assert meshcat.HasPath(f"/drake/robots/{name}")
+        assert meshcat.HasPath(f"/drake/labels/{name}")
+
+
+def _colour_masks(png):
+    """{run: the screenshot's pixels of that run's colour} (hue within 0.04,
+    saturated: not Meshcat's grey background, grid or white)."""
+    hsv = rgb_to_hsv(imread(png)[..., :3])
+    masks = {}
+    for name in RUNS:
+        color = visualization.run_color(name)
+        hue = rgb_to_hsv([color.r(), color.g(), color.b()])[0]
+        distance = np.abs(hsv[..., 0] - hue)
+        distance = np.minimum(distance, 1.0 - distance)  # hue is an angle
+        masks[name] = (distance < 0.04) & (hsv[..., 1] > 0.35) & (hsv[..., 2] > 0.15)
+    return masks
+
+
+#: The browser window's (width, height) in pixels.
+SCREEN = (960, 540)
+
+
+def _screenshot(chromium, html, folder):
+    """``html`` rendered by headless Chromium (WebGL by SwiftShader on the
+    CPU) into a PNG. The flags are the machine notes' for this closed
+    network: no background connections, a fresh profile."""
+    png = folder / f"{html.stem}.png"
+    subprocess.run(
+        [
+            chromium,
+            "--headless",
+            "--no-sandbox",  # as root, as in CI
+            "--disable-gpu",
+            "--disable-quic",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            f"--user-data-dir={folder / 'chromium-profile'}",
+            f"--screenshot={png}",
+            f"--window-size={SCREEN[0]},{SCREEN[1]}",
+            # Virtual time: the page loads and plays 0.5 s of the recording,
+            # however slow the machine.
+            "--virtual-time-budget=500",
+            html.as_uri(),
+        ],
+        check=True,
+        capture_output=True,
+        timeout=300,  # a hung browser fails the test instead of stalling CI
+    )
+    return png
+
+
+def test_a_cart_pole_recording_shows_every_run_labelled_in_chromium(
+    tmp_path, monkeypatch
+):
+    chromium = shutil.which("chromium")
+    if chromium is None:
+        pytest.skip("Chromium is not installed (.ci/run installs Debian's chromium)")
+    meshcat = start_meshcat()
+    monkeypatch.setattr(visualization, "start_meshcat", lambda: meshcat)
+    html = tmp_path / "cart_pole.html"
+    args = ["run", "cart_pole.yaml", "--steps", "40", "--quiet", "--out", str(tmp_path)]
+    assert main([*args, "--meshcat-html", str(html)]) == 0
+    # Offline: three.js and Meshcat are inline, the page loads no script.
+    assert "<script src" not in html.read_text()
+    labelled = _colour_masks(_screenshot(chromium, html, tmp_path))
+    meshcat.SetProperty("/drake/labels", "visible", False)
+    robots_html = tmp_path / "robots.html"
+    robots_html.write_text(meshcat.StaticHtml())
+    robots = _colour_masks(_screenshot(chromium, robots_html, tmp_path))
+    boxes = []
+    for name in RUNS:
+        rows, cols = np.nonzero(robots[name])
+        # The cart alone is about 50 × 30 pixels here.
+        assert rows.size > 300, f"{name}'s robot is not in view ({rows.size} pixels)"
+        # Wholly in view: not cut by the window's edges.
+        assert 0 < rows.min() and rows.max() < SCREEN[1] - 1, name
+        assert 0 < cols.min() and cols.max() < SCREEN[0] - 1, name
+        boxes.append((cols.min(), cols.max(), rows.min(), rows.max()))
+    # In the order of the runs, none covering another: left to right in a
+    # row, or top to bottom in a column (a cart-pole that slides far stacks).
+    in_a_row = all(a[1] < b[0] for a, b in zip(boxes, boxes[1:]))
+    in_a_column = all(a[3] < b[2] for a, b in zip(boxes, boxes[1:]))
+    assert in_a_row or in_a_column, boxes
+    for name in RUNS:
+        # Its label, in its colour, where its robot is not.
+        label = labelled[name] & ~robots[name]
+        assert label.sum() > 100, f"{name}'s label is not shown"

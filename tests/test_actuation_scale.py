@@ -105,7 +105,7 @@ def test_algorithm1_takes_u_and_refuses_a_log_of_tau_by_name():
     assert expected[1] == pytest.approx(0.3, abs=1e-9)
     with pytest.raises(
         ValueError,
-        match=r"trajectory 0: inputs reach \|\|u\|\|_inf = .* outside U \(u_max = 1\)"
+        match=r"trajectory 0: inputs\[\d+\]\[0\] = .* outside U's \[-1, 1\]"
         r".*pass model.from_actuation\(tau\), which lies in U",
     ):
         estimate_disturbance_bounds((log.states, tau), model)
@@ -113,12 +113,14 @@ def test_algorithm1_takes_u_and_refuses_a_log_of_tau_by_name():
     assert estimate_disturbance_bounds(converted, model) == expected
 
 
-def test_algorithm1_allows_rounding_at_u_max_but_not_inputs_outside_u():
+def test_algorithm1_allows_rounding_at_the_box_but_not_inputs_outside_it():
     model = DoubleIntegrator(actuation_scale=SCALE)
     x = np.zeros((2, 4))
     at_the_bound = np.array([[model.u_max * (1 + 1e-12), -model.u_max]])
     estimate_disturbance_bounds((x, at_the_bound), model)
     # Outside U in both units: converting would not help, and it says so.
-    with pytest.raises(ValueError, match="at sample 1.*leave U in either units"):
+    with pytest.raises(
+        ValueError, match=r"inputs\[1\]\[1\] = 3 .*leave U in either units"
+    ):
         inputs = np.array([[0.1, 0.0], [0.0, 3.0]])
         estimate_disturbance_bounds((np.zeros((3, 4)), inputs), model)

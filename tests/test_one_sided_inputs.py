@@ -26,6 +26,7 @@ from drake_deepmpc.experiments.authority_report import infeasible_report
 from drake_deepmpc.experiments.config import ExperimentConfig
 from drake_deepmpc.experiments.robots import DrakeRobotConfig, make_robot_model
 from drake_deepmpc.experiments.sweep import default_ua_grid
+from drake_deepmpc.learning.disturbance_bounds import estimate_disturbance_bounds
 from drake_deepmpc.models.control_affine import ControlAffineModel
 from drake_deepmpc.models.drake_system import SystemModel
 from drake_deepmpc.models.multibody import MultibodyPlantModel
@@ -423,3 +424,14 @@ def test_a_robot_box_loads_from_yaml():
     config = yaml_load_typed(schema=ExperimentConfig, data=text)
     config.validate()
     assert (config.model.input_lower, config.model.input_upper) == ([0.0], [2.0])
+
+
+def test_algorithm1_refuses_inputs_outside_the_box_per_component():
+    model = PlanarThruster()
+    states = np.tile(model.state_setpoint, (2, 1))
+    # A negative thrust is outside [0, 20] though |−0.5| < u_max = 20.
+    with pytest.raises(
+        ValueError, match=r"inputs\[0\]\[1\] = -0.5 is outside U's \[0, 20\]"
+    ):
+        estimate_disturbance_bounds((states, np.array([[0.0, -0.5]])), model)
+    estimate_disturbance_bounds((states, np.array([[-4.0, 0.0]])), model)

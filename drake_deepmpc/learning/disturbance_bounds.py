@@ -53,7 +53,7 @@ def estimate_disturbance_bounds(trajectories, model):
               (size, T), one column a sample), with the same counts.
 
             The inputs are u in the MODEL's units, the u of eq. (1) that g
-            multiplies, inside U = {||u||_inf <= u_max}. A model with an
+            multiplies, inside U = [input_lower, input_upper]. A model with an
             ``actuation_scale`` S ≠ 1 (a ``MultibodyPlantModel`` whose
             actuators' effort limits differ) has u = S⁻¹τ: the controller's
             ``control`` port outputs τ = S u in N or N·m, so a log of that
@@ -232,31 +232,41 @@ def _transitions(index, trajectory, model):
     return states, inputs
 
 
-#: The relative excess over u_max that rounding explains: the controllers
-#: clip u^m into U − u^a exactly, so u = u^m + u^a leaves U by one rounding.
+#: The excess over U that rounding explains, a fraction of u_max: the
+#: controllers clip u^m into U − u^a exactly, so u = u^m + u^a leaves U by one
+#: rounding.
 _ROUNDING = 1e-9
 
 
 def _check_model_units(index, inputs, model):
-    """ValueError if ``inputs`` leave U = {||u||_inf <= u_max} by more than
-    rounding: what a log of τ = S u (the controller's ``control`` port, in
-    the actuators' units) instead of u looks like when S ≠ 1."""
+    """ValueError if ``inputs`` leave U = [input_lower, input_upper] by more
+    than rounding: what a log of τ = S u (the controller's ``control`` port,
+    in the actuators' units) instead of u looks like when S ≠ 1."""
     if not inputs.size:
         return
-    peaks = np.max(np.abs(inputs), axis=1)
-    sample = int(np.argmax(peaks))
-    if peaks[sample] > model.u_max * (1 + _ROUNDING):
-        converted = np.max(np.abs(model.from_actuation(inputs)))
+    excess = _excess(inputs, model)
+    sample, component = np.unravel_index(np.argmax(excess), excess.shape)
+    if excess[sample, component] > _ROUNDING * model.u_max:
         hint = (
             "they look like the actuators' units (τ = S u, the controller's "
             "control port): pass model.from_actuation(tau), which lies in U"
-            if converted <= model.u_max * (1 + _ROUNDING)
+            if np.max(_excess(model.from_actuation(inputs), model))
+            <= _ROUNDING * model.u_max
             else "inputs in the actuators' units (τ = S u, the controller's "
             "control port) are converted by model.from_actuation(tau), but "
             "these leave U in either units"
         )
         raise ValueError(
-            f"trajectory {index}: inputs reach ||u||_inf = {peaks[sample]:.6g} "
-            f"at sample {sample}, outside U (u_max = {model.u_max:.6g}); allowed: "
-            f"u in the model's units, within U; {hint}"
+            f"trajectory {index}: inputs[{sample}][{component}] = "
+            f"{inputs[sample, component]:.6g} is outside U's "
+            f"[{model.input_lower[component]:.6g}, "
+            f"{model.input_upper[component]:.6g}]; allowed: u in the model's "
+            f"units, within U; {hint}"
         )
+
+
+def _excess(inputs, model):
+    """How far each input lies outside U, per component (0 inside)."""
+    return np.maximum(
+        np.maximum(model.input_lower - inputs, inputs - model.input_upper), 0.0
+    )

@@ -109,7 +109,6 @@ class DrakeRobotConfig:
                 "(0, inf)",
             )
 
-
     def make_model(self) -> MultibodyPlantModel:
         """The controller's model of the file's plant."""
         return make_robot_model(self)

@@ -51,6 +51,15 @@ def estimate_disturbance_bounds(trajectories, model):
               logged, so only the transitions j = 0..T−2 are known;
             - a (states, inputs) pair of Drake ``VectorLog`` (``data()`` is
               (size, T), one column a sample), with the same counts.
+
+            The inputs are u in the MODEL's units, the u of eq. (1) that g
+            multiplies, inside U = [input_lower, input_upper]. A model with an
+            ``actuation_scale`` S ≠ 1 (a ``MultibodyPlantModel`` whose
+            actuators' effort limits differ) has u = S⁻¹τ: the controller's
+            ``control`` port outputs τ = S u in N or N·m, so a log of that
+            port is converted first, ``model.from_actuation(tau)`` (rows of
+            τ). A :func:`~drake_deepmpc.closed_loop.simulate` log already
+            holds u: the closed loop converts the ``control`` it logs.
         model: The :class:`ControlAffineModel` (f, g).
 
     Returns:
@@ -58,7 +67,9 @@ def estimate_disturbance_bounds(trajectories, model):
 
     Raises:
         ValueError: when a trajectory's arrays have the wrong number of
-            columns or inconsistent sample counts.
+            columns or inconsistent sample counts, or when its inputs leave
+            U by more than rounding (they then look like τ in the
+            actuators' units, see above).
     """
     if _is_trajectory(trajectories):
         trajectories = [trajectories]
@@ -217,4 +228,45 @@ def _transitions(index, trajectory, model):
             "(x_0..x_T with u_0..u_{T−1}) or as many, at least one (the last "
             "input is dropped)"
         )
+    _check_model_units(index, inputs, model)
     return states, inputs
+
+
+#: The excess over U that rounding explains, a fraction of u_max: the
+#: controllers clip u^m into U − u^a exactly, so u = u^m + u^a leaves U by one
+#: rounding.
+_ROUNDING = 1e-9
+
+
+def _check_model_units(index, inputs, model):
+    """ValueError if ``inputs`` leave U = [input_lower, input_upper] by more
+    than rounding: what a log of τ = S u (the controller's ``control`` port,
+    in the actuators' units) instead of u looks like when S ≠ 1."""
+    if not inputs.size:
+        return
+    excess = _excess(inputs, model)
+    sample, component = np.unravel_index(np.argmax(excess), excess.shape)
+    if excess[sample, component] > _ROUNDING * model.u_max:
+        hint = (
+            "they look like the actuators' units (τ = S u, the controller's "
+            "control port): pass model.from_actuation(tau), which lies in U"
+            if np.max(_excess(model.from_actuation(inputs), model))
+            <= _ROUNDING * model.u_max
+            else "inputs in the actuators' units (τ = S u, the controller's "
+            "control port) are converted by model.from_actuation(tau), but "
+            "these leave U in either units"
+        )
+        raise ValueError(
+            f"trajectory {index}: inputs[{sample}][{component}] = "
+            f"{inputs[sample, component]:.6g} is outside U's "
+            f"[{model.input_lower[component]:.6g}, "
+            f"{model.input_upper[component]:.6g}]; allowed: u in the model's "
+            f"units, within U; {hint}"
+        )
+
+
+def _excess(inputs, model):
+    """How far each input lies outside U, per component (0 inside)."""
+    return np.maximum(
+        np.maximum(model.input_lower - inputs, inputs - model.input_upper), 0.0
+    )

@@ -1,6 +1,7 @@
 """Pictures of the system: diagram renderings, a Meshcat animation of the
 skid-steer robot driving between two crop rows, and of a Drake robot drawn
-from its own URDF/SDF geometry, one per run, side by side and labelled."""
+from its own URDF/SDF geometry (or Drake's quadrotor), one per run, side by
+side and labelled."""
 
 from __future__ import annotations
 
@@ -17,9 +18,11 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
+from pydrake.examples import QuadrotorPlant
 from pydrake.geometry import (
     Box,
     CalcObb,
+    Cylinder,
     Mesh,
     Meshcat,
     MeshcatParams,
@@ -28,7 +31,7 @@ from pydrake.geometry import (
     Rgba,
     Role,
 )
-from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.systems.framework import DiagramBuilder
 
@@ -173,13 +176,36 @@ def animate_robot_runs(meshcat, file, model, results):
     covers another, and the camera looks along +y at all of them and their
     labels (:func:`frame_camera`).
     """
+    _record_side_by_side(
+        meshcat,
+        model,
+        results,
+        lambda name, result: _replay(meshcat, file, model, name, result),
+    )
+
+
+def animate_quadrotor_runs(meshcat, model, results):
+    """Records every run's quadrotor (a cross of two arms with a rotor at
+    each tip, in its run's colour) flying its logged states, side by side
+    and labelled as :func:`animate_robot_runs` places robots. Drawn here
+    rather than by Drake's `QuadrotorGeometry`, whose mesh is a download."""
+    _record_side_by_side(
+        meshcat,
+        model,
+        results,
+        lambda name, result: _replay_quadrotor(meshcat, model, name, result),
+    )
+
+
+def _record_side_by_side(meshcat, model, results, replay):
+    """Records ``replay(name, result)`` of every run (which draws it under
+    ``robots/<name>`` and returns the box it sweeps), then shifts the runs
+    side by side, labels them, frames the camera and publishes."""
     meshcat.StartRecording(
         frames_per_second=1.0 / model.time_step,
         set_visualizations_while_recording=False,
     )
-    swept = [
-        _replay(meshcat, file, model, name, result) for name, result in results.items()
-    ]
+    swept = [replay(name, result) for name, result in results.items()]
     meshcat.StopRecording()
     # A row along x or a column along z (both across the view): whichever
     # lets the camera come closer, so the robots are drawn larger. A
@@ -263,6 +289,28 @@ def _replay(meshcat, file, model, name, result):
 
 
 _CORNERS = np.array(list(itertools.product((-1.0, 1.0), repeat=3)))
+
+#: The drawn quadrotor: Drake's arm length [m] and a rotor's radius.
+_ARM, _ROTOR = 0.15, 0.06
+
+
+def _replay_quadrotor(meshcat, model, name, result):
+    """Records run ``name``'s quadrotor at its logged states (position,
+    roll-pitch-yaw) under ``robots/<name>``; returns the box it sweeps."""
+    color, body = run_color(name), f"robots/{name}/body"
+    for k in range(2):
+        arm = Box(2 * _ARM, 0.02, 0.02) if k == 0 else Box(0.02, 2 * _ARM, 0.02)
+        meshcat.SetObject(f"{body}/arm_{k}", arm, color)
+    for k, (x, y) in enumerate(((1, 0), (0, 1), (-1, 0), (0, -1))):
+        path = f"{body}/rotor_{k}"
+        meshcat.SetObject(path, Cylinder(_ROTOR, 0.01), Rgba(0.2, 0.2, 0.2, 1))
+        meshcat.SetTransform(path, RigidTransform([x * _ARM, y * _ARM, 0.02]))
+    states = result.log.states
+    for k, state in enumerate(states):
+        pose = RigidTransform(RollPitchYaw(state[3:6]), state[:3])
+        meshcat.SetTransform(body, pose, k * model.time_step)
+    reach = _ARM + _ROTOR + _PAD
+    return states[:, :3].min(axis=0) - reach, states[:, :3].max(axis=0) + reach
 
 
 def _distance(lower, upper):
@@ -426,10 +474,13 @@ def _plate_gltf(png, width, height):
 
 def save_meshcat_html(model, results, path, meshcat=None, robot_file=None):
     """Writes the animation of :func:`animate_runs` (or, given the robot's
-    ``robot_file``, of :func:`animate_robot_runs`) as a standalone HTML
-    file."""
+    ``robot_file``, of :func:`animate_robot_runs`; for a model of Drake's
+    `QuadrotorPlant`, of :func:`animate_quadrotor_runs`) as a standalone
+    HTML file."""
     meshcat = meshcat or start_meshcat()
-    if robot_file is None:
+    if isinstance(getattr(model, "system", None), QuadrotorPlant):
+        animate_quadrotor_runs(meshcat, model, results)
+    elif robot_file is None:
         animate_runs(meshcat, model, results)
     else:
         animate_robot_runs(meshcat, robot_file, model, results)

@@ -1,6 +1,7 @@
 """Drake's own robots as scenarios: configs, the simulated robot, the CLI."""
 
 import json
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -24,7 +25,7 @@ from drake_deepmpc.experiments.quadrotor import QuadrotorConfig
 from drake_deepmpc.experiments.robots import DrakeRobotConfig
 from drake_deepmpc.models.drake_system import SystemModel
 from drake_deepmpc.models.multibody import MultibodyPlantModel
-from drake_deepmpc.visualization import start_meshcat
+from drake_deepmpc.visualization import animate_quadrotor_runs, start_meshcat
 from drake_deepmpc.world.plants import make_plant
 
 
@@ -158,3 +159,22 @@ def test_cli_runs_a_packaged_scenario(tmp_path, capsys):
 def test_sweep_refuses_a_robot_scenario(capsys):
     assert main(["sweep", "pendulum.yaml", "--quiet"]) == 2
     assert "Drake robot" in capsys.readouterr().err
+
+
+def test_cli_records_the_quadrotor(tmp_path):
+    html = tmp_path / "quadrotor.html"
+    args = ["run", "quadrotor.yaml", "--steps", "5", "--out", str(tmp_path)]
+    assert main([*args, "--quiet", "--meshcat-html", str(html)]) == 0
+    meshcat = start_meshcat()
+    empty = len(meshcat.StaticHtml())
+    # Each run's quadrotor drawn and moved (not the skid-steer's lane).
+    model = make_model(load_config("quadrotor.yaml").model)
+    run = SimpleNamespace(
+        log=SimpleNamespace(states=np.tile(model.initial_state, (3, 1)))
+    )
+    animate_quadrotor_runs(meshcat, model, {"tube": run, "deep": run})
+    for name in ("tube", "deep"):
+        for part in ("arm_0", "arm_1", "rotor_0", "rotor_3"):
+            assert meshcat.HasPath(f"/drake/robots/{name}/body/{part}")
+    assert not meshcat.HasPath("/drake/lane")
+    assert len(html.read_text()) > empty

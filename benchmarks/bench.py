@@ -575,9 +575,10 @@ def report(steps, scaling_steps, soak_samples):
         f"({soak_figures['growth']:+.1f} %).",
         f"- p99 sample time (less the hand-over waits), first 1,000: {p99_first:.3f} ms, "
         f"last 1,000: {p99_last:.3f} ms ({soak_figures['drift']:+.1f} %); median "
-        f"{np.median(soaked.step_ms):.3f} ms, max {soaked.step_ms.max():.1f} ms (a re-plan); "
+        f"{np.median(soaked.step_ms):.3f} ms, max {soaked.step_ms.max():.1f} ms; "
         f"hand-over waits max {soaked.wait_ms.max():.1f} ms.",
-        f"- Re-plans {soaked.counts['replans']} (failed {soaked.counts['failed_replans']}), "
+        f"- Re-plans {soaked.counts['replans']} (refused targets "
+        f"{soaked.counts['refused_targets']}, overruns {soaked.counts['replan_overruns']}), "
         f"MPC fallbacks {soaked.counts['mpc_failures']}, state faults "
         f"{soaked.counts['state_faults']}, max |u| {soaked.max_abs_u:.3f}, crashes 0, wall "
         f"{soaked.wall_time:.0f} s. Logs are streamed (cleared every 1,000 samples).",

@@ -55,8 +55,9 @@ def main():
             f"{float(__import__('numpy').median(result.step_ms)):.3f} / {result.step_ms.max():.1f}",
         ),
         (
-            "re-plans / failed re-plans",
-            f"{result.counts['replans']} / {result.counts['failed_replans']}",
+            "re-plans / refused targets / re-plan overruns",
+            f"{result.counts['replans']} / {result.counts['refused_targets']} / "
+            f"{result.counts['replan_overruns']}",
         ),
         (
             "MPC fallbacks / state faults",

@@ -141,7 +141,9 @@ class SimulationLog:
     ``signals[name]`` is a (T, size) array; ``states`` is (T+1, n);
     ``context`` is the root context at the end of the run. ``step_ms`` (T,)
     is each sample's computation time and ``training_wait_ms`` (T,) the time
-    it waited for a training round to be handed over (see :func:`simulate`).
+    it waited for a training round to be handed over (see :func:`simulate`;
+    its waits for a background re-plan are the growth of
+    ``governor_diagnostics``' ``replan_wait_ms``).
     """
 
     times: np.ndarray
@@ -182,7 +184,8 @@ def simulate(
     computes u_k and the bookkeeping of sample k (training at T_k in
     synchronous mode), what a controller on a robot does in that sample; its
     wall time less any wait for a background training round to be handed
-    over is ``step_ms``, the wait ``training_wait_ms``.
+    over (``training_wait_ms``) or for a background re-plan at its switch
+    sample is ``step_ms``.
 
     Args:
         progress: A label; if given, a progress bar is drawn on stderr when it
@@ -198,6 +201,8 @@ def simulate(
     bar = None if progress is None else ProgressBar(progress, steps)
     trainer = getattr(loop.controller, "trainer", None)
     waits = TrainingWaits(trainer() if trainer else None, context)
+    governor = getattr(loop.controller, "governor", None)
+    replans = ReplanWaits(governor() if governor else None, context)
     simulator.Initialize()
     Ts = loop.time_step
     step_ms, wait_ms = np.zeros(steps), np.zeros(steps)
@@ -205,12 +210,19 @@ def simulate(
     for k in range(steps):
         if realtime:
             time.sleep(max(0.0, origin + k * Ts - time.perf_counter()))
-        start, waited = time.perf_counter(), waits.total()
+        start, waited, replan_waited = (
+            time.perf_counter(),
+            waits.total(),
+            replans.total(),
+        )
         # Half a sample past t_k: sample k's outputs and updates are done and
         # the plant holds x_{k+1}, whatever the rounding of k·Ts.
         simulator.AdvanceTo((k + 0.5) * Ts)
         wait_ms[k] = 1e3 * (waits.total() - waited)
-        step_ms[k] = 1e3 * (time.perf_counter() - start) - wait_ms[k]
+        step_ms[k] = (
+            1e3 * (time.perf_counter() - start - replans.total() + replan_waited)
+            - wait_ms[k]
+        )
         if bar is not None:
             bar.update()
     if bar is not None:
@@ -253,6 +265,22 @@ class TrainingWaits:
             return 0.0
         context = self.trainer.GetMyContextFromRoot(self.root_context)
         return self.trainer.trainer_state(context).wait_so_far()
+
+
+class ReplanWaits:
+    """How long a controller's reference governor has waited at switch
+    samples for its background re-plans so far, read from its state in the
+    root context."""
+
+    def __init__(self, governor, root_context):
+        self.governor, self.root_context = governor, root_context
+
+    def total(self):
+        if self.governor is None:
+            return 0.0
+        return self.governor.replan_wait(
+            self.governor.GetMyContextFromRoot(self.root_context)
+        )
 
 
 class ProgressBar:

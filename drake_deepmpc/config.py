@@ -132,6 +132,12 @@ class ReferenceGovernorConfig:
     fallback: Snopt | Ipopt = field(
         default_factory=lambda: copy.deepcopy(GOVERNOR_SNOPT)
     )
+    # A re-plan to a new target runs in a worker thread and switches in this
+    # many samples after the request, from the old plan's reference point at
+    # that sample: a re-plan from rest on the skid-steer falls back to SNOPT
+    # (0.5–1.2 s alone, up to 1.8 s beside the loop), which inside one sample
+    # would stall it. 0: inside the request's sample, switching at the next.
+    replan_delay: int = 40  # [samples]
 
     def backend(self):
         """The backend ``solver`` names, validated for eq. (8)."""
@@ -182,6 +188,12 @@ class ReferenceGovernorConfig:
             f"one of {TIGHTENING_CENTERS}",
         )
         self.backend()
+        require(
+            isinstance(self.replan_delay, int) and self.replan_delay >= 0,
+            "governor.replan_delay",
+            self.replan_delay,
+            "an integer >= 0 (samples; 0: re-plan inside the sample)",
+        )
         require(
             isinstance(self.fallback, (Snopt, Ipopt)),
             "governor.fallback",

@@ -2,7 +2,12 @@ import numpy as np
 import pytest
 
 from drake_deepmpc.closed_loop import build_closed_loop, simulate
-from drake_deepmpc.config import ControllerConfig, TrackingMpcConfig, replace
+from drake_deepmpc.config import (
+    ControllerConfig,
+    ReferenceGovernorConfig,
+    TrackingMpcConfig,
+    replace,
+)
 from drake_deepmpc.controllers import build_tube_mpc_controller
 from drake_deepmpc.experiments.plain_loop import run_plain_loop
 from drake_deepmpc.systems.tracking_mpc import MpcDiagnostics
@@ -58,7 +63,7 @@ def test_logs_hold_every_signal_per_sample(robot, tube_log):
         ("disturbance", 2),
         ("state_reference", 55),
         ("mpc_diagnostics", 5),
-        ("governor_diagnostics", 6),
+        ("governor_diagnostics", 13),
     ]:
         assert tube_log[name].shape == (STEPS, size)
     np.testing.assert_array_equal(tube_log["control"], tube_log["mpc_control"])
@@ -96,13 +101,15 @@ def test_a_short_soak_streams_its_logs_and_survives(robot):
         ControllerConfig(),
         learning_authority=3.0,
         mpc=TrackingMpcConfig(solver="clarabel"),
+        governor=ReferenceGovernorConfig(replan_delay=10),
     )
     result = run_soak(
         robot, config, samples=240, target_period=100, fault_period=37, chunk=60
     )
     assert result.step_ms.shape == (240,) and len(result.memory_mb) == 4
-    # The set-point changed at samples 100 and 200: two re-plans.
-    assert result.counts["replans"] == 2 and result.counts["failed_replans"] == 0
+    # The set-point changed at samples 100 and 200: two re-plans, switched
+    # in at 111 and 211.
+    assert result.counts["replans"] == 2 and result.counts["refused_targets"] == 0
     # NaN states at 37, 74, ..., 222: six faults, each a fallback sample.
     assert result.counts["state_faults"] == 6
     assert result.counts["mpc_failures"] == 6

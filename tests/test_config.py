@@ -102,6 +102,10 @@ def test_missing_config_file_is_a_clear_error(tmp_path):
             "governor.tightening_center",
         ),
         (
+            dict(governor=ReferenceGovernorConfig(replan_delay=-1)),
+            "governor.replan_delay",
+        ),
+        (
             dict(learning=LearningConfig(adaptation_rate=1.0)),
             "learning.adaptation_rate",
         ),

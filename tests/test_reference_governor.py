@@ -1,10 +1,14 @@
 import dataclasses
 import gc
+import subprocess
+import sys
+import textwrap
+import threading
 import weakref
 
 import numpy as np
 import pytest
-from pydrake.systems.analysis import Simulator
+from pydrake.systems.analysis import InitializeParams, Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 from drake_deepmpc.closed_loop import build_closed_loop, simulate
@@ -24,11 +28,16 @@ from drake_deepmpc.models import ControlAffineModel
 from drake_deepmpc.optimization import nlp
 from drake_deepmpc.optimization.backends import Snopt
 from drake_deepmpc.systems.reference_governor import (
+    REFUSAL_REASONS,
     GovernorDiagnostics,
     InfeasibleReferenceError,
     ReferenceGovernor,
+    setpoint_problem,
     tightened_sets,
 )
+
+#: The default governor's re-plans switch this many samples after the request.
+DELAY = ReferenceGovernorConfig().replan_delay
 
 
 def _governor_sqp(**changes):
@@ -63,7 +72,7 @@ def test_ports_and_no_feedthrough(governor):
     ]
     assert governor.GetOutputPort("state_reference").size() == 11 * 5
     assert governor.GetOutputPort("input_reference").size() == 10 * 2
-    assert governor.GetOutputPort("governor_diagnostics").size() == 6
+    assert governor.GetOutputPort("governor_diagnostics").size() == 13
     assert not governor.HasAnyDirectFeedthrough()
 
 
@@ -91,61 +100,296 @@ def test_plans_from_the_state_read_at_initialization(robot, governor):
     np.testing.assert_array_equal(governor.get_plan(context).states[0], x0)
 
 
-def test_replans_from_the_next_reference_point_when_the_target_changes(
-    robot, governor, paper_plan
-):
+@pytest.fixture(scope="module")
+def governor_in_the_sample(robot, controller_config):
+    """A governor whose re-plans run inside the request's sample."""
+    config = replace(
+        controller_config, governor=ReferenceGovernorConfig(replan_delay=0)
+    )
+    return ReferenceGovernor(robot, config)
+
+
+def _started(governor, robot, x0=None):
+    """(context, target port value, simulator) of ``governor`` initialized
+    at x_0 with the target x^s."""
     context = governor.CreateDefaultContext()
-    governor.GetInputPort("state").FixValue(context, robot.initial_state)
+    governor.GetInputPort("state").FixValue(
+        context, robot.initial_state if x0 is None else x0
+    )
     target = governor.GetInputPort("target").FixValue(context, robot.state_setpoint)
     simulator = Simulator(governor, context)
     simulator.Initialize()
+    return context, target, simulator
+
+
+def _book(governor, context):
+    return GovernorDiagnostics(
+        governor.GetOutputPort("governor_diagnostics").Eval(context)
+    )
+
+
+def _refusals(book):
+    return {r: int(getattr(book, f"refused_{r}")) for r in REFUSAL_REASONS}
+
+
+NEW_TARGET = np.array([0.0, 0.2, 0.0, -0.8, 0.0])  # x^s 0.2 m across the lane
+
+
+def test_replans_from_the_next_reference_point_when_the_target_changes(
+    robot, governor_in_the_sample, paper_plan
+):
+    governor = governor_in_the_sample
+    context, target, simulator = _started(governor, robot)
     simulator.AdvanceTo(9.5 * robot.time_step)  # t = 10, original plan
-    new_target = robot.state_setpoint + np.array([0.0, 0.2, 0.0, 0.0, 0.0])
-    target.GetMutableData().set_value(new_target)
+    target.GetMutableData().set_value(NEW_TARGET)
     simulator.AdvanceTo(10.5 * robot.time_step)  # update at t = 10 re-plans
     plan = governor.get_plan(context)
     np.testing.assert_allclose(plan.states[0], paper_plan.states[11])
-    np.testing.assert_allclose(plan.states[-1], new_target, atol=1e-9)
+    np.testing.assert_allclose(plan.states[-1], NEW_TARGET, atol=1e-9)
     xr = governor.GetOutputPort("state_reference").Eval(context).reshape(11, 5)
     np.testing.assert_allclose(xr[0], paper_plan.states[11])
-    book = GovernorDiagnostics(
-        governor.GetOutputPort("governor_diagnostics").Eval(context)
-    )
-    assert (book.step, book.plan_start, book.failed_replans) == (11, 11, 0)
-    assert book.fallback_plans == 0
+    book = _book(governor, context)
+    assert (book.step, book.plan_start, book.replan_switch) == (11, 11, 0)
+    assert book.fallback_plans == 0 and book.replan_ms_max > 0
+    assert set(_refusals(book).values()) == {0}
     assert book.plan_cost == pytest.approx(governor.get_plan(context).cost)
 
 
-def test_a_target_that_is_not_finite_is_refused_and_the_plan_kept(
+def _run_with_target_change(governor, robot, change_at, steps, clone_at=None):
+    """Advances ``governor`` alone for ``steps`` samples, the target changed
+    to NEW_TARGET at sample ``change_at``; from ``clone_at`` on, a clone of
+    the context (without its background job) runs instead."""
+    context, target, simulator = _started(governor, robot)
+    previews = []
+    for k in range(steps):
+        if k == change_at:
+            target.GetMutableData().set_value(NEW_TARGET)
+        if k == clone_at:
+            context = context.Clone()
+            simulator = Simulator(governor, context)
+            simulator.Initialize(InitializeParams(suppress_initialization_events=True))
+        simulator.AdvanceTo((k + 0.5) * robot.time_step)
+        previews.append(governor.GetOutputPort("state_reference").Eval(context).copy())
+    return context, np.array(previews)
+
+
+def test_a_background_replan_switches_a_fixed_number_of_samples_later(
     robot, governor, paper_plan
 ):
+    """The target changes at t = 10: the old plan is followed until the
+    switch at 10 + 1 + replan_delay, whatever the thread's timing, and the
+    new plan starts there from the old plan's reference point. A fresh
+    context, and a clone taken while the re-plan was pending (without its
+    thread's job), follow it bit for bit."""
+    switch = 10 + 1 + DELAY
+    context, previews = _run_with_target_change(governor, robot, 10, switch + 3)
+    book = _book(governor, context)
+    assert book.plan_start == switch and book.replan_switch == 0
+    plan = governor.get_plan(context)
+    np.testing.assert_array_equal(plan.states[0], paper_plan.states[switch])
+    np.testing.assert_allclose(plan.states[-1], NEW_TARGET, atol=1e-9)
+    # Until the switch, the previews are the paper plan's.
+    n = robot.num_states
+    for k in range(switch):
+        np.testing.assert_array_equal(
+            previews[k][:n], paper_plan.states[min(k + 1, 100)]
+        )
+    np.testing.assert_array_equal(previews[switch - 1][:n], plan.states[0])
+    np.testing.assert_array_equal(previews[switch][:n], plan.states[1])
+    # The background plan is the one solved in a sample from the same start.
+    alone = governor.plan(paper_plan.states[switch], NEW_TARGET)
+    np.testing.assert_array_equal(plan.states, alone.states)
+    for clone_at in (None, 12):
+        again, again_previews = _run_with_target_change(
+            governor, robot, 10, switch + 3, clone_at
+        )
+        np.testing.assert_array_equal(again_previews, previews)
+        np.testing.assert_array_equal(governor.get_plan(again).states, plan.states)
+
+
+def test_two_contexts_replanning_in_two_threads_equal_the_serial_runs(
+    robot, governor, switch_often
+):
+    """Each context's re-plans solve on its own programs (one worker thread
+    serves both, in turn): the plans and previews equal the serial ones."""
+    steps = 10 + 1 + DELAY + 2
+    serial = [_run_with_target_change(governor, robot, k, steps) for k in (5, 10)]
+    results = [None, None]
+    barrier = threading.Barrier(2)
+    errors = []
+
+    def run(i, change_at):
+        try:
+            barrier.wait()
+            results[i] = _run_with_target_change(governor, robot, change_at, steps)
+        except Exception as error:  # reported below, not lost in the thread
+            errors.append(error)
+
+    threads = [threading.Thread(target=run, args=(i, k)) for i, k in enumerate((5, 10))]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert not errors
+    for (context, previews), (alone, alone_previews) in zip(results, serial):
+        np.testing.assert_array_equal(previews, alone_previews)
+        np.testing.assert_array_equal(
+            governor.get_plan(context).states, governor.get_plan(alone).states
+        )
+        assert _book(governor, context).plan_start == _book(governor, alone).plan_start
+
+
+def test_a_target_that_is_not_finite_is_refused_once_and_the_plan_kept(
+    robot, governor, paper_plan, monkeypatch
+):
     """A NaN set-point once ended the process (Drake's beq.allFinite()
-    assertion inside the re-plan); now each sample it is on the port is
-    refused and counted, and the next finite target re-plans."""
-    context = governor.CreateDefaultContext()
-    governor.GetInputPort("state").FixValue(context, robot.initial_state)
-    target = governor.GetInputPort("target").FixValue(context, robot.state_setpoint)
-    simulator = Simulator(governor, context)
-    simulator.Initialize()
+    assertion inside the re-plan); now it is refused before any solve,
+    counted once however long it stays, and flagged in every sample it is
+    on the port; the next finite target re-plans."""
+    context, target, simulator = _started(governor, robot)
     bad = robot.state_setpoint + np.array([np.nan, 0.0, 0.0, 0.0, 0.0])
     target.GetMutableData().set_value(bad)
-    simulator.AdvanceTo(2.5 * robot.time_step)  # the updates at t = 0, 1, 2
-    book = GovernorDiagnostics(
-        governor.GetOutputPort("governor_diagnostics").Eval(context)
+    monkeypatch.setattr(
+        governor, "plan", lambda *args: pytest.fail("a refused target was solved")
     )
-    assert (book.refused_targets, book.failed_replans, book.plan_start) == (3, 0, 0)
+    refusal = []
+    for k in range(3):  # the updates at t = 0, 1, 2
+        simulator.AdvanceTo((k + 0.5) * robot.time_step)
+        refusal.append(_book(governor, context).refusal)
+    book = _book(governor, context)
+    assert _refusals(book) == {
+        "nonfinite": 1,
+        "outside": 0,
+        "not_equilibrium": 0,
+        "unreachable": 0,
+    }
+    assert refusal == [1, 1, 1] and book.plan_start == 0
     np.testing.assert_array_equal(governor.get_plan(context).states, paper_plan.states)
-    new_target = robot.state_setpoint + np.array([0.0, 0.2, 0.0, 0.0, 0.0])
-    target.GetMutableData().set_value(new_target)
-    simulator.AdvanceTo(3.5 * robot.time_step)
+    monkeypatch.undo()
+    target.GetMutableData().set_value(NEW_TARGET)
+    simulator.AdvanceTo((3 + 1 + DELAY + 0.5) * robot.time_step)
     np.testing.assert_allclose(
-        governor.get_plan(context).states[-1], new_target, atol=1e-9
+        governor.get_plan(context).states[-1], NEW_TARGET, atol=1e-9
     )
+    assert _book(governor, context).refusal == 0
     fresh = governor.CreateDefaultContext()
     governor.GetInputPort("state").FixValue(fresh, robot.initial_state)
     governor.GetInputPort("target").FixValue(fresh, bad)
-    with pytest.raises(ValueError, match="target=.* is invalid at initialization"):
+    with pytest.raises(
+        ValueError, match="target=.* is invalid at initialization: it is not finite"
+    ):
         Simulator(governor, fresh).Initialize()
+
+
+def test_a_nan_target_leaves_the_process_alive():
+    """The NaN target through a whole diagram in a process of its own: it
+    used to abort inside Drake, which no test in this process could see."""
+    script = textwrap.dedent(
+        """
+        import numpy as np
+        from pydrake.systems.analysis import Simulator
+        from pydrake.systems.framework import DiagramBuilder
+        from pydrake.systems.primitives import ConstantVectorSource
+        from drake_deepmpc.config import ControllerConfig
+        from drake_deepmpc.models.skid_steer import SkidSteerRobot
+        from drake_deepmpc.systems.reference_governor import (
+            GovernorDiagnostics,
+            ReferenceGovernor,
+        )
+
+        robot = SkidSteerRobot()
+        builder = DiagramBuilder()
+        governor = builder.AddSystem(ReferenceGovernor(robot, ControllerConfig()))
+        state = builder.AddSystem(ConstantVectorSource(robot.initial_state))
+        target = builder.AddSystem(ConstantVectorSource(robot.state_setpoint))
+        builder.Connect(state.get_output_port(), governor.GetInputPort("state"))
+        builder.Connect(target.get_output_port(), governor.GetInputPort("target"))
+        diagram = builder.Build()
+        simulator = Simulator(diagram)
+        context = simulator.get_mutable_context()
+        simulator.Initialize()
+        source = target.GetMyMutableContextFromRoot(context)
+        target.get_mutable_source_value(source).SetFromVector(np.full(5, np.nan))
+        simulator.AdvanceTo(5 * robot.time_step)
+        port = governor.GetOutputPort("governor_diagnostics")
+        print(GovernorDiagnostics(port.Eval(governor.GetMyContextFromRoot(context))))
+        """
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=300
+    )
+    assert result.returncode == 0, result.stderr
+    assert "refusal=1.0, refused_nonfinite=1.0," in result.stdout
+    assert "plan_start=0.0" in result.stdout
+
+
+def test_a_target_outside_x_r_is_refused_without_a_solve(
+    robot, governor, paper_plan, monkeypatch
+):
+    context, target, simulator = _started(governor, robot)
+    monkeypatch.setattr(
+        governor, "plan", lambda *args: pytest.fail("a refused target was solved")
+    )
+    # A cross-track error of 0.49 m: inside X (0.5) but not X_r (0.45).
+    target.GetMutableData().set_value(robot.state_setpoint + [0.0, 0.49, 0, 0, 0])
+    simulator.AdvanceTo((DELAY + 3.5) * robot.time_step)
+    book = _book(governor, context)
+    assert _refusals(book)["outside"] == 1 and sum(_refusals(book).values()) == 1
+    assert book.refusal == 1 + REFUSAL_REASONS.index("outside")
+    assert book.plan_start == 0 and book.replan_switch == 0
+    np.testing.assert_array_equal(governor.get_plan(context).states, paper_plan.states)
+
+
+def test_a_target_that_is_no_equilibrium_is_refused(robot, governor, paper_plan):
+    context, target, simulator = _started(governor, robot)
+    # v = −0.7: the robot moves on at 0.1 m/s, so x changes every sample.
+    moving = robot.state_setpoint + [0.0, 0.0, 0.0, 0.1, 0.0]
+    target.GetMutableData().set_value(moving)
+    simulator.AdvanceTo(4.5 * robot.time_step)
+    book = _book(governor, context)
+    assert _refusals(book)["not_equilibrium"] == 1
+    assert book.refusal == 1 + REFUSAL_REASONS.index("not_equilibrium")
+    np.testing.assert_array_equal(governor.get_plan(context).states, paper_plan.states)
+    # Back to the plan's target: nothing refused now; the same bad target
+    # again is a new refusal.
+    target.GetMutableData().set_value(robot.state_setpoint)
+    simulator.AdvanceTo(5.5 * robot.time_step)
+    assert _book(governor, context).refusal == 0
+    target.GetMutableData().set_value(moving)
+    simulator.AdvanceTo(6.5 * robot.time_step)
+    assert _refusals(_book(governor, context))["not_equilibrium"] == 2
+
+
+@pytest.fixture(scope="module")
+def short_governor(robot):
+    """N_ref = 40 samples (2 s): x_0 reaches x^s, but 1.8 m backwards does
+    not fit (at most 0.55 m/s in reverse, inside X_r)."""
+    config = replace(ControllerConfig(), governor=ReferenceGovernorConfig(horizon=40))
+    return ReferenceGovernor(robot, config)
+
+
+def test_an_unreachable_target_is_refused_once_and_the_plan_kept(
+    robot, short_governor, monkeypatch
+):
+    governor = short_governor
+    solves = []
+    real_plan = governor.plan
+    monkeypatch.setattr(
+        governor, "plan", lambda *args: solves.append(1) or real_plan(*args)
+    )
+    context, target, simulator = _started(governor, robot)
+    far = np.array([-1.8, 0.0, 0.0, -0.8, 0.0])  # in X_r, at rest, held by u = 0
+    assert setpoint_problem(robot, ControllerConfig(), far) is None
+    target.GetMutableData().set_value(far)
+    switch = 1 + DELAY
+    simulator.AdvanceTo((switch + 5.5) * robot.time_step)
+    book = _book(governor, context)
+    assert _refusals(book)["unreachable"] == 1 and len(solves) == 1
+    assert book.refusal == 1 + REFUSAL_REASONS.index("unreachable")
+    assert book.plan_start == 0 and book.replan_switch == 0
+    np.testing.assert_array_equal(
+        governor.get_plan(context).states, governor.default_plan.states
+    )
 
 
 def test_the_sqp_plan_is_at_least_as_good_as_snopts(robot, controller_config):
@@ -232,28 +476,12 @@ def test_a_plan_the_sqp_does_not_converge_on_falls_back_and_is_counted(
 
     assert fallback_plans() == 1
     target.GetMutableData().set_value(robot.state_setpoint + [0.0, 0.2, 0, 0, 0])
-    simulator.AdvanceTo(1.5 * robot.time_step)  # a re-plan, by the fallback too
+    # A re-plan from rest, by the fallback too, switched in at 1 + DELAY.
+    simulator.AdvanceTo((1 + DELAY + 0.5) * robot.time_step)
     assert governor.get_plan(context).states[-1][1] == pytest.approx(
         0.2 + robot.state_setpoint[1]
     )
     assert fallback_plans() == 2
-
-
-def test_a_failed_replan_keeps_the_plan_and_is_counted(robot, governor, paper_plan):
-    context = governor.CreateDefaultContext()
-    governor.GetInputPort("state").FixValue(context, robot.initial_state)
-    target = governor.GetInputPort("target").FixValue(context, robot.state_setpoint)
-    simulator = Simulator(governor, context)
-    simulator.Initialize()
-    # Out of reach: x^s with a cross-track error outside X_r.
-    target.GetMutableData().set_value(robot.state_setpoint + [0.0, 0.49, 0, 0, 0])
-    simulator.AdvanceTo(3.5 * robot.time_step)
-    assert governor.failed_replans(context) == 1  # one change, one attempt
-    np.testing.assert_array_equal(governor.get_plan(context).states, paper_plan.states)
-    book = GovernorDiagnostics(
-        governor.GetOutputPort("governor_diagnostics").Eval(context)
-    )
-    assert book.failed_replans == 1 and book.plan_start == 0
 
 
 def test_infeasible_program_names_the_sets_to_relax(robot):
@@ -279,16 +507,17 @@ def test_a_given_default_plan_is_used_and_checked(robot, controller_config, gove
 
 
 class _UprightPendulum(ControlAffineModel):
-    """A pendulum balanced upright at θ = π: its X excludes the origin."""
+    """A pendulum balanced upright at θ = π: its X excludes the origin. At
+    θ = π + δ it is held by u^s = 2.4525 sin δ (the torque against gravity)."""
 
-    def __init__(self):
+    def __init__(self, setpoint_offset=0.0, u_max=3.0):
         super().__init__(
             time_step=0.05,
             state_lower=[np.pi - 0.6, -1.5],
             state_upper=[np.pi + 1.0, 1.5],
-            u_max=3.0,
+            u_max=u_max,
             initial_state=[np.pi - 0.5, 0.0],
-            state_setpoint=[np.pi, 0.0],
+            state_setpoint=[np.pi + setpoint_offset, 0.0],
         )
 
     def f(self, x):
@@ -354,6 +583,57 @@ def test_origin_tightening_is_the_paper_scaling(robot, controller_config):
     np.testing.assert_array_equal(
         hi, controller_config.governor.tightening * robot.state_upper
     )
+
+
+@pytest.mark.parametrize(
+    "offset, u_max, authority, cause",
+    [
+        # u^s = 2.4525 sin 0.6 = 1.385 (0.7: 1.580).
+        (0.6, 1.0, 0.0, "outside U = [[-1.0], [1.0]]; allowed: an x^s that an input"),
+        (0.7, 3.0, 1.5, "outside Ū = [[-1.5], [1.5]]; allowed: u^s inside Ū"),
+        (0.6, 3.0, 1.5, "outside U_r = [[-1.35], [1.35]]; allowed: u^s inside U_r"),
+    ],
+)
+def test_a_setpoint_held_only_outside_the_input_sets_names_which(
+    offset, u_max, authority, cause
+):
+    model = _UprightPendulum(offset, u_max)
+    config = replace(_upright_config("box_center"), learning_authority=authority)
+    with pytest.raises(ValueError) as error:
+        ReferenceGovernor(model, config)
+    message = str(error.value)
+    assert message.startswith(f"state_setpoint=[{np.pi + offset}, 0.0] is invalid")
+    assert "holding it takes u^s = [" in message and cause in message
+    assert "Relax" not in message
+
+
+class _PendulumWithAWeakSpot(_UprightPendulum):
+    """g vanishes at θ = π + 0.3 (X's random sample for the model's check
+    misses that point)."""
+
+    def g(self, x):
+        return np.array([[0.0], [0.4 * (x[0] - np.pi - 0.3)]])
+
+
+def test_an_initial_target_is_checked_as_at_run_time(robot, governor):
+    """A ``target`` other than x^s is refused at initialization, naming the
+    cause: outside X_r, not an equilibrium, g singular there."""
+    for target, cause in [
+        (robot.state_setpoint + [0, 0.49, 0, 0, 0], "it lies outside the tightened"),
+        (robot.state_setpoint + [0, 0, 0, 0.1, 0], "it is not an equilibrium"),
+    ]:
+        context = governor.CreateDefaultContext()
+        governor.GetInputPort("state").FixValue(context, robot.initial_state)
+        governor.GetInputPort("target").FixValue(context, target)
+        with pytest.raises(ValueError, match="target=.* at initialization: " + cause):
+            Simulator(governor, context).Initialize()
+    model = _PendulumWithAWeakSpot()
+    weak = ReferenceGovernor(model, _upright_config("box_center"))
+    context = weak.CreateDefaultContext()
+    weak.GetInputPort("state").FixValue(context, model.initial_state)
+    weak.GetInputPort("target").FixValue(context, [np.pi + 0.3, 0.0])
+    with pytest.raises(ValueError, match="g\\(x\\^s\\) is singular there"):
+        Simulator(weak, context).Initialize()
 
 
 def test_a_measured_x0_outside_x_is_named_at_initialization(robot, governor):

@@ -17,10 +17,13 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
-from drake_deepmpc.closed_loop import TrainingWaits
+from drake_deepmpc.closed_loop import ReplanWaits, TrainingWaits
 from drake_deepmpc.controllers import build_deep_mpc_controller
 from drake_deepmpc.systems.adaptive_output_layer import LearningDiagnostics
-from drake_deepmpc.systems.reference_governor import GovernorDiagnostics
+from drake_deepmpc.systems.reference_governor import (
+    REFUSAL_REASONS,
+    GovernorDiagnostics,
+)
 from drake_deepmpc.systems.tracking_mpc import MpcDiagnostics
 from drake_deepmpc.world.alternating_target import AlternatingTarget
 from drake_deepmpc.world.faulty_sensor import FaultySensor
@@ -32,10 +35,11 @@ class SoakResult:
     """What the soak run measured."""
 
     samples: int
-    # Each sample's wall time less its wait for a training hand-over (the
-    # simulation, faster than real time, catching up: no computation).
+    # Each sample's wall time less its wait for a training hand-over or a
+    # background re-plan (the simulation, faster than real time, catching
+    # up: no computation).
     step_ms: np.ndarray
-    wait_ms: np.ndarray  # each sample's wait for a hand-over
+    wait_ms: np.ndarray  # each sample's wait for a hand-over or a re-plan
     memory_mb: list = field(default_factory=list)  # (sample, resident MB)
     counts: dict = field(default_factory=dict)
     max_abs_u: float = 0.0
@@ -63,7 +67,8 @@ def run_soak(
 
     Args:
         target_period: The set-point switches every this many samples, so the
-            governor re-plans.
+            governor re-plans (in the background, switching
+            ``governor.replan_delay`` samples later).
         fault_period: The measured state is NaN every this many samples.
         chunk: Logs are summarized and cleared every this many samples.
     """
@@ -97,13 +102,14 @@ def run_soak(
     simulator.Initialize()
     result = SoakResult(samples, np.zeros(samples), np.zeros(samples))
     waits = TrainingWaits(controller.trainer(), context)
+    replans = ReplanWaits(controller.governor(), context)
     counts = {"mpc_failures": 0, "state_faults": 0}
     plan_starts = set()
     start = time.perf_counter()
     for k in range(samples):
-        begin, waited = time.perf_counter(), waits.total()
+        begin, waited = time.perf_counter(), waits.total() + replans.total()
         simulator.AdvanceTo((k + 0.5) * Ts)
-        result.wait_ms[k] = 1e3 * (waits.total() - waited)
+        result.wait_ms[k] = 1e3 * (waits.total() + replans.total() - waited)
         result.step_ms[k] = 1e3 * (time.perf_counter() - begin) - result.wait_ms[k]
         if (k + 1) % chunk == 0 or k + 1 == samples:
             data = {}
@@ -123,7 +129,11 @@ def run_soak(
             governor = GovernorDiagnostics(data["governor_diagnostics"])
             plan_starts |= set(governor.plan_start[governor.plan_start > 0].tolist())
             counts["replans"] = len(plan_starts)
-            counts["failed_replans"] = int(governor.failed_replans[-1])
+            counts["refused_targets"] = sum(
+                int(getattr(governor, f"refused_{reason}")[-1])
+                for reason in REFUSAL_REASONS
+            )
+            counts["replan_overruns"] = int(governor.replan_overruns[-1])
             result.memory_mb.append((k + 1, resident_memory_mb()))
     result.counts = counts
     result.wall_time = time.perf_counter() - start

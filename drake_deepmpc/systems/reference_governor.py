@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import concurrent.futures
+import copy
+import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -11,7 +15,11 @@ from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 from drake_deepmpc.numerics import all_finite
 from drake_deepmpc.optimization import make_trajectory_program
 from drake_deepmpc.optimization.backends import Sqp, shorthand
-from drake_deepmpc.systems.context_scratch import declare_program_scratch
+from drake_deepmpc.systems.context_scratch import (
+    declare_context_scratch,
+    declare_model_scratch,
+    declare_program_scratch,
+)
 from drake_deepmpc.systems.state_input import eval_state
 
 #: The largest defect |x_{i+1} − f̄(x_i, u_i)| an SQP plan may keep (its last
@@ -19,21 +27,42 @@ from drake_deepmpc.systems.state_input import eval_state
 #: about the square of the last step).
 _PLAN_DEFECT_TOLERANCE = 1e-6
 
+#: As the model's check of (x^s, u^s): the largest |x^s − f̄(x^s, u^s)| of a
+#: set-point the governor accepts.
+_EQUILIBRIUM_TOLERANCE = 1e-8
+
+#: Why a ``target`` is refused; ``governor_diagnostics.refusal`` shows the
+#: reason of the target on the port as its position here plus one (0: none
+#: refused), and ``refused_<reason>`` counts the refused targets of each.
+REFUSAL_REASONS = ("nonfinite", "outside", "not_equilibrium", "unreachable")
+
 #: The ``governor_diagnostics`` output port (and the governor's bookkeeping):
 #: the sample ``step`` t, the step ``plan_start`` at which the current plan
-#: starts (0, or that of the last re-plan), ``failed_replans`` (re-plans that
-#: found no trajectory: the old plan was kept), ``plan_cost`` (eq. 8) and
+#: starts (0, or that of the last re-plan), ``plan_cost`` (eq. 8),
 #: ``fallback_plans`` (plans, the initial one included, that the fallback NLP
-#: solver found after the exact SQP did not converge).
+#: solver found after the exact SQP did not converge); ``refusal``, the code
+#: of :data:`REFUSAL_REASONS` of the ``target`` on the port now (0: it is the
+#: plan's, or pending), and ``refused_<reason>`` the targets refused so far
+#: for each reason, each new value once however many samples it stays on the
+#: port (the samples are those with ``refusal`` > 0); ``replan_switch``, the
+#: sample at which the pending re-plan switches in (0: none). Measurements of
+#: the wall clock, which nothing else reads: ``replan_ms_max`` (the longest
+#: re-plan), ``replan_overruns`` (background re-plans longer than their
+#: window ``governor.replan_delay``·Ts) and ``replan_wait_ms`` (how long
+#: switch samples have waited for their re-plan, in total).
 GovernorDiagnostics = namedview(
     "GovernorDiagnostics",
     [
         "step",
         "plan_start",
-        "failed_replans",
         "plan_cost",
         "fallback_plans",
-        "refused_targets",
+        "refusal",
+        *(f"refused_{reason}" for reason in REFUSAL_REASONS),
+        "replan_switch",
+        "replan_ms_max",
+        "replan_overruns",
+        "replan_wait_ms",
     ],
 )
 
@@ -108,6 +137,97 @@ def check_tightened_sets(model, config):
         )
 
 
+def _input_box(u_bound, num_inputs):
+    """(lower, upper) of U_r from ``tightened_sets``'s bound."""
+    bound = np.broadcast_to(np.asarray(u_bound, dtype=float), (num_inputs,))
+    return -bound, bound
+
+
+def _rounded(values):
+    return np.round(np.asarray(values, dtype=float), 4).tolist()
+
+
+def setpoint_problem(model, config, xs, sets=None):
+    """Why ``xs`` cannot be the governor's set-point x^s, found before any
+    solve, or None.
+
+    In this order: x^s not finite; outside X_r; not an equilibrium of f̄
+    (g(x^s) singular, or x^s − f̄(x^s, u^s) > 1e-8 with u^s = g(x^s)^†(x^s −
+    f(x^s)), ``model.equilibrium_input``); or held only by a u^s outside U,
+    outside Ū (what the learning authority leaves) or outside U_r.
+
+    Args:
+        sets: ``tightened_sets(model, config)`` if the caller has them.
+
+    Returns:
+        (reason, message): the reason one of :data:`REFUSAL_REASONS` (all
+        but "unreachable", which only a solve finds), the message what is
+        wrong and what is allowed.
+    """
+    xs = np.asarray(xs, dtype=float)
+    if not all_finite(xs):
+        return "nonfinite", "it is not finite; allowed: a finite set-point x^s"
+    lo, hi, u_bound = sets or tightened_sets(model, config)
+    outside = np.flatnonzero(~((xs >= lo) & (xs <= hi)))
+    if outside.size:
+        coordinates = ", ".join(
+            f"x^s[{i}] ({model.state_names[i]}) = {xs[i]:g} not in "
+            f"[{lo[i]:.4g}, {hi[i]:.4g}]"
+            for i in outside
+        )
+        return "outside", (
+            f"it lies outside the tightened X_r=[{_rounded(lo)}, {_rounded(hi)}] "
+            f"({coordinates}); allowed: inside X_r (raise governor.tightening "
+            "towards 1 for a larger X_r)"
+        )
+    try:
+        g = np.asarray(model.g(xs), dtype=float)
+        s = np.linalg.svd(g, compute_uv=False)
+        if not s[-1] > 1e-12 * max(s[0], 1.0):
+            return "not_equilibrium", (
+                f"g(x^s) is singular there (singular values {_rounded(s)}): no "
+                "input holds x^s; allowed: an x^s where g is left-invertible"
+            )
+        us = model.equilibrium_input(xs)
+        residual = xs - model.nominal_dynamics(xs, us)
+    except (ArithmeticError, ValueError) as error:
+        return "not_equilibrium", (
+            f"f̄ cannot be evaluated there ({error}); allowed: an equilibrium of "
+            "f̄ inside X"
+        )
+    if not np.all(np.abs(residual) <= _EQUILIBRIUM_TOLERANCE):
+        return "not_equilibrium", (
+            "it is not an equilibrium of the nominal dynamics: x^s − f̄(x^s, "
+            f"u^s) = {residual.tolist()} with u^s = g(x^s)^†(x^s − f(x^s)) = "
+            f"{us.tolist()}, more than {_EQUILIBRIUM_TOLERANCE:g} off; allowed: "
+            "an x^s that some input holds, f̄(x^s, u^s) = x^s (e.g. a state at "
+            "rest)"
+        )
+    u_bar = model.u_max - config.learning_authority
+    for name, bound, fix in (
+        ("U", model.u_max, "an x^s that an input inside U holds"),
+        (
+            "Ū",
+            u_bar,
+            f"u^s inside Ū = U less the learning authority u^a_max = "
+            f"{config.learning_authority:g}: lower learning_authority",
+        ),
+        (
+            "U_r",
+            u_bound,
+            f"u^s inside U_r = governor.tightening ({config.governor.tightening:g}) "
+            "× Ū: raise governor.tightening towards 1 or lower learning_authority",
+        ),
+    ):
+        lower, upper = _input_box(bound, us.size)
+        if np.any(us < lower) or np.any(us > upper):
+            return "not_equilibrium", (
+                f"holding it takes u^s = {_rounded(us)}, outside {name} = "
+                f"[{_rounded(lower)}, {_rounded(upper)}]; allowed: {fix}"
+            )
+    return None
+
+
 class ReferenceGovernor(LeafSystem):
     """Plans (x^r, u^r) once by Algorithm 2 and outputs its preview each step.
 
@@ -126,21 +246,34 @@ class ReferenceGovernor(LeafSystem):
     min Σ_{i<N} ||x_i − x^s||²_Q + ||u_i − u^s||²_R over the nominal dynamics
     f̄, with x_0 given, x_N = x^s, x_{i+1} ∈ X_r and u_i ∈ U_r, by
     ``governor.solver`` (the default: the exact-Hessian SQP, with SNOPT
-    where it does not converge; see :meth:`plan`). When the
-    optional ``target`` input (a new x^s) changes, it re-plans from the next
-    reference point (the paper's tracking case). ``state`` and ``target``
+    where it does not converge; see :meth:`plan`). ``state`` and ``target``
     have no direct feedthrough: the outputs depend only on the plan and the
     step counter in the discrete state.
 
+    When the optional ``target`` input (a new x^s) changes at sample t, the
+    governor first checks it (:func:`setpoint_problem`): a target that is not
+    finite, lies outside X_r or is no equilibrium of f̄ held inside U_r is
+    refused. Otherwise it re-plans (the paper's tracking case) from the old
+    plan's reference point at the switch sample s = t + 1 +
+    ``governor.replan_delay``, in a worker thread, and the new plan is
+    followed from s on; a re-plan that finds no trajectory refuses its target
+    (unreachable). A refused target keeps the old plan and is counted once
+    per new value: it costs nothing while it stays on the port. The plan at s
+    is a function of the Context's state alone, so a run is the same however
+    long the thread takes; a re-plan not done by s is waited for there (and
+    counted in ``replan_overruns`` when it took longer than its window). One
+    re-plan is pending at a time: a target that changes meanwhile is read
+    after the switch. With ``replan_delay`` 0 the re-plan runs inside sample t
+    and switches at t + 1.
+
     ``state_reference`` stacks x^r_{t..t+N} ((N+1)·n) and ``input_reference``
     stacks u^r_{t..t+N−1} (N·m), holding the final point past the plan's end;
-    ``governor_diagnostics`` is a :data:`GovernorDiagnostics` [step,
-    plan_start, failed_replans, plan_cost, fallback_plans, refused_targets]:
-    a ``target`` that is not finite is refused each sample it is on the port
-    (counted in ``refused_targets``; the plan is kept), and at
-    initialization is a ``ValueError``. Each Context has
-    its own programs for re-plans (the solver's and, for the SQP, the
-    fallback's), built at initialization when ``target`` is connected.
+    ``governor_diagnostics`` is a :data:`GovernorDiagnostics`. At
+    initialization a ``target`` other than the model's x^s is checked as at
+    run time and refused with a ``ValueError`` naming the cause; the model's
+    x^s is checked so at construction. Each Context has its own programs for
+    re-plans (the solver's and, for the SQP, the fallback's), built at
+    initialization when ``target`` is connected.
 
     Args:
         model: The :class:`ControlAffineModel` (its f̄, X, u_max, x^s, u^s).
@@ -156,14 +289,34 @@ class ReferenceGovernor(LeafSystem):
         check_tightened_sets(model, config)
         self.model = model
         self.preview_horizon = N = config.mpc.horizon
+        self._config = copy.deepcopy(config)
         self._Q = np.diag(config.mpc.state_weights)
         self._R = np.diag(config.mpc.input_weights)
-        self._governor_config = config.governor
+        self._governor_config = self._config.governor
         self._backend = config.governor.backend()
         self._sets = tightened_sets(model, config)
+        problem = setpoint_problem(model, config, model.state_setpoint, self._sets)
+        if problem is not None:
+            raise ValueError(
+                f"state_setpoint={model.state_setpoint.tolist()} is invalid: "
+                f"{problem[1]}"
+            )
         self._program = declare_program_scratch(self, self.make_program)
         self._fallback_program = declare_program_scratch(
             self, lambda: self.make_program(self._governor_config.fallback)
+        )
+        # The targets' checks evaluate f and g: a Context's own model.
+        self._checked_model = declare_model_scratch(self, model)
+        self._delay = self._governor_config.replan_delay
+        # One worker: a Context's re-plans, which share its programs, run one
+        # after the other.
+        self._replan_threads = (
+            ThreadPoolExecutor(max_workers=1, thread_name_prefix="reference_governor")
+            if self._delay
+            else None
+        )
+        self._replan_job = declare_context_scratch(
+            self, _ReplanJob, "the background re-plan of a Context's pending request"
         )
 
         n, m = model.num_states, model.num_inputs
@@ -177,7 +330,12 @@ class ReferenceGovernor(LeafSystem):
         self._book = self.DeclareDiscreteState(
             BasicVector(self._initial_book(self._default_plan)[:])
         )
+        # The x^s of the plan in force.
         self._target = self.DeclareDiscreteState(BasicVector(model.state_setpoint))
+        # The pending re-plan: [x^r at its switch sample, its target].
+        self._request = self.DeclareDiscreteState(BasicVector(np.zeros(2 * n)))
+        # The last target refused: [its reason's code, the target].
+        self._refused = self.DeclareDiscreteState(BasicVector(np.zeros(1 + n)))
         self._state_port = self.DeclareVectorInputPort("state", n)
         self._target_port = self.DeclareVectorInputPort("target", n)
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
@@ -239,9 +397,9 @@ class ReferenceGovernor(LeafSystem):
         lo, hi, u_bound = self._sets
         for i in range(1, gov.horizon):
             program.set_state_bounds(i, lo, hi)
-        bound = np.full(self.model.num_inputs, u_bound)
+        lower, upper = _input_box(u_bound, self.model.num_inputs)
         for i in range(gov.horizon):
-            program.set_input_bounds(i, -bound, bound)
+            program.set_input_bounds(i, lower, upper)
         return program
 
     def plan(self, x0, target, program=None, fallback_program=None) -> ReferencePlan:
@@ -356,9 +514,14 @@ class ReferenceGovernor(LeafSystem):
             context.get_discrete_state(self._book).CopyToVector()
         )
 
-    def failed_replans(self, context):
-        """Re-plans in ``context`` that found no trajectory (the old plan was kept)."""
-        return int(self._book_value(context).failed_replans)
+    def diagnostics(self, context):
+        """The :data:`GovernorDiagnostics` of ``context`` (its output port's value)."""
+        return self._book_value(context)
+
+    def replan_wait(self, context):
+        """[s] how long the switch samples of ``context`` have waited for
+        their background re-plans so far (a measurement)."""
+        return 1e-3 * float(self._book_value(context).replan_wait_ms)
 
     def get_plan(self, context) -> ReferencePlan:
         """The plan held in ``context`` (the current one after any re-plan)."""
@@ -390,17 +553,24 @@ class ReferenceGovernor(LeafSystem):
         return (self._program(context),)
 
     def _initialize(self, context, discrete_state):
+        # A re-plan from an earlier run of this Context may still be solving
+        # on its programs, which the plan below uses.
+        self._replan_job(context).settle()
         if self._target_port.HasValue(context):
             # Build the programs a re-plan solves now, as a real-time loop
             # allocates: not inside the first re-plan's sample.
             self._programs(context)
         x0 = eval_state(self, self._state_port, context)
         target = self._target_value(context)
-        if not all_finite(target):
-            raise ValueError(
-                f"target={target.tolist()} is invalid at initialization; allowed: "
-                "a finite set-point x^s"
+        if not np.array_equal(target, self.model.state_setpoint):
+            problem = setpoint_problem(
+                self._checked_model(context), self._config, target, self._sets
             )
+            if problem is not None:
+                raise ValueError(
+                    f"target={target.tolist()} is invalid at initialization: "
+                    f"{problem[1]}"
+                )
         if np.array_equal(x0, self.model.initial_state) and np.array_equal(
             target, self.model.state_setpoint
         ):
@@ -412,31 +582,109 @@ class ReferenceGovernor(LeafSystem):
             self._initial_book(plan)[:]
         )
         discrete_state.get_mutable_vector(self._target).SetFromVector(target)
+        for index in (self._request, self._refused):
+            discrete_state.get_mutable_vector(index).SetZero()
         return EventStatus.Succeeded()
 
     def _advance(self, context, discrete_state):
         book = self._book_value(context)
         book.step += 1
-        target = self._target_value(context)
-        if not np.array_equal(target, context.get_discrete_state(self._target).value()):
-            if not all_finite(target):
-                # A NaN reaches the program's constraints, where Drake asserts
-                # and ends the process: refused, the plan kept, each sample.
-                book.refused_targets += 1
-                discrete_state.get_mutable_vector(self._book).SetFromVector(book[:])
-                return
-            # Re-plan from the reference point the MPC would track next.
-            x_next = self._preview(context, book.step)[0][0]
-            try:
-                plan = self.plan(x_next, target, *self._programs(context))
-            except (RuntimeError, ValueError):  # infeasible, or the solver raised
-                book.failed_replans += 1  # keep following the old plan
-            else:
-                self._store_plan(discrete_state, plan)
-                book.plan_start, book.plan_cost = book.step, plan.cost
-                book.fallback_plans += self._fell_back(plan)
-            discrete_state.get_mutable_vector(self._target).SetFromVector(target)
+        if book.replan_switch:
+            request = context.get_discrete_state(self._request).CopyToVector()
+            if self._delay:
+                # A clone of a Context carries the request but not its job.
+                self._start_replan(context, request)
+        else:
+            request = self._read_target(context, discrete_state, book)
+        if book.replan_switch and book.step >= book.replan_switch:
+            self._switch(context, discrete_state, book, request)
         discrete_state.get_mutable_vector(self._book).SetFromVector(book[:])
+
+    def _read_target(self, context, discrete_state, book):
+        """The re-plan request for the ``target`` on the port, or None when
+        it is the plan's, refused before or refused now."""
+        target = self._target_value(context)
+        if np.array_equal(target, context.get_discrete_state(self._target).value()):
+            # A refused value that comes back later is a new refusal.
+            discrete_state.get_mutable_vector(self._refused).SetZero()
+            book.refusal = 0
+            return None
+        refused = context.get_discrete_state(self._refused).value()
+        if refused[0] and np.array_equal(target, refused[1:], equal_nan=True):
+            book.refusal = refused[0]
+            return None
+        problem = setpoint_problem(
+            self._checked_model(context), self._config, target, self._sets
+        )
+        if problem is not None:
+            # A NaN would reach the program's constraints, where Drake asserts
+            # and ends the process; the others cannot be planned to.
+            self._refuse(discrete_state, book, problem[0], target)
+            return None
+        # The new plan starts from the reference point the MPC will track at
+        # the switch, which the plan in force already fixes.
+        book.replan_switch = book.step + self._delay
+        start = self._preview(context, book.replan_switch)[0][0]
+        request = np.concatenate([start, target])
+        discrete_state.get_mutable_vector(self._request).SetFromVector(request)
+        book.refusal = 0
+        if self._delay:
+            self._start_replan(context, request)
+        return request
+
+    def _start_replan(self, context, request):
+        job = self._replan_job(context)
+        if job.holds(request):
+            return
+        job.settle()  # one re-plan at a time on the Context's programs
+        request = request.copy()
+        job.submit(
+            request,
+            self._replan_threads.submit(
+                self._timed_replan, self._programs(context), request
+            ),
+        )
+
+    def _refuse(self, discrete_state, book, reason, target):
+        code = REFUSAL_REASONS.index(reason) + 1
+        field = f"refused_{reason}"
+        setattr(book, field, getattr(book, field) + 1)
+        book.refusal = code
+        discrete_state.get_mutable_vector(self._refused).SetFromVector(
+            np.concatenate([[code], target])
+        )
+
+    def _switch(self, context, discrete_state, book, request):
+        """Follows the pending re-plan from this sample on, or refuses its
+        target as unreachable when it found no trajectory."""
+        if self._delay:
+            plan, duration, waited = self._replan_job(context).result()
+            book.replan_overruns += duration > self._delay * self.model.time_step
+            book.replan_wait_ms += 1e3 * waited
+        else:
+            plan, duration = self._timed_replan(self._programs(context), request)
+        book.replan_ms_max = max(book.replan_ms_max, 1e3 * duration)
+        book.replan_switch = 0
+        target = request[self.model.num_states :]
+        if plan is None:
+            self._refuse(discrete_state, book, "unreachable", target)
+            return
+        self._store_plan(discrete_state, plan)
+        book.plan_start, book.plan_cost = book.step, plan.cost
+        book.fallback_plans += self._fell_back(plan)
+        discrete_state.get_mutable_vector(self._target).SetFromVector(target)
+
+    def _timed_replan(self, programs, request):
+        """(plan or None when eq. 8 found none, its wall time [s]) of a
+        re-plan ``request`` [start, target] on a Context's ``programs``: a
+        pure function of them, run in the sample or in the worker thread."""
+        start = time.perf_counter()
+        n = self.model.num_states
+        try:
+            plan = self.plan(request[:n], request[n:], *programs)
+        except (RuntimeError, ValueError):  # infeasible, or the solver raised
+            plan = None
+        return plan, time.perf_counter() - start
 
     def preview(self, context):
         """(x^r_{t..t+N}, u^r_{t..t+N−1}) at the context's step t."""
@@ -456,6 +704,36 @@ class ReferenceGovernor(LeafSystem):
 
     def _calc_inputs(self, context, output):
         output.SetFromVector(self.preview(context)[1].ravel())
+
+
+class _ReplanJob:
+    """A Context's background re-plan: its request and the worker's future.
+
+    Scratch memory, not state: the request lives in the Context's discrete
+    state and the re-plan is a pure function of it, so a Context without
+    the job (a clone) starts it again and follows the same plan.
+    """
+
+    def __init__(self):
+        self.request = None
+        self._future = None
+
+    def holds(self, request):
+        return self.request is not None and np.array_equal(self.request, request)
+
+    def submit(self, request, future):
+        self.request, self._future = request, future
+
+    def result(self):
+        """(plan or None, its wall time, how long this call waited) [s]."""
+        start = time.perf_counter()
+        plan, duration = self._future.result()
+        return plan, duration, time.perf_counter() - start
+
+    def settle(self):
+        """Waits until this job's re-plan, if any, is no longer solving."""
+        if self._future is not None:
+            concurrent.futures.wait([self._future])
 
 
 def reference_preview(plan: ReferencePlan, step: int, horizon: int):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import sys
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -13,6 +14,10 @@ from pydrake.systems.framework import DiagramBuilder, PortDataType
 from pydrake.systems.primitives import Gain, LogVectorOutput
 from tqdm import tqdm
 
+from drake_deepmpc.systems.reference_governor import (
+    RefusedTargetWarning,
+    refused_targets_warning,
+)
 from drake_deepmpc.world.actuator_dynamics import ActuatedPlant
 from drake_deepmpc.world.plant import ControlAffinePlant
 
@@ -185,7 +190,10 @@ def simulate(
     synchronous mode), what a controller on a robot does in that sample; its
     wall time less any wait for a background training round to be handed
     over (``training_wait_ms``) or for a background re-plan at its switch
-    sample is ``step_ms``.
+    sample is ``step_ms``. A run whose reference governor refused targets
+    (or overran a background re-plan's window) ends with a
+    :class:`~drake_deepmpc.systems.reference_governor.RefusedTargetWarning`
+    naming how many and why.
 
     Args:
         progress: A label; if given, a progress bar is drawn on stderr when it
@@ -250,6 +258,12 @@ def simulate(
     plant_context = loop.plant.GetMyContextFromRoot(final_context)
     final = loop.plant.GetOutputPort("state").Eval(plant_context).copy()
     states = np.vstack([signals.pop("state"), final])
+    if replans.governor is not None:
+        warning = refused_targets_warning(
+            loop.controller.get_name(), replans.diagnostics(), Ts
+        )
+        if warning is not None:
+            warnings.warn(warning, RefusedTargetWarning, stacklevel=2)
     return SimulationLog(times.copy(), states, signals, context, step_ms, wait_ms)
 
 
@@ -274,6 +288,12 @@ class ReplanWaits:
 
     def __init__(self, governor, root_context):
         self.governor, self.root_context = governor, root_context
+
+    def diagnostics(self):
+        """The governor's :data:`GovernorDiagnostics` now."""
+        return self.governor.diagnostics(
+            self.governor.GetMyContextFromRoot(self.root_context)
+        )
 
     def total(self):
         if self.governor is None:

@@ -1,17 +1,20 @@
 import dataclasses
 import gc
+import re
 import subprocess
 import sys
 import textwrap
 import threading
+import warnings
 import weakref
 
 import numpy as np
 import pytest
 from pydrake.systems.analysis import InitializeParams, Simulator
 from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
-from drake_deepmpc.closed_loop import build_closed_loop, simulate
+from drake_deepmpc.closed_loop import ClosedLoop, build_closed_loop, simulate
 from drake_deepmpc.config import (
     GOVERNOR_SQP,
     ControllerConfig,
@@ -32,9 +35,13 @@ from drake_deepmpc.systems.reference_governor import (
     GovernorDiagnostics,
     InfeasibleReferenceError,
     ReferenceGovernor,
+    RefusedTargetWarning,
+    refused_targets_warning,
     setpoint_problem,
     tightened_sets,
 )
+from drake_deepmpc.world.alternating_target import AlternatingTarget
+from drake_deepmpc.world.plant import ControlAffinePlant
 
 #: The default governor's re-plans switch this many samples after the request.
 DELAY = ReferenceGovernorConfig().replan_delay
@@ -390,6 +397,71 @@ def test_an_unreachable_target_is_refused_once_and_the_plan_kept(
     np.testing.assert_array_equal(
         governor.get_plan(context).states, governor.default_plan.states
     )
+
+
+def test_the_warning_names_the_refused_targets_and_why(robot):
+    book = GovernorDiagnostics(np.zeros(13))
+    assert refused_targets_warning("deep", book, robot.time_step) is None
+    book.refused_nonfinite, book.refused_outside = 2, 1
+    text = refused_targets_warning("deep", book, robot.time_step)
+    assert text.startswith(
+        "the reference governor of deep refused 3 targets (2 not finite, 1 "
+        "outside X_r); the previous plan was kept each time."
+    )
+    book.replan_overruns, book.replan_ms_max = 1, 1234.0
+    lines = refused_targets_warning("deep", book, robot.time_step).splitlines()
+    assert lines[1] == (
+        "1 background re-plan of deep's reference governor took longer than "
+        "their window (longest 1234 ms): in real time their switch samples waited "
+        "for them. "
+        "Raise governor.replan_delay (one sample is 50 ms)."
+    )
+
+
+def _loop_with_target(robot, governor, target):
+    """A tube-MPC closed loop whose controller's ``target`` is ``target``'s
+    output."""
+    builder = DiagramBuilder()
+    plant = builder.AddNamedSystem("plant", ControlAffinePlant(robot))
+    config = replace(ControllerConfig(), mpc=TrackingMpcConfig(solver="daqp"))
+    controller = builder.AddSystem(
+        build_tube_mpc_controller(
+            robot, config, name="tube", reference_plan=governor.default_plan
+        )
+    )
+    target = builder.AddSystem(target)
+    builder.Connect(plant.GetOutputPort("state"), controller.get_input_port_state())
+    builder.Connect(target.get_output_port(), controller.get_input_port_target())
+    builder.Connect(controller.get_output_port_control(), plant.GetInputPort("control"))
+    Ts = robot.time_step
+    loggers = {
+        name: LogVectorOutput(port, builder, Ts)
+        for name, port in (
+            ("state", plant.GetOutputPort("state")),
+            ("governor_diagnostics", controller.GetOutputPort("governor_diagnostics")),
+        )
+    }
+    return ClosedLoop(builder.Build(), plant, controller, loggers, Ts)
+
+
+def test_simulate_warns_at_the_end_of_a_run_that_refused_targets(robot, governor):
+    outside = np.array([0.0, 0.49, 0.0, 0.0, 0.0])  # x^s + this is outside X_r
+    loop = _loop_with_target(robot, governor, AlternatingTarget(robot, outside, 2))
+    message = "the reference governor of tube refused 1 target (1 outside X_r)"
+    with pytest.warns(RefusedTargetWarning, match=re.escape(message)):
+        log = simulate(loop, 4)
+    refusal = GovernorDiagnostics(log["governor_diagnostics"].T).refusal
+    np.testing.assert_array_equal(refusal, [0, 0, 0, 2])  # updated at t = 2
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RefusedTargetWarning)
+        simulate(loop, 2)  # nothing refused: no warning
+    # Refused at initialization: a ValueError naming the cause.
+    constant = ConstantVectorSource(robot.state_setpoint + outside)
+    loop = _loop_with_target(robot, governor, constant)
+    with pytest.raises(
+        ValueError, match="target=.* invalid at initialization: it lies outside"
+    ):
+        simulate(loop, 1)
 
 
 def test_the_sqp_plan_is_at_least_as_good_as_snopts(robot, controller_config):

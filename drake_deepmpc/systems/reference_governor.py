@@ -36,6 +36,13 @@ _EQUILIBRIUM_TOLERANCE = 1e-8
 #: refused), and ``refused_<reason>`` counts the refused targets of each.
 REFUSAL_REASONS = ("nonfinite", "outside", "not_equilibrium", "unreachable")
 
+_REASON_WORDS = {
+    "nonfinite": "not finite",
+    "outside": "outside X_r",
+    "not_equilibrium": "not an equilibrium held inside U_r",
+    "unreachable": "unreachable (eq. 8 found no trajectory)",
+}
+
 #: The ``governor_diagnostics`` output port (and the governor's bookkeeping):
 #: the sample ``step`` t, the step ``plan_start`` at which the current plan
 #: starts (0, or that of the last re-plan), ``plan_cost`` (eq. 8),
@@ -65,6 +72,11 @@ GovernorDiagnostics = namedview(
         "replan_wait_ms",
     ],
 )
+
+
+class RefusedTargetWarning(RuntimeWarning):
+    """A run's reference governor refused some targets (see
+    :func:`refused_targets_warning`)."""
 
 
 class InfeasibleReferenceError(RuntimeError):
@@ -226,6 +238,49 @@ def setpoint_problem(model, config, xs, sets=None):
                 f"[{_rounded(lower)}, {_rounded(upper)}]; allowed: {fix}"
             )
     return None
+
+
+def refused_targets_warning(controller, diagnostics, time_step):
+    """The end-of-run warning of a governor whose run refused targets or
+    overran background re-plans, or None.
+
+    Args:
+        controller: The controller's name, for the text.
+        diagnostics: The run's last :data:`GovernorDiagnostics` (or its
+            vector).
+        time_step: Ts [s], for the re-plan window.
+    """
+    book = GovernorDiagnostics(np.array(diagnostics[:], dtype=float))
+    counts = {
+        reason: int(getattr(book, f"refused_{reason}")) for reason in REFUSAL_REASONS
+    }
+    lines = []
+    total = sum(counts.values())
+    if total:
+        reasons = ", ".join(
+            f"{count} {_REASON_WORDS[reason]}"
+            for reason, count in counts.items()
+            if count
+        )
+        lines.append(
+            f"the reference governor of {controller} refused {total} target"
+            f"{'s' * (total != 1)} ({reasons}); the previous plan was kept each "
+            "time. A target is taken when it is finite, inside X_r, an "
+            "equilibrium of f̄ held by an input inside U_r and reachable within "
+            "governor.horizon steps (governor_diagnostics.refusal flags the "
+            "samples a refused target was on the port)."
+        )
+    overruns = int(book.replan_overruns)
+    if overruns:
+        lines.append(
+            f"{overruns} background re-plan{'s' * (overruns != 1)} of {controller}'s "
+            "reference governor took longer than their window (longest "
+            f"{book.replan_ms_max:.0f} ms): in real time their switch samples "
+            "waited for them. "
+            "Raise governor.replan_delay (one sample is "
+            f"{1e3 * time_step:g} ms)."
+        )
+    return "\n".join(lines) or None
 
 
 class ReferenceGovernor(LeafSystem):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import sys
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -13,6 +14,10 @@ from pydrake.systems.framework import DiagramBuilder, PortDataType
 from pydrake.systems.primitives import Gain, LogVectorOutput
 from tqdm import tqdm
 
+from drake_deepmpc.systems.reference_governor import (
+    RefusedTargetWarning,
+    refused_targets_warning,
+)
 from drake_deepmpc.world.actuator_dynamics import ActuatedPlant
 from drake_deepmpc.world.plant import ControlAffinePlant
 
@@ -141,7 +146,9 @@ class SimulationLog:
     ``signals[name]`` is a (T, size) array; ``states`` is (T+1, n);
     ``context`` is the root context at the end of the run. ``step_ms`` (T,)
     is each sample's computation time and ``training_wait_ms`` (T,) the time
-    it waited for a training round to be handed over (see :func:`simulate`).
+    it waited for a training round to be handed over (see :func:`simulate`;
+    its waits for a background re-plan are the growth of
+    ``governor_diagnostics``' ``replan_wait_ms``).
     """
 
     times: np.ndarray
@@ -182,7 +189,11 @@ def simulate(
     computes u_k and the bookkeeping of sample k (training at T_k in
     synchronous mode), what a controller on a robot does in that sample; its
     wall time less any wait for a background training round to be handed
-    over is ``step_ms``, the wait ``training_wait_ms``.
+    over (``training_wait_ms``) or for a background re-plan at its switch
+    sample is ``step_ms``. A run whose reference governor refused targets
+    (or overran a background re-plan's window) ends with a
+    :class:`~drake_deepmpc.systems.reference_governor.RefusedTargetWarning`
+    naming how many and why.
 
     Args:
         progress: A label; if given, a progress bar is drawn on stderr when it
@@ -198,6 +209,8 @@ def simulate(
     bar = None if progress is None else ProgressBar(progress, steps)
     trainer = getattr(loop.controller, "trainer", None)
     waits = TrainingWaits(trainer() if trainer else None, context)
+    governor = getattr(loop.controller, "governor", None)
+    replans = ReplanWaits(governor() if governor else None, context)
     simulator.Initialize()
     Ts = loop.time_step
     step_ms, wait_ms = np.zeros(steps), np.zeros(steps)
@@ -205,12 +218,19 @@ def simulate(
     for k in range(steps):
         if realtime:
             time.sleep(max(0.0, origin + k * Ts - time.perf_counter()))
-        start, waited = time.perf_counter(), waits.total()
+        start, waited, replan_waited = (
+            time.perf_counter(),
+            waits.total(),
+            replans.total(),
+        )
         # Half a sample past t_k: sample k's outputs and updates are done and
         # the plant holds x_{k+1}, whatever the rounding of k·Ts.
         simulator.AdvanceTo((k + 0.5) * Ts)
         wait_ms[k] = 1e3 * (waits.total() - waited)
-        step_ms[k] = 1e3 * (time.perf_counter() - start) - wait_ms[k]
+        step_ms[k] = (
+            1e3 * (time.perf_counter() - start - replans.total() + replan_waited)
+            - wait_ms[k]
+        )
         if bar is not None:
             bar.update()
     if bar is not None:
@@ -238,6 +258,12 @@ def simulate(
     plant_context = loop.plant.GetMyContextFromRoot(final_context)
     final = loop.plant.GetOutputPort("state").Eval(plant_context).copy()
     states = np.vstack([signals.pop("state"), final])
+    if replans.governor is not None:
+        warning = refused_targets_warning(
+            loop.controller.get_name(), replans.diagnostics(), Ts
+        )
+        if warning is not None:
+            warnings.warn(warning, RefusedTargetWarning, stacklevel=2)
     return SimulationLog(times.copy(), states, signals, context, step_ms, wait_ms)
 
 
@@ -253,6 +279,28 @@ class TrainingWaits:
             return 0.0
         context = self.trainer.GetMyContextFromRoot(self.root_context)
         return self.trainer.trainer_state(context).wait_so_far()
+
+
+class ReplanWaits:
+    """How long a controller's reference governor has waited at switch
+    samples for its background re-plans so far, read from its state in the
+    root context."""
+
+    def __init__(self, governor, root_context):
+        self.governor, self.root_context = governor, root_context
+
+    def diagnostics(self):
+        """The governor's :data:`GovernorDiagnostics` now."""
+        return self.governor.diagnostics(
+            self.governor.GetMyContextFromRoot(self.root_context)
+        )
+
+    def total(self):
+        if self.governor is None:
+            return 0.0
+        return self.governor.replan_wait(
+            self.governor.GetMyContextFromRoot(self.root_context)
+        )
 
 
 class ProgressBar:

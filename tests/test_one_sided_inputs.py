@@ -243,7 +243,8 @@ def test_a_set_point_input_outside_u_r_is_named():
     # Ū's thrust [1, 10] shrinks to U_r = [1.45, 9.55] about 5.5: no hover.
     model = PlanarThruster(input_lower=LOWER, input_upper=[4.0, 11.0])
     with pytest.raises(
-        ValueError, match=r"u\^s=\[0.0, 9.81\] .* U_r=\[-2.7, 2.7\] × \[1.45, 9.55\]"
+        ValueError,
+        match=r"u\^s = \[0.0, 9.81\], outside U_r = \[-2.7, 2.7\] × \[1.45, 9.55\]",
     ):
         ReferenceGovernor(model, _config(1.0))
 

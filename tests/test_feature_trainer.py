@@ -139,8 +139,7 @@ def test_a_round_whose_worker_process_dies_is_rejected_and_the_next_trains(
     state = trainer.initial_state(network.initial_parameters(0))
     training_process().submit(time.sleep, 60)  # the round waits behind it
     state = trainer.advance(state, 5, lambda: (K, contents))  # T_1 = 5
-    for process in training_process()._processes.values():
-        os.kill(process.pid, signal.SIGKILL)
+    os.kill(training_process()._process.pid, signal.SIGKILL)
     state = trainer.advance(state, 7, lambda: (K, contents))  # t_1 = 7
     assert state.rejected == 1 and state.released_version == 0
     state = trainer.advance(state, 10, lambda: (K, contents))  # T_2, a new worker

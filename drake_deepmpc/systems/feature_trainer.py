@@ -4,10 +4,9 @@ T_k and hands them to the main loop at t_j (Algorithm 3)."""
 from __future__ import annotations
 
 import copy
-import multiprocessing
 import threading
 import time
-from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 
@@ -25,13 +24,14 @@ from drake_deepmpc.learning.training import (
 )
 from drake_deepmpc.systems.adaptive_output_layer import HiddenParameters
 from drake_deepmpc.systems.replay_buffer import BufferContents
+from drake_deepmpc.systems.worker_process import WorkerProcess
 
 _training_process = None
 # Two Contexts may start or restart the shared worker from two threads.
 _training_process_lock = threading.Lock()
 
 
-def training_process() -> ProcessPoolExecutor:
+def training_process() -> WorkerProcess:
     """The worker process that trains for every trainer with
     ``learning.training_worker: process``: one per Python process, spawned
     and waited for on first use (a round is a pure function of its
@@ -46,9 +46,7 @@ def training_process() -> ProcessPoolExecutor:
 
 
 def _started_training_process():
-    pool = ProcessPoolExecutor(
-        max_workers=1, mp_context=multiprocessing.get_context("spawn")
-    )
+    pool = WorkerProcess()
     # The interpreter's start and the imports now (≈ 0.25 s, once), not
     # beside the loop's first samples nor in its first round.
     try:
@@ -77,13 +75,13 @@ def _check_reaches_worker(pool, network):
         ) from None
 
 
-def _restarted_training_process(broken) -> ProcessPoolExecutor:
+def _restarted_training_process(broken) -> WorkerProcess:
     """A new worker process in place of ``broken``, whose worker died (once,
     should two trainers find it broken)."""
     global _training_process
     with _training_process_lock:
         if _training_process is broken:
-            broken.shutdown(wait=False)
+            broken.shutdown()
             _training_process = None  # should the start below fail
             _training_process = _started_training_process()
         return _training_process

@@ -1,0 +1,58 @@
+"""The pipe-fed worker process: calls in order, answers to the right
+caller, exceptions raised where collected, a death reported."""
+
+import math
+import os
+import signal
+import threading
+from concurrent.futures.process import BrokenProcessPool
+
+import pytest
+
+from drake_deepmpc.systems.worker_process import WorkerProcess
+
+
+@pytest.fixture(scope="module")
+def worker():
+    worker = WorkerProcess()
+    yield worker
+    worker.shutdown()
+
+
+def test_answers_reach_their_callers_whatever_the_order_of_collection(worker):
+    futures = [worker.submit(math.factorial, k) for k in range(8)]
+    assert [f.result() for f in reversed(futures)] == [
+        math.factorial(k) for k in reversed(range(8))
+    ]
+
+
+def test_an_exception_is_raised_where_the_answer_is_collected(worker):
+    failing = worker.submit(math.sqrt, -1.0)
+    fine = worker.submit(math.sqrt, 4.0)
+    with pytest.raises(ValueError, match="math domain error"):
+        failing.result()
+    assert fine.result() == 2.0
+
+
+def test_threads_submit_and_collect_their_own_answers(worker):
+    answers = {}
+
+    def run(k):
+        answers[k] = [worker.submit(pow, k, e).result() for e in range(20)]
+
+    threads = [threading.Thread(target=run, args=(k,)) for k in (2, 3, 5)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    assert answers == {k: [k**e for e in range(20)] for k in (2, 3, 5)}
+
+
+def test_a_dead_worker_is_reported_to_its_callers():
+    worker = WorkerProcess()
+    assert worker.submit(abs, -3).result() == 3
+    os.kill(worker._process.pid, signal.SIGKILL)
+    worker._process.join()
+    with pytest.raises(BrokenProcessPool):
+        worker.submit(abs, -3).result()
+    worker.shutdown()

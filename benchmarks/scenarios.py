@@ -9,7 +9,8 @@ continuous plants includes integrating the plant over the sample;
 ``controller`` is the controller alone, as on a robot: a fresh controller
 of the same kind replays the run's measured states sample by sample (its
 ``state`` input fixed to x_k, its own Simulator advanced over the sample),
-so no plant is simulated; ``solve`` is the tracking MPC's own time
+each sample starting at its time k·Ts on the wall clock, so no plant is
+simulated and a training round runs beside the samples of its window; ``solve`` is the tracking MPC's own time
 (``MpcDiagnostics.solve_time_ms``).
 """
 
@@ -32,7 +33,7 @@ from drake_deepmpc.systems.tracking_mpc import MpcDiagnostics
 HEADER = (
     "| scenario | controller | tracking RMS | final error | u min / max [box] "
     "| samples outside X / U | step ms p50 / p99 / max "
-    "| controller ms p50 / p99 / max | solve ms p50 | deadline misses "
+    "| controller ms p50 / p99 / max | solve ms p50 | deadline misses loop / alone "
     "| MPC failures |\n"
     "|---|---|---|---|---|---|---|---|---|---|---|"
 )
@@ -54,7 +55,11 @@ def controller_step_ms(name, model, controller_config, result):
     simulator.Initialize()
     Ts = model.time_step
     step_ms = []
+    begin = time.perf_counter()
     for k, x in enumerate(result.log.states[:-1]):
+        # Paced at the wall clock, as on a robot: a training round has its
+        # real window, not a replay's catch-up.
+        time.sleep(max(0.0, begin + k * Ts - time.perf_counter()))
         start = time.perf_counter()
         state.FixValue(context, x)
         simulator.AdvanceTo((k + 0.5) * Ts)
@@ -88,13 +93,15 @@ def scenario_rows(name, steps=None):
         monitor = ConstraintDiagnostics(log["constraint_diagnostics"][-1])
         solve = MpcDiagnostics(log["mpc_diagnostics"].T).solve_time_ms
         alone = controller_step_ms(controller, model, config.controller, result)
+        deadline = config.deadline or model.time_step
         rows.append(
             f"| {name} | {controller} | {m['tracking_rms']:.4f} "
             f"| {m['final_error']:.4f} | {_input_range(log['control'], model)} "
             f"| {int(monitor.state_violations)} / {int(monitor.input_violations)} "
             f"| {m['controller_step_ms_median']:.2f} / "
             f"{m['controller_step_ms_p99']:.2f} / {m['controller_step_ms_max']:.2f} "
-            f"| {_p50_p99_max(alone)} | {np.median(solve):.2f} | {m['deadline_misses']} "
+            f"| {_p50_p99_max(alone)} | {np.median(solve):.2f} "
+            f"| {m['deadline_misses']} / {int(np.sum(alone > 1e3 * deadline))} "
             f"| {m['mpc_failures']} |"
         )
     tube = results["tube"].metrics["tracking_rms"]

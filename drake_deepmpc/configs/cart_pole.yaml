@@ -31,6 +31,11 @@ controller:
     # The bound ||k_i||_1 <= u^a_max lets u^a reach u^a_max (eq. 16's
     # Frobenius bound reaches about half of it; see docs/learning.md).
     projection: l1
+    # Train in a worker process (a round in the loop's interpreter slows
+    # its samples) and hand over 4 samples (200 ms) after T_k, room for a
+    # round (≈ 40–100 ms here; docs/learning.md, sizing transfer_delay).
+    training_worker: process
+    transfer_delay: 4
     # The fair study's picks (deep_mpc_tuned.yaml, docs/observer.md): the
     # faster update law, the output layer trained with the hidden ones, K
     # carried over the hand-over. Tracking 0.0099 against the paper's

@@ -32,5 +32,10 @@ controller:
     # The bound ||k_i||_1 <= u^a_max lets u^a reach u^a_max (eq. 16's
     # Frobenius bound reaches about half of it; see docs/learning.md).
     projection: l1
+    # Train in a worker process (a round in the loop's interpreter slows
+    # its samples) and hand over 4 samples (200 ms) after T_k, room for a
+    # round (≈ 40–100 ms here; docs/learning.md, sizing transfer_delay).
+    training_worker: process
+    transfer_delay: 4
 authority_estimation:
   initial_state_spread: [0.1, 0.2]

@@ -28,6 +28,7 @@ from drake_deepmpc.controllers import CONTROLLERS
 from drake_deepmpc.experiments.config import SCENARIOS, load_config, make_model
 from drake_deepmpc.experiments.paper import run_experiment, with_estimated_authority
 from drake_deepmpc.systems.constraint_monitor import ConstraintDiagnostics
+from drake_deepmpc.systems.feature_trainer import TrainingDiagnostics
 from drake_deepmpc.systems.tracking_mpc import MpcDiagnostics
 
 HEADER = (
@@ -76,6 +77,21 @@ def _input_range(control, model):
     )
 
 
+def _handover_note(log, learning):
+    """Deep MPC's closed-loop samples that start a training round (T_k) and
+    that receive one (t_j), against the others' median."""
+    released = TrainingDiagnostics(log["training_diagnostics"].T).released
+    step_ms = np.asarray(log.step_ms)
+    received = np.flatnonzero(np.diff(released, prepend=0) > 0)
+    starts = np.arange(learning.training_period, step_ms.size, learning.training_period)
+    others = np.setdiff1d(np.arange(step_ms.size), np.concatenate([received, starts]))
+    return (
+        f"Deep MPC's samples at T_k max {step_ms[starts].max():.2f} ms, at t_j max "
+        f"{step_ms[received].max():.2f} ms ({received.size} hand-overs), the others' "
+        f"median {np.median(step_ms[others]):.2f} ms"
+    )
+
+
 def _p50_p99_max(values):
     return " / ".join(f"{v:.2f}" for v in np.percentile(values, [50, 99, 100]))
 
@@ -104,6 +120,7 @@ def scenario_rows(name, steps=None):
             f"| {m['deadline_misses']} / {int(np.sum(alone > 1e3 * deadline))} "
             f"| {m['mpc_failures']} |"
         )
+    handover = _handover_note(results["deep"].log, config.controller.learning)
     tube = results["tube"].metrics["tracking_rms"]
     deep = results["deep"].metrics["tracking_rms"]
     observer = results["observer"].metrics["tracking_rms"]
@@ -111,7 +128,7 @@ def scenario_rows(name, steps=None):
         f"{name}: {config.steps} samples of Ts = {model.time_step} s; Algorithm 1: "
         f"w_max = {w_max:.4f}, u^a_max = {config.controller.learning_authority:.4f} "
         f"(u_max = {model.u_max:g}); tracking Deep / tube = {deep / tube:.3f}, "
-        f"observer / tube = {observer / tube:.3f}"
+        f"observer / tube = {observer / tube:.3f}; {handover}"
     )
     return rows, note
 

@@ -4,9 +4,8 @@ T_k and hands them to the main loop at t_j (Algorithm 3)."""
 from __future__ import annotations
 
 import copy
-import threading
 import time
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 
@@ -24,11 +23,10 @@ from drake_deepmpc.learning.training import (
 )
 from drake_deepmpc.systems.adaptive_output_layer import HiddenParameters
 from drake_deepmpc.systems.replay_buffer import BufferContents
-from drake_deepmpc.systems.worker_process import WorkerProcess
+from drake_deepmpc.systems.worker_process import SharedWorker, WorkerProcess
 
-_training_process = None
-# Two Contexts may start or restart the shared worker from two threads.
-_training_process_lock = threading.Lock()
+#: The worker process of ``learning.training_worker: process``.
+_TRAINING_WORKER = SharedWorker("learning.training_worker", worker_ready)
 
 
 def training_process() -> WorkerProcess:
@@ -38,27 +36,7 @@ def training_process() -> WorkerProcess:
     arguments, so one process serves every trainer and Context). As for any
     spawned process, a script that builds such a controller runs under
     ``if __name__ == "__main__":``."""
-    global _training_process
-    with _training_process_lock:
-        if _training_process is None:
-            _training_process = _started_training_process()
-        return _training_process
-
-
-def _started_training_process():
-    pool = WorkerProcess()
-    # The interpreter's start and the imports now (≈ 0.25 s, once), not
-    # beside the loop's first samples nor in its first round.
-    try:
-        pool.submit(worker_ready).result()
-    except BrokenProcessPool:
-        raise RuntimeError(
-            "learning.training_worker='process' could not start its worker "
-            "process. A spawned process imports the main script again: run "
-            "the code that builds the controller under "
-            "`if __name__ == \"__main__\":`, or use training_worker 'thread'"
-        ) from None
-    return pool
+    return _TRAINING_WORKER.worker()
 
 
 def _check_reaches_worker(pool, network):
@@ -73,18 +51,6 @@ def _check_reaches_worker(pool, network):
             "that pickles: a module whose class is defined in an importable "
             "file (not in a notebook or __main__), or training_worker 'thread'"
         ) from None
-
-
-def _restarted_training_process(broken) -> WorkerProcess:
-    """A new worker process in place of ``broken``, whose worker died (once,
-    should two trainers find it broken)."""
-    global _training_process
-    with _training_process_lock:
-        if _training_process is broken:
-            broken.shutdown()
-            _training_process = None  # should the start below fail
-            _training_process = _started_training_process()
-        return _training_process
 
 
 class TrainingJob:
@@ -376,19 +342,10 @@ class FeatureTrainer(LeafSystem):
     def _submit(self, args):
         if self._threads is not None:
             return self._threads.submit(self._timed_train, *args)
-        arguments = self._round_arguments(*args)
-        try:
-            pool = training_process()
-            try:
-                return pool.submit(timed_training_round, *arguments)
-            except BrokenProcessPool:  # an earlier round's worker died
-                # A new one, inside this sample (≈ 0.25 s): only after a death.
-                pool = _restarted_training_process(pool)
-                return pool.submit(timed_training_round, *arguments)
-        except (BrokenProcessPool, RuntimeError):
-            lost = Future()  # no worker: this round is rejected, the next retries
-            lost.set_exception(BrokenProcessPool("no training worker process"))
-            return lost
+        # Without a worker the round is rejected, and the next one retries.
+        return _TRAINING_WORKER.submit(
+            timed_training_round, *self._round_arguments(*args)
+        )
 
     def trainer_state(self, context) -> TrainerState:
         """The :class:`TrainerState` held in ``context``."""

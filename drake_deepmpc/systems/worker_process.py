@@ -7,6 +7,10 @@ the threads at its 5 ms switch interval), against 0.1–0.25 ms with the
 interval at 0.5 ms. This worker has no helper thread in the submitting
 process: :meth:`WorkerProcess.submit` pickles and writes the call in the
 caller's thread, and :meth:`WorkerFuture.result` reads the answers there.
+
+:class:`SharedWorker` keeps one such process per Python process for a kind of
+job (the trainer's rounds, the governor's re-plans): started on first use,
+restarted after a death.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ from __future__ import annotations
 import multiprocessing
 import queue
 import threading
+from concurrent.futures import Future
 from concurrent.futures.process import BrokenProcessPool
 
 
@@ -106,3 +111,83 @@ class WorkerProcess:
         self._connection.close()
         self._process.kill()
         self._process.join()
+
+
+class SharedWorker:
+    """The worker process of the configuration field ``field`` (e.g.
+    ``"learning.training_worker"``): one per Python process, started and
+    waited for on first use (it runs ``ready()`` first: its imports and any
+    first-call machinery, so that neither the loop's first samples nor its
+    first job pay for them), and started again after its worker died.
+
+    A job is a pure function of its pickled arguments, so one process serves
+    every system and Context of its kind. Each kind has its own: a worker
+    runs its calls one after the other, and a re-plan queued behind a
+    training round (or the reverse) would miss its window.
+    """
+
+    def __init__(self, field, ready):
+        self._field = field
+        self._ready = ready
+        self._worker = None
+        # Two Contexts may start or restart the worker from two threads.
+        self._lock = threading.Lock()
+        _shared_workers.append(self)
+
+    def worker(self) -> WorkerProcess:
+        """The running worker process, started (and waited for) if none is.
+
+        Raises:
+            RuntimeError: if the process cannot start (a script without the
+                ``if __name__ == "__main__":`` guard).
+        """
+        with self._lock:
+            if self._worker is None:
+                self._worker = self._started()
+            return self._worker
+
+    def _started(self):
+        worker = WorkerProcess()
+        # The interpreter's start and the imports now (≈ 0.25 s, once), not
+        # beside the loop's first samples nor in its first job.
+        try:
+            worker.submit(self._ready).result()
+        except BrokenProcessPool:
+            raise RuntimeError(
+                f"{self._field}='process' could not start its worker process. "
+                "A spawned process imports the main script again: run the code "
+                'that builds the controller under `if __name__ == "__main__":`, '
+                f"or use {self._field} 'thread'"
+            ) from None
+        return worker
+
+    def restarted(self, broken) -> WorkerProcess:
+        """A new worker process in place of ``broken``, whose worker died
+        (once, should two systems find it broken)."""
+        with self._lock:
+            if self._worker is broken:
+                broken.shutdown()
+                self._worker = None  # should the start below fail
+                self._worker = self._started()
+            return self._worker
+
+    def submit(self, function, *args):
+        """``function(*args)`` in the worker process: its future. If an
+        earlier job's worker died, a new one starts, inside this call
+        (≈ 0.25 s: only after a death); if none can, the future fails with
+        ``BrokenProcessPool``, as for a worker that dies while running the
+        job."""
+        try:
+            worker = self.worker()
+            try:
+                return worker.submit(function, *args)
+            except BrokenProcessPool:
+                return self.restarted(worker).submit(function, *args)
+        except (BrokenProcessPool, RuntimeError):
+            lost = Future()
+            lost.set_exception(BrokenProcessPool(f"no {self._field} worker process"))
+            return lost
+
+
+#: Every :class:`SharedWorker`, for :func:`worker_pids`.
+_shared_workers = []

@@ -67,6 +67,9 @@ HANDOVERS = ("switch", "continuous")
 #: The values of ``learning.training_worker``.
 TRAINING_WORKERS = ("thread", "process")
 
+#: The values of ``governor.replan_worker``.
+REPLAN_WORKERS = ("thread", "process")
+
 #: The values of ``governor.tightening_center``: the point c that X is shrunk
 #: about, X_r = c + tightening·(X − c).
 TIGHTENING_CENTERS = ("origin", "box_center", "setpoint")
@@ -138,6 +141,14 @@ class ReferenceGovernorConfig:
     # (0.5–1.2 s alone, up to 1.8 s beside the loop), which inside one sample
     # would stall it. 0: inside the request's sample, switching at the next.
     replan_delay: int = 40  # [samples]
+    # Where a background re-plan runs: "thread" (of the controller's process,
+    # which SNOPT's solve holds the interpreter's lock from for tens of ms at
+    # a time) or "process" (one spawned worker process for every governor:
+    # no re-plan slows a sample; the model must pickle, which Drake's
+    # MultibodyPlant and System models do not; a script then needs the
+    # `if __name__ == "__main__":` guard). The same plans; no effect with
+    # replan_delay 0.
+    replan_worker: str = "thread"
 
     def backend(self):
         """The backend ``solver`` names, validated for eq. (8)."""
@@ -193,6 +204,12 @@ class ReferenceGovernorConfig:
             "governor.replan_delay",
             self.replan_delay,
             "an integer >= 0 (samples; 0: re-plan inside the sample)",
+        )
+        require(
+            self.replan_worker in REPLAN_WORKERS,
+            "governor.replan_worker",
+            self.replan_worker,
+            f"one of {REPLAN_WORKERS}",
         )
         require(
             isinstance(self.fallback, (Snopt, Ipopt)),

@@ -106,6 +106,10 @@ def test_missing_config_file_is_a_clear_error(tmp_path):
             "governor.replan_delay",
         ),
         (
+            dict(governor=ReferenceGovernorConfig(replan_worker="gpu")),
+            "governor.replan_worker",
+        ),
+        (
             dict(learning=LearningConfig(adaptation_rate=1.0)),
             "learning.adaptation_rate",
         ),

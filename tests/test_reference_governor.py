@@ -1,15 +1,19 @@
 import dataclasses
 import gc
+import os
 import re
+import signal
 import subprocess
 import sys
 import textwrap
 import threading
+import time
 import warnings
 import weakref
 
 import numpy as np
 import pytest
+from pendulums import PendulumSystemModel, packaged_pendulum
 from pydrake.systems.analysis import InitializeParams, Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
@@ -17,6 +21,7 @@ from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 from drake_deepmpc.closed_loop import ClosedLoop, build_closed_loop, simulate
 from drake_deepmpc.config import (
     GOVERNOR_SQP,
+    REPLAN_WORKERS,
     ControllerConfig,
     ReferenceGovernorConfig,
     TrackingMpcConfig,
@@ -27,10 +32,11 @@ from drake_deepmpc.controllers import (
     build_observer_mpc_controller,
     build_tube_mpc_controller,
 )
-from drake_deepmpc.models import ControlAffineModel
+from drake_deepmpc.models import ControlAffineModel, SkidSteerRobot
 from drake_deepmpc.optimization import nlp
 from drake_deepmpc.optimization.backends import Snopt
 from drake_deepmpc.systems.reference_governor import (
+    _REPLAN_WORKER,
     REFUSAL_REASONS,
     GovernorDiagnostics,
     InfeasibleReferenceError,
@@ -420,15 +426,22 @@ def test_the_warning_names_the_refused_targets_and_why(robot):
     )
 
 
-def _loop_with_target(robot, governor, target):
+def _loop_with_target(robot, governor, target, governor_config=None):
     """A tube-MPC closed loop whose controller's ``target`` is ``target``'s
-    output."""
+    output (its plan from x_0 ``governor``'s, or its own when None)."""
     builder = DiagramBuilder()
     plant = builder.AddNamedSystem("plant", ControlAffinePlant(robot))
-    config = replace(ControllerConfig(), mpc=TrackingMpcConfig(solver="daqp"))
+    config = replace(
+        ControllerConfig(),
+        mpc=TrackingMpcConfig(solver="daqp"),
+        governor=governor_config or ReferenceGovernorConfig(),
+    )
     controller = builder.AddSystem(
         build_tube_mpc_controller(
-            robot, config, name="tube", reference_plan=governor.default_plan
+            robot,
+            config,
+            name="tube",
+            reference_plan=governor and governor.default_plan,
         )
     )
     target = builder.AddSystem(target)
@@ -464,6 +477,80 @@ def test_simulate_warns_at_the_end_of_a_run_that_refused_targets(robot, governor
         ValueError, match="target=.* invalid at initialization: it lies outside"
     ):
         simulate(loop, 1)
+
+
+@pytest.mark.filterwarnings("ignore:.*took longer than their window")
+def test_a_replan_process_plans_the_threads_plans_bit_for_bit():
+    """From rest at x^s a target change is re-planned by SNOPT (the SQP's
+    first QP is infeasible there): in the worker process the plan, and so
+    the loop's states, are the thread's to the bit."""
+    rest = SkidSteerRobot(initial_state=SkidSteerRobot().state_setpoint)
+    offset = NEW_TARGET - rest.state_setpoint
+    books, states = {}, {}
+    for worker in REPLAN_WORKERS:
+        # A change at 6, switched in at 10.
+        loop = _loop_with_target(
+            rest,
+            None,
+            AlternatingTarget(rest, offset, 6),
+            ReferenceGovernorConfig(replan_delay=3, replan_worker=worker),
+        )
+        log = simulate(loop, 12)
+        books[worker] = GovernorDiagnostics(log["governor_diagnostics"].T)
+        states[worker] = log.states
+    thread, process = books["thread"], books["process"]
+    assert set(process.plan_start) == {0, 10} and process.fallback_plans[-1] == 1
+    np.testing.assert_array_equal(states["process"], states["thread"])
+    for field in ("plan_start", "plan_cost", "fallback_plans", "replan_switch"):
+        np.testing.assert_array_equal(getattr(process, field), getattr(thread, field))
+
+
+@pytest.mark.parametrize(
+    "make_model",
+    [PendulumSystemModel, lambda: packaged_pendulum()[0]],
+    ids=["system-model", "multibody-plant-model"],
+)
+def test_a_model_that_does_not_pickle_cannot_replan_in_a_process(make_model):
+    config = packaged_pendulum()[1].controller
+    config = replace(config, governor=replace(config.governor, replan_worker="process"))
+    with pytest.raises(
+        ValueError, match=r"governor\.replan_worker='process' is invalid.*'thread'"
+    ):
+        ReferenceGovernor(make_model(), config)
+
+
+def test_a_replan_whose_worker_process_dies_is_solved_at_its_switch(robot, governor):
+    """The worker dies with the re-plan queued: the switch sample plans it
+    itself (the same plan), and the next re-plan starts a new worker."""
+    delay = 3
+    config = replace(
+        ControllerConfig(),
+        governor=ReferenceGovernorConfig(replan_delay=delay, replan_worker="process"),
+    )
+    in_process = ReferenceGovernor(robot, config, governor.default_plan)
+    context, target, simulator = _started(in_process, robot)
+    worker = _REPLAN_WORKER.worker()
+    worker.submit(time.sleep, 60)  # the re-plan waits behind it
+    Ts = robot.time_step
+    plans = []
+    # Both re-plans start on the move, where the SQP converges (a fast test).
+    targets = (NEW_TARGET, robot.state_setpoint + [0.0, 0.1, 0.0, 0.0, 0.0])
+    for change_at, new in zip((7, 15), targets):
+        simulator.AdvanceTo((change_at - 0.5) * Ts)
+        target.GetMutableData().set_value(new)
+        simulator.AdvanceTo((change_at + 0.5) * Ts)  # the request
+        if change_at == 7:
+            os.kill(worker.pid, signal.SIGKILL)
+        switch = change_at + 1 + delay
+        simulator.AdvanceTo((switch + 0.5) * Ts)
+        assert _book(in_process, context).plan_start == switch
+        plans.append(in_process.get_plan(context))
+    assert _REPLAN_WORKER.worker() is not worker
+    for plan, new in zip(plans, targets):
+        np.testing.assert_array_equal(
+            plan.states, governor.plan(plan.states[0], new).states
+        )
+    np.testing.assert_array_equal(plans[0].states[0], governor.default_plan.states[11])
 
 
 def test_the_sqp_plan_is_at_least_as_good_as_snopts(robot, controller_config):

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
-import concurrent.futures
+import contextlib
 import copy
+import pickle
 import time
 from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,6 +24,7 @@ from drake_deepmpc.systems.context_scratch import (
 )
 from drake_deepmpc.systems.state_input import eval_state
 from drake_deepmpc.systems.tracking_mpc import reduced_input_bounds
+from drake_deepmpc.systems.worker_process import SharedWorker
 from drake_deepmpc.validation import box_text
 
 #: The largest defect |x_{i+1} − f̄(x_i, u_i)| an SQP plan may keep (its last
@@ -329,6 +332,16 @@ class ReferenceGovernor(LeafSystem):
     after the switch. With ``replan_delay`` 0 the re-plan runs inside sample t
     and switches at t + 1.
 
+    With ``governor.replan_worker: process`` the re-plan runs in one spawned
+    worker process shared by every governor (:data:`_REPLAN_WORKER`), which
+    shares no interpreter lock with the loop: SNOPT's solve, which holds the
+    lock for tens of ms at a time, then slows no sample. The worker builds
+    the programs once per (model, config) and returns the same plan, to the
+    bit. The model must pickle (checked at construction, a ``ValueError``
+    naming the field); a re-plan whose worker dies is solved in its switch
+    sample instead (the same plan, late), and the next one starts a new
+    worker.
+
     ``state_reference`` stacks x^r_{t..t+N} ((N+1)·n) and ``input_reference``
     stacks u^r_{t..t+N−1} (N·m), holding the final point past the plan's end;
     ``governor_diagnostics`` is a :data:`GovernorDiagnostics`. At
@@ -371,11 +384,17 @@ class ReferenceGovernor(LeafSystem):
         # The targets' checks evaluate f and g: a Context's own model.
         self._checked_model = declare_model_scratch(self, model)
         self._delay = self._governor_config.replan_delay
-        # One worker: a Context's re-plans, which share its programs, run one
-        # after the other.
+        in_process = bool(self._delay) and (
+            self._governor_config.replan_worker == "process"
+        )
+        if in_process:
+            _check_pickles(model)  # before the default plan's solve
+        # One worker thread: a Context's re-plans, which share its programs,
+        # run one after the other. With replan_worker "process" they run in
+        # the shared worker process instead (see _worker_planner).
         self._replan_threads = (
             ThreadPoolExecutor(max_workers=1, thread_name_prefix="reference_governor")
-            if self._delay
+            if self._delay and not in_process
             else None
         )
         self._replan_job = declare_context_scratch(
@@ -384,6 +403,8 @@ class ReferenceGovernor(LeafSystem):
 
         n, m = model.num_states, model.num_inputs
         self._default_plan = self._checked_default_plan(default_plan)
+        # What the worker process builds this governor's programs from.
+        self._worker_payload = self._prepared_worker_payload() if in_process else None
         self._plan_states = self.DeclareDiscreteState(
             BasicVector(self._default_plan.states.ravel())
         )
@@ -463,6 +484,40 @@ class ReferenceGovernor(LeafSystem):
         for i in range(gov.horizon):
             program.set_input_bounds(i, *u_bounds)
         return program
+
+    def make_programs(self):
+        """New programs for :meth:`plan`: the solver's and, for the SQP, the
+        fallback's."""
+        if isinstance(self._backend, Sqp):
+            return self.make_program(), self.make_program(
+                self._governor_config.fallback
+            )
+        return (self.make_program(),)
+
+    def _prepared_worker_payload(self):
+        """The pickled (model, config, default plan) that the worker process
+        builds this governor's programs from, built there now (the first
+        re-plan then builds nothing)."""
+        # The worker's governor plans inside its own call: no thread of its
+        # own, and no worker process of its own.
+        config = copy.deepcopy(self._config)
+        config.governor.replan_delay = 0
+        payload = pickle.dumps((self.model, config, self._default_plan))
+        try:
+            _REPLAN_WORKER.worker().submit(_prepare_worker, payload).result()
+        except BrokenProcessPool:
+            raise RuntimeError(
+                "governor.replan_worker='process': the re-plan worker process "
+                "died while building the governor's programs"
+            ) from None
+        except Exception as error:
+            raise ValueError(
+                f"governor.replan_worker='process' is invalid: the model does "
+                f"not reach the re-plan worker process ({error!r}); allowed: a "
+                "model whose class is defined in an importable file (not in a "
+                "notebook), or governor.replan_worker 'thread'"
+            ) from None
+        return payload
 
     def plan(self, x0, target, program=None, fallback_program=None) -> ReferencePlan:
         """Algorithm 2 from ``x0`` to the set-point ``target``. With
@@ -620,8 +675,7 @@ class ReferenceGovernor(LeafSystem):
         return context.get_discrete_state(self._target).CopyToVector()
 
     def _programs(self, context):
-        """The context's programs: the solver's and, for the SQP, the
-        fallback's."""
+        """The context's programs (as :meth:`make_programs`)."""
         if isinstance(self._backend, Sqp):
             return self._program(context), self._fallback_program(context)
         return (self._program(context),)
@@ -630,9 +684,11 @@ class ReferenceGovernor(LeafSystem):
         # A re-plan from an earlier run of this Context may still be solving
         # on its programs, which the plan below uses.
         self._replan_job(context).settle()
-        if self._target_port.HasValue(context):
+        if self._target_port.HasValue(context) and self._worker_payload is None:
             # Build the programs a re-plan solves now, as a real-time loop
-            # allocates: not inside the first re-plan's sample.
+            # allocates: not inside the first re-plan's sample. (The worker
+            # process has its own; the Context's then serve only a re-plan
+            # whose worker died.)
             self._programs(context)
         x0 = eval_state(self, self._state_port, context)
         target = self._target_value(context)
@@ -712,12 +768,15 @@ class ReferenceGovernor(LeafSystem):
             return
         job.settle()  # one re-plan at a time on the Context's programs
         request = request.copy()
-        job.submit(
-            request,
-            self._replan_threads.submit(
+        if self._worker_payload is None:
+            future = self._replan_threads.submit(
                 self._timed_replan, self._programs(context), request
-            ),
-        )
+            )
+        else:
+            future = _REPLAN_WORKER.submit(
+                _replan_in_worker, self._worker_payload, request
+            )
+        job.submit(request, future)
 
     def _refuse(self, discrete_state, book, reason, target):
         code = REFUSAL_REASONS.index(reason) + 1
@@ -732,7 +791,11 @@ class ReferenceGovernor(LeafSystem):
         """Follows the pending re-plan from this sample on, or refuses its
         target as unreachable when it found no trajectory."""
         if self._delay:
-            plan, duration, waited = self._replan_job(context).result()
+            plan, duration, waited = self._replan_job(context).result(
+                # A re-plan whose worker process died: the same pure function
+                # here, on the Context's programs.
+                lambda: self._timed_replan(self._programs(context), request)
+            )
             book.replan_overruns += duration > self._delay * self.model.time_step
             book.replan_wait_ms += 1e3 * waited
         else:
@@ -750,8 +813,9 @@ class ReferenceGovernor(LeafSystem):
 
     def _timed_replan(self, programs, request):
         """(plan or None when eq. 8 found none, its wall time [s]) of a
-        re-plan ``request`` [start, target] on a Context's ``programs``: a
-        pure function of them, run in the sample or in the worker thread."""
+        re-plan ``request`` [start, target] on ``programs`` (a Context's, or
+        the worker process's): a pure function of the request, run in the
+        sample, the worker thread or the worker process."""
         start = time.perf_counter()
         n = self.model.num_states
         try:
@@ -791,23 +855,108 @@ class _ReplanJob:
     def __init__(self):
         self.request = None
         self._future = None
+        self._answer = None  # (True, (plan, duration)) or (False, error), once read
 
     def holds(self, request):
         return self.request is not None and np.array_equal(self.request, request)
 
     def submit(self, request, future):
-        self.request, self._future = request, future
+        self.request, self._future, self._answer = request, future, None
 
-    def result(self):
-        """(plan or None, its wall time, how long this call waited) [s]."""
+    def _read(self):
+        """The future's (plan, duration), read once: a worker process's
+        answer leaves its pipe when read, so a second read would wait for
+        ever."""
+        if self._answer is None:
+            try:
+                self._answer = (True, self._future.result())
+            except Exception as error:  # raised to whoever reads it
+                self._answer = (False, error)
+        ok, value = self._answer
+        if not ok:
+            raise value
+        return value
+
+    def result(self, in_sample):
+        """(plan or None, its wall time, how long this call waited) [s]; a
+        re-plan whose worker process died is ``in_sample()`` instead."""
         start = time.perf_counter()
-        plan, duration = self._future.result()
+        try:
+            plan, duration = self._read()
+        except BrokenProcessPool:
+            waited = time.perf_counter() - start
+            plan, duration = in_sample()
+            return plan, duration, waited
         return plan, duration, time.perf_counter() - start
 
     def settle(self):
-        """Waits until this job's re-plan, if any, is no longer solving."""
+        """Waits until this job's re-plan, if any, is no longer solving (its
+        answer, or error, kept for :meth:`result`)."""
         if self._future is not None:
-            concurrent.futures.wait([self._future])
+            with contextlib.suppress(Exception):
+                self._read()
+
+
+def _check_pickles(model):
+    try:
+        pickle.dumps(model)
+    except Exception as error:
+        raise ValueError(
+            "governor.replan_worker='process' is invalid for this model: a "
+            f"re-plan in the worker process needs the model pickled ({error!r}); "
+            "allowed: a model that pickles (a ControlAffineModel of Python "
+            "functions, e.g. SkidSteerRobot; not Drake's MultibodyPlantModel or "
+            "SystemModel, which hold pydrake Systems), or governor.replan_worker "
+            "'thread'"
+        ) from None
+
+
+def _worker_ready():
+    """What a new re-plan worker process runs first: this module's imports
+    (pydrake's among them). Returns True."""
+    return True
+
+
+#: The worker process of ``governor.replan_worker: process``.
+_REPLAN_WORKER = SharedWorker("governor.replan_worker", _worker_ready)
+
+#: In the worker process: (governor, programs) by the payload they were built
+#: from, the most recently used last. Scratch, as a Context's programs are:
+#: a re-plan is a pure function of its payload and request, whatever the
+#: programs solved before.
+_worker_planners = {}
+
+#: The payloads whose programs the worker keeps: a sweep builds governors on
+#: many configs, and the skid-steer's pair of N_ref = 100 programs holds
+#: ≈ 10 MB (measured).
+_WORKER_PLANNERS_KEPT = 4
+
+
+def _worker_planner(payload):
+    """(governor, programs) in the worker process for ``payload``, built
+    on its first use."""
+    planner = _worker_planners.pop(payload, None)
+    if planner is None:
+        model, config, default_plan = pickle.loads(payload)
+        governor = ReferenceGovernor(model, config, default_plan)
+        planner = governor, governor.make_programs()
+    _worker_planners[payload] = planner
+    if len(_worker_planners) > _WORKER_PLANNERS_KEPT:
+        del _worker_planners[next(iter(_worker_planners))]
+    return planner
+
+
+def _prepare_worker(payload):
+    """Builds ``payload``'s programs in the worker process. Returns True."""
+    _worker_planner(payload)
+    return True
+
+
+def _replan_in_worker(payload, request):
+    """:meth:`ReferenceGovernor._timed_replan` of ``request`` in the worker
+    process, on the programs of ``payload``."""
+    governor, programs = _worker_planner(payload)
+    return governor._timed_replan(programs, request)
 
 
 def reference_preview(plan: ReferencePlan, step: int, horizon: int):

@@ -106,6 +106,11 @@ class WorkerProcess:
                 self._answers[done] = (ok, value)
             return self._answers.pop(job)
 
+    @property
+    def pid(self):
+        """The worker's process id."""
+        return self._process.pid
+
     def shutdown(self):
         """Ends the worker (a running call is abandoned)."""
         self._connection.close()

@@ -46,6 +46,7 @@ from drake_deepmpc.systems.reference_governor import (
     setpoint_problem,
     tightened_sets,
 )
+from drake_deepmpc.systems.worker_process import worker_pids
 from drake_deepmpc.world.alternating_target import AlternatingTarget
 from drake_deepmpc.world.plant import ControlAffinePlant
 
@@ -540,12 +541,14 @@ def test_a_replan_whose_worker_process_dies_is_solved_at_its_switch(robot, gover
         target.GetMutableData().set_value(new)
         simulator.AdvanceTo((change_at + 0.5) * Ts)  # the request
         if change_at == 7:
+            assert worker.pid in worker_pids()
             os.kill(worker.pid, signal.SIGKILL)
         switch = change_at + 1 + delay
         simulator.AdvanceTo((switch + 0.5) * Ts)
         assert _book(in_process, context).plan_start == switch
         plans.append(in_process.get_plan(context))
     assert _REPLAN_WORKER.worker() is not worker
+    assert worker.pid not in worker_pids()  # the soak watches the new one
     for plan, new in zip(plans, targets):
         np.testing.assert_array_equal(
             plan.states, governor.plan(plan.states[0], new).states

@@ -25,6 +25,7 @@ from drake_deepmpc.systems.reference_governor import (
     GovernorDiagnostics,
 )
 from drake_deepmpc.systems.tracking_mpc import MpcDiagnostics
+from drake_deepmpc.systems.worker_process import worker_pids
 from drake_deepmpc.world.alternating_target import AlternatingTarget
 from drake_deepmpc.world.faulty_sensor import FaultySensor
 from drake_deepmpc.world.plant import ControlAffinePlant
@@ -51,13 +52,23 @@ class SoakResult:
 
 
 def resident_memory_mb():
-    """The process's resident memory now [MB] (peak where /proc is missing)."""
-    status = Path("/proc/self/status")
-    if status.exists():
-        for line in status.read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return float(line.split()[1]) / 1024.0
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    """The resident memory now [MB] of this process and of its worker
+    processes (training rounds, re-plans), which hold what their jobs
+    allocate; this process's peak alone where /proc is missing."""
+    if not Path("/proc/self/status").exists():
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    total = 0.0
+    for pid in ["self", *worker_pids()]:
+        try:
+            lines = Path(f"/proc/{pid}/status").read_text().splitlines()
+        except OSError:  # a worker that died since: its memory is freed
+            continue
+        total += sum(
+            float(line.split()[1]) / 1024.0
+            for line in lines
+            if line.startswith("VmRSS:")
+        )
+    return total
 
 
 def run_soak(

@@ -196,3 +196,9 @@ class SharedWorker:
 
 #: Every :class:`SharedWorker`, for :func:`worker_pids`.
 _shared_workers = []
+
+
+def worker_pids():
+    """The process ids of the shared worker processes running now (a soak
+    run watches their memory with its own)."""
+    return [shared._worker.pid for shared in _shared_workers if shared._worker]

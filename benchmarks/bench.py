@@ -348,7 +348,10 @@ def sweep_rate():
 def soak(samples):
     """10: the soak run (``make soak`` alone runs it too)."""
     config = _config(Qp("daqp"))
-    controller = replace(config.controller, learning_authority=3.0)
+    # Re-plans in a worker process: in a thread their SNOPT solves slow the
+    # samples beside them (``make soak``'s note).
+    governor = replace(config.controller.governor, replan_worker="process")
+    controller = replace(config.controller, learning_authority=3.0, governor=governor)
     return run_soak(make_skid_steer(config.model), controller, samples)
 
 
@@ -570,9 +573,9 @@ def report(steps, scaling_steps, soak_samples):
         "drift": 100 * (p99_last / p99_first - 1),
     }
     lines += [
-        f"## 10. Soak: {soak_samples} samples, real-time mode, u^a_max = 3, set-point change every 1,000, NaN state every 997",
+        f"## 10. Soak: {soak_samples} samples, real-time mode, u^a_max = 3, set-point change every 1,000 (re-planned in a worker process), NaN state every 997",
         "",
-        f"- Resident memory after 1,000 samples {first_mb:.1f} MB, at the end {last_mb:.1f} MB "
+        f"- Resident memory (with the worker processes') after 1,000 samples {first_mb:.1f} MB, at the end {last_mb:.1f} MB "
         f"({soak_figures['growth']:+.1f} %).",
         f"- p99 sample time (less the hand-over waits), first 1,000: {p99_first:.3f} ms, "
         f"last 1,000: {p99_last:.3f} ms ({soak_figures['drift']:+.1f} %); median "

@@ -1,6 +1,7 @@
 """``make soak``: Deep MPC in the real-time mode for 20,000 samples, the
-set-point changing every 1,000 and faults injected; memory and step-time
-drift. A benchmark: it prints and writes, it asserts nothing."""
+set-point changing every 1,000 (re-planned in a worker process) and faults
+injected; memory (with the worker processes') and step-time drift. A
+benchmark: it prints and writes, it asserts nothing."""
 
 from __future__ import annotations
 
@@ -22,6 +23,10 @@ def main():
         config.controller,
         learning_authority=3.0,
         mpc=replace(config.controller.mpc, solver="clarabel"),
+        # In a thread, each re-plan's SNOPT solve slows the samples beside it
+        # (3000 samples: 13 ms median from a change to its switch, 3.5 ms
+        # without), which would show in the p99 drift as noise.
+        governor=replace(config.controller.governor, replan_worker="process"),
     )
     result = run_soak(make_skid_steer(config.model), controller, args.samples)
     first_mb = result.memory_mb[0][1]

@@ -228,8 +228,35 @@ def test_two_contexts_replanning_in_two_threads_equal_the_serial_runs(
 ):
     """Each context's re-plans solve on its own programs (one worker thread
     serves both, in turn): the plans and previews equal the serial ones."""
-    steps = 10 + 1 + DELAY + 2
-    serial = [_run_with_target_change(governor, robot, k, steps) for k in (5, 10)]
+    _check_two_contexts_in_two_threads(governor, robot, (5, 10), DELAY)
+
+
+PROCESS_DELAY = 3  # short: the process governor's tests run few samples
+
+
+@pytest.fixture(scope="module")
+def process_governor(robot, governor):
+    """A governor whose re-plans run in the worker process."""
+    gov = ReferenceGovernorConfig(replan_delay=PROCESS_DELAY, replan_worker="process")
+    config = replace(ControllerConfig(), governor=gov)
+    return ReferenceGovernor(robot, config, governor.default_plan)
+
+
+def test_two_contexts_replanning_in_one_worker_process_equal_the_serial_runs(
+    robot, process_governor, switch_often
+):
+    """Both contexts' re-plans run in the one worker process, in turn, on its
+    programs: the plans and previews equal the serial ones."""
+    _check_two_contexts_in_two_threads(process_governor, robot, (7, 8), PROCESS_DELAY)
+
+
+def _check_two_contexts_in_two_threads(governor, robot, changes, delay):
+    """Two contexts, the target changed at ``changes[i]`` in context i, run
+    in two threads at once and one after the other: the same runs."""
+    steps = max(changes) + 1 + delay + 2
+    serial = [_run_with_target_change(governor, robot, k, steps) for k in changes]
+    for k, (alone, _) in zip(changes, serial):
+        assert _book(governor, alone).plan_start == k + 1 + delay
     results = [None, None]
     barrier = threading.Barrier(2)
     errors = []
@@ -241,7 +268,7 @@ def test_two_contexts_replanning_in_two_threads_equal_the_serial_runs(
         except Exception as error:  # reported below, not lost in the thread
             errors.append(error)
 
-    threads = [threading.Thread(target=run, args=(i, k)) for i, k in enumerate((5, 10))]
+    threads = [threading.Thread(target=run, args=(i, k)) for i, k in enumerate(changes)]
     for thread in threads:
         thread.start()
     for thread in threads:
@@ -520,15 +547,12 @@ def test_a_model_that_does_not_pickle_cannot_replan_in_a_process(make_model):
         ReferenceGovernor(make_model(), config)
 
 
-def test_a_replan_whose_worker_process_dies_is_solved_at_its_switch(robot, governor):
+def test_a_replan_whose_worker_process_dies_is_solved_at_its_switch(
+    robot, governor, process_governor
+):
     """The worker dies with the re-plan queued: the switch sample plans it
     itself (the same plan), and the next re-plan starts a new worker."""
-    delay = 3
-    config = replace(
-        ControllerConfig(),
-        governor=ReferenceGovernorConfig(replan_delay=delay, replan_worker="process"),
-    )
-    in_process = ReferenceGovernor(robot, config, governor.default_plan)
+    in_process = process_governor
     context, target, simulator = _started(in_process, robot)
     worker = _REPLAN_WORKER.worker()
     worker.submit(time.sleep, 60)  # the re-plan waits behind it
@@ -543,7 +567,7 @@ def test_a_replan_whose_worker_process_dies_is_solved_at_its_switch(robot, gover
         if change_at == 7:
             assert worker.pid in worker_pids()
             os.kill(worker.pid, signal.SIGKILL)
-        switch = change_at + 1 + delay
+        switch = change_at + 1 + PROCESS_DELAY
         simulator.AdvanceTo((switch + 0.5) * Ts)
         assert _book(in_process, context).plan_start == switch
         plans.append(in_process.get_plan(context))

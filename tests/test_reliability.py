@@ -52,6 +52,7 @@ BAD_INPUTS = [
     ("controller: {learning: {adaptation_rate: 1.0}}", "learning.adaptation_rate"),
     ("controller: {learning: {transfer_delay: 0}}", "learning.transfer_delay"),
     ("controller: {governor: {solver: osqp}}", "governor.solver"),
+    ("controller: {governor: {replan_worker: gpu}}", "governor.replan_worker"),
     ("controller: {governor: {horizon: 3}}", "governor.tightening"),
     ("stepz: 3", "stepz"),
     ("mpc_failure_warning: 1.5", "mpc_failure_warning"),

@@ -153,7 +153,8 @@ class SharedWorker:
 
     def _started(self):
         worker = WorkerProcess()
-        # The interpreter's start and the imports now (≈ 0.25 s, once), not
+        # The interpreter's start and the imports now (once: ≈ 0.25 s for the
+        # trainer's, 0.7 s for the governor's with pydrake), not
         # beside the loop's first samples nor in its first job.
         try:
             worker.submit(self._ready).result()
@@ -179,7 +180,7 @@ class SharedWorker:
     def submit(self, function, *args):
         """``function(*args)`` in the worker process: its future. If an
         earlier job's worker died, a new one starts, inside this call
-        (≈ 0.25 s: only after a death); if none can, the future fails with
+        (0.25–0.7 s: only after a death); if none can, the future fails with
         ``BrokenProcessPool``, as for a worker that dies while running the
         job."""
         try:

@@ -339,8 +339,8 @@ class ReferenceGovernor(LeafSystem):
     the programs once per (model, config) and returns the same plan, to the
     bit. The model must pickle (checked at construction, a ``ValueError``
     naming the field); a re-plan whose worker dies is solved in its switch
-    sample instead (the same plan, late), and the next one starts a new
-    worker.
+    sample instead (the same plan, that sample then long), and the next one
+    starts a new worker.
 
     ``state_reference`` stacks x^r_{t..t+N} ((N+1)·n) and ``input_reference``
     stacks u^r_{t..t+N−1} (N·m), holding the final point past the plan's end;

@@ -56,3 +56,13 @@ def test_a_dead_worker_is_reported_to_its_callers():
     with pytest.raises(BrokenProcessPool):
         worker.submit(abs, -3).result()
     worker.shutdown()
+
+
+def test_an_answer_is_kept_for_every_copy_that_asks(worker):
+    # Drake copies abstract state sharing the future: each copy may read it.
+    future = worker.submit(abs, -7)
+    assert [future.result() for _ in range(3)] == [7, 7, 7]
+    failing = worker.submit(math.sqrt, -1.0)
+    for _ in range(2):
+        with pytest.raises(ValueError):
+            failing.result()

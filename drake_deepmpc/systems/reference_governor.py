@@ -855,34 +855,19 @@ class _ReplanJob:
     def __init__(self):
         self.request = None
         self._future = None
-        self._answer = None  # (True, (plan, duration)) or (False, error), once read
 
     def holds(self, request):
         return self.request is not None and np.array_equal(self.request, request)
 
     def submit(self, request, future):
-        self.request, self._future, self._answer = request, future, None
-
-    def _read(self):
-        """The future's (plan, duration), read once: a worker process's
-        answer leaves its pipe when read, so a second read would wait for
-        ever."""
-        if self._answer is None:
-            try:
-                self._answer = (True, self._future.result())
-            except Exception as error:  # raised to whoever reads it
-                self._answer = (False, error)
-        ok, value = self._answer
-        if not ok:
-            raise value
-        return value
+        self.request, self._future = request, future
 
     def result(self, in_sample):
         """(plan or None, its wall time, how long this call waited) [s]; a
         re-plan whose worker process died is ``in_sample()`` instead."""
         start = time.perf_counter()
         try:
-            plan, duration = self._read()
+            plan, duration = self._future.result()
         except BrokenProcessPool:
             waited = time.perf_counter() - start
             plan, duration = in_sample()
@@ -894,7 +879,7 @@ class _ReplanJob:
         answer, or error, kept for :meth:`result`)."""
         if self._future is not None:
             with contextlib.suppress(Exception):
-                self._read()
+                self._future.result()
 
 
 def _check_pickles(model):

@@ -50,15 +50,25 @@ def _serve(connection):
 
 
 class WorkerFuture:
-    """The answer to one call of a :class:`WorkerProcess`."""
+    """The answer to one call of a :class:`WorkerProcess`, kept once read:
+    an answer leaves the pipe when read, and copies of a Drake state that
+    share this future may each ask for it."""
 
     def __init__(self, worker, job):
         self._worker, self._job = worker, job
+        self._answer = None
+        self._lock = threading.Lock()
 
     def result(self):
         """The call's return value (waits for it); raises what the call
         raised, or `BrokenProcessPool` if the worker died."""
-        ok, value = self._worker.collect(self._job)
+        with self._lock:
+            if self._answer is None:
+                try:
+                    self._answer = self._worker.collect(self._job)
+                except BrokenProcessPool as error:
+                    self._answer = (False, error)
+        ok, value = self._answer
         if not ok:
             raise value
         return value

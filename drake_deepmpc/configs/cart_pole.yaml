@@ -38,8 +38,8 @@ controller:
     transfer_delay: 4
     # The fair study's picks (deep_mpc_tuned.yaml, docs/observer.md): the
     # faster update law, the output layer trained with the hidden ones, K
-    # carried over the hand-over. Tracking 0.0099 against the paper's
-    # learning options' 0.0117 (tube: 0.0208).
+    # carried over the hand-over. Deep MPC's tracking 0.0100, 0.48× tube
+    # MPC's (`make scenarios`), against 0.57× with the paper's options.
     adaptation_rate: 0.9
     training_target: joint
     handover: continuous

@@ -37,6 +37,10 @@ class TrainingSettings:
         rng = np.random.default_rng(self.seed)
         size = min(self.batch_size, count)
         for _ in range(self.iterations):
+            # A round in a thread of the loop's interpreter hands the lock
+            # back every step: a sample waiting for it then waits one step
+            # (≈ 0.2 ms), not the interpreter's 5 ms switch interval.
+            time.sleep(0)
             yield rng.choice(count, size=size, replace=False)
 
 

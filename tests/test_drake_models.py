@@ -268,12 +268,9 @@ def test_system_model_needs_a_time_step_for_a_continuous_system():
         )
 
 
-@pytest.mark.parametrize("url", [PENDULUM, CART_POLE, ACROBOT])
-def test_compiled_derivatives_equal_autodiff(url):
-    exact, compiled = _model(url, jacobians="autodiff"), _model(url)
-    rng = np.random.default_rng(6)
-    X = rng.uniform(exact.state_lower, exact.state_upper, (6, exact.num_states))
-    U = rng.uniform(-exact.u_max, exact.u_max, (6, exact.num_inputs))
+def _assert_same_derivatives(exact, compiled, X, U, rng):
+    """The compiled linearization equals autodiff's, and the Hessians (exact
+    where compiled) autodiff's central differences, at the rows of X, U."""
     W = rng.standard_normal(X.shape)
     for a, b in zip(
         exact.nominal_linearization_batch(X, U),
@@ -286,6 +283,15 @@ def test_compiled_derivatives_equal_autodiff(url):
         rtol=1e-6,
         atol=1e-7,
     )
+
+
+@pytest.mark.parametrize("url", [PENDULUM, CART_POLE, ACROBOT])
+def test_compiled_derivatives_equal_autodiff(url):
+    exact, compiled = _model(url, jacobians="autodiff"), _model(url)
+    rng = np.random.default_rng(6)
+    X = rng.uniform(exact.state_lower, exact.state_upper, (6, exact.num_states))
+    U = rng.uniform(-exact.u_max, exact.u_max, (6, exact.num_inputs))
+    _assert_same_derivatives(exact, compiled, X, U, rng)
     x, u = X[0], U[0]
     for a, b in zip(exact.step_and_jacobians(x, u), compiled.step_and_jacobians(x, u)):
         np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12)
@@ -297,19 +303,7 @@ def test_a_system_model_compiles_its_systems_symbolic_copy():
     rng = np.random.default_rng(7)
     X = rng.uniform(exact.state_lower, exact.state_upper, (5, 2))
     U = rng.uniform(-exact.u_max, exact.u_max, (5, 1))
-    W = rng.standard_normal(X.shape)
-    for a, b in zip(
-        exact.nominal_linearization_batch(X, U),
-        compiled.nominal_linearization_batch(X, U),
-    ):
-        np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12)
-    # Exact Hessians, compiled, against autodiff's central differences.
-    np.testing.assert_allclose(
-        compiled.nominal_hessians_batch(X, U, W),
-        exact.nominal_hessians_batch(X, U, W),
-        rtol=1e-6,
-        atol=1e-7,
-    )
+    _assert_same_derivatives(exact, compiled, X, U, rng)
 
 
 def test_a_system_without_a_symbolic_copy_gets_central_differences():

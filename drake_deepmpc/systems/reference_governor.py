@@ -164,6 +164,16 @@ def check_tightened_sets(model, config):
         )
 
 
+def _coordinates_outside(model, symbol, x, lo, hi, bound_format):
+    """ "symbol[i] (name) = x_i not in [lo_i, hi_i]" for each coordinate of x
+    outside [lo, hi] (the bounds in ``bound_format``), joined; "" if none."""
+    return ", ".join(
+        f"{symbol}[{i}] ({model.state_names[i]}) = {x[i]:g} not in "
+        f"[{lo[i]:{bound_format}}, {hi[i]:{bound_format}}]"
+        for i in np.flatnonzero(~((x >= lo) & (x <= hi)))
+    )
+
+
 def _rounded(values):
     return np.round(np.asarray(values, dtype=float), 4).tolist()
 
@@ -189,13 +199,8 @@ def setpoint_problem(model, config, xs, sets=None):
     if not all_finite(xs):
         return "nonfinite", "it is not finite; allowed: a finite set-point x^s"
     lo, hi, u_r = sets or tightened_sets(model, config)
-    outside = np.flatnonzero(~((xs >= lo) & (xs <= hi)))
-    if outside.size:
-        coordinates = ", ".join(
-            f"x^s[{i}] ({model.state_names[i]}) = {xs[i]:g} not in "
-            f"[{lo[i]:.4g}, {hi[i]:.4g}]"
-            for i in outside
-        )
+    coordinates = _coordinates_outside(model, "x^s", xs, lo, hi, ".4g")
+    if coordinates:
         return "outside", (
             f"it lies outside the tightened X_r=[{_rounded(lo)}, {_rounded(hi)}] "
             f"({coordinates}); allowed: inside X_r (raise governor.tightening "
@@ -614,13 +619,8 @@ class ReferenceGovernor(LeafSystem):
         # where x_0 is rather than which set to relax.
         model = self.model
         lo, hi = model.state_lower, model.state_upper
-        outside = np.flatnonzero(~((x0 >= lo) & (x0 <= hi)))
-        if outside.size:
-            coordinates = ", ".join(
-                f"x_0[{i}] ({model.state_names[i]}) = {x0[i]:g} not in "
-                f"[{lo[i]:g}, {hi[i]:g}]"
-                for i in outside
-            )
+        coordinates = _coordinates_outside(model, "x_0", x0, lo, hi, "g")
+        if coordinates:
             raise InfeasibleReferenceError(
                 f"the initial state x_0={x0.tolist()} lies outside X ({coordinates}"
                 f"); allowed: inside X=[{lo.tolist()}, {hi.tolist()}]. At "

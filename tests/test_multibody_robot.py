@@ -11,7 +11,7 @@ from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from drake_deepmpc.experiments.robots import DrakeRobotConfig, make_robot_model
+from drake_deepmpc.experiments.robots import DrakeRobotConfig
 from drake_deepmpc.world.actuator_effects import ActuatorEffectsConfig
 from drake_deepmpc.world.multibody_robot import MultibodyRobot, parse_robot
 from drake_deepmpc.world.plants import make_plant
@@ -257,7 +257,7 @@ def test_a_config_holding_the_model_text_builds_the_model_and_the_robot():
         link_mass_scale={"Pole": 1.5},
     )
     config.validate()
-    model = make_robot_model(config)
+    model = config.make_model()
     assert model.plant.HasBodyNamed("Pole")
     robot = make_plant(config, model)
     heavy = MultibodyRobot(CART_POLE, EFFECTS, [1.0], np.zeros(4), {"Pole": 1.5})

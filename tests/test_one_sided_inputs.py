@@ -24,7 +24,7 @@ from drake_deepmpc.controllers import (
 )
 from drake_deepmpc.experiments.authority_report import infeasible_report
 from drake_deepmpc.experiments.config import ExperimentConfig
-from drake_deepmpc.experiments.robots import DrakeRobotConfig, make_robot_model
+from drake_deepmpc.experiments.robots import DrakeRobotConfig
 from drake_deepmpc.experiments.sweep import default_ua_grid
 from drake_deepmpc.learning.disturbance_bounds import estimate_disturbance_bounds
 from drake_deepmpc.models.control_affine import ControlAffineModel
@@ -396,7 +396,7 @@ def _robot(**fields):
 
 
 def test_a_robot_config_takes_a_box_in_newton_metres():
-    model = make_robot_model(_robot(input_lower=[-1.0], input_upper=[3.0]))
+    model = _robot(input_lower=[-1.0], input_upper=[3.0]).make_model()
     np.testing.assert_array_equal(model.input_lower, [-1.0])
     np.testing.assert_array_equal(model.input_upper, [3.0])
     assert model.u_max == 3.0

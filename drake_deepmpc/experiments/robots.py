@@ -110,8 +110,23 @@ class DrakeRobotConfig:
             )
 
     def make_model(self) -> MultibodyPlantModel:
-        """The controller's model of the file's plant."""
-        return make_robot_model(self)
+        """The controller's model of ``file``'s plant (a file's, or that of
+        the text it holds)."""
+        plant = parse_robot(self.file, MultibodyPlant(0.0))
+        model = MultibodyPlantModel(
+            plant,
+            time_step=self.time_step,
+            initial_state=self.initial_state,
+            state_setpoint=self.state_setpoint,
+            state_lower=self.state_lower or None,
+            state_upper=self.state_upper or None,
+            effort_limits=self.effort_limits or None,
+            input_lower=self.input_lower or None,
+            input_upper=self.input_upper or None,
+            jacobians=self.jacobians,
+        )
+        self.actuator_effects.check_actuators(model.num_inputs)
+        return model
 
     def make_plant(self, model) -> MultibodyRobot:
         """A fresh simulated robot for one closed loop."""
@@ -122,23 +137,3 @@ class DrakeRobotConfig:
             np.asarray(self.initial_state, dtype=float),
             self.link_mass_scale,
         )
-
-
-def make_robot_model(config: DrakeRobotConfig) -> MultibodyPlantModel:
-    """The controller's model of ``config.file``'s plant (a file's, or
-    that of the text it holds)."""
-    plant = parse_robot(config.file, MultibodyPlant(0.0))
-    model = MultibodyPlantModel(
-        plant,
-        time_step=config.time_step,
-        initial_state=config.initial_state,
-        state_setpoint=config.state_setpoint,
-        state_lower=config.state_lower or None,
-        state_upper=config.state_upper or None,
-        effort_limits=config.effort_limits or None,
-        input_lower=config.input_lower or None,
-        input_upper=config.input_upper or None,
-        jacobians=config.jacobians,
-    )
-    config.actuator_effects.check_actuators(model.num_inputs)
-    return model

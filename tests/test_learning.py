@@ -235,6 +235,17 @@ def test_l1_projection_bounds_the_learning_control_by_the_authority(
             )
 
 
+@pytest.mark.parametrize("kind", ["paper", "l1"])
+def test_an_authority_of_zero_projects_every_column_to_zero(kind):
+    K_bar = np.arange(10.0).reshape(5, 2) - 4.0
+    K, active = make_projection(kind, 0.0, 2, 4).project(K_bar)
+    np.testing.assert_array_equal(K, np.zeros_like(K_bar))
+    np.testing.assert_array_equal(active, [True, True])
+    K, active = make_projection(kind, 0.0, 2, 4).project(np.zeros((5, 2)))
+    np.testing.assert_array_equal(K, np.zeros((5, 2)))
+    np.testing.assert_array_equal(active, [False, False])
+
+
 def test_the_l1_bound_is_reached_and_the_paper_one_is_not():
     ua_max = 3.0
     K_bar = np.zeros((5, 2))

@@ -129,8 +129,9 @@ def run_point(config: ExperimentConfig, point: SweepPoint) -> dict:
         plan = {"reference_plan": tube.reference_plan, **noise}
         deep = run_controller("deep", model, controller, config.steps, **plan)
         observer = run_controller("observer", model, controller, config.steps, **plan)
-    except (RuntimeError, ValueError) as error:
-        # A run that fails is recorded, not raised: the sweep goes on.
+    except Exception as error:
+        # A run that fails, whatever the cause, is a row with its error: the
+        # sweep goes on and its summary counts the point as not ok.
         if isinstance(error, InfeasibleReferenceError):
             report = infeasible_report(model, point.ua_max, error)
         else:
@@ -139,9 +140,11 @@ def run_point(config: ExperimentConfig, point: SweepPoint) -> dict:
         row |= {f"{c}_{k}": np.nan for c in SWEPT for k in METRICS}
         row |= {f"deep_{k}": np.nan for k in DEEP_METRICS}
         row |= {"feasible": 0} | {f"{c}_mpc_failures": config.steps for c in SWEPT}
+        row["error"] = f"{type(error).__name__}: {error}"
     else:
         report = authority_report(model, deep.log, point.ua_max, deep.projection)
         row["feasible"] = 1
+        row["error"] = ""
         for name, result in (("tube", tube), ("deep", deep), ("observer", observer)):
             row |= {f"{name}_{k}": float(result.metrics[k]) for k in METRICS}
         row |= {f"deep_{k}": float(deep.metrics[k]) for k in DEEP_METRICS}

@@ -92,6 +92,10 @@ def project_columns_l1(K_bar, radius):
     """
     K = np.array(K_bar, dtype=float)
     active = np.abs(K).sum(axis=0) > radius * _rounding(K.shape[0])
+    if radius <= 0.0:
+        # The ball of radius 0 is the origin; Duchi's threshold is undefined.
+        K[:, active] = 0.0
+        return K, active
     for i in np.flatnonzero(active):
         column = K[:, i]
         magnitudes = np.sort(np.abs(column))[::-1]

@@ -523,9 +523,11 @@ class HybridMpcController(DeepMpcController):
     the map (layer, buffer, trainer) learns h as in Deep MPC, measured
     against u_t − u^map_t so that its update law (eq. 14) and its labels see
     its own error whatever the observer cancels; the observer (gain
-    ``observer.gain``) estimates the map's miss h(x_{t−1}) − K_{t−1}ᵀφ(x_{t−1})
-    from the same input and adds −ŵ_t. The sum is clipped to the learning
-    authority, which also bounds the MPC's u^m_t by eq. (10).
+    ``observer.gain``) estimates, from the same input and the layer's
+    ``map_correction``, what the map misses after its update at t,
+    h(x_{t−1}) − K_tᵀφ_j(x_{t−1}) with γ = 1, so an error the map corrects
+    is not corrected again, and adds −ŵ_t. The sum is clipped once, to the
+    learning authority, which also bounds the MPC's u^m_t by eq. (10).
     ``learning_control`` is that u^a_t, ``map_control`` the map's part
     −K_tᵀφ_j(x_t) and ``observer_part`` the observer's part after the clip;
     ``disturbance_estimate`` is ŵ_t. A lag-one observer cancels only what
@@ -551,8 +553,12 @@ class HybridMpcController(DeepMpcController):
             self._hybrid.GetInputPort("map_control"),
         )
         builder.Connect(
-            self._observer.GetOutputPort("learning_control"),
-            self._hybrid.GetInputPort("observer_control"),
+            self._observer.GetOutputPort("disturbance_estimate"),
+            self._hybrid.GetInputPort("disturbance_estimate"),
+        )
+        builder.Connect(
+            self._layer.GetOutputPort("map_correction"),
+            self._observer.GetInputPort("map_correction"),
         )
         ua = self._hybrid.GetOutputPort("learning_control")
         builder.ExportOutput(ua, "learning_control")
@@ -581,7 +587,7 @@ class HybridMpcController(DeepMpcController):
         return self._hybrid
 
     get_output_port_learning_control = _port_accessor(
-        "output", "learning_control", "u^a_t = clip(u^map_t + u^obs_t, ±u^a_max)."
+        "output", "learning_control", "u^a_t = clip(u^map_t − ŵ_t, ±u^a_max)."
     )
     get_output_port_map_control = _port_accessor(
         "output", "map_control", "The learned map's part, −K_tᵀφ_j(x_t)."

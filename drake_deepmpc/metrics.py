@@ -91,8 +91,10 @@ def learning_metrics(log, ua_max, projection):
         half of the run; ``projection_active_fraction`` = share of samples
         where eq. (15) scaled a column; ``ua_max`` = u^a_max used;
         ``state_faults`` = samples with a non-finite measured state;
-        ``learning_control_clipped`` = samples in which a feature beyond ±1
-        took u^a_t past the projection's bound (clipped there);
+        ``feature_faults`` = samples whose features φ_j(x_t) were not finite
+        (u^a_t = 0 there); ``learning_control_clipped`` = samples in which a
+        feature beyond ±1 took u^a_t past the projection's bound (clipped
+        there);
         ``training_rejections`` = training rounds rejected as non-finite or
         exploding; ``training_round_ms_max`` = the longest round's wall time;
         ``training_overruns`` = rounds longer than their window
@@ -116,6 +118,7 @@ def learning_metrics(log, ua_max, projection):
         "projection_active_fraction": float(np.mean(learning.projection_active)),
         "ua_max": shared["ua_max"],
         "state_faults": int(np.sum(learning.state_fault)),
+        "feature_faults": int(np.sum(learning.feature_fault)),
         "learning_control_clipped": int(np.sum(learning.clipped)),
         "training_rejections": int(training.rejected),
         "training_round_ms_max": float(training.round_ms_max),

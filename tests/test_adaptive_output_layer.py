@@ -67,7 +67,7 @@ def test_ports_feedthrough_and_sizes(layer):
         layer.GetInputPort("mpc_control").get_index(), ua
     )
     assert layer.GetOutputPort("output_layer").size() == 5 * 2
-    assert layer.GetOutputPort("learning_diagnostics").size() == 5
+    assert layer.GetOutputPort("learning_diagnostics").size() == 6
     assert layer.GetOutputPort("apparent_disturbance").size() == 2
 
 
@@ -227,3 +227,43 @@ def test_a_continuous_hand_over_keeps_the_learning_control(robot, network, joint
     # The switch (the paper) keeps K and lets u^a_t jump.
     _, _, _, switched = _handover(robot, network, LearningConfig(), offer)
     assert not np.allclose(switched["learning_control"], old["learning_control"])
+
+
+def test_features_that_are_not_finite_give_no_learning_control(layer, robot, network):
+    memory, x = _previous_sample(robot, network, np.random.default_rng(4))
+    context = _context(layer, x, memory=memory)
+    broken = np.full_like(memory.params, np.nan)
+    layer.GetInputPort("hidden_parameters").FixValue(
+        context, HiddenParameters(1, broken)
+    )
+    out = _outputs(layer, context)
+    np.testing.assert_array_equal(out["learning_control"], 0.0)
+    diagnostics = LearningDiagnostics(out["learning_diagnostics"])
+    assert diagnostics.feature_fault == 1 and diagnostics.state_fault == 0
+    np.testing.assert_array_equal(
+        layer.GetOutputPort("map_correction").Eval(context), 0
+    )
+    context.SetDiscreteState(layer.EvalUniquePeriodicDiscreteUpdate(context))
+    assert layer.memory(context).previous is None  # no update with a NaN φ
+
+
+@pytest.mark.parametrize("switch", [False, True])
+def test_the_map_correction_is_how_far_the_update_moved_the_map_at_x_prev(
+    layer, robot, network, switch
+):
+    """δ_t = K_tᵀφ_j(x_{t−1}) − K_{t−1}ᵀφ_{j'}(x_{t−1}), with the features
+    of t (φ_j, new ones after a switch) and of t−1 (φ_{j'})."""
+    memory, x = _previous_sample(robot, network, np.random.default_rng(5))
+    context = _context(layer, x, memory=memory)
+    params = memory.params
+    if switch:
+        params = network.initial_parameters(7)
+        port = layer.GetInputPort("hidden_parameters")
+        port.FixValue(context, HiddenParameters(1, params))
+    K = layer.GetOutputPort("output_layer").Eval(context).reshape(5, 2)
+    x_prev, _, phi_prev = memory.previous
+    expected = K.T @ network.features(params, x_prev) - memory.K.T @ phi_prev
+    np.testing.assert_allclose(
+        layer.GetOutputPort("map_correction").Eval(context), expected, atol=1e-14
+    )
+    assert np.max(np.abs(expected)) > 0.01

@@ -164,3 +164,22 @@ def test_noisy_runs_repeat_bit_for_bit(robot):
     fake = {name: RunResult(name, None, runs[0].metrics, None) for name in CONTROLLERS}
     header = format_table(fake).splitlines()[0].split()
     assert header == ["metric", "tube", "deep", "observer", "hybrid"]
+
+
+def test_a_map_correction_leaves_what_the_updated_map_misses(robot):
+    """ŵ_t = (1 − γ)(ŵ_{t−1} − δ_t) + γ (raw_t − δ_t): a map beside the
+    observer that moved its estimate by δ_t at t has corrected that much."""
+    w, gain = np.array([0.5, 0.25]), 0.3
+    delta = np.array([0.2, -0.1])
+    observer = DisturbanceObserver(robot, _config(gain))
+    context = observer.CreateDefaultContext()
+    observer.GetInputPort("map_correction").FixValue(context, delta)
+    x, u = np.array(robot.initial_state, float), np.array([0.3, -0.2])
+    expected = np.zeros(2)
+    for _ in range(4):
+        _advance(observer, context, x, u)
+        x = _with_constant_disturbance(robot, x, u, w)
+        observer.GetInputPort("state").FixValue(context, x)
+        expected = (1 - gain) * (expected - delta) + gain * (w - delta)
+        estimate = observer.GetOutputPort("disturbance_estimate").Eval(context)
+        np.testing.assert_allclose(estimate, expected, rtol=0, atol=1e-12)

@@ -9,6 +9,7 @@ from drake_deepmpc.closed_loop import build_closed_loop, simulate
 from drake_deepmpc.config import (
     ControllerConfig,
     LearningConfig,
+    ObserverConfig,
     TrackingMpcConfig,
     replace,
 )
@@ -21,6 +22,7 @@ from drake_deepmpc.controllers import (
 )
 from drake_deepmpc.experiments.config import ExperimentConfig
 from drake_deepmpc.experiments.paper import run_episodes
+from drake_deepmpc.systems.adaptive_output_layer import LearningDiagnostics
 from drake_deepmpc.systems.feature_trainer import TrainingDiagnostics
 from drake_deepmpc.systems.hybrid_learning_control import HybridLearningControl
 
@@ -28,26 +30,28 @@ UA_MAX = 3.0
 STEPS = 60
 
 
-def test_the_sum_is_clipped_and_the_residual_leaves_out_the_map():
+def test_the_sum_is_clipped_once_and_the_residual_leaves_out_the_map():
     system = HybridLearningControl(2, UA_MAX)
     context = system.CreateDefaultContext()
     for name, value in [
         ("map_control", [1.0, -2.5]),
-        ("observer_control", [0.5, -1.0]),
+        ("disturbance_estimate", [4.0, 1.0]),
         ("control", [4.0, -6.0]),
     ]:
         system.GetInputPort(name).FixValue(context, np.array(value))
     ua = system.GetOutputPort("learning_control").Eval(context)
-    np.testing.assert_array_equal(ua, [1.5, -3.0])  # −3.5 clipped at −u^a_max
+    # clip(map − ŵ): 1 − 4 = −3 (clipping −ŵ first would give 1 − 3 = −2),
+    # −3.5 clipped at −u^a_max.
+    np.testing.assert_array_equal(ua, [-3.0, -3.0])
     observer_part = system.GetOutputPort("observer_part").Eval(context)
-    np.testing.assert_array_equal(observer_part, [0.5, -0.5])
+    np.testing.assert_array_equal(observer_part, [-4.0, -0.5])
     residual = system.GetOutputPort("residual_control").Eval(context)
     np.testing.assert_array_equal(residual, [3.0, -3.5])
     assert feedthroughs(system) == {
         ("map_control", "learning_control"),
-        ("observer_control", "learning_control"),
+        ("disturbance_estimate", "learning_control"),
         ("map_control", "observer_part"),
-        ("observer_control", "observer_part"),
+        ("disturbance_estimate", "observer_part"),
         ("map_control", "residual_control"),
         ("control", "residual_control"),
     }
@@ -94,13 +98,56 @@ def test_the_hybrid_is_a_typed_diagram_with_its_parts(runs):
 
 def test_u_a_is_the_two_parts_inside_the_authority(runs):
     _, log = runs["hybrid"]
-    ua, learned, observed = (
-        log[name] for name in ("learning_control", "map_control", "observer_part")
+    ua, learned, estimate = (
+        log[name]
+        for name in ("learning_control", "map_control", "disturbance_estimate")
     )
-    np.testing.assert_allclose(ua, learned + observed, rtol=0, atol=1e-12)
-    assert np.max(np.abs(ua)) <= UA_MAX
-    assert np.max(np.abs(learned[1:])) > 0.1 and np.max(np.abs(observed[1:])) > 0.1
+    np.testing.assert_array_equal(ua, np.clip(learned - estimate, -UA_MAX, UA_MAX))
+    np.testing.assert_array_equal(log["observer_part"], ua - learned)
+    assert np.max(np.abs(learned[1:])) > 0.1 and np.max(np.abs(estimate[1:])) > 0.01
     assert np.max(np.abs(log["control"])) <= 10.0 + 1e-9
+
+
+def test_the_observer_estimates_what_the_updated_map_misses(robot):
+    """ŵ_t = (1 − γ)(ŵ_{t−1} − δ_t) + γ (h(x_{t−1}) − K_tᵀφ(x_{t−1})), δ_t =
+    (K_t − K_{t−1})ᵀφ(x_{t−1}): the observer of the map K_t has after its
+    update at t, recomputed here from the true h, the logged K_t and the
+    network's features."""
+    gain, steps = 0.5, 20
+    config = replace(_config(adaptation_rate=0.9), observer=ObserverConfig(gain=gain))
+    controller = build_hybrid_mpc_controller(robot, config)
+    log = simulate(build_closed_loop(robot, controller), steps)
+    network = controller.layer().network
+    params = network.initial_parameters(config.learning.seed)
+    assert not LearningDiagnostics(log["learning_diagnostics"].T).feature_version.any()
+    m = robot.num_inputs
+    K = log["output_layer"].reshape(steps, -1, m)
+    expected = np.zeros(m)
+    for t in range(1, steps):
+        phi = network.features(params, log.states[t - 1])
+        correction = (K[t] - K[t - 1]).T @ phi
+        miss = log["disturbance"][t - 1] - K[t].T @ phi
+        expected = (1 - gain) * (expected - correction) + gain * miss
+        np.testing.assert_allclose(
+            log["disturbance_estimate"][t], expected, rtol=0, atol=1e-9
+        )
+
+
+def test_no_error_is_corrected_twice_in_the_first_samples(runs):
+    """x_0 and x_1 are those of the observer alone (u^a_0 = 0 in both): the
+    map's update at t = 1 corrects part of h(x_0), the observer the rest, so
+    |h(x_t) + u^a_t| is that of the observer alone (a hybrid that counted
+    the map's correction again left 0.67 at t = 1 against the observer's
+    0.18)."""
+    error = {}
+    for name in ("hybrid", "observer"):
+        log = runs[name][1]
+        residual = log["disturbance"] + log["learning_control"]
+        error[name] = np.max(np.abs(residual), axis=1)
+    np.testing.assert_array_equal(
+        runs["hybrid"][1].states[:2], runs["observer"][1].states[:2]
+    )
+    assert np.all(error["hybrid"][1:3] <= error["observer"][1:3] + 0.01)
 
 
 def test_the_map_keeps_learning_the_disturbance(runs, robot):
@@ -118,10 +165,17 @@ def test_the_map_keeps_learning_the_disturbance(runs, robot):
     assert np.linalg.norm(K[-1]) > 0.1
 
 
-def test_the_hybrid_tracks_better_than_either_part_alone(runs):
-    hybrid, deep, observer = (_rms(runs[name][1]) for name in ("hybrid", "deep",
-                                                               "observer"))  # fmt: skip
-    assert hybrid < observer and hybrid < deep
+def test_the_hybrid_tracks_better_than_either_part_alone_once_the_map_learned():
+    """Episode 1 from fresh features: the observer on the map's miss is the
+    observer (no worse); episode 2, the map carried over, beats both."""
+    config = ExperimentConfig(steps=STEPS, controller=_config())
+    runs = run_episodes(config, 2, controllers=["hybrid", "deep", "observer"])
+    first, second = (
+        {name: run[name].metrics["tracking_rms"] for name in run} for run in runs
+    )
+    assert first["hybrid"] <= 1.01 * first["observer"]
+    assert second["hybrid"] < 0.9 * second["observer"]
+    assert second["hybrid"] < second["deep"]
 
 
 def test_run_episodes_hands_the_hybrids_map_to_the_next_episode():

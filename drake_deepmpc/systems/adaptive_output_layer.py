@@ -18,8 +18,9 @@ from drake_deepmpc.systems.state_input import eval_state
 
 #: The ``learning_diagnostics`` output port: ``projection_active`` (eq. 15
 #: scaled a column of K̄_t), ``compute_time_ms``, ``feature_version`` (j of
-#: the features φ_j in use), ``state_fault`` (x_t was not finite) and
-#: ``clipped`` (a feature beyond ±1 took u^a_t past the projection's bound).
+#: the features φ_j in use), ``state_fault`` (x_t was not finite),
+#: ``clipped`` (a feature beyond ±1 took u^a_t past the projection's bound)
+#: and ``feature_fault`` (φ_j(x_t) was not finite).
 LearningDiagnostics = namedview(
     "LearningDiagnostics",
     [
@@ -28,6 +29,7 @@ LearningDiagnostics = namedview(
         "feature_version",
         "state_fault",
         "clipped",
+        "feature_fault",
     ],
 )
 
@@ -61,6 +63,11 @@ class LearningStep:
     compute_time: float  # [s]
     state_fault: bool = False  # x_t was not finite: u^a_t = 0, K kept
     clipped: bool = False  # −K_tᵀφ_j(x_t) exceeded the projection's bound
+    feature_fault: bool = False  # φ_j(x_t) was not finite: u^a_t = 0
+    # δ_t = K_tᵀφ_j(x_{t−1}) − K_{t−1}ᵀφ_{j'}(x_{t−1}) (j' the features of
+    # t−1): how far this sample's update moved the map's value at x_{t−1};
+    # None without a previous sample.
+    map_correction: np.ndarray | None = None
     # (x_{t−1}, ĥ(x_{t−1}) = ũ_{t−1} − u^a_{t−1}): the disturbance the last
     # sample met, where the update law could compute it; None otherwise.
     disturbance_sample: tuple | None = None
@@ -79,7 +86,12 @@ class LearningStep:
         view.feature_version = float(self.feature_version)
         view.state_fault = float(self.state_fault)
         view.clipped = float(self.clipped)
+        view.feature_fault = float(self.feature_fault)
         return view[:]
+
+    def map_correction_vector(self, m):
+        """δ_t, zeros where there is none."""
+        return np.zeros(m) if self.map_correction is None else self.map_correction
 
 
 @dataclass
@@ -109,6 +121,7 @@ class AdaptiveOutputLayer(SampledSystem):
         - apparent_disturbance
         - previous_state
         - disturbance_estimate
+        - map_correction
 
     Each sample t: ũ_{t−1} = g(x_{t−1})^† (x_t − f̄(x_{t−1}, u^m_{t−1})), the
     update law eq. (14) with rate θ, the projection of each column of K̄_t
@@ -134,13 +147,19 @@ class AdaptiveOutputLayer(SampledSystem):
     ``output_layer`` is K_t flattened row by row (row k: the weights of
     feature φ_k); ``learning_diagnostics`` is a :data:`LearningDiagnostics`
     [projection_active, compute_time_ms, feature_version, state_fault,
-    clipped];
+    clipped, feature_fault];
     ``apparent_disturbance`` is ũ_{t−1}; ``previous_state`` and
     ``disturbance_estimate`` are x_{t−1} and ĥ(x_{t−1}) = ũ_{t−1} − u^a_{t−1}
     (on eq. (1), h(x_{t−1}) itself), the labelled pair the replay buffer
     records with ``learning.labels: disturbance`` (NaN when there is no
-    previous sample). A non-finite x_t gives u^a_t = 0, keeps K and sets
-    state_fault.
+    previous sample). ``map_correction`` is δ_t = K_tᵀφ_j(x_{t−1}) −
+    K_{t−1}ᵀφ_{j'}(x_{t−1}), by how much this sample's update (and a switch
+    of features, j' → j) moved the map's estimate of h at x_{t−1} (zeros
+    without a previous sample): what the hybrid's observer must no longer
+    count (docs/observer.md). A non-finite x_t gives u^a_t = 0, keeps K and
+    sets state_fault; a non-finite φ_j(x_t) at a finite x_t gives u^a_t = 0,
+    keeps K_t and sets feature_fault; either way the next sample starts
+    afresh (no update law).
 
     Args:
         model: The :class:`ControlAffineModel` (f̄, g^†).
@@ -198,6 +217,9 @@ class AdaptiveOutputLayer(SampledSystem):
         )
         self.declare_step_output(
             "disturbance_estimate", m, lambda s: s.disturbance_sample_vectors(n, m)[1]
+        )
+        self.declare_step_output(
+            "map_correction", m, lambda s: s.map_correction_vector(m)
         )
 
     def step(
@@ -260,7 +282,31 @@ class AdaptiveOutputLayer(SampledSystem):
                 K = self.projection.project(update_output_layer(K, phi_new, jump, 1.0))[
                     0
                 ]
+        correction = None
+        if memory.previous is not None:
+            phi_at_prev = phi_prev
+            if version != memory.feature_version:  # φ_j switched at t
+                phi_at_prev = self.network.features(params, x_prev)
+            correction = K.T @ phi_at_prev - memory.K.T @ phi_prev
+            if not all_finite(correction):  # new features failing at x_{t−1}
+                correction = None
         phi = self.network.features(params, x)
+        if not all_finite(phi):
+            # The network failed at a finite x_t: no learning control, and
+            # the next sample does not update K with this φ.
+            return LearningStep(
+                np.zeros(self.model.num_inputs),
+                K,
+                params,
+                version,
+                phi,
+                active,
+                utilde,
+                time.perf_counter() - start,
+                disturbance_sample=sample,
+                feature_fault=True,
+                map_correction=correction,
+            )
         ua = -K.T @ phi
         bound = self.projection.learning_control_bound
         clipped = bool(np.any(np.abs(ua) > bound))
@@ -275,6 +321,7 @@ class AdaptiveOutputLayer(SampledSystem):
             time.perf_counter() - start,
             disturbance_sample=sample,
             clipped=clipped,
+            map_correction=correction,
         )
 
     def calc_step(self, context, memory):
@@ -288,7 +335,7 @@ class AdaptiveOutputLayer(SampledSystem):
     def calc_next_memory(self, context, step):
         um = self._mpc_port.Eval(context)
         # After a corrupt sample the next one starts afresh (no update law).
-        fresh = step.state_fault or not all_finite(um)
+        fresh = step.state_fault or step.feature_fault or not all_finite(um)
         previous = None if fresh else (self._state_port.Eval(context), um, step.phi)
         return LearningMemory(step.K, step.params, step.feature_version, previous)
 

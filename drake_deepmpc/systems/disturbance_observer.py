@@ -52,6 +52,7 @@ class DisturbanceObserver(SampledSystem):
         input_ports:
         - state
         - control
+        - map_correction (optional)
         output_ports:
         - learning_control
         - disturbance_estimate
@@ -66,6 +67,14 @@ class DisturbanceObserver(SampledSystem):
     and the Ū of Deep MPC. Without a previous sample (t = 0, or the sample
     after a fault) ŵ_t = ŵ_{t−1}, so u^a_0 = 0. A non-finite x_t gives
     u^a_t = 0, keeps ŵ and sets state_fault; the next sample starts afresh.
+
+    Beside a learned map (the hybrid), ``control`` is u_t − u^map_t, so
+    raw_t is what the map of t−1 missed at x_{t−1}, and ``map_correction``
+    is δ_t, by how much the map's update at t moved its estimate of h at
+    x_{t−1}. The observer then estimates what the updated map misses:
+    ŵ_t = (1 − γ)(ŵ_{t−1} − δ_t) + γ (raw_t − δ_t), so the part of the error
+    the map corrected at t is not corrected again (docs/observer.md derives
+    it). Unconnected, δ_t = 0.
 
     ``learning_control`` is direct feedthrough of ``state`` (no extra sample
     of delay); ``control`` (u_t, the total input applied) is only stored for
@@ -91,7 +100,10 @@ class DisturbanceObserver(SampledSystem):
         )
         self._state_port = self.DeclareVectorInputPort("state", n)
         self._control_port = self.DeclareVectorInputPort("control", m)
-        self.declare_step("disturbance observer step", [self._state_port])
+        self._correction_port = self.DeclareVectorInputPort("map_correction", m)
+        self.declare_step(
+            "disturbance observer step", [self._state_port, self._correction_port]
+        )
         self.declare_step_output("learning_control", m, lambda s: s.learning_control)
         self.declare_step_output("disturbance_estimate", m, lambda s: s.estimate)
         self.declare_step_output(
@@ -100,7 +112,9 @@ class DisturbanceObserver(SampledSystem):
             ObserverStep.diagnostics,
         )
 
-    def step(self, memory: ObserverMemory, x, model=None) -> ObserverStep:
+    def step(
+        self, memory: ObserverMemory, x, model=None, map_correction=None
+    ) -> ObserverStep:
         """The observer for one sample, as a pure function.
 
         Args:
@@ -108,6 +122,7 @@ class DisturbanceObserver(SampledSystem):
             x: x_t.
             model: The model to evaluate (None: :attr:`model`; a Context's
                 samples evaluate that Context's own copy).
+            map_correction: δ_t, or None (no learned map beside it).
         """
         model = self.model if model is None else model
         m = model.num_inputs
@@ -117,7 +132,11 @@ class DisturbanceObserver(SampledSystem):
         if memory.previous is not None:
             x_prev, u_prev = memory.previous
             raw = model.g_pinv(x_prev) @ (x - model.f(x_prev)) - u_prev
-            estimate = (1 - self.gain) * memory.estimate + self.gain * raw
+            previous_estimate = memory.estimate
+            if map_correction is not None:
+                raw = raw - map_correction
+                previous_estimate = previous_estimate - map_correction
+            estimate = (1 - self.gain) * previous_estimate + self.gain * raw
         ua = np.clip(-estimate, -self.bound, self.bound)
         return ObserverStep(ua, estimate, raw)
 
@@ -130,7 +149,10 @@ class DisturbanceObserver(SampledSystem):
 
     def calc_step(self, context, memory):
         x = eval_state(self, self._state_port, context)
-        return self.step(memory, x, self._model(context))
+        correction = None
+        if self._correction_port.HasValue(context):
+            correction = self._correction_port.Eval(context)
+        return self.step(memory, x, self._model(context), correction)
 
     def calc_next_memory(self, context, step):
         x, u = self._state_port.Eval(context), self._control_port.Eval(context)

@@ -77,6 +77,15 @@ def build_closed_loop(model, controller, plant=None, sensor=None):
         builder.Connect(
             plant.GetOutputPort("disturbance"), controller.GetInputPort("disturbance")
         )
+        if plant.HasInputPort("bypass_control"):
+            # It cancels h(x_k) at the sample k its input acts: its u^a
+            # passes no actuator delay or lag (u^m does).
+            builder.Connect(
+                _in_actuator_units(
+                    builder, model, controller.GetOutputPort("learning_control")
+                ),
+                plant.GetInputPort("bypass_control"),
+            )
     builder.Connect(controller.GetOutputPort("control"), plant.GetInputPort("control"))
     Ts = model.time_step
     loggers = {
@@ -98,6 +107,16 @@ def build_closed_loop(model, controller, plant=None, sensor=None):
     diagram = builder.Build()
     diagram.set_name("closed_loop")
     return ClosedLoop(diagram, plant, controller, loggers, Ts)
+
+
+def _in_actuator_units(builder, model, port):
+    """τ = S ``port`` (the port itself when S = 1)."""
+    scale = np.asarray(model.actuation_scale, dtype=float)
+    if np.all(scale == 1.0):
+        return port
+    gain = builder.AddNamedSystem("oracle_actuation_scale", Gain(scale))
+    builder.Connect(port, gain.get_input_port())
+    return gain.get_output_port()
 
 
 def _logged_control(builder, model, controller):

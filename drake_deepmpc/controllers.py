@@ -604,7 +604,7 @@ class HybridMpcController(DeepMpcController):
 
 
 class OracleMpcController(_GovernedMpc):
-    """The lower bound a learned u^a is measured against: u^a_t =
+    """The reference a learned u^a is measured against: u^a_t =
     clip(−h(x_t), ±u^a_max) from the true disturbance, which no robot
     measures (a study's reference row, not a controller to deploy).
 
@@ -631,6 +631,18 @@ class OracleMpcController(_GovernedMpc):
     units (:func:`~drake_deepmpc.closed_loop.build_closed_loop` connects it),
     negated and clipped to the learning authority, so eq. (10) bounds u^m_t
     as in Deep MPC.
+
+    What it bounds: behind an actuator with a delay or a lag
+    (:class:`~drake_deepmpc.world.actuator_dynamics.ActuatedPlant`)
+    ``build_closed_loop`` also feeds u^a_t to the actuator's
+    ``bypass_control``, so u^a_t reaches the plant at the sample it is
+    computed for and cancels h(x_t) when it acts, while u^m_t passes the
+    delay and the lag. Its error is then that of the MPC on the plant with
+    h removed (within u^a_max): what h-cancellation, however exact, cannot
+    remove, the error the unmodelled actuator causes. It is no lower bound
+    on a u^a that also compensates the actuator's effect on u^m (a learned
+    map can learn part of it), and ``control`` (u^a_t + u^m_t, as logged)
+    is the command, not the input the plant feels.
 
     Args:
         model, config, name, reference_plan, continuous_plant: As for
@@ -724,7 +736,8 @@ def build_oracle_mpc_controller(
     model, config, name=None, reference_plan=None, *, continuous_plant=False
 ) -> OracleMpcController:
     """An :class:`OracleMpcController` (ports ``state`` and ``disturbance``
-    → ``control``), the lower bound of a study; not in :data:`CONTROLLERS`."""
+    → ``control``), a study's reference row (h cancelled when the input
+    acts); not in :data:`CONTROLLERS`."""
     return OracleMpcController(
         model, config, name, reference_plan, continuous_plant=continuous_plant
     )

@@ -151,3 +151,49 @@ def test_a_delayed_tube_mpc_loop_runs_on_the_delayed_plant():
 def test_bad_actuator_options_name_the_field(changes, field):
     with pytest.raises(ValueError, match=f"model.{field}=.* allowed"):
         SkidSteerConfig(**changes).validate()
+
+
+def test_a_bypassed_part_of_the_command_is_applied_at_once():
+    """v_k = A(u − c)_k + c_k: the delay and the lag act on u − c only."""
+    u, c = _commands(8), 0.1 * _commands(8)[::-1]
+    system = ActuatorDynamics(TS, 2, delay=1, lag=0.2)
+    context = system.CreateDefaultContext()
+    simulator = Simulator(system, context)
+    applied = []
+    for k in range(len(u)):
+        system.GetInputPort("control").FixValue(context, u[k])
+        system.GetInputPort("bypass_control").FixValue(context, c[k])
+        applied.append(system.GetOutputPort("applied_control").Eval(context).copy())
+        simulator.AdvanceTo((k + 0.5) * TS)
+    delayed = np.vstack([np.zeros((1, 2)), (u - c)[:-1]])
+    np.testing.assert_allclose(applied, _lagged(delayed, 0.2) + c, rtol=1e-14)
+
+
+def test_the_oracle_cancels_h_when_its_input_acts():
+    """Behind a delay and a lag the oracle's u^a = −h(x_k) bypasses the
+    actuator: what reaches the plant beyond the lagged, delayed u^m is
+    h(x_k) + u^a_k = 0, so the oracle is the error of a perfect cancellation
+    of h, the actuator acting on u^m alone."""
+    from drake_deepmpc.closed_loop import build_closed_loop, simulate
+    from drake_deepmpc.config import ControllerConfig, TrackingMpcConfig
+    from drake_deepmpc.controllers import build_oracle_mpc_controller
+
+    model_config = SkidSteerConfig(input_delay=1, input_lag=0.1)
+    robot = make_skid_steer(model_config)
+    config = replace(
+        ControllerConfig(),
+        learning_authority=3.5,
+        mpc=TrackingMpcConfig(solver="daqp"),
+    )
+    controller = build_oracle_mpc_controller(robot, config)
+    loop = build_closed_loop(robot, controller, plant=make_plant(model_config, robot))
+    log = simulate(loop, 30)
+    h = log["disturbance"]
+    assert np.max(np.abs(h)) < 3.5 and np.max(np.abs(h)) > 1.0  # never clipped
+    mpc_applied = _applied(ActuatorDynamics(TS, 2, 1, 0.1), log["mpc_control"])
+    x = log.states
+    felt = [
+        robot.g_pinv(x[k]) @ (x[k + 1] - robot.f(x[k])) - mpc_applied[k]
+        for k in range(30)
+    ]  # h(x_k) + the applied u^a
+    np.testing.assert_allclose(felt, 0.0, rtol=0, atol=1e-9)

@@ -22,6 +22,7 @@ class ActuatorDynamics(LeafSystem):
         name: ActuatorDynamics
         input_ports:
         - control
+        - bypass_control (optional)
         output_ports:
         - applied_control
 
@@ -29,6 +30,13 @@ class ActuatorDynamics(LeafSystem):
     from the command at t_k, so ``applied_control`` at t_k is v_k, what a
     plant sampled at t_k reads. It has direct feedthrough from ``control``
     only when d = 0 (then v_k depends on u_k).
+
+    ``bypass_control`` c_k, when connected, is a part of u_k that the
+    actuator applies at once: the delay and the lag act on u_k − c_k, and
+    v_k is their output plus c_k (direct feedthrough). It is how a study's
+    oracle cancels h(x_k) at the sample its input acts
+    (:func:`~drake_deepmpc.closed_loop.build_closed_loop` connects it); no
+    actuator of a robot has it.
 
     Args:
         time_step: Ts [s], the plant's sample.
@@ -46,37 +54,51 @@ class ActuatorDynamics(LeafSystem):
         self.delay, self.size = delay, size
         # 0·v_{k−1} + 1·w_k is w_k exactly: τ = 0 needs no branch of its own.
         self._a = math.exp(-time_step / lag) if lag > 0 else 0.0
-        control = self.DeclareVectorInputPort("control", size)
+        self._control = self.DeclareVectorInputPort("control", size)
+        self._bypass = self.DeclareVectorInputPort("bypass_control", size)
         self.DeclareDiscreteState(BasicVector(np.zeros((delay + 1) * size)))
         self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
-        tickets = {self.xd_ticket()}
+        tickets = {self.xd_ticket(), self._bypass.ticket()}
         # With d >= 1, v_k is of past commands only: declaring no feedthrough
         # lets a controller that reads the plant's x_k sit in the same loop.
         if delay == 0:
-            tickets.add(control.ticket())
+            tickets.add(self._control.ticket())
         self.DeclareVectorOutputPort(
             "applied_control", size, self._calc, prerequisites_of_calc=tickets
         )
 
-    def _applied(self, context):
-        """The memory [u_{k−d}, …, u_{k−1}, v_{k−1}] and v_k at t_k, before
-        sample k's update."""
+    def _bypassed(self, context):
+        """c_k, or None when ``bypass_control`` is not connected."""
+        if not self._bypass.HasValue(context):
+            return None
+        return self._bypass.Eval(context)
+
+    def _filtered_command(self, context):
+        """u_k − c_k, the part of the command the actuator delays and lags."""
+        u, c = self._control.Eval(context), self._bypassed(context)
+        return u if c is None else u - c
+
+    def _filtered(self, context):
+        """The memory [u_{k−d}, …, u_{k−1}, v_{k−1}] (of the filtered part)
+        and that part's v_k at t_k, before sample k's update."""
         memory = context.get_discrete_state_vector().CopyToVector()
         if self.delay:
             w = memory[: self.size]
         else:
-            w = self.get_input_port(0).Eval(context)
+            w = self._filtered_command(context)
         return memory, self._a * memory[-self.size :] + (1.0 - self._a) * w
 
     def _calc(self, context, output):
-        output.SetFromVector(self._applied(context)[1])
+        v = self._filtered(context)[1]
+        c = self._bypassed(context)
+        output.SetFromVector(v if c is None else v + c)
 
     def _update(self, context, discrete_state):
-        memory, v = self._applied(context)
+        memory, v = self._filtered(context)
         commands = memory[: -self.size]
         if self.delay:
             # u_{k−d} has been applied: u_k joins the end of the queue.
-            u = self.get_input_port(0).Eval(context)
+            u = self._filtered_command(context)
             commands = np.concatenate([commands[self.size :], u])
         discrete_state.set_value(np.concatenate([commands, v]))
 
@@ -90,12 +112,15 @@ class ActuatedPlant(Diagram):
         name: ActuatedPlant
         input_ports:
         - control
+        - bypass_control (optional)
         output_ports:
         - state
         - disturbance
 
     ``control`` is the command, in the units of the plant's own
-    ``control``; ``state`` and ``disturbance`` are the plant's.
+    ``control``, and ``bypass_control`` the actuator's (the part of it
+    applied at once, for a study's oracle); ``state`` and ``disturbance``
+    are the plant's.
 
     Args:
         plant: A discrete plant with ports ``control``, ``state`` and
@@ -111,6 +136,7 @@ class ActuatedPlant(Diagram):
         actuator = builder.AddNamedSystem("actuator_dynamics", actuator)
         plant = builder.AddNamedSystem("driven_plant", plant)
         builder.ExportInput(actuator.GetInputPort("control"), "control")
+        builder.ExportInput(actuator.GetInputPort("bypass_control"), "bypass_control")
         builder.Connect(
             actuator.GetOutputPort("applied_control"), plant.GetInputPort("control")
         )

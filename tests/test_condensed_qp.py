@@ -3,6 +3,7 @@ solve of the whole program."""
 
 import numpy as np
 import pytest
+from kkt import assert_kkt, input_box, linearized_rollout, push_onto_bounds
 from pydrake.solvers import SolutionResult
 from pydrake.systems.analysis import Simulator
 
@@ -18,18 +19,32 @@ from drake_deepmpc.systems.tracking_mpc import (
 )
 
 
-def _mpc(robot, solver="daqp", iterations=1):
-    backend = Qp(solver, iterations=iterations)
+def _mpc(robot, solver="daqp", iterations=1, options=None):
+    backend = Qp(solver, iterations=iterations, options=options or {})
     config = replace(ControllerConfig(), mpc=TrackingMpcConfig(solver=backend))
     return TrackingMPC(robot, config)
 
 
 def _sample(robot, mpc, paper_plan, seed, adversarial):
+    """x_t, u^a_t and the references of a sample whose QP has active input
+    bounds: three inputs of the reference pushed 40 beyond U, so that their
+    bounds bind and move the free inputs (a solver that ignored the bounds
+    and clipped its answer would be off)."""
     rng = np.random.default_rng(seed)
     xr, ur = reference_preview(paper_plan, int(rng.integers(0, 60)), mpc.horizon)
     x = xr[0] + rng.normal(scale=[0.05, 0.05, 0.1, 0.1, 0.3])
     ua = 0.6 * rng.choice([-1.0, 1.0], size=2) if adversarial else np.zeros(2)
-    return x, ua, xr, ur
+    return x, ua, xr, push_onto_bounds(ur, rng)
+
+
+def _assert_qp_kkt(mpc, program, x, ua, guess, solution):
+    """The KKT conditions of the QP linearized about ``guess``, from its
+    cost along the linearized rollout, with bounds active."""
+
+    def cost(inputs):
+        return program._cost(linearized_rollout(mpc.model, x, guess, inputs), inputs)
+
+    assert_kkt(cost, solution.inputs, *input_box(mpc, ua), step=1e-4, atol=1e-8)
 
 
 def _set_up(mpc, program, x, ua, xr, ur):
@@ -39,9 +54,12 @@ def _set_up(mpc, program, x, ua, xr, ur):
     return shifted_guess(mpc.model, x, ua, ur, None, mpc.u_bar)
 
 
-# Tolerances of the full solve: OSQP (eps 1e-8, polished) is near exact,
-# Clarabel stops at its default 1e-8 gaps; Q_f = 1e5 amplifies either.
-TOLERANCE = {"osqp": 1e-7, "clarabel": 2e-5}
+# Tolerances of the full solve: OSQP (eps 1e-8, polished) is near exact;
+# Clarabel, an interior point, stops just off each active bound, here at
+# gaps of 1e-12; Q_f = 1e5 amplifies either. (The KKT check holds the
+# condensed solution itself.)
+TOLERANCE = {"osqp": 1e-7, "clarabel": 1e-5}
+FULL_OPTIONS = {"osqp": {}, "clarabel": {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12}}
 
 
 @pytest.mark.parametrize("solver", ["clarabel", "osqp"])
@@ -52,12 +70,15 @@ def test_condensed_equals_the_full_drake_solve(
 ):
     mpc = _mpc(robot, "daqp", iterations)
     x, ua, xr, ur = _sample(robot, mpc, paper_plan, seed, adversarial=seed % 2 == 1)
-    fast, full = mpc.make_program(), _mpc(robot, solver, iterations).make_program()
+    full_mpc = _mpc(robot, solver, iterations, FULL_OPTIONS[solver])
+    fast, full = mpc.make_program(), full_mpc.make_program()
     guess = _set_up(mpc, fast, x, ua, xr, ur)
     _set_up(mpc, full, x, ua, xr, ur)
     a, b = fast.solve(*guess), full.solve(*guess)
     assert (fast.last_path, full.last_path) == ("condensed", "full")
     assert a.success and b.success
+    if iterations == 1:  # one QP about the guess
+        _assert_qp_kkt(mpc, fast, x, ua, guess, a)
     assert a.status == b.status == SolutionResult.kSolutionFound
     tol = TOLERANCE[solver]
     np.testing.assert_allclose(a.inputs, b.inputs, atol=tol)
@@ -216,6 +237,7 @@ def test_the_rollout_hint_changes_nothing_but_the_work(robot, paper_plan, seed):
     _set_up(mpc, plain, x, ua, xr, ur)
     a, b = hinted.solve(*guess, rollout=True), plain.solve(*guess)
     assert hinted.last_path == plain.last_path == "condensed"
+    _assert_qp_kkt(mpc, hinted, x, ua, guess, a)
     np.testing.assert_allclose(a.inputs, b.inputs, rtol=0, atol=1e-12)
     np.testing.assert_allclose(a.states, b.states, rtol=0, atol=1e-12)
     assert a.cost == pytest.approx(b.cost, rel=1e-12)
@@ -236,6 +258,7 @@ def test_a_guess_off_x0_and_off_the_dynamics_equals_the_full_solve(
     states = states + rng.normal(scale=0.02, size=states.shape)
     a, b = fast.solve(states, inputs), full.solve(states, inputs)
     assert (fast.last_path, full.last_path) == ("condensed", "full")
+    _assert_qp_kkt(mpc, fast, x, ua, (states, inputs), a)
     np.testing.assert_allclose(a.inputs, b.inputs, atol=TOLERANCE["osqp"])
     np.testing.assert_allclose(a.states, b.states, atol=TOLERANCE["osqp"])
     np.testing.assert_array_equal(a.states[0], x)

@@ -3,6 +3,7 @@ few QPs, and the models' second derivatives it needs."""
 
 import numpy as np
 import pytest
+from kkt import assert_kkt, input_box, nonlinear_rollout, push_onto_bounds
 
 from drake_deepmpc.config import ControllerConfig, TrackingMpcConfig, replace
 from drake_deepmpc.models import ControlAffineModel
@@ -42,12 +43,32 @@ def exact_sqp_whole(robot):
     return _mpc(robot, solver=Sqp(qp="clarabel", tolerance=1e-10))
 
 
-def _sample(paper_plan, t, seed):
+def _sample(paper_plan, t, seed, pushed=False):
+    """x_t, u^a_t and the references; ``pushed``: with input bounds that
+    bind (:func:`kkt.push_onto_bounds`)."""
     rng = np.random.default_rng(seed)
     xr, ur = reference_preview(paper_plan, t, 10)
     x = xr[0] + rng.normal(scale=[0.05, 0.05, 0.1, 0.1, 0.3])
     ua = 0.3 * rng.choice([-1.0, 1.0], size=2)
-    return x, ua, xr, ur
+    return x, ua, xr, push_onto_bounds(ur, rng) if pushed else ur
+
+
+@pytest.mark.parametrize("t, seed", [(0, 0), (5, 1), (20, 2), (40, 3), (60, 4)])
+def test_the_exact_sqp_meets_the_nlps_kkt_conditions_with_bounds_active(
+    robot, paper_plan, exact_sqp, t, seed
+):
+    """∇J of the NLP's cost along the model's own rollout is zero in the free
+    inputs and points out of the box at the active bounds."""
+    x, ua, xr, ur = _sample(paper_plan, t, seed, pushed=True)
+    program = exact_sqp.make_program()
+    step = exact_sqp.solve(x, ua, xr, ur, None, program)
+    assert step.solved and program.last_path == "condensed"
+    assert status_name(step.status) == "SolutionFound"
+
+    def cost(inputs):
+        return program._cost(nonlinear_rollout(robot, x, inputs), inputs)
+
+    assert_kkt(cost, step.inputs, *input_box(exact_sqp, ua), step=1e-5, atol=1e-6)
 
 
 @pytest.mark.parametrize("t, seed", [(0, 0), (5, 1), (20, 2), (40, 3), (60, 4)])
@@ -256,15 +277,19 @@ def test_condensed_exact_sqp_is_the_full_one(
     robot, paper_plan, exact_sqp, exact_sqp_whole, t, seed
 ):
     # The condensed QPs (the curvature in the inputs' Hessian, λ from the
-    # adjoint recursion) take the same SQP steps as Clarabel on the full QPs.
-    x, ua, xr, ur = _sample(paper_plan, t, seed)
+    # adjoint recursion) take the same SQP steps as Clarabel on the full QPs,
+    # with input bounds active.
+    x, ua, xr, ur = _sample(paper_plan, t, seed, pushed=True)
     fast, full = exact_sqp.make_program(), exact_sqp_whole.make_program()
     a = exact_sqp.solve(x, ua, xr, ur, None, fast)
     b = exact_sqp_whole.solve(x, ua, xr, ur, None, full)
     assert (fast.last_path, full.last_path) == ("condensed", "full")
     assert a.solved and b.solved and a.iterations == b.iterations
     np.testing.assert_allclose(a.inputs, b.inputs, atol=2e-5)
-    assert a.cost == pytest.approx(b.cost, rel=1e-9)
+    # Clarabel, an interior point, stops just off the active bounds, above
+    # the condensed QP's exact minimizer.
+    assert a.cost == pytest.approx(b.cost, rel=1e-8)
+    assert a.cost <= b.cost * (1 + 1e-12)
 
 
 def test_condensed_multipliers_are_drakes_duals(

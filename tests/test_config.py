@@ -158,7 +158,8 @@ governor:
 
 
 def test_the_tuned_preset_is_the_paper_with_the_studys_picks():
-    from drake_deepmpc.experiments.config import load_config
+    from drake_deepmpc.experiments.authority import estimate_learning_authority
+    from drake_deepmpc.experiments.config import load_config, make_model
 
     paper, tuned = load_config(), load_config("deep_mpc_tuned.yaml")
     picked = {
@@ -169,7 +170,12 @@ def test_the_tuned_preset_is_the_paper_with_the_studys_picks():
     }
     assert tuned.controller.learning == replace(paper.controller.learning, **picked)
     assert (tuned.model, tuned.steps) == (paper.model, paper.steps)
-    assert tuned.controller.learning_authority == 3.0701
+    # Its u^a_max is Algorithm 1's with its own solver (daqp), to 4 decimals.
+    model = make_model(tuned.model)
+    _, ua_max = estimate_learning_authority(
+        model, tuned.controller, tuned.authority_estimation
+    )
+    assert tuned.controller.learning_authority == round(ua_max, 4)
     # The paper's defaults stay the paper's.
     assert paper.controller.learning.adaptation_rate == 0.5
     assert paper.controller.learning.projection == "paper"

@@ -4,8 +4,10 @@
 # numbers in docs/observer.md). `python -m drake_deepmpc run deep_mpc_tuned.yaml
 # --episodes 10` runs it. The paper's defaults (paper.yaml) are unchanged.
 controller:
-  # Algorithm 1 on the paper's plant (what `run --ua-max auto` computes).
-  learning_authority: 3.0701
+  # Algorithm 1 on the paper's plant with this preset's solver, daqp (what
+  # `run deep_mpc_tuned.yaml --ua-max auto` computes; paper.yaml's sqp gives
+  # 3.0701).
+  learning_authority: 3.0721
   # The real-time iteration the study ran with.
   mpc: {solver: daqp}
   learning:

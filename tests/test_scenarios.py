@@ -1,8 +1,10 @@
 """Drake's own robots as scenarios: configs, the simulated robot, the CLI."""
 
+import base64
 import json
-from types import SimpleNamespace
+import re
 
+import msgpack
 import numpy as np
 import pytest
 from pydrake.common.yaml import yaml_load_typed
@@ -25,7 +27,7 @@ from drake_deepmpc.experiments.quadrotor import QuadrotorConfig
 from drake_deepmpc.experiments.robots import DrakeRobotConfig
 from drake_deepmpc.models.drake_system import SystemModel
 from drake_deepmpc.models.multibody import MultibodyPlantModel
-from drake_deepmpc.visualization import animate_quadrotor_runs, start_meshcat
+from drake_deepmpc.visualization import start_meshcat
 from drake_deepmpc.world.plants import make_plant
 
 
@@ -161,20 +163,67 @@ def test_sweep_refuses_a_robot_scenario(capsys):
     assert "Drake robot" in capsys.readouterr().err
 
 
+def _meshcat_commands(html):
+    """The Meshcat commands a static page replays: the msgpack payloads of
+    its ``fetch("data:application/octet-binary;base64,…")`` calls."""
+    payloads = re.findall(
+        r'fetch\("data:application/octet-binary;base64,([^"]+)"\)', html
+    )
+    return [
+        msgpack.unpackb(base64.b64decode(p), strict_map_key=False) for p in payloads
+    ]
+
+
 def test_cli_records_the_quadrotor(tmp_path):
+    """The page the CLI wrote draws each run's quadrotor (not the skid-steer's
+    lane) and flies it through that run's logged positions."""
     html = tmp_path / "quadrotor.html"
     args = ["run", "quadrotor.yaml", "--steps", "5", "--out", str(tmp_path)]
     assert main([*args, "--quiet", "--meshcat-html", str(html)]) == 0
-    meshcat = start_meshcat()
-    empty = len(meshcat.StaticHtml())
-    # Each run's quadrotor drawn and moved (not the skid-steer's lane).
-    model = make_model(load_config("quadrotor.yaml").model)
-    run = SimpleNamespace(
-        log=SimpleNamespace(states=np.tile(model.initial_state, (3, 1)))
-    )
-    animate_quadrotor_runs(meshcat, model, {"tube": run, "deep": run})
-    for name in ("tube", "deep"):
+    commands = _meshcat_commands(html.read_text())
+    objects = {c["path"] for c in commands if c["type"] == "set_object"}
+    assert not any("lane" in path for path in objects)
+    (animation,) = [c for c in commands if c["type"] == "set_animation"]
+    tracks = {a["path"]: a["clip"]["tracks"] for a in animation["animations"]}
+    runs = ("tube", "deep", "observer", "hybrid")
+    for name in runs:
         for part in ("arm_0", "arm_1", "rotor_0", "rotor_3"):
-            assert meshcat.HasPath(f"/drake/robots/{name}/body/{part}")
-    assert not meshcat.HasPath("/drake/lane")
-    assert len(html.read_text()) > empty
+            assert f"/drake/robots/{name}/body/{part}" in objects
+        (position,) = [
+            t for t in tracks[f"/drake/robots/{name}/body"] if t["name"] == ".position"
+        ]
+        flown = np.array([key["value"] for key in position["keys"]])
+        logged = np.load(tmp_path / f"{name}.npz")["states"]
+        np.testing.assert_array_equal(flown, logged[:, :3])
+    assert len(tracks) == len(runs)
+
+
+def test_the_acrobot_balances_its_biased_elbow_with_deep_mpc():
+    """acrobot.yaml: caught 0.05 rad off upright, Deep MPC holds both links
+    within 0.1 rad of it over the last 2 s of 4, inside X and U; tube MPC,
+    which leaves the elbow motor's friction and bias to its tube, drifts
+    away (0.52 rad at the end)."""
+    config = load_config("acrobot.yaml")
+    model = make_model(config.model)
+    controller_config = replace(
+        config.controller,
+        learning=replace(config.controller.learning, training_worker="thread"),
+    )
+    error = {}
+    for name, build in (
+        ("tube", build_tube_mpc_controller),
+        ("deep", build_deep_mpc_controller),
+    ):
+        controller = build(model, controller_config, continuous_plant=True)
+        loop = build_closed_loop(
+            model, controller, plant=make_plant(config.model, model)
+        )
+        context = loop.diagram.CreateDefaultContext()
+        set_initial_state(loop, context, model.initial_state)
+        log = simulate(loop, config.steps, context)
+        assert max(model.state_violation(x) for x in log.states) == 0.0
+        assert np.max(np.abs(log["control"])) <= model.u_max + 1e-9
+        angles = log.states[:, :2] - model.state_setpoint[:2]
+        error[name] = np.max(np.abs(angles[-100:]))
+    assert error["deep"] < 0.1
+    assert error["tube"] > 3 * error["deep"]

@@ -523,9 +523,11 @@ class HybridMpcController(DeepMpcController):
     the map (layer, buffer, trainer) learns h as in Deep MPC, measured
     against u_t − u^map_t so that its update law (eq. 14) and its labels see
     its own error whatever the observer cancels; the observer (gain
-    ``observer.gain``) estimates the map's miss h(x_{t−1}) − K_{t−1}ᵀφ(x_{t−1})
-    from the same input and adds −ŵ_t. The sum is clipped to the learning
-    authority, which also bounds the MPC's u^m_t by eq. (10).
+    ``observer.gain``) estimates, from the same input and the layer's
+    ``map_correction``, what the map misses after its update at t,
+    h(x_{t−1}) − K_tᵀφ_j(x_{t−1}) with γ = 1, so an error the map corrects
+    is not corrected again, and adds −ŵ_t. The sum is clipped once, to the
+    learning authority, which also bounds the MPC's u^m_t by eq. (10).
     ``learning_control`` is that u^a_t, ``map_control`` the map's part
     −K_tᵀφ_j(x_t) and ``observer_part`` the observer's part after the clip;
     ``disturbance_estimate`` is ŵ_t. A lag-one observer cancels only what
@@ -551,8 +553,12 @@ class HybridMpcController(DeepMpcController):
             self._hybrid.GetInputPort("map_control"),
         )
         builder.Connect(
-            self._observer.GetOutputPort("learning_control"),
-            self._hybrid.GetInputPort("observer_control"),
+            self._observer.GetOutputPort("disturbance_estimate"),
+            self._hybrid.GetInputPort("disturbance_estimate"),
+        )
+        builder.Connect(
+            self._layer.GetOutputPort("map_correction"),
+            self._observer.GetInputPort("map_correction"),
         )
         ua = self._hybrid.GetOutputPort("learning_control")
         builder.ExportOutput(ua, "learning_control")
@@ -581,7 +587,7 @@ class HybridMpcController(DeepMpcController):
         return self._hybrid
 
     get_output_port_learning_control = _port_accessor(
-        "output", "learning_control", "u^a_t = clip(u^map_t + u^obs_t, ±u^a_max)."
+        "output", "learning_control", "u^a_t = clip(u^map_t − ŵ_t, ±u^a_max)."
     )
     get_output_port_map_control = _port_accessor(
         "output", "map_control", "The learned map's part, −K_tᵀφ_j(x_t)."
@@ -598,7 +604,7 @@ class HybridMpcController(DeepMpcController):
 
 
 class OracleMpcController(_GovernedMpc):
-    """The lower bound a learned u^a is measured against: u^a_t =
+    """The reference a learned u^a is measured against: u^a_t =
     clip(−h(x_t), ±u^a_max) from the true disturbance, which no robot
     measures (a study's reference row, not a controller to deploy).
 
@@ -625,6 +631,18 @@ class OracleMpcController(_GovernedMpc):
     units (:func:`~drake_deepmpc.closed_loop.build_closed_loop` connects it),
     negated and clipped to the learning authority, so eq. (10) bounds u^m_t
     as in Deep MPC.
+
+    What it bounds: behind an actuator with a delay or a lag
+    (:class:`~drake_deepmpc.world.actuator_dynamics.ActuatedPlant`)
+    ``build_closed_loop`` also feeds u^a_t to the actuator's
+    ``bypass_control``, so u^a_t reaches the plant at the sample it is
+    computed for and cancels h(x_t) when it acts, while u^m_t passes the
+    delay and the lag. Its error is then that of the MPC on the plant with
+    h removed (within u^a_max): what h-cancellation, however exact, cannot
+    remove, the error the unmodelled actuator causes. It is no lower bound
+    on a u^a that also compensates the actuator's effect on u^m (a learned
+    map can learn part of it), and ``control`` (u^a_t + u^m_t, as logged)
+    is the command, not the input the plant feels.
 
     Args:
         model, config, name, reference_plan, continuous_plant: As for
@@ -718,7 +736,8 @@ def build_oracle_mpc_controller(
     model, config, name=None, reference_plan=None, *, continuous_plant=False
 ) -> OracleMpcController:
     """An :class:`OracleMpcController` (ports ``state`` and ``disturbance``
-    → ``control``), the lower bound of a study; not in :data:`CONTROLLERS`."""
+    → ``control``), a study's reference row (h cancelled when the input
+    acts); not in :data:`CONTROLLERS`."""
     return OracleMpcController(
         model, config, name, reference_plan, continuous_plant=continuous_plant
     )

@@ -3,8 +3,9 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
 BENCH_STAMP := $(VENV)/.installed-bench
+DOCS_STAMP := $(VENV)/.installed-docs
 
-.PHONY: demo test lint bench soak scenarios clean
+.PHONY: demo test lint docs bench soak scenarios clean
 
 # torch==2.13.0 first: the CPU wheel on this machine's disk. A bare "torch"
 # requirement in a fresh venv would download a CUDA build of several GB.
@@ -24,6 +25,16 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
+$(DOCS_STAMP): $(STAMP)
+	$(PY) -m pip install --quiet -e '.[test,docs]'
+	touch $(DOCS_STAMP)
+
+# The reference site in build/docs (open build/docs/index.html): the API by
+# autodoc, docs/ and README through MyST, the notebooks as committed (not
+# executed). -W: a warning fails the build; tests/test_docs.py builds it so too.
+docs: $(DOCS_STAMP)
+	$(PY) -m sphinx -W --keep-going -q -c docs -b html . build/docs
+
 $(BENCH_STAMP): $(STAMP)
 	$(PY) -m pip install --quiet -e '.[test,bench]'
 	touch $(BENCH_STAMP)
@@ -40,4 +51,4 @@ scenarios: $(STAMP)
 	MPLBACKEND=Agg $(PY) benchmarks/scenarios.py
 
 clean:
-	rm -rf results .pytest_cache
+	rm -rf results .pytest_cache build

@@ -7,6 +7,10 @@ Start with :func:`drake_deepmpc.controllers.build_deep_mpc_controller` and
 
 import os
 
+#: The package's version, read by pyproject.toml and shown by
+#: ``drake-deepmpc --version``.
+__version__ = "0.1.0"
+
 #: Set to "1" by the notebook tests: notebooks then shorten themselves
 #: (see :func:`short_mode`).
 TEST_MODE_VARIABLE = "DRAKE_DEEPMPC_TEST_MODE"

@@ -28,7 +28,13 @@ def network_state(controller, root_context):
     :class:`~drake_deepmpc.controllers.DeepMpcController` at ``root_context``
     (a context of the controller or of a diagram holding it), as arrays: K_t,
     the parameters of φ_j and j of the main loop, the trainer's parameters
-    and the replay buffer (what :func:`save_network` writes)."""
+    and the replay buffer (what :func:`save_network` writes).
+
+    Args:
+        controller: A :class:`~drake_deepmpc.controllers.DeepMpcController`
+            (or the hybrid).
+        root_context: A context of ``controller`` or of a diagram holding it.
+    """
     layer, trainer, buffer = _systems(controller)
     memory = layer.memory(layer.GetMyContextFromRoot(root_context))
     trained = trainer.trainer_state(trainer.GetMyContextFromRoot(root_context))
@@ -48,7 +54,14 @@ def save_network(path, controller, root_context):
     ``path`` (.npz): the feature map's signature, φ_j as a state_dict
     (``state_dict/<name>``: for a torch network,
     ``module.load_state_dict({k: torch.from_numpy(v) ...})`` takes it), K,
-    the trainer's parameters and the replay buffer."""
+    the trainer's parameters and the replay buffer; returns the path.
+
+    Args:
+        path: The file to write.
+        controller: A :class:`~drake_deepmpc.controllers.DeepMpcController`
+            (or the hybrid).
+        root_context: A context of ``controller`` or of a diagram holding it.
+    """
     state = network_state(controller, root_context)
     network = controller.layer().network
     arrays = network.state_dict(state.pop("params"))
@@ -66,6 +79,12 @@ def load_network(path, controller, root_context):
     """Sets the learning state saved by :func:`save_network` into
     ``root_context``, so that a simulation from it starts with the learned
     network and buffer.
+
+    Args:
+        path: A file written by :func:`save_network`.
+        controller: A :class:`~drake_deepmpc.controllers.DeepMpcController`
+            (or the hybrid).
+        root_context: A context of ``controller`` or of a diagram holding it.
 
     Raises:
         ValueError: if the file is missing, truncated or not a network file,
@@ -95,6 +114,13 @@ def set_network_state(controller, root_context, network, source="network"):
     """Sets a :func:`network_state` (of this run or another) into
     ``root_context``, so that a simulation from it starts with that network
     and buffer.
+
+    Args:
+        controller: A :class:`~drake_deepmpc.controllers.DeepMpcController`
+            (or the hybrid).
+        root_context: A context of ``controller`` or of a diagram holding it.
+        network: The arrays of :func:`network_state`.
+        source: What the arrays came from, named by an error.
 
     Raises:
         ValueError: naming ``source``, if an array's shape does not fit

@@ -275,6 +275,7 @@ class TrainingWaits:
         self.trainer, self.root_context = trainer, root_context
 
     def total(self):
+        """The seconds blocked so far (0 without a trainer)."""
         if self.trainer is None:
             return 0.0
         context = self.trainer.GetMyContextFromRoot(self.root_context)
@@ -296,6 +297,7 @@ class ReplanWaits:
         )
 
     def total(self):
+        """The seconds blocked so far (0 without a re-planning governor)."""
         if self.governor is None:
             return 0.0
         return self.governor.replan_wait(

@@ -6,22 +6,22 @@ paper's §6 values, the one place those numbers live. Each dataclass checks
 itself (``validate``), naming the field and the allowed range. Paper symbols
 map to fields:
 
-=================  ==============================================
-paper              field
-=================  ==============================================
-u^a_max            ``ControllerConfig.learning_authority``
-N                  ``TrackingMpcConfig.horizon``
-Q, R, Q_f          ``TrackingMpcConfig.{state,input,terminal}_weights``
-N (eq. 8)          ``ReferenceGovernorConfig.horizon``
-X_r, U_r factor    ``ReferenceGovernorConfig.tightening``
-X_r's centre       ``ReferenceGovernorConfig.tightening_center``
-θ (eq. 14)         ``LearningConfig.adaptation_rate``
-p̄, ε               ``LearningConfig.buffer_capacity``, ``novelty_threshold``
-z (selection)      ``LearningConfig.selection``
-(beyond the paper) ``LearningConfig.labels``, ``training_target``,
-                   ``handover``
-γ (observer)       ``ObserverConfig.gain``
-=================  ==============================================
+==================  ==============================================
+paper               field
+==================  ==============================================
+u^a_max             ``ControllerConfig.learning_authority``
+N                   ``TrackingMpcConfig.horizon``
+Q, R, Q_f           ``TrackingMpcConfig.{state,input,terminal}_weights``
+N (eq. 8)           ``ReferenceGovernorConfig.horizon``
+X_r, U_r factor     ``ReferenceGovernorConfig.tightening``
+X_r's centre        ``ReferenceGovernorConfig.tightening_center``
+θ (eq. 14)          ``LearningConfig.adaptation_rate``
+p̄, ε                ``LearningConfig.buffer_capacity``, ``novelty_threshold``
+z (selection)       ``LearningConfig.selection``
+(beyond the paper)  ``LearningConfig.labels``, ``training_target``,
+                    ``handover``
+γ (observer)        ``ObserverConfig.gain``
+==================  ==============================================
 
 The experiment's configuration (the skid-steer robot, T, Algorithm 1's runs)
 is in :mod:`drake_deepmpc.experiments.config`.

@@ -658,8 +658,21 @@ class OracleMpcController(_GovernedMpc):
 def build_tube_mpc_controller(
     model, config, name=None, reference_plan=None, *, continuous_plant=False
 ) -> TubeMpcController:
-    """A :class:`TubeMpcController` (ports ``state`` → ``control``; pass
-    ``continuous_plant=True`` for a plant without a sample of its own)."""
+    """A :class:`TubeMpcController` (ports ``state`` → ``control``).
+
+    Args:
+        model: A :class:`~drake_deepmpc.models.ControlAffineModel`.
+        config: A :class:`~drake_deepmpc.config.ControllerConfig`.
+        name: The diagram's name (none: Drake names it when it is added).
+        reference_plan: The governor's plan from x_0 to x^s if the caller has
+            it; solved here otherwise.
+        continuous_plant: True for a plant without a sample of its own
+            (``control`` is then held over each sample).
+
+    Raises:
+        ValueError: for an invalid config.
+        InfeasibleReferenceError: if eq. (8) has no solution from x_0.
+    """
     return TubeMpcController(
         model, config, name, reference_plan, continuous_plant=continuous_plant
     )
@@ -674,10 +687,26 @@ def build_deep_mpc_controller(
     continuous_plant=False,
     network=None,
 ):
-    """A :class:`DeepMpcController` (``network``: its feature map, a torch
-    module of your own for instance), or with ``config.learning.enabled``
-    false the :class:`TubeMpcController` (ports ``state`` → ``control``;
-    ``continuous_plant`` as for :class:`TubeMpcController`)."""
+    """A :class:`DeepMpcController`, or with ``config.learning.enabled``
+    false the :class:`TubeMpcController` (ports ``state`` → ``control``).
+
+    Args:
+        model: A :class:`~drake_deepmpc.models.ControlAffineModel`.
+        config: A :class:`~drake_deepmpc.config.ControllerConfig`.
+        name: The diagram's name (none: Drake names it when it is added).
+        reference_plan: The governor's plan from x_0 to x^s if the caller has
+            it; solved here otherwise.
+        continuous_plant: True for a plant without a sample of its own
+            (``control`` is then held over each sample).
+        network: The feature map φ, as for :class:`DeepMpcController`: a
+            ``torch.nn.Module`` of your own or a
+            :class:`~drake_deepmpc.learning.feature_map.FeatureMap`; None:
+            ``learning.network``'s, else the built-in MLP.
+
+    Raises:
+        ValueError: for an invalid config.
+        InfeasibleReferenceError: if eq. (8) has no solution from x_0.
+    """
     if not config.learning.enabled:
         return TubeMpcController(
             model, config, name, reference_plan, continuous_plant=continuous_plant
@@ -702,8 +731,25 @@ def build_hybrid_mpc_controller(
     network=None,
 ) -> HybridMpcController:
     """A :class:`HybridMpcController`: Deep MPC's learned map plus a one-step
-    observer on its miss (ports ``state`` → ``control``; the other arguments
-    as for :func:`build_deep_mpc_controller`)."""
+    observer on its miss (ports ``state`` → ``control``).
+
+    Args:
+        model: A :class:`~drake_deepmpc.models.ControlAffineModel`.
+        config: A :class:`~drake_deepmpc.config.ControllerConfig`.
+        name: The diagram's name (none: Drake names it when it is added).
+        reference_plan: The governor's plan from x_0 to x^s if the caller has
+            it; solved here otherwise.
+        continuous_plant: True for a plant without a sample of its own
+            (``control`` is then held over each sample).
+        network: The feature map φ, as for :class:`DeepMpcController`: a
+            ``torch.nn.Module`` of your own or a
+            :class:`~drake_deepmpc.learning.feature_map.FeatureMap`; None:
+            ``learning.network``'s, else the built-in MLP.
+
+    Raises:
+        ValueError: for an invalid config.
+        InfeasibleReferenceError: if eq. (8) has no solution from x_0.
+    """
     return HybridMpcController(
         model,
         config,
@@ -718,7 +764,21 @@ def build_oracle_mpc_controller(
     model, config, name=None, reference_plan=None, *, continuous_plant=False
 ) -> OracleMpcController:
     """An :class:`OracleMpcController` (ports ``state`` and ``disturbance``
-    → ``control``), the lower bound of a study; not in :data:`CONTROLLERS`."""
+    → ``control``), the lower bound of a study; not in :data:`CONTROLLERS`.
+
+    Args:
+        model: A :class:`~drake_deepmpc.models.ControlAffineModel`.
+        config: A :class:`~drake_deepmpc.config.ControllerConfig`.
+        name: The diagram's name (none: Drake names it when it is added).
+        reference_plan: The governor's plan from x_0 to x^s if the caller has
+            it; solved here otherwise.
+        continuous_plant: True for a plant without a sample of its own
+            (``control`` is then held over each sample).
+
+    Raises:
+        ValueError: for an invalid config.
+        InfeasibleReferenceError: if eq. (8) has no solution from x_0.
+    """
     return OracleMpcController(
         model, config, name, reference_plan, continuous_plant=continuous_plant
     )
@@ -727,8 +787,21 @@ def build_oracle_mpc_controller(
 def build_observer_mpc_controller(
     model, config, name=None, reference_plan=None, *, continuous_plant=False
 ) -> ObserverMpcController:
-    """An :class:`ObserverMpcController` (ports ``state`` → ``control``;
-    ``continuous_plant`` as for :class:`TubeMpcController`)."""
+    """An :class:`ObserverMpcController` (ports ``state`` → ``control``).
+
+    Args:
+        model: A :class:`~drake_deepmpc.models.ControlAffineModel`.
+        config: A :class:`~drake_deepmpc.config.ControllerConfig`.
+        name: The diagram's name (none: Drake names it when it is added).
+        reference_plan: The governor's plan from x_0 to x^s if the caller has
+            it; solved here otherwise.
+        continuous_plant: True for a plant without a sample of its own
+            (``control`` is then held over each sample).
+
+    Raises:
+        ValueError: for an invalid config.
+        InfeasibleReferenceError: if eq. (8) has no solution from x_0.
+    """
     return ObserverMpcController(
         model, config, name, reference_plan, continuous_plant=continuous_plant
     )

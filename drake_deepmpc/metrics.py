@@ -175,7 +175,7 @@ def observer_metrics(log, ua_max):
         A dict: ``utilde_rms`` (last half) and ``utilde_rms_last_50`` of
         ũ_t = u^a_t + h(x_t); ``ua_max``; ``ua_peak_ratio`` = max_t
         ||u^a_t||_inf / u^a_max; ``at_bound_fraction`` = the share of samples
-        with some |u^a_t,i| at u^a_max; ``state_faults``.
+        with some ``|u^a_t,i|`` at u^a_max; ``state_faults``.
     """
     ua = log["learning_control"]
     at_bound = np.max(np.abs(ua), axis=1) >= ua_max * (1 - 1e-9) if ua_max > 0 else 0

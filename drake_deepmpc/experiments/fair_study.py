@@ -346,6 +346,7 @@ def format_table(results):
 
 
 def format_picks(structure, results):
+    """The picks of each stage as text, one line per stage and scenario."""
     lines = [f"stage 1 (paper task, seeds {TUNING_SEEDS}): Deep MPC {dict(structure)}"]
     for label, (picks, _, _) in results.items():
         rate = {f: dict(picks[f][0])["adaptation_rate"] for f in ("deep", "hybrid")}
@@ -420,6 +421,8 @@ def frequency_scenarios():
 
 
 def main(argv=None):
+    """The study's command line (``python -m drake_deepmpc.experiments.fair_study
+    --help``); returns the exit status."""
     parser = argparse.ArgumentParser(prog=__spec__.name if __spec__ else None)
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument(

@@ -124,6 +124,9 @@ def format_table(table, shown, ua_max, seeds):
 
 
 def main(argv=None):
+    """The study's command line (``python -m
+    drake_deepmpc.experiments.feature_map_study --help``); returns the exit
+    status."""
     parser = argparse.ArgumentParser(prog=__spec__.name if __spec__ else None)
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--episodes", type=int, default=10)

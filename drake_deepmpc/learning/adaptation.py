@@ -3,11 +3,11 @@
 Two projections keep each column k_i of K bounded (``learning.projection``):
 
 - ``paper``: eq. (15) onto the Euclidean ball of eq. (16)'s radius W̄. With
-  φ_0 = 1 and |φ_k| <= 1 it guarantees |u^a_i| <= W̄ ||φ|| <= W̄ sqrt(1 + n_2)
+  φ_0 = 1 and ``|φ_k| <= 1`` it guarantees ``|u^a_i| <= W̄ ||φ|| <= W̄ sqrt(1 + n_2)``
   (1.118·u^a_max for the paper's sizes), but a column can reach only W̄ on the
   bias, u^a_max/2 for the paper's sizes.
 - ``l1``: the Euclidean projection onto the ℓ1 ball ||k_i||_1 <= u^a_max.
-  Since ||φ||_∞ = 1, |u^a_i| = |k_iᵀφ| <= ||k_i||_1 ||φ||_∞ <= u^a_max for
+  Since ||φ||_∞ = 1, ``|u^a_i| = |k_iᵀφ| <= ||k_i||_1 ||φ||_∞ <= u^a_max`` for
   every feature vector the network can output, and the bound is reached (all
   weight on the bias, or on a saturated tanh unit): the learning gets exactly
   its authority. The ball is convex, so the projection is nonexpansive toward
@@ -40,8 +40,8 @@ def projection_bound(ua_max, num_inputs, num_tanh):
     """Eq. (16): W̄_i = u^a_max / sqrt(n_u (1 + 0.25 n_2)), the same for every
     column i of K.
 
-    Since |φ_k| <= 1 and φ_0 = 1, a column inside the bound gives
-    |u^a_i| <= W̄ ||φ|| <= W̄ sqrt(1 + n_2); eq. (10) keeps u = u^a + u^m in U
+    Since ``|φ_k| <= 1`` and φ_0 = 1, a column inside the bound gives
+    ``|u^a_i| <= W̄ ||φ|| <= W̄ sqrt(1 + n_2)``; eq. (10) keeps u = u^a + u^m in U
     whatever u^a is.
     """
     return ua_max / np.sqrt(num_inputs * (1.0 + 0.25 * num_tanh))

@@ -25,7 +25,7 @@ class FeatureMap(Protocol):
     """φ_j: R^n → R^p, φ[0] = 1, of hidden-layer parameters ``params``.
 
     The output layer bounds u^a (eqs. (15)–(16), or the ℓ1 projection) on
-    the assumption |φ_k| <= 1: end the network in tanh, sin or cos. The
+    the assumption ``|φ_k| <= 1``: end the network in tanh, sin or cos. The
     layer clips u^a at the projection's bound should a feature exceed it.
     """
 

@@ -157,6 +157,7 @@ class FeatureNetwork:
         return module
 
     def signature(self) -> str:
+        """The architecture, as a checkpoint records it."""
         sizes = [rows for rows, _ in self._layers]
         return f"FeatureNetwork(n={self.num_states}, hidden_sizes={sizes})"
 
@@ -168,6 +169,8 @@ class FeatureNetwork:
         return arrays
 
     def parameters_from_state_dict(self, arrays, source) -> np.ndarray:
+        """``params`` of a :meth:`state_dict`; ValueError naming ``source``
+        if the arrays are not this network's."""
         expected = self.state_dict(np.zeros(self.num_parameters))
         shapes = {name: np.shape(value) for name, value in arrays.items()}
         if shapes != {name: value.shape for name, value in expected.items()}:

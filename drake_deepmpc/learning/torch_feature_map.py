@@ -180,6 +180,7 @@ class TorchFeatureMap:
         optimizer.step()
 
     def signature(self) -> str:
+        """The architecture, as a checkpoint records it."""
         kind = type(self._module)
         layout = ", ".join(f"{n} {list(s)}" for n, s in zip(self._names, self._shapes))
         buffers = ", ".join(
@@ -191,6 +192,8 @@ class TorchFeatureMap:
         )
 
     def state_dict(self, params) -> dict:
+        """The module's state_dict arrays at ``params`` (numpy), as a
+        checkpoint stores them."""
         pieces = np.split(np.asarray(params, dtype=float), np.cumsum(self._sizes)[:-1])
         arrays = {
             name: piece.reshape(shape)
@@ -201,6 +204,8 @@ class TorchFeatureMap:
         return arrays
 
     def parameters_from_state_dict(self, arrays, source) -> np.ndarray:
+        """``params`` of a :meth:`state_dict`; ValueError naming ``source``
+        if the arrays are not this network's."""
         expected = self.state_dict(self._initial)
         if set(arrays) != set(expected):
             raise ValueError(

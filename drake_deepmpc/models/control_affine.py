@@ -44,7 +44,7 @@ class ControlAffineModel:
             mapping u to the actuators' units, τ = S u (ones when omitted).
         input_lower: Optional m numbers: U = {input_lower <= u <= input_upper}
             per component (e.g. a thrust u >= 0), with ``input_upper``; then
-            ``u_max`` is omitted and set to max_i max(|lower_i|, |upper_i|),
+            ``u_max`` is omitted and set to ``max_i max(|lower_i|, |upper_i|)``,
             the smallest ||u||_inf bound of that box.
         input_upper: See ``input_lower``.
 
@@ -327,7 +327,7 @@ class ControlAffineModel:
         From the symbolic trace when it differentiates twice (exact);
         otherwise it differentiates :meth:`nominal_jacobians_batch` by central
         differences, all 2(n+m) perturbed knots in one batch call, with steps
-        h_j = ε^{1/3}·max(1, |z_j|): truncation and rounding errors are both
+        h_j = ε^{1/3}·``max(1, |z_j|)``: truncation and rounding errors are both
         near ε^{2/3} ≈ 4e-11 relative to f̄'s third and first derivatives
         (Drake's autodiff does not nest, so it gives no second derivatives).
         Override it with analytic Hessians where speed or accuracy matters.

@@ -137,7 +137,7 @@ class SystemModel(ControlAffineModel):
         context: A context of ``system`` whose parameters the model uses
             (None: the defaults).
         actuation_scale: S: the system's input is S u (None: ones); per-input
-            limits |τ_i| ≤ s_i·u_max become ||u||∞ ≤ u_max.
+            limits ``|τ_i| ≤ s_i·u_max`` become ||u||∞ ≤ u_max.
         input_lower, input_upper: Per-input bounds τ_lower ≤ τ ≤ τ_upper on
             the system's own input (N, N·m), instead of ``u_max``: the
             model's U is [τ_lower / s_i, τ_upper / s_i] per component.
@@ -391,7 +391,7 @@ class SystemModel(ControlAffineModel):
 
     def _linearization_by_differences(self, X, U):
         """(F, A, B) with the Jacobians by central differences in z = (x, τ),
-        steps h_j = ε^{1/3}·max(1, |z_j|) (truncation and rounding errors both
+        steps h_j = ε^{1/3}·``max(1, |z_j|)`` (truncation and rounding errors both
         near ε^{2/3}): the K knots and the 2(n+m) points of each in one batch
         call."""
         n, K = self.num_states, len(X)

@@ -32,7 +32,7 @@ class MultibodyPlantModel(SystemModel):
     continuous `MultibodyPlant` (see the module docstring for f and g).
 
     X defaults to the joint position and velocity limits, and the per-actuator
-    bounds |τ_i| ≤ τ_max,i to the effort limits; both can be overridden.
+    bounds ``|τ_i| ≤ τ_max,i`` to the effort limits; both can be overridden.
     The per-actuator bounds become the paper's ||u||∞ ≤ u_max by scaling g
     (the remark under eq. 1): u_max = max_i τ_max,i and τ = S u with s_i =
     τ_max,i / u_max. The controllers convert back at their ``control`` port
@@ -43,7 +43,7 @@ class MultibodyPlantModel(SystemModel):
     −``GetEffortUpperLimits()``), so a one-sided bound, e.g. a thrust
     τ ≥ 0, is given by ``input_lower`` and ``input_upper``: the box
     τ_lower ≤ τ ≤ τ_upper, inside the effort limits, with τ_max,i =
-    max(|τ_lower,i|, |τ_upper,i|) in S and the model's U = [τ_lower / s_i,
+    ``max(|τ_lower,i|, |τ_upper,i|)`` in S and the model's U = [τ_lower / s_i,
     τ_upper / s_i] per component.
 
     Args:

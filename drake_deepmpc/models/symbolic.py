@@ -256,7 +256,7 @@ def _scalar_function(name, expressions, variables):
 
 
 def compile_rows(name, expressions, variables):
-    """A numpy function of Z (K, len(variables)) returning (K, *shape) of the
+    """A numpy function of Z (K, len(variables)) returning ``(K, *shape)`` of the
     array ``expressions`` evaluated at each row (one knot) of Z.
 
     Raises:

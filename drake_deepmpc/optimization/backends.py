@@ -74,6 +74,8 @@ class Sqp:
     qp_options: Options = field(default_factory=dict)  # the QP solver's
 
     def validate(self, prefix):
+        """Raises ValueError naming the field (``prefix`` + its name) that is
+        outside its allowed range."""
         _validate_qp(
             self.qp,
             self.iterations,
@@ -99,6 +101,8 @@ class Qp:
     options: Options = field(default_factory=dict)
 
     def validate(self, prefix):
+        """Raises ValueError naming the field (``prefix`` + its name) that is
+        outside its allowed range."""
         _validate_qp(
             self.solver,
             self.iterations,
@@ -122,7 +126,8 @@ class Snopt:
     )
 
     def validate(self, prefix):
-        pass
+        """Nothing to check here: the options are the solver's own, which it
+        checks when it solves."""
 
 
 @dataclass
@@ -148,7 +153,8 @@ class Ipopt:
     )
 
     def validate(self, prefix):
-        pass
+        """Nothing to check here: the options are the solver's own, which it
+        checks when it solves."""
 
 
 #: What ``mpc.solver`` holds: a backend, or its shorthand (see the table).

@@ -4,7 +4,22 @@ from pydrake.systems.framework import LeafSystem
 
 
 class AlternatingTarget(LeafSystem):
-    """Outputs x^s, then x^s + ``offset``, switching every ``period`` samples."""
+    """Outputs x^s, then x^s + ``offset``, switching every ``period`` samples.
+
+    .. pydrake_system::
+
+        name: AlternatingTarget
+        output_ports:
+        - target
+
+    Connect ``target`` to a controller's ``target`` input.
+
+    Args:
+        model: The model whose set-point x^s (``state_setpoint``) and sample
+            time Ts the schedule uses.
+        offset: The change of set-point, one entry per state.
+        period: The samples between two switches.
+    """
 
     def __init__(self, model, offset, period):
         super().__init__()

@@ -6,7 +6,25 @@ from pydrake.systems.framework import LeafSystem
 
 class FaultySensor(LeafSystem):
     """Passes the state through, but NaN every ``period`` samples (none if
-    None) and at the samples in ``steps``."""
+    None) and at the samples in ``steps``.
+
+    .. pydrake_system::
+
+        name: FaultySensor
+        input_ports:
+        - state
+        output_ports:
+        - measured_state
+
+    ``measured_state`` is direct feedthrough of ``state``.
+
+    Args:
+        model: The model whose state is measured (its ``num_states`` and
+            ``time_step`` Ts).
+        period: A sample count: every ``period``-th sample (from sample 1)
+            reads NaN; None: no periodic fault.
+        steps: Further sample indices k (t = k Ts) that read NaN.
+    """
 
     def __init__(self, model, period=None, steps=()):
         super().__init__()

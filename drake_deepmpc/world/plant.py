@@ -69,8 +69,19 @@ class ControlAffinePlant(LeafSystem):
 
 class DisturbanceJumpPlant(ControlAffinePlant):
     """Eq. (1) whose disturbance jumps at sample k_j: x_{t+1} = f(x_t) +
-    g(x_t) (u_t + h(x_t) + Δ·[t ≥ k_j]). The ports are
-    :class:`ControlAffinePlant`'s; ``disturbance`` includes Δ from k_j on.
+    g(x_t) (u_t + h(x_t) + Δ·[t ≥ k_j]).
+
+    .. pydrake_system::
+
+        name: DisturbanceJumpPlant
+        input_ports:
+        - control
+        output_ports:
+        - state
+        - disturbance
+
+    The ports are :class:`ControlAffinePlant`'s; ``disturbance`` includes Δ
+    from k_j on.
 
     h(x) cannot see time, so the jump lives here, where the context's time
     is at hand.
@@ -79,6 +90,10 @@ class DisturbanceJumpPlant(ControlAffinePlant):
         model: As for :class:`ControlAffinePlant`.
         jump: Δ, one entry per input (in the model's units).
         jump_sample: k_j >= 0.
+
+    Raises:
+        ValueError: if ``jump`` is not finite with one entry per input, or
+            ``jump_sample`` is not an integer >= 0.
     """
 
     def __init__(self, model, jump, jump_sample):

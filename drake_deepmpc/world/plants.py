@@ -16,7 +16,13 @@ def make_plant(model_config, model):
     with its h), behind
     :class:`~drake_deepmpc.world.actuator_dynamics.ActuatorDynamics` in an
     :class:`~drake_deepmpc.world.actuator_dynamics.ActuatedPlant` if its
-    ``input_delay`` or ``input_lag`` is set."""
+    ``input_delay`` or ``input_lag`` is set.
+
+    Args:
+        model_config: The experiment's model section
+            (:mod:`drake_deepmpc.experiments.config`).
+        model: The control model made from it.
+    """
     if not isinstance(model_config, SkidSteerConfig):
         return model_config.make_plant(model)
     plant = make_skid_steer_plant(model_config, model)
@@ -34,7 +40,12 @@ def make_plant(model_config, model):
 def make_skid_steer_plant(config, model):
     """The skid-steer's plant without its actuator dynamics: a
     :class:`~drake_deepmpc.world.plant.DisturbanceJumpPlant` if h jumps,
-    else None (eq. 1 with the model's h)."""
+    else None (eq. 1 with the model's h).
+
+    Args:
+        config: A :class:`~drake_deepmpc.experiments.config.SkidSteerConfig`.
+        model: The skid-steer model made from it.
+    """
     if len(config.disturbance_jump):
         return DisturbanceJumpPlant(
             model, config.disturbance_jump, config.disturbance_jump_sample

@@ -6,8 +6,10 @@ import argparse
 import sys
 from pathlib import Path
 
+from drake_deepmpc import __version__
 from drake_deepmpc.config import replace
 from drake_deepmpc.experiments.config import (
+    PACKAGED,
     DrakeRobotConfig,
     SkidSteerConfig,
     dump_config,
@@ -29,6 +31,9 @@ class _Parser(argparse.ArgumentParser):
 
 def _parser():
     parser = _Parser(prog="python -m drake_deepmpc")
+    parser.add_argument(
+        "--version", action="version", version=f"drake_deepmpc {__version__}"
+    )
     commands = parser.add_subparsers(dest="command", required=True)
     run = commands.add_parser(
         "run", help="run the paper's experiment for every controller"
@@ -122,8 +127,8 @@ def _add_common(command):
     command.add_argument(
         "config",
         nargs="?",
-        help="YAML config, or a packaged one: paper.yaml (the default), "
-        "pendulum.yaml, cart_pole.yaml",
+        help=f"YAML config, or a packaged one: {PACKAGED[0]} (the default), "
+        + ", ".join(PACKAGED[1:]),
     )
     command.add_argument(
         "--solver",

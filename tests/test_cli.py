@@ -2,9 +2,12 @@ import io
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
+import pytest
 
+from drake_deepmpc import configs
 from drake_deepmpc.__main__ import main
 
 
@@ -190,3 +193,24 @@ def test_a_run_that_misses_its_deadline_warns_with_the_times_and_the_fix(
     assert "--solver daqp" not in warnings[0]  # already the real-time backend
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["tube"]["deadline_misses"] == 3
+
+
+def test_version_is_the_package_version(capsys):
+    import drake_deepmpc
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["--version"])
+    assert exit_.value.code == 0
+    printed = capsys.readouterr().out.split()
+    assert printed == ["drake_deepmpc", drake_deepmpc.__version__]
+
+
+def test_run_help_lists_every_config_the_package_ships(capsys):
+    shipped = sorted(p.name for p in Path(configs.__file__).parent.glob("*.yaml"))
+    assert len(shipped) >= 6
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    help_text = " ".join(capsys.readouterr().out.split())
+    for name in shipped:
+        assert name in help_text
+    assert "paper.yaml (the default)" in help_text

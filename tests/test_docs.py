@@ -187,7 +187,6 @@ def test_the_site_builds_without_warnings_and_a_page_renders_in_chromium(tmp_pat
     found = re.search(r'<pre id="probe">(.*?)</pre>', dom, re.S)
     assert found, dom[-2000:]
     probe = json.loads(found.group(1).replace("&quot;", '"'))
-    print(probe)
     assert probe["heading"].startswith("drake_deepmpc")
     assert probe["heading_height"] > 0
     # The controller diagram's SVG decoded and laid out.

@@ -123,8 +123,15 @@ PAPER_CONFIG = "paper.yaml"
 TUNED_CONFIG = "deep_mpc_tuned.yaml"
 #: The packaged Drake-robot scenarios (``configs/<name>``).
 SCENARIOS = ("pendulum.yaml", "cart_pole.yaml", "acrobot.yaml", "quadrotor.yaml")
-#: Every packaged config, by the name ``load_config`` and ``run`` take.
-PACKAGED = (PAPER_CONFIG, TUNED_CONFIG, *SCENARIOS)
+#: Every packaged config (``configs/*.yaml``, the paper's first), by the
+#: name ``load_config`` and ``run`` take.
+PACKAGED = tuple(
+    sorted(
+        (f.name for f in resources.files("drake_deepmpc.configs").iterdir()
+         if f.name.endswith(".yaml")),
+        key=lambda name: (name != PAPER_CONFIG, name),
+    )
+)  # fmt: skip
 
 
 def make_model(model_config):

@@ -5,7 +5,7 @@ STAMP := $(VENV)/.installed
 BENCH_STAMP := $(VENV)/.installed-bench
 DOCS_STAMP := $(VENV)/.installed-docs
 
-.PHONY: demo test lint docs bench soak scenarios clean
+.PHONY: demo test lint docs wheel-test bench soak scenarios clean
 
 # torch==2.13.0 first: the CPU wheel on this machine's disk. A bare "torch"
 # requirement in a fresh venv would download a CUDA build of several GB.
@@ -34,6 +34,11 @@ $(DOCS_STAMP): $(STAMP)
 # executed). -W: a warning fails the build; tests/test_docs.py builds it so too.
 docs: $(DOCS_STAMP)
 	$(PY) -m sphinx -W --keep-going -q -c docs -b html . build/docs
+
+# Build the wheel, install it in a fresh venv outside the checkout (torch
+# first) and run drake-deepmpc and an import there; no .venv needed.
+wheel-test:
+	bash .ci/wheel
 
 $(BENCH_STAMP): $(STAMP)
 	$(PY) -m pip install --quiet -e '.[test,bench]'

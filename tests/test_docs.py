@@ -16,7 +16,7 @@ import pytest
 from pydrake.systems.framework import Diagram, LeafSystem
 
 import drake_deepmpc
-from drake_deepmpc import checkpoint, controllers
+from drake_deepmpc import checkpoint, closed_loop, controllers, models
 from drake_deepmpc.learning import disturbance_bounds
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -96,8 +96,8 @@ def _undocumented_arguments(name, function, doc):
     args = doc.split("Args:", 1)[1] if "Args:" in doc else ""
     args = re.split(r"^\S", args, maxsplit=1, flags=re.M)[0]  # up to Returns:
     # An entry names one argument or several: "model, config: As for ...".
-    entries = re.findall(r"^ {4}(\w+(?:, \w+)*)(?: \(.*\))?:", args, re.M)
-    named = {n for entry in entries for n in entry.split(", ")}
+    entries = re.findall(r"^ {4}(\**\w+(?:, \w+)*)(?: \(.*\))?:", args, re.M)
+    named = {n.lstrip("*") for entry in entries for n in entry.split(", ")}
     return [f"{name}: argument {p!r} undocumented" for p in parameters
             if p not in named]  # fmt: skip
 
@@ -112,6 +112,11 @@ def _undocumented_arguments(name, function, doc):
         checkpoint.load_network,
         checkpoint.set_network_state,
         disturbance_bounds.estimate_disturbance_bounds,
+        closed_loop.build_closed_loop,
+        models.ControlAffineModel,
+        models.SystemModel,
+        models.MultibodyPlantModel,
+        models.SkidSteerRobot,
     ],
     ids=lambda f: f.__name__,
 )

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from pydrake.systems.analysis import InitializeParams, Simulator
-from pydrake.systems.framework import DiagramBuilder, PortDataType
+from pydrake.systems.framework import DiagramBuilder, PortDataType, System
 from pydrake.systems.primitives import Gain, LogVectorOutput
 from tqdm import tqdm
 
@@ -20,6 +20,7 @@ from drake_deepmpc.systems.reference_governor import (
 )
 from drake_deepmpc.world.actuator_dynamics import ActuatedPlant
 from drake_deepmpc.world.plant import ControlAffinePlant
+from drake_deepmpc.world.setpoint_schedule import SetpointSchedule
 
 # Previews of the whole horizon that no metric or figure reads; logging them
 # would store N+1 points per sample. (``state_reference`` is logged: its first
@@ -38,7 +39,7 @@ class ClosedLoop:
     time_step: float = 0.0
 
 
-def build_closed_loop(model, controller, plant=None, sensor=None):
+def build_closed_loop(model, controller, plant=None, sensor=None, targets=None):
     """Wires ``controller`` (ports ``state`` → ``control``) to a plant and
     logs, once per sample, x (``state``), u (``control``: u_t in the model's
     units, though the plant gets τ = S u_t), h (``disturbance``) and every
@@ -61,6 +62,21 @@ def build_closed_loop(model, controller, plant=None, sensor=None):
             :class:`~drake_deepmpc.world.noisy_sensor.NoisySensor`); its
             output is logged as ``measured_state``. ``state`` stays the true
             x_t.
+        targets: Optional set-points for the controller's ``target`` input:
+            a list of (time [s], x^s) pairs (or
+            :class:`~drake_deepmpc.world.setpoint_schedule.TargetChange`
+            entries), which a
+            :class:`~drake_deepmpc.world.setpoint_schedule.SetpointSchedule`
+            starting at ``model.state_setpoint`` plays, or any `System` with
+            an output ``target`` (e.g. an
+            :class:`~drake_deepmpc.world.alternating_target.AlternatingTarget`).
+            Its output is logged as ``target``. The governor reads a change at
+            the first sample at or after its time and switches to the new
+            plan ``governor.replan_delay`` + 1 samples later.
+
+    Raises:
+        ValueError: for a ``targets`` entry with a bad time or size (see
+            :class:`~drake_deepmpc.world.setpoint_schedule.SetpointSchedule`).
     """
     builder = DiagramBuilder()
     plant = builder.AddNamedSystem("plant", plant or ControlAffinePlant(model))
@@ -83,6 +99,12 @@ def build_closed_loop(model, controller, plant=None, sensor=None):
         "state": LogVectorOutput(plant.GetOutputPort("state"), builder, Ts),
         "disturbance": LogVectorOutput(plant.GetOutputPort("disturbance"), builder, Ts),
     }
+    if targets is not None:
+        if not isinstance(targets, System):
+            targets = SetpointSchedule(model.state_setpoint, targets)
+        source = builder.AddNamedSystem("targets", targets).GetOutputPort("target")
+        builder.Connect(source, controller.GetInputPort("target"))
+        loggers["target"] = LogVectorOutput(source, builder, Ts)
     if sensor is not None:
         loggers["measured_state"] = LogVectorOutput(measured, builder, Ts)
     for i in range(controller.num_output_ports()):

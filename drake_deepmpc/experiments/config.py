@@ -21,6 +21,7 @@ from drake_deepmpc.experiments.quadrotor import QuadrotorConfig
 from drake_deepmpc.experiments.robots import DrakeRobotConfig
 from drake_deepmpc.models.skid_steer import SkidSteerConfig, make_skid_steer
 from drake_deepmpc.validation import require, require_length
+from drake_deepmpc.world.setpoint_schedule import TargetChange, checked_changes
 
 __all__ = [
     "PACKAGED",
@@ -32,6 +33,7 @@ __all__ = [
     "ExperimentConfig",
     "QuadrotorConfig",
     "SkidSteerConfig",
+    "TargetChange",
     "dump_config",
     "load_config",
     "make_model",
@@ -88,6 +90,10 @@ class ExperimentConfig:
     # per state of x̃_t = x_t + v_t (empty: the exact state); see NoisySensor.
     measurement_noise: list[float] = field(default_factory=list)
     noise_seed: int = 0
+    # Set-point changes for every controller's ``target`` input, in time
+    # order: from each ``time`` [s] on, x^s is its ``setpoint`` (empty: the
+    # model's x^s throughout); see SetpointSchedule.
+    targets: list[TargetChange] = field(default_factory=list)
 
     def validate(self):
         """ValueError naming the field unless the experiment can run (the
@@ -115,6 +121,7 @@ class ExperimentConfig:
             noise,
             f"empty (no noise) or a list of {n} numbers >= 0",
         )
+        checked_changes(self.targets, n)
 
 
 PAPER_CONFIG = "paper.yaml"

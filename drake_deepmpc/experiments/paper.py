@@ -72,6 +72,7 @@ def run_controller(
     noise_seed=0,
     plant=None,
     start_network=None,
+    targets=None,
 ) -> RunResult:
     """Builds controller ``name`` (one of :data:`BUILDERS`), closes the loop
     on ``model``'s plant and runs ``steps`` samples with the
@@ -95,6 +96,9 @@ def run_controller(
         plant: The true plant `System` for this run (None: eq. (1) with the
             model's h); a continuous one gets a controller built with
             ``continuous_plant=True``.
+        targets: Set-point changes for the controller's ``target`` input,
+            as :func:`~drake_deepmpc.closed_loop.build_closed_loop` takes
+            them (None: the model's x^s throughout).
     """
     controller = BUILDERS[name](
         model,
@@ -106,7 +110,9 @@ def run_controller(
     sensor = None
     if measurement_noise is not None and len(measurement_noise):
         sensor = NoisySensor(model.time_step, measurement_noise, noise_seed)
-    loop = build_closed_loop(model, controller, plant=plant, sensor=sensor)
+    loop = build_closed_loop(
+        model, controller, plant=plant, sensor=sensor, targets=targets
+    )
     context = loop.diagram.CreateDefaultContext()
     set_initial_state(loop, context, model.initial_state)
     if load_from is not None:
@@ -192,6 +198,7 @@ def run_episodes(
                 measurement_noise=config.measurement_noise,
                 noise_seed=config.noise_seed,
                 plant=make_plant(config.model, model),
+                targets=config.targets or None,
                 **options,
             )
             plan = results[name].reference_plan

@@ -14,6 +14,10 @@ from pydrake.systems.framework import DiagramBuilder, PortDataType, System
 from pydrake.systems.primitives import Gain, LogVectorOutput
 from tqdm import tqdm
 
+from drake_deepmpc.systems.adaptive_output_layer import (
+    UnboundedFeaturesWarning,
+    unbounded_features_warning,
+)
 from drake_deepmpc.systems.reference_governor import (
     RefusedTargetWarning,
     refused_targets_warning,
@@ -215,7 +219,9 @@ def simulate(
     sample is ``step_ms``. A run whose reference governor refused targets
     (or overran a background re-plan's window) ends with a
     :class:`~drake_deepmpc.systems.reference_governor.RefusedTargetWarning`
-    naming how many and why.
+    naming how many and why; one whose learned features left [−1, 1] with an
+    :class:`~drake_deepmpc.systems.adaptive_output_layer.UnboundedFeaturesWarning`
+    naming the samples.
 
     Args:
         progress: A label; if given, a progress bar is drawn on stderr when it
@@ -286,6 +292,12 @@ def simulate(
         )
         if warning is not None:
             warnings.warn(warning, RefusedTargetWarning, stacklevel=2)
+    if "learning_diagnostics" in signals:
+        warning = unbounded_features_warning(
+            loop.controller.get_name(), signals["learning_diagnostics"]
+        )
+        if warning is not None:
+            warnings.warn(warning, UnboundedFeaturesWarning, stacklevel=2)
     return SimulationLog(times.copy(), states, signals, context, step_ms, wait_ms)
 
 

@@ -93,6 +93,8 @@ def learning_metrics(log, ua_max, projection):
         ``state_faults`` = samples with a non-finite measured state;
         ``learning_control_clipped`` = samples in which a feature beyond ±1
         took u^a_t past the projection's bound (clipped there);
+        ``features_beyond_one`` = samples in which a feature φ_k(x_t), k >= 1,
+        left [−1, 1] (the projections' assumption);
         ``training_rejections`` = training rounds rejected as non-finite or
         exploding; ``training_round_ms_max`` = the longest round's wall time;
         ``training_overruns`` = rounds longer than their window
@@ -117,6 +119,7 @@ def learning_metrics(log, ua_max, projection):
         "ua_max": shared["ua_max"],
         "state_faults": int(np.sum(learning.state_fault)),
         "learning_control_clipped": int(np.sum(learning.clipped)),
+        "features_beyond_one": int(np.sum(learning.feature_peak > 1.0)),
         "training_rejections": int(training.rejected),
         "training_round_ms_max": float(training.round_ms_max),
         "training_overruns": int(training.overruns),

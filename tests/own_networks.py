@@ -52,3 +52,14 @@ def float32_network(num_states):
 def one_dimensional_output(num_states):
     """Returns one row per batch, flattened: not (B, n_2)."""
     return nn.Sequential(nn.Linear(num_states, 4), nn.Tanh(), nn.Flatten(0)).double()
+
+
+def relu_times_2(num_states):
+    """A ReLU layer, then linear features (no tanh), the weights ×2:
+    features beyond ±1 that u^a's bound does not catch while K is small."""
+    torch.manual_seed(0)
+    network = nn.Sequential(nn.Linear(num_states, 8), nn.ReLU(), nn.Linear(8, 4))
+    with torch.no_grad():
+        for parameter in network.parameters():
+            parameter.mul_(2.0)
+    return network.double()

@@ -10,6 +10,7 @@ from own_networks import (
     elu_network,
     float32_network,
     one_dimensional_output,
+    relu_times_2,
     residual_softsign,
 )
 
@@ -23,6 +24,7 @@ from drake_deepmpc.learning.training import TrainingSettings, loss_and_gradient
 from drake_deepmpc.systems.adaptive_output_layer import (
     AdaptiveOutputLayer,
     LearningDiagnostics,
+    UnboundedFeaturesWarning,
 )
 
 OWN_NETWORKS = [elu_network, residual_softsign, skid_steer_fourier_features]
@@ -236,3 +238,26 @@ def test_features_beyond_one_are_clipped_at_the_projections_bound(robot):
         layer.GetOutputPort("learning_diagnostics").Eval(context)
     )
     assert diagnostics.clipped == 1.0
+    phi = network.features(network.initial_parameters(), x)
+    assert diagnostics.feature_peak == np.max(np.abs(phi[1:])) > 1
+
+
+def test_features_beyond_one_are_counted_and_warned_about_unclipped(robot):
+    """No tanh, weights ×2: u^a stays inside its bound while K is small, so
+    nothing is clipped, yet the samples are counted and the run warns."""
+    from drake_deepmpc.closed_loop import build_closed_loop, simulate
+    from drake_deepmpc.controllers import build_deep_mpc_controller
+    from drake_deepmpc.metrics import learning_metrics
+
+    config = replace(ControllerConfig(), learning_authority=0.6)
+    controller = build_deep_mpc_controller(
+        robot, config, network=relu_times_2(5), name="own"
+    )
+    loop = build_closed_loop(robot, controller)
+    with pytest.warns(UnboundedFeaturesWarning, match="features of own left") as w:
+        log = simulate(loop, 12)
+    metrics = learning_metrics(log, 0.6, controller.layer().projection)
+    assert metrics["learning_control_clipped"] == 0
+    assert metrics["features_beyond_one"] == 8  # of 12
+    assert "in 8 of 12 samples" in str(w[0].message)
+    assert "clipped u^a at its guaranteed bound in 0 of them" in str(w[0].message)

@@ -19,7 +19,9 @@ from drake_deepmpc.systems.state_input import eval_state
 #: The ``learning_diagnostics`` output port: ``projection_active`` (eq. 15
 #: scaled a column of K̄_t), ``compute_time_ms``, ``feature_version`` (j of
 #: the features φ_j in use), ``state_fault`` (x_t was not finite) and
-#: ``clipped`` (a feature beyond ±1 took u^a_t past the projection's bound).
+#: ``clipped`` (a feature beyond ±1 took u^a_t past the projection's bound)
+#: and ``feature_peak``, max_k |φ_k(x_t)| over the network's features (the
+#: projections bound u^a for features in [−1, 1]: above 1, it left them).
 LearningDiagnostics = namedview(
     "LearningDiagnostics",
     [
@@ -28,8 +30,36 @@ LearningDiagnostics = namedview(
         "feature_version",
         "state_fault",
         "clipped",
+        "feature_peak",
     ],
 )
+
+
+class UnboundedFeaturesWarning(RuntimeWarning):
+    """A run's features left [−1, 1] (see :func:`unbounded_features_warning`)."""
+
+
+def unbounded_features_warning(controller, diagnostics):
+    """The end-of-run warning of a layer whose features left [−1, 1], or None.
+
+    Args:
+        controller: The controller's name, for the text.
+        diagnostics: The run's ``learning_diagnostics`` log, (T, fields).
+    """
+    book = LearningDiagnostics(np.asarray(diagnostics, dtype=float).T)
+    beyond = int(np.sum(book.feature_peak > 1.0))
+    if not beyond:
+        return None
+    return (
+        f"the features of {controller} left [−1, 1] in {beyond} of "
+        f"{len(book.feature_peak)} samples (largest |φ_k(x)| = "
+        f"{np.max(book.feature_peak):.3g}); the projection bounds u^a by "
+        "u^a_max only for features in [−1, 1], so the layer clipped u^a at its "
+        f"guaranteed bound in {int(np.sum(book.clipped))} of them. End the "
+        "network in a bounded function (tanh, sin, cos, softsign); see "
+        "docs/own_network.md."
+    )
+
 
 # The memory groups of (x_{t−1}, u^m_{t−1}, φ_j(x_{t−1})).
 _PREVIOUS = ("previous_state", "previous_mpc_control", "previous_features")
@@ -61,6 +91,7 @@ class LearningStep:
     compute_time: float  # [s]
     state_fault: bool = False  # x_t was not finite: u^a_t = 0, K kept
     clipped: bool = False  # −K_tᵀφ_j(x_t) exceeded the projection's bound
+    feature_peak: float = 0.0  # max_k |φ_k(x_t)|, k >= 1 (0 at a fault)
     # (x_{t−1}, ĥ(x_{t−1}) = ũ_{t−1} − u^a_{t−1}): the disturbance the last
     # sample met, where the update law could compute it; None otherwise.
     disturbance_sample: tuple | None = None
@@ -79,6 +110,7 @@ class LearningStep:
         view.feature_version = float(self.feature_version)
         view.state_fault = float(self.state_fault)
         view.clipped = float(self.clipped)
+        view.feature_peak = self.feature_peak
         return view[:]
 
 
@@ -134,7 +166,7 @@ class AdaptiveOutputLayer(SampledSystem):
     ``output_layer`` is K_t flattened row by row (row k: the weights of
     feature φ_k); ``learning_diagnostics`` is a :data:`LearningDiagnostics`
     [projection_active, compute_time_ms, feature_version, state_fault,
-    clipped];
+    clipped, feature_peak];
     ``apparent_disturbance`` is ũ_{t−1}; ``previous_state`` and
     ``disturbance_estimate`` are x_{t−1} and ĥ(x_{t−1}) = ũ_{t−1} − u^a_{t−1}
     (on eq. (1), h(x_{t−1}) itself), the labelled pair the replay buffer
@@ -275,6 +307,7 @@ class AdaptiveOutputLayer(SampledSystem):
             time.perf_counter() - start,
             disturbance_sample=sample,
             clipped=clipped,
+            feature_peak=float(np.max(np.abs(phi[1:]), initial=0.0)),
         )
 
     def calc_step(self, context, memory):

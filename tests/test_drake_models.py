@@ -164,8 +164,44 @@ def test_a_quaternion_floating_base_is_refused():
     (pendulum,) = Parser(plant).AddModels(url=PENDULUM)
     plant.AddRigidBody("drone", pendulum, SpatialInertia.SolidSphereWithMass(1.0, 0.1))
     plant.Finalize()
-    with pytest.raises(ValueError, match="q̇ ≠ v"):
+    with pytest.raises(ValueError, match="floating base") as error:
         _model_from(plant)
+    # The message says how to weld it, naming the unwelded body.
+    assert "plant.WeldFrames(plant.world_frame(), plant.GetFrameByName('drone'))" in (
+        str(error.value)
+    )
+    assert 'type="fixed"' in str(error.value)
+
+
+@pytest.mark.parametrize("time_step", [-0.05, 0.0, None])
+def test_a_bad_time_step_names_the_unnamed_system(time_step):
+    system = LinearSystem(-np.eye(1), np.eye(1), np.eye(1), np.zeros((1, 1)))
+    with pytest.raises(ValueError, match=r"continuous system LinearSystem \(unnamed\)"):
+        SystemModel(
+            system,
+            time_step=time_step,
+            state_lower=[-1.0],
+            state_upper=[1.0],
+            u_max=1.0,
+            initial_state=[0.0],
+            state_setpoint=[0.0],
+        )
+    system.set_name("motor")
+    with pytest.raises(ValueError, match="continuous system LinearSystem 'motor'"):
+        SystemModel(
+            system,
+            time_step=time_step,
+            state_lower=[-1.0],
+            state_upper=[1.0],
+            u_max=1.0,
+            initial_state=[0.0],
+            state_setpoint=[0.0],
+        )
+
+
+def test_a_negative_time_step_of_a_plant_names_it():
+    with pytest.raises(ValueError, match=r"continuous system MultibodyPlant"):
+        _model(PENDULUM, time_step=-TS)
 
 
 def _model_from(plant):

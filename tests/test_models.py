@@ -244,3 +244,30 @@ def test_a_controller_runs_on_a_model_without_h():
     simulator.AdvanceTo(2.5 * model.time_step)
     u = controller.get_output_port_control().Eval(context)
     assert u.shape == (1,) and np.abs(u[0]) <= model.u_max
+
+
+class _ZeroStepModel(ControlAffineModel):
+    def __init__(self, time_step):
+        super().__init__(
+            time_step=time_step,
+            state_lower=[-1],
+            state_upper=[1],
+            u_max=1.0,
+            initial_state=[0.5],
+            state_setpoint=[0],
+        )
+
+    def f(self, x):
+        return x
+
+    def g(self, x):
+        return np.array([[1.0]])
+
+
+@pytest.mark.parametrize("time_step", [-0.05, 0.0])
+def test_a_bad_time_step_names_the_model_and_the_range(time_step):
+    with pytest.raises(
+        ValueError, match=r"time_step=.* is invalid for the model _ZeroStepModel; "
+        r"allowed: \(0, inf\)"
+    ):  # fmt: skip
+        _ZeroStepModel(time_step)

@@ -85,7 +85,10 @@ class ControlAffineModel:
         self.state_setpoint = np.asarray(state_setpoint, dtype=float)
         n = self.num_states
         if self.time_step <= 0:
-            raise ValueError(f"time_step={time_step} must be > 0")
+            raise ValueError(
+                f"time_step={time_step!r} is invalid for the model "
+                f"{type(self).__name__}; allowed: (0, inf) seconds"
+            )
         _check_u_max(u_max, input_lower, input_upper)
         _check_shape("state_upper", self.state_upper, (n,))
         _check_shape("initial_state", self.initial_state, (n,))

@@ -34,6 +34,7 @@ its own copy.
 from __future__ import annotations
 
 import copy
+import re
 
 import numpy as np
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
@@ -194,7 +195,7 @@ class SystemModel(ControlAffineModel):
             ad_system = system.ToAutoDiffXd()
         except Exception as error:
             raise ValueError(
-                f"system {system.get_name()!r} does not support AutoDiffXd "
+                f"{system_text(system)} does not support AutoDiffXd "
                 f"(ToAutoDiffXd failed: {error}); the model needs its Jacobians"
             ) from error
         ad_context = ad_system.CreateDefaultContext()
@@ -240,8 +241,8 @@ class SystemModel(ControlAffineModel):
             self._compiled = None
             if requested == "symbolic":
                 raise ValueError(
-                    f"jacobians='symbolic' is invalid for system "
-                    f"{self.system.get_name()!r}: {error}; allowed: "
+                    f"jacobians='symbolic' is invalid for the "
+                    f"{system_text(self.system)}: {error}; allowed: "
                     "'central_differences' or 'autodiff'"
                 ) from error
             return "central_differences"
@@ -422,11 +423,19 @@ class SystemModel(ControlAffineModel):
             scale = max(np.max(np.abs(F)), np.max(np.abs(f)), 1.0)
             if error > _AFFINE_TOLERANCE * scale:
                 raise ValueError(
-                    f"system {self.system.get_name()!r} is not affine in its "
+                    f"{system_text(self.system)} is not affine in its "
                     f"input: at x={x.tolist()}, u={u.tolist()}, "
                     f"|F(x, u) − f(x) − g(x) u| = {error:.3g}; eq. (1) needs "
                     "x_{t+1} = f(x) + g(x) u"
                 )
+
+
+def system_text(system):
+    """How an error names ``system``: its class and its name, e.g. "system
+    QuadrotorPlant (unnamed)" or "system MultibodyPlant 'arm'"."""
+    kind = re.sub(r"_\[.*\]$", "", type(system).__name__)
+    name = system.get_name()
+    return f"system {kind} {name!r}" if name else f"system {kind} (unnamed)"
 
 
 def _state_kind(system, time_step):
@@ -437,15 +446,15 @@ def _state_kind(system, time_step):
     if nc > 0 and groups == 0 and context.num_abstract_states() == 0:
         if time_step is None or not time_step > 0:
             raise ValueError(
-                f"time_step={time_step!r} is invalid for the continuous system "
-                f"{system.get_name()!r}; allowed: (0, inf) seconds (the Euler step)"
+                f"time_step={time_step!r} is invalid for the continuous "
+                f"{system_text(system)}; allowed: (0, inf) seconds (the Euler step)"
             )
         return True, time_step
     if nc == 0 and groups == 1 and context.num_abstract_states() == 0:
         attribute = system.GetUniquePeriodicDiscreteUpdateAttribute()
         if attribute is None:
             raise ValueError(
-                f"system {system.get_name()!r} has discrete state but no unique "
+                f"{system_text(system)} has discrete state but no unique "
                 "periodic update; the model needs x_{t+1} = F(x_t, u_t)"
             )
         period = attribute.period_sec()
@@ -456,7 +465,7 @@ def _state_kind(system, time_step):
             )
         return False, period
     raise ValueError(
-        f"system {system.get_name()!r} has {nc} continuous states, {groups} "
+        f"{system_text(system)} has {nc} continuous states, {groups} "
         f"discrete groups and {context.num_abstract_states()} abstract states; "
         "allowed: one continuous state vector or one discrete group"
     )
@@ -467,7 +476,7 @@ def _input_port_index(system, input_port):
         return int(input_port)
     if system.num_input_ports() != 1:
         raise ValueError(
-            f"system {system.get_name()!r} has {system.num_input_ports()} input "
+            f"{system_text(system)} has {system.num_input_ports()} input "
             "ports; give input_port= (the index of u)"
         )
     return 0

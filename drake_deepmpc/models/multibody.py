@@ -65,9 +65,10 @@ class MultibodyPlantModel(SystemModel):
         input_setpoint: u^s in the model's units (None: from x^s).
 
     Raises:
-        ValueError: for a plant that is not finalized, is discrete, has
-            q̇ ≠ v (e.g. a quaternion floating base), has no actuators or an
-            actuation matrix B without full column rank, for infinite limits
+        ValueError: for a plant that is not finalized, is discrete, has a
+            floating base (the message says how to weld it) or q̇ ≠ v, has no
+            actuators or an actuation matrix B without full column rank, for
+            infinite limits
             that are not overridden (by ``effort_limits`` or the box), for a
             box outside the effort limits, or for any :class:`SystemModel`
             check.
@@ -201,11 +202,22 @@ def _check_plant(plant):
         )
     if plant.num_actuators() == 0:
         raise ValueError("plant has no actuators; eq. (1) needs an input u")
+    floating = [plant.get_body(b).name() for b in plant.GetFloatingBaseBodies()]
+    if floating:
+        first = floating[0]
+        raise ValueError(
+            f"plant has a floating base: the bodies {floating} are not welded "
+            "to the world, so each gets a quaternion joint (q̇ ≠ v) and eq. (1) "
+            "has no x = [q; v]; weld the base before Finalize(): "
+            f"plant.WeldFrames(plant.world_frame(), plant.GetFrameByName({first!r}))"
+            f", or in the URDF a joint type=\"fixed\" from link \"world\" to "
+            f"{first!r} (SDF: <joint type=\"fixed\"> with <parent>world</parent>)"
+        )
     nq, nv = plant.num_positions(), plant.num_velocities()
     if nq != nv or not _qdot_is_v(plant):
         raise ValueError(
             f"plant has q̇ ≠ v ({nq} positions, {nv} velocities, e.g. a "
-            "quaternion floating base); the model's x = [q; v] needs q̇ = v"
+            "ball joint); the model's x = [q; v] needs q̇ = v"
         )
     B = plant.MakeActuationMatrix()
     if np.linalg.matrix_rank(B) < B.shape[1]:

@@ -139,7 +139,12 @@ def _add_common(command):
 
 
 def _configure(args):
-    """The config file with the command line's overrides, validated."""
+    """The config file with the command line's overrides, validated, every
+    section against the robot's model before anything runs or prints.
+
+    Returns:
+        (config, model).
+    """
     config = load_config(args.config)
     controller = config.controller
     ua_max = getattr(args, "ua_max", None)
@@ -163,7 +168,9 @@ def _configure(args):
     if args.steps is not None:
         config = replace(config, steps=args.steps)
     config.validate()
-    return config
+    model = make_model(config.model)
+    config.controller.validate(model)
+    return config, model
 
 
 def _render_diagrams(args):
@@ -200,7 +207,7 @@ def _show_config(args):
 def _sweep(args):
     from drake_deepmpc.experiments import sweep as grid
 
-    config = _configure(args)
+    config, _ = _configure(args)
     if not isinstance(config.model, SkidSteerConfig):
         raise ValueError(
             "sweep: the config's model is a Drake robot; the sweep's "
@@ -263,8 +270,7 @@ def _run(args):
         solver_warning,
     )
 
-    config = _configure(args)
-    model = make_model(config.model)
+    config, model = _configure(args)
     if args.ua_max == "auto":
         config, algorithm1 = with_algorithm1_report(config, model)
         print(

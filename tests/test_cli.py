@@ -133,7 +133,7 @@ def test_projection_option_reaches_the_config(capsys):
     from drake_deepmpc.__main__ import _configure, _parser
 
     args = _parser().parse_args(["run", "--projection", "l1", "--ua-max", "3"])
-    config = _configure(args)
+    config, _ = _configure(args)
     assert config.controller.learning.projection == "l1"
     assert config.controller.learning_authority == 3.0
     assert main(["run", "--projection", "linf"]) == 2
@@ -145,9 +145,9 @@ def test_selection_option_reaches_the_config(capsys):
     from drake_deepmpc.__main__ import _configure, _parser
 
     args = _parser().parse_args(["run", "--selection", "features"])
-    assert _configure(args).controller.learning.selection == "features"
+    assert _configure(args)[0].controller.learning.selection == "features"
     args = _parser().parse_args(["run", "--projection", "l1"])
-    assert _configure(args).controller.learning.selection == "state"
+    assert _configure(args)[0].controller.learning.selection == "state"
     assert main(["run", "--selection", "phi"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--selection" in err[0] and "features" in err[0]
@@ -190,3 +190,20 @@ def test_a_run_that_misses_its_deadline_warns_with_the_times_and_the_fix(
     assert "--solver daqp" not in warnings[0]  # already the real-time backend
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["tube"]["deadline_misses"] == 3
+
+
+def test_a_bad_yaml_is_refused_before_anything_is_printed(tmp_path, capsys):
+    """The controller section is checked against the robot before the run
+    prints its first line (u^a_max = ...)."""
+    config = tmp_path / "bad.yaml"
+    for section, field in [
+        ("{mpc: {solver: daqpp}}", "mpc.solver='daqpp' is invalid"),
+        ("{mpc: {input_weights: [1.0]}}", "mpc.input_weights"),
+        ("{governor: {tightening: 2}}", "governor.tightening"),
+    ]:
+        config.write_text(f"controller: {section}\n")
+        for command in ("run", "sweep"):
+            assert main([command, str(config), "--out", str(tmp_path)]) == 2
+            captured = capsys.readouterr()
+            assert captured.out == ""
+            assert field in captured.err

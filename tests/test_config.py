@@ -1,3 +1,5 @@
+import re
+
 import numpy as np
 import pytest
 from pydrake.common.yaml import yaml_load_typed
@@ -114,6 +116,10 @@ def test_missing_config_file_is_a_clear_error(tmp_path):
             "learning.adaptation_rate",
         ),
         (dict(learning=LearningConfig(transfer_delay=0)), "learning.transfer_delay"),
+        (
+            dict(learning=LearningConfig(transfer_delay=21)),
+            "learning.transfer_delay=21 is invalid; allowed: [1, training_period=20]",
+        ),
         (dict(learning=LearningConfig(buffer_capacity=0)), "learning.buffer_capacity"),
         (dict(learning=LearningConfig(selection="phi")), "learning.selection"),
         (
@@ -129,7 +135,7 @@ def test_missing_config_file_is_a_clear_error(tmp_path):
 )
 def test_invalid_controller_config_names_the_field(robot, change, field):
     config = replace(ControllerConfig(), **change)
-    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+    with pytest.raises(ValueError, match=re.escape(field)):
         config.validate(robot)
 
 

@@ -153,6 +153,9 @@ _CAMERA_FOV = np.radians(75.0)
 _MIN_ASPECT = 4 / 3
 #: A label's height, a fraction of the tallest robot's swept height.
 LABEL_HEIGHT = 0.3
+#: In a column, a label's widest: this fraction of its robot's swept box's
+#: larger side (width or height).
+LABEL_WIDTH = 0.8
 #: A label's longest line, in characters (a longer name wraps).
 LABEL_CHARACTERS = 16
 #: Room [m] around each robot's swept box.
@@ -186,8 +189,9 @@ def animate_robot_runs(meshcat, file, model, results):
 
 def animate_quadrotor_runs(meshcat, model, results):
     """Records every run's quadrotor (a cross of two arms with a rotor at
-    each tip, in its run's colour) flying its logged states, side by side
-    and labelled as :func:`animate_robot_runs` places robots. Drawn here
+    each tip, in its run's colour) flying its logged states, with the path
+    it flew (its colour) and the reference x^r (black), side by side and
+    labelled as :func:`animate_robot_runs` places robots. Drawn here
     rather than by Drake's `QuadrotorGeometry`, whose mesh is a download."""
     _record_side_by_side(
         meshcat,
@@ -309,8 +313,13 @@ def _replay_quadrotor(meshcat, model, name, result):
     for k, state in enumerate(states):
         pose = RigidTransform(RollPitchYaw(state[3:6]), state[:3])
         meshcat.SetTransform(body, pose, k * model.time_step)
+    # Where it flew, in its colour, and the reference x^r it tracked, black.
+    meshcat.SetLine(f"robots/{name}/trail", states[:, :3].T, 2.0, color)
+    reference = np.asarray(result.reference_states)[:, :3]
+    meshcat.SetLine(f"robots/{name}/reference", reference.T, 2.0, Rgba(0, 0, 0, 1))
     reach = _ARM + _ROTOR + _PAD
-    return states[:, :3].min(axis=0) - reach, states[:, :3].max(axis=0) + reach
+    points = np.vstack([states[:, :3], reference])
+    return points.min(axis=0) - reach, points.max(axis=0) + reach
 
 
 def _distance(lower, upper):
@@ -337,8 +346,9 @@ def frame_camera(meshcat, lower, upper):
 def add_labels(meshcat, names, boxes, axis):
     """Draws each run's name in the figures (``plotting.LABELS``, wrapped at
     :data:`LABEL_CHARACTERS`), in its colour, on a plate facing the camera
-    beside its robot's box: left of it in a column (``axis`` 2), above it in
-    a row (``axis`` 0), no wider there than its share of the row. All the
+    beside its robot's box: left of it in a column (``axis`` 2, no wider
+    than :data:`LABEL_WIDTH` of the box's larger side), above it in a row
+    (``axis`` 0), no wider there than its share of the row. All the
     names are drawn at one size, so none looks more important.
 
     Returns:
@@ -364,7 +374,11 @@ def add_labels(meshcat, names, boxes, axis):
         # ... and in a row within its robot's width and the gap, so that
         # neighbours' labels never overlap.
         room = sizes[:, 0] + ROBOT_GAP * sizes[:, 0].max()
-        scale = min(scale, np.min(room / pixels[:, 0]))
+    else:
+        # ... and in a column, beside its robot, a fraction of the robot's
+        # larger side wide: the robots, not the names, fill the view.
+        room = LABEL_WIDTH * np.max(sizes[:, [0, 2]], axis=1)
+    scale = min(scale, np.min(room / pixels[:, 0]))
     plates = []
     # Meshcat reads a mesh's file when it is set: the folder can go after.
     with tempfile.TemporaryDirectory() as folder:

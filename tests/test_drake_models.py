@@ -7,10 +7,10 @@ import pytest
 from pendulums import PendulumSystemModel
 from pydrake.autodiffutils import AutoDiffXd
 from pydrake.multibody.parsing import Parser
-from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
 from pydrake.multibody.tree import SpatialInertia
 from pydrake.symbolic import Variable
-from pydrake.systems.framework import LeafSystem_
+from pydrake.systems.framework import DiagramBuilder, LeafSystem_
 from pydrake.systems.primitives import LinearSystem, SymbolicVectorSystem
 from pydrake.systems.scalar_conversion import TemplateSystem
 
@@ -157,6 +157,15 @@ def test_plants_the_form_cannot_hold_are_refused():
         _model_from(free)
     with pytest.raises(ValueError, match="rank"):
         _model_from(_plant(PENDULUM, extra_actuator=("theta", 1.0)))
+
+
+def test_a_plant_with_a_scene_graph_is_refused_with_the_fix():
+    builder = DiagramBuilder()
+    plant, _ = AddMultibodyPlantSceneGraph(builder, 0.0)
+    Parser(plant).AddModels(url=PENDULUM)
+    plant.Finalize()
+    with pytest.raises(ValueError, match="build the model from a plant of its own"):
+        _model_from(plant)
 
 
 def test_a_quaternion_floating_base_is_refused():

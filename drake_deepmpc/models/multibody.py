@@ -65,7 +65,8 @@ class MultibodyPlantModel(SystemModel):
         input_setpoint: u^s in the model's units (None: from x^s).
 
     Raises:
-        ValueError: for a plant that is not finalized, is discrete, has a
+        ValueError: for a plant that is not finalized, is discrete, is
+            registered with a SceneGraph and has collision geometry, has a
             floating base (the message says how to weld it) or q̇ ≠ v, has no
             actuators or an actuation matrix B without full column rank, for
             infinite limits
@@ -199,6 +200,14 @@ def _check_plant(plant):
         raise ValueError(
             f"plant.time_step()={plant.time_step()} is invalid; allowed: 0 (a "
             "continuous plant: the model discretizes it with the controller's Ts)"
+        )
+    if plant.geometry_source_is_registered() and plant.num_collision_geometries():
+        raise ValueError(
+            "plant is registered with a SceneGraph and has collision geometry: "
+            "its dynamics then need the SceneGraph's query port, which the "
+            "model cannot connect; build the model from a plant of its own "
+            "(MultibodyPlant(0.0) and Parser(plant) on the same file, then "
+            "Finalize()) and simulate the diagram's plant"
         )
     if plant.num_actuators() == 0:
         raise ValueError("plant has no actuators; eq. (1) needs an input u")

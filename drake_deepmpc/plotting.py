@@ -70,21 +70,30 @@ def plot_states(model, results):
     return fig
 
 
+#: An error below this fraction of a figure's largest is on the reference.
+ON_REFERENCE = 1e-9
+
+
 def plot_tracking_error(model, results):
     """||x_t − x^r_t|| of every controller against time, on a log scale: a
     3× difference between controllers, lost in the states plot, is a
     visible gap here."""
     fig, ax = plt.subplots(figsize=(7, 3.2))
-    for name, r in results.items():
-        error = np.linalg.norm(r.log.states - r.reference_states, axis=1)
+    errors = {
+        name: np.linalg.norm(r.log.states - r.reference_states, axis=1)
+        for name, r in results.items()
+    }
+    # An error of rounding size (x_0 on the reference, exactly) has no place
+    # on a log axis: it is left out, and the axis starts below the others.
+    floor = ON_REFERENCE * max(np.max(error) for error in errors.values())
+    lowest = np.inf
+    for name, error in errors.items():
         t = np.arange(error.size) * model.time_step
-        # A zero error (x_0 on the reference) has no place on a log axis.
-        ax.semilogy(
-            t,
-            np.maximum(error, 1e-12),
-            color=COLORS.get(name),
-            label=LABELS.get(name, name),
-        )
+        shown = np.where(error > floor, error, np.nan)
+        lowest = min(lowest, np.nanmin(shown, initial=np.inf))
+        ax.semilogy(t, shown, color=COLORS.get(name), label=LABELS.get(name, name))
+    if np.isfinite(lowest):
+        ax.set_ylim(bottom=lowest / 2)
     ax.set_title("Tracking error")
     ax.set_ylabel(r"$\|x_t - x^r_t\|$")
     ax.set_xlabel("time [s]")

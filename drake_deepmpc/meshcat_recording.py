@@ -35,8 +35,11 @@ from drake_deepmpc.visualization import (
 #: At most this many markers per path (the horizon's knots, evenly picked).
 PATH_MARKERS = 20
 #: A marker's radius, a fraction of the diagonal of the robot's box at x_0.
-_MARKER_RADIUS = 0.015
+_MARKER_RADIUS = 0.025
 _REFERENCE_COLOR = Rgba(0.1, 0.1, 0.1, 1)
+#: The predicted path's colour: orange, apart from every run's colour (the
+#: robot's own).
+PREDICTED_COLOR = Rgba(1.0, 0.55, 0.0, 1)
 
 
 class PreviewPaths(LeafSystem):
@@ -55,7 +58,7 @@ class PreviewPaths(LeafSystem):
     ``state_reference`` and ``predicted_states`` are the controller's outputs
     ((N+1)·n: x^r_{t..t+N} and x_{t..t+N|t}); each knot x = [q; v] of
     ``plant`` places ``frame``, drawn as a marker under ``<prefix>/reference``
-    (dark grey) and ``<prefix>/predicted`` (the run's colour), set at each
+    (dark grey) and ``<prefix>/predicted`` (orange), set at each
     sample's time into the Meshcat recording. ``query_object`` is the
     `SceneGraph`'s: the illustration geometry's box over the run is kept per
     Context (:meth:`swept_box`).
@@ -70,7 +73,6 @@ class PreviewPaths(LeafSystem):
         frame: The frame of the point the paths follow.
         point: That point in ``frame`` (3 numbers).
         prefix: Meshcat path of the markers.
-        color: The predicted path's `Rgba`.
     """
 
     def __init__(
@@ -83,11 +85,10 @@ class PreviewPaths(LeafSystem):
         frame,
         point,
         prefix,
-        color,
     ):
         super().__init__()
         self._meshcat, self._plant, self._prefix = meshcat, plant, prefix
-        self._frame, self._point, self._color = frame, np.asarray(point), color
+        self._frame, self._point = frame, np.asarray(point)
         self._n = n = plant.num_multibody_states()
         self._knots = np.unique(
             np.round(np.linspace(0, horizon, min(horizon + 1, PATH_MARKERS)))
@@ -133,7 +134,7 @@ class PreviewPaths(LeafSystem):
         radius = _MARKER_RADIUS * max(np.linalg.norm(upper - lower), 1e-3)
         for kind, color in (
             ("reference", _REFERENCE_COLOR),
-            ("predicted", self._color),
+            ("predicted", PREDICTED_COLOR),
         ):
             for i in range(self._knots.size):
                 self._meshcat.SetObject(
@@ -276,7 +277,6 @@ def add_meshcat_recording(
             frame,
             point,
             f"paths/{name}",
-            run_color(name),
         ),
     )
     for port in ("state_reference", "predicted_states"):

@@ -324,10 +324,10 @@ def _replay_quadrotor(meshcat, model, name, result):
 
 def _distance(lower, upper):
     """How far from the box [lower, upper]'s centre, along y, Meshcat's
-    default camera sees all of it, in a window at least 4:3."""
+    default camera sees all of it with a margin, in a window at least 4:3."""
     half = (upper - lower) / 2
     tan_half_fov = np.tan(_CAMERA_FOV / 2)
-    return half[1] + 1.1 * max(
+    return half[1] + 1.25 * max(
         half[0] / (tan_half_fov * _MIN_ASPECT), half[2] / tan_half_fov
     )
 

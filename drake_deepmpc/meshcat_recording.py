@@ -237,7 +237,8 @@ def add_meshcat_recording(
         meshcat: The `Meshcat` to draw in (None: a new one on localhost).
         name: The label's key: a run name of the figures (``deep``,
             ``tube``, …: their label and colour) or any text (grey); None: the
-            controller's name.
+            controller's name (its class's, e.g. ``TubeMpcController``, when
+            you gave it none).
         frame: The frame of ``plant`` whose origin the paths follow, e.g. one
             at an arm's tip added with ``plant.AddFrame(FixedOffsetFrame(...))``
             before ``Finalize()`` (None: the centre of mass of the plant's
@@ -256,6 +257,8 @@ def add_meshcat_recording(
         )
     meshcat = meshcat or start_meshcat()
     name = name or controller.get_name()
+    if "@" in name or not name:  # Drake's name for an unnamed system
+        name = type(controller).__name__
     time_step = model.time_step
     point = np.zeros(3)
     if frame is None:

@@ -18,7 +18,7 @@ PENDULUM = "package://drake/examples/pendulum/Pendulum.urdf"
 STEPS = 8
 
 
-def _own_diagram(meshcat, name=None):
+def _own_diagram(meshcat, name=None, controller_name="arm"):
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
     Parser(plant).AddModels(url=PENDULUM)
@@ -49,7 +49,9 @@ def _own_diagram(meshcat, name=None):
     )
     config.governor.tightening_center = "setpoint"
     controller = builder.AddSystem(
-        build_tube_mpc_controller(model, config, name="arm", continuous_plant=True)
+        build_tube_mpc_controller(
+            model, config, name=controller_name, continuous_plant=True
+        )
     )
     builder.Connect(plant.get_state_output_port(), controller.get_input_port_state())
     builder.Connect(
@@ -78,11 +80,11 @@ def test_the_recording_of_an_own_diagram_is_saved_with_its_label(tmp_path):
     assert len(html) > empty + 1000  # the scene and the recording are embedded
     assert meshcat.HasPath("/drake/labels/arm")  # the controller's name
     assert meshcat.HasPath("/drake/robots/arm")  # the plant's geometry
+    # One marker per knot of the horizon N = 10, on each path.
+    last = min(10, PATH_MARKERS - 1)
     for kind in ("reference", "predicted"):
-        assert meshcat.HasPath(f"/drake/paths/arm/{kind}/0")
-        assert meshcat.HasPath(
-            f"/drake/paths/arm/{kind}/{10 if PATH_MARKERS > 10 else 0}"
-        )
+        assert meshcat.HasPath(f"/drake/paths/arm/{kind}/{last}")
+        assert not meshcat.HasPath(f"/drake/paths/arm/{kind}/{last + 1}")
     # The label stands beside the box the pendulum swept, not over it.
     lower, upper = recording.paths.swept_box(simulator.get_context())
     assert np.all(lower < upper)
@@ -94,6 +96,14 @@ def test_a_run_name_gives_the_figures_label(tmp_path):
     simulator.AdvanceTo(3 * model.time_step)
     recording.save_html(tmp_path / "tube.html", simulator.get_context())
     assert meshcat.HasPath("/drake/labels/tube")
+
+
+def test_an_unnamed_controller_is_labelled_by_its_class(tmp_path):
+    meshcat = start_meshcat()
+    recording, simulator, model = _own_diagram(meshcat, controller_name=None)
+    simulator.AdvanceTo(model.time_step)
+    recording.save_html(tmp_path / "unnamed.html", simulator.get_context())
+    assert meshcat.HasPath("/drake/labels/TubeMpcController")
 
 
 def test_a_controller_of_another_state_is_refused(robot):

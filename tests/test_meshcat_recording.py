@@ -1,6 +1,9 @@
 """The package's Meshcat recording in a user's own MultibodyPlant + SceneGraph
 diagram: the robot, the reference and predicted paths, its label, as HTML."""
 
+import base64
+import re
+
 import numpy as np
 import pytest
 from pydrake.multibody.parsing import Parser
@@ -78,6 +81,14 @@ def test_the_recording_of_an_own_diagram_is_saved_with_its_label(tmp_path):
     html = path.read_text()
     assert html.startswith("<!DOCTYPE html>")
     assert len(html) > empty + 1000  # the scene and the recording are embedded
+    # The file itself holds the label and the paths: Meshcat's commands,
+    # msgpack in base64, set them.
+    commands = [
+        base64.b64decode(blob)
+        for blob in re.findall(r"base64,([A-Za-z0-9+/=]+)", html)
+    ]
+    for meshcat_path in ("/drake/labels/arm", "/drake/paths/arm/predicted/0"):
+        assert any(meshcat_path.encode() in command for command in commands)
     assert meshcat.HasPath("/drake/labels/arm")  # the controller's name
     assert meshcat.HasPath("/drake/robots/arm")  # the plant's geometry
     # One marker per knot of the horizon N = 10, on each path.

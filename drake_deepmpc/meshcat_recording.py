@@ -24,9 +24,9 @@ from pydrake.systems.framework import EventStatus, LeafSystem
 
 from drake_deepmpc.systems.context_scratch import declare_context_scratch
 from drake_deepmpc.visualization import (
-    _CORNERS,
-    _union,
+    BOX_CORNERS,
     add_labels,
+    box_union,
     frame_camera,
     run_color,
     start_meshcat,
@@ -100,7 +100,7 @@ class PreviewPaths(LeafSystem):
         ]
         # Each box's corners in its geometry's frame (a half space has none).
         self._corners = [
-            (geometry, box.pose().multiply((_CORNERS * box.half_width()).T))
+            (geometry, box.pose().multiply((BOX_CORNERS * box.half_width()).T))
             for geometry, box in boxes
             if box is not None
         ]
@@ -210,7 +210,7 @@ class MeshcatRecording:
         self.meshcat.StopRecording()
         box = self.paths.swept_box(context)
         (label,) = add_labels(self.meshcat, [self.name], [box], axis=2)
-        frame_camera(self.meshcat, *_union([box, label]))
+        frame_camera(self.meshcat, *box_union([box, label]))
         self.meshcat.PublishRecording()
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -216,14 +216,14 @@ def _record_side_by_side(meshcat, model, results, replay):
     # cart-pole, wide where it slides, stacks; a tall arm stands in a row.
     axis, boxes = min(
         ((axis, _side_by_side(swept, axis)) for axis in (0, 2)),
-        key=lambda layout: _distance(*_union(layout[1])),
+        key=lambda layout: _distance(*box_union(layout[1])),
     )
     for name, (lower, _), (own_lower, _) in zip(results, boxes, swept):
         meshcat.SetTransform(f"robots/{name}", RigidTransform(lower - own_lower))
     # The world's axes would mark where the first robot would stand alone.
     meshcat.SetProperty("/Axes", "visible", False)
     labels = add_labels(meshcat, list(results), boxes, axis)
-    frame_camera(meshcat, *_union(boxes + labels))
+    frame_camera(meshcat, *box_union(boxes + labels))
     meshcat.PublishRecording()
 
 
@@ -243,7 +243,7 @@ def _side_by_side(swept, axis):
     return boxes if axis == 0 else boxes[::-1]
 
 
-def _union(boxes):
+def box_union(boxes):
     """The (lower, upper) corners of the box around all of ``boxes``."""
     return np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
 
@@ -273,7 +273,7 @@ def _replay(meshcat, file, model, name, result):
     ]
     # Each box's corners in its geometry's frame (a half space has no box).
     corners = [
-        (geometry, box.pose().multiply((_CORNERS * box.half_width()).T))
+        (geometry, box.pose().multiply((BOX_CORNERS * box.half_width()).T))
         for geometry, box in boxes
         if box is not None
     ]
@@ -292,7 +292,8 @@ def _replay(meshcat, file, model, name, result):
     return lower - _PAD, upper + _PAD
 
 
-_CORNERS = np.array(list(itertools.product((-1.0, 1.0), repeat=3)))
+#: The 8 corners of the cube [−1, 1]³ (times a box's half widths: its corners).
+BOX_CORNERS = np.array(list(itertools.product((-1.0, 1.0), repeat=3)))
 
 #: The drawn quadrotor: Drake's arm length [m] and a rotor's radius.
 _ARM, _ROTOR = 0.15, 0.06

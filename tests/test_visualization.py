@@ -176,3 +176,19 @@ def test_a_cart_pole_recording_shows_every_run_labelled_in_chromium(
         # Its label, in its colour, where its robot is not.
         label = labelled[name] & ~robots[name]
         assert label.sum() > 100, f"{name}'s label is not shown"
+
+
+def test_labels_in_a_column_stand_beside_their_robots_and_no_wider():
+    """The quadrotor's column: each label left of its robot's box, at most
+    LABEL_WIDTH of the box's larger side wide (they were wider than the
+    boxes, and the recording was mostly labels)."""
+    boxes = [
+        (np.array([0.0, -0.3, z]), np.array([1.4, 0.8, z + 0.9]))
+        for z in (3.3, 2.2, 1.1, 0.0)
+    ]
+    plates = visualization.add_labels(start_meshcat(), list(RUNS), boxes, axis=2)
+    for (lower, upper), (plate_lower, plate_upper) in zip(boxes, plates):
+        assert plate_upper[0] < lower[0]  # beside the box, not over it
+        assert lower[2] <= plate_lower[2] and plate_upper[2] <= upper[2]
+        width = plate_upper[0] - plate_lower[0]
+        assert width <= visualization.LABEL_WIDTH * 1.4 + 1e-9

@@ -153,6 +153,9 @@ _CAMERA_FOV = np.radians(75.0)
 _MIN_ASPECT = 4 / 3
 #: A label's height, a fraction of the tallest robot's swept height.
 LABEL_HEIGHT = 0.3
+#: In a column, a label's widest: this fraction of its robot's swept box's
+#: larger side (width or height).
+LABEL_WIDTH = 0.8
 #: A label's longest line, in characters (a longer name wraps).
 LABEL_CHARACTERS = 16
 #: Room [m] around each robot's swept box.
@@ -186,8 +189,9 @@ def animate_robot_runs(meshcat, file, model, results):
 
 def animate_quadrotor_runs(meshcat, model, results):
     """Records every run's quadrotor (a cross of two arms with a rotor at
-    each tip, in its run's colour) flying its logged states, side by side
-    and labelled as :func:`animate_robot_runs` places robots. Drawn here
+    each tip, in its run's colour) flying its logged states, with the path
+    it flew (its colour) and the reference x^r (black), side by side and
+    labelled as :func:`animate_robot_runs` places robots. Drawn here
     rather than by Drake's `QuadrotorGeometry`, whose mesh is a download."""
     _record_side_by_side(
         meshcat,
@@ -212,14 +216,14 @@ def _record_side_by_side(meshcat, model, results, replay):
     # cart-pole, wide where it slides, stacks; a tall arm stands in a row.
     axis, boxes = min(
         ((axis, _side_by_side(swept, axis)) for axis in (0, 2)),
-        key=lambda layout: _distance(*_union(layout[1])),
+        key=lambda layout: _distance(*box_union(layout[1])),
     )
     for name, (lower, _), (own_lower, _) in zip(results, boxes, swept):
         meshcat.SetTransform(f"robots/{name}", RigidTransform(lower - own_lower))
     # The world's axes would mark where the first robot would stand alone.
     meshcat.SetProperty("/Axes", "visible", False)
     labels = add_labels(meshcat, list(results), boxes, axis)
-    frame_camera(meshcat, *_union(boxes + labels))
+    frame_camera(meshcat, *box_union(boxes + labels))
     meshcat.PublishRecording()
 
 
@@ -239,7 +243,7 @@ def _side_by_side(swept, axis):
     return boxes if axis == 0 else boxes[::-1]
 
 
-def _union(boxes):
+def box_union(boxes):
     """The (lower, upper) corners of the box around all of ``boxes``."""
     return np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
 
@@ -269,7 +273,7 @@ def _replay(meshcat, file, model, name, result):
     ]
     # Each box's corners in its geometry's frame (a half space has no box).
     corners = [
-        (geometry, box.pose().multiply((_CORNERS * box.half_width()).T))
+        (geometry, box.pose().multiply((BOX_CORNERS * box.half_width()).T))
         for geometry, box in boxes
         if box is not None
     ]
@@ -288,7 +292,8 @@ def _replay(meshcat, file, model, name, result):
     return lower - _PAD, upper + _PAD
 
 
-_CORNERS = np.array(list(itertools.product((-1.0, 1.0), repeat=3)))
+#: The 8 corners of the cube [−1, 1]³ (times a box's half widths: its corners).
+BOX_CORNERS = np.array(list(itertools.product((-1.0, 1.0), repeat=3)))
 
 #: The drawn quadrotor: Drake's arm length [m] and a rotor's radius.
 _ARM, _ROTOR = 0.15, 0.06
@@ -309,16 +314,21 @@ def _replay_quadrotor(meshcat, model, name, result):
     for k, state in enumerate(states):
         pose = RigidTransform(RollPitchYaw(state[3:6]), state[:3])
         meshcat.SetTransform(body, pose, k * model.time_step)
+    # Where it flew, in its colour, and the reference x^r it tracked, black.
+    meshcat.SetLine(f"robots/{name}/trail", states[:, :3].T, 2.0, color)
+    reference = np.asarray(result.reference_states)[:, :3]
+    meshcat.SetLine(f"robots/{name}/reference", reference.T, 2.0, Rgba(0, 0, 0, 1))
     reach = _ARM + _ROTOR + _PAD
-    return states[:, :3].min(axis=0) - reach, states[:, :3].max(axis=0) + reach
+    points = np.vstack([states[:, :3], reference])
+    return points.min(axis=0) - reach, points.max(axis=0) + reach
 
 
 def _distance(lower, upper):
     """How far from the box [lower, upper]'s centre, along y, Meshcat's
-    default camera sees all of it, in a window at least 4:3."""
+    default camera sees all of it with a margin, in a window at least 4:3."""
     half = (upper - lower) / 2
     tan_half_fov = np.tan(_CAMERA_FOV / 2)
-    return half[1] + 1.1 * max(
+    return half[1] + 1.25 * max(
         half[0] / (tan_half_fov * _MIN_ASPECT), half[2] / tan_half_fov
     )
 
@@ -337,8 +347,9 @@ def frame_camera(meshcat, lower, upper):
 def add_labels(meshcat, names, boxes, axis):
     """Draws each run's name in the figures (``plotting.LABELS``, wrapped at
     :data:`LABEL_CHARACTERS`), in its colour, on a plate facing the camera
-    beside its robot's box: left of it in a column (``axis`` 2), above it in
-    a row (``axis`` 0), no wider there than its share of the row. All the
+    beside its robot's box: left of it in a column (``axis`` 2, no wider
+    than :data:`LABEL_WIDTH` of the box's larger side), above it in a row
+    (``axis`` 0), no wider there than its share of the row. All the
     names are drawn at one size, so none looks more important.
 
     Returns:
@@ -364,7 +375,11 @@ def add_labels(meshcat, names, boxes, axis):
         # ... and in a row within its robot's width and the gap, so that
         # neighbours' labels never overlap.
         room = sizes[:, 0] + ROBOT_GAP * sizes[:, 0].max()
-        scale = min(scale, np.min(room / pixels[:, 0]))
+    else:
+        # ... and in a column, beside its robot, a fraction of the robot's
+        # larger side wide: the robots, not the names, fill the view.
+        room = LABEL_WIDTH * np.max(sizes[:, [0, 2]], axis=1)
+    scale = min(scale, np.min(room / pixels[:, 0]))
     plates = []
     # Meshcat reads a mesh's file when it is set: the folder can go after.
     with tempfile.TemporaryDirectory() as folder:

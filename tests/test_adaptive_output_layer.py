@@ -67,7 +67,7 @@ def test_ports_feedthrough_and_sizes(layer):
         layer.GetInputPort("mpc_control").get_index(), ua
     )
     assert layer.GetOutputPort("output_layer").size() == 5 * 2
-    assert layer.GetOutputPort("learning_diagnostics").size() == 6
+    assert layer.GetOutputPort("learning_diagnostics").size() == 7
     assert layer.GetOutputPort("apparent_disturbance").size() == 2
 
 

@@ -21,7 +21,7 @@ from drake_deepmpc.systems.state_input import eval_state
 #: the features φ_j in use), ``state_fault`` (x_t was not finite),
 #: ``clipped`` (a feature beyond ±1 took u^a_t past the projection's bound),
 #: ``feature_fault`` (φ_j(x_t) was not finite) and ``feature_peak``,
-#: max_k |φ_k(x_t)| over the network's features (the projections bound u^a
+#: max_k abs(φ_k(x_t)) over the network's features (the projections bound u^a
 #: for features in [−1, 1]: above 1, it left them).
 LearningDiagnostics = namedview(
     "LearningDiagnostics",

@@ -58,6 +58,16 @@ def test_a_dead_worker_is_reported_to_its_callers():
     worker.shutdown()
 
 
+def test_an_interrupt_of_the_process_group_leaves_the_worker_serving(worker):
+    # Ctrl-C, and Jupyter's kernel interrupt and shutdown, signal every
+    # process of the group; the worker's owner handles it, the worker
+    # neither dies nor prints a traceback.
+    assert worker.submit(abs, -1).result() == 1  # serving, its handler set
+    os.kill(worker.pid, signal.SIGINT)
+    assert worker.submit(abs, -5).result() == 5
+    assert worker._process.is_alive()
+
+
 def test_an_answer_is_kept_for_every_copy_that_asks(worker):
     # Drake copies abstract state sharing the future: each copy may read it.
     future = worker.submit(abs, -7)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import multiprocessing
 import queue
+import signal
 import threading
 from concurrent.futures import Future
 from concurrent.futures.process import BrokenProcessPool
@@ -24,7 +25,15 @@ from concurrent.futures.process import BrokenProcessPool
 
 def _serve(connection):
     """The worker's loop: a reader thread drains the pipe into a queue, so a
-    submitter's write never waits for a running call; calls run in order."""
+    submitter's write never waits for a running call; calls run in order.
+
+    The worker ignores SIGINT: a Ctrl-C, or Jupyter interrupting or shutting
+    down its kernel, signals the whole process group, and the interrupt is
+    the submitting process's to handle. A worker ends when its pipe closes
+    or its owner kills it (:meth:`WorkerProcess.shutdown`, or the exit of
+    the owner, whose daemon child it is); interrupted in ``calls.get()`` it
+    would print a ``KeyboardInterrupt`` traceback and drop its answers."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     calls = queue.Queue()
 
     def read():

@@ -5,33 +5,56 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 
-#: One colour per signal, the same in every figure.
+#: One colour per controller and signal, the same in every figure, notebook
+#: and Meshcat recording (visualization.RUN_COLORS).
 COLORS = {
     "reference": "black",
     "tube": "tab:blue",
     "deep": "tab:red",
+    "deep_l1": "tab:pink",
+    "deep_fourier": "tab:brown",
     "observer": "tab:olive",
     "hybrid": "tab:purple",
     "oracle": "tab:gray",
+    "disturbance": "tab:green",
+    "utilde": "tab:cyan",
 }
 LABELS = {
     "reference": "reference $x^r$",
     "tube": "tube MPC",
     "deep": "Deep MPC",
+    "deep_l1": "Deep MPC, ℓ1 ball",
+    "deep_fourier": "Deep MPC, Fourier features",
     "observer": "observer MPC",
     "hybrid": "hybrid MPC (map + observer)",
     "oracle": "oracle, u^a = −h(x)",
+    "disturbance": r"$h(x_t)$",
+    "utilde": r"$\tilde u_t = u^a_t + h(x_t)$",
 }
+#: Room [in] right of the axes for a legend outside them.
+LEGEND_WIDTH = 2.1
+
+
+def legend_outside(ax, **options):
+    """The legend of ``ax`` right of it, off the data."""
+    return ax.legend(
+        loc="upper left",
+        bbox_to_anchor=(1.01, 1.0),
+        borderaxespad=0.0,
+        fontsize=8,
+        frameon=False,
+        **options,
+    )
 
 
 def _fit_margins(fig):
-    """Fixed margins in inches around stacked axes: what tight_layout finds
-    for these figures, without its text measuring (half the time of a
-    ``run``'s figures)."""
+    """Fixed margins in inches around stacked axes, with room for a legend
+    on the right: what tight_layout finds for these figures, without its
+    text measuring (half the time of a ``run``'s figures)."""
     width, height = fig.get_size_inches()
     fig.subplots_adjust(
         left=0.9 / width,
-        right=1.0 - 0.15 / width,
+        right=1.0 - LEGEND_WIDTH / width,
         bottom=0.5 / height,
         top=1.0 - 0.35 / height,
         hspace=0.12,
@@ -39,9 +62,10 @@ def _fit_margins(fig):
 
 
 def plot_states(model, results):
-    """Fig. 3: each state of every controller against the reference."""
+    """Fig. 3: each state of every controller against the reference, each
+    axis scaled to the curves (X's bounds are far outside them)."""
     n = model.num_states
-    fig, axes = plt.subplots(n, 1, figsize=(7, 1.6 * n + 0.6), sharex=True)
+    fig, axes = plt.subplots(n, 1, figsize=(9, 1.6 * n + 0.6), sharex=True)
     first = next(iter(results.values()))
     t = np.arange(first.log.states.shape[0]) * model.time_step
     axes[0].set_title("States against the reference")
@@ -60,11 +84,9 @@ def plot_states(model, results):
                 color=COLORS.get(name),
                 label=LABELS.get(name, name),
             )
-        ax.axhline(model.state_lower[i], color="gray", lw=0.6, ls=":")
-        ax.axhline(model.state_upper[i], color="gray", lw=0.6, ls=":")
         ax.set_ylabel(model.state_names[i])
         ax.grid(alpha=0.3)
-    axes[0].legend(loc="best", fontsize=8)
+    legend_outside(axes[0])
     axes[-1].set_xlabel("time [s]")
     _fit_margins(fig)
     return fig
@@ -74,7 +96,7 @@ def plot_tracking_error(model, results):
     """||x_t − x^r_t|| of every controller against time, on a log scale: a
     3× difference between controllers, lost in the states plot, is a
     visible gap here."""
-    fig, ax = plt.subplots(figsize=(7, 3.2))
+    fig, ax = plt.subplots(figsize=(9, 3.2))
     for name, r in results.items():
         error = np.linalg.norm(r.log.states - r.reference_states, axis=1)
         t = np.arange(error.size) * model.time_step
@@ -89,7 +111,7 @@ def plot_tracking_error(model, results):
     ax.set_ylabel(r"$\|x_t - x^r_t\|$")
     ax.set_xlabel("time [s]")
     ax.grid(alpha=0.3, which="both")
-    ax.legend(loc="best", fontsize=8)
+    legend_outside(ax)
     _fit_margins(fig)
     return fig
 
@@ -97,7 +119,7 @@ def plot_tracking_error(model, results):
 def plot_inputs(model, results):
     """u_t of every controller with U's bounds, input_lower and input_upper."""
     m = model.num_inputs
-    fig, axes = plt.subplots(m, 1, figsize=(7, 1.8 * m + 0.6), sharex=True)
+    fig, axes = plt.subplots(m, 1, figsize=(9, 1.8 * m + 0.6), sharex=True)
     axes = np.atleast_1d(axes)
     axes[0].set_title(r"Inputs $u_t = u^a_t + u^m_t$")
     for i, ax in enumerate(axes):
@@ -117,7 +139,7 @@ def plot_inputs(model, results):
         ax.axhline(model.input_lower[i], color="gray", lw=0.8, ls=":")
         ax.set_ylabel(model.input_names[i])
         ax.grid(alpha=0.3)
-    axes[0].legend(loc="best", fontsize=8)
+    legend_outside(axes[0])
     axes[-1].set_xlabel("time [s]")
     _fit_margins(fig)
     return fig
@@ -125,33 +147,40 @@ def plot_inputs(model, results):
 
 def plot_learning(model, result, ua_max):
     """Fig. 4: h(x_t), u^a_t and ũ_t = u^a_t + h(x_t) of a Deep MPC run, with
-    ±u^a_max and, where it is lower, the bound u^a meets: a column of K on
-    eq. (16)'s ball reaches only W̄ on the bias (the paper's projection)."""
+    ±u^a_max, the bound u^a meets where it is lower (a column of K on eq.
+    (16)'s ball reaches only W̄ on the bias: the paper's projection), and the
+    samples t_j where a training round's φ_j is handed over (where u^a
+    jumps)."""
     h = result.log["disturbance"]
     ua = result.log["learning_control"]
     t = np.arange(h.shape[0]) * model.time_step
     m = model.num_inputs
-    fig, axes = plt.subplots(m, 1, figsize=(7, 2.0 * m + 0.6), sharex=True)
+    fig, axes = plt.subplots(m, 1, figsize=(9, 2.0 * m + 0.6), sharex=True)
     axes = np.atleast_1d(axes)
     axes[0].set_title(
-        rf"Learning: $h$, $u^a$ and $\tilde u = u^a + h$ ($u^a_{{max}}$ = {ua_max:g})"
+        rf"Learning: $h$, $u^a$ and $\tilde u$ ($u^a_{{max}}$ = {ua_max:.2f})"
     )
+    released = result.log.signals.get("training_diagnostics")
+    handovers = []
+    if released is not None:
+        handovers = t[:-1][np.diff(released[:, 0]) > 0]
     for i, ax in enumerate(axes):
-        ax.plot(t, h[:, i], color="tab:green", label=r"$h(x_t)$")
+        ax.plot(t, h[:, i], color=COLORS["disturbance"], label=LABELS["disturbance"])
         ax.plot(t, ua[:, i], color=COLORS["deep"], label=r"$u^a_t$")
-        ax.plot(t, ua[:, i] + h[:, i], color="tab:purple", label=r"$\tilde u_t$")
+        ax.plot(t, ua[:, i] + h[:, i], color=COLORS["utilde"], label=LABELS["utilde"])
         ax.axhline(ua_max, color="gray", lw=0.8, ls=":", label=r"$\pm u^a_{max}$")
         ax.axhline(-ua_max, color="gray", lw=0.8, ls=":")
         projection = result.projection
         if projection is not None and projection.radius < ua_max:
             label = r"$\pm\bar W$ (eq. 16, on the bias)"
-            ax.axhline(
-                projection.radius, color="tab:orange", lw=0.8, ls="--", label=label
-            )
-            ax.axhline(-projection.radius, color="tab:orange", lw=0.8, ls="--")
+            ax.axhline(projection.radius, color="black", lw=0.8, ls="--", label=label)
+            ax.axhline(-projection.radius, color="black", lw=0.8, ls="--")
+        for k, t_j in enumerate(handovers):
+            label = r"hand-over of $\varphi_j$ ($t_j$)" if k == 0 else None
+            ax.axvline(t_j, color="gray", lw=0.8, alpha=0.6, label=label)
         ax.set_ylabel(model.input_names[i])
         ax.grid(alpha=0.3)
-    axes[0].legend(loc="best", fontsize=8, ncol=4)
+    legend_outside(axes[0])
     axes[-1].set_xlabel("time [s]")
     _fit_margins(fig)
     return fig

@@ -9,6 +9,7 @@ import base64
 import io
 import itertools
 import json
+import re
 import shutil
 import struct
 import subprocess
@@ -17,6 +18,7 @@ import textwrap
 from pathlib import Path
 
 import numpy as np
+from matplotlib.colors import to_rgba
 from matplotlib.figure import Figure
 from pydrake.examples import QuadrotorPlant
 from pydrake.geometry import (
@@ -35,7 +37,7 @@ from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.systems.framework import DiagramBuilder
 
-from drake_deepmpc.plotting import LABELS
+from drake_deepmpc.plotting import COLORS, LABELS
 from drake_deepmpc.world.multibody_robot import parse_robot
 
 #: Lateral position of the crop rows [m]: just outside the lane y ∈ [−0.5, 0.5].
@@ -43,11 +45,98 @@ CROP_ROW_Y = 0.6
 ROBOT_SIZE = (0.5, 0.35, 0.2)  # length, width, height [m]
 #: Each run's colour, its colour in the figures (plotting.COLORS).
 RUN_COLORS = {
-    "tube": Rgba(0.12, 0.47, 0.71, 1),
-    "deep": Rgba(0.84, 0.15, 0.16, 1),
-    "observer": Rgba(0.74, 0.74, 0.13, 1),
-    "hybrid": Rgba(0.58, 0.40, 0.74, 1),
+    name: Rgba(*to_rgba(COLORS[name]))
+    for name in ("tube", "deep", "deep_l1", "deep_fourier", "observer", "hybrid")
 }
+
+
+def diagram_svg(diagram, max_depth=1, outputs=None):
+    """``diagram.GetGraphvizString(max_depth)`` drawn by Graphviz as SVG
+    text, each block titled by its class name without the module path and,
+    given ``outputs``, with only those of the diagram's output ports (a
+    controller's ``control``, say, not its diagnostics): a picture that
+    reads at page width. ``max_depth`` 0 draws the diagram as one block with
+    its ports, 1 its blocks.
+
+    Returns:
+        The SVG text, or None (with a message on stdout) when ``dot`` is not
+        installed.
+    """
+    dot = shutil.which("dot")
+    if dot is None:
+        print("Graphviz 'dot' is not installed; skipped the diagram picture")
+        return None
+    text = _dot_text(diagram, max_depth, outputs)
+    return subprocess.run(
+        [dot, "-Tsvg"], input=text.encode(), capture_output=True, check=True
+    ).stdout.decode()
+
+
+def _dot_text(diagram, max_depth, outputs):
+    """The Graphviz text :func:`diagram_svg` draws."""
+    if max_depth == 0 and outputs is not None:
+        text = _block(diagram, outputs)
+    else:
+        text = diagram.GetGraphvizString(max_depth=max_depth)
+        if outputs is not None:
+            text = _only_outputs(diagram, text, outputs)
+    text = re.sub(r"<B>[\w.]+\.(\w+)</B>", r"<B>\1</B>", text)
+    return text
+
+
+def _block(diagram, outputs):
+    """The Graphviz text of ``diagram`` as one block: its input ports, and
+    those of its output ports in ``outputs``."""
+    inputs = [
+        diagram.get_input_port(i).get_name() for i in range(diagram.num_input_ports())
+    ]
+    shown = [
+        diagram.get_output_port(i).get_name()
+        for i in range(diagram.num_output_ports())
+        if diagram.get_output_port(i).get_name() in outputs
+    ]
+    rows = []
+    for k in range(max(len(inputs), len(shown))):
+        cells = [names[k] if k < len(names) else "" for names in (inputs, shown)]
+        rows.append(
+            "<TR>" + "".join(f'<TD BORDER="1">{c}</TD>' for c in cells) + "</TR>"
+        )
+    title = f"<B>{type(diagram).__name__}</B>"
+    if diagram.get_name():
+        title += f"<BR/>name={diagram.get_name()}"
+    return (
+        "digraph block {\nrankdir=LR\nblock [shape=none, label=<"
+        '<TABLE BORDER="0" CELLSPACING="0">'
+        f'<TR><TD BORDER="1" COLSPAN="2">{title}</TD></TR>'
+        + "".join(rows)
+        + "</TABLE>>];\n}"
+    )
+
+
+def _only_outputs(diagram, text, outputs):
+    """The Graphviz text without the diagram's output ports not in
+    ``outputs``: their rows in the output-port table (``s<id>out``, the
+    first such table in Drake's text) and the edges into them."""
+    dropped = {
+        str(i)
+        for i in range(diagram.num_output_ports())
+        if diagram.get_output_port(i).get_name() not in outputs
+    }
+    table = re.search(r"(s(\d+)out) \[shape=none, label=<(.*?)>\];", text, re.S)
+    name = table.group(1)
+    rows = [
+        line
+        for line in table.group(3).splitlines()
+        if re.search(r'PORT="(\d+)"', line) is None
+        or re.search(r'PORT="(\d+)"', line).group(1) not in dropped
+    ]
+    text = text[: table.start(3)] + "\n".join(rows) + text[table.end(3) :]
+    edges = re.compile(rf"^.*-> {name}:(\d+):.*$")
+    return "\n".join(
+        line
+        for line in text.splitlines()
+        if not (edges.match(line) and edges.match(line).group(1) in dropped)
+    )
 
 
 def render_diagram(diagram, path, max_depth=1):

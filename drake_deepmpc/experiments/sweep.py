@@ -301,19 +301,19 @@ def format_summary(result: SweepResult, steps):
 
 def plot_sweep(result: SweepResult, steps):
     """Per disturbance scale: tracking_rms against u^a_max (mean ± std over
-    seeds) of tube MPC and of Deep MPC for each projection, Algorithm 1's
-    value, and Deep MPC's failure rate on a second axis."""
+    seeds) of tube and observer MPC and of Deep MPC for each projection,
+    Algorithm 1's value, and Deep MPC's failure rate on a second axis; one
+    legend, right of the axes."""
     import matplotlib.pyplot as plt
 
-    from drake_deepmpc.plotting import COLORS
+    from drake_deepmpc.plotting import COLORS, LABELS, LEGEND_WIDTH
 
     table = summarize(result)
     scales = sorted({s["disturbance_scale"] for s in table})
     projections = sorted({s["projection"] for s in table})
-    fig, axes = plt.subplots(
-        1, len(scales), figsize=(4.8 * len(scales) + 1.5, 4), squeeze=False
-    )
-    styles = {"paper": ("-", COLORS["deep"]), "l1": ("-", "tab:green")}
+    width = 5.2 * len(scales) + LEGEND_WIDTH + 0.6
+    fig, axes = plt.subplots(1, len(scales), figsize=(width, 4), squeeze=False)
+    deep = {"paper": "deep", "l1": "deep_l1"}
     for ax, scale in zip(axes[0], scales):
         rate = ax.twinx()
         for projection in projections:
@@ -323,14 +323,15 @@ def plot_sweep(result: SweepResult, steps):
                 if s["disturbance_scale"] == scale and s["projection"] == projection
             ]
             ua = np.array([s["ua_max"] for s in rows])
-            series = [("deep_tracking_rms", f"Deep MPC ({projection})")]
+            name = deep.get(projection, "deep")
+            series = [("deep_tracking_rms", "-", name, f"Deep MPC ({projection})")]
             if projection == projections[0]:
-                series.append(("tube_tracking_rms", "tube MPC"))
-                series.append(("observer_tracking_rms", "observer MPC"))
-            for key, label in series:
-                style, color = styles.get(projection, ("-", "tab:gray"))
-                if key.startswith(("tube", "observer")):
-                    style, color = "--", COLORS[key.split("_")[0]]
+                series.append(("tube_tracking_rms", "--", "tube", LABELS["tube"]))
+                series.append(
+                    ("observer_tracking_rms", "--", "observer", LABELS["observer"])
+                )
+            for key, style, color_of, label in series:
+                color = COLORS[color_of]
                 mean = np.array([s[key][0] for s in rows])
                 std = np.array([s[key][1] for s in rows])
                 ax.plot(ua, mean, style, marker="o", color=color, label=label)
@@ -340,24 +341,37 @@ def plot_sweep(result: SweepResult, steps):
                 [s["mpc_failures_per_run"] / steps for s in rows],
                 ":",
                 marker="s",
-                color=styles.get(projection, ("-", "tab:gray"))[1],
+                color=COLORS[name],
                 alpha=0.6,
-                label=f"MPC failure rate ({projection})",
+                label=f"Deep MPC's failure rate ({projection}), right axis",
             )
         ax.axvline(
             result.algorithm1_ua_max.get(scale, np.nan),
             color="gray",
             ls=":",
-            label="Algorithm 1",
+            label="Algorithm 1's $u^a_{max}$",
         )
         ax.set_xlabel(r"learning authority $u^a_{max}$ [N]")
-        ax.set_ylabel("tracking_rms")
+        ax.set_ylabel(r"tracking RMS $\|x - x^r\|$ (m, rad, m/s, rad/s)")
         ax.set_yscale("log")
         ax.grid(alpha=0.3)
         ax.set_title(f"disturbance × {scale:g}")
-        rate.set_ylabel("MPC failure rate")
+        rate.set_ylabel("share of samples the MPC failed")
         rate.set_ylim(-0.02, 1.02)
-    axes[0][0].legend(fontsize=7, loc="upper center")
+    handles, labels = [], []
+    for source in (axes[0][-1], rate):
+        h, label = source.get_legend_handles_labels()
+        handles, labels = handles + h, labels + label
     fig.suptitle("The learning-authority trade-off")
-    fig.tight_layout()
+    fig.subplots_adjust(
+        left=0.8 / width, right=1 - (LEGEND_WIDTH + 0.6) / width, bottom=0.14, top=0.86
+    )
+    fig.legend(
+        handles,
+        labels,
+        loc="upper left",
+        bbox_to_anchor=(1 - LEGEND_WIDTH / width, 0.86),
+        fontsize=8,
+        frameon=False,
+    )
     return fig

@@ -5,17 +5,6 @@ Start with :func:`drake_deepmpc.controllers.build_deep_mpc_controller` and
 :mod:`drake_deepmpc.experiments.paper`.
 """
 
-import os
-
-#: Set to "1" by the notebook tests: notebooks then shorten themselves
-#: (see :func:`short_mode`).
-TEST_MODE_VARIABLE = "DRAKE_DEEPMPC_TEST_MODE"
-
-
-def short_mode() -> bool:
-    """True when notebooks should run a short version of themselves."""
-    return os.environ.get(TEST_MODE_VARIABLE, "") == "1"
-
 
 def sweep(*args, **kwargs):
     """The learning-authority sweep (:func:`drake_deepmpc.experiments.sweep.sweep`)."""

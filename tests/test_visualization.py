@@ -34,6 +34,22 @@ def test_render_diagram_writes_svg(robot, controller_config, tmp_path):
     assert "tracking_mpc" in path.read_text()
 
 
+@pytest.mark.skipif(shutil.which("dot") is None, reason="Graphviz is not installed")
+@pytest.mark.parametrize("max_depth", [0, 1])
+def test_a_diagram_svg_shows_only_the_outputs_asked_for(
+    robot, controller_config, max_depth
+):
+    controller = build_tube_mpc_controller(robot, controller_config)
+    every = visualization.diagram_svg(controller, max_depth)
+    shown = visualization.diagram_svg(controller, max_depth, outputs=("control",))
+    assert shown.startswith("<?xml") and ">control<" in shown
+    # governor_diagnostics: an exported output, and at depth 1 the governor's.
+    count = every.count(">governor_diagnostics<")
+    assert shown.count(">governor_diagnostics<") == count - 1
+    assert "drake_deepmpc.controllers.TubeMpcController" not in shown
+    assert "TubeMpcController" in shown
+
+
 def test_meshcat_recording_saves_standalone_html(robot, tmp_path):
     states = np.linspace(robot.initial_state, robot.state_setpoint, 6)
     log = SimulationLog(np.arange(5) * 0.05, states, {})

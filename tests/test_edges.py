@@ -18,6 +18,7 @@ STEPS = 4
 # Just inside an open end: (0, 1) is run at TINY and 1 − TINY.
 TINY = 1e-6
 U_MAX = 10.0  # the paper's force_max, the limit of learning_authority
+NO_PLAN = "the reference governor (eq. 8) found no trajectory"
 
 # (id, the YAML of the config, the error the run may stop with: None when it
 # must run to the end). Open ends (0, ...) are run just inside.
@@ -31,7 +32,7 @@ EDGES = [
     (
         "learning_authority=max",
         f"controller: {{learning_authority: {U_MAX * (1 - TINY)}}}",
-        "the reference governor (eq. 8) found no trajectory",
+        NO_PLAN,
     ),
     ("mpc.horizon=1", "controller: {mpc: {horizon: 1}}", None),
     (
@@ -48,7 +49,7 @@ EDGES = [
     (
         "governor.horizon=1",
         "controller: {governor: {horizon: 1}}",
-        "the reference governor (eq. 8) found no trajectory",
+        NO_PLAN,
     ),
     ("governor.tightening=1", "controller: {governor: {tightening: 1.0}}", None),
     (
@@ -108,6 +109,19 @@ EDGES = [
         None,
     ),
     ("model.input_delay_and_lag", "model: {input_delay: 0, input_lag: 0.0}", None),
+    # The robot's (0, inf) ends: a robot of 1 mg or 1e-6 kg m² is accepted and
+    # driven to the end (its state leaves X by orders of magnitude, finite);
+    # the others leave the governor no trajectory.
+    ("model.mass=tiny", f"model: {{mass: {TINY}}}", None),
+    ("model.inertia=tiny", f"model: {{inertia: {TINY}}}", None),
+    ("model.wheel_distance=tiny", f"model: {{wheel_distance: {TINY}}}", NO_PLAN),
+    ("model.time_step=tiny", f"model: {{time_step: {TINY}}}", NO_PLAN),
+    ("model.force_max=min", f"model: {{force_max: {0.6 * (1 + TINY)}}}", NO_PLAN),
+    (
+        "governor.solver.tolerance=tiny",
+        "controller: {governor: {solver: !Sqp {tolerance: 1.0e-12}}}",
+        None,
+    ),
 ]
 
 

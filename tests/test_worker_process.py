@@ -9,7 +9,7 @@ from concurrent.futures.process import BrokenProcessPool
 
 import pytest
 
-from drake_deepmpc.systems.worker_process import WorkerProcess
+from drake_deepmpc.systems.worker_process import WORKER_NICENESS, WorkerProcess
 
 
 @pytest.fixture(scope="module")
@@ -24,6 +24,13 @@ def test_answers_reach_their_callers_whatever_the_order_of_collection(worker):
     assert [f.result() for f in reversed(futures)] == [
         math.factorial(k) for k in reversed(range(8))
     ]
+
+
+@pytest.mark.skipif(not hasattr(os, "nice"), reason="no nice values on this OS")
+def test_the_worker_runs_below_the_loops_priority(worker):
+    # os.nice(0) is the calling process's nice value; 19 is the lowest priority.
+    expected = min(os.nice(0) + WORKER_NICENESS, 19)
+    assert worker.submit(os.nice, 0).result() == expected
 
 
 def test_an_exception_is_raised_where_the_answer_is_collected(worker):

@@ -10,21 +10,30 @@ caller's thread, and :meth:`WorkerFuture.result` reads the answers there.
 
 :class:`SharedWorker` keeps one such process per Python process for a kind of
 job (the trainer's rounds, the governor's re-plans): started on first use,
-restarted after a death.
+restarted after a death. A worker runs :data:`WORKER_NICENESS` below the
+priority of the process that started it: a round or a re-plan takes the
+cores the control loop leaves, never the loop's.
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import os
 import queue
 import threading
 from concurrent.futures import Future
 from concurrent.futures.process import BrokenProcessPool
 
+#: How far below its parent's OS priority a worker process runs (the nice
+#: value it adds, where the OS has one).
+WORKER_NICENESS = 10
+
 
 def _serve(connection):
     """The worker's loop: a reader thread drains the pipe into a queue, so a
     submitter's write never waits for a running call; calls run in order."""
+    if hasattr(os, "nice"):
+        os.nice(WORKER_NICENESS)
     calls = queue.Queue()
 
     def read():

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from pathlib import Path
 
 from drake_deepmpc.config import replace
@@ -258,13 +259,12 @@ def _run(args):
         with_algorithm1_report,
         write_results,
     )
-    from drake_deepmpc.experiments.solver_report import (
-        deadline_warning,
-        solver_warning,
-    )
+    from drake_deepmpc.experiments.solver_report import solver_warning
 
     config = _configure(args)
     model = make_model(config.model)
+    # The fields left None, chosen for the model: what the run prints uses.
+    config = replace(config, controller=config.controller.resolved(model))
     if args.ua_max == "auto":
         config, algorithm1 = with_algorithm1_report(config, model)
         print(
@@ -294,21 +294,10 @@ def _run(args):
     )
     print(format_table(results))
     solver = shorthand(config.controller.mpc.backend())
-    deadline = config.deadline or model.time_step
     for name, result in results.items():
-        for warning in (
-            solver_warning(name, solver, result.log, config.mpc_failure_warning),
-            deadline_warning(
-                name,
-                solver,
-                result.log,
-                deadline,
-                model.derivatives,
-                config.controller.learning.training_worker,
-            ),
-        ):
-            if warning is not None:
-                print(f"warning: {warning}")
+        warning = solver_warning(name, solver, result.log, config.mpc_failure_warning)
+        if warning is not None:
+            print(f"warning: {warning}")
     if "deep" in runs[-1]:
         deep = runs[-1]["deep"]
         report = authority_report(
@@ -327,8 +316,15 @@ def _run(args):
     return 0
 
 
+def _format_warning(message, category, filename, lineno, line=None):
+    return f"warning: {message}\n"
+
+
 def main(argv=None):
-    """Runs the command line; returns the exit status (2 for a bad input)."""
+    """Runs the command line; returns the exit status (2 for a bad input).
+    Warnings (a run's deadline misses, refused targets …) print as
+    ``warning: …`` lines."""
+    warnings.formatwarning = _format_warning
     try:
         args = _parser().parse_args(argv)
         return args.handler(args)

@@ -14,6 +14,7 @@ from pydrake.systems.framework import DiagramBuilder, PortDataType
 from pydrake.systems.primitives import Gain, LogVectorOutput
 from tqdm import tqdm
 
+from drake_deepmpc.optimization.backends import shorthand
 from drake_deepmpc.systems.reference_governor import (
     RefusedTargetWarning,
     refused_targets_warning,
@@ -25,6 +26,10 @@ from drake_deepmpc.world.plant import ControlAffinePlant
 # would store N+1 points per sample. (``state_reference`` is logged: its first
 # N-vector is x^r_t.)
 _NOT_LOGGED = ("predicted_states", "input_reference")
+
+
+class DeadlineWarning(UserWarning):
+    """Some samples of a run took longer than their deadline."""
 
 
 @dataclass
@@ -180,7 +185,12 @@ class SimulationLog:
 
 
 def simulate(
-    loop: ClosedLoop, steps: int, context=None, progress=None, realtime=False
+    loop: ClosedLoop,
+    steps: int,
+    context=None,
+    progress=None,
+    realtime=False,
+    deadline=None,
 ) -> SimulationLog:
     """Runs ``steps`` samples with the `Simulator` from ``context`` (a fresh
     default context if None) and returns the logs.
@@ -193,7 +203,9 @@ def simulate(
     sample is ``step_ms``. A run whose reference governor refused targets
     (or overran a background re-plan's window) ends with a
     :class:`~drake_deepmpc.systems.reference_governor.RefusedTargetWarning`
-    naming how many and why.
+    naming how many and why; one whose samples overran ``deadline`` ends
+    with a :class:`DeadlineWarning` naming the misses and what makes a
+    sample faster.
 
     Args:
         progress: A label; if given, a progress bar is drawn on stderr when it
@@ -202,6 +214,7 @@ def simulate(
             runs: sample k starts k·Ts after sample 0 (or as soon as the one
             before it ends, when that overran), and a background training
             round has the time in between.
+        deadline: The budget [s] of a sample's computation (None: Ts).
     """
     if context is None:
         context = loop.diagram.CreateDefaultContext()
@@ -264,7 +277,51 @@ def simulate(
         )
         if warning is not None:
             warnings.warn(warning, RefusedTargetWarning, stacklevel=2)
-    return SimulationLog(times.copy(), states, signals, context, step_ms, wait_ms)
+    log = SimulationLog(times.copy(), states, signals, context, step_ms, wait_ms)
+    warning = deadline_warning(loop.controller, log, deadline or Ts)
+    if warning is not None:
+        warnings.warn(warning, DeadlineWarning, stacklevel=2)
+    return log
+
+
+def deadline_warning(controller, log, deadline):
+    """A warning when some sample of ``controller``'s run took longer than
+    ``deadline`` [s] (``log.step_ms``, hand-over waits excluded), or None.
+
+    It names the misses, the measured p99 and maximum, and what makes a
+    sample faster for this controller (its MPC's solver and model
+    derivatives, its training worker)."""
+    step_ms = np.asarray(log.step_ms)
+    budget_ms = 1e3 * deadline
+    misses = int(np.sum(step_ms > budget_ms))
+    if misses == 0:
+        return None
+    mpc = controller.mpc() if hasattr(controller, "mpc") else None
+    solver = shorthand(mpc.backend) if mpc is not None else None
+    fixes = []
+    if mpc is not None and solver != "daqp":
+        fixes.append("mpc.solver: daqp (one condensed QP a sample)")
+    if mpc is not None and mpc.model.derivatives == "autodiff":
+        fixes.append(
+            "derivatives that compile: the model's f and g traced symbolically "
+            "(no Python if/min/max on the state), or jacobians: null for a Drake model"
+        )
+    trainer = controller.trainer() if hasattr(controller, "trainer") else None
+    if trainer is not None and trainer.learning.training_worker == "thread":
+        fixes.append(
+            "learning.training_worker: process (a round then shares no "
+            "interpreter with the loop)"
+        )
+    fixes.append("a longer deadline")
+    return (
+        f"{misses} of {step_ms.size} samples of {controller.get_name()} missed "
+        f"their {budget_ms:g} ms deadline (p99 {np.percentile(step_ms, 99):.1f} "
+        f"ms, max {step_ms.max():.1f} ms"
+        + (f", solver {solver}" if solver else "")
+        + "). To fix it: "
+        + "; ".join(fixes)
+        + "."
+    )
 
 
 class TrainingWaits:

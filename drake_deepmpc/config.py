@@ -1,10 +1,24 @@
 """Typed controller configuration, loaded with `pydrake.common.yaml.yaml_load_typed`.
 
-The controller's sections are generic: they fit any
-:class:`~drake_deepmpc.models.ControlAffineModel`. Their defaults are the
-paper's §6 values, the one place those numbers live. Each dataclass checks
-itself (``validate``), naming the field and the allowed range. Paper symbols
-map to fields:
+The controller's sections are generic: ``ControllerConfig()`` builds for
+any :class:`~drake_deepmpc.models.ControlAffineModel`, and its defaults are
+for a robot at its own rate: the real-time QP (``mpc.solver: daqp``),
+training rounds in a worker process, re-plans in a worker process where the
+model pickles (else a thread), and, for the fields left ``None``, values
+derived from the model when a controller is built
+(:meth:`ControllerConfig.resolved`):
+
+- Q and R by Bryson's rule: Q_ii = 1/r_i² with r_i half the width of X in
+  coordinate i, R_ii = 1/s_i² with s_i half the width of U in input i, and
+  Q_f = :data:`TERMINAL_WEIGHT_FACTOR`·Q;
+- u^a_max = :data:`AUTHORITY_SHARE` × half the narrowest range of U;
+- ``learning.transfer_delay`` = ``training_period`` (a round has until the
+  next one starts), and ``learning.sgd_iterations`` as many as fit that
+  window at :data:`SGD_ITERATIONS_PER_SECOND`, at most the paper's 200.
+
+The paper's §6 values are pinned in ``configs/paper.yaml``. Each dataclass
+checks itself (``validate``), naming the field and the allowed range. Paper
+symbols map to fields:
 
 =================  ==============================================
 paper              field
@@ -29,6 +43,8 @@ is in :mod:`drake_deepmpc.experiments.config`.
 
 import copy
 import dataclasses
+import math
+import pickle
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -67,8 +83,23 @@ HANDOVERS = ("switch", "continuous")
 #: The values of ``learning.training_worker``.
 TRAINING_WORKERS = ("thread", "process")
 
-#: The values of ``governor.replan_worker``.
+#: The values of ``governor.replan_worker`` (None: "process" where the model
+#: pickles, else "thread").
 REPLAN_WORKERS = ("thread", "process")
+
+#: Q_f = TERMINAL_WEIGHT_FACTOR·Q where ``mpc.terminal_weights`` is None: a
+#: terminal cost that holds x_N near x^r_N, as the paper's Q_f = 1e5·I does.
+TERMINAL_WEIGHT_FACTOR = 1e4
+#: u^a_max where ``learning_authority`` is None, as a share of half the
+#: narrowest input range (Algorithm 1 gives 0.17–0.36 of it on the packaged
+#: robots; docs/own_model.md).
+AUTHORITY_SHARE = 0.3
+#: The SGD iterations a second a round's budget assumes for
+#: ``learning.sgd_iterations: None``: the built-in MLP's rate in a worker
+#: process beside a busy loop on a loaded machine (docs/learning.md).
+SGD_ITERATIONS_PER_SECOND = 1000
+#: The paper's SGD iterations a round, the most the budget gives.
+PAPER_SGD_ITERATIONS = 200
 
 #: The values of ``governor.tightening_center``: the point c that X is shrunk
 #: about, X_r = c + tightening·(X − c).
@@ -86,14 +117,35 @@ class TrackingMpcConfig:
     """The online tracking MPC, eqs. (9)–(13)."""
 
     horizon: int = 10  # N
-    state_weights: list[float] = field(default_factory=lambda: [0.5, 2, 1, 0.5, 5])
-    input_weights: list[float] = field(default_factory=lambda: [1.0, 1.0])
-    terminal_weights: list[float] = field(default_factory=lambda: [1e5] * 5)
+    # The diagonals of Q, R and Q_f; None: Bryson's rule from X and U
+    # (Q_f = TERMINAL_WEIGHT_FACTOR·Q), see resolved().
+    state_weights: list[float] | None = None
+    input_weights: list[float] | None = None
+    terminal_weights: list[float] | None = None
     # The backend (drake_deepmpc.optimization.backends): !Sqp {qp: daqp}
     # (the exact-Hessian SQP, condensed QPs by DAQP), !Qp {solver: ...} (the
     # real-time iteration), !Snopt {options}, !Ipopt {options}, or a
-    # shorthand: sqp, daqp, clarabel, osqp, snopt, ipopt.
-    solver: SolverChoice = field(default_factory=Sqp)
+    # shorthand: sqp, daqp (the default: one condensed QP a sample),
+    # clarabel, osqp, snopt, ipopt.
+    solver: SolverChoice = "daqp"
+
+    def resolved(self, model):
+        """A copy with the weights left None derived from ``model`` by
+        Bryson's rule: 1/(half the width of X or U)² per coordinate."""
+        state = (1.0 / (0.5 * (model.state_upper - model.state_lower)) ** 2).tolist()
+        inputs = (1.0 / (0.5 * (model.input_upper - model.input_lower)) ** 2).tolist()
+        if self.state_weights is not None:
+            state = list(self.state_weights)
+        return dataclasses.replace(
+            copy.deepcopy(self),
+            state_weights=state,
+            input_weights=inputs if self.input_weights is None else self.input_weights,
+            terminal_weights=(
+                [TERMINAL_WEIGHT_FACTOR * w for w in state]
+                if self.terminal_weights is None
+                else self.terminal_weights
+            ),
+        )
 
     def backend(self):
         """The backend ``solver`` names (:func:`backends.resolve`)."""
@@ -103,14 +155,24 @@ class TrackingMpcConfig:
         """ValueError naming the field unless this section fits ``model``."""
         n, m = model.num_states, model.num_inputs
         _require_at_least_one(self, "mpc", ("horizon",))
-        require_length("mpc.state_weights", self.state_weights, n)
-        require_length("mpc.input_weights", self.input_weights, m)
-        require_length("mpc.terminal_weights", self.terminal_weights, n)
+        for name, size in (
+            ("state_weights", n),
+            ("input_weights", m),
+            ("terminal_weights", n),
+        ):
+            if getattr(self, name) is not None:
+                require_length(f"mpc.{name}", getattr(self, name), size)
         for name in ("state_weights", "terminal_weights"):
-            w = np.asarray(getattr(self, name))
-            require(np.all(w >= 0), f"mpc.{name}", w.tolist(), "entries >= 0 (Q ⪰ 0)")
-        w = np.asarray(self.input_weights)
-        require(np.all(w > 0), "mpc.input_weights", w.tolist(), "entries > 0 (R ≻ 0)")
+            if getattr(self, name) is not None:
+                w = np.asarray(getattr(self, name))
+                require(
+                    np.all(w >= 0), f"mpc.{name}", w.tolist(), "entries >= 0 (Q ⪰ 0)"
+                )
+        if self.input_weights is not None:
+            w = np.asarray(self.input_weights)
+            require(
+                np.all(w > 0), "mpc.input_weights", w.tolist(), "entries > 0 (R ≻ 0)"
+            )
         self.backend()
 
 
@@ -144,11 +206,11 @@ class ReferenceGovernorConfig:
     # Where a background re-plan runs: "thread" (of the controller's process,
     # which SNOPT's solve holds the interpreter's lock from for tens of ms at
     # a time) or "process" (one spawned worker process for every governor:
-    # no re-plan slows a sample; the model must pickle, which Drake's
-    # MultibodyPlant and System models do not; a script then needs the
-    # `if __name__ == "__main__":` guard). The same plans; no effect with
-    # replan_delay 0.
-    replan_worker: str = "thread"
+    # no re-plan slows a sample; the model must pickle; a script then needs
+    # the `if __name__ == "__main__":` guard). None: "process" where the
+    # model pickles, else "thread" (chosen when the controller is built).
+    # The same plans; no effect with replan_delay 0.
+    replan_worker: str | None = None
 
     def backend(self):
         """The backend ``solver`` names, validated for eq. (8)."""
@@ -206,10 +268,10 @@ class ReferenceGovernorConfig:
             "an integer >= 0 (samples; 0: re-plan inside the sample)",
         )
         require(
-            self.replan_worker in REPLAN_WORKERS,
+            self.replan_worker is None or self.replan_worker in REPLAN_WORKERS,
             "governor.replan_worker",
             self.replan_worker,
-            f"one of {REPLAN_WORKERS}",
+            f"null (process where the model pickles) or one of {REPLAN_WORKERS}",
         )
         require(
             isinstance(self.fallback, (Snopt, Ipopt)),
@@ -238,27 +300,33 @@ class LearningConfig:
     optimizer: str = "SGD"
     optimizer_options: dict[str, float] = field(default_factory=dict)
     training_period: int = 20  # T_{k+1} − T_k [steps]
-    transfer_delay: int = 1  # t_j − T_k [steps]
+    # t_j − T_k [steps], a round's window; None: training_period (a round
+    # has until the next one starts). The paper's is 1.
+    transfer_delay: int | None = None
     sgd_learning_rate: float = 0.01
-    sgd_iterations: int = 200
+    # SGD iterations a round; None: what fits the window transfer_delay·Ts
+    # at SGD_ITERATIONS_PER_SECOND, at most the paper's 200.
+    sgd_iterations: int | None = None
     batch_size: int = 16
     buffer_capacity: int = 40  # p̄
     novelty_threshold: float = 1e-3  # ε
     # Train in a worker thread between T_k and t_j (the paper's "remote
     # training thread"); the results are the same as training in the sample.
     background_training: bool = True
-    # Where a background round runs: "thread" (of the controller's process)
-    # or "process" (one worker process, spawned once: no round shares the
-    # interpreter, so a training round never slows a sample; a script then
-    # needs the `if __name__ == "__main__":` guard). The same results; no
-    # effect without background_training.
-    training_worker: str = "thread"
+    # Where a background round runs: "thread" (of the controller's process,
+    # the paper's) or "process" (one worker process below the loop's OS
+    # priority, spawned once: no round shares the interpreter, so a training
+    # round never slows a sample; a script then needs the
+    # `if __name__ == "__main__":` guard; a network of your own must pickle).
+    # The same results; no effect without background_training.
+    training_worker: str = "process"
     # A trained parameter larger than this (or not finite) rejects the round.
     max_parameter_magnitude: float = 1e3
     seed: int = 0
     # The output layer's bounded set: "paper" (eq. 15/16, the ℓ2 ball of
-    # radius W̄) or "l1" (||k_i||_1 <= u^a_max: ||u^a||_inf <= u^a_max, reached).
-    projection: str = "paper"
+    # radius W̄, which lets u^a reach about half of u^a_max) or "l1"
+    # (||k_i||_1 <= u^a_max: ||u^a||_inf <= u^a_max, reached).
+    projection: str = "l1"
     # What the replay buffer labels x with: "output" (the paper: the main
     # network's output −u^a_t at x_t) or "disturbance" (ĥ(x_{t−1}) = ũ_{t−1}
     # − u^a_{t−1}, the disturbance the update law measured at x_{t−1}).
@@ -277,6 +345,21 @@ class LearningConfig:
     # θ = 1 on φ_{j+1}(x_t) toward the old output K_tᵀ φ_j(x_t), projected:
     # u^a_t does not jump at the hand-over, unless the projection binds).
     handover: str = "switch"
+
+    def resolved(self, time_step):
+        """A copy with ``transfer_delay`` and ``sgd_iterations`` left None
+        chosen for the sample time ``time_step`` (see the fields)."""
+        delay = self.transfer_delay or self.training_period
+        iterations = self.sgd_iterations or max(
+            1,
+            min(
+                PAPER_SGD_ITERATIONS,
+                math.floor(SGD_ITERATIONS_PER_SECOND * delay * time_step),
+            ),
+        )
+        return dataclasses.replace(
+            copy.deepcopy(self), transfer_delay=delay, sgd_iterations=iterations
+        )
 
     def validate(self):
         """ValueError naming the field unless this section is usable."""
@@ -304,15 +387,20 @@ class LearningConfig:
             "build_deep_mpc_controller(..., network=module))",
         )
         _require_at_least_one(
-            self,
-            "learning",
-            ("training_period", "sgd_iterations", "batch_size", "buffer_capacity"),
+            self, "learning", ("training_period", "batch_size", "buffer_capacity")
+        )
+        require(
+            self.sgd_iterations is None or self.sgd_iterations >= 1,
+            "learning.sgd_iterations",
+            self.sgd_iterations,
+            "null (what fits the window) or an integer >= 1",
         )
         # t_j > T_k keeps the trainer's unrestricted update at T_k (which Drake
         # runs before the discrete updates of that sample) from changing what
         # the main loop sees at T_k.
         require(
-            1 <= self.transfer_delay <= self.training_period,
+            self.transfer_delay is None
+            or 1 <= self.transfer_delay <= self.training_period,
             "learning.transfer_delay",
             self.transfer_delay,
             f"[1, training_period={self.training_period}]",
@@ -378,20 +466,47 @@ class ObserverConfig:
 class ControllerConfig:
     """Everything a Deep MPC (or tube MPC) controller needs."""
 
-    learning_authority: float = 0.6  # u^a_max
+    # u^a_max; None: AUTHORITY_SHARE × half the narrowest input range.
+    learning_authority: float | None = None
     mpc: TrackingMpcConfig = field(default_factory=TrackingMpcConfig)
     governor: ReferenceGovernorConfig = field(default_factory=ReferenceGovernorConfig)
     learning: LearningConfig = field(default_factory=LearningConfig)
     observer: ObserverConfig = field(default_factory=ObserverConfig)
 
+    def resolved(self, model) -> "ControllerConfig":
+        """A validated copy with every field left None chosen for ``model``
+        (the module's docstring says how); the controllers build from it.
+
+        Raises:
+            ValueError: naming the field, unless the config fits ``model``.
+        """
+        self.validate(model)
+        ua = self.learning_authority
+        if ua is None:
+            ua = AUTHORITY_SHARE * model.input_half_width
+        governor = self.governor
+        if governor.replan_worker is None:
+            worker = "process" if _pickles(model) else "thread"
+            governor = dataclasses.replace(governor, replan_worker=worker)
+        resolved = dataclasses.replace(
+            copy.deepcopy(self),
+            learning_authority=ua,
+            mpc=self.mpc.resolved(model),
+            governor=copy.deepcopy(governor),
+            learning=self.learning.resolved(model.time_step),
+        )
+        resolved.validate(model)
+        return resolved
+
     def validate(self, model):
-        """ValueError naming the field unless this config fits ``model``."""
+        """ValueError naming the field unless this config fits ``model``
+        (fields left None are chosen by :meth:`resolved`)."""
         ua = self.learning_authority
         # Ū = [input_lower + u^a_max, input_upper − u^a_max] must not be empty:
         # 2·u^a_max < min(input_upper − input_lower).
         limit = model.input_half_width
         require(
-            0 <= ua < limit,
+            ua is None or 0 <= ua < limit,
             "learning_authority",
             ua,
             f"[0, {limit:g}): below half the narrowest input range, "
@@ -401,6 +516,19 @@ class ControllerConfig:
         self.governor.validate()
         self.learning.validate()
         self.observer.validate()
+
+
+def _pickles(model):
+    """Whether ``model`` reaches a worker process: it pickles, and its class
+    is not defined in ``__main__`` (a script's or a notebook's, which a
+    spawned process does not have)."""
+    if type(model).__module__ == "__main__":
+        return False
+    try:
+        pickle.dumps(model)
+    except Exception:  # pickle raises TypeError, PicklingError, RuntimeError …
+        return False
+    return True
 
 
 def replace(config, **changes):

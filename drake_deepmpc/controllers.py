@@ -55,7 +55,9 @@ class _GovernedMpc(Diagram):
     accessors for them and their ports."""
 
     def _add_governor_and_mpc(self, builder, model, config, reference_plan):
-        config.validate(model)
+        """Adds both; returns ``config`` resolved for ``model``, which every
+        part of the controller builds from."""
+        config = config.resolved(model)
         self._governor = builder.AddNamedSystem(
             "reference_governor", ReferenceGovernor(model, config, reference_plan)
         )
@@ -67,6 +69,7 @@ class _GovernedMpc(Diagram):
             builder.Connect(
                 self._governor.GetOutputPort(name), self._mpc.GetInputPort(name)
             )
+        return config
 
     def _export_diagnostics(self, builder):
         for name in _MPC_OUTPUTS:
@@ -225,7 +228,7 @@ class TubeMpcController(_GovernedMpc):
     ):
         super().__init__()
         builder = DiagramBuilder()
-        self._add_governor_and_mpc(builder, model, config, reference_plan)
+        config = self._add_governor_and_mpc(builder, model, config, reference_plan)
         zero = builder.AddNamedSystem(
             "zero_learning_control", ConstantVectorSource(np.zeros(model.num_inputs))
         )
@@ -306,7 +309,7 @@ class DeepMpcController(_GovernedMpc):
                 "allowed: True (build_deep_mpc_controller gives tube MPC then)"
             )
         builder = DiagramBuilder()
-        self._add_governor_and_mpc(builder, model, config, reference_plan)
+        config = self._add_governor_and_mpc(builder, model, config, reference_plan)
         learning = config.learning
         network = make_feature_map(learning, model.num_states, network)
         params0 = network.initial_parameters(learning.seed)
@@ -452,7 +455,7 @@ class ObserverMpcController(_GovernedMpc):
     ):
         super().__init__()
         builder = DiagramBuilder()
-        self._add_governor_and_mpc(builder, model, config, reference_plan)
+        config = self._add_governor_and_mpc(builder, model, config, reference_plan)
         observer = self._observer = builder.AddNamedSystem(
             "disturbance_observer", DisturbanceObserver(model, config)
         )
@@ -636,7 +639,7 @@ class OracleMpcController(_GovernedMpc):
     ):
         super().__init__()
         builder = DiagramBuilder()
-        self._add_governor_and_mpc(builder, model, config, reference_plan)
+        config = self._add_governor_and_mpc(builder, model, config, reference_plan)
         m, bound = model.num_inputs, config.learning_authority
         negate = builder.AddNamedSystem("negate", Gain(-1.0, m))
         clip = builder.AddNamedSystem(

@@ -2,8 +2,8 @@ import sys
 
 import numpy as np
 import pytest
+from paper import paper_controller
 
-from drake_deepmpc.config import ControllerConfig
 from drake_deepmpc.models.skid_steer import SkidSteerRobot
 
 
@@ -14,7 +14,7 @@ def robot():
 
 @pytest.fixture(scope="session")
 def controller_config():
-    return ControllerConfig()
+    return paper_controller()
 
 
 @pytest.fixture(scope="session")

@@ -3,9 +3,10 @@ zero-order-hold discretization, so a continuous plant at the samples equals
 the discrete one) and the continuous-time plant."""
 
 import numpy as np
+from paper import paper_controller, paper_mpc
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from drake_deepmpc.config import ControllerConfig, TrackingMpcConfig, replace
+from drake_deepmpc.config import replace
 from drake_deepmpc.models.control_affine import ControlAffineModel
 
 
@@ -42,9 +43,9 @@ class DoubleIntegrator(ControlAffineModel):
 def double_integrator_config(**mpc):
     """A tube-MPC config sized for the double integrator."""
     return replace(
-        ControllerConfig(),
+        paper_controller(),
         learning_authority=0.0,
-        mpc=TrackingMpcConfig(
+        mpc=paper_mpc(
             horizon=10,
             state_weights=[1.0] * 4,
             input_weights=[0.1, 0.1],

@@ -3,8 +3,9 @@ to new features, without a closed loop or an MPC solve."""
 
 import numpy as np
 import pytest
+from paper import paper_controller, paper_learning
 
-from drake_deepmpc.config import ControllerConfig, LearningConfig, replace
+from drake_deepmpc.config import replace
 from drake_deepmpc.learning.adaptation import project_columns
 from drake_deepmpc.learning.features import FeatureNetwork
 from drake_deepmpc.systems.adaptive_output_layer import (
@@ -22,7 +23,7 @@ def network():
 
 @pytest.fixture(scope="module")
 def layer(robot, network):
-    config = replace(ControllerConfig(), learning_authority=3.0)
+    config = replace(paper_controller(), learning_authority=3.0)
     return AdaptiveOutputLayer(robot, config, network, network.initial_parameters(0))
 
 
@@ -148,9 +149,9 @@ def test_the_l1_projection_keeps_the_learning_control_within_the_authority(
     robot, network
 ):
     config = replace(
-        ControllerConfig(),
+        paper_controller(),
         learning_authority=3.0,
-        learning=replace(ControllerConfig().learning, projection="l1"),
+        learning=replace(paper_controller().learning, projection="l1"),
     )
     layer = AdaptiveOutputLayer(robot, config, network, network.initial_parameters(0))
     assert layer.projection.kind == "l1" and layer.bound == 3.0
@@ -184,7 +185,7 @@ def test_the_disturbance_estimate_is_h_at_the_previous_state(layer, robot, netwo
 def _handover(robot, network, learning, offer):
     layer = AdaptiveOutputLayer(
         robot,
-        replace(ControllerConfig(), learning_authority=3.0, learning=learning),
+        replace(paper_controller(), learning_authority=3.0, learning=learning),
         network,
         network.initial_parameters(0),
     )
@@ -199,7 +200,7 @@ def test_an_offered_output_layer_replaces_k_at_the_hand_over(robot, network):
     new_params = network.initial_parameters(5)
     K_new = np.random.default_rng(4).normal(scale=0.1, size=(5, 2))
     offer = HiddenParameters(1, new_params, K_new.ravel())
-    _, x, _, new = _handover(robot, network, LearningConfig(), offer)
+    _, x, _, new = _handover(robot, network, paper_learning(), offer)
     np.testing.assert_array_equal(new["output_layer"], K_new.ravel())
     expected = -K_new.T @ network.features(new_params, x)
     np.testing.assert_allclose(new["learning_control"], expected, atol=1e-14)
@@ -210,7 +211,7 @@ def test_a_continuous_hand_over_keeps_the_learning_control(robot, network, joint
     new_params = network.initial_parameters(5)
     K_new = np.random.default_rng(4).normal(scale=0.1, size=(5, 2))
     offer = HiddenParameters(1, new_params, K_new.ravel() if joint else None)
-    learning = LearningConfig(handover="continuous")
+    learning = paper_learning(handover="continuous")
     layer, x, old, new = _handover(robot, network, learning, offer)
     # Inside the projection's set the old u^a_t is kept exactly...
     np.testing.assert_allclose(
@@ -225,5 +226,5 @@ def test_a_continuous_hand_over_keeps_the_learning_control(robot, network, joint
         change, np.outer(phi, phi @ change) / (phi @ phi), atol=1e-12
     )
     # The switch (the paper) keeps K and lets u^a_t jump.
-    _, _, _, switched = _handover(robot, network, LearningConfig(), offer)
+    _, _, _, switched = _handover(robot, network, paper_learning(), offer)
     assert not np.allclose(switched["learning_control"], old["learning_control"])

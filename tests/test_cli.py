@@ -4,8 +4,10 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from drake_deepmpc.__main__ import main
+from drake_deepmpc.closed_loop import DeadlineWarning
 
 
 def test_run_writes_metrics_logs_and_figures(tmp_path, capsys):
@@ -172,21 +174,21 @@ def test_a_run_whose_sqp_does_not_converge_warns_and_counts_it(tmp_path, capsys)
         assert statuses["NotConverged"] == metrics[name]["mpc_not_converged"]
 
 
-def test_a_run_that_misses_its_deadline_warns_with_the_times_and_the_fix(
-    tmp_path, capsys
-):
+def test_a_run_that_misses_its_deadline_warns_with_the_times_and_the_fix(tmp_path):
     config = tmp_path / "config.yaml"
-    config.write_text("deadline: 1.0e-6\n")
+    config.write_text(
+        "deadline: 1.0e-6\ncontroller: {learning: {training_worker: thread}}\n"
+    )
     args = ["run", str(config), "--steps", "3", "--solver", "daqp", "--quiet"]
-    assert main([*args, "--out", str(tmp_path)]) == 0
-    out = capsys.readouterr().out
-    warnings = [line for line in out.splitlines() if "missed their" in line]
+    with pytest.warns(DeadlineWarning) as seen:
+        assert main([*args, "--out", str(tmp_path)]) == 0
+    warnings = [str(w.message) for w in seen if w.category is DeadlineWarning]
     assert len(warnings) == 4  # every controller
-    assert "3 of 3 samples of tube missed their 0.001 ms deadline" in warnings[0]
+    assert "3 of 3 samples of tube_mpc_controller missed their 0.001 ms" in warnings[0]
     assert "p99" in warnings[0]
     # Training in a thread is a fix for a learner only.
     assert "learning.training_worker: process" not in warnings[0]
     assert "learning.training_worker: process" in warnings[1]
-    assert "--solver daqp" not in warnings[0]  # already the real-time backend
+    assert "mpc.solver: daqp" not in warnings[0]  # already the real-time backend
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     assert metrics["tube"]["deadline_misses"] == 3

@@ -1,11 +1,9 @@
 import numpy as np
 import pytest
+from paper import paper_controller, paper_governor, paper_mpc
 
-from drake_deepmpc.closed_loop import build_closed_loop, simulate
+from drake_deepmpc.closed_loop import DeadlineWarning, build_closed_loop, simulate
 from drake_deepmpc.config import (
-    ControllerConfig,
-    ReferenceGovernorConfig,
-    TrackingMpcConfig,
     replace,
 )
 from drake_deepmpc.controllers import build_tube_mpc_controller
@@ -46,7 +44,7 @@ def test_diagram_equals_a_plain_python_loop(robot, controller_config, tube_log):
 
 @pytest.mark.parametrize("solver", ["clarabel", "osqp"])
 def test_real_time_mode_diagram_equals_its_plain_loop(robot, solver):
-    config = replace(ControllerConfig(), mpc=TrackingMpcConfig(solver=solver))
+    config = replace(paper_controller(), mpc=paper_mpc(solver=solver))
     loop = build_closed_loop(robot, build_tube_mpc_controller(robot, config))
     log = simulate(loop, 15)
     plain = run_plain_loop(robot, config, 15, learning=False)
@@ -84,6 +82,13 @@ def test_every_sample_is_timed(tube_log):
     np.testing.assert_array_equal(tube_log.training_wait_ms, 0.0)
 
 
+def test_a_run_that_misses_its_deadline_ends_with_a_warning(tube_loop, tube_log):
+    with pytest.warns(DeadlineWarning, match="3 of 3 samples of controller") as seen:
+        log = simulate(tube_loop, 3, deadline=1e-9)
+    assert "p99" in str(seen[0].message) and "a longer deadline" in str(seen[0].message)
+    np.testing.assert_array_equal(log.states, tube_log.states[:4])
+
+
 def test_realtime_paces_the_samples_at_the_wall_clock(robot, tube_loop, tube_log):
     import time
 
@@ -98,10 +103,10 @@ def test_a_short_soak_streams_its_logs_and_survives(robot):
     from drake_deepmpc.experiments.soak import run_soak
 
     config = replace(
-        ControllerConfig(),
+        paper_controller(),
         learning_authority=3.0,
-        mpc=TrackingMpcConfig(solver="clarabel"),
-        governor=ReferenceGovernorConfig(replan_delay=10),
+        mpc=paper_mpc(solver="clarabel"),
+        governor=paper_governor(replan_delay=10),
     )
     result = run_soak(
         robot, config, samples=240, target_period=100, fault_period=37, chunk=60

@@ -3,11 +3,12 @@ solve of the whole program."""
 
 import numpy as np
 import pytest
+from paper import paper_controller, paper_mpc
 from pydrake.solvers import SolutionResult
 from pydrake.systems.analysis import Simulator
 
 from drake_deepmpc.closed_loop import build_closed_loop
-from drake_deepmpc.config import ControllerConfig, TrackingMpcConfig, replace
+from drake_deepmpc.config import replace
 from drake_deepmpc.controllers import build_tube_mpc_controller
 from drake_deepmpc.optimization.backends import Qp
 from drake_deepmpc.systems.reference_governor import reference_preview
@@ -20,7 +21,7 @@ from drake_deepmpc.systems.tracking_mpc import (
 
 def _mpc(robot, solver="daqp", iterations=1):
     backend = Qp(solver, iterations=iterations)
-    config = replace(ControllerConfig(), mpc=TrackingMpcConfig(solver=backend))
+    config = replace(paper_controller(), mpc=paper_mpc(solver=backend))
     return TrackingMPC(robot, config)
 
 
@@ -136,7 +137,7 @@ def test_a_user_extended_program_is_refused_by_daqp_and_solved_whole_by_clarabel
 
 
 def test_a_user_extended_program_under_daqp_fails_at_initialization(robot):
-    config = replace(ControllerConfig(), mpc=TrackingMpcConfig(solver="daqp"))
+    config = replace(paper_controller(), mpc=paper_mpc(solver="daqp"))
     controller = build_tube_mpc_controller(robot, config)
     loop = build_closed_loop(robot, controller)
     simulator = Simulator(loop.diagram)
@@ -273,11 +274,11 @@ def test_daqp_settings_pass_through_and_unknown_ones_name_the_field(robot, paper
     free.solve(*_set_up(mpc, free, x, ua, xr, ur))
     assert free.last_path == "condensed"
     backend = Qp("daqp", options={"iter_limit": 1})
-    config = replace(ControllerConfig(), mpc=TrackingMpcConfig(solver=backend))
+    config = replace(paper_controller(), mpc=paper_mpc(solver=backend))
     capped = TrackingMPC(robot, config)
     program = capped.make_program()
     program.solve(*_set_up(capped, program, x, ua, xr, ur))
     assert program.last_path == "full"  # DAQP stopped: Clarabel solved it
-    unknown = TrackingMpcConfig(solver=Qp("daqp", options={"max_iter": 5}))
+    unknown = paper_mpc(solver=Qp("daqp", options={"max_iter": 5}))
     with pytest.raises(ValueError, match=r"mpc\.solver\.options='max_iter'"):
         unknown.validate(robot)

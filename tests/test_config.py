@@ -3,6 +3,9 @@ import pytest
 from pydrake.common.yaml import yaml_load_typed
 
 from drake_deepmpc.config import (
+    AUTHORITY_SHARE,
+    SGD_ITERATIONS_PER_SECOND,
+    TERMINAL_WEIGHT_FACTOR,
     ControllerConfig,
     LearningConfig,
     ReferenceGovernorConfig,
@@ -17,16 +20,50 @@ from drake_deepmpc.experiments.config import (
 from drake_deepmpc.optimization.backends import Qp, Sqp
 
 
-def test_packaged_paper_config_is_the_default():
-    assert load_config() == ExperimentConfig()
+def test_packaged_paper_config_is_the_default_but_for_its_controller():
+    paper, default = load_config(), ExperimentConfig()
+    assert replace(paper, controller=default.controller) == default
 
 
 def test_the_paper_numbers_have_one_source(robot):
-    config = ExperimentConfig()
+    config = load_config()
     assert robot.config == config.model and robot.config.mass == 15.0
     np.testing.assert_array_equal(config.model.initial_state, robot.initial_state)
-    assert config.controller.mpc.terminal_weights == [1e5] * 5
-    assert config.controller.learning.hidden_sizes == [8, 12, 4]
+    controller = config.controller
+    assert controller.mpc.terminal_weights == [1e5] * 5
+    assert controller.learning.hidden_sizes == [8, 12, 4]
+    assert (controller.learning_authority, controller.mpc.backend()) == (0.6, Sqp())
+    learning = controller.learning
+    assert (learning.training_worker, learning.transfer_delay) == ("thread", 1)
+    assert (learning.sgd_iterations, learning.projection) == (200, "paper")
+
+
+def test_the_defaults_are_derived_from_the_model(robot):
+    config = ControllerConfig().resolved(robot)
+    half_x = 0.5 * (robot.state_upper - robot.state_lower)
+    half_u = 0.5 * (robot.input_upper - robot.input_lower)
+    np.testing.assert_allclose(config.mpc.state_weights, 1 / half_x**2)  # Bryson
+    np.testing.assert_allclose(config.mpc.input_weights, 1 / half_u**2)
+    np.testing.assert_allclose(
+        config.mpc.terminal_weights, TERMINAL_WEIGHT_FACTOR / half_x**2
+    )
+    assert config.learning_authority == AUTHORITY_SHARE * robot.input_half_width
+    # The skid-steer pickles: its re-plans run in the worker process.
+    assert config.governor.replan_worker == "process"
+    # A round's window is the training period: 20 samples of 50 ms, 1 s,
+    # room for the paper's 200 iterations at SGD_ITERATIONS_PER_SECOND.
+    assert (config.learning.transfer_delay, config.learning.sgd_iterations) == (20, 200)
+    # Given fields are kept, and resolving twice changes nothing.
+    given = replace(ControllerConfig(), learning_authority=1.0)
+    assert given.resolved(robot).learning_authority == 1.0
+    assert config.resolved(robot) == config
+
+
+def test_the_sgd_budget_follows_the_window():
+    learning = LearningConfig(training_period=10).resolved(time_step=0.01)
+    # 10 samples of 10 ms: 0.1 s at SGD_ITERATIONS_PER_SECOND.
+    assert learning.transfer_delay == 10
+    assert learning.sgd_iterations == round(0.1 * SGD_ITERATIONS_PER_SECOND)
 
 
 def test_dumped_config_loads_back_equal():
@@ -154,7 +191,7 @@ governor:
     assert governor.options["Major feasibility tolerance"] == 1e-9
     shorthand = yaml_load_typed(schema=ControllerConfig, data="mpc: {solver: osqp}")
     assert shorthand.mpc.backend() == Qp("osqp")
-    assert ControllerConfig().mpc.backend() == Sqp(qp="daqp")
+    assert ControllerConfig().mpc.backend() == Qp("daqp")
 
 
 def test_the_tuned_preset_is_the_paper_with_the_studys_picks():
@@ -171,5 +208,6 @@ def test_the_tuned_preset_is_the_paper_with_the_studys_picks():
     assert (tuned.model, tuned.steps) == (paper.model, paper.steps)
     assert tuned.controller.learning_authority == 3.0701
     # The paper's defaults stay the paper's.
+    assert tuned.controller.mpc == replace(paper.controller.mpc, solver="daqp")
     assert paper.controller.learning.adaptation_rate == 0.5
     assert paper.controller.learning.projection == "paper"

@@ -5,6 +5,7 @@ import threading
 
 import numpy as np
 import pytest
+from paper import paper_controller, paper_learning, paper_mpc
 from pendulums import PendulumSystemModel, packaged_pendulum
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
@@ -12,9 +13,6 @@ from pydrake.systems.primitives import LogVectorOutput
 
 from drake_deepmpc.closed_loop import build_closed_loop, set_initial_state, simulate
 from drake_deepmpc.config import (
-    ControllerConfig,
-    LearningConfig,
-    TrackingMpcConfig,
     replace,
 )
 from drake_deepmpc.controllers import (
@@ -30,14 +28,14 @@ from drake_deepmpc.systems.replay_buffer import ReplayBuffer
 from drake_deepmpc.systems.tracking_mpc import TrackingMPC
 from drake_deepmpc.world.plant import ControlAffinePlant
 
-LEARNING = LearningConfig(training_period=8, sgd_iterations=20, buffer_capacity=20)
+LEARNING = paper_learning(training_period=8, sgd_iterations=20, buffer_capacity=20)
 
 
 def _config(solver="clarabel"):
     return replace(
-        ControllerConfig(),
+        paper_controller(),
         learning_authority=3.0,
-        mpc=TrackingMpcConfig(solver=solver),
+        mpc=paper_mpc(solver=solver),
         learning=LEARNING,
     )
 

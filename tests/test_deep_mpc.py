@@ -1,10 +1,11 @@
 import numpy as np
 import pytest
 from feedthrough import feedthroughs
+from paper import paper_controller, paper_learning
 from pydrake.systems.analysis import Simulator
 
 from drake_deepmpc.closed_loop import build_closed_loop, simulate
-from drake_deepmpc.config import ControllerConfig, LearningConfig, replace
+from drake_deepmpc.config import replace
 from drake_deepmpc.controllers import (
     TubeMpcController,
     build_deep_mpc_controller,
@@ -20,11 +21,11 @@ from drake_deepmpc.systems.adaptive_output_layer import (
 from drake_deepmpc.systems.replay_buffer import BufferDiagnostics
 
 STEPS = 45  # trainings at T_1 = 20 and T_2 = 40
-LEARNING = LearningConfig(sgd_iterations=40, buffer_capacity=20)
+LEARNING = paper_learning(sgd_iterations=40, buffer_capacity=20)
 
 
 def _deep_config(learning):
-    return replace(ControllerConfig(), learning_authority=3.0, learning=learning)
+    return replace(paper_controller(), learning_authority=3.0, learning=learning)
 
 
 def _deep_loop(robot, config):
@@ -75,7 +76,7 @@ def test_new_hidden_layers_reach_the_loop_at_t_j(deep_log):
 
 def test_transfer_delay_is_configurable(robot):
     config = replace(
-        ControllerConfig(),
+        paper_controller(),
         learning_authority=3.0,
         learning=replace(LEARNING, transfer_delay=3),
     )
@@ -138,7 +139,7 @@ def test_where_training_runs_changes_no_result(robot, deep_config, deep_log, lea
 
 
 def test_zero_authority_deep_mpc_is_exactly_tube_mpc(robot):
-    config = replace(ControllerConfig(), learning_authority=0.0, learning=LEARNING)
+    config = replace(paper_controller(), learning_authority=0.0, learning=LEARNING)
     deep = simulate(
         build_closed_loop(robot, build_deep_mpc_controller(robot, config)), 25
     )
@@ -151,7 +152,7 @@ def test_zero_authority_deep_mpc_is_exactly_tube_mpc(robot):
 
 
 def test_learning_disabled_builds_the_tube_controller(robot):
-    config = replace(ControllerConfig(), learning=replace(LEARNING, enabled=False))
+    config = replace(paper_controller(), learning=replace(LEARNING, enabled=False))
     controller = build_deep_mpc_controller(robot, config)
     assert isinstance(controller, TubeMpcController)
 
@@ -176,7 +177,7 @@ def test_update_law_uses_the_previous_sample(robot, deep_config, deep_log):
 
 def test_disturbance_labels_diagram_equals_its_plain_loop(robot):
     config = replace(
-        ControllerConfig(),
+        paper_controller(),
         learning_authority=3.0,
         learning=replace(LEARNING, labels="disturbance", projection="l1"),
     )

@@ -3,12 +3,11 @@ and measurement noise."""
 
 import numpy as np
 import pytest
+from paper import paper_controller, paper_mpc
 
 from drake_deepmpc.closed_loop import build_closed_loop, simulate
 from drake_deepmpc.config import (
-    ControllerConfig,
     ObserverConfig,
-    TrackingMpcConfig,
     replace,
 )
 from drake_deepmpc.controllers import CONTROLLERS, build_observer_mpc_controller
@@ -26,10 +25,10 @@ UA_MAX = 3.0
 
 def _config(gain=1.0, ua_max=UA_MAX, solver="sqp"):
     return replace(
-        ControllerConfig(),
+        paper_controller(),
         learning_authority=ua_max,
         observer=ObserverConfig(gain=gain),
-        mpc=TrackingMpcConfig(solver=solver),
+        mpc=paper_mpc(solver=solver),
     )
 
 

@@ -12,8 +12,9 @@ from own_networks import (
     one_dimensional_output,
     residual_softsign,
 )
+from paper import paper_controller, paper_learning
 
-from drake_deepmpc.config import ControllerConfig, LearningConfig, replace
+from drake_deepmpc.config import replace
 from drake_deepmpc.learning.adaptation import make_projection
 from drake_deepmpc.learning.feature_map import make_feature_map
 from drake_deepmpc.learning.features import FeatureNetwork
@@ -151,7 +152,7 @@ def test_a_torch_network_pickles_for_a_worker_process():
 
 
 def test_the_factory_of_learning_network_is_seeded():
-    learning = LearningConfig(network="own_networks:elu_network", seed=3)
+    learning = paper_learning(network="own_networks:elu_network", seed=3)
     first = make_feature_map(learning, 5).initial_parameters()
     np.testing.assert_array_equal(
         first, make_feature_map(learning, 5).initial_parameters()
@@ -173,7 +174,7 @@ def test_the_factory_of_learning_network_is_seeded():
 )
 def test_a_network_that_does_not_fit_is_a_clear_error(network, match):
     with pytest.raises(ValueError, match=match):
-        make_feature_map(LearningConfig(), 5, network)
+        make_feature_map(paper_learning(), 5, network)
 
 
 def test_non_finite_parameters_are_a_clear_error():
@@ -192,31 +193,31 @@ def test_non_finite_parameters_are_a_clear_error():
     ],
 )
 def test_an_optimizer_that_does_not_exist_is_a_clear_error(changes, match):
-    learning = replace(LearningConfig(), **changes)
+    learning = replace(paper_learning(), **changes)
     with pytest.raises(ValueError, match=match):
         make_feature_map(learning, 5, elu_network(5))
 
 
 def test_the_builtin_mlp_refuses_other_optimizers():
-    learning = replace(LearningConfig(), optimizer="Adam")
+    learning = replace(paper_learning(), optimizer="Adam")
     with pytest.raises(ValueError, match="invalid for the built-in MLP"):
         make_feature_map(learning, 5)
 
 
 def test_config_mistakes_name_the_field():
     with pytest.raises(ValueError, match="learning.hidden_sizes"):
-        LearningConfig(hidden_sizes=elu_network(5)).validate()
+        paper_learning(hidden_sizes=elu_network(5)).validate()
     with pytest.raises(ValueError, match="learning.network"):
-        LearningConfig(network=elu_network(5)).validate()
+        paper_learning(network=elu_network(5)).validate()
     with pytest.raises(ValueError, match="learning.network='nowhere:net' is invalid"):
-        make_feature_map(LearningConfig(network="nowhere:net"), 5)
+        make_feature_map(paper_learning(network="nowhere:net"), 5)
     with pytest.raises(ValueError, match="network is given twice"):
-        make_feature_map(LearningConfig(network="own_networks:elu_network"), 5,
+        make_feature_map(paper_learning(network="own_networks:elu_network"), 5,
                          elu_network(5))  # fmt: skip
 
 
 def test_features_beyond_one_are_clipped_at_the_projections_bound(robot):
-    config = replace(ControllerConfig(), learning_authority=2.0)
+    config = replace(paper_controller(), learning_authority=2.0)
     network = TorchFeatureMap(Unbounded(5), 5)
     layer = AdaptiveOutputLayer(robot, config, network, network.initial_parameters())
     context = layer.CreateDefaultContext()

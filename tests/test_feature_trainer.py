@@ -12,13 +12,12 @@ from concurrent.futures import Future
 
 import numpy as np
 import pytest
+from paper import paper_controller, paper_learning, paper_mpc
 from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
 
 from drake_deepmpc.config import (
     TRAINING_WORKERS,
-    ControllerConfig,
-    LearningConfig,
     replace,
 )
 from drake_deepmpc.learning.features import FeatureNetwork
@@ -31,7 +30,7 @@ from drake_deepmpc.systems.feature_trainer import (
 )
 from drake_deepmpc.systems.replay_buffer import BufferContents
 
-LEARNING = LearningConfig(
+LEARNING = paper_learning(
     training_period=5, transfer_delay=2, sgd_iterations=20, background_training=False
 )
 
@@ -54,7 +53,7 @@ def _run(robot, network, inputs, steps, learning=LEARNING, patch=None):
     diagnostics of samples 0..steps−1."""
     trainer = FeatureTrainer(
         robot,
-        replace(ControllerConfig(), learning=learning),
+        replace(paper_controller(), learning=learning),
         network,
         network.initial_parameters(0),
     )
@@ -81,7 +80,7 @@ def _run(robot, network, inputs, steps, learning=LEARNING, patch=None):
 
 def test_no_feedthrough(robot, network):
     params = network.initial_parameters(0)
-    trainer = FeatureTrainer(robot, ControllerConfig(), network, params)
+    trainer = FeatureTrainer(robot, paper_controller(), network, params)
     assert not trainer.HasAnyDirectFeedthrough()
 
 
@@ -131,7 +130,7 @@ def test_a_round_whose_worker_process_dies_is_rejected_and_the_next_trains(
     learning = replace(LEARNING, background_training=True, training_worker="process")
     trainer = FeatureTrainer(
         robot,
-        replace(ControllerConfig(), learning=learning),
+        replace(paper_controller(), learning=learning),
         network,
         network.initial_parameters(0),
     )
@@ -173,15 +172,14 @@ def test_a_slow_round_is_counted_and_its_wait_reported_apart(robot):
     import time
 
     from drake_deepmpc.closed_loop import build_closed_loop, simulate
-    from drake_deepmpc.config import TrackingMpcConfig
     from drake_deepmpc.controllers import build_deep_mpc_controller
     from drake_deepmpc.systems.feature_trainer import TrainingDiagnostics
 
     config = replace(
-        ControllerConfig(),
+        paper_controller(),
         learning_authority=3.0,
-        mpc=TrackingMpcConfig(solver="clarabel"),
-        learning=LearningConfig(training_period=5, sgd_iterations=5),
+        mpc=paper_mpc(solver="clarabel"),
+        learning=paper_learning(training_period=5, sgd_iterations=5),
     )
     controller = build_deep_mpc_controller(robot, config)
     real_train = controller.trainer().train

@@ -4,12 +4,10 @@ miss, on fixed inputs and in closed loop."""
 import numpy as np
 import pytest
 from feedthrough import feedthroughs
+from paper import paper_controller, paper_learning, paper_mpc
 
 from drake_deepmpc.closed_loop import build_closed_loop, simulate
 from drake_deepmpc.config import (
-    ControllerConfig,
-    LearningConfig,
-    TrackingMpcConfig,
     replace,
 )
 from drake_deepmpc.controllers import (
@@ -55,10 +53,10 @@ def test_the_sum_is_clipped_and_the_residual_leaves_out_the_map():
 
 def _config(**learning):
     return replace(
-        ControllerConfig(),
+        paper_controller(),
         learning_authority=UA_MAX,
-        mpc=TrackingMpcConfig(solver="daqp"),
-        learning=LearningConfig(projection="l1", **learning),
+        mpc=paper_mpc(solver="daqp"),
+        learning=paper_learning(projection="l1", **learning),
     )
 
 

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
+from paper import paper_controller, paper_mpc
 from pydrake.systems.analysis import Simulator
 
-from drake_deepmpc.config import ControllerConfig, TrackingMpcConfig
 from drake_deepmpc.controllers import build_deep_mpc_controller
 from drake_deepmpc.models.control_affine import ControlAffineModel
 from drake_deepmpc.models.skid_steer import (
@@ -230,9 +230,9 @@ def test_wrong_shapes_of_f_g_h_are_rejected(shapes, message):
 
 def test_a_controller_runs_on_a_model_without_h():
     model = _Shaped()
-    config = ControllerConfig(
+    config = paper_controller(
         learning_authority=0.2,
-        mpc=TrackingMpcConfig(
+        mpc=paper_mpc(
             state_weights=[1.0, 0.1], input_weights=[0.1], terminal_weights=[1e3] * 2
         ),
     )

@@ -5,6 +5,7 @@ monitor and the reports, with the paper's symmetric box left bit for bit."""
 import matplotlib.pyplot as plt
 import numpy as np
 import pytest
+from paper import paper_controller, paper_governor, paper_learning, paper_mpc
 from pydrake.common.yaml import yaml_load_typed
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import PrismaticJoint, SpatialInertia
@@ -12,10 +13,6 @@ from pydrake.systems.primitives import LinearSystem
 
 from drake_deepmpc.closed_loop import build_closed_loop, simulate
 from drake_deepmpc.config import (
-    ControllerConfig,
-    LearningConfig,
-    ReferenceGovernorConfig,
-    TrackingMpcConfig,
     replace,
 )
 from drake_deepmpc.controllers import (
@@ -80,16 +77,16 @@ class PlanarThruster(ControlAffineModel):
 
 
 def _config(learning_authority=1.5):
-    return ControllerConfig(
+    return paper_controller(
         learning_authority=learning_authority,
-        mpc=TrackingMpcConfig(
+        mpc=paper_mpc(
             horizon=10,
             state_weights=[10.0, 10.0, 1.0, 1.0],
             input_weights=[0.01, 0.01],
             terminal_weights=[100.0] * 4,
         ),
-        governor=ReferenceGovernorConfig(horizon=30),
-        learning=LearningConfig(sgd_iterations=40, buffer_capacity=20),
+        governor=paper_governor(horizon=30),
+        learning=paper_learning(sgd_iterations=40, buffer_capacity=20),
     )
 
 
@@ -185,7 +182,7 @@ def test_an_unreachable_reference_saturates_at_eq10_and_u_bar(thruster, sign):
     # Only the input reference is weighted and it lies far outside U: u_{t|t}
     # stops on U − u^a (eq. 10), so u^a + u^m is on U's edge (a thrust of 0
     # exactly), and the later inputs on Ū (eq. 12).
-    weights = TrackingMpcConfig(
+    weights = paper_mpc(
         horizon=10,
         state_weights=[0.0] * 4,
         terminal_weights=[0.0] * 4,

@@ -8,29 +8,27 @@ import json
 import numpy as np
 import pytest
 from own_networks import elu_network, residual_softsign
+from paper import paper_controller, paper_learning, paper_mpc
 
 from drake_deepmpc.__main__ import main
 from drake_deepmpc.checkpoint import load_network, network_state, save_network
 from drake_deepmpc.closed_loop import build_closed_loop, simulate
 from drake_deepmpc.config import (
-    ControllerConfig,
-    LearningConfig,
-    TrackingMpcConfig,
     replace,
 )
 from drake_deepmpc.controllers import build_deep_mpc_controller
 from drake_deepmpc.learning.networks import FourierFeatures, skid_steer_fourier_features
 from drake_deepmpc.systems.feature_trainer import TrainingDiagnostics
 
-LEARNING = LearningConfig(training_period=8, sgd_iterations=20, buffer_capacity=20)
+LEARNING = paper_learning(training_period=8, sgd_iterations=20, buffer_capacity=20)
 STEPS = 18  # a round at T_1 = 8, handed over at t_1 = 9; T_2 = 16, t_2 = 17
 
 
 def _config(**learning):
     return replace(
-        ControllerConfig(),
+        paper_controller(),
         learning_authority=3.0,
-        mpc=TrackingMpcConfig(solver="clarabel"),
+        mpc=paper_mpc(solver="clarabel"),
         learning=replace(LEARNING, **learning),
     )
 

@@ -13,6 +13,7 @@ import weakref
 
 import numpy as np
 import pytest
+from paper import paper_controller, paper_governor, paper_mpc
 from pendulums import PendulumSystemModel, packaged_pendulum
 from pydrake.systems.analysis import InitializeParams, Simulator
 from pydrake.systems.framework import DiagramBuilder
@@ -22,9 +23,6 @@ from drake_deepmpc.closed_loop import ClosedLoop, build_closed_loop, simulate
 from drake_deepmpc.config import (
     GOVERNOR_SQP,
     REPLAN_WORKERS,
-    ControllerConfig,
-    ReferenceGovernorConfig,
-    TrackingMpcConfig,
     replace,
 )
 from drake_deepmpc.controllers import (
@@ -51,7 +49,7 @@ from drake_deepmpc.world.alternating_target import AlternatingTarget
 from drake_deepmpc.world.plant import ControlAffinePlant
 
 #: The default governor's re-plans switch this many samples after the request.
-DELAY = ReferenceGovernorConfig().replan_delay
+DELAY = paper_governor().replan_delay
 
 
 def _governor_sqp(**changes):
@@ -119,9 +117,7 @@ def test_plans_from_the_state_read_at_initialization(robot, governor):
 @pytest.fixture(scope="module")
 def governor_in_the_sample(robot, controller_config):
     """A governor whose re-plans run inside the request's sample."""
-    config = replace(
-        controller_config, governor=ReferenceGovernorConfig(replan_delay=0)
-    )
+    config = replace(controller_config, governor=paper_governor(replan_delay=0))
     return ReferenceGovernor(robot, config)
 
 
@@ -237,8 +233,8 @@ PROCESS_DELAY = 3  # short: the process governor's tests run few samples
 @pytest.fixture(scope="module")
 def process_governor(robot, governor):
     """A governor whose re-plans run in the worker process."""
-    gov = ReferenceGovernorConfig(replan_delay=PROCESS_DELAY, replan_worker="process")
-    config = replace(ControllerConfig(), governor=gov)
+    gov = paper_governor(replan_delay=PROCESS_DELAY, replan_worker="process")
+    config = replace(paper_controller(), governor=gov)
     return ReferenceGovernor(robot, config, governor.default_plan)
 
 
@@ -342,7 +338,7 @@ def test_a_nan_target_leaves_the_process_alive():
 
         robot = SkidSteerRobot()
         builder = DiagramBuilder()
-        governor = builder.AddSystem(ReferenceGovernor(robot, ControllerConfig()))
+        governor = builder.AddSystem(ReferenceGovernor(robot, paper_controller()))
         state = builder.AddSystem(ConstantVectorSource(robot.initial_state))
         target = builder.AddSystem(ConstantVectorSource(robot.state_setpoint))
         builder.Connect(state.get_output_port(), governor.GetInputPort("state"))
@@ -407,7 +403,7 @@ def test_a_target_that_is_no_equilibrium_is_refused(robot, governor, paper_plan)
 def short_governor(robot):
     """N_ref = 40 samples (2 s): x_0 reaches x^s, but 1.8 m backwards does
     not fit (at most 0.55 m/s in reverse, inside X_r)."""
-    config = replace(ControllerConfig(), governor=ReferenceGovernorConfig(horizon=40))
+    config = replace(paper_controller(), governor=paper_governor(horizon=40))
     return ReferenceGovernor(robot, config)
 
 
@@ -422,7 +418,7 @@ def test_an_unreachable_target_is_refused_once_and_the_plan_kept(
     )
     context, target, simulator = _started(governor, robot)
     far = np.array([-1.8, 0.0, 0.0, -0.8, 0.0])  # in X_r, at rest, held by u = 0
-    assert setpoint_problem(robot, ControllerConfig(), far) is None
+    assert setpoint_problem(robot, paper_controller(), far) is None
     target.GetMutableData().set_value(far)
     switch = 1 + DELAY
     simulator.AdvanceTo((switch + 5.5) * robot.time_step)
@@ -460,9 +456,9 @@ def _loop_with_target(robot, governor, target, governor_config=None):
     builder = DiagramBuilder()
     plant = builder.AddNamedSystem("plant", ControlAffinePlant(robot))
     config = replace(
-        ControllerConfig(),
-        mpc=TrackingMpcConfig(solver="daqp"),
-        governor=governor_config or ReferenceGovernorConfig(),
+        paper_controller(),
+        mpc=paper_mpc(solver="daqp"),
+        governor=governor_config or paper_governor(),
     )
     controller = builder.AddSystem(
         build_tube_mpc_controller(
@@ -521,7 +517,7 @@ def test_a_replan_process_plans_the_threads_plans_bit_for_bit():
             rest,
             None,
             AlternatingTarget(rest, offset, 6),
-            ReferenceGovernorConfig(replan_delay=3, replan_worker=worker),
+            paper_governor(replan_delay=3, replan_worker=worker),
         )
         log = simulate(loop, 12)
         books[worker] = GovernorDiagnostics(log["governor_diagnostics"].T)
@@ -584,7 +580,7 @@ def test_the_sqp_plan_is_at_least_as_good_as_snopts(robot, controller_config):
     plans = {
         solver: ReferenceGovernor(
             robot,
-            replace(controller_config, governor=ReferenceGovernorConfig(solver=solver)),
+            replace(controller_config, governor=paper_governor(solver=solver)),
         ).default_plan
         for solver in ("sqp", "snopt")
     }
@@ -614,8 +610,8 @@ def test_a_long_horizon_nlp_has_one_dynamics_constraint_per_knot(
 
 def test_an_sqp_that_converges_on_its_last_allowed_qp_needs_no_fallback(robot):
     # The paper's plan converges in 5 QPs.
-    governor_config = ReferenceGovernorConfig(solver=_governor_sqp(iterations=5))
-    config = replace(ControllerConfig(), governor=governor_config)
+    governor_config = paper_governor(solver=_governor_sqp(iterations=5))
+    config = replace(paper_controller(), governor=governor_config)
     assert ReferenceGovernor(robot, config).default_plan.solver == "sqp"
 
 
@@ -635,7 +631,7 @@ def test_an_sqp_that_raises_falls_back(robot, governor, paper_plan, monkeypatch)
 def test_a_dropped_program_is_freed(governor, robot, solver):
     # The NLP's dynamics constraint is a Python function held by C++: were it
     # a method of the program, each fallback re-plan would leak a program.
-    program = governor.make_program(ReferenceGovernorConfig(solver=solver).backend())
+    program = governor.make_program(paper_governor(solver=solver).backend())
     program.solve(np.tile(robot.initial_state, (101, 1)), np.zeros((100, 2)))
     alive = weakref.ref(program)
     del program
@@ -647,8 +643,8 @@ def test_a_plan_the_sqp_does_not_converge_on_falls_back_and_is_counted(
     robot, paper_plan
 ):
     # Two QPs from the straight line are far from a fixed point.
-    governor_config = ReferenceGovernorConfig(solver=_governor_sqp(iterations=2))
-    config = replace(ControllerConfig(), governor=governor_config)
+    governor_config = paper_governor(solver=_governor_sqp(iterations=2))
+    config = replace(paper_controller(), governor=governor_config)
     governor = ReferenceGovernor(robot, config)
     assert governor.default_plan.solver == "snopt"
     assert governor.default_plan.cost == pytest.approx(paper_plan.cost, rel=1e-6)
@@ -673,15 +669,13 @@ def test_a_plan_the_sqp_does_not_converge_on_falls_back_and_is_counted(
 
 
 def test_infeasible_program_names_the_sets_to_relax(robot):
-    config = replace(ControllerConfig(), governor=ReferenceGovernorConfig(horizon=3))
+    config = replace(paper_controller(), governor=paper_governor(horizon=3))
     with pytest.raises(InfeasibleReferenceError, match="Relax X_r/U_r"):
         ReferenceGovernor(robot, config)
 
 
 def test_setpoint_outside_tightened_set_is_rejected(robot):
-    config = replace(
-        ControllerConfig(), governor=ReferenceGovernorConfig(tightening=0.5)
-    )
+    config = replace(paper_controller(), governor=paper_governor(tightening=0.5))
     with pytest.raises(ValueError, match="outside the tightened X_r"):
         ReferenceGovernor(robot, config)
 
@@ -721,12 +715,12 @@ class _UprightPendulum(ControlAffineModel):
 
 
 def _upright_config(center):
-    return ControllerConfig(
+    return paper_controller(
         learning_authority=0.5,
-        mpc=TrackingMpcConfig(
+        mpc=paper_mpc(
             state_weights=[10.0, 0.1], input_weights=[0.1], terminal_weights=[1e3] * 2
         ),
-        governor=ReferenceGovernorConfig(horizon=40, tightening_center=center),
+        governor=paper_governor(horizon=40, tightening_center=center),
     )
 
 
@@ -829,7 +823,7 @@ def test_a_measured_x0_outside_x_is_named_at_initialization(robot, governor):
     loop = build_closed_loop(
         robot,
         build_tube_mpc_controller(
-            robot, ControllerConfig(), reference_plan=governor.default_plan
+            robot, paper_controller(), reference_plan=governor.default_plan
         ),
     )
     context = loop.diagram.CreateDefaultContext()
@@ -859,7 +853,7 @@ def test_an_unconnected_state_input_names_the_controller_at_initialization(
     builder.AddSystem(
         build(
             robot,
-            ControllerConfig(),
+            paper_controller(),
             name="my_controller",
             reference_plan=governor.default_plan,
         )

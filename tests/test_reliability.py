@@ -5,15 +5,12 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from paper import paper_controller, paper_governor, paper_learning, paper_mpc
 
 from drake_deepmpc.__main__ import main
 from drake_deepmpc.checkpoint import load_network, save_network
 from drake_deepmpc.closed_loop import build_closed_loop, simulate
 from drake_deepmpc.config import (
-    ControllerConfig,
-    LearningConfig,
-    ReferenceGovernorConfig,
-    TrackingMpcConfig,
     replace,
 )
 from drake_deepmpc.controllers import build_deep_mpc_controller
@@ -90,11 +87,11 @@ class PerturbedRobot(SkidSteerRobot):
 
 def _real_time(ua_max, seed):
     return replace(
-        ControllerConfig(),
+        paper_controller(),
         learning_authority=ua_max,
-        mpc=TrackingMpcConfig(solver="clarabel"),
-        governor=ReferenceGovernorConfig(horizon=80),
-        learning=LearningConfig(training_period=10, sgd_iterations=20, seed=seed),
+        mpc=paper_mpc(solver="clarabel"),
+        governor=paper_governor(horizon=80),
+        learning=paper_learning(training_period=10, sgd_iterations=20, seed=seed),
     )
 
 
@@ -254,7 +251,7 @@ def test_bad_network_files_are_clear_errors(learned, robot, tmp_path):
         load_network(truncated, loop.controller, context)
     other = replace(
         _real_time(3.0, 0),
-        learning=LearningConfig(hidden_sizes=[8, 6], training_period=10),
+        learning=paper_learning(hidden_sizes=[8, 6], training_period=10),
     )
     small = build_deep_mpc_controller(robot, other)
     with pytest.raises(ValueError, match=r"saved from the network .*\[8, 12, 4\]"):

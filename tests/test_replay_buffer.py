@@ -6,8 +6,9 @@ from functools import partial
 import numpy as np
 import pytest
 from feedthrough import feedthroughs
+from paper import paper_controller, paper_learning
 
-from drake_deepmpc.config import ControllerConfig, LearningConfig, replace
+from drake_deepmpc.config import replace
 from drake_deepmpc.learning.experience_selection import min_singular_value, rank_margin
 from drake_deepmpc.learning.features import FeatureNetwork
 from drake_deepmpc.systems.adaptive_output_layer import HiddenParameters
@@ -59,7 +60,7 @@ def test_pairs_that_are_not_finite_are_never_recorded():
 
 
 def test_the_system_records_minus_the_learning_control(robot):
-    config = replace(ControllerConfig(), learning=LearningConfig(buffer_capacity=3))
+    config = replace(paper_controller(), learning=paper_learning(buffer_capacity=3))
     buffer = _buffer(robot, config)
     assert feedthroughs(buffer) == {("hidden_parameters", "buffer_diagnostics")}
     context = buffer.CreateDefaultContext()
@@ -80,7 +81,7 @@ def test_the_system_records_minus_the_learning_control(robot):
 
 
 def test_contents_round_trip_through_the_context(robot):
-    buffer = _buffer(robot, ControllerConfig())
+    buffer = _buffer(robot, paper_controller())
     context = buffer.CreateDefaultContext()
     empty = buffer.memory(context)
     assert empty.states.shape == (0, 5) and empty.last is None
@@ -94,8 +95,8 @@ def test_contents_round_trip_through_the_context(robot):
 
 
 def test_disturbance_labels_record_the_previous_state_and_h(robot):
-    learning = LearningConfig(buffer_capacity=3, labels="disturbance")
-    buffer = _buffer(robot, replace(ControllerConfig(), learning=learning))
+    learning = paper_learning(buffer_capacity=3, labels="disturbance")
+    buffer = _buffer(robot, replace(paper_controller(), learning=learning))
     assert not buffer.HasInputPort("state")
     context = buffer.CreateDefaultContext()
     buffer.GetInputPort("previous_state").FixValue(context, robot.initial_state)
@@ -168,8 +169,8 @@ def _offer(buffer, context, x, ua):
 
 
 def test_the_system_selects_on_the_features_of_its_hidden_parameters(robot):
-    learning = LearningConfig(buffer_capacity=6, selection="features")
-    buffer = _buffer(robot, replace(ControllerConfig(), learning=learning))
+    learning = paper_learning(buffer_capacity=6, selection="features")
+    buffer = _buffer(robot, replace(paper_controller(), learning=learning))
     # Only the diagnostics read θ in the sample; x and u^a are only stored.
     assert feedthroughs(buffer) == {("hidden_parameters", "buffer_diagnostics")}
     network = FeatureNetwork(5, learning.hidden_sizes)
@@ -200,8 +201,8 @@ def test_the_system_selects_on_the_features_of_its_hidden_parameters(robot):
 
 
 def test_features_selection_needs_the_hidden_parameters(robot):
-    learning = LearningConfig(selection="features")
-    buffer = _buffer(robot, replace(ControllerConfig(), learning=learning))
+    learning = paper_learning(selection="features")
+    buffer = _buffer(robot, replace(paper_controller(), learning=learning))
     context = buffer.CreateDefaultContext()
     with pytest.raises(RuntimeError, match="hidden_parameters.*features"):
         _offer(buffer, context, robot.initial_state, np.zeros(2))
@@ -210,7 +211,7 @@ def test_features_selection_needs_the_hidden_parameters(robot):
 def test_state_selection_ignores_the_hidden_parameters(robot):
     """The default path: the buffer, whatever its hidden_parameters, holds
     what the pre-φ selection (record without features) holds, bit for bit."""
-    config = replace(ControllerConfig(), learning=LearningConfig(buffer_capacity=5))
+    config = replace(paper_controller(), learning=paper_learning(buffer_capacity=5))
     buffer = _buffer(robot, config)
     network = FeatureNetwork(5, config.learning.hidden_sizes)
     unconnected, connected = (

@@ -3,13 +3,11 @@ mode that fails quietly."""
 
 import numpy as np
 import pytest
+from paper import paper_controller, paper_governor, paper_mpc
 
 from drake_deepmpc.closed_loop import build_closed_loop, simulate
 from drake_deepmpc.config import (
     GOVERNOR_SOLVERS,
-    ControllerConfig,
-    ReferenceGovernorConfig,
-    TrackingMpcConfig,
     replace,
 )
 from drake_deepmpc.controllers import build_deep_mpc_controller
@@ -23,7 +21,7 @@ from drake_deepmpc.systems.tracking_mpc import MpcDiagnostics
     "solver", [*SHORTHANDS, Sqp(qp="clarabel"), Sqp(qp="osqp"), Qp("daqp", 3)]
 )
 def test_each_mpc_solver_solves_the_first_ten_paper_samples(robot, paper_plan, solver):
-    config = replace(ControllerConfig(), mpc=TrackingMpcConfig(solver=solver))
+    config = replace(paper_controller(), mpc=paper_mpc(solver=solver))
     log = simulate(
         build_closed_loop(robot, build_deep_mpc_controller(robot, config)), 10
     )
@@ -36,9 +34,7 @@ def test_each_mpc_solver_solves_the_first_ten_paper_samples(robot, paper_plan, s
 
 @pytest.mark.parametrize("solver", GOVERNOR_SOLVERS)
 def test_each_governor_solver_finds_the_paper_plan(robot, paper_plan, solver):
-    config = replace(
-        ControllerConfig(), governor=ReferenceGovernorConfig(solver=solver)
-    )
+    config = replace(paper_controller(), governor=paper_governor(solver=solver))
     plan = ReferenceGovernor(robot, config).plan(
         robot.initial_state, robot.state_setpoint
     )

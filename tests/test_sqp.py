@@ -3,8 +3,9 @@ few QPs, and the models' second derivatives it needs."""
 
 import numpy as np
 import pytest
+from paper import paper_controller, paper_mpc
 
-from drake_deepmpc.config import ControllerConfig, TrackingMpcConfig, replace
+from drake_deepmpc.config import replace
 from drake_deepmpc.models import ControlAffineModel
 from drake_deepmpc.optimization import LinearizedTrajectoryProgram
 from drake_deepmpc.optimization.backends import Qp, Sqp
@@ -18,7 +19,7 @@ from drake_deepmpc.systems.tracking_mpc import (
 
 
 def _mpc(robot, **mpc):
-    return TrackingMPC(robot, replace(ControllerConfig(), mpc=TrackingMpcConfig(**mpc)))
+    return TrackingMPC(robot, replace(paper_controller(), mpc=paper_mpc(**mpc)))
 
 
 @pytest.fixture(scope="module")
@@ -196,9 +197,9 @@ def test_default_hessians_of_a_user_model():
 
 def test_exact_sqp_runs_a_user_model(paper_plan):
     model = TorquePendulum()
-    config = ControllerConfig(
+    config = paper_controller(
         learning_authority=0.8,
-        mpc=TrackingMpcConfig(
+        mpc=paper_mpc(
             state_weights=[10.0, 0.1],
             input_weights=[0.1],
             terminal_weights=[1e3, 1e3],

@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
+from paper import paper_controller, paper_mpc
 
-from drake_deepmpc.config import ControllerConfig, TrackingMpcConfig, replace
+from drake_deepmpc.config import replace
 from drake_deepmpc.optimization.backends import Qp, Snopt
 from drake_deepmpc.systems.reference_governor import reference_preview
 from drake_deepmpc.systems.tracking_mpc import (
@@ -63,10 +64,10 @@ def test_eq10_and_eq12_hold_for_adversarial_learning_control(
 def test_first_input_uses_only_the_authority_learning_leaves(robot, paper_plan):
     # Only the input reference is weighted and it asks for more than u_max:
     # the first input saturates at u_max − u^a (eq. 10), the later ones at Ū.
-    weights = TrackingMpcConfig(
+    weights = paper_mpc(
         state_weights=[0.0] * 5, terminal_weights=[0.0] * 5, input_weights=[1.0, 1.0]
     )
-    mpc = TrackingMPC(robot, replace(ControllerConfig(), mpc=weights))
+    mpc = TrackingMPC(robot, replace(paper_controller(), mpc=weights))
     xr, ur = reference_preview(paper_plan, 0, 10)
     ur = np.full_like(ur, 50.0)
     ua = np.array([0.6, -0.6])
@@ -80,8 +81,8 @@ def test_first_input_uses_only_the_authority_learning_leaves(robot, paper_plan):
 
 def test_failed_solve_falls_back_to_the_previous_plan_within_bounds(robot, paper_plan):
     config = replace(
-        ControllerConfig(),
-        mpc=TrackingMpcConfig(solver=Snopt({"Major iterations limit": 1})),
+        paper_controller(),
+        mpc=paper_mpc(solver=Snopt({"Major iterations limit": 1})),
     )
     mpc = TrackingMPC(robot, config)
     xr, ur = reference_preview(paper_plan, 5, 10)
@@ -97,7 +98,7 @@ def test_failed_solve_falls_back_to_the_previous_plan_within_bounds(robot, paper
 
 
 def test_a_state_that_is_not_finite_falls_back_without_a_solve(robot, paper_plan):
-    mpc = TrackingMPC(robot, ControllerConfig())
+    mpc = TrackingMPC(robot, paper_controller())
     xr, ur = reference_preview(paper_plan, 0, 10)
     step = mpc.solve(np.full(5, np.nan), np.zeros(2), xr, ur)
     assert not step.solved and step.status == STATE_NOT_FINITE
@@ -106,7 +107,7 @@ def test_a_state_that_is_not_finite_falls_back_without_a_solve(robot, paper_plan
 
 
 def test_diagnostics_port_counts_failures_in_the_context(robot, paper_plan):
-    mpc = TrackingMPC(robot, replace(ControllerConfig(), mpc=TrackingMpcConfig()))
+    mpc = TrackingMPC(robot, replace(paper_controller(), mpc=paper_mpc()))
     context = mpc.CreateDefaultContext()
     xr, ur = reference_preview(paper_plan, 0, 10)
     state = mpc.GetInputPort("state").FixValue(context, robot.initial_state)
@@ -144,7 +145,7 @@ def test_unconnected_learning_control_reads_as_zero(robot, mpc, paper_plan):
 
 @pytest.fixture(scope="module", params=["clarabel", "osqp"])
 def real_time_mpc(robot, request):
-    config = replace(ControllerConfig(), mpc=TrackingMpcConfig(solver=request.param))
+    config = replace(paper_controller(), mpc=paper_mpc(solver=request.param))
     return TrackingMPC(robot, config)
 
 
@@ -165,8 +166,8 @@ def test_real_time_mode_keeps_eq10_and_eq12(robot, real_time_mpc, paper_plan, se
 
 def test_sqp_to_convergence_solves_the_exact_nlp(robot, mpc, paper_plan):
     config = replace(
-        ControllerConfig(),
-        mpc=TrackingMpcConfig(solver=Qp("clarabel", iterations=30, tolerance=1e-10)),
+        paper_controller(),
+        mpc=paper_mpc(solver=Qp("clarabel", iterations=30, tolerance=1e-10)),
     )
     sqp = TrackingMPC(robot, config)
     xr, ur = reference_preview(paper_plan, 20, 10)
@@ -187,7 +188,7 @@ def test_sqp_to_convergence_solves_the_exact_nlp(robot, mpc, paper_plan):
 def test_eq10_holds_even_when_learning_control_exceeds_u_max(robot, paper_plan):
     # Eq. (16) bounds |u^a_i| by 1.118 u^a_max only, above u_max when
     # u^a_max > 0.89 u_max: u^a + u^m must stay in U all the same.
-    mpc = TrackingMPC(robot, replace(ControllerConfig(), learning_authority=9.0))
+    mpc = TrackingMPC(robot, replace(paper_controller(), learning_authority=9.0))
     xr, ur = reference_preview(paper_plan, 10, 10)
     ua = np.array([10.05, -10.05])
     step = mpc.solve(xr[0], ua, xr, ur)

@@ -6,10 +6,10 @@ import warnings
 
 import numpy as np
 import pytest
+from paper import paper_controller, paper_mpc
 
 from drake_deepmpc.__main__ import main
 from drake_deepmpc.closed_loop import build_closed_loop, simulate
-from drake_deepmpc.config import ControllerConfig, TrackingMpcConfig
 from drake_deepmpc.controllers import build_deep_mpc_controller
 from drake_deepmpc.experiments.authority import estimate_learning_authority
 from drake_deepmpc.experiments.authority_report import authority_report
@@ -160,9 +160,9 @@ def test_tiny_errors_do_not_set_the_largest_share():
     assert report.unmatched_share_max < 1e-12
 
 
-CONFIG = ControllerConfig(
+CONFIG = paper_controller(
     learning_authority=0.3,
-    mpc=TrackingMpcConfig(
+    mpc=paper_mpc(
         horizon=10,
         state_weights=[1.0, 1.0],
         input_weights=[0.1],

@@ -2,13 +2,22 @@
 # study picked: `python -m drake_deepmpc.experiments.fair_study` (stage 1 on
 # the paper task's tuning seeds, stage 2's gains on the same seeds; held-out
 # numbers in docs/observer.md). `python -m drake_deepmpc run deep_mpc_tuned.yaml
-# --episodes 10` runs it. The paper's defaults (paper.yaml) are unchanged.
+# --episodes 10` runs it. Everything else is the paper's (paper.yaml).
 controller:
   # Algorithm 1 on the paper's plant (what `run --ua-max auto` computes).
   learning_authority: 3.0701
-  # The real-time iteration the study ran with.
-  mpc: {solver: daqp}
+  mpc:
+    # The real-time iteration the study ran with.
+    solver: daqp
+    state_weights: [0.5, 2, 1, 0.5, 5]
+    input_weights: [1.0, 1.0]
+    terminal_weights: [100000.0, 100000.0, 100000.0, 100000.0, 100000.0]
+  governor:
+    replan_worker: thread
   learning:
+    training_worker: thread
+    transfer_delay: 1
+    sgd_iterations: 200
     adaptation_rate: 0.9
     projection: l1
     labels: output

@@ -96,6 +96,7 @@ def run_controller(
             model's h); a continuous one gets a controller built with
             ``continuous_plant=True``.
     """
+    controller_config = controller_config.resolved(model)
     controller = BUILDERS[name](
         model,
         controller_config,
@@ -114,7 +115,12 @@ def run_controller(
     if start_network is not None:
         set_network_state(loop.controller, context, start_network)
     log = simulate(
-        loop, steps, context, progress=name if progress else None, realtime=realtime
+        loop,
+        steps,
+        context,
+        progress=name if progress else None,
+        realtime=realtime,
+        deadline=deadline,
     )
     if save_to is not None:
         save_network(save_to, loop.controller, log.context)
@@ -167,6 +173,7 @@ def run_episodes(
     config.validate()
     require(episodes >= 1, "episodes", episodes, "an integer >= 1")
     model = make_model(config.model) if model is None else model
+    config = replace(config, controller=config.controller.resolved(model))
     runs = [{} for _ in range(episodes)]
     plan = None
     for name in controllers or CONTROLLERS:
@@ -237,6 +244,7 @@ def run_experiment(
         A dict name -> :class:`RunResult`.
     """
     model = make_model(config.model)
+    config = replace(config, controller=config.controller.resolved(model))
     (results,) = run_episodes(
         config,
         1,

@@ -1,10 +1,9 @@
-"""What the tracking MPC's solver did in a run: its statuses, a warning when
-it fell back in more than a few percent of the samples, and one when samples
-missed their deadline."""
+"""What the tracking MPC's solver did in a run: its statuses and a warning
+when it fell back in more than a few percent of the samples (a run's
+deadline misses are warned about by
+:func:`~drake_deepmpc.closed_loop.simulate`)."""
 
 from __future__ import annotations
-
-import numpy as np
 
 from drake_deepmpc.metrics import failure_counts, status_counts
 
@@ -55,36 +54,3 @@ def solver_warning(controller, solver, log, threshold):
             "mpc.solver's iterations or its tolerance."
         )
     return "\n".join(lines) or None
-
-
-def deadline_warning(controller, solver, log, deadline, derivatives, worker):
-    """A warning when some sample of ``controller``'s run took longer than
-    ``deadline`` [s] (``log.step_ms``, hand-over waits excluded), or None.
-
-    It names the misses, the measured p99 and maximum, and what makes a
-    sample faster (``derivatives``: the model's, ``model.derivatives``;
-    ``worker``: ``learning.training_worker``)."""
-    step_ms = np.asarray(log.step_ms)
-    budget_ms = 1e3 * deadline
-    misses = int(np.sum(step_ms > budget_ms))
-    if misses == 0:
-        return None
-    fixes = [] if solver == "daqp" else ["--solver daqp (one condensed QP a sample)"]
-    if derivatives == "autodiff":
-        fixes.append(
-            "derivatives that compile: the model's f and g traced symbolically "
-            "(no Python if/min/max on the state), or jacobians: null for a Drake model"
-        )
-    if worker == "thread" and "training_diagnostics" in log.signals:
-        fixes.append(
-            "learning.training_worker: process (a round then shares no "
-            "interpreter with the loop)"
-        )
-    fixes.append("a longer deadline")
-    return (
-        f"{misses} of {step_ms.size} samples of {controller} missed their "
-        f"{budget_ms:g} ms deadline (p99 {np.percentile(step_ms, 99):.1f} ms, max "
-        f"{step_ms.max():.1f} ms, solver {solver}). To fix it: "
-        + "; ".join(fixes)
-        + "."
-    )

@@ -152,6 +152,7 @@ class AdaptiveOutputLayer(SampledSystem):
 
     def __init__(self, model, config, network, initial_parameters):
         super().__init__(model.time_step)
+        config = config.resolved(model)
         self.model = model
         self._model = declare_model_scratch(self, model)
         self.network = network

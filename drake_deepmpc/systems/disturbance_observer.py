@@ -80,6 +80,7 @@ class DisturbanceObserver(SampledSystem):
 
     def __init__(self, model, config):
         super().__init__(model.time_step)
+        config = config.resolved(model)
         config.observer.validate()
         self.model = model
         self._model = declare_model_scratch(self, model)

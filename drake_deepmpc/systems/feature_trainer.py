@@ -198,6 +198,7 @@ class FeatureTrainer(LeafSystem):
 
     def __init__(self, model, config, network, initial_parameters):
         super().__init__()
+        config = config.resolved(model)
         learning = config.learning
         self.network = network
         self.learning = copy.deepcopy(learning)

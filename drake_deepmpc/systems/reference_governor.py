@@ -367,6 +367,7 @@ class ReferenceGovernor(LeafSystem):
 
     def __init__(self, model, config, default_plan: ReferencePlan = None):
         super().__init__()
+        config = config.resolved(model)
         check_tightened_sets(model, config)
         self.model = model
         self.preview_horizon = N = config.mpc.horizon

@@ -188,10 +188,11 @@ class TrackingMPC(SampledSystem):
 
     def __init__(self, model, config):
         super().__init__(model.time_step)
+        config = config.resolved(model)
         self.model = model
         self.horizon = N = config.mpc.horizon
         self._mpc_config = config.mpc
-        self._backend = config.mpc.backend()
+        self.backend = config.mpc.backend()
         n, m = model.num_states, model.num_inputs
         self.u_bar = reduced_input_bounds(model, config.learning_authority)
         self._program = declare_program_scratch(self, self.make_program)
@@ -233,7 +234,7 @@ class TrackingMPC(SampledSystem):
             np.diag(mpc.state_weights),
             np.diag(mpc.input_weights),
             np.diag(mpc.terminal_weights),
-            self._backend,
+            self.backend,
         )
         for i in range(1, self.horizon):
             program.set_input_bounds(i, *self.u_bar)

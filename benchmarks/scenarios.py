@@ -1,8 +1,13 @@
-"""``make scenarios``: tube, Deep and observer MPC on each of Drake's robots shipped in
-``drake_deepmpc/configs/`` (the model from the URDF/SDF, the simulated plant
-the same MultibodyPlant in continuous time with its actuator effects), at
-Algorithm 1's learning authority. A benchmark: it prints a Markdown table
+"""``make scenarios``: tube, Deep, observer and hybrid MPC on each of Drake's robots
+shipped in ``drake_deepmpc/configs/`` (the model from the URDF/SDF, the
+simulated plant the same MultibodyPlant in continuous time with its actuator
+effects), at Algorithm 1's learning authority, or at the default one where
+the config leaves it unset (the 100 Hz two-link arm, on
+``ControllerConfig()``'s defaults). A benchmark: it prints a Markdown table
 (and writes it with ``--write``), it asserts nothing.
+
+For a scenario whose set-point changes, ``hold`` is the RMS of x_t − x^s
+over its last :data:`HOLD_SAMPLES` samples, at the new set-point.
 
 ``step`` is one sample's wall time in the closed loop, which for these
 continuous plants includes integrating the plant over the sample;
@@ -40,9 +45,11 @@ HEADER = (
 )
 
 
-def controller_step_ms(name, model, controller_config, result):
+def controller_step_ms(name, model, config, result):
     """Each sample's wall time of controller ``name`` alone, replaying the
-    measured states of ``result`` (see the module docstring)."""
+    measured states of ``result`` and the set-point change of ``config``
+    (see the module docstring)."""
+    controller_config = config.controller
     controller = CONTROLLERS[name](
         model,
         controller_config,
@@ -63,6 +70,8 @@ def controller_step_ms(name, model, controller_config, result):
         time.sleep(max(0.0, begin + k * Ts - time.perf_counter()))
         start = time.perf_counter()
         state.FixValue(context, x)
+        if config.setpoint_change and k == config.setpoint_change_sample:
+            controller.get_input_port_target().FixValue(context, config.setpoint_change)
         simulator.AdvanceTo((k + 0.5) * Ts)
         step_ms.append(1e3 * (time.perf_counter() - start))
     return np.array(step_ms)
@@ -96,19 +105,36 @@ def _p50_p99_max(values):
     return " / ".join(f"{v:.2f}" for v in np.percentile(values, [50, 99, 100]))
 
 
+#: The samples at the end of a run whose error to the last set-point is its
+#: hold error.
+HOLD_SAMPLES = 50
+
+
+def hold_error(config, log):
+    """The RMS of x_t − x^s over the run's last :data:`HOLD_SAMPLES` samples,
+    x^s the set-point it ends at."""
+    setpoint = config.setpoint_change or config.model.state_setpoint
+    errors = log.states[-HOLD_SAMPLES:] - np.asarray(setpoint)
+    return float(np.sqrt(np.mean(np.sum(errors**2, axis=1))))
+
+
 def scenario_rows(name, steps=None):
     """The table rows of scenario ``name`` and its Algorithm 1 line."""
-    config, w_max = with_estimated_authority(load_config(name))
+    config, w_max = load_config(name), None
+    model = make_model(config.model)
+    if config.controller.learning_authority is None:
+        config = replace(config, controller=config.controller.resolved(model))
+    else:
+        config, w_max = with_estimated_authority(config, model)
     if steps is not None:
         config = replace(config, steps=steps)
-    model = make_model(config.model)
     results = run_experiment(config)
     rows = []
     for controller, result in results.items():
         m, log = result.metrics, result.log
         monitor = ConstraintDiagnostics(log["constraint_diagnostics"][-1])
         solve = MpcDiagnostics(log["mpc_diagnostics"].T).solve_time_ms
-        alone = controller_step_ms(controller, model, config.controller, result)
+        alone = controller_step_ms(controller, model, config, result)
         deadline = config.deadline or model.time_step
         rows.append(
             f"| {name} | {controller} | {m['tracking_rms']:.4f} "
@@ -121,16 +147,37 @@ def scenario_rows(name, steps=None):
             f"| {m['mpc_failures']} |"
         )
     handover = _handover_note(results["deep"].log, config.controller.learning)
-    tube = results["tube"].metrics["tracking_rms"]
-    deep = results["deep"].metrics["tracking_rms"]
-    observer = results["observer"].metrics["tracking_rms"]
-    note = (
-        f"{name}: {config.steps} samples of Ts = {model.time_step} s; Algorithm 1: "
-        f"w_max = {w_max:.4f}, u^a_max = {config.controller.learning_authority:.4f} "
-        f"(u_max = {model.u_max:g}); tracking Deep / tube = {deep / tube:.3f}, "
-        f"observer / tube = {observer / tube:.3f}; {handover}"
+    ua_max = config.controller.learning_authority
+    authority = (
+        f"the default u^a_max = {ua_max:.4f}"
+        if w_max is None
+        else f"Algorithm 1: w_max = {w_max:.4f}, u^a_max = {ua_max:.4f}"
     )
+    tracking = _ratios(results, lambda r: r.metrics["tracking_rms"])
+    note = (
+        f"{name}: {config.steps} samples of Ts = {model.time_step} s; {authority} "
+        f"(u_max = {model.u_max:g}); tracking / tube's: {tracking}"
+    )
+    if config.setpoint_change:
+        hold = _ratios(results, lambda r: hold_error(config, r.log))
+        tube = hold_error(config, results["tube"].log)
+        note += (
+            f"; the set-point changes at sample {config.setpoint_change_sample}: "
+            f"hold error (last {HOLD_SAMPLES} samples) tube {tube:.4f}, / tube's: "
+            f"{hold}"
+        )
+    note += f"; {handover}"
     return rows, note
+
+
+def _ratios(results, value):
+    """``value`` of each controller but tube over tube's, as text."""
+    tube = value(results["tube"])
+    return ", ".join(
+        f"{name} {value(result) / tube:.3f}"
+        for name, result in results.items()
+        if name != "tube"
+    )
 
 
 def main():

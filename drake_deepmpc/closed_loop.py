@@ -43,7 +43,7 @@ class ClosedLoop:
     time_step: float = 0.0
 
 
-def build_closed_loop(model, controller, plant=None, sensor=None):
+def build_closed_loop(model, controller, plant=None, sensor=None, target=None):
     """Wires ``controller`` (ports ``state`` → ``control``) to a plant and
     logs, once per sample, x (``state``), u (``control``: u_t in the model's
     units, though the plant gets τ = S u_t), h (``disturbance``) and every
@@ -66,6 +66,9 @@ def build_closed_loop(model, controller, plant=None, sensor=None):
             :class:`~drake_deepmpc.world.noisy_sensor.NoisySensor`); its
             output is logged as ``measured_state``. ``state`` stays the true
             x_t.
+        target: Optional `System` whose one output is the set-point x^s(t),
+            wired to the controller's ``target`` (e.g. a `TrajectorySource`
+            of a step); None: the model's x^s throughout.
     """
     builder = DiagramBuilder()
     plant = builder.AddNamedSystem("plant", plant or ControlAffinePlant(model))
@@ -83,6 +86,9 @@ def build_closed_loop(model, controller, plant=None, sensor=None):
             plant.GetOutputPort("disturbance"), controller.GetInputPort("disturbance")
         )
     builder.Connect(controller.GetOutputPort("control"), plant.GetInputPort("control"))
+    if target is not None:
+        target = builder.AddNamedSystem("target", target)
+        builder.Connect(target.get_output_port(), controller.GetInputPort("target"))
     Ts = model.time_step
     loggers = {
         "state": LogVectorOutput(plant.GetOutputPort("state"), builder, Ts),

@@ -16,6 +16,11 @@ derived from the model when a controller is built
   next one starts), and ``learning.sgd_iterations`` as many as fit that
   window at :data:`SGD_ITERATIONS_PER_SECOND`, at most the paper's 200.
 
+The learning defaults beyond the paper's are the fair study's picks
+(``adaptation_rate`` 0.9, ``training_target: joint``, ``handover:
+continuous``; docs/observer.md) and the ℓ1 projection, which lets u^a reach
+u^a_max.
+
 The paper's §6 values are pinned in ``configs/paper.yaml``. Each dataclass
 checks itself (``validate``), naming the field and the allowed range. Paper
 symbols map to fields:
@@ -183,8 +188,9 @@ class ReferenceGovernorConfig:
     horizon: int = 100  # N_ref
     tightening: float = 0.9  # X_r = 0.9 X, U_r = 0.9 Ū
     # The centre c of X_r = c + tightening·(X − c): "origin" (the paper; X
-    # must contain 0), "box_center" (the centre of X) or "setpoint" (x^s).
-    tightening_center: str = "origin"
+    # must contain 0), "box_center" (the centre of X: any X) or "setpoint"
+    # (x^s).
+    tightening_center: str = "box_center"
     # The backend: the exact-Hessian SQP on whole QPs (X_r bounds every
     # state, which no condensed QP holds), 6–7x faster than SNOPT at
     # N_ref = 100; !Snopt {options}, !Ipopt {options}; or a shorthand: sqp,
@@ -286,7 +292,9 @@ class LearningConfig:
     """The network in the loop: Algorithms 3 and 4, eqs. (14)–(16)."""
 
     enabled: bool = True
-    adaptation_rate: float = 0.5  # θ of eq. (14)
+    # θ of eq. (14); the paper's is 0.5, the fair study's pick 0.9
+    # (docs/observer.md).
+    adaptation_rate: float = 0.9
     # The built-in MLP's hidden layers: ReLU, …, then n_2 tanh units.
     hidden_sizes: list[int] = field(default_factory=lambda: [8, 12, 4])
     # A torch network in place of the built-in MLP: "package.module:factory",
@@ -338,13 +346,15 @@ class LearningConfig:
     # What a training round fits: "features" (the paper: the hidden layers,
     # with the output layer frozen at K_{T_k}) or "joint" (the hidden layers
     # and K together, K starting at K_{T_k} and projected onto the output
-    # layer's set after every SGD step; at t_j the main loop takes both).
-    training_target: str = "features"
+    # layer's set after every SGD step; at t_j the main loop takes both; the
+    # fair study's pick).
+    training_target: str = "joint"
     # What happens to K at t_j: "switch" (the paper: K_t is kept, only φ_j
     # changes) or "continuous" (K_t then takes one step of eq. (14) with
     # θ = 1 on φ_{j+1}(x_t) toward the old output K_tᵀ φ_j(x_t), projected:
-    # u^a_t does not jump at the hand-over, unless the projection binds).
-    handover: str = "switch"
+    # u^a_t does not jump at the hand-over, unless the projection binds; the
+    # fair study's pick).
+    handover: str = "continuous"
 
     def resolved(self, time_step):
         """A copy with ``transfer_delay`` and ``sgd_iterations`` left None

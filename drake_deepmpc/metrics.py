@@ -31,7 +31,9 @@ def failure_counts(log) -> dict:
     return status_counts(log, failed_only=True)
 
 
-def closed_loop_metrics(model, log, reference_states, reference_cost, deadline=None):
+def closed_loop_metrics(
+    model, log, reference_states, reference_cost, deadline=None, setpoint=None
+):
     """Metrics of a run of T steps (u_0..u_{T−1}, x_0..x_T).
 
     Args:
@@ -40,6 +42,7 @@ def closed_loop_metrics(model, log, reference_states, reference_cost, deadline=N
         reference_states: x^r_0..x^r_T, (T+1, n).
         reference_cost: The optimal value of eq. (8).
         deadline: The budget [s] of one sample's computation (None: Ts).
+        setpoint: The x^s the run ends at (None: the model's).
 
     Returns:
         A dict: ``tracking_rms`` = sqrt(mean_t ||x_t − x^r_t||²) over t=0..T;
@@ -60,9 +63,10 @@ def closed_loop_metrics(model, log, reference_states, reference_cost, deadline=N
     step_ms = log.step_ms
     budget_ms = 1e3 * (model.time_step if deadline is None else deadline)
     errors = np.sum((x - reference_states) ** 2, axis=1)
+    setpoint = model.state_setpoint if setpoint is None else setpoint
     return {
         "tracking_rms": float(np.sqrt(np.mean(errors))),
-        "final_error": float(np.linalg.norm(x[-1] - model.state_setpoint)),
+        "final_error": float(np.linalg.norm(x[-1] - setpoint)),
         "max_abs_u": float(np.max(np.abs(log["control"]))),
         "max_state_violation": max(model.state_violation(xt) for xt in x),
         "mpc_failures": int(np.sum(mpc.solved == 0)),

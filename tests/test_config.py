@@ -71,12 +71,13 @@ def test_dumped_config_loads_back_equal():
     assert yaml_load_typed(schema=ExperimentConfig, data=dump_config(config)) == config
 
 
-def test_tightening_center_loads_from_yaml_and_defaults_to_the_origin():
-    assert ReferenceGovernorConfig().tightening_center == "origin"
+def test_tightening_center_loads_from_yaml_and_defaults_to_the_box_center():
+    assert ReferenceGovernorConfig().tightening_center == "box_center"
+    assert load_config().controller.governor.tightening_center == "origin"
     loaded = yaml_load_typed(
-        schema=ControllerConfig, data="governor: {tightening_center: box_center}"
+        schema=ControllerConfig, data="governor: {tightening_center: setpoint}"
     )
-    assert loaded.governor.tightening_center == "box_center"
+    assert loaded.governor.tightening_center == "setpoint"
     loaded.governor.tightening_center = "middle"
     with pytest.raises(ValueError, match="one of .'origin', 'box_center', 'setpoint'"):
         loaded.governor.validate()

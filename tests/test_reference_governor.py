@@ -329,7 +329,7 @@ def test_a_nan_target_leaves_the_process_alive():
         from pydrake.systems.analysis import Simulator
         from pydrake.systems.framework import DiagramBuilder
         from pydrake.systems.primitives import ConstantVectorSource
-        from drake_deepmpc.config import ControllerConfig
+        from drake_deepmpc.experiments.config import load_config
         from drake_deepmpc.models.skid_steer import SkidSteerRobot
         from drake_deepmpc.systems.reference_governor import (
             GovernorDiagnostics,
@@ -338,7 +338,7 @@ def test_a_nan_target_leaves_the_process_alive():
 
         robot = SkidSteerRobot()
         builder = DiagramBuilder()
-        governor = builder.AddSystem(ReferenceGovernor(robot, paper_controller()))
+        governor = builder.AddSystem(ReferenceGovernor(robot, load_config().controller))
         state = builder.AddSystem(ConstantVectorSource(robot.initial_state))
         target = builder.AddSystem(ConstantVectorSource(robot.state_setpoint))
         builder.Connect(state.get_output_port(), governor.GetInputPort("state"))

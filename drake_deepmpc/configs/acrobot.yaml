@@ -35,5 +35,9 @@ controller:
     # (240 ms) after T_k (docs/learning.md, sizing transfer_delay).
     training_worker: process
     transfer_delay: 12
+    # The paper's update law and hand-over.
+    adaptation_rate: 0.5
+    training_target: features
+    handover: switch
 authority_estimation:
   initial_state_spread: [0.05, 0.05, 0.1, 0.1]

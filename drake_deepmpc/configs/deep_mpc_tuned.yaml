@@ -13,6 +13,7 @@ controller:
     input_weights: [1.0, 1.0]
     terminal_weights: [100000.0, 100000.0, 100000.0, 100000.0, 100000.0]
   governor:
+    tightening_center: origin
     replan_worker: thread
   learning:
     training_worker: thread

@@ -16,6 +16,7 @@ controller:
     input_weights: [1.0, 1.0]  # R
     terminal_weights: [100000.0, 100000.0, 100000.0, 100000.0, 100000.0]  # Q_f
   governor:
+    tightening_center: origin
     replan_worker: thread
   learning:
     # eq. (16)'s ℓ2 ball of radius W̄.
@@ -24,3 +25,7 @@ controller:
     training_worker: thread
     transfer_delay: 1
     sgd_iterations: 200
+    # The paper's update law and hand-over.
+    adaptation_rate: 0.5
+    training_target: features
+    handover: switch

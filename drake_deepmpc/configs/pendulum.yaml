@@ -37,5 +37,9 @@ controller:
     # round (≈ 40–100 ms here; docs/learning.md, sizing transfer_delay).
     training_worker: process
     transfer_delay: 4
+    # The paper's update law and hand-over.
+    adaptation_rate: 0.5
+    training_target: features
+    handover: switch
 authority_estimation:
   initial_state_spread: [0.1, 0.2]

@@ -32,5 +32,9 @@ controller:
     # (docs/learning.md, sizing transfer_delay).
     training_worker: process
     transfer_delay: 12
+    # The paper's update law and hand-over.
+    adaptation_rate: 0.5
+    training_target: features
+    handover: switch
 authority_estimation:
   initial_state_spread: [0.05, 0.05, 0.05, 0, 0, 0, 0, 0, 0, 0, 0, 0]

@@ -88,6 +88,10 @@ class ExperimentConfig:
     # per state of x̃_t = x_t + v_t (empty: the exact state); see NoisySensor.
     measurement_noise: list[float] = field(default_factory=list)
     noise_seed: int = 0
+    # The set-point changes to this x^s at sample setpoint_change_sample
+    # (empty: the model's x^s throughout); the governor re-plans to it.
+    setpoint_change: list[float] = field(default_factory=list)
+    setpoint_change_sample: int = 0
 
     def validate(self):
         """ValueError naming the field unless the experiment can run (the
@@ -115,6 +119,19 @@ class ExperimentConfig:
             noise,
             f"empty (no noise) or a list of {n} numbers >= 0",
         )
+        change = list(self.setpoint_change)
+        require(
+            len(change) in (0, n),
+            "setpoint_change",
+            change,
+            f"empty (no change) or a list of {n} numbers",
+        )
+        require(
+            not change or 1 <= self.setpoint_change_sample < self.steps,
+            "setpoint_change_sample",
+            self.setpoint_change_sample,
+            f"[1, steps={self.steps})",
+        )
 
 
 PAPER_CONFIG = "paper.yaml"
@@ -122,7 +139,13 @@ PAPER_CONFIG = "paper.yaml"
 #: (``python -m drake_deepmpc.experiments.fair_study``, docs/observer.md).
 TUNED_CONFIG = "deep_mpc_tuned.yaml"
 #: The packaged Drake-robot scenarios (``configs/<name>``).
-SCENARIOS = ("pendulum.yaml", "cart_pole.yaml", "acrobot.yaml", "quadrotor.yaml")
+SCENARIOS = (
+    "pendulum.yaml",
+    "cart_pole.yaml",
+    "acrobot.yaml",
+    "quadrotor.yaml",
+    "two_link_arm.yaml",
+)
 #: Every packaged config, by the name ``load_config`` and ``run`` take.
 PACKAGED = (PAPER_CONFIG, TUNED_CONFIG, *SCENARIOS)
 

@@ -7,6 +7,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from pydrake.systems.primitives import TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
 
 from drake_deepmpc.checkpoint import (
     load_network,
@@ -72,6 +74,7 @@ def run_controller(
     noise_seed=0,
     plant=None,
     start_network=None,
+    setpoint_change=None,
 ) -> RunResult:
     """Builds controller ``name`` (one of :data:`BUILDERS`), closes the loop
     on ``model``'s plant and runs ``steps`` samples with the
@@ -95,6 +98,8 @@ def run_controller(
         plant: The true plant `System` for this run (None: eq. (1) with the
             model's h); a continuous one gets a controller built with
             ``continuous_plant=True``.
+        setpoint_change: (sample k, x^s): the set-point changes to x^s at
+            sample k (None: the model's x^s throughout).
     """
     controller_config = controller_config.resolved(model)
     controller = BUILDERS[name](
@@ -107,7 +112,10 @@ def run_controller(
     sensor = None
     if measurement_noise is not None and len(measurement_noise):
         sensor = NoisySensor(model.time_step, measurement_noise, noise_seed)
-    loop = build_closed_loop(model, controller, plant=plant, sensor=sensor)
+    target, setpoint = None, None
+    if setpoint_change is not None:
+        target, setpoint = setpoint_step(model, *setpoint_change), setpoint_change[1]
+    loop = build_closed_loop(model, controller, plant, sensor, target)
     context = loop.diagram.CreateDefaultContext()
     set_initial_state(loop, context, model.initial_state)
     if load_from is not None:
@@ -130,7 +138,7 @@ def run_controller(
     final_reference = governor.preview(governor_context)[0][0]
     reference = np.vstack([log["state_reference"][:, :n], final_reference])
     plan = governor.get_plan(governor_context)
-    metrics = closed_loop_metrics(model, log, reference, plan.cost, deadline)
+    metrics = closed_loop_metrics(model, log, reference, plan.cost, deadline, setpoint)
     layer = getattr(loop.controller, "layer", None)
     projection = layer().projection if layer else None
     network = None
@@ -146,6 +154,16 @@ def run_controller(
     return RunResult(
         name, log, metrics, reference, governor.default_plan, projection, network
     )
+
+
+def setpoint_step(model, sample, setpoint):
+    """A `TrajectorySource` of the set-point: the model's x^s, then
+    ``setpoint`` from sample ``sample`` on (the step half a sample before,
+    whatever the rounding of k·Ts)."""
+    Ts = model.time_step
+    breaks = [0.0, (sample - 0.5) * Ts, (sample + 0.5) * Ts]
+    values = np.column_stack([model.state_setpoint, setpoint, setpoint])
+    return TrajectorySource(PiecewisePolynomial.ZeroOrderHold(breaks, values))
 
 
 def run_episodes(
@@ -176,6 +194,9 @@ def run_episodes(
     config = replace(config, controller=config.controller.resolved(model))
     runs = [{} for _ in range(episodes)]
     plan = None
+    setpoint_change = None
+    if config.setpoint_change:
+        setpoint_change = (config.setpoint_change_sample, config.setpoint_change)
     for name in controllers or CONTROLLERS:
         network = None
         for k, results in enumerate(runs):
@@ -199,6 +220,7 @@ def run_episodes(
                 measurement_noise=config.measurement_noise,
                 noise_seed=config.noise_seed,
                 plant=make_plant(config.model, model),
+                setpoint_change=setpoint_change,
                 **options,
             )
             plan = results[name].reference_plan

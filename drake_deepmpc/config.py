@@ -100,9 +100,9 @@ TERMINAL_WEIGHT_FACTOR = 1e4
 #: robots; docs/own_model.md).
 AUTHORITY_SHARE = 0.3
 #: The SGD iterations a second a round's budget assumes for
-#: ``learning.sgd_iterations: None``: the built-in MLP's rate in a worker
-#: process beside a busy loop on a loaded machine (docs/learning.md).
-SGD_ITERATIONS_PER_SECOND = 1000
+#: ``learning.sgd_iterations: None``: what the built-in MLP keeps in a worker
+#: process below the loop's priority on a loaded machine (docs/learning.md).
+SGD_ITERATIONS_PER_SECOND = 500
 #: The paper's SGD iterations a round, the most the budget gives.
 PAPER_SGD_ITERATIONS = 200
 

@@ -36,6 +36,7 @@ controller:
     # round (≈ 40–100 ms here; docs/learning.md, sizing transfer_delay).
     training_worker: process
     transfer_delay: 4
+    sgd_iterations: 200
     # The fair study's picks (deep_mpc_tuned.yaml, docs/observer.md): the
     # faster update law, the output layer trained with the hidden ones, K
     # carried over the hand-over. Deep MPC's tracking 0.0100, 0.48× tube

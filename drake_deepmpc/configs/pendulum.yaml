@@ -37,6 +37,7 @@ controller:
     # round (≈ 40–100 ms here; docs/learning.md, sizing transfer_delay).
     training_worker: process
     transfer_delay: 4
+    sgd_iterations: 200
     # The paper's update law and hand-over.
     adaptation_rate: 0.5
     training_target: features

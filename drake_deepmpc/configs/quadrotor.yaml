@@ -32,6 +32,7 @@ controller:
     # (docs/learning.md, sizing transfer_delay).
     training_worker: process
     transfer_delay: 12
+    sgd_iterations: 200
     # The paper's update law and hand-over.
     adaptation_rate: 0.5
     training_target: features

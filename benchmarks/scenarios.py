@@ -106,8 +106,9 @@ def _p50_p99_max(values):
 
 
 #: The samples at the end of a run whose error to the last set-point is its
-#: hold error.
-HOLD_SAMPLES = 50
+#: hold error: on the arm its re-plan switches in 40 samples after the change
+#: and its reference reaches x^s N_ref = 100 samples later, 59 before the end.
+HOLD_SAMPLES = 25
 
 
 def hold_error(config, log):

@@ -137,19 +137,22 @@ class TrackingMpcConfig:
     def resolved(self, model):
         """A copy with the weights left None derived from ``model`` by
         Bryson's rule: 1/(half the width of X or U)² per coordinate."""
-        state = (1.0 / (0.5 * (model.state_upper - model.state_lower)) ** 2).tolist()
-        inputs = (1.0 / (0.5 * (model.input_upper - model.input_lower)) ** 2).tolist()
-        if self.state_weights is not None:
-            state = list(self.state_weights)
+        state, inputs, terminal = (
+            self.state_weights,
+            self.input_weights,
+            self.terminal_weights,
+        )
+        if state is None:
+            state = (4.0 / (model.state_upper - model.state_lower) ** 2).tolist()
+        if inputs is None:
+            inputs = (4.0 / (model.input_upper - model.input_lower) ** 2).tolist()
+        if terminal is None:
+            terminal = [TERMINAL_WEIGHT_FACTOR * w for w in state]
         return dataclasses.replace(
             copy.deepcopy(self),
-            state_weights=state,
-            input_weights=inputs if self.input_weights is None else self.input_weights,
-            terminal_weights=(
-                [TERMINAL_WEIGHT_FACTOR * w for w in state]
-                if self.terminal_weights is None
-                else self.terminal_weights
-            ),
+            state_weights=list(state),
+            input_weights=list(inputs),
+            terminal_weights=list(terminal),
         )
 
     def backend(self):
@@ -359,14 +362,13 @@ class LearningConfig:
     def resolved(self, time_step):
         """A copy with ``transfer_delay`` and ``sgd_iterations`` left None
         chosen for the sample time ``time_step`` (see the fields)."""
-        delay = self.transfer_delay or self.training_period
-        iterations = self.sgd_iterations or max(
-            1,
-            min(
-                PAPER_SGD_ITERATIONS,
-                math.floor(SGD_ITERATIONS_PER_SECOND * delay * time_step),
-            ),
-        )
+        delay = self.transfer_delay
+        if delay is None:
+            delay = self.training_period
+        iterations = self.sgd_iterations
+        if iterations is None:
+            budget = math.floor(SGD_ITERATIONS_PER_SECOND * delay * time_step)
+            iterations = min(PAPER_SGD_ITERATIONS, max(1, budget))
         return dataclasses.replace(
             copy.deepcopy(self), transfer_delay=delay, sgd_iterations=iterations
         )

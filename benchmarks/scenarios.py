@@ -49,7 +49,7 @@ def controller_step_ms(name, model, config, result):
     """Each sample's wall time of controller ``name`` alone, replaying the
     measured states of ``result`` and the set-point change of ``config``
     (see the module docstring)."""
-    controller_config = config.controller
+    controller_config, step = config.controller, config.setpoint_step()
     controller = CONTROLLERS[name](
         model,
         controller_config,
@@ -70,8 +70,8 @@ def controller_step_ms(name, model, config, result):
         time.sleep(max(0.0, begin + k * Ts - time.perf_counter()))
         start = time.perf_counter()
         state.FixValue(context, x)
-        if config.setpoint_change and k == config.setpoint_change_sample:
-            controller.get_input_port_target().FixValue(context, config.setpoint_change)
+        if step is not None and k == step[0]:
+            controller.get_input_port_target().FixValue(context, step[1])
         simulator.AdvanceTo((k + 0.5) * Ts)
         step_ms.append(1e3 * (time.perf_counter() - start))
     return np.array(step_ms)
@@ -114,7 +114,8 @@ HOLD_SAMPLES = 25
 def hold_error(config, log):
     """The RMS of x_t − x^s over the run's last :data:`HOLD_SAMPLES` samples,
     x^s the set-point it ends at."""
-    setpoint = config.setpoint_change or config.model.state_setpoint
+    step = config.setpoint_step()
+    setpoint = step[1] if step else config.model.state_setpoint
     errors = log.states[-HOLD_SAMPLES:] - np.asarray(setpoint)
     return float(np.sqrt(np.mean(np.sum(errors**2, axis=1))))
 
@@ -159,7 +160,7 @@ def scenario_rows(name, steps=None):
         f"{name}: {config.steps} samples of Ts = {model.time_step} s; {authority} "
         f"(u_max = {model.u_max:g}); tracking / tube's: {tracking}"
     )
-    if config.setpoint_change:
+    if config.setpoint_step() is not None:
         hold = _ratios(results, lambda r: hold_error(config, r.log))
         tube = hold_error(config, results["tube"].log)
         note += (

@@ -32,6 +32,14 @@ def test_the_arm_runs_its_set_point_change_with_every_controller():
         assert result.metrics["final_error"] == error, name
 
 
+def test_a_set_point_change_after_the_run_does_not_happen():
+    config = load_config("two_link_arm.yaml")
+    assert config.setpoint_step() == (200, config.setpoint_change)
+    assert replace(config, steps=200).setpoint_step() is None
+    with pytest.raises(ValueError, match="setpoint_change="):
+        replace(config, setpoint_change=[1.0, 0.0]).validate()
+
+
 @pytest.mark.parametrize("scenario", ["two_link_arm.yaml", "pendulum.yaml"])
 def test_default_controller_config_builds_for_a_4_and_a_2_state_model(scenario):
     model = make_model(load_config(scenario).model)

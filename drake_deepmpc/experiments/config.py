@@ -127,11 +127,18 @@ class ExperimentConfig:
             f"empty (no change) or a list of {n} numbers",
         )
         require(
-            not change or 1 <= self.setpoint_change_sample < self.steps,
+            not change or self.setpoint_change_sample >= 1,
             "setpoint_change_sample",
             self.setpoint_change_sample,
-            f"[1, steps={self.steps})",
+            "an integer >= 1 (a change at or after `steps` does not happen)",
         )
+
+    def setpoint_step(self):
+        """(sample k, x^s) of the set-point change within the run's steps, or
+        None."""
+        if self.setpoint_change and self.setpoint_change_sample < self.steps:
+            return self.setpoint_change_sample, list(self.setpoint_change)
+        return None
 
 
 PAPER_CONFIG = "paper.yaml"

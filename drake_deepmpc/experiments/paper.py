@@ -194,9 +194,7 @@ def run_episodes(
     config = replace(config, controller=config.controller.resolved(model))
     runs = [{} for _ in range(episodes)]
     plan = None
-    setpoint_change = None
-    if config.setpoint_change:
-        setpoint_change = (config.setpoint_change_sample, config.setpoint_change)
+    setpoint_change = config.setpoint_step()
     for name in controllers or CONTROLLERS:
         network = None
         for k, results in enumerate(runs):

@@ -493,20 +493,16 @@ class ControllerConfig:
             ValueError: naming the field, unless the config fits ``model``.
         """
         self.validate(model)
-        ua = self.learning_authority
-        if ua is None:
-            ua = AUTHORITY_SHARE * model.input_half_width
-        governor = self.governor
-        if governor.replan_worker is None:
-            worker = "process" if _pickles(model) else "thread"
-            governor = dataclasses.replace(governor, replan_worker=worker)
         resolved = dataclasses.replace(
             copy.deepcopy(self),
-            learning_authority=ua,
             mpc=self.mpc.resolved(model),
-            governor=copy.deepcopy(governor),
             learning=self.learning.resolved(model.time_step),
         )
+        if resolved.learning_authority is None:
+            resolved.learning_authority = AUTHORITY_SHARE * model.input_half_width
+        if resolved.governor.replan_worker is None:
+            worker = "process" if _pickles(model) else "thread"
+            resolved.governor.replan_worker = worker
         resolved.validate(model)
         return resolved
 

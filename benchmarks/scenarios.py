@@ -94,9 +94,13 @@ def _handover_note(log, learning):
     received = np.flatnonzero(np.diff(released, prepend=0) > 0)
     starts = np.arange(learning.training_period, step_ms.size, learning.training_period)
     others = np.setdiff1d(np.arange(step_ms.size), np.concatenate([received, starts]))
+
+    def most(samples):  # a run shorter than a round's window has none
+        return f"{step_ms[samples].max():.2f} ms" if samples.size else "none"
+
     return (
-        f"Deep MPC's samples at T_k max {step_ms[starts].max():.2f} ms, at t_j max "
-        f"{step_ms[received].max():.2f} ms ({received.size} hand-overs), the others' "
+        f"Deep MPC's samples at T_k max {most(starts)}, at t_j max "
+        f"{most(received)} ({received.size} hand-overs), the others' "
         f"median {np.median(step_ms[others]):.2f} ms"
     )
 

@@ -11,13 +11,11 @@ from kkt import (
     push_onto_bounds,
     tracking_cost,
 )
+from paper import paper_controller, paper_governor, paper_mpc
 
 from drake_deepmpc.closed_loop import build_closed_loop, simulate
 from drake_deepmpc.config import (
     GOVERNOR_SOLVERS,
-    ControllerConfig,
-    ReferenceGovernorConfig,
-    TrackingMpcConfig,
     replace,
 )
 from drake_deepmpc.controllers import build_deep_mpc_controller
@@ -55,7 +53,7 @@ def _rollout_and_tolerance(robot, mpc, x, ua, ur):
 def test_each_mpc_solver_meets_its_problems_kkt_conditions_with_bounds_active(
     robot, paper_plan, solver, seed
 ):
-    config = replace(ControllerConfig(), mpc=TrackingMpcConfig(solver=solver))
+    config = replace(paper_controller(), mpc=paper_mpc(solver=solver))
     mpc = TrackingMPC(robot, config)
     rng = np.random.default_rng(seed)
     xr, ur = reference_preview(paper_plan, 10 + 20 * seed, mpc.horizon)
@@ -77,7 +75,7 @@ def test_each_mpc_solver_meets_its_problems_kkt_conditions_with_bounds_active(
 
 @pytest.mark.parametrize("solver", MPC_SOLVERS)
 def test_each_mpc_solver_solves_the_first_ten_paper_samples(robot, paper_plan, solver):
-    config = replace(ControllerConfig(), mpc=TrackingMpcConfig(solver=solver))
+    config = replace(paper_controller(), mpc=paper_mpc(solver=solver))
     log = simulate(
         build_closed_loop(robot, build_deep_mpc_controller(robot, config)), 10
     )
@@ -90,9 +88,7 @@ def test_each_mpc_solver_solves_the_first_ten_paper_samples(robot, paper_plan, s
 
 @pytest.mark.parametrize("solver", GOVERNOR_SOLVERS)
 def test_each_governor_solver_finds_the_paper_plan(robot, paper_plan, solver):
-    config = replace(
-        ControllerConfig(), governor=ReferenceGovernorConfig(solver=solver)
-    )
+    config = replace(paper_controller(), governor=paper_governor(solver=solver))
     plan = ReferenceGovernor(robot, config).plan(
         robot.initial_state, robot.state_setpoint
     )

@@ -129,7 +129,13 @@ PAPER_CONFIG = "paper.yaml"
 #: (``python -m drake_deepmpc.experiments.fair_study``, docs/observer.md).
 TUNED_CONFIG = "deep_mpc_tuned.yaml"
 #: The packaged Drake-robot scenarios (``configs/<name>``).
-SCENARIOS = ("pendulum.yaml", "cart_pole.yaml", "acrobot.yaml", "quadrotor.yaml")
+SCENARIOS = (
+    "pendulum.yaml",
+    "cart_pole.yaml",
+    "acrobot.yaml",
+    "quadrotor.yaml",
+    "two_link_arm.yaml",
+)
 #: Every packaged config (``configs/*.yaml``, the paper's first), by the
 #: name ``load_config`` and ``run`` take.
 PACKAGED = tuple(

@@ -100,6 +100,7 @@ def run_controller(
             as :func:`~drake_deepmpc.closed_loop.build_closed_loop` takes
             them (None: the model's x^s throughout).
     """
+    controller_config = controller_config.resolved(model)
     controller = BUILDERS[name](
         model,
         controller_config,
@@ -120,7 +121,12 @@ def run_controller(
     if start_network is not None:
         set_network_state(loop.controller, context, start_network)
     log = simulate(
-        loop, steps, context, progress=name if progress else None, realtime=realtime
+        loop,
+        steps,
+        context,
+        progress=name if progress else None,
+        realtime=realtime,
+        deadline=deadline,
     )
     if save_to is not None:
         save_network(save_to, loop.controller, log.context)
@@ -130,7 +136,9 @@ def run_controller(
     final_reference = governor.preview(governor_context)[0][0]
     reference = np.vstack([log["state_reference"][:, :n], final_reference])
     plan = governor.get_plan(governor_context)
-    metrics = closed_loop_metrics(model, log, reference, plan.cost, deadline)
+    # A scheduled run ends at its last set-point, not the model's.
+    setpoint = log["target"][-1] if "target" in log.signals else None
+    metrics = closed_loop_metrics(model, log, reference, plan.cost, deadline, setpoint)
     layer = getattr(loop.controller, "layer", None)
     projection = layer().projection if layer else None
     network = None
@@ -173,6 +181,7 @@ def run_episodes(
     config.validate()
     require(episodes >= 1, "episodes", episodes, "an integer >= 1")
     model = make_model(config.model) if model is None else model
+    config = replace(config, controller=config.controller.resolved(model))
     runs = [{} for _ in range(episodes)]
     plan = None
     for name in controllers or CONTROLLERS:
@@ -244,6 +253,7 @@ def run_experiment(
         A dict name -> :class:`RunResult`.
     """
     model = make_model(config.model)
+    config = replace(config, controller=config.controller.resolved(model))
     (results,) = run_episodes(
         config,
         1,

@@ -10,17 +10,24 @@ caller's thread, and :meth:`WorkerFuture.result` reads the answers there.
 
 :class:`SharedWorker` keeps one such process per Python process for a kind of
 job (the trainer's rounds, the governor's re-plans): started on first use,
-restarted after a death.
+restarted after a death. A worker runs :data:`WORKER_NICENESS` below the
+priority of the process that started it: a round or a re-plan takes the
+cores the control loop leaves, never the loop's.
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import os
 import queue
 import signal
 import threading
 from concurrent.futures import Future
 from concurrent.futures.process import BrokenProcessPool
+
+#: How far below its parent's OS priority a worker process runs (the nice
+#: value it adds, where the OS has one).
+WORKER_NICENESS = 10
 
 
 def _serve(connection):
@@ -34,6 +41,8 @@ def _serve(connection):
     the owner, whose daemon child it is); interrupted in ``calls.get()`` it
     would print a ``KeyboardInterrupt`` traceback and drop its answers."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(os, "nice"):
+        os.nice(WORKER_NICENESS)
     calls = queue.Queue()
 
     def read():

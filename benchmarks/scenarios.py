@@ -35,6 +35,7 @@ from drake_deepmpc.experiments.paper import run_experiment, with_estimated_autho
 from drake_deepmpc.systems.constraint_monitor import ConstraintDiagnostics
 from drake_deepmpc.systems.feature_trainer import TrainingDiagnostics
 from drake_deepmpc.systems.tracking_mpc import MpcDiagnostics
+from drake_deepmpc.world.setpoint_schedule import SetpointSchedule
 
 HEADER = (
     "| scenario | controller | tracking RMS | final error | u min / max [box] "
@@ -49,7 +50,8 @@ def controller_step_ms(name, model, config, result):
     """Each sample's wall time of controller ``name`` alone, replaying the
     measured states of ``result`` and the set-point change of ``config``
     (see the module docstring)."""
-    controller_config, step = config.controller, config.setpoint_step()
+    controller_config = config.controller
+    schedule = SetpointSchedule(model.state_setpoint, config.targets)
     controller = CONTROLLERS[name](
         model,
         controller_config,
@@ -70,8 +72,9 @@ def controller_step_ms(name, model, config, result):
         time.sleep(max(0.0, begin + k * Ts - time.perf_counter()))
         start = time.perf_counter()
         state.FixValue(context, x)
-        if step is not None and k == step[0]:
-            controller.get_input_port_target().FixValue(context, step[1])
+        setpoint = schedule.setpoint_at(k * Ts)
+        if k == 0 or np.any(setpoint != schedule.setpoint_at((k - 1) * Ts)):
+            controller.get_input_port_target().FixValue(context, setpoint)
         simulator.AdvanceTo((k + 0.5) * Ts)
         step_ms.append(1e3 * (time.perf_counter() - start))
     return np.array(step_ms)
@@ -118,8 +121,9 @@ HOLD_SAMPLES = 25
 def hold_error(config, log):
     """The RMS of x_t − x^s over the run's last :data:`HOLD_SAMPLES` samples,
     x^s the set-point it ends at."""
-    step = config.setpoint_step()
-    setpoint = step[1] if step else config.model.state_setpoint
+    setpoint = log["target"][-1] if "target" in log.signals else None
+    if setpoint is None:
+        setpoint = config.model.state_setpoint
     errors = log.states[-HOLD_SAMPLES:] - np.asarray(setpoint)
     return float(np.sqrt(np.mean(np.sum(errors**2, axis=1))))
 
@@ -164,11 +168,11 @@ def scenario_rows(name, steps=None):
         f"{name}: {config.steps} samples of Ts = {model.time_step} s; {authority} "
         f"(u_max = {model.u_max:g}); tracking / tube's: {tracking}"
     )
-    if config.setpoint_step() is not None:
+    if config.targets:
         hold = _ratios(results, lambda r: hold_error(config, r.log))
         tube = hold_error(config, results["tube"].log)
         note += (
-            f"; the set-point changes at sample {config.setpoint_change_sample}: "
+            f"; the set-point changes at {config.targets[0].time:g} s: "
             f"hold error (last {HOLD_SAMPLES} samples) tube {tube:.4f}, / tube's: "
             f"{hold}"
         )

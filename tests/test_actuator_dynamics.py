@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+from paper import paper_controller, paper_mpc
 from pydrake.systems.analysis import Simulator
 
 from drake_deepmpc.config import replace
@@ -175,15 +176,12 @@ def test_the_oracle_cancels_h_when_its_input_acts():
     h(x_k) + u^a_k = 0, so the oracle is the error of a perfect cancellation
     of h, the actuator acting on u^m alone."""
     from drake_deepmpc.closed_loop import build_closed_loop, simulate
-    from drake_deepmpc.config import ControllerConfig, TrackingMpcConfig
     from drake_deepmpc.controllers import build_oracle_mpc_controller
 
     model_config = SkidSteerConfig(input_delay=1, input_lag=0.1)
     robot = make_skid_steer(model_config)
-    config = replace(
-        ControllerConfig(),
-        learning_authority=3.5,
-        mpc=TrackingMpcConfig(solver="daqp"),
+    config = paper_controller(
+        learning_authority=3.5, mpc=paper_mpc(solver="daqp")
     )
     controller = build_oracle_mpc_controller(robot, config)
     loop = build_closed_loop(robot, controller, plant=make_plant(model_config, robot))

@@ -9,13 +9,18 @@ from drake_deepmpc.config import ControllerConfig, replace
 from drake_deepmpc.controllers import CONTROLLERS
 from drake_deepmpc.experiments.config import load_config, make_model
 from drake_deepmpc.experiments.paper import run_experiment
+from drake_deepmpc.world.setpoint_schedule import TargetChange
 
 
 def test_the_arm_runs_its_set_point_change_with_every_controller():
     config = load_config("two_link_arm.yaml")
     # The scenario leaves the controller to the defaults.
     assert config.controller == ControllerConfig()
-    config = replace(config, steps=8, setpoint_change_sample=4)
+    change = config.targets[0]
+    Ts = make_model(config.model).time_step
+    config = replace(
+        config, steps=8, targets=[TargetChange(4 * Ts, change.setpoint)]
+    )
     results = run_experiment(config)
     assert list(results) == list(CONTROLLERS)
     model = make_model(config.model)
@@ -28,16 +33,16 @@ def test_the_arm_runs_its_set_point_change_with_every_controller():
         torque = log["control"] * model.actuation_scale
         assert np.all(np.abs(torque) <= [25 + 1e-9, 12 + 1e-9]), name
         # The run ends at the new set-point's target: its error is to it.
-        error = np.linalg.norm(log.states[-1] - config.setpoint_change)
+        error = np.linalg.norm(log.states[-1] - change.setpoint)
         assert result.metrics["final_error"] == error, name
 
 
-def test_a_set_point_change_after_the_run_does_not_happen():
+def test_the_arm_holds_for_200_samples_then_changes_its_set_point():
     config = load_config("two_link_arm.yaml")
-    assert config.setpoint_step() == (200, config.setpoint_change)
-    assert replace(config, steps=200).setpoint_step() is None
-    with pytest.raises(ValueError, match="setpoint_change="):
-        replace(config, setpoint_change=[1.0, 0.0]).validate()
+    assert [(c.time, len(c.setpoint)) for c in config.targets] == [(2.0, 4)]
+    bad = TargetChange(2.0, [1.0, 0.0])
+    with pytest.raises(ValueError, match=r"targets\[0\]"):
+        replace(config, targets=[bad]).validate()
 
 
 @pytest.mark.parametrize("scenario", ["two_link_arm.yaml", "pendulum.yaml"])

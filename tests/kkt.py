@@ -49,8 +49,8 @@ def nonlinear_rollout(model, x0, inputs):
 def tracking_cost(program, states, inputs):
     """Σ_i ||x_i − x^r_i||²_{W_i} + ||u_i − u^r_i||²_R with the weights and
     references ``program`` (any trajectory program) was given."""
-    dx = states - program._state_reference
-    du = inputs - program._input_reference
+    dx = states - program.data.state_reference
+    du = inputs - program.data.input_reference
     return float(
         np.einsum("ij,ijk,ik->", dx, program._state_weights, dx)
         + np.einsum("ij,jk,ik->", du, program._input_weight, du)

@@ -42,7 +42,7 @@ def _assert_qp_kkt(mpc, program, x, ua, guess, solution):
     cost along the linearized rollout, with bounds active."""
 
     def cost(inputs):
-        return program._cost(linearized_rollout(mpc.model, x, guess, inputs), inputs)
+        return program.cost(linearized_rollout(mpc.model, x, guess, inputs), inputs)
 
     assert_kkt(cost, solution.inputs, *input_box(mpc, ua), step=1e-4, atol=1e-8)
 
@@ -194,8 +194,8 @@ def test_a_qp_daqp_cannot_solve_is_solved_whole(robot, paper_plan):
 def test_the_program_read_after_condensed_solves_holds_every_setters_change(
     robot, paper_plan
 ):
-    # The condensed QP never reads the Drake bindings, so the setters
-    # defer their updates; whoever reads the program must see all of them.
+    # The condensed QP never reads the Drake bindings; whoever reads the
+    # program must still see every setter's change.
     mpc = _mpc(robot)
     program = mpc.make_program()
     for seed in range(3):
@@ -265,7 +265,7 @@ def test_a_guess_off_x0_and_off_the_dynamics_equals_the_full_solve(
 
 
 def test_a_held_program_sees_every_later_setter(robot, paper_plan):
-    # Once read, the program may be held: the setters then update it at once.
+    # A program held before the setters run holds their changes.
     mpc = _mpc(robot)
     program = mpc.make_program()
     held = program.prog

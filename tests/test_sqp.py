@@ -66,7 +66,7 @@ def test_the_exact_sqp_meets_the_nlps_kkt_conditions_with_bounds_active(
     assert status_name(step.status) == "SolutionFound"
 
     def cost(inputs):
-        return program._cost(nonlinear_rollout(robot, x, inputs), inputs)
+        return program.cost(nonlinear_rollout(robot, x, inputs), inputs)
 
     assert_kkt(cost, step.inputs, *input_box(exact_sqp, ua), step=1e-5, atol=1e-6)
 

@@ -90,7 +90,8 @@ class CondensedQp:
         else:
             F, A, B = program.model.nominal_linearization_batch(X[:-1], U)
             G[:, :, 0] = F - X[1:]
-        offset = program._state_lower[0] - X[0]  # zero for a guess rolled out from x_0
+        data = program.data
+        offset = data.state_lower[0] - X[0]  # zero for a guess rolled out from x_0
         offset_nonzero = offset.any()
         if offset_nonzero:
             G[0, :, 0] += A[0] @ offset
@@ -111,7 +112,7 @@ class CondensedQp:
         W = self._state_weights_1
         # G's first column becomes x̂ − x^r, so that one product W G holds
         # ½ the gradient of the state cost at x̂, y = W (x̂ − x^r), and WΓ.
-        np.subtract(x_hat, program._state_reference[1:], out=G[:, :, 0])
+        np.subtract(x_hat, data.state_reference[1:], out=G[:, :, 0])
         # The cost in v = u − ū: ½ vᵀHv + gᵀv + const, with
         # H = 2 (ΓᵀWΓ + R̄) and g = 2 Γᵀy + 2 R̄ (ū − u^r).
         if N < _ADJOINT_HORIZON:
@@ -125,10 +126,10 @@ class CondensedQp:
             M = np.matmul(B.transpose(0, 2, 1), Y).reshape(N * m, 1 + N * m)
         H = M[:, 1:] + M[:, 1:]
         H += self._input_hessian
-        g = 2.0 * M[:, 0] + self._input_hessian @ (U - program._input_reference).ravel()
+        g = 2.0 * M[:, 0] + self._input_hessian @ (U - data.input_reference).ravel()
         if program.exact_hessian:
             if multipliers is None:
-                multipliers = program._adjoint(A, program._state_gradient(X))
+                multipliers = adjoint(A, program.state_gradient(X))
             D = program.model.nominal_hessians_batch(X[:-1], U, multipliers)
             T = self._stage_map
             T[1:, :n, :] = G[:-1, :, 1:]
@@ -141,8 +142,8 @@ class CondensedQp:
             g += DT.T @ offsets.ravel()
             if cholesky_or_none(H) is None:
                 return None
-        lower = (program._input_lower - U).ravel()
-        upper = (program._input_upper - U).ravel()
+        lower = (data.input_lower - U).ravel()
+        upper = (data.input_upper - U).ravel()
         v, _, exitflag, _ = daqp.solve(
             H, g, self._no_constraints, upper, lower, **self._settings
         )
@@ -152,9 +153,9 @@ class CondensedQp:
         np.minimum(np.maximum(v, lower), upper, out=v)
         inputs = U + v.reshape(N, m)
         states = np.empty((N + 1, n))
-        states[0] = program._state_lower[0]
+        states[0] = data.state_lower[0]
         states[1:] = x_hat + (Gamma @ v).reshape(N, n)
-        cost = program._cost(states, inputs)
+        cost = program.cost(states, inputs)
         if program.exact_hessian:
             # What the QP's multipliers are computed from, should another QP
             # follow (:meth:`multipliers`).
@@ -176,8 +177,18 @@ class CondensedQp:
         A, D, X, U = self._terms
         states, inputs = solution.states, solution.inputs
         n = self._shape[1]
-        gradient = program._state_gradient(states)
+        gradient = program.state_gradient(states)
         stage = np.concatenate([states[:-1] - X[:-1], inputs - U], axis=1)
         gradient[:-1] += np.matmul(D[1:, :n], stage[1:, :, None])[:, :, 0]
-        return program._adjoint(A, gradient)
+        return adjoint(A, gradient)
+
+
+def adjoint(A, gradient):
+    """λ (N, n) with gradient_{k−1} = λ_{k−1} − A_kᵀ λ_k for x_1..x_N
+    (``gradient`` (N, n)), Drake's sign convention ∇J = ∇cᵀλ."""
+    lam = np.empty_like(gradient)
+    lam[-1] = gradient[-1]
+    for k in range(len(gradient) - 1, 0, -1):
+        lam[k - 1] = gradient[k - 1] + A[k].T @ lam[k]
+    return lam
 

@@ -15,7 +15,7 @@ from drake_deepmpc.optimization.problem import TrajectoryProblem, TrajectorySolu
 _KNOT_CONSTRAINT_HORIZON = 40
 
 
-def _jacobian_pattern(N, n, m):
+def jacobian_pattern(N, n, m):
     """(rows, cols) of the nonzeros of x_{i+1} − f̄(x_i, u_i), i < N, over
     z = (x_0..x_N, u_0..u_{N−1}): residual block i has them in x_{i+1} (the
     identity), x_i (−A_i, dense) and u_i (−B_i, dense)."""
@@ -36,9 +36,9 @@ def _jacobian_pattern(N, n, m):
     return np.concatenate(rows), np.concatenate(cols)
 
 
-def _dynamics_jacobian(A, B, rows, cols, size):
+def dynamics_jacobian(A, B, rows, cols, size):
     """The Jacobian of x_{i+1} − (A_i x_i + B_i u_i) over z = (x, u), dense,
-    its nonzeros at (``rows``, ``cols``) (:func:`_jacobian_pattern`)."""
+    its nonzeros at (``rows``, ``cols``) (:func:`jacobian_pattern`)."""
     N, n = A.shape[:2]
     J = np.zeros((N * n, size))
     J[rows, cols] = np.concatenate(
@@ -62,7 +62,7 @@ class _DynamicsResidual:
         n, m = model.num_states, model.num_inputs
         self._horizon, self._n = horizon, n
         self._nx = (horizon + 1) * n
-        self._rows, self._cols = _jacobian_pattern(horizon, n, m)
+        self._rows, self._cols = jacobian_pattern(horizon, n, m)
         self._identity = np.eye(self._nx + horizon * m)
 
     def add_to(self, prog, variables, description):
@@ -94,7 +94,7 @@ class _DynamicsResidual:
         X, U = self._unpack(values)
         F, A, B = self.model.nominal_linearization_batch(X[:-1], U)
         residual = (X[1:] - F).ravel()
-        J = _dynamics_jacobian(A, B, self._rows, self._cols, self._identity.shape[0])
+        J = dynamics_jacobian(A, B, self._rows, self._cols, self._identity.shape[0])
         gradient = ExtractGradient(z)
         # Drake's NLP wrappers seed the variables with the identity; skip the
         # (costly, dense) chain rule in that case.
@@ -131,7 +131,7 @@ class TrajectoryProgram(TrajectoryProblem):
         N = self.horizon
         if N < _KNOT_CONSTRAINT_HORIZON:
             whole = _DynamicsResidual(model, N)
-            self.dynamics = (whole.add_to(self._prog, self._vars, "nominal_dynamics"),)
+            self.dynamics = (whole.add_to(self.prog, self._vars, "nominal_dynamics"),)
         else:
             # Drake's NLP solvers seed each binding's variables with an
             # identity gradient: on all of z that is a dense N·n × |z|
@@ -140,7 +140,7 @@ class TrajectoryProgram(TrajectoryProblem):
             knot = _DynamicsResidual(model, 1)
             self.dynamics = tuple(
                 knot.add_to(
-                    self._prog,
+                    self.prog,
                     np.concatenate([self.x[i], self.x[i + 1], self.u[i]]),
                     f"nominal_dynamics_{i}",
                 )

@@ -11,11 +11,10 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from pydrake.solvers import MathematicalProgram, SolutionResult
-
-from drake_deepmpc.numerics import all_finite
 
 
 @dataclass
@@ -35,6 +34,25 @@ class TrajectorySolution:
     converged: bool = False
 
 
+class ProblemData(NamedTuple):
+    """The box bounds and the reference the setters of a
+    :class:`TrajectoryProblem` put, as read-only views that follow later
+    setters (what the condensed QP reads instead of the bindings)."""
+
+    state_lower: np.ndarray  # (N+1, n)
+    state_upper: np.ndarray  # (N+1, n)
+    input_lower: np.ndarray  # (N, m)
+    input_upper: np.ndarray  # (N, m)
+    state_reference: np.ndarray  # x^r (N+1, n)
+    input_reference: np.ndarray  # u^r (N, m)
+
+
+def _read_only(array):
+    view = array.view()
+    view.flags.writeable = False
+    return view
+
+
 class TrajectoryProblem:
     """Variables, box bounds and the tracking cost
     Σ ||x_i − x^r_i||²_Q + ||u_i − u^r_i||²_R + ||x_N − x^r_N||²_{Q_f}."""
@@ -44,37 +62,36 @@ class TrajectoryProblem:
         self.horizon = N = int(horizon)
         n, m = model.num_states, model.num_inputs
         self._n, self._m = n, m
-        self._prog = prog = MathematicalProgram()
+        #: The `MathematicalProgram`. Add to it to extend the problem: every
+        #: later solve solves it whole.
+        self.prog = prog = MathematicalProgram()
         self.x = prog.NewContinuousVariables(N + 1, n, "x")
         self.u = prog.NewContinuousVariables(N, m, "u")
         self._vars = np.concatenate([self.x.ravel(), self.u.ravel()])
-        self._nx = (N + 1) * n
-        # What the setters put in the program, in flat arrays over z = (x, u)
-        # with per-knot views: the condensed fast path of
-        # LinearizedTrajectoryProgram reads these, never a binding.
+        self._nx = nx = (N + 1) * n
+        # What the setters put in the program, over z = (x, u).
         self._lower = np.full(self._vars.size, -np.inf)
         self._upper = np.full(self._vars.size, np.inf)
-        self._state_lower = self._lower[: self._nx].reshape(N + 1, n)
-        self._state_upper = self._upper[: self._nx].reshape(N + 1, n)
-        self._input_lower = self._lower[self._nx :].reshape(N, m)
-        self._input_upper = self._upper[self._nx :].reshape(N, m)
         self._state_reference = np.zeros((N + 1, n))
         self._input_reference = np.zeros((N, m))
-        # The reference's linear cost, (gradient, constant), or None until
-        # something other than the condensed QP (which uses the reference
-        # itself) asks for it.
-        self._reference_terms = (np.zeros(self._nx + N * m), 0.0)
-        self._x0_pinned, self._bounded_states = False, set()
-        # The setters write the flat arrays above; the program's bindings are
-        # brought up to date only when a Drake solver runs or someone reads
-        # them (:meth:`_sync`), so that a condensed solve pays for no update
-        # it never reads. ``_exposed``: someone read ``prog`` or a binding,
-        # may hold it and may have added to the program; from then on every
-        # setter updates the bindings at once.
-        self._bounds_stale = self._reference_stale = self._exposed = False
-        # The box bounds on every x_i and u_i, one binding (so that a solve's
-        # check of the program's bindings stays short).
-        self._bounds = prog.AddBoundingBoxConstraint(
+        #: The bounds and the reference, read-only (:class:`ProblemData`).
+        self.data = ProblemData(
+            *map(
+                _read_only,
+                (
+                    self._lower[:nx].reshape(N + 1, n),
+                    self._upper[:nx].reshape(N + 1, n),
+                    self._lower[nx:].reshape(N, m),
+                    self._upper[nx:].reshape(N, m),
+                    self._state_reference,
+                    self._input_reference,
+                ),
+            )
+        )
+        #: The binding of the box bounds on every x_i and u_i, one binding (so
+        #: that a solve's check of the program's bindings stays short); change
+        #: them through :meth:`set_state_bounds` and :meth:`set_input_bounds`.
+        self.bounds = prog.AddBoundingBoxConstraint(
             self._lower, self._upper, self._vars
         )
         # ||z − r||²_W = zᵀWz − 2(Wr)ᵀz + rᵀWr: fixed quadratic costs and one
@@ -109,44 +126,11 @@ class TrajectoryProblem:
                     self.u[i],
                     is_convex=True,
                 )
-        self._reference_cost = prog.AddLinearCost(
+        #: The linear cost that carries the reference (change it through
+        #: :meth:`set_reference`).
+        self.reference_cost = prog.AddLinearCost(
             np.zeros(self._vars.size), 0.0, self._vars
         )
-
-    @property
-    def prog(self):
-        """The `MathematicalProgram`, with every setter's change applied.
-        Add to it to extend the problem: every later solve solves it whole."""
-        self._expose()
-        return self._prog
-
-    @property
-    def bounds(self):
-        """The binding of the box bounds on every x_i and u_i (change them
-        through :meth:`set_state_bounds` and :meth:`set_input_bounds`)."""
-        self._expose()
-        return self._bounds
-
-    @property
-    def reference_cost(self):
-        """The linear cost that carries the reference (change it through
-        :meth:`set_reference`)."""
-        self._expose()
-        return self._reference_cost
-
-    def _expose(self):
-        self._exposed = True
-        self._sync()
-
-    def _sync(self):
-        if self._bounds_stale:
-            self._bounds.evaluator().set_bounds(self._lower, self._upper)
-            self._bounds_stale = False
-        if self._reference_stale:
-            self._reference_cost.evaluator().UpdateCoefficients(
-                *self._reference_linear_cost()
-            )
-            self._reference_stale = False
 
     def _tracking_cost_hessian(self):
         N, n, m = self.horizon, self._n, self._m
@@ -160,32 +144,17 @@ class TrajectoryProblem:
 
     def set_state_bounds(self, i, lower, upper):
         """Box bounds on x_i."""
-        self._state_lower[i], self._state_upper[i] = lower, upper
-        self._bounds_stale = True
-        if self._exposed:
-            self._sync()
-        # Whether the bounds leave a condensable QP: x_0 pinned to finite
-        # values and no x_i, i >= 1, bounded (see LinearizedTrajectoryProgram).
-        if i == 0:
-            # The MPC pins x_0 with one array as both bounds: no comparison.
-            x0 = self._state_lower[0]
-            self._x0_pinned = all_finite(x0) and (
-                lower is upper or bool((x0 == self._state_upper[0]).all())
-            )
-        elif (
-            np.isfinite(self._state_lower[i]).any()
-            or np.isfinite(self._state_upper[i]).any()
-        ):
-            self._bounded_states.add(i)
-        else:
-            self._bounded_states.discard(i)
+        n = self._n
+        self._set_bounds(slice(i * n, (i + 1) * n), lower, upper)
 
     def set_input_bounds(self, i, lower, upper):
         """Box bounds on u_i."""
-        self._input_lower[i], self._input_upper[i] = lower, upper
-        self._bounds_stale = True
-        if self._exposed:
-            self._sync()
+        j = self._nx + i * self._m
+        self._set_bounds(slice(j, j + self._m), lower, upper)
+
+    def _set_bounds(self, variables, lower, upper):
+        self._lower[variables], self._upper[variables] = lower, upper
+        self.bounds.evaluator().set_bounds(self._lower, self._upper)
 
     def clip_to_bounds(self, solution: TrajectorySolution) -> TrajectorySolution:
         """``solution`` with every x_i and u_i clipped into the box bounds the
@@ -197,23 +166,13 @@ class TrajectoryProblem:
 
     def set_reference(self, state_reference, input_reference):
         """The tracked trajectory: x^r (N+1, n) and u^r (N, m)."""
-        self._state_reference = np.array(state_reference, float)
-        self._input_reference = np.array(input_reference, float)
-        self._reference_terms = None
-        self._reference_stale = True
-        if self._exposed:
-            self._sync()
-
-    def _reference_linear_cost(self):
-        """(gradient, constant) of the cost's reference terms."""
-        if self._reference_terms is None:
-            xr, ur = self._state_reference, self._input_reference
-            Wx = np.matmul(self._state_weights, xr[:, :, None])[:, :, 0]
-            Wu = ur @ self._input_weight.T
-            constant = float(np.vdot(Wx, xr) + np.vdot(Wu, ur))
-            gradient = -2.0 * np.concatenate([Wx.ravel(), Wu.ravel()])
-            self._reference_terms = (gradient, constant)
-        return self._reference_terms
+        xr, ur = self._state_reference, self._input_reference
+        xr[...], ur[...] = state_reference, input_reference
+        Wx = np.matmul(self._state_weights, xr[:, :, None])[:, :, 0]
+        Wu = ur @ self._input_weight.T
+        constant = float(np.vdot(Wx, xr) + np.vdot(Wu, ur))
+        gradient = -2.0 * np.concatenate([Wx.ravel(), Wu.ravel()])
+        self.reference_cost.evaluator().UpdateCoefficients(gradient, constant)
 
     def check_backend(self):
         """ValueError unless the backend can solve the program as it stands;
@@ -224,8 +183,7 @@ class TrajectoryProblem:
 
     def _solve_with_result(self, solver, options, guess):
         start = time.perf_counter()
-        self._sync()
-        result = solver.Solve(self._prog, guess, options)
+        result = solver.Solve(self.prog, guess, options)
         elapsed = time.perf_counter() - start
         z = result.GetSolution(self._vars)
         X, U = self._unpack(z)

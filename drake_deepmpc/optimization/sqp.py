@@ -6,15 +6,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from drake_deepmpc.numerics import cholesky_or_none
+from drake_deepmpc.numerics import all_finite, cholesky_or_none
 from drake_deepmpc.optimization.backends import (
     Sqp,
     make_solver,
     qp_options,
     qp_solver,
 )
-from drake_deepmpc.optimization.condensing import CondensedQp
-from drake_deepmpc.optimization.nlp import _dynamics_jacobian, _jacobian_pattern
+from drake_deepmpc.optimization.condensing import CondensedQp, adjoint
+from drake_deepmpc.optimization.nlp import dynamics_jacobian, jacobian_pattern
 from drake_deepmpc.optimization.problem import TrajectoryProblem, TrajectorySolution
 
 # From this horizon on, the exact SQP's convexity check factors the Hessian
@@ -94,7 +94,7 @@ class LinearizedTrajectoryProgram(TrajectoryProblem):
         self._solver, self._options = make_solver(
             whole, qp_options(whole, {} if condensed else options)
         )
-        self._jac_rows, self._jac_cols = _jacobian_pattern(
+        self._jac_rows, self._jac_cols = jacobian_pattern(
             self.horizon, self._n, self._m
         )
         self.iterations = int(backend.iterations)
@@ -102,7 +102,7 @@ class LinearizedTrajectoryProgram(TrajectoryProblem):
         N, n, m = self.horizon, self._n, self._m
         A = np.broadcast_to(np.eye(n), (N, n, n))
         B = np.zeros((N, n, m))
-        self.dynamics = self._prog.AddLinearEqualityConstraint(
+        self.dynamics = self.prog.AddLinearEqualityConstraint(
             self._dynamics_jacobian(A, B), np.zeros(N * n), self._vars
         )
         self._linearization = (A, B, np.zeros((N, n)))
@@ -112,7 +112,7 @@ class LinearizedTrajectoryProgram(TrajectoryProblem):
         if self.exact_hessian:
             d = 2 * n + m
             self.curvature_costs = [
-                self._prog.AddQuadraticCost(
+                self.prog.AddQuadraticCost(
                     np.zeros((d, d)),
                     np.zeros(d),
                     0.0,
@@ -169,8 +169,8 @@ class LinearizedTrajectoryProgram(TrajectoryProblem):
     def adjoint_multipliers(self, states):
         """λ (N, n) that make the Lagrangian stationary in x_1..x_N at x̄
         (N+1, n), with the A_i of the last :meth:`linearize`."""
-        gradient = self._state_gradient(np.asarray(states, dtype=float))
-        return self._adjoint(self._linearization[0], gradient)
+        gradient = self.state_gradient(np.asarray(states, dtype=float))
+        return adjoint(self._linearization[0], gradient)
 
     def set_curvature(self, states, inputs, multipliers):
         """Sets the curvature costs for the Lagrangian's Hessian about (x̄, ū)
@@ -383,10 +383,10 @@ class LinearizedTrajectoryProgram(TrajectoryProblem):
         return rate * step / (1.0 - theta)
 
     def _dynamics_jacobian(self, A, B):
-        return _dynamics_jacobian(A, B, self._jac_rows, self._jac_cols, self._vars.size)
+        return dynamics_jacobian(A, B, self._jac_rows, self._jac_cols, self._vars.size)
 
     def _program_counts(self):
-        prog = self._prog
+        prog = self.prog
         return (
             prog.num_vars(),
             prog.num_indeterminates(),
@@ -401,8 +401,11 @@ class LinearizedTrajectoryProgram(TrajectoryProblem):
         pinned and no x_i, i >= 1, bounded."""
         if self._condensed is None:
             return
-        extended = self._exposed and self._program_counts() != self._counts
-        if extended or not self._x0_pinned or self._bounded_states:
+        extended = self._program_counts() != self._counts
+        x_lower, x_upper = self.data.state_lower, self.data.state_upper
+        x0_pinned = all_finite(x_lower[0]) and bool((x_lower[0] == x_upper[0]).all())
+        bounded = np.isfinite(x_lower[1:]).any() or np.isfinite(x_upper[1:]).any()
+        if extended or not x0_pinned or bounded:
             what = (
                 "has costs, constraints or variables added to it"
                 if extended
@@ -416,21 +419,12 @@ class LinearizedTrajectoryProgram(TrajectoryProblem):
                 "(or !Snopt {})"
             )
 
-    def _state_gradient(self, states):
+    def state_gradient(self, states):
         """∇ of the tracking cost in x_1..x_N at ``states``: (N, n)."""
         error = (states[1:] - self._state_reference[1:])[:, :, None]
         return 2.0 * np.matmul(self._state_weights_1, error)[:, :, 0]
 
-    def _adjoint(self, A, gradient):
-        """λ (N, n) with gradient_{k−1} = λ_{k−1} − A_kᵀ λ_k for x_1..x_N
-        (``gradient`` (N, n)), Drake's sign convention ∇J = ∇cᵀλ."""
-        lam = np.empty_like(gradient)
-        lam[-1] = gradient[-1]
-        for k in range(self.horizon - 1, 0, -1):
-            lam[k - 1] = gradient[k - 1] + A[k].T @ lam[k]
-        return lam
-
-    def _cost(self, states, inputs):
+    def cost(self, states, inputs):
         """The program's cost at (x, u), Σ ||x_i − x^r_i||²_{W_i} +
         ||u_i − u^r_i||²_R, from the errors (no cancellation)."""
         error = self._errors

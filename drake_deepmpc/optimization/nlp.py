@@ -131,7 +131,7 @@ class TrajectoryProgram(TrajectoryProblem):
         N = self.horizon
         if N < _KNOT_CONSTRAINT_HORIZON:
             whole = _DynamicsResidual(model, N)
-            self.dynamics = (whole.add_to(self.prog, self._vars, "nominal_dynamics"),)
+            self.dynamics = (whole.add_to(self._prog, self._vars, "nominal_dynamics"),)
         else:
             # Drake's NLP solvers seed each binding's variables with an
             # identity gradient: on all of z that is a dense N·n × |z|
@@ -140,7 +140,7 @@ class TrajectoryProgram(TrajectoryProblem):
             knot = _DynamicsResidual(model, 1)
             self.dynamics = tuple(
                 knot.add_to(
-                    self.prog,
+                    self._prog,
                     np.concatenate([self.x[i], self.x[i + 1], self.u[i]]),
                     f"nominal_dynamics_{i}",
                 )

@@ -62,14 +62,19 @@ class TrajectoryProblem:
         self.horizon = N = int(horizon)
         n, m = model.num_states, model.num_inputs
         self._n, self._m = n, m
-        #: The `MathematicalProgram`. Add to it to extend the problem: every
-        #: later solve solves it whole.
-        self.prog = prog = MathematicalProgram()
+        self._prog = prog = MathematicalProgram()
         self.x = prog.NewContinuousVariables(N + 1, n, "x")
         self.u = prog.NewContinuousVariables(N, m, "u")
         self._vars = np.concatenate([self.x.ravel(), self.u.ravel()])
         self._nx = nx = (N + 1) * n
-        # What the setters put in the program, over z = (x, u).
+        # What the setters put in the program, over z = (x, u). The bindings
+        # are brought up to date only when a Drake solver runs or someone
+        # reads them (``_stale``): a condensed sample reads these arrays
+        # alone and would otherwise pay, every sample, for updates it never
+        # reads. Once someone has read the program (``_exposed``), they may
+        # hold it and may have added to it: every setter then updates it at
+        # once, and a condensed solve checks that it is the one built here.
+        self._stale = self._exposed = False
         self._lower = np.full(self._vars.size, -np.inf)
         self._upper = np.full(self._vars.size, np.inf)
         self._state_reference = np.zeros((N + 1, n))
@@ -88,10 +93,9 @@ class TrajectoryProblem:
                 ),
             )
         )
-        #: The binding of the box bounds on every x_i and u_i, one binding (so
-        #: that a solve's check of the program's bindings stays short); change
-        #: them through :meth:`set_state_bounds` and :meth:`set_input_bounds`.
-        self.bounds = prog.AddBoundingBoxConstraint(
+        # One binding for every bound (a solve's check of the program's
+        # bindings stays short).
+        self._bounds = prog.AddBoundingBoxConstraint(
             self._lower, self._upper, self._vars
         )
         # ||z − r||²_W = zᵀWz − 2(Wr)ᵀz + rᵀWr: fixed quadratic costs and one
@@ -126,11 +130,51 @@ class TrajectoryProblem:
                     self.u[i],
                     is_convex=True,
                 )
-        #: The linear cost that carries the reference (change it through
-        #: :meth:`set_reference`).
-        self.reference_cost = prog.AddLinearCost(
+        self._reference_cost = prog.AddLinearCost(
             np.zeros(self._vars.size), 0.0, self._vars
         )
+
+    @property
+    def prog(self):
+        """The `MathematicalProgram`, with every setter's change applied.
+        Add to it to extend the problem: every later solve solves it whole."""
+        self._expose()
+        return self._prog
+
+    @property
+    def bounds(self):
+        """The binding of the box bounds on every x_i and u_i (change them
+        through :meth:`set_state_bounds` and :meth:`set_input_bounds`)."""
+        self._expose()
+        return self._bounds
+
+    @property
+    def reference_cost(self):
+        """The linear cost that carries the reference (change it through
+        :meth:`set_reference`)."""
+        self._expose()
+        return self._reference_cost
+
+    def _expose(self):
+        self._exposed = True
+        self._sync()
+
+    def _changed(self):
+        self._stale = True
+        if self._exposed:
+            self._sync()
+
+    def _sync(self):
+        if not self._stale:
+            return
+        self._bounds.evaluator().set_bounds(self._lower, self._upper)
+        xr, ur = self._state_reference, self._input_reference
+        Wx = np.matmul(self._state_weights, xr[:, :, None])[:, :, 0]
+        Wu = ur @ self._input_weight.T
+        constant = float(np.vdot(Wx, xr) + np.vdot(Wu, ur))
+        gradient = -2.0 * np.concatenate([Wx.ravel(), Wu.ravel()])
+        self._reference_cost.evaluator().UpdateCoefficients(gradient, constant)
+        self._stale = False
 
     def _tracking_cost_hessian(self):
         N, n, m = self.horizon, self._n, self._m
@@ -154,7 +198,7 @@ class TrajectoryProblem:
 
     def _set_bounds(self, variables, lower, upper):
         self._lower[variables], self._upper[variables] = lower, upper
-        self.bounds.evaluator().set_bounds(self._lower, self._upper)
+        self._changed()
 
     def clip_to_bounds(self, solution: TrajectorySolution) -> TrajectorySolution:
         """``solution`` with every x_i and u_i clipped into the box bounds the
@@ -166,13 +210,9 @@ class TrajectoryProblem:
 
     def set_reference(self, state_reference, input_reference):
         """The tracked trajectory: x^r (N+1, n) and u^r (N, m)."""
-        xr, ur = self._state_reference, self._input_reference
-        xr[...], ur[...] = state_reference, input_reference
-        Wx = np.matmul(self._state_weights, xr[:, :, None])[:, :, 0]
-        Wu = ur @ self._input_weight.T
-        constant = float(np.vdot(Wx, xr) + np.vdot(Wu, ur))
-        gradient = -2.0 * np.concatenate([Wx.ravel(), Wu.ravel()])
-        self.reference_cost.evaluator().UpdateCoefficients(gradient, constant)
+        self._state_reference[...] = state_reference
+        self._input_reference[...] = input_reference
+        self._changed()
 
     def check_backend(self):
         """ValueError unless the backend can solve the program as it stands;
@@ -183,7 +223,8 @@ class TrajectoryProblem:
 
     def _solve_with_result(self, solver, options, guess):
         start = time.perf_counter()
-        result = solver.Solve(self.prog, guess, options)
+        self._sync()
+        result = solver.Solve(self._prog, guess, options)
         elapsed = time.perf_counter() - start
         z = result.GetSolution(self._vars)
         X, U = self._unpack(z)

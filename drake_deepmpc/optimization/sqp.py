@@ -102,7 +102,7 @@ class LinearizedTrajectoryProgram(TrajectoryProblem):
         N, n, m = self.horizon, self._n, self._m
         A = np.broadcast_to(np.eye(n), (N, n, n))
         B = np.zeros((N, n, m))
-        self.dynamics = self.prog.AddLinearEqualityConstraint(
+        self.dynamics = self._prog.AddLinearEqualityConstraint(
             self._dynamics_jacobian(A, B), np.zeros(N * n), self._vars
         )
         self._linearization = (A, B, np.zeros((N, n)))
@@ -112,7 +112,7 @@ class LinearizedTrajectoryProgram(TrajectoryProblem):
         if self.exact_hessian:
             d = 2 * n + m
             self.curvature_costs = [
-                self.prog.AddQuadraticCost(
+                self._prog.AddQuadraticCost(
                     np.zeros((d, d)),
                     np.zeros(d),
                     0.0,
@@ -386,7 +386,7 @@ class LinearizedTrajectoryProgram(TrajectoryProblem):
         return dynamics_jacobian(A, B, self._jac_rows, self._jac_cols, self._vars.size)
 
     def _program_counts(self):
-        prog = self.prog
+        prog = self._prog
         return (
             prog.num_vars(),
             prog.num_indeterminates(),
@@ -401,7 +401,7 @@ class LinearizedTrajectoryProgram(TrajectoryProblem):
         pinned and no x_i, i >= 1, bounded."""
         if self._condensed is None:
             return
-        extended = self._program_counts() != self._counts
+        extended = self._exposed and self._program_counts() != self._counts
         x_lower, x_upper = self.data.state_lower, self.data.state_upper
         x0_pinned = all_finite(x_lower[0]) and bool((x_lower[0] == x_upper[0]).all())
         bounded = np.isfinite(x_lower[1:]).any() or np.isfinite(x_upper[1:]).any()

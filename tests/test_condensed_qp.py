@@ -194,8 +194,8 @@ def test_a_qp_daqp_cannot_solve_is_solved_whole(robot, paper_plan):
 def test_the_program_read_after_condensed_solves_holds_every_setters_change(
     robot, paper_plan
 ):
-    # The condensed QP never reads the Drake bindings; whoever reads the
-    # program must still see every setter's change.
+    # The condensed QP never reads the Drake bindings, so the setters
+    # defer their updates; whoever reads the program must see all of them.
     mpc = _mpc(robot)
     program = mpc.make_program()
     for seed in range(3):
@@ -265,7 +265,7 @@ def test_a_guess_off_x0_and_off_the_dynamics_equals_the_full_solve(
 
 
 def test_a_held_program_sees_every_later_setter(robot, paper_plan):
-    # A program held before the setters run holds their changes.
+    # Once read, the program may be held: the setters then update it at once.
     mpc = _mpc(robot)
     program = mpc.make_program()
     held = program.prog

@@ -47,12 +47,6 @@ class ProblemData(NamedTuple):
     input_reference: np.ndarray  # u^r (N, m)
 
 
-def _read_only(array):
-    view = array.view()
-    view.flags.writeable = False
-    return view
-
-
 class TrajectoryProblem:
     """Variables, box bounds and the tracking cost
     Σ ||x_i − x^r_i||²_Q + ||u_i − u^r_i||²_R + ||x_N − x^r_N||²_{Q_f}."""
@@ -79,20 +73,15 @@ class TrajectoryProblem:
         self._upper = np.full(self._vars.size, np.inf)
         self._state_reference = np.zeros((N + 1, n))
         self._input_reference = np.zeros((N, m))
+        lower, upper = self._lower, self._upper
         #: The bounds and the reference, read-only (:class:`ProblemData`).
         self.data = ProblemData(
-            *map(
-                _read_only,
-                (
-                    self._lower[:nx].reshape(N + 1, n),
-                    self._upper[:nx].reshape(N + 1, n),
-                    self._lower[nx:].reshape(N, m),
-                    self._upper[nx:].reshape(N, m),
-                    self._state_reference,
-                    self._input_reference,
-                ),
-            )
+            lower[:nx].reshape(N + 1, n), upper[:nx].reshape(N + 1, n),
+            lower[nx:].reshape(N, m), upper[nx:].reshape(N, m),
+            self._state_reference.view(), self._input_reference.view(),
         )
+        for view in self.data:
+            view.flags.writeable = False
         # One binding for every bound (a solve's check of the program's
         # bindings stays short).
         self._bounds = prog.AddBoundingBoxConstraint(

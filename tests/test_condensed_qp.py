@@ -43,7 +43,7 @@ def _assert_qp_kkt(mpc, program, x, ua, guess, solution):
     cost along the linearized rollout, with bounds active."""
 
     def cost(inputs):
-        return program._cost(linearized_rollout(mpc.model, x, guess, inputs), inputs)
+        return program.cost(linearized_rollout(mpc.model, x, guess, inputs), inputs)
 
     assert_kkt(cost, solution.inputs, *input_box(mpc, ua), step=1e-4, atol=1e-8)
 

@@ -46,7 +46,7 @@ from drake_deepmpc.systems.reference_governor import (
     setpoint_problem,
     tightened_sets,
 )
-from drake_deepmpc.systems.worker_process import worker_pids
+from drake_deepmpc.worker_process import worker_pids
 from drake_deepmpc.world.alternating_target import AlternatingTarget
 from drake_deepmpc.world.plant import ControlAffinePlant
 

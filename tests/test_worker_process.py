@@ -9,7 +9,7 @@ from concurrent.futures.process import BrokenProcessPool
 
 import pytest
 
-from drake_deepmpc.systems.worker_process import WorkerProcess
+from drake_deepmpc.worker_process import WorkerProcess
 
 
 @pytest.fixture(scope="module")

@@ -25,7 +25,7 @@ from drake_deepmpc.systems.reference_governor import (
     GovernorDiagnostics,
 )
 from drake_deepmpc.systems.tracking_mpc import MpcDiagnostics
-from drake_deepmpc.systems.worker_process import worker_pids
+from drake_deepmpc.worker_process import worker_pids
 from drake_deepmpc.world.alternating_target import AlternatingTarget
 from drake_deepmpc.world.faulty_sensor import FaultySensor
 from drake_deepmpc.world.plant import ControlAffinePlant

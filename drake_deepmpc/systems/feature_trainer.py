@@ -23,7 +23,7 @@ from drake_deepmpc.learning.training import (
 )
 from drake_deepmpc.systems.adaptive_output_layer import HiddenParameters
 from drake_deepmpc.systems.replay_buffer import BufferContents
-from drake_deepmpc.systems.worker_process import SharedWorker, WorkerProcess
+from drake_deepmpc.worker_process import SharedWorker, WorkerProcess
 
 #: The worker process of ``learning.training_worker: process``.
 _TRAINING_WORKER = SharedWorker("learning.training_worker", worker_ready)

@@ -24,8 +24,8 @@ from drake_deepmpc.systems.context_scratch import (
 )
 from drake_deepmpc.systems.state_input import eval_state
 from drake_deepmpc.systems.tracking_mpc import reduced_input_bounds
-from drake_deepmpc.systems.worker_process import SharedWorker
 from drake_deepmpc.validation import box_text
+from drake_deepmpc.worker_process import SharedWorker
 
 #: The largest defect |x_{i+1} − f̄(x_i, u_i)| an SQP plan may keep (its last
 #: QP holds the dynamics linearized about the previous iterate, exact to

@@ -32,11 +32,11 @@ from drake_deepmpc.learning.torch_feature_map import TorchFeatureMap
 from drake_deepmpc.learning.training import TrainingSettings
 from drake_deepmpc.models.skid_steer import SkidSteerRobot
 from drake_deepmpc.optimization.backends import Qp, Snopt, Sqp
-from drake_deepmpc.systems.reference_governor import (
-    ReferenceGovernor,
+from drake_deepmpc.planning import (
+    ReferencePlanner,
+    reduced_input_bounds,
     reference_preview,
 )
-from drake_deepmpc.systems.tracking_mpc import reduced_input_bounds
 
 sys.path.insert(0, str(Path(__file__).parent))
 from casadi_peer import CasadiTrackingMpc  # noqa: E402
@@ -117,7 +117,7 @@ def paired_rounds(steps, rounds=ROUNDS):
     """
     config = _config(MODES[0][1])
     model = make_skid_steer(config.model)
-    plan = ReferenceGovernor(model, config.controller).plan(
+    plan = ReferencePlanner(model, config.controller).plan(
         model.initial_state, model.state_setpoint
     )
     peer_seconds, deep, tube, peer_failures = [], {}, {}, 0
@@ -325,11 +325,11 @@ def governor_times(repeats=3):
             config.controller,
             governor=replace(config.controller.governor, solver=solver),
         )
-        governor = ReferenceGovernor(model, controller)
-        program, walls = governor.make_program(), []
+        planner = ReferencePlanner(model, controller)
+        program, walls = planner.make_program(), []
         for _ in range(repeats):
             start = time.perf_counter()
-            plan = governor.plan(model.initial_state, model.state_setpoint, program)
+            plan = planner.plan(model.initial_state, model.state_setpoint, program)
             walls.append(time.perf_counter() - start)
         out[solver] = (1e3 * float(np.median(walls)), plan.cost, plan.solver)
     return out

@@ -18,6 +18,13 @@ def controller_config():
 
 
 @pytest.fixture(scope="session")
+def planner(robot, controller_config):
+    from drake_deepmpc.planning import ReferencePlanner
+
+    return ReferencePlanner(robot, controller_config)
+
+
+@pytest.fixture(scope="session")
 def governor(robot, controller_config):
     from drake_deepmpc.systems.reference_governor import ReferenceGovernor
 
@@ -25,8 +32,8 @@ def governor(robot, controller_config):
 
 
 @pytest.fixture(scope="session")
-def paper_plan(governor, robot):
-    return governor.plan(robot.initial_state, robot.state_setpoint)
+def paper_plan(planner, robot):
+    return planner.plan(robot.initial_state, robot.state_setpoint)
 
 
 @pytest.fixture

@@ -1,13 +1,20 @@
-"""Pendulums whose models evaluate in Drake Contexts, for the tests: the
+"""Pendulums for the tests: whose models evaluate in Drake Contexts (the
 packaged scenario's MultibodyPlantModel and a SystemModel of Drake's
-PendulumPlant."""
+PendulumPlant), and one written by hand, balanced upright, whose X excludes
+the origin."""
 
 import math
 
 import numpy as np
 from pydrake.examples import PendulumPlant
 
+from drake_deepmpc.config import (
+    ControllerConfig,
+    ReferenceGovernorConfig,
+    TrackingMpcConfig,
+)
 from drake_deepmpc.experiments.config import load_config, make_model
+from drake_deepmpc.models import ControlAffineModel
 from drake_deepmpc.models.drake_system import SystemModel
 from drake_deepmpc.world.plants import make_plant
 
@@ -39,3 +46,48 @@ def packaged_pendulum():
     config = load_config("pendulum.yaml")
     model = make_model(config.model)
     return model, config, make_plant(config.model, model)
+
+
+class UprightPendulum(ControlAffineModel):
+    """A pendulum balanced upright at θ = π: its X excludes the origin. At
+    θ = π + δ it is held by u^s = 2.4525 sin δ (the torque against gravity)."""
+
+    def __init__(self, setpoint_offset=0.0, u_max=3.0):
+        super().__init__(
+            time_step=0.05,
+            state_lower=[np.pi - 0.6, -1.5],
+            state_upper=[np.pi + 1.0, 1.5],
+            u_max=u_max,
+            initial_state=[np.pi - 0.5, 0.0],
+            state_setpoint=[np.pi + setpoint_offset, 0.0],
+        )
+
+    def f(self, x):
+        q, qd = x
+        acc = -9.81 / 0.5 * np.sin(q) - 0.1 * qd
+        return np.array([q + 0.05 * qd, qd + 0.05 * acc])
+
+    def g(self, x):
+        return np.array([[0.0], [0.05 / (0.5 * 0.5**2)]])
+
+    def h(self, x):
+        return np.array([-0.2 * x[1]])
+
+
+def upright_config(center):
+    """A controller config for :class:`UprightPendulum`, X_r shrunk about ``center``."""
+    return ControllerConfig(
+        learning_authority=0.5,
+        mpc=TrackingMpcConfig(
+            state_weights=[10.0, 0.1], input_weights=[0.1], terminal_weights=[1e3] * 2
+        ),
+        governor=ReferenceGovernorConfig(horizon=40, tightening_center=center),
+    )
+
+
+class PendulumWithAWeakSpot(UprightPendulum):
+    """g vanishes at θ = π + 0.3 (X's random sample for the model's check
+    misses that point)."""
+
+    def g(self, x):
+        return np.array([[0.0], [0.4 * (x[0] - np.pi - 0.3)]])

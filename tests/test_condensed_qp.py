@@ -10,7 +10,7 @@ from drake_deepmpc.closed_loop import build_closed_loop
 from drake_deepmpc.config import ControllerConfig, TrackingMpcConfig, replace
 from drake_deepmpc.controllers import build_tube_mpc_controller
 from drake_deepmpc.optimization.backends import Qp
-from drake_deepmpc.systems.reference_governor import reference_preview
+from drake_deepmpc.planning import reference_preview
 from drake_deepmpc.systems.tracking_mpc import (
     TrackingMPC,
     first_input_bounds,

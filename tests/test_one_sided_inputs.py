@@ -30,18 +30,16 @@ from drake_deepmpc.learning.disturbance_bounds import estimate_disturbance_bound
 from drake_deepmpc.models.control_affine import ControlAffineModel
 from drake_deepmpc.models.drake_system import SystemModel
 from drake_deepmpc.models.multibody import MultibodyPlantModel
-from drake_deepmpc.plotting import plot_inputs
-from drake_deepmpc.systems.constraint_monitor import input_violation
-from drake_deepmpc.systems.reference_governor import (
+from drake_deepmpc.planning import (
     InfeasibleReferenceError,
-    ReferenceGovernor,
+    ReferencePlanner,
+    reduced_input_bounds,
     tightened_sets,
 )
-from drake_deepmpc.systems.tracking_mpc import (
-    TrackingMPC,
-    first_input_bounds,
-    reduced_input_bounds,
-)
+from drake_deepmpc.plotting import plot_inputs
+from drake_deepmpc.systems.constraint_monitor import input_violation
+from drake_deepmpc.systems.reference_governor import ReferenceGovernor
+from drake_deepmpc.systems.tracking_mpc import TrackingMPC, first_input_bounds
 
 GRAVITY = 9.81
 LOWER, UPPER = [-4.0, 0.0], [4.0, 20.0]
@@ -246,7 +244,7 @@ def test_a_set_point_input_outside_u_r_is_named():
         ValueError,
         match=r"u\^s = \[0.0, 9.81\], outside U_r = \[-2.7, 2.7\] × \[1.45, 9.55\]",
     ):
-        ReferenceGovernor(model, _config(1.0))
+        ReferencePlanner(model, _config(1.0))
 
 
 def test_a_target_whose_input_leaves_u_r_is_refused(thruster):
@@ -256,13 +254,13 @@ def test_a_target_whose_input_leaves_u_r_is_refused(thruster):
             return super().f(x) + self._g @ np.array([-2.0 * x[0], 0.0])
 
     model = Sprung()
-    governor = ReferenceGovernor(model, _config(1.5))
-    governor.plan(model.initial_state, [0.5, 0.5, 0.0, 0.0])  # u^s_y = 1
+    planner = ReferencePlanner(model, _config(1.5))
+    planner.plan(model.initial_state, [0.5, 0.5, 0.0, 0.0])  # u^s_y = 1
     with pytest.raises(
         InfeasibleReferenceError,
         match=r"needs u\^s=\[3.0, 9.81\], outside U_r=\[-2.25, 2.25\]",
     ):
-        governor.plan(model.initial_state, [1.5, 0.5, 0.0, 0.0])  # u^s_y = 3
+        planner.plan(model.initial_state, [1.5, 0.5, 0.0, 0.0])  # u^s_y = 3
 
 
 def test_tube_and_deep_mpc_never_push_down_and_track(thruster, runs):

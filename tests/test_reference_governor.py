@@ -1,5 +1,4 @@
 import dataclasses
-import gc
 import os
 import re
 import signal
@@ -9,11 +8,16 @@ import textwrap
 import threading
 import time
 import warnings
-import weakref
 
 import numpy as np
 import pytest
-from pendulums import PendulumSystemModel, packaged_pendulum
+from pendulums import (
+    PendulumSystemModel,
+    PendulumWithAWeakSpot,
+    UprightPendulum,
+    packaged_pendulum,
+    upright_config,
+)
 from pydrake.systems.analysis import InitializeParams, Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
@@ -32,19 +36,18 @@ from drake_deepmpc.controllers import (
     build_observer_mpc_controller,
     build_tube_mpc_controller,
 )
-from drake_deepmpc.models import ControlAffineModel, SkidSteerRobot
-from drake_deepmpc.optimization import nlp
-from drake_deepmpc.optimization.backends import Snopt
-from drake_deepmpc.systems.reference_governor import (
-    _REPLAN_WORKER,
+from drake_deepmpc.models import SkidSteerRobot
+from drake_deepmpc.planning import (
     REFUSAL_REASONS,
-    GovernorDiagnostics,
     InfeasibleReferenceError,
+    setpoint_problem,
+)
+from drake_deepmpc.planning.replanning import REPLAN_WORKER
+from drake_deepmpc.systems.reference_governor import (
+    GovernorDiagnostics,
     ReferenceGovernor,
     RefusedTargetWarning,
     refused_targets_warning,
-    setpoint_problem,
-    tightened_sets,
 )
 from drake_deepmpc.worker_process import worker_pids
 from drake_deepmpc.world.alternating_target import AlternatingTarget
@@ -54,31 +57,8 @@ from drake_deepmpc.world.plant import ControlAffinePlant
 DELAY = ReferenceGovernorConfig().replan_delay
 
 
-def _governor_sqp(**changes):
-    return dataclasses.replace(GOVERNOR_SQP, **changes)
 
 
-def test_plan_satisfies_every_constraint_of_eq8(robot, controller_config, paper_plan):
-    X, U = paper_plan.states, paper_plan.inputs
-    N = controller_config.governor.horizon
-    assert X.shape == (N + 1, 5) and U.shape == (N + 1, 2)
-    np.testing.assert_array_equal(X[0], robot.initial_state)
-    np.testing.assert_allclose(X[N], robot.state_setpoint, atol=1e-9)
-    np.testing.assert_allclose(
-        X[1:], robot.nominal_dynamics_batch(X[:-1], U[:-1]), atol=1e-8
-    )
-    lo, hi, (u_lo, u_hi) = tightened_sets(robot, controller_config)
-    np.testing.assert_allclose(lo, 0.9 * robot.state_lower)
-    # The paper's U_r = 0.9 Ū, Ū = {||u||_inf <= 10 − 0.6}, to the bit.
-    np.testing.assert_array_equal(u_hi, np.full(2, 0.9 * (10 - 0.6)))
-    np.testing.assert_array_equal(u_lo, -u_hi)
-    assert np.all(X[1:] >= lo - 1e-9) and np.all(X[1:] <= hi + 1e-9)
-    assert np.all(U[:-1] >= u_lo - 1e-9) and np.all(U[:-1] <= u_hi + 1e-9)
-    np.testing.assert_array_equal(U[N], robot.input_setpoint)
-    Q = np.diag(controller_config.mpc.state_weights)
-    dx = X[:N] - robot.state_setpoint
-    expected = np.einsum("ij,jk,ik->", dx, Q, dx) + np.sum(U[:N] ** 2)
-    assert paper_plan.cost == pytest.approx(expected)
 
 
 def test_ports_and_no_feedthrough(governor):
@@ -213,7 +193,7 @@ def test_a_background_replan_switches_a_fixed_number_of_samples_later(
     np.testing.assert_array_equal(previews[switch - 1][:n], plan.states[0])
     np.testing.assert_array_equal(previews[switch][:n], plan.states[1])
     # The background plan is the one solved in a sample from the same start.
-    alone = governor.plan(paper_plan.states[switch], NEW_TARGET)
+    alone = governor.planner.plan(paper_plan.states[switch], NEW_TARGET)
     np.testing.assert_array_equal(plan.states, alone.states)
     for clone_at in (None, 12):
         again, again_previews = _run_with_target_change(
@@ -293,7 +273,9 @@ def test_a_target_that_is_not_finite_is_refused_once_and_the_plan_kept(
     bad = robot.state_setpoint + np.array([np.nan, 0.0, 0.0, 0.0, 0.0])
     target.GetMutableData().set_value(bad)
     monkeypatch.setattr(
-        governor, "plan", lambda *args: pytest.fail("a refused target was solved")
+        governor.planner,
+        "plan",
+        lambda *args: pytest.fail("a refused target was solved"),
     )
     refusal = []
     for k in range(3):  # the updates at t = 0, 1, 2
@@ -371,7 +353,9 @@ def test_a_target_outside_x_r_is_refused_without_a_solve(
 ):
     context, target, simulator = _started(governor, robot)
     monkeypatch.setattr(
-        governor, "plan", lambda *args: pytest.fail("a refused target was solved")
+        governor.planner,
+        "plan",
+        lambda *args: pytest.fail("a refused target was solved"),
     )
     # A cross-track error of 0.49 m: inside X (0.5) but not X_r (0.45).
     target.GetMutableData().set_value(robot.state_setpoint + [0.0, 0.49, 0, 0, 0])
@@ -416,9 +400,9 @@ def test_an_unreachable_target_is_refused_once_and_the_plan_kept(
 ):
     governor = short_governor
     solves = []
-    real_plan = governor.plan
+    real_plan = governor.planner.plan
     monkeypatch.setattr(
-        governor, "plan", lambda *args: solves.append(1) or real_plan(*args)
+        governor.planner, "plan", lambda *args: solves.append(1) or real_plan(*args)
     )
     context, target, simulator = _started(governor, robot)
     far = np.array([-1.8, 0.0, 0.0, -0.8, 0.0])  # in X_r, at rest, held by u = 0
@@ -554,7 +538,7 @@ def test_a_replan_whose_worker_process_dies_is_solved_at_its_switch(
     itself (the same plan), and the next re-plan starts a new worker."""
     in_process = process_governor
     context, target, simulator = _started(in_process, robot)
-    worker = _REPLAN_WORKER.worker()
+    worker = REPLAN_WORKER.worker()
     worker.submit(time.sleep, 60)  # the re-plan waits behind it
     Ts = robot.time_step
     plans = []
@@ -571,83 +555,32 @@ def test_a_replan_whose_worker_process_dies_is_solved_at_its_switch(
         simulator.AdvanceTo((switch + 0.5) * Ts)
         assert _book(in_process, context).plan_start == switch
         plans.append(in_process.get_plan(context))
-    assert _REPLAN_WORKER.worker() is not worker
+    assert REPLAN_WORKER.worker() is not worker
     assert worker.pid not in worker_pids()  # the soak watches the new one
     for plan, new in zip(plans, targets):
         np.testing.assert_array_equal(
-            plan.states, governor.plan(plan.states[0], new).states
+            plan.states, governor.planner.plan(plan.states[0], new).states
         )
     np.testing.assert_array_equal(plans[0].states[0], governor.default_plan.states[11])
 
 
-def test_the_sqp_plan_is_at_least_as_good_as_snopts(robot, controller_config):
-    plans = {
-        solver: ReferenceGovernor(
-            robot,
-            replace(controller_config, governor=ReferenceGovernorConfig(solver=solver)),
-        ).default_plan
-        for solver in ("sqp", "snopt")
-    }
-    assert plans["sqp"].solver == "sqp"
-    assert plans["sqp"].cost <= plans["snopt"].cost * (1 + 1e-12)
 
 
-def test_a_long_horizon_nlp_has_one_dynamics_constraint_per_knot(
-    governor, robot, monkeypatch
-):
-    per_knot = governor.make_program(Snopt())
-    assert len(per_knot.dynamics) == 100
-    assert {b.variables().size for b in per_knot.dynamics} == {12}  # x_i, x_i+1, u_i
-    monkeypatch.setattr(nlp, "_KNOT_CONSTRAINT_HORIZON", 101)
-    whole = governor.make_program(Snopt())
-    assert len(whole.dynamics) == 1
-    xs = robot.state_setpoint
-    us = robot.equilibrium_input(xs)
-    a, b = (
-        governor._solve(program, robot.initial_state, xs, us)
-        for program in (per_knot, whole)
-    )
-    assert a.success and b.success
-    np.testing.assert_allclose(a.states, b.states, atol=1e-6)
-    assert a.cost == pytest.approx(b.cost, rel=1e-9)
 
 
-def test_an_sqp_that_converges_on_its_last_allowed_qp_needs_no_fallback(robot):
-    # The paper's plan converges in 5 QPs.
-    governor_config = ReferenceGovernorConfig(solver=_governor_sqp(iterations=5))
-    config = replace(ControllerConfig(), governor=governor_config)
-    assert ReferenceGovernor(robot, config).default_plan.solver == "sqp"
 
 
-def test_an_sqp_that_raises_falls_back(robot, governor, paper_plan, monkeypatch):
-    program = governor.make_program()
-
-    def raises(*args, **kwargs):
-        raise ValueError("eigh did not converge")
-
-    monkeypatch.setattr(program, "solve", raises)
-    plan = governor.plan(robot.initial_state, robot.state_setpoint, program)
-    assert plan.solver == "snopt"
-    assert plan.cost == pytest.approx(paper_plan.cost, rel=1e-6)
 
 
-@pytest.mark.parametrize("solver", ["sqp", "snopt", "ipopt"])
-def test_a_dropped_program_is_freed(governor, robot, solver):
-    # The NLP's dynamics constraint is a Python function held by C++: were it
-    # a method of the program, each fallback re-plan would leak a program.
-    program = governor.make_program(ReferenceGovernorConfig(solver=solver).backend())
-    program.solve(np.tile(robot.initial_state, (101, 1)), np.zeros((100, 2)))
-    alive = weakref.ref(program)
-    del program
-    gc.collect()
-    assert alive() is None
 
 
 def test_a_plan_the_sqp_does_not_converge_on_falls_back_and_is_counted(
     robot, paper_plan
 ):
     # Two QPs from the straight line are far from a fixed point.
-    governor_config = ReferenceGovernorConfig(solver=_governor_sqp(iterations=2))
+    governor_config = ReferenceGovernorConfig(
+        solver=dataclasses.replace(GOVERNOR_SQP, iterations=2)
+    )
     config = replace(ControllerConfig(), governor=governor_config)
     governor = ReferenceGovernor(robot, config)
     assert governor.default_plan.solver == "snopt"
@@ -672,18 +605,8 @@ def test_a_plan_the_sqp_does_not_converge_on_falls_back_and_is_counted(
     assert fallback_plans() == 2
 
 
-def test_infeasible_program_names_the_sets_to_relax(robot):
-    config = replace(ControllerConfig(), governor=ReferenceGovernorConfig(horizon=3))
-    with pytest.raises(InfeasibleReferenceError, match="Relax X_r/U_r"):
-        ReferenceGovernor(robot, config)
 
 
-def test_setpoint_outside_tightened_set_is_rejected(robot):
-    config = replace(
-        ControllerConfig(), governor=ReferenceGovernorConfig(tightening=0.5)
-    )
-    with pytest.raises(ValueError, match="outside the tightened X_r"):
-        ReferenceGovernor(robot, config)
 
 
 def test_a_given_default_plan_is_used_and_checked(robot, controller_config, governor):
@@ -694,114 +617,27 @@ def test_a_given_default_plan_is_used_and_checked(robot, controller_config, gove
         ReferenceGovernor(robot, controller_config, wrong)
 
 
-class _UprightPendulum(ControlAffineModel):
-    """A pendulum balanced upright at θ = π: its X excludes the origin. At
-    θ = π + δ it is held by u^s = 2.4525 sin δ (the torque against gravity)."""
-
-    def __init__(self, setpoint_offset=0.0, u_max=3.0):
-        super().__init__(
-            time_step=0.05,
-            state_lower=[np.pi - 0.6, -1.5],
-            state_upper=[np.pi + 1.0, 1.5],
-            u_max=u_max,
-            initial_state=[np.pi - 0.5, 0.0],
-            state_setpoint=[np.pi + setpoint_offset, 0.0],
-        )
-
-    def f(self, x):
-        q, qd = x
-        acc = -9.81 / 0.5 * np.sin(q) - 0.1 * qd
-        return np.array([q + 0.05 * qd, qd + 0.05 * acc])
-
-    def g(self, x):
-        return np.array([[0.0], [0.05 / (0.5 * 0.5**2)]])
-
-    def h(self, x):
-        return np.array([-0.2 * x[1]])
 
 
-def _upright_config(center):
-    return ControllerConfig(
-        learning_authority=0.5,
-        mpc=TrackingMpcConfig(
-            state_weights=[10.0, 0.1], input_weights=[0.1], terminal_weights=[1e3] * 2
-        ),
-        governor=ReferenceGovernorConfig(horizon=40, tightening_center=center),
-    )
 
 
-@pytest.mark.parametrize(
-    "center, c",
-    [("box_center", [np.pi + 0.2, 0.0]), ("setpoint", [np.pi, 0.0])],
-)
-def test_tightening_about_a_centre_inside_x(center, c):
-    model = _UprightPendulum()
-    config = _upright_config(center)
-    lo, hi, (u_lo, u_hi) = tightened_sets(model, config)
-    np.testing.assert_allclose(lo, c + 0.9 * (model.state_lower - c))
-    np.testing.assert_allclose(hi, c + 0.9 * (model.state_upper - c))
-    np.testing.assert_array_equal(u_hi, [0.9 * (3.0 - 0.5)])
-    np.testing.assert_array_equal(u_lo, -u_hi)
-    plan = ReferenceGovernor(model, config).default_plan
-    X = plan.states[1:]
-    assert np.all(X >= lo - 1e-9) and np.all(X <= hi + 1e-9)
-    # The shrunken bound on θ̇ (1.35 < 1.5) is what holds the swing-up back.
-    assert np.max(X[:, 1]) == pytest.approx(hi[1], abs=1e-6)
 
 
 def test_a_closed_loop_runs_with_x_away_from_the_origin():
-    model = _UprightPendulum()
-    config = _upright_config("setpoint")
+    model = UprightPendulum()
+    config = upright_config("setpoint")
     loop = build_closed_loop(model, build_tube_mpc_controller(model, config))
     log = simulate(loop, 20)
     assert model.state_violation(log.states) == 0.0
     assert np.all(np.abs(log["control"]) <= model.u_max + 1e-9)
 
 
-def test_tightening_about_the_origin_needs_the_origin_in_x():
-    model = _UprightPendulum()
-    with pytest.raises(ValueError, match="tightening_center='origin'.*contain it"):
-        ReferenceGovernor(model, _upright_config("origin"))
 
 
-def test_origin_tightening_is_the_paper_scaling(robot, controller_config):
-    lo, hi, _ = tightened_sets(robot, controller_config)
-    np.testing.assert_array_equal(
-        lo, controller_config.governor.tightening * robot.state_lower
-    )
-    np.testing.assert_array_equal(
-        hi, controller_config.governor.tightening * robot.state_upper
-    )
 
 
-@pytest.mark.parametrize(
-    "offset, u_max, authority, cause",
-    [
-        # u^s = 2.4525 sin 0.6 = 1.385 (0.7: 1.580).
-        (0.6, 1.0, 0.0, "outside U = [-1, 1]; allowed: an x^s that an input"),
-        (0.7, 3.0, 1.5, "outside Ū = [-1.5, 1.5]; allowed: u^s inside Ū"),
-        (0.6, 3.0, 1.5, "outside U_r = [-1.35, 1.35]; allowed: u^s inside U_r"),
-    ],
-)
-def test_a_setpoint_held_only_outside_the_input_sets_names_which(
-    offset, u_max, authority, cause
-):
-    model = _UprightPendulum(offset, u_max)
-    config = replace(_upright_config("box_center"), learning_authority=authority)
-    with pytest.raises(ValueError) as error:
-        ReferenceGovernor(model, config)
-    message = str(error.value)
-    assert message.startswith(f"state_setpoint=[{np.pi + offset}, 0.0] is invalid")
-    assert "holding it takes u^s = [" in message and cause in message
-    assert "Relax" not in message
 
 
-class _PendulumWithAWeakSpot(_UprightPendulum):
-    """g vanishes at θ = π + 0.3 (X's random sample for the model's check
-    misses that point)."""
-
-    def g(self, x):
-        return np.array([[0.0], [0.4 * (x[0] - np.pi - 0.3)]])
 
 
 def test_an_initial_target_is_checked_as_at_run_time(robot, governor):
@@ -816,8 +652,8 @@ def test_an_initial_target_is_checked_as_at_run_time(robot, governor):
         governor.GetInputPort("target").FixValue(context, target)
         with pytest.raises(ValueError, match="target=.* at initialization: " + cause):
             Simulator(governor, context).Initialize()
-    model = _PendulumWithAWeakSpot()
-    weak = ReferenceGovernor(model, _upright_config("box_center"))
+    model = PendulumWithAWeakSpot()
+    weak = ReferenceGovernor(model, upright_config("box_center"))
     context = weak.CreateDefaultContext()
     weak.GetInputPort("state").FixValue(context, model.initial_state)
     weak.GetInputPort("target").FixValue(context, [np.pi + 0.3, 0.0])

@@ -19,12 +19,9 @@ from drake_deepmpc.config import (
 from drake_deepmpc.controllers import build_deep_mpc_controller
 from drake_deepmpc.learning.adaptation import learning_control_bound
 from drake_deepmpc.models import SkidSteerRobot
+from drake_deepmpc.planning import InfeasibleReferenceError, tightened_sets
 from drake_deepmpc.systems.adaptive_output_layer import LearningDiagnostics
 from drake_deepmpc.systems.feature_trainer import TrainingDiagnostics
-from drake_deepmpc.systems.reference_governor import (
-    InfeasibleReferenceError,
-    tightened_sets,
-)
 from drake_deepmpc.systems.tracking_mpc import SOLVER_RAISED, MpcDiagnostics
 from drake_deepmpc.world.faulty_sensor import FaultySensor
 from drake_deepmpc.world.plant import ControlAffinePlant

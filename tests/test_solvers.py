@@ -15,7 +15,7 @@ from drake_deepmpc.config import (
 from drake_deepmpc.controllers import build_deep_mpc_controller
 from drake_deepmpc.metrics import status_counts
 from drake_deepmpc.optimization.backends import SHORTHANDS, Qp, Sqp
-from drake_deepmpc.systems.reference_governor import ReferenceGovernor
+from drake_deepmpc.planning import ReferencePlanner
 from drake_deepmpc.systems.tracking_mpc import MpcDiagnostics
 
 
@@ -39,7 +39,7 @@ def test_each_governor_solver_finds_the_paper_plan(robot, paper_plan, solver):
     config = replace(
         ControllerConfig(), governor=ReferenceGovernorConfig(solver=solver)
     )
-    plan = ReferenceGovernor(robot, config).plan(
+    plan = ReferencePlanner(robot, config).plan(
         robot.initial_state, robot.state_setpoint
     )
     assert plan.solver == solver

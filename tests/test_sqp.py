@@ -8,7 +8,7 @@ from drake_deepmpc.config import ControllerConfig, TrackingMpcConfig, replace
 from drake_deepmpc.models import ControlAffineModel
 from drake_deepmpc.optimization import LinearizedTrajectoryProgram
 from drake_deepmpc.optimization.backends import Qp, Sqp
-from drake_deepmpc.systems.reference_governor import reference_preview
+from drake_deepmpc.planning import reference_preview
 from drake_deepmpc.systems.tracking_mpc import (
     TrackingMPC,
     first_input_bounds,

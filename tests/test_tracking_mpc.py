@@ -3,7 +3,7 @@ import pytest
 
 from drake_deepmpc.config import ControllerConfig, TrackingMpcConfig, replace
 from drake_deepmpc.optimization.backends import Qp, Snopt
-from drake_deepmpc.systems.reference_governor import reference_preview
+from drake_deepmpc.planning import reference_preview
 from drake_deepmpc.systems.tracking_mpc import (
     STATE_NOT_FINITE,
     MpcDiagnostics,

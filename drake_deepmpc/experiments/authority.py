@@ -13,7 +13,7 @@ from drake_deepmpc.closed_loop import (
 from drake_deepmpc.config import replace
 from drake_deepmpc.controllers import build_tube_mpc_controller
 from drake_deepmpc.learning.disturbance_bounds import disturbance_report
-from drake_deepmpc.systems.reference_governor import tightened_sets
+from drake_deepmpc.planning.sets import tightened_sets
 
 
 def perturbed_initial_states(model, controller_config, rng, spread, count):

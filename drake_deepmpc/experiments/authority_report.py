@@ -12,8 +12,8 @@ from drake_deepmpc.learning.disturbance_bounds import (
     UNMATCHED_SHARE_WARNING,
     disturbance_report,
 )
+from drake_deepmpc.planning.sets import reduced_input_bounds
 from drake_deepmpc.systems.adaptive_output_layer import LearningDiagnostics
-from drake_deepmpc.systems.tracking_mpc import reduced_input_bounds
 from drake_deepmpc.validation import box_text
 
 #: Above this share of samples with an active projection, learning is starved.

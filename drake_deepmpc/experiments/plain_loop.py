@@ -14,6 +14,7 @@ from functools import partial
 import numpy as np
 
 from drake_deepmpc.learning.feature_map import make_feature_map
+from drake_deepmpc.planning.reference_planner import ReferencePlanner, reference_preview
 from drake_deepmpc.systems.adaptive_output_layer import (
     AdaptiveOutputLayer,
     LearningMemory,
@@ -23,10 +24,6 @@ from drake_deepmpc.systems.disturbance_observer import (
     ObserverMemory,
 )
 from drake_deepmpc.systems.feature_trainer import FeatureTrainer
-from drake_deepmpc.systems.reference_governor import (
-    ReferenceGovernor,
-    reference_preview,
-)
 from drake_deepmpc.systems.replay_buffer import BufferContents, record
 from drake_deepmpc.systems.tracking_mpc import TrackingMPC
 
@@ -63,11 +60,10 @@ def run_plain_loop(
     Returns:
         A :class:`PlainLoopResult`.
     """
-    governor = ReferenceGovernor(model, config)
     mpc = TrackingMPC(model, config)
     program = mpc.make_program()
     x = np.array(model.initial_state if x0 is None else x0, dtype=float)
-    plan = governor.plan(x, model.state_setpoint)
+    plan = ReferencePlanner(model, config).plan(x, model.state_setpoint)
     lc = config.learning
     if learning:
         network = make_feature_map(lc, model.num_states, network)

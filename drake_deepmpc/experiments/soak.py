@@ -19,11 +19,9 @@ from pydrake.systems.primitives import LogVectorOutput
 
 from drake_deepmpc.closed_loop import ReplanWaits, TrainingWaits
 from drake_deepmpc.controllers import build_deep_mpc_controller
+from drake_deepmpc.planning.sets import REFUSAL_REASONS
 from drake_deepmpc.systems.adaptive_output_layer import LearningDiagnostics
-from drake_deepmpc.systems.reference_governor import (
-    REFUSAL_REASONS,
-    GovernorDiagnostics,
-)
+from drake_deepmpc.systems.reference_governor import GovernorDiagnostics
 from drake_deepmpc.systems.tracking_mpc import MpcDiagnostics
 from drake_deepmpc.worker_process import worker_pids
 from drake_deepmpc.world.alternating_target import AlternatingTarget

@@ -30,7 +30,7 @@ from drake_deepmpc.experiments.authority_report import (
     infeasible_report,
 )
 from drake_deepmpc.experiments.config import ExperimentConfig, make_skid_steer
-from drake_deepmpc.systems.reference_governor import InfeasibleReferenceError
+from drake_deepmpc.planning.reference_planner import InfeasibleReferenceError
 
 #: The metrics kept per controller in the sweep's table.
 METRICS = ("tracking_rms", "final_error", "max_abs_u", "mpc_failures")

@@ -12,6 +12,7 @@ from pydrake.solvers import SolutionResult
 
 from drake_deepmpc.numerics import all_finite
 from drake_deepmpc.optimization import make_trajectory_program
+from drake_deepmpc.planning.sets import reduced_input_bounds
 from drake_deepmpc.systems.context_scratch import (
     declare_context_scratch,
     declare_program_scratch,
@@ -89,16 +90,6 @@ def first_input_bounds(model, learning_control):
     """Eq. (10): u_{t|t} ∈ U − u^a_t, i.e. [input_lower − u^a, input_upper −
     u^a] per component."""
     return model.input_lower - learning_control, model.input_upper - learning_control
-
-
-def reduced_input_bounds(model, learning_authority):
-    """Ū = [input_lower + u^a_max, input_upper − u^a_max] per component: what
-    the MPC keeps of U for u_{t+i|t}, i ≥ 1 (eq. 12), whatever u^a ∈
-    [−u^a_max, u^a_max] is added to it. Returns (lower, upper)."""
-    return (
-        model.input_lower + learning_authority,
-        model.input_upper - learning_authority,
-    )
 
 
 def shifted_guess(

@@ -16,17 +16,19 @@ from drake_deepmpc.config import (
 from drake_deepmpc.experiments.config import load_config, make_model
 from drake_deepmpc.models import ControlAffineModel
 from drake_deepmpc.models.drake_system import SystemModel
+from drake_deepmpc.models.multibody import MultibodyPlantModel
 from drake_deepmpc.world.plants import make_plant
 
 
 class PendulumSystemModel(SystemModel):
     """Drake's PendulumPlant (1 kg at 0.5 m, damping 0.1 N·m·s), explicit
     Euler at Ts = 0.05 s, raised from 0.6 rad below upright; h is a matched
-    disturbance, so ControlAffinePlant simulates it."""
+    disturbance, so ControlAffinePlant simulates it. Built from the class
+    PendulumPlant (a factory) it pickles; from an instance it does not."""
 
-    def __init__(self, jacobians="autodiff"):
+    def __init__(self, jacobians="autodiff", system=PendulumPlant):
         super().__init__(
-            PendulumPlant(),
+            system,
             time_step=0.05,
             state_lower=[math.pi - 1.5, -6.0],
             state_upper=[math.pi + 1.5, 6.0],
@@ -46,6 +48,21 @@ def packaged_pendulum():
     config = load_config("pendulum.yaml")
     model = make_model(config.model)
     return model, config, make_plant(config.model, model)
+
+
+def live_plant_pendulum():
+    """The packaged pendulum's MultibodyPlantModel built from its live
+    plant, which has no recipe to pickle."""
+    model = packaged_pendulum()[0]
+    return MultibodyPlantModel(
+        model.plant,
+        time_step=model.time_step,
+        initial_state=model.initial_state,
+        state_setpoint=model.state_setpoint,
+        state_lower=model.state_lower,
+        state_upper=model.state_upper,
+        effort_limits=model.effort_limits,
+    )
 
 
 class UprightPendulum(ControlAffineModel):

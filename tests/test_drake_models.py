@@ -1,12 +1,15 @@
 """Models from Drake systems: MultibodyPlantModel and SystemModel."""
 
+import pickle
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
 from pendulums import PendulumSystemModel
 from pydrake.autodiffutils import AutoDiffXd
-from pydrake.multibody.parsing import Parser
+from pydrake.examples import PendulumPlant
+from pydrake.multibody.parsing import PackageMap, Parser
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import SpatialInertia
 from pydrake.symbolic import Variable
@@ -397,3 +400,60 @@ def test_copies_with_own_scratch_in_two_threads_give_the_serial_answers(
         assert len(results) == len(expected)
         for value, wanted in zip(results, expected):
             np.testing.assert_array_equal(value, wanted)
+
+
+def _acrobot_from_urdf_text():
+    text = Path(PackageMap().ResolveUrl(ACROBOT)).read_text()
+    return MultibodyPlantModel(
+        text,
+        time_step=TS,
+        initial_state=np.full(4, 0.1),
+        state_setpoint=np.zeros(4),
+        state_lower=np.full(4, -4.0),
+        state_upper=np.full(4, 4.0),
+        effort_limits=[10.0],
+    )
+
+
+def _arrays(value):
+    return value if isinstance(value, tuple) else (value,)
+
+
+@pytest.mark.parametrize(
+    "make_model",
+    [
+        _acrobot_from_urdf_text,
+        lambda: PendulumSystemModel(None),
+        lambda: PendulumSystemModel("central_differences"),
+    ],
+    ids=["multibody-urdf-text", "system-factory", "system-factory-differences"],
+)
+def test_a_model_from_a_recipe_pickles_to_the_same_bits(make_model):
+    """Unpickled (as in a worker process), the model is built again from its
+    URDF text or its system's factory: the same dynamics and derivatives,
+    to the bit, and copies with their own scratch."""
+    model = make_model()
+    again = pickle.loads(pickle.dumps(model))
+    assert type(again) is type(model) and again.derivatives == model.derivatives
+    assert again.system is not model.system
+    rng = np.random.default_rng(5)
+    X = rng.uniform(model.state_lower, model.state_upper, (6, model.num_states))
+    U = rng.uniform(model.input_lower, model.input_upper, (6, model.num_inputs))
+    weights = rng.standard_normal((6, model.num_states))
+    for copy in (again, again.with_own_scratch()):
+        for name, args in (
+            ("nominal_dynamics_batch", (X, U)),
+            ("nominal_linearization_batch", (X, U)),
+            ("nominal_hessians_batch", (X, U, weights)),
+            ("f", (X[0],)),
+            ("g", (X[0],)),
+        ):
+            mine, theirs = getattr(model, name)(*args), getattr(copy, name)(*args)
+            for a, b in zip(_arrays(mine), _arrays(theirs), strict=True):
+                np.testing.assert_array_equal(b, a, err_msg=name)
+
+
+def test_a_model_of_a_live_system_does_not_pickle():
+    for model in (PendulumSystemModel(system=PendulumPlant()), _model(PENDULUM)):
+        with pytest.raises(TypeError, match="does not pickle; allowed: one built"):
+            pickle.dumps(model)

@@ -8,6 +8,7 @@ import textwrap
 import threading
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,9 +16,12 @@ from pendulums import (
     PendulumSystemModel,
     PendulumWithAWeakSpot,
     UprightPendulum,
+    live_plant_pendulum,
     packaged_pendulum,
     upright_config,
 )
+from pydrake.examples import PendulumPlant
+from pydrake.multibody.parsing import PackageMap
 from pydrake.systems.analysis import InitializeParams, Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
@@ -519,7 +523,7 @@ def test_a_replan_process_plans_the_threads_plans_bit_for_bit():
 
 @pytest.mark.parametrize(
     "make_model",
-    [PendulumSystemModel, lambda: packaged_pendulum()[0]],
+    [lambda: PendulumSystemModel(system=PendulumPlant()), live_plant_pendulum],
     ids=["system-model", "multibody-plant-model"],
 )
 def test_a_model_that_does_not_pickle_cannot_replan_in_a_process(make_model):
@@ -716,3 +720,33 @@ def test_an_unconnected_state_input_names_the_controller_at_initialization(
         controller.GetOutputPort("control").Eval(
             controller.GetMyContextFromRoot(context)
         )
+
+
+def _pendulum_from_urdf_text():
+    """The packaged pendulum's model and controller config, the model
+    built from the URDF's text (which it pickles as its recipe)."""
+    config = packaged_pendulum()[1]
+    text = Path(PackageMap().ResolveUrl(config.model.file)).read_text()
+    return replace(config.model, file=text).make_model(), config.controller
+
+
+def test_a_drake_model_replans_in_a_process_to_the_threads_bits():
+    """A MultibodyPlantModel from URDF text reaches the worker process,
+    which parses the text once: its re-plan is the thread's, to the bit."""
+    model, config = _pendulum_from_urdf_text()
+    new = model.state_setpoint + [0.1, 0.0]  # held by u^s = m g l sin(0.1)
+    switch = 1 + PROCESS_DELAY
+    plans = {}
+    for worker in REPLAN_WORKERS:
+        gov = replace(config.governor, replan_delay=PROCESS_DELAY, replan_worker=worker)
+        governor = ReferenceGovernor(model, replace(config, governor=gov))
+        context, target, simulator = _started(governor, model)
+        target.GetMutableData().set_value(new)
+        simulator.AdvanceTo((switch + 0.5) * model.time_step)
+        assert _book(governor, context).plan_start == switch
+        plans[worker] = governor.get_plan(context)
+    thread, process = plans["thread"], plans["process"]
+    np.testing.assert_allclose(process.states[-1], new, atol=1e-8)
+    np.testing.assert_array_equal(process.states, thread.states)
+    np.testing.assert_array_equal(process.inputs, thread.inputs)
+    assert process.cost == thread.cost

@@ -68,10 +68,11 @@ class QuadrotorConfig:
         )
 
     def make_model(self) -> SystemModel:
-        """The controller's model: Drake's default quadrotor."""
+        """The controller's model: Drake's default quadrotor (built from its
+        class, so the model pickles)."""
         m = len(INPUT_NAMES)
         return SystemModel(
-            QuadrotorPlant(),
+            QuadrotorPlant,
             time_step=self.time_step,
             state_lower=self.state_lower,
             state_upper=self.state_upper,

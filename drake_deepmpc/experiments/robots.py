@@ -13,13 +13,12 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from pydrake.multibody.plant import MultibodyPlant
 
 from drake_deepmpc.models.drake_system import JACOBIANS
 from drake_deepmpc.models.multibody import MultibodyPlantModel
 from drake_deepmpc.validation import require
 from drake_deepmpc.world.actuator_effects import ActuatorEffectsConfig
-from drake_deepmpc.world.multibody_robot import MultibodyRobot, parse_robot
+from drake_deepmpc.world.multibody_robot import MultibodyRobot
 
 
 @dataclass
@@ -111,10 +110,10 @@ class DrakeRobotConfig:
 
     def make_model(self) -> MultibodyPlantModel:
         """The controller's model of ``file``'s plant (a file's, or that of
-        the text it holds)."""
-        plant = parse_robot(self.file, MultibodyPlant(0.0))
+        the text it holds); it pickles (a worker process parses ``file``
+        again)."""
         model = MultibodyPlantModel(
-            plant,
+            self.file,
             time_step=self.time_step,
             initial_state=self.initial_state,
             state_setpoint=self.state_setpoint,

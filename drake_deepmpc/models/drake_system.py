@@ -24,6 +24,12 @@ The default (None) is the first of the two fast ones the system allows:
 symbolic where it traces and the compiled result matches autodiff at seeded
 samples, central differences otherwise; ``model.derivatives`` says which.
 
+A model built from a factory of its system (a module-level function or
+class, or a ``functools.partial`` of one) pickles: the pickle holds that
+recipe, and unpickling builds the system and the model again, with the same
+bits (a worker process does so once). One built from a live `System` does
+not pickle.
+
 Either way the model evaluates in Drake Contexts of its own, scratch memory
 that every evaluation overwrites: one model must not be evaluated from two
 threads at once. :meth:`SystemModel.with_own_scratch` gives a copy with
@@ -43,6 +49,7 @@ from pydrake.systems.analysis import (
     BatchEvalTimeDerivatives,
     BatchEvalUniquePeriodicDiscreteUpdate,
 )
+from pydrake.systems.framework import System
 
 from drake_deepmpc.models.control_affine import ControlAffineModel, input_box
 from drake_deepmpc.models.symbolic import NotTraceableError, SymbolicDerivatives
@@ -55,6 +62,48 @@ JACOBIANS = ("symbolic", "central_differences", "autodiff")
 # One thread: the batch runs inside a control sample, next to a training
 # thread, and must give the same bits every run.
 _SERIAL = Parallelism(1)
+#: What a model's pickle leaves out: its Drake objects and what is compiled
+#: from them, which unpickling builds again from the model's recipe.
+_REBUILT = frozenset(
+    {"system", "plant", "_double", "_autodiff", "_compiled", "_hessian"}
+)
+
+
+def recipe(arguments, field, context):
+    """The arguments of a model's ``__init__`` (its ``locals()`` on entry)
+    that rebuild it, or None when they hold a live Drake object: ``field``
+    a `System`, or a ``context``."""
+    arguments = {k: v for k, v in arguments.items() if k not in ("self", "__class__")}
+    if isinstance(arguments[field], System) or context is not None:
+        return None
+    return arguments
+
+
+def built_system(system, field):
+    """``system`` if it is a `System`, else what the factory ``system()``
+    builds.
+
+    Raises:
+        ValueError: naming ``field`` when it is neither.
+    """
+    if isinstance(system, System):
+        return system
+    built = system() if callable(system) else None
+    if not isinstance(built, System):
+        raise ValueError(
+            f"{field}={system!r} is invalid; allowed: a System, or a function "
+            "that builds one"
+        )
+    return built
+
+
+def _rebuilt(cls, init, arguments, state):
+    """A model of class ``cls`` unpickled: ``state`` (its attributes but the
+    Drake ones) and ``init(**arguments)`` run on it, which builds those."""
+    model = cls.__new__(cls)
+    model.__dict__.update(state)
+    init.__init__(model, **arguments)
+    return model
 
 
 class _Evaluator:
@@ -122,7 +171,9 @@ class SystemModel(ControlAffineModel):
     Args:
         system: A `System` (double) that supports AutoDiffXd, with a vector
             input and a vector state: continuous, or discrete with one
-            periodic update.
+            periodic update; or a function that builds one (a module-level
+            function or class, or a ``functools.partial`` of one with
+            arguments that pickle), which makes the model pickle.
         time_step: Ts [s]; required for a continuous system, and must equal
             the update period of a discrete one (None: that period).
         state_lower, state_upper: The state box X.
@@ -174,7 +225,8 @@ class SystemModel(ControlAffineModel):
         input_lower=None,
         input_upper=None,
     ):
-        self.system = system
+        arguments = recipe(locals(), "system", context)
+        self.system = system = built_system(system, "system")
         if jacobians is not None and jacobians not in JACOBIANS:
             raise ValueError(
                 f"jacobians={jacobians!r} is invalid; allowed: None or one of "
@@ -223,6 +275,30 @@ class SystemModel(ControlAffineModel):
         self._check_affine()
         self._compiled = self._hessian = None
         self.jacobians = self._choose_jacobians(jacobians)
+        # A subclass that builds the system itself records its own.
+        self._recipe = arguments and (SystemModel, arguments)
+
+    def __reduce__(self):
+        # The pickle: the recipe and the Python attributes; the Drake ones
+        # are built again from the recipe.
+        if self._recipe is None:
+            raise TypeError(
+                f"a {type(self).__name__} of the live System "
+                f"{self.system.get_name()!r} (or with a context) does not pickle; "
+                "allowed: one built from a factory of its system (a module-level "
+                "function or class), or a MultibodyPlantModel from URDF/SDF text, "
+                "a path or a URL"
+            )
+        init, arguments = self._recipe
+        state = {k: v for k, v in self.__dict__.items() if k not in _REBUILT}
+        return _rebuilt, (type(self), init, arguments, state)
+
+    def __copy__(self):
+        # A shallow copy shares the Drake objects (with_own_scratch then
+        # replaces the evaluators), rather than rebuilding them as a pickle.
+        model = type(self).__new__(type(self))
+        model.__dict__.update(self.__dict__)
+        return model
 
     @property
     def derivatives(self) -> str:

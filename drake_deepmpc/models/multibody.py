@@ -18,13 +18,65 @@ horizon. It needs q̇ = v (no quaternion floating base).
 
 from __future__ import annotations
 
+import xml.etree.ElementTree as ElementTree
+
 import numpy as np
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import MultibodyForces_
 from pydrake.symbolic import Expression, Jacobian, MakeVectorVariable
 
 from drake_deepmpc.models.control_affine import input_box
-from drake_deepmpc.models.drake_system import SystemModel
+from drake_deepmpc.models.drake_system import SystemModel, built_system, recipe
 from drake_deepmpc.models.symbolic import NotTraceableError, compile_rows
+
+#: Drake's file_type of model text by the text's root element.
+_TEXT_FILE_TYPES = {"robot": "urdf", "sdf": "sdf"}
+
+
+def is_model_text(source):
+    """Whether ``source`` is the text of a model rather than a path or URL:
+    an XML document begins with '<', which no path or URL does."""
+    return isinstance(source, str) and source.lstrip().startswith("<")
+
+
+def model_text_file_type(text, file_type=None):
+    """Drake's file_type of model ``text``: ``file_type`` if given, else by
+    the text's root element."""
+    allowed = sorted(_TEXT_FILE_TYPES.values())
+    if file_type is not None:
+        if file_type not in allowed:
+            raise ValueError(f"file_type={file_type!r} is invalid; allowed: {allowed}")
+        return file_type
+    try:
+        root = ElementTree.fromstring(text.strip()).tag
+    except ElementTree.ParseError as error:
+        raise ValueError(
+            f"model text is not XML ({error}); allowed: a URDF or SDF"
+        ) from None
+    if root not in _TEXT_FILE_TYPES:
+        raise ValueError(
+            f"model text has the root element <{root}>; allowed: <robot> (URDF) "
+            f"or <sdf>, or give file_type, one of {allowed}"
+        )
+    return _TEXT_FILE_TYPES[root]
+
+
+
+def parsed_plant(source):
+    """A finalized continuous `MultibodyPlant` of ``source``: a URDF/SDF's
+    text (:func:`is_model_text`; the format from its root element), a path
+    or a ``package://`` URL."""
+    plant = MultibodyPlant(0.0)
+    parser = Parser(plant)
+    if is_model_text(source):
+        parser.AddModelsFromString(source, model_text_file_type(source))
+    elif "://" in source:
+        parser.AddModels(url=source)
+    else:
+        parser.AddModels(source)
+    plant.Finalize()
+    return plant
 
 
 class MultibodyPlantModel(SystemModel):
@@ -46,8 +98,17 @@ class MultibodyPlantModel(SystemModel):
     max(|τ_lower,i|, |τ_upper,i|) in S and the model's U = [τ_lower / s_i,
     τ_upper / s_i] per component.
 
+    A model built from a URDF/SDF (its text, a path or a URL) or from a
+    factory pickles: a worker process that unpickles it parses the file
+    again, once (a ``governor.replan_worker: process`` re-plan). One built
+    from a live plant, or with ``plant_context``, does not.
+
     Args:
-        plant: A finalized `MultibodyPlant` with time_step 0.
+        plant: A finalized `MultibodyPlant` with time_step 0; or the text of
+            a URDF/SDF, a path or a ``package://`` URL, parsed into one
+            (:func:`parsed_plant`); or a function that builds one (a
+            module-level function, or a ``functools.partial`` of one with
+            arguments that pickle).
         time_step: Ts [s] of the controller.
         initial_state: x_0 = [q_0; v_0].
         state_setpoint: x^s.
@@ -89,6 +150,11 @@ class MultibodyPlantModel(SystemModel):
         input_lower=None,
         input_upper=None,
     ):
+        arguments = recipe(locals(), "plant", plant_context)
+        if isinstance(plant, str):
+            plant = parsed_plant(plant)
+        else:
+            plant = built_system(plant, "plant")
         _check_plant(plant)
         self.plant = plant
         self._B = plant.MakeActuationMatrix()
@@ -117,6 +183,7 @@ class MultibodyPlantModel(SystemModel):
             state_names=plant.GetStateNames(False),
             input_names=plant.GetActuatorNames(False),
         )
+        self._recipe = arguments and (MultibodyPlantModel, arguments)
 
     def discretize(self, x, rate):
         nq = self.plant.num_positions()

@@ -14,16 +14,8 @@ from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Adder, Gain
 
+from drake_deepmpc.models.multibody import is_model_text, model_text_file_type
 from drake_deepmpc.world.actuator_effects import ActuatorEffects
-
-#: Drake's file_type of model text by the text's root element.
-_TEXT_FILE_TYPES = {"robot": "urdf", "sdf": "sdf"}
-
-
-def is_model_text(source):
-    """Whether ``source`` is the text of a model rather than a path or URL:
-    an XML document begins with '<', which no path or URL does."""
-    return isinstance(source, str) and source.lstrip().startswith("<")
 
 
 def parse_robot(source, plant, link_mass_scale=None, file_type=None):
@@ -52,7 +44,7 @@ def _add_models(parser, source, link_mass_scale, file_type):
     or from its text when masses are scaled (the edit is on the text)."""
     if is_model_text(source):
         text, name = source, "the model text"
-        file_type = _text_file_type(source, file_type)
+        file_type = model_text_file_type(source, file_type)
     elif file_type is not None:
         raise ValueError(
             f"file_type={file_type!r} is for model text only; allowed for a "
@@ -71,28 +63,6 @@ def _add_models(parser, source, link_mass_scale, file_type):
     if link_mass_scale:
         text = _scaled_masses(text, link_mass_scale, name)
     parser.AddModelsFromString(text, file_type)
-
-
-def _text_file_type(text, file_type):
-    """Drake's file_type of model ``text``: ``file_type`` if given, else by
-    the text's root element."""
-    allowed = sorted(_TEXT_FILE_TYPES.values())
-    if file_type is not None:
-        if file_type not in allowed:
-            raise ValueError(f"file_type={file_type!r} is invalid; allowed: {allowed}")
-        return file_type
-    try:
-        root = ElementTree.fromstring(text.strip()).tag
-    except ElementTree.ParseError as error:
-        raise ValueError(
-            f"model text is not XML ({error}); allowed: a URDF or SDF"
-        ) from None
-    if root not in _TEXT_FILE_TYPES:
-        raise ValueError(
-            f"model text has the root element <{root}>; allowed: <robot> (URDF) "
-            f"or <sdf>, or give file_type, one of {allowed}"
-        )
-    return _TEXT_FILE_TYPES[root]
 
 
 def _scaled_masses(text, link_mass_scale, file):

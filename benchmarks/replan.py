@@ -3,13 +3,22 @@ the re-plan in a worker thread and in a worker process
 (``governor.replan_worker``). A benchmark: it prints a Markdown table, it
 asserts nothing.
 
-The paper's skid-steer under Deep MPC (u^a_max = 3, the MPC solved by
-Clarabel), paced at the wall clock (``simulate(realtime=True)``), as on a
-robot: at sample 130 the robot rests at x^s and the target moves 0.1 m
-across the lane, so the re-plan falls back to SNOPT (the SQP's first QP is
-infeasible at rest), ≈ 1.3 s; it switches in at 130 + 1 +
-``governor.replan_delay``. Each run's step times (``SimulationLog.step_ms``)
-from the change to the switch, and of the whole run.
+Paced at the wall clock (``simulate(realtime=True)``), as on a robot, Deep
+MPC runs until sample 130, where the target moves by ``--offset``; the
+re-plan switches in at 130 + 1 + ``governor.replan_delay``. Each run's step
+times (``SimulationLog.step_ms``) from the change to the switch, and of the
+whole run; the worst window's ratio to its run's median, and the sample it
+peaked at.
+
+- ``--scenario paper.yaml`` (the default): the paper's skid-steer (u^a_max
+  = 3, the MPC solved by Clarabel) at rest at x^s; the target moves 0.1 m
+  across the lane, so the re-plan falls back to SNOPT (the SQP's first QP
+  is infeasible at rest), ≈ 1.3 s.
+- ``--scenario pendulum.yaml`` (or another Drake robot's YAML): its
+  ``MultibodyPlantModel``, controller and continuous plant as packaged;
+  the target moves by ``--offset`` (0.1 rad on θ by default), an
+  equilibrium held by u^s = m g l sin 0.1. Its model reaches the worker
+  process as the URDF it was parsed from.
 """
 
 from __future__ import annotations
@@ -21,26 +30,32 @@ import numpy as np
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
-from drake_deepmpc.closed_loop import ClosedLoop, simulate
+from drake_deepmpc.closed_loop import ClosedLoop, is_continuous, simulate
 from drake_deepmpc.config import REPLAN_WORKERS, TRAINING_WORKERS, replace
 from drake_deepmpc.controllers import build_deep_mpc_controller
-from drake_deepmpc.experiments.config import load_config, make_skid_steer
+from drake_deepmpc.experiments.config import load_config, make_model
+from drake_deepmpc.models.skid_steer import SkidSteerConfig
 from drake_deepmpc.systems.reference_governor import GovernorDiagnostics
 from drake_deepmpc.world.alternating_target import AlternatingTarget
 from drake_deepmpc.world.plant import ControlAffinePlant
+from drake_deepmpc.world.plants import make_plant
 
 CHANGE, SAMPLES = 130, 200
 
 
-def loop(model, controller_config):
-    """The closed loop whose target changes at sample ``CHANGE``."""
+def loop(model, controller_config, offset, plant=None):
+    """The closed loop whose target moves by ``offset`` at sample
+    ``CHANGE``, on ``plant`` (None: eq. 1 with the model's h)."""
     builder = DiagramBuilder()
-    plant = builder.AddNamedSystem("plant", ControlAffinePlant(model))
+    plant = builder.AddNamedSystem("plant", plant or ControlAffinePlant(model))
     controller = builder.AddSystem(
-        build_deep_mpc_controller(model, controller_config, name="deep_mpc")
+        build_deep_mpc_controller(
+            model,
+            controller_config,
+            name="deep_mpc",
+            continuous_plant=is_continuous(plant),
+        )
     )
-    offset = np.zeros(model.num_states)
-    offset[1] = 0.1
     target = builder.AddSystem(AlternatingTarget(model, offset, CHANGE))
     builder.Connect(plant.GetOutputPort("state"), controller.get_input_port_state())
     builder.Connect(target.get_output_port(), controller.get_input_port_target())
@@ -55,39 +70,76 @@ def loop(model, controller_config):
     return ClosedLoop(builder.Build(), plant, controller, loggers, Ts)
 
 
+def _scenario(name, offset, training_worker):
+    """(model, a function of the worker giving the controller config, the
+    target's offset, a function making a fresh plant) of ``name``."""
+    config = load_config(name)
+    model = make_model(config.model)
+    c = config.controller
+    move = np.zeros(model.num_states)
+    skid_steer = isinstance(config.model, SkidSteerConfig)
+    move[offset[0] if offset else (1 if skid_steer else 0)] = (
+        offset[1] if offset else 0.1
+    )
+    if skid_steer:
+        c = replace(
+            c,
+            learning_authority=3.0,
+            mpc=replace(c.mpc, solver="clarabel"),
+            learning=replace(c.learning, training_worker=training_worker),
+        )
+
+    def controller_config(worker):
+        return replace(c, governor=replace(c.governor, replan_worker=worker))
+
+    return model, controller_config, move, lambda: make_plant(config.model, model)
+
+
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--runs", type=int, default=5)
     parser.add_argument(
+        "--scenario",
+        default="paper.yaml",
+        help="a packaged YAML (paper.yaml: the skid-steer; pendulum.yaml, "
+        "acrobot.yaml, …: a Drake model)",
+    )
+    parser.add_argument(
+        "--offset",
+        nargs=2,
+        type=float,
+        metavar=("INDEX", "VALUE"),
+        help="the target's move: VALUE on state coordinate INDEX (default: "
+        "0.1 on y for the skid-steer, on the first coordinate otherwise)",
+    )
+    parser.add_argument(
         "--training-worker",
         choices=TRAINING_WORKERS,
         default="process",
-        help="where the trainer's rounds run ('process': no round shares the "
-        "interpreter's lock, so only the re-plan is measured)",
+        help="the skid-steer's trainer ('process': no round shares the "
+        "interpreter's lock, so only the re-plan is measured); a Drake "
+        "robot's is its YAML's",
     )
     args = parser.parse_args()
-    config = load_config()
-    model = make_skid_steer(config.model)
-    c = config.controller
-    switch = CHANGE + 1 + c.governor.replan_delay
+    offset = args.offset and (int(args.offset[0]), args.offset[1])
+    model, controller_config, move, new_plant = _scenario(
+        args.scenario, offset, args.training_worker
+    )
+    switch = CHANGE + 1 + controller_config("thread").governor.replan_delay
+    print(
+        f"{args.scenario}: the target moves by {move.tolist()} at sample {CHANGE}\n"
+    )
     print(
         f"| replan_worker | change..switch ({CHANGE}..{switch}) p50 / p99 / max "
         "[ms] | whole run p50 / p99 / max [ms] | worst window max / run p50 "
-        "| re-plan [ms] |"
+        "| its sample | re-plan [ms] |"
     )
-    print("| --- | --- | --- | --- | --- |")
+    print("| --- | --- | --- | --- | --- | --- |")
     states = []
     for worker in REPLAN_WORKERS:
-        controller_config = replace(
-            c,
-            learning_authority=3.0,
-            mpc=replace(c.mpc, solver="clarabel"),
-            governor=replace(c.governor, replan_worker=worker),
-            learning=replace(c.learning, training_worker=args.training_worker),
-        )
-        closed_loop = loop(model, controller_config)
-        windows, wholes, ratios, replans = [], [], [], []
+        windows, wholes, ratios, replans, worst = [], [], [], [], []
         for _ in range(args.runs):
+            closed_loop = loop(model, controller_config(worker), move, new_plant())
             with warnings.catch_warnings():
                 # A missed deadline, if any, is in the figures.
                 warnings.simplefilter("ignore")
@@ -98,6 +150,7 @@ def main():
             windows.append(window)
             wholes.append(steps)
             ratios.append(window.max() / np.median(steps))
+            worst.append(CHANGE + int(np.argmax(window)))
             replans.append(book.replan_ms_max[-1])
             states.append(log.states)
         window, whole = np.concatenate(windows), np.concatenate(wholes)
@@ -106,12 +159,12 @@ def main():
             f"{np.percentile(window, 99):.1f} / {window.max():.1f} "
             f"| {np.median(whole):.1f} / {np.percentile(whole, 99):.1f} / "
             f"{whole.max():.1f} | {max(ratios):.1f}x "
+            f"| {worst[int(np.argmax(ratios))]} "
             f"| {min(replans):.0f}–{max(replans):.0f} |"
         )
     same = all(np.array_equal(s, states[0]) for s in states)
     print(
-        f"\n{args.runs} runs each, training in a {args.training_worker}; every "
-        f"run's states the same to the bit: {same}."
+        f"\n{args.runs} runs each; every run's states the same to the bit: {same}."
     )
 
 

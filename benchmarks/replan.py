@@ -8,7 +8,7 @@ MPC runs until sample 130, where the target moves by ``--offset``; the
 re-plan switches in at 130 + 1 + ``governor.replan_delay``. Each run's step
 times (``SimulationLog.step_ms``) from the change to the switch, and of the
 whole run; the worst window's ratio to its run's median, and the sample it
-peaked at.
+peaked at; the change's and the switch's own samples.
 
 - ``--scenario paper.yaml`` (the default): the paper's skid-steer (u^a_max
   = 3, the MPC solved by Clarabel) at rest at x^s; the target moves 0.1 m
@@ -132,9 +132,9 @@ def main():
     print(
         f"| replan_worker | change..switch ({CHANGE}..{switch}) p50 / p99 / max "
         "[ms] | whole run p50 / p99 / max [ms] | worst window max / run p50 "
-        "| its sample | re-plan [ms] |"
+        "| its sample | change / switch sample, median [ms] | re-plan [ms] |"
     )
-    print("| --- | --- | --- | --- | --- | --- |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
     states = []
     for worker in REPLAN_WORKERS:
         windows, wholes, ratios, replans, worst = [], [], [], [], []
@@ -160,6 +160,8 @@ def main():
             f"| {np.median(whole):.1f} / {np.percentile(whole, 99):.1f} / "
             f"{whole.max():.1f} | {max(ratios):.1f}x "
             f"| {worst[int(np.argmax(ratios))]} "
+            f"| {np.median([w[0] for w in windows]):.1f} / "
+            f"{np.median([w[-1] for w in windows]):.1f} "
             f"| {min(replans):.0f}–{max(replans):.0f} |"
         )
     same = all(np.array_equal(s, states[0]) for s in states)

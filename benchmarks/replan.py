@@ -126,9 +126,7 @@ def main():
         args.scenario, offset, args.training_worker
     )
     switch = CHANGE + 1 + controller_config("thread").governor.replan_delay
-    print(
-        f"{args.scenario}: the target moves by {move.tolist()} at sample {CHANGE}\n"
-    )
+    print(f"{args.scenario}: the target moves by {move.tolist()} at sample {CHANGE}\n")
     print(
         f"| replan_worker | change..switch ({CHANGE}..{switch}) p50 / p99 / max "
         "[ms] | whole run p50 / p99 / max [ms] | worst window max / run p50 "
@@ -165,9 +163,7 @@ def main():
             f"| {min(replans):.0f}–{max(replans):.0f} |"
         )
     same = all(np.array_equal(s, states[0]) for s in states)
-    print(
-        f"\n{args.runs} runs each; every run's states the same to the bit: {same}."
-    )
+    print(f"\n{args.runs} runs each; every run's states the same to the bit: {same}.")
 
 
 if __name__ == "__main__":

@@ -61,10 +61,6 @@ from drake_deepmpc.world.plant import ControlAffinePlant
 DELAY = ReferenceGovernorConfig().replan_delay
 
 
-
-
-
-
 def test_ports_and_no_feedthrough(governor):
     assert [governor.get_input_port(i).get_name() for i in range(2)] == [
         "state",
@@ -568,16 +564,6 @@ def test_a_replan_whose_worker_process_dies_is_solved_at_its_switch(
     np.testing.assert_array_equal(plans[0].states[0], governor.default_plan.states[11])
 
 
-
-
-
-
-
-
-
-
-
-
 def test_a_plan_the_sqp_does_not_converge_on_falls_back_and_is_counted(
     robot, paper_plan
 ):
@@ -609,22 +595,12 @@ def test_a_plan_the_sqp_does_not_converge_on_falls_back_and_is_counted(
     assert fallback_plans() == 2
 
 
-
-
-
-
 def test_a_given_default_plan_is_used_and_checked(robot, controller_config, governor):
     again = ReferenceGovernor(robot, controller_config, governor.default_plan)
     assert again.default_plan is governor.default_plan
     wrong = replace(governor.default_plan, states=governor.default_plan.states[:-1])
     with pytest.raises(ValueError, match="default_plan"):
         ReferenceGovernor(robot, controller_config, wrong)
-
-
-
-
-
-
 
 
 def test_a_closed_loop_runs_with_x_away_from_the_origin():
@@ -634,14 +610,6 @@ def test_a_closed_loop_runs_with_x_away_from_the_origin():
     log = simulate(loop, 20)
     assert model.state_violation(log.states) == 0.0
     assert np.all(np.abs(log["control"]) <= model.u_max + 1e-9)
-
-
-
-
-
-
-
-
 
 
 def test_an_initial_target_is_checked_as_at_run_time(robot, governor):

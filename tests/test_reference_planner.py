@@ -188,7 +188,6 @@ def test_a_setpoint_held_only_outside_the_input_sets_names_which(
     assert "Relax" not in message
 
 
-
 def test_a_planner_pickles_and_plans_the_same_bits(robot, planner, paper_plan):
     """The worker process plans with a pickled copy: the same plan."""
     copy = pickle.loads(pickle.dumps(planner))

@@ -62,7 +62,6 @@ def model_text_file_type(text, file_type=None):
     return _TEXT_FILE_TYPES[root]
 
 
-
 def parsed_plant(source):
     """A finalized continuous `MultibodyPlant` of ``source``: a URDF/SDF's
     text (:func:`is_model_text`; the format from its root element), a path

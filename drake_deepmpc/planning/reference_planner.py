@@ -97,9 +97,7 @@ class ReferencePlanner:
         None: :func:`~drake_deepmpc.planning.sets.setpoint_problem` on this
         planner's sets, evaluated on ``model`` (a Context's copy of the
         model; None: the planner's own)."""
-        return setpoint_problem(
-            model or self.model, self._config, target, self.sets
-        )
+        return setpoint_problem(model or self.model, self._config, target, self.sets)
 
     def make_program(self, backend=None):
         """A new program of eq. (8) on X_r and U_r (x_0 and x_N set per plan)

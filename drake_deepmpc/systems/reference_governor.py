@@ -317,9 +317,7 @@ class ReferenceGovernor(LeafSystem):
         x0 = eval_state(self, self._state_port, context)
         target = self._target_value(context)
         if not np.array_equal(target, self.model.state_setpoint):
-            problem = self._planner.target_problem(
-                target, self._checked_model(context)
-            )
+            problem = self._planner.target_problem(target, self._checked_model(context))
             if problem is not None:
                 raise ValueError(
                     f"target={target.tolist()} is invalid at initialization: "

@@ -1,6 +1,6 @@
 """Where a reference governor's background re-plans run (``governor.
-replan_worker``): in a thread of the Context's own, or in one spawned worker
-process shared by every governor, which plans with a pickled
+replan_worker``): in the governor's one re-plan thread, or in one spawned
+worker process shared by every governor, which plans with a pickled
 :class:`~drake_deepmpc.planning.reference_planner.ReferencePlanner`.
 
 A re-plan is a pure function of the planner and its request, so where it
@@ -38,8 +38,8 @@ _PLANNERS_KEPT = 4
 
 
 class ReplanJob:
-    """A Context's background re-plan: its request, the future of its answer
-    and, for ``replan_worker: thread``, the Context's own thread.
+    """A Context's background re-plan: its request and the future of its
+    answer.
 
     Scratch memory, not state: the request lives in the Context's discrete
     state and the re-plan is a pure function of it, so a Context without
@@ -49,7 +49,6 @@ class ReplanJob:
     def __init__(self):
         self.request = None
         self._future = None
-        self._thread = None
 
     def holds(self, request):
         """Whether this job re-plans ``request`` already."""
@@ -57,13 +56,6 @@ class ReplanJob:
 
     def submit(self, request, future):
         self.request, self._future = request, future
-
-    def thread(self) -> ThreadPoolExecutor:
-        """The Context's one re-plan thread (started on first use): its
-        re-plans share its programs, so they run one after the other."""
-        if self._thread is None:
-            self._thread = ThreadPoolExecutor(1, thread_name_prefix="replan")
-        return self._thread
 
     def result(self, in_sample):
         """(plan or None, its wall time, how long this call waited) [s]; a
@@ -87,9 +79,14 @@ class ReplanJob:
 
 class ReplanDispatch:
     """Starts and collects a governor's background re-plans where
-    ``worker`` says: "thread" (each Context's own thread, on the Context's
-    programs) or "process" (:data:`REPLAN_WORKER`, on programs the worker
-    builds once from the pickled planner).
+    ``worker`` says: "thread" (one thread, on each Context's own programs)
+    or "process" (:data:`REPLAN_WORKER`, on programs the worker builds once
+    from the pickled planner).
+
+    Either way the re-plans of all the governor's Contexts run one after
+    another, as a worker process runs its calls: two SQP re-plans at once in
+    two threads of one interpreter failed now and then (pybind11 refused the
+    implicit conversion of the dynamics binding in ``GetDualSolution``).
 
     Args:
         planner: The governor's :class:`ReferencePlanner`.
@@ -102,7 +99,14 @@ class ReplanDispatch:
 
     def __init__(self, planner, worker):
         self.planner = planner
-        self._payload = _prepared_payload(planner) if worker == "process" else None
+        in_process = worker == "process"
+        self._payload = _prepared_payload(planner) if in_process else None
+        # A resource, as the worker process is: it holds no state of a run.
+        self._thread = (
+            None
+            if in_process
+            else ThreadPoolExecutor(1, thread_name_prefix="reference_governor")
+        )
 
     @property
     def in_process(self) -> bool:
@@ -117,7 +121,7 @@ class ReplanDispatch:
         job.settle()  # one re-plan at a time on the Context's programs
         request = request.copy()
         if self._payload is None:
-            future = job.thread().submit(self.planner.replan, request, programs())
+            future = self._thread.submit(self.planner.replan, request, programs())
         else:
             future = REPLAN_WORKER.submit(_replan_in_worker, self._payload, request)
         job.submit(request, future)

@@ -148,9 +148,9 @@ class ReferenceGovernor(LeafSystem):
     and switches at t + 1.
 
     ``governor.replan_worker`` says where a background re-plan runs
-    (:class:`~drake_deepmpc.planning.replanning.ReplanDispatch`): in a thread
-    of the Context's own, or in one spawned worker process shared by every
-    governor, which shares no interpreter lock with the loop (SNOPT's solve,
+    (:class:`~drake_deepmpc.planning.replanning.ReplanDispatch`): in the
+    governor's one re-plan thread, or in one spawned worker process shared by
+    every governor, which shares no interpreter lock with the loop (SNOPT's solve,
     which holds the lock for tens of ms at a time, then slows no sample). The
     worker plans with a pickled copy of the planner, on programs it builds
     once, and returns the same plan, to the bit. The model must pickle

@@ -16,9 +16,12 @@ peaked at; the change's and the switch's own samples.
   is infeasible at rest), ≈ 1.3 s.
 - ``--scenario pendulum.yaml`` (or another Drake robot's YAML): its
   ``MultibodyPlantModel``, controller and continuous plant as packaged;
-  the target moves by ``--offset`` (0.1 rad on θ by default), an
-  equilibrium held by u^s = m g l sin 0.1. Its model reaches the worker
-  process as the URDF it was parsed from.
+  the target moves by ``--offset`` (0.1 on the first coordinate by
+  default: for the pendulum 0.1 rad on θ, an equilibrium held by u^s =
+  m g l sin 0.1). Its model reaches the worker process as the URDF it was
+  parsed from. The Acrobot's upright moved by 0.05 rad at the shoulder
+  needs the elbow at −0.12504 rad (its centre of mass over the shoulder):
+  ``--scenario acrobot.yaml --offset 0.05 -0.12503915676752558 0 0``.
 """
 
 from __future__ import annotations
@@ -76,11 +79,11 @@ def _scenario(name, offset, training_worker):
     config = load_config(name)
     model = make_model(config.model)
     c = config.controller
-    move = np.zeros(model.num_states)
     skid_steer = isinstance(config.model, SkidSteerConfig)
-    move[offset[0] if offset else (1 if skid_steer else 0)] = (
-        offset[1] if offset else 0.1
-    )
+    move = np.zeros(model.num_states)
+    move[1 if skid_steer else 0] = 0.1
+    if offset:
+        move = np.array(offset, dtype=float)
     if skid_steer:
         c = replace(
             c,
@@ -106,10 +109,9 @@ def main():
     )
     parser.add_argument(
         "--offset",
-        nargs=2,
+        nargs="+",
         type=float,
-        metavar=("INDEX", "VALUE"),
-        help="the target's move: VALUE on state coordinate INDEX (default: "
+        help="the target's move, one number per state coordinate (default: "
         "0.1 on y for the skid-steer, on the first coordinate otherwise)",
     )
     parser.add_argument(
@@ -121,9 +123,8 @@ def main():
         "robot's is its YAML's",
     )
     args = parser.parse_args()
-    offset = args.offset and (int(args.offset[0]), args.offset[1])
     model, controller_config, move, new_plant = _scenario(
-        args.scenario, offset, args.training_worker
+        args.scenario, args.offset, args.training_worker
     )
     switch = CHANGE + 1 + controller_config("thread").governor.replan_delay
     print(f"{args.scenario}: the target moves by {move.tolist()} at sample {CHANGE}\n")

@@ -21,10 +21,7 @@ from drake_deepmpc.config import (
 from drake_deepmpc.controllers import build_deep_mpc_controller
 from drake_deepmpc.metrics import status_counts
 from drake_deepmpc.optimization.backends import SHORTHANDS, Qp, Sqp
-from drake_deepmpc.systems.reference_governor import (
-    ReferenceGovernor,
-    reference_preview,
-)
+from drake_deepmpc.planning import ReferencePlanner, reference_preview
 from drake_deepmpc.systems.tracking_mpc import (
     MpcDiagnostics,
     TrackingMPC,
@@ -89,7 +86,7 @@ def test_each_mpc_solver_solves_the_first_ten_paper_samples(robot, paper_plan, s
 @pytest.mark.parametrize("solver", GOVERNOR_SOLVERS)
 def test_each_governor_solver_finds_the_paper_plan(robot, paper_plan, solver):
     config = replace(paper_controller(), governor=paper_governor(solver=solver))
-    plan = ReferenceGovernor(robot, config).plan(
+    plan = ReferencePlanner(robot, config).plan(
         robot.initial_state, robot.state_setpoint
     )
     assert plan.solver == solver

@@ -4,7 +4,7 @@ from paper import paper_controller, paper_mpc
 
 from drake_deepmpc.config import replace
 from drake_deepmpc.optimization.backends import Qp, Snopt
-from drake_deepmpc.systems.reference_governor import reference_preview
+from drake_deepmpc.planning import reference_preview
 from drake_deepmpc.systems.tracking_mpc import (
     STATE_NOT_FINITE,
     MpcDiagnostics,

@@ -53,8 +53,9 @@ def test_default_controller_config_builds_for_a_4_and_a_2_state_model(scenario):
     assert len(config.mpc.state_weights) == model.num_states
     assert len(config.mpc.input_weights) == model.num_inputs
     assert 0 < config.learning_authority < model.input_half_width
-    # A Drake model holds pydrake Systems: its re-plans run in a thread.
-    assert config.governor.replan_worker == "thread"
+    # A Drake model pickles from its recipe (the URDF text, the factory):
+    # its re-plans run in a worker process.
+    assert config.governor.replan_worker == "process"
     for name, build in CONTROLLERS.items():
         controller = build(model, ControllerConfig(), continuous_plant=True)
         context = controller.CreateDefaultContext()

@@ -55,6 +55,7 @@ class ReplanJob:
         return self.request is not None and np.array_equal(self.request, request)
 
     def submit(self, request, future):
+        """Holds ``future``, the answer to ``request`` (x^r_s, x^s)."""
         self.request, self._future = request, future
 
     def result(self, in_sample):

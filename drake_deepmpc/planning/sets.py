@@ -8,8 +8,8 @@ import numpy as np
 from drake_deepmpc.numerics import all_finite
 from drake_deepmpc.validation import box_text
 
-#: As the model's check of (x^s, u^s): the largest |x^s − f̄(x^s, u^s)| of a
-#: set-point the governor accepts.
+#: As the model's check of (x^s, u^s): the largest ``|x^s − f̄(x^s, u^s)|``
+#: of a set-point the governor accepts.
 EQUILIBRIUM_TOLERANCE = 1e-8
 
 #: Why a target is refused (:func:`setpoint_problem` finds all but

@@ -21,6 +21,7 @@ z (selection)      ``LearningConfig.selection``
 (beyond the paper) ``LearningConfig.labels``, ``training_target``,
                    ``handover``
 γ (observer)       ``ObserverConfig.gain``
+(beyond the paper) ``EstimatorConfig`` (R, Q of the EKF)
 =================  ==============================================
 
 The experiment's configuration (the skid-steer robot, T, Algorithm 1's runs)
@@ -374,6 +375,50 @@ class ObserverConfig:
         require(0 < self.gain <= 1, "observer.gain", self.gain, "(0, 1]")
 
 
+#: The values of ``estimator.kind``.
+ESTIMATORS = ("none", "ekf")
+
+
+@dataclass
+class EstimatorConfig:
+    """The state estimator between the measurement and the controller
+    (:class:`~drake_deepmpc.systems.state_estimator.ExtendedKalmanFilter`):
+    its x̂_t feeds the MPC, the governor, the observer and the learning."""
+
+    # "none": the controller reads the measurement as x_t; "ekf": an
+    # extended Kalman filter on the model with the controller's ĥ = −u^a.
+    kind: str = "none"
+    # σ of the measurement noise per state, R = diag(σ²) (ekf only).
+    measurement_std: list[float] = field(default_factory=list)
+    # σ per state of what the model with ĥ misses in one sample,
+    # Q = diag(σ²) (ekf only).
+    process_std: list[float] = field(default_factory=list)
+
+    def validate(self, model):
+        """ValueError naming the field unless this section fits ``model``."""
+        require(
+            self.kind in ESTIMATORS, "estimator.kind", self.kind, f"one of {ESTIMATORS}"
+        )
+        if self.kind == "none":
+            return
+        n = model.num_states
+        require_length("estimator.measurement_std", self.measurement_std, n)
+        require_length("estimator.process_std", self.process_std, n)
+        r, q = np.asarray(self.measurement_std), np.asarray(self.process_std)
+        require(
+            np.all(r > 0) and np.all(np.isfinite(r)),
+            "estimator.measurement_std",
+            r.tolist(),
+            "finite entries > 0 (R ≻ 0; an exact state needs no estimator)",
+        )
+        require(
+            np.all(q >= 0) and np.all(np.isfinite(q)),
+            "estimator.process_std",
+            q.tolist(),
+            "finite entries >= 0",
+        )
+
+
 @dataclass
 class ControllerConfig:
     """Everything a Deep MPC (or tube MPC) controller needs."""
@@ -383,6 +428,7 @@ class ControllerConfig:
     governor: ReferenceGovernorConfig = field(default_factory=ReferenceGovernorConfig)
     learning: LearningConfig = field(default_factory=LearningConfig)
     observer: ObserverConfig = field(default_factory=ObserverConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
 
     def validate(self, model):
         """ValueError naming the field unless this config fits ``model``."""
@@ -401,6 +447,7 @@ class ControllerConfig:
         self.governor.validate()
         self.learning.validate()
         self.observer.validate()
+        self.estimator.validate(model)
 
 
 def replace(config, **changes):

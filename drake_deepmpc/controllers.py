@@ -8,6 +8,14 @@ references, the diagnostics) is in the model's units. With
 ``continuous_plant=True`` a `ZeroOrderHold` of period Ts holds ``control``:
 u_k, computed from x(t_k), over [t_k, t_{k+1}), so an integrator's substeps
 read the held value instead of re-solving the MPC.
+
+With ``estimator.kind: ekf`` an
+:class:`~drake_deepmpc.systems.state_estimator.ExtendedKalmanFilter` reads
+``state`` as the measurement y_t = x_t + v_t, and every part (the governor's
+checks, the MPC, the observer, the learning's labels, the constraint
+monitor) reads its x̂_t instead; the controller then also exports
+``estimated_state`` and ``estimator_diagnostics``. Its prediction takes the
+applied u_t and ĥ_t = −u^a_t, the controller's own estimate of h.
 """
 
 from __future__ import annotations
@@ -30,6 +38,7 @@ from drake_deepmpc.systems.feature_trainer import FeatureTrainer
 from drake_deepmpc.systems.hybrid_learning_control import HybridLearningControl
 from drake_deepmpc.systems.reference_governor import ReferenceGovernor
 from drake_deepmpc.systems.replay_buffer import ReplayBuffer
+from drake_deepmpc.systems.state_estimator import ExtendedKalmanFilter
 from drake_deepmpc.systems.tracking_mpc import TrackingMPC
 
 # Outputs of the governor and the MPC that every controller exports.
@@ -60,13 +69,45 @@ class _GovernedMpc(Diagram):
             "reference_governor", ReferenceGovernor(model, config, reference_plan)
         )
         self._mpc = builder.AddNamedSystem("tracking_mpc", TrackingMPC(model, config))
-        builder.ExportInput(self._governor.GetInputPort("state"), "state")
-        builder.ConnectInput("state", self._mpc.GetInputPort("state"))
+        self._estimator = None
+        if config.estimator.kind == "ekf":
+            self._estimator = builder.AddNamedSystem(
+                "state_estimator", ExtendedKalmanFilter(model, config)
+            )
+            builder.ExportInput(self._estimator.GetInputPort("measurement"), "state")
+            self._connect_state(builder, self._governor.GetInputPort("state"))
+            for name in ("estimated_state", "estimator_diagnostics"):
+                builder.ExportOutput(self._estimator.GetOutputPort(name), name)
+        else:
+            builder.ExportInput(self._governor.GetInputPort("state"), "state")
+        self._connect_state(builder, self._mpc.GetInputPort("state"))
         builder.ExportInput(self._governor.GetInputPort("target"), "target")
         for name in ("state_reference", "input_reference"):
             builder.Connect(
                 self._governor.GetOutputPort(name), self._mpc.GetInputPort(name)
             )
+
+    def _connect_state(self, builder, port):
+        """Feeds ``port`` the controller's x_t: the ``state`` input, or the
+        estimator's x̂_t when ``estimator.kind`` is "ekf"."""
+        if self._estimator is None:
+            builder.ConnectInput("state", port)
+        else:
+            builder.Connect(self._estimator.GetOutputPort("estimated_state"), port)
+
+    def _connect_estimator(self, builder, model, control, learning_control):
+        """The estimator's inputs: the applied u_t and ĥ_t = −u^a_t."""
+        if self._estimator is None:
+            return
+        builder.Connect(control, self._estimator.GetInputPort("control"))
+        negate = builder.AddNamedSystem(
+            "disturbance_estimate", Gain(-1.0, model.num_inputs)
+        )
+        builder.Connect(learning_control, negate.get_input_port())
+        builder.Connect(
+            negate.get_output_port(),
+            self._estimator.GetInputPort("disturbance_estimate"),
+        )
 
     def _export_diagnostics(self, builder):
         for name in _MPC_OUTPUTS:
@@ -82,6 +123,9 @@ class _GovernedMpc(Diagram):
         builder.Connect(learning_control, adder.get_input_port(0))
         builder.Connect(self._mpc.GetOutputPort("mpc_control"), adder.get_input_port(1))
         self._export_control(builder, model, adder.get_output_port(), continuous_plant)
+        self._connect_estimator(
+            builder, model, adder.get_output_port(), learning_control
+        )
         return adder
 
     def _export_control(self, builder, model, control, continuous_plant):
@@ -92,7 +136,7 @@ class _GovernedMpc(Diagram):
         monitor = self._monitor = builder.AddNamedSystem(
             "constraint_monitor", ConstraintMonitor(model)
         )
-        builder.ConnectInput("state", monitor.GetInputPort("state"))
+        self._connect_state(builder, monitor.GetInputPort("state"))
         builder.Connect(control, monitor.GetInputPort("control"))
         scale = np.asarray(model.actuation_scale, dtype=float)
         if np.any(scale != 1.0):  # no Gain, so no change, for unscaled models
@@ -132,6 +176,11 @@ class _GovernedMpc(Diagram):
         """The :class:`ConstraintMonitor`."""
         return self._monitor
 
+    def estimator(self) -> ExtendedKalmanFilter | None:
+        """The :class:`ExtendedKalmanFilter` (None with ``estimator.kind``
+        "none")."""
+        return self._estimator
+
     get_input_port_state = _port_accessor("input", "state", "x_t.")
     get_input_port_target = _port_accessor(
         "input",
@@ -154,6 +203,16 @@ class _GovernedMpc(Diagram):
         "output",
         "constraint_diagnostics",
         "The monitor's ``ConstraintDiagnostics`` (x_t ∈ X, u_t ∈ U).",
+    )
+    get_output_port_estimated_state = _port_accessor(
+        "output",
+        "estimated_state",
+        "With ``estimator.kind`` \"ekf\" only: x̂_t, what every part reads.",
+    )
+    get_output_port_estimator_diagnostics = _port_accessor(
+        "output",
+        "estimator_diagnostics",
+        "With ``estimator.kind`` \"ekf\" only: the ``EstimatorDiagnostics``.",
     )
     get_output_port_mpc_control = _port_accessor("output", "mpc_control", "u^m_t.")
     get_output_port_mpc_diagnostics = _port_accessor(
@@ -232,9 +291,9 @@ class TubeMpcController(_GovernedMpc):
         builder.Connect(
             zero.get_output_port(), self._mpc.GetInputPort("learning_control")
         )
-        self._export_control(
-            builder, model, self._mpc.GetOutputPort("mpc_control"), continuous_plant
-        )
+        mpc_control = self._mpc.GetOutputPort("mpc_control")
+        self._export_control(builder, model, mpc_control, continuous_plant)
+        self._connect_estimator(builder, model, mpc_control, zero.get_output_port())
         self._export_diagnostics(builder)
         self._build(builder, name)
 
@@ -334,13 +393,13 @@ class DeepMpcController(_GovernedMpc):
 
     def _wire(self, builder, model, config, continuous_plant):
         layer, buffer, trainer = self._layer, self._buffer, self._trainer
-        builder.ConnectInput("state", layer.GetInputPort("state"))
+        self._connect_state(builder, layer.GetInputPort("state"))
         ua = self._add_learning_control(builder, model, config)
         adder = self._add_control_sum(builder, model, ua, continuous_plant)
         self._connect_layer_input(builder, adder)
         network_output = layer.GetOutputPort("learning_control")
         if buffer.HasInputPort("state"):  # labels: the network's output
-            builder.ConnectInput("state", buffer.GetInputPort("state"))
+            self._connect_state(builder, buffer.GetInputPort("state"))
             builder.Connect(network_output, buffer.GetInputPort("learning_control"))
         else:  # labels: the measured disturbance
             for name in ("previous_state", "disturbance_estimate"):
@@ -456,7 +515,7 @@ class ObserverMpcController(_GovernedMpc):
         observer = self._observer = builder.AddNamedSystem(
             "disturbance_observer", DisturbanceObserver(model, config)
         )
-        builder.ConnectInput("state", observer.GetInputPort("state"))
+        self._connect_state(builder, observer.GetInputPort("state"))
         adder = self._add_control_sum(
             builder,
             model,
@@ -545,7 +604,7 @@ class HybridMpcController(DeepMpcController):
             "hybrid_learning_control",
             HybridLearningControl(model.num_inputs, config.learning_authority),
         )
-        builder.ConnectInput("state", self._observer.GetInputPort("state"))
+        self._connect_state(builder, self._observer.GetInputPort("state"))
         builder.Connect(
             self._layer.GetOutputPort("learning_control"),
             self._hybrid.GetInputPort("map_control"),

@@ -1,0 +1,188 @@
+"""An extended Kalman filter on the control-affine model, with the
+controller's own estimate of h in its prediction."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.containers import namedview
+
+from drake_deepmpc.systems.context_scratch import declare_model_scratch
+from drake_deepmpc.systems.sampled_system import SampledSystem
+from drake_deepmpc.systems.state_input import eval_state
+
+#: The ``estimator_diagnostics`` output port: ``innovation_norm``
+#: (||y_t − x̂_{t|t−1}||_inf, NaN without a prediction), ``measurement_fault``
+#: (y_t was not finite: x̂_t is the prediction alone) and ``reset`` (x̂_t = y_t,
+#: at t = 0 or after a non-finite prediction or input).
+EstimatorDiagnostics = namedview(
+    "EstimatorDiagnostics", ["innovation_norm", "measurement_fault", "reset"]
+)
+
+
+@dataclass
+class EstimatorMemory:
+    """What the filter carries from t−1 to t (all of it lives in a Context):
+    x̂_{t−1|t−1}, P_{t−1|t−1} and w_{t−1} = u_{t−1} + ĥ_{t−1}, or None at
+    t = 0 and after a reset."""
+
+    previous: tuple | None
+
+
+@dataclass
+class EstimatorStep:
+    """One sample of the filter."""
+
+    estimate: np.ndarray  # x̂_{t|t}
+    covariance: np.ndarray  # P_{t|t}
+    innovation: np.ndarray | None = None  # y_t − x̂_{t|t−1}
+    measurement_fault: bool = False
+    reset: bool = False
+
+    def diagnostics(self):
+        """The ``estimator_diagnostics`` vector (an :data:`EstimatorDiagnostics`)."""
+        view = EstimatorDiagnostics(np.zeros(len(EstimatorDiagnostics.get_fields())))
+        view.innovation_norm = (
+            np.nan if self.innovation is None else np.max(np.abs(self.innovation))
+        )
+        view.measurement_fault = float(self.measurement_fault)
+        view.reset = float(self.reset)
+        return view[:]
+
+
+class ExtendedKalmanFilter(SampledSystem):
+    """x̂_t from the measurement y_t = x_t + v_t, v_t ~ N(0, R), on the model
+    x_{t+1} = f(x_t) + g(x_t)(u_t + h(x_t)) + e_t, e_t ~ N(0, Q).
+
+    .. pydrake_system::
+
+        name: ExtendedKalmanFilter
+        input_ports:
+        - measurement
+        - control
+        - disturbance_estimate
+        output_ports:
+        - estimated_state
+        - estimator_diagnostics
+
+    The prediction carries the controller's estimate of h: with w_{t−1} =
+    u_{t−1} + ĥ_{t−1} (``control`` the applied u, ``disturbance_estimate``
+    ĥ = −u^a: the learned map's K_tᵀφ(x_t), the observer's clipped ŵ_t, 0
+    for tube MPC),
+
+        x̂_{t|t−1} = f(x̂_{t−1}) + g(x̂_{t−1}) w_{t−1},
+        A = ∂/∂x [f(x) + g(x) w_{t−1}] at x̂_{t−1} (``model.nominal_jacobians``),
+        P_{t|t−1} = A P_{t−1} Aᵀ + Q,
+        K = P_{t|t−1} (P_{t|t−1} + R)⁻¹,
+        x̂_t = x̂_{t|t−1} + K (y_t − x̂_{t|t−1}),
+        P_t = (I − K) P_{t|t−1} (I − K)ᵀ + K R Kᵀ (Joseph's form).
+
+    R = diag(``estimator.measurement_std``²), Q =
+    diag(``estimator.process_std``²). At t = 0 the filter starts at x̂_0 =
+    y_0, P_0 = R. A non-finite y_t leaves the prediction (x̂_t =
+    x̂_{t|t−1}, P_t = P_{t|t−1}) and sets measurement_fault; a non-finite
+    prediction, or a non-finite u_t or ĥ_t stored for the next sample,
+    restarts the filter from the next measurement (reset).
+
+    ``estimated_state`` and ``estimator_diagnostics`` (an
+    :data:`EstimatorDiagnostics`) are direct feedthrough of ``measurement``:
+    x̂_t is ready in the sample of y_t. ``control`` and
+    ``disturbance_estimate`` are only stored for the next sample's
+    prediction, so they close no algebraic loop through the controller.
+
+    Args:
+        model: The :class:`ControlAffineModel` (f, g, their Jacobians, Ts).
+        config: A :class:`ControllerConfig` (its ``estimator`` section).
+    """
+
+    def __init__(self, model, config):
+        super().__init__(model.time_step)
+        config.estimator.validate(model)
+        self.model = model
+        self._model = declare_model_scratch(self, model)
+        self.R = np.diag(np.square(config.estimator.measurement_std))
+        self.Q = np.diag(np.square(config.estimator.process_std))
+        n, m = model.num_states, model.num_inputs
+        self.declare_memory(
+            has_previous=1, estimate=n, covariance=n * n, previous_input=m
+        )
+        self._measurement = self.DeclareVectorInputPort("measurement", n)
+        self._control = self.DeclareVectorInputPort("control", m)
+        self._disturbance = self.DeclareVectorInputPort("disturbance_estimate", m)
+        self.declare_step("extended Kalman filter step", [self._measurement])
+        self.declare_step_output("estimated_state", n, lambda s: s.estimate)
+        self.declare_step_output(
+            "estimator_diagnostics",
+            len(EstimatorDiagnostics.get_fields()),
+            EstimatorStep.diagnostics,
+        )
+
+    def step(self, memory: EstimatorMemory, y, model=None) -> EstimatorStep:
+        """The filter for one sample, as a pure function.
+
+        Args:
+            memory: (x̂_{t−1}, P_{t−1}, w_{t−1}), or None.
+            y: y_t.
+            model: The model to evaluate (None: :attr:`model`; a Context's
+                samples evaluate that Context's own copy).
+        """
+        model = self.model if model is None else model
+        y = np.asarray(y, dtype=float)
+        finite = bool(np.all(np.isfinite(y)))
+        if memory.previous is None:
+            return EstimatorStep(y.copy(), self.R.copy(), None, not finite, True)
+        x, P, w = memory.previous
+        x_pred = model.f(x) + model.g(x) @ w
+        A, _ = model.nominal_jacobians(x, w)
+        P_pred = A @ P @ A.T + self.Q
+        if not (np.all(np.isfinite(x_pred)) and np.all(np.isfinite(P_pred))):
+            return EstimatorStep(y.copy(), self.R.copy(), None, not finite, True)
+        if not finite:
+            return EstimatorStep(x_pred, P_pred, None, measurement_fault=True)
+        # K = P⁻ S⁻¹ with S = P⁻ + R; both are symmetric, so K = (S⁻¹ P⁻)ᵀ.
+        gain = np.linalg.solve(P_pred + self.R, P_pred).T
+        innovation = y - x_pred
+        keep = np.eye(x.size) - gain
+        P_new = keep @ P_pred @ keep.T + gain @ self.R @ gain.T
+        return EstimatorStep(x_pred + gain @ innovation, P_new, innovation)
+
+    def next_memory(self, step: EstimatorStep, u, disturbance) -> EstimatorMemory:
+        """The memory the next sample starts from, after ``step`` with the
+        applied u_t and ĥ_t (None: restart, if any of them is not finite)."""
+        w = np.asarray(u, dtype=float) + np.asarray(disturbance, dtype=float)
+        parts = (step.estimate, step.covariance, w)
+        if not all(np.all(np.isfinite(p)) for p in parts):
+            return EstimatorMemory(None)
+        return EstimatorMemory(tuple(np.array(p, dtype=float) for p in parts))
+
+    def calc_step(self, context, memory):
+        y = eval_state(self, self._measurement, context)
+        return self.step(memory, y, self._model(context))
+
+    def calc_next_memory(self, context, step):
+        return self.next_memory(
+            step, self._control.Eval(context), self._disturbance.Eval(context)
+        )
+
+    def memory_vectors(self, memory):
+        n, m = self.model.num_states, self.model.num_inputs
+        x, P, w = memory.previous or (np.zeros(n), np.zeros((n, n)), np.zeros(m))
+        return {
+            "has_previous": [float(memory.previous is not None)],
+            "estimate": x,
+            "covariance": np.ravel(P),
+            "previous_input": w,
+        }
+
+    def memory_from_vectors(self, vectors):
+        if not vectors["has_previous"][0]:
+            return EstimatorMemory(None)
+        n = self.model.num_states
+        return EstimatorMemory(
+            (
+                vectors["estimate"],
+                vectors["covariance"].reshape(n, n),
+                vectors["previous_input"],
+            )
+        )

@@ -207,12 +207,12 @@ class _GovernedMpc(Diagram):
     get_output_port_estimated_state = _port_accessor(
         "output",
         "estimated_state",
-        "With ``estimator.kind`` \"ekf\" only: x̂_t, what every part reads.",
+        'With ``estimator.kind`` "ekf" only: x̂_t, what every part reads.',
     )
     get_output_port_estimator_diagnostics = _port_accessor(
         "output",
         "estimator_diagnostics",
-        "With ``estimator.kind`` \"ekf\" only: the ``EstimatorDiagnostics``.",
+        'With ``estimator.kind`` "ekf" only: the ``EstimatorDiagnostics``.',
     )
     get_output_port_mpc_control = _port_accessor("output", "mpc_control", "u^m_t.")
     get_output_port_mpc_diagnostics = _port_accessor(

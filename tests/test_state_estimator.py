@@ -1,0 +1,133 @@
+"""The extended Kalman filter: a hand-written Kalman filter on a linear
+model, its faults, its config, and the closed loop under sensor noise."""
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from drake_deepmpc.config import ControllerConfig, EstimatorConfig, replace
+from drake_deepmpc.experiments.config import load_config, make_skid_steer
+from drake_deepmpc.experiments.paper import run_controller
+from drake_deepmpc.systems.state_estimator import (
+    EstimatorDiagnostics,
+    EstimatorMemory,
+    ExtendedKalmanFilter,
+)
+from tests.double_integrator import DoubleIntegrator
+
+R_STD = [0.05, 0.02, 0.1, 0.03]
+Q_STD = [0.01, 0.02, 0.005, 0.04]
+
+
+def _filter(model):
+    estimator = EstimatorConfig(kind="ekf", measurement_std=R_STD, process_std=Q_STD)
+    return ExtendedKalmanFilter(model, replace(ControllerConfig(), estimator=estimator))
+
+
+def _kalman(A, B, R, Q, ys, ws):
+    """The textbook Kalman filter: x̂_0 = y_0, P_0 = R."""
+    x, P, out = ys[0], R, [ys[0]]
+    for y, w in zip(ys[1:], ws[:-1]):
+        x, P = A @ x + B @ w, A @ P @ A.T + Q
+        K = P @ np.linalg.inv(P + R)
+        x, P = x + K @ (y - x), (np.eye(len(x)) - K) @ P
+        out.append(x)
+    return np.array(out)
+
+
+def test_on_a_linear_model_it_is_the_kalman_filter():
+    model = DoubleIntegrator()
+    ekf = _filter(model)
+    rng = np.random.default_rng(3)
+    steps = 30
+    ys = rng.normal(size=(steps, 4))
+    us, hs = rng.normal(size=(steps, 2)), rng.normal(size=(steps, 2))
+    context = ekf.CreateDefaultContext()
+    simulator = Simulator(ekf, context)
+    simulator.Initialize()
+    estimates = []
+    for k in range(steps):
+        ekf.GetInputPort("measurement").FixValue(context, ys[k])
+        estimates.append(ekf.GetOutputPort("estimated_state").Eval(context).copy())
+        ekf.GetInputPort("control").FixValue(context, us[k])
+        ekf.GetInputPort("disturbance_estimate").FixValue(context, hs[k])
+        simulator.AdvanceTo((k + 0.5) * model.time_step)
+    expected = _kalman(
+        model._A, model._g, np.diag(np.square(R_STD)), np.diag(np.square(Q_STD)),
+        ys, us + hs,
+    )  # fmt: skip
+    np.testing.assert_allclose(estimates, expected, rtol=0, atol=1e-12)
+    # ĥ moves the prediction: without it the filter is another one.
+    assert not np.allclose(expected, _kalman(
+        model._A, model._g, np.diag(np.square(R_STD)), np.diag(np.square(Q_STD)),
+        ys, us,
+    ))  # fmt: skip
+
+
+def test_a_lost_measurement_keeps_the_prediction_and_a_bad_input_restarts():
+    model = DoubleIntegrator()
+    ekf = _filter(model)
+    y0, u = np.array([0.1, 0.2, 0.3, 0.4]), np.array([0.5, -0.5])
+    first = ekf.step(EstimatorMemory(None), y0)
+    memory = ekf.next_memory(first, u, np.zeros(2))
+    lost = ekf.step(memory, np.full(4, np.nan))
+    np.testing.assert_allclose(lost.estimate, model.f(y0) + model.g(y0) @ u)
+    assert EstimatorDiagnostics(lost.diagnostics()).measurement_fault == 1
+    assert ekf.next_memory(lost, [np.nan, 0.0], np.zeros(2)).previous is None
+    restart = ekf.step(EstimatorMemory(None), y0)
+    assert EstimatorDiagnostics(restart.diagnostics()).reset == 1
+
+
+@pytest.mark.parametrize(
+    "changes, field",
+    [
+        ({"kind": "kalman"}, "estimator.kind"),
+        ({"kind": "ekf", "measurement_std": [0.1], "process_std": Q_STD},
+         "estimator.measurement_std"),
+        ({"kind": "ekf", "measurement_std": [0.0] * 4, "process_std": Q_STD},
+         "estimator.measurement_std"),
+        ({"kind": "ekf", "measurement_std": R_STD, "process_std": [-1.0] * 4},
+         "estimator.process_std"),
+    ],
+)  # fmt: skip
+def test_a_bad_estimator_section_names_its_field(changes, field):
+    config = replace(ControllerConfig(), estimator=EstimatorConfig(**changes))
+    with pytest.raises(ValueError, match=field):
+        config.estimator.validate(DoubleIntegrator())
+
+
+def _noisy_run(estimator):
+    config = load_config("deep_mpc_tuned.yaml")
+    model = make_skid_steer(config.model)
+    half_width = (model.state_upper - model.state_lower) / 2
+    noise = (0.05 * half_width).tolist()
+    controller = replace(
+        config.controller, observer=replace(config.controller.observer, gain=0.3)
+    )
+    if estimator:
+        controller = replace(
+            controller,
+            estimator=EstimatorConfig(
+                kind="ekf",
+                measurement_std=noise,
+                process_std=(0.01 * half_width).tolist(),
+            ),
+        )
+    return run_controller(
+        "observer", model, controller, config.steps, measurement_noise=noise,
+        noise_seed=5,
+    )  # fmt: skip
+
+
+def test_under_sensor_noise_the_estimator_lowers_the_tracking_error():
+    raw, filtered = _noisy_run(False), _noisy_run(True)
+    assert filtered.metrics["tracking_rms"] < 0.85 * raw.metrics["tracking_rms"]
+    x = filtered.log.states[:-1]
+    estimate = filtered.log["estimated_state"]
+    measured = filtered.log["measured_state"]
+    assert np.sqrt(np.mean((estimate - x) ** 2)) < np.sqrt(np.mean((measured - x) ** 2))
+    diagnostics = EstimatorDiagnostics(filtered.log["estimator_diagnostics"].T)
+    assert diagnostics.reset[0] == 1 and not np.any(diagnostics.reset[1:])
+    # A fresh context reproduces the run bit for bit.
+    again = _noisy_run(True)
+    np.testing.assert_array_equal(again.log.states, filtered.log.states)

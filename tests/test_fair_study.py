@@ -1,5 +1,7 @@
-"""The fair study's procedure on a short run: picks made on the tuning seeds
-only, the report on held-out seeds, the oracle and the new lane."""
+"""The fair study's procedure on a short run: equal budgets, picks made on
+the tuning seeds only (the held-out runs made to fail change nothing), the
+report on held-out seeds, the estimator's columns, the new lane's network
+and a Dask cluster."""
 
 import numpy as np
 import pytest
@@ -10,13 +12,16 @@ from drake_deepmpc.experiments.config import load_config
 from drake_deepmpc.experiments.fair_study import (
     Scenario,
     Task,
+    candidates,
     format_picks,
     format_table,
     report,
     run_task,
-    tune_gains,
-    tune_structure,
+    tune,
 )
+
+NOISY = Scenario("noise 3 % + EKF", noise_fraction=0.03, episodes=2, estimator=True)
+PAPER = Scenario("paper", episodes=2)
 
 
 @pytest.fixture(scope="module")
@@ -36,45 +41,115 @@ def small_grids(monkeypatch):
     monkeypatch.setattr(fair_study, "TUNING_SEEDS", (100,))
     monkeypatch.setattr(fair_study, "HELD_OUT_SEEDS", (0, 1))
     monkeypatch.setattr(fair_study, "TUNING_EPISODES", 2)
-    grid = {"projection": ("paper", "l1"), "labels": ("disturbance",)}
-    monkeypatch.setattr(fair_study, "DEEP_GRID", grid)
-    monkeypatch.setattr(fair_study, "OBSERVER_GAINS", (1.0, 0.3))
-    monkeypatch.setattr(fair_study, "DEEP_RATES", (0.5, 0.9))
-    monkeypatch.setattr(fair_study, "HYBRID_RATES", (0.5,))
-    monkeypatch.setattr(fair_study, "HYBRID_GAINS", (1.0, 0.3))
+    monkeypatch.setattr(fair_study, "PROCESS_FRACTIONS", (0.01, 0.1))
+    gains = {
+        False: {
+            "observer": [(None, 1.0), (None, 0.3)],
+            "deep": [(0.5, None), (0.9, None)],
+            "hybrid": [(0.5, 1.0), (0.5, 0.3)],
+        },
+        True: {
+            "observer": [(None, 0.3)],
+            "deep": [(0.5, None)],
+            "hybrid": [(0.5, 0.3)],
+            "tube": [(None, None)],
+            "oracle": [(None, None)],
+        },
+    }
+    monkeypatch.setattr(fair_study, "GAINS", gains)
 
 
-def test_stage_1_picks_the_least_score_of_the_declared_grid(config, small_grids):
-    structure, scores = tune_structure(config)
-    assert len(scores) == 2 and scores[structure] == min(scores.values())
-    assert all(dict(option)["projection"] in ("paper", "l1") for option in scores)
-    assert dict(structure)["labels"] == "disturbance"
+def test_every_family_has_the_same_budget():
+    for estimator in (False, True):
+        sizes = {
+            f: len(candidates(f, estimator)) for f in ("observer", "deep", "hybrid")
+        }
+        assert set(sizes.values()) == {fair_study.GRID_SIZE}, (estimator, sizes)
+    labels = [s.label for s in fair_study.SCENARIOS]
+    for fraction in (1, 3, 5, 10):
+        assert f"noise {fraction} %" in labels and f"noise {fraction} % + EKF" in labels
+    held_out = set(fair_study.HELD_OUT_SEEDS)
+    assert len(held_out) == 5
+    assert not held_out & set(fair_study.TUNING_SEEDS + fair_study.DEVELOPMENT_SEEDS)
 
 
-def test_stage_2_and_the_report(config, small_grids):
-    structure = (("labels", "disturbance"), ("projection", "l1"))
-    scenario = Scenario("paper", episodes=2)
-    picks = tune_gains({"paper": config}, [scenario], structure)["paper"]
-    assert picks["observer"][1] in (1.0, 0.3) and picks["hybrid"][1] in (1.0, 0.3)
-    assert dict(picks["hybrid"][0]) == dict(structure) | {"adaptation_rate": 0.5}
-    assert dict(picks["deep"][0])["adaptation_rate"] in (0.5, 0.9)
-    table = report({"paper": config}, [scenario], {"paper": picks})["paper"]
-    assert set(table) == {"tube", "oracle", "observer", "deep", "hybrid"}
+def test_the_picks_are_the_least_scores_and_ignore_held_out_runs(
+    config, small_grids, monkeypatch
+):
+    config_of = {"paper": config, NOISY.label: config}
+    picks, scores = tune(config_of, [PAPER, NOISY])
+    assert len(scores) == 6 + 2 * 5  # the paper: 3 families × 2; noisy: 5 × 2
+    for (label, family, _), score in scores.items():
+        assert scores[(label, family, picks[label][family])] <= score
+    assert picks[NOISY.label]["tube"][2] in (0.01, 0.1)
+    assert picks["paper"]["tube"] == ((), 1.0, 0.0)  # nothing to tune
+
+    def fail_on_held_out(config, task):
+        if task.seed in fair_study.HELD_OUT_SEEDS:
+            raise AssertionError(f"tuning ran held-out seed {task.seed}")
+        return run_task(config, task)
+
+    monkeypatch.setattr(fair_study, "run_task", fail_on_held_out)
+    again, _ = tune(config_of, [PAPER, NOISY])
+    assert again == picks
+    with pytest.raises(AssertionError, match="held-out seed"):
+        report(config_of, [PAPER], picks)
+
+
+def test_the_report_and_its_table(config, small_grids):
+    picks, _ = tune({"paper": config}, [PAPER])
+    table = report({"paper": config}, [PAPER], picks)["paper"]
+    assert set(table) == set(fair_study.FAMILIES)
     for family, values in table.items():
         assert values.shape == (2, 2)  # held-out seeds × episodes
         if family in ("tube", "oracle", "observer"):  # nothing carried over
             np.testing.assert_array_equal(values[:, 0], values[:, 1])
     assert np.all(table["oracle"][:, -1] < table["tube"][:, -1])
     assert not np.array_equal(table["deep"][:, 0], table["deep"][:, 1])
-    results = {"paper": (picks, table, 3.0)}
+    results = {"paper": (picks["paper"], table, 3.0)}
     assert "| paper (2) | 3.00 |" in format_table(results)
-    assert "stage 2, paper: observer γ" in format_picks(structure, results)
+    assert "paper: observer γ" in format_picks(results)
 
 
-def test_a_new_lane_mirrors_x0_and_carries_the_network(config):
+def test_an_estimator_column_runs_the_ekf_with_the_tasks_q(config):
+    raw = Scenario("noise 3 %", noise_fraction=0.03)
+    tasks = [
+        Task(raw, "observer", 0, (), 0.3, 1),
+        Task(NOISY, "observer", 0, (), 0.3, 1, 0.01),
+        Task(NOISY, "observer", 0, (), 0.3, 1, 0.1),
+    ]
+    results = [run_task(config, task)[0] for task in tasks]
+    assert len(set(results)) == 3
+
+
+def test_a_new_lane_carries_the_network(config):
     lane = Scenario("new lane", episodes=1, new_lane=True)
     learned = run_task(config, Task(lane, "deep", 0, (), 1.0, 1))
-    fresh = run_task(config, Task(Scenario("x"), "deep", 0, (), 1.0, 1))
+    fresh = run_task(config, Task(lane, "deep", 0, (), 1.0, 0))  # no episode before
+    assert len(learned) == len(fresh) == 1
+    assert learned != fresh  # the same mirrored start: only the network differs
     observer = run_task(config, Task(lane, "observer", 0, (), 1.0, 1))
-    assert len(learned) == len(observer) == 1
-    assert learned != fresh  # another start, and a network learned before it
+    assert observer == run_task(config, Task(lane, "observer", 0, (), 1.0, 0))
+
+
+def test_a_dask_cluster_gives_the_serial_picks_and_report(config, small_grids):
+    distributed = pytest.importorskip("distributed")
+    config_of = {"paper": config}
+    picks, scores = tune(config_of, [PAPER])
+    table = report(config_of, [PAPER], picks)
+    with (
+        distributed.LocalCluster(
+            n_workers=2,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+        ) as cluster,
+        distributed.Client(cluster) as client,
+    ):
+        executor = client.get_executor()
+        on_dask, dask_scores = tune(config_of, [PAPER], executor)
+        dask_table = report(config_of, [PAPER], on_dask, executor)
+    assert on_dask == picks and dask_scores == scores
+    for family, values in table["paper"].items():
+        np.testing.assert_array_equal(dask_table["paper"][family], values)

@@ -1,32 +1,35 @@
 """Where learning earns its keep: tube, observer, Deep, hybrid and oracle MPC
-on the skid-steer, every family tuned with the same budget on tuning seeds
-and reported on held-out seeds (docs/observer.md).
+on the skid-steer, each family tuned with the same budget on tuning seeds
+and reported on held-out seeds that no choice has seen (docs/observer.md).
 
-The procedure, declared before any number is seen:
+The procedure and its grids are declared here, before any run on
+:data:`HELD_OUT_SEEDS`:
 
-1. **Structure, on the paper's task.** Deep MPC's options (:data:`DEEP_GRID`:
-   θ, labels, training target, hand-over, projection; 32 configurations)
-   run :data:`TUNING_EPISODES` episodes on each of :data:`TUNING_SEEDS`; the
-   lowest mean tracking_rms of the last episode picks them. The hybrid takes
-   Deep's pick for its map.
-2. **Gains, per scenario.** On the same tuning seeds of each scenario the
-   observer picks γ from :data:`OBSERVER_GAINS`, Deep MPC its θ from
-   :data:`DEEP_RATES`, the hybrid its map's θ and its observer's γ from
-   :data:`HYBRID_RATES` × :data:`HYBRID_GAINS` (the last of up to
-   :data:`TUNING_EPISODES` episodes; the observer's one run).
-3. **Report, on held-out seeds** (:data:`HELD_OUT_SEEDS`, other x_0 and
-   networks): every family's pick, tube MPC (no u^a) and the oracle
-   (u^a = −h(x_t), the lower bound), each scenario's episodes.
+1. **Tuning, per scenario.** On :data:`TUNING_SEEDS` each family runs its
+   :data:`CANDIDATES` (:data:`GRID_SIZE` each for the observer, Deep MPC and
+   the hybrid; with the estimator tube MPC and the oracle choose its Q too)
+   for :data:`TUNING_EPISODES` episodes (fewer if the scenario has fewer);
+   the lowest mean tracking_rms of the last episode picks. Deep MPC's
+   structure (:data:`DEEP_STRUCTURE`) is fixed, so its candidates are its
+   adaptation rates alone. An observer keeps nothing between episodes, so
+   its one run stands for each of them.
+2. **Report, on held-out seeds** (:data:`HELD_OUT_SEEDS`: other x_0,
+   networks and noise; fresh, used by no development run): every family's
+   pick, tube MPC (no u^a) and the oracle (u^a = −h(x_t)), each scenario's
+   episodes.
 
-``python -m drake_deepmpc.experiments.fair_study [--jobs J] [--frequencies]
-[--out DIR]`` prints the picks, the table (the last episode; ratios to the
-best observer) and its wall time, and writes the learning curves of the
-scenarios of more than :data:`TUNING_EPISODES` episodes
-(``learning_curves.png``) and the numbers (``fair_study.json``).
+A noise column runs each family without and with the
+:class:`~drake_deepmpc.systems.state_estimator.ExtendedKalmanFilter` (R the
+sensor's, Q = q²·diag(half-width of X)² with q from the family's candidates).
+
+``python -m drake_deepmpc.experiments.fair_study [--jobs J | --scheduler
+ADDRESS] [--frequencies] [--out DIR]`` prints the picks, the table (the last
+episode; ratios to the best observer) and its wall time, and writes the
+learning curves of the scenarios of more than :data:`TUNING_EPISODES`
+episodes (``learning_curves.png``) and the numbers (``fair_study.json``).
 """
 
 import argparse
-import itertools
 import json
 import time
 from dataclasses import dataclass, field
@@ -44,28 +47,47 @@ from drake_deepmpc.experiments.paper import (
 )
 from drake_deepmpc.experiments.sweep import default_executor, seeded_start
 
+#: The seeds of the earlier studies' development and reports: retired.
+DEVELOPMENT_SEEDS = (0, 1, 2, 3, 4)
 TUNING_SEEDS = (100, 101)
-HELD_OUT_SEEDS = (0, 1, 2, 3, 4)
+#: Fresh seeds: no development run, test or earlier study used them.
+HELD_OUT_SEEDS = (900, 901, 902, 903, 904)
 TUNING_EPISODES = 3
-#: Deep MPC's declared grid (stage 1).
-DEEP_GRID = {
-    "adaptation_rate": (0.5, 0.9),
-    "labels": ("output", "disturbance"),
-    "training_target": ("features", "joint"),
-    "handover": ("switch", "continuous"),
-    "projection": ("paper", "l1"),
+#: Deep MPC's options besides θ, and the hybrid map's: the earlier study's
+#: stage-1 pick on the paper task's tuning seeds (deep_mpc_tuned.yaml).
+DEEP_STRUCTURE = (
+    ("handover", "continuous"),
+    ("labels", "output"),
+    ("projection", "l1"),
+    ("training_target", "joint"),
+)
+GRID_SIZE = 6
+#: The estimator's process noise, q times X's half-width per sample.
+PROCESS_FRACTIONS = (0.01, 0.03)
+#: Each family's candidates, (θ or None, γ or None), without and with the
+#: estimator; with it each of the three is tried at every q of
+#: :data:`PROCESS_FRACTIONS` (so GRID_SIZE each either way).
+GAINS = {
+    False: {
+        "observer": [(None, g) for g in (1.0, 0.7, 0.5, 0.3, 0.2, 0.1)],
+        "deep": [(r, None) for r in (0.1, 0.3, 0.5, 0.7, 0.8, 0.9)],
+        "hybrid": [(r, g) for r in (0.5, 0.9) for g in (1.0, 0.5, 0.2)],
+    },
+    True: {
+        "observer": [(None, g) for g in (0.5, 0.2, 0.1)],
+        "deep": [(r, None) for r in (0.1, 0.3, 0.6)],
+        "hybrid": [(0.5, 0.5), (0.5, 0.2), (0.9, 0.2)],
+        "tube": [(None, None)],
+        "oracle": [(None, None)],
+    },
 }
-#: Stage 2's grids: 8 observer gains, 4 adaptation rates for Deep MPC (on
-#: top of stage 1's 32 configurations), 3 × 4 (θ, γ) for the hybrid.
-OBSERVER_GAINS = (1.0, 0.85, 0.7, 0.55, 0.4, 0.3, 0.2, 0.1)
-DEEP_RATES = (0.1, 0.3, 0.5, 0.9)
-HYBRID_RATES = (0.1, 0.5, 0.9)
-HYBRID_GAINS = (1.0, 0.5, 0.3, 0.1)
 #: The fast-varying h: a period of 0.52 m of lane, about 13 samples at v_r.
 FAST = {"disturbance_sine_amplitude": 1.5, "disturbance_sine_frequency": 12.0}
 JUMP = {"disturbance_jump": [1.5, -1.5], "disturbance_jump_sample": 50}
 #: The spatial frequencies ω [rad/m] of ``--frequencies`` (a = 1.5 N).
 FREQUENCIES = (0.0, 4.0, 8.0, 12.0, 20.0, 30.0, 40.0)
+#: The noise columns: σ per state, a share of X's half-width.
+NOISE_FRACTIONS = (0.01, 0.03, 0.05, 0.10)
 
 
 @dataclass(frozen=True)
@@ -79,14 +101,19 @@ class Scenario:
     # Generalization: learn ``episodes`` on the seed's x_0, then one episode
     # from the mirrored start (y, θ, ω negated): a new lane.
     new_lane: bool = False
+    estimator: bool = False  # the EKF between the sensor and the controller
 
 
 SCENARIOS = (
     Scenario("paper", episodes=10),
     Scenario("fast h (ω = 12)", FAST, episodes=10),
-    Scenario("noise 1 %", noise_fraction=0.01),
-    Scenario("noise 3 %", noise_fraction=0.03),
-    Scenario("noise 5 %", noise_fraction=0.05),
+    *(
+        Scenario(
+            f"noise {100 * f:g} %{' + EKF' * ekf}", noise_fraction=f, estimator=ekf
+        )
+        for f in NOISE_FRACTIONS
+        for ekf in (False, True)
+    ),
     Scenario("input delay 1 sample", {"input_delay": 1}),
     Scenario("input lag τ = 0.1 s", {"input_lag": 0.1}),
     Scenario("jump of h", JUMP),
@@ -97,12 +124,19 @@ SCENARIOS = (
 FAMILIES = ("tube", "oracle", "observer", "deep", "hybrid")
 
 
-def deep_grid():
-    """Every configuration of :data:`DEEP_GRID`, as learning-config changes."""
-    names = list(DEEP_GRID)
-    return [
-        dict(zip(names, values)) for values in itertools.product(*DEEP_GRID.values())
-    ]
+def candidates(family, estimator):
+    """The options ``family`` is tuned over: (learning changes, observer
+    gain, q), the grids of :data:`GAINS` (the paper's γ = 1 and no learning
+    changes where a family has no such choice)."""
+    grid = GAINS[estimator].get(family, [(None, None)])
+    fractions = PROCESS_FRACTIONS if estimator else (0.0,)
+    options = []
+    for rate, gain in grid:
+        learning = ()
+        if family in LEARNING_CONTROLLERS:
+            learning = tuple(sorted(dict(DEEP_STRUCTURE, adaptation_rate=rate).items()))
+        options += [(learning, 1.0 if gain is None else gain, q) for q in fractions]
+    return options
 
 
 @dataclass(frozen=True)
@@ -115,13 +149,25 @@ class Task:
     learning: tuple = ()  # learning-config changes, as sorted items
     gain: float = 1.0  # observer.gain (the observer's, the hybrid's)
     episodes: int = 1
+    process_fraction: float = 0.0  # the estimator's q (with scenario.estimator)
 
 
-def _with_learning(controller, seed, learning, gain):
+def _with_options(controller, task, half_width):
+    """``controller`` with ``task``'s learning, γ and estimator (R the
+    sensor's σ², Q = (q·half-width)²)."""
+    changes = {}
+    if task.scenario.estimator:
+        changes["estimator"] = replace(
+            controller.estimator,
+            kind="ekf",
+            measurement_std=(task.scenario.noise_fraction * half_width).tolist(),
+            process_std=(task.process_fraction * half_width).tolist(),
+        )
     return replace(
         controller,
-        learning=replace(controller.learning, seed=seed, **dict(learning)),
-        observer=replace(controller.observer, gain=gain),
+        learning=replace(controller.learning, seed=task.seed, **dict(task.learning)),
+        observer=replace(controller.observer, gain=task.gain),
+        **changes,
     )
 
 
@@ -130,14 +176,14 @@ def run_task(config, task: Task):
     arguments; see :func:`~drake_deepmpc.experiments.paper.episode_metrics`)."""
     scenario = task.scenario
     scenario_config = replace(config, model=replace(config.model, **scenario.model))
-    controller = _with_learning(config.controller, task.seed, task.learning, task.gain)
-    run_config = seeded_start(scenario_config, controller, task.seed)
-    base = make_skid_steer(run_config.model)
+    base = make_skid_steer(scenario_config.model)
     half_width = (np.asarray(base.state_upper) - np.asarray(base.state_lower)) / 2
-    noise = (scenario.noise_fraction * half_width).tolist()
+    noise = scenario.noise_fraction * half_width
+    controller = _with_options(config.controller, task, half_width)
+    run_config = seeded_start(scenario_config, controller, task.seed)
     run_config = replace(
         run_config,
-        measurement_noise=noise if scenario.noise_fraction else [],
+        measurement_noise=noise.tolist() if scenario.noise_fraction else [],
         noise_seed=task.seed,
     )
     name = task.family
@@ -186,83 +232,55 @@ def _run_all(jobs, executor):
     return [future.result() for future in futures]
 
 
-def _picks(config_of, candidates, executor):
-    """{(scenario label, family): the option of least mean last-episode
-    tracking_rms on the tuning seeds} over ``candidates``, (scenario, family,
-    (learning, gain), episodes) tuples."""
+def tuned_families(scenario):
+    """The families tuned on ``scenario``: the observer, Deep MPC and the
+    hybrid; with the estimator tube MPC and the oracle too (its Q)."""
+    if scenario.estimator:
+        return FAMILIES
+    return ("observer", "deep", "hybrid")
+
+
+def tune(config_of, scenarios, executor=None):
+    """Stage 1: {scenario label: {family: (learning, gain, q)}}, the option of
+    least mean last-episode tracking_rms on :data:`TUNING_SEEDS` (the first
+    candidate on a tie), every scenario's tuning runs at once.
+
+    Returns:
+        (the picks, {(label, family, option): score})."""
     jobs, keys = [], []
-    for scenario, family, option, episodes in candidates:
-        for seed in TUNING_SEEDS:
-            task = Task(scenario, family, seed, option[0], option[1], episodes)
-            jobs.append((config_of[scenario.label], task))
-            keys.append((scenario.label, family, option))
+    for scenario in scenarios:
+        episodes = min(scenario.episodes, TUNING_EPISODES)
+        for family in tuned_families(scenario):
+            for option in candidates(family, scenario.estimator):
+                for seed in TUNING_SEEDS:
+                    task = Task(
+                        scenario, family, seed, *option[:2], episodes, option[2]
+                    )
+                    jobs.append((config_of[scenario.label], task))
+                    keys.append((scenario.label, family, option))
     scores = {}
     for key, result in zip(keys, _run_all(jobs, executor)):
         scores.setdefault(key, []).append(result[-1])
-    best, picks = {}, {}
-    for (label, family, option), values in scores.items():
-        score = float(np.mean(values))
+    scores = {key: float(np.mean(values)) for key, values in scores.items()}
+    picks = {s.label: {f: ((), 1.0, 0.0) for f in FAMILIES} for s in scenarios}
+    best = {}
+    for (label, family, option), score in scores.items():
         if score < best.get((label, family), np.inf):
-            best[(label, family)], picks[(label, family)] = score, option
-    return picks, {key: float(np.mean(v)) for key, v in scores.items()}
-
-
-def tune_structure(config, executor=None):
-    """Stage 1: Deep MPC's options on the paper task (see the module doc).
-
-    Returns:
-        (the pick, as sorted learning-config items; {pick: score})."""
-    paper = Scenario("paper")
-    candidates = [
-        (paper, "deep", (tuple(sorted(changes.items())), 1.0), TUNING_EPISODES)
-        for changes in deep_grid()
-    ]
-    picks, scores = _picks({"paper": config}, candidates, executor)
-    return picks[("paper", "deep")][0], {k[2][0]: v for k, v in scores.items()}
-
-
-def gain_options(structure):
-    """Stage 2's grid per family: (learning changes, observer gain)."""
-    return {
-        "observer": [((), gain) for gain in OBSERVER_GAINS],
-        "deep": [(_with_rate(structure, rate), 1.0) for rate in DEEP_RATES],
-        "hybrid": [
-            (_with_rate(structure, rate), gain)
-            for rate in HYBRID_RATES
-            for gain in HYBRID_GAINS
-        ],
-    }
-
-
-def tune_gains(config_of, scenarios, structure, executor=None):
-    """Stage 2: {scenario label: {family: (learning, gain)}}, every
-    scenario's tuning runs at once."""
-    options = gain_options(structure)
-    candidates = [
-        (scenario, family, option, min(scenario.episodes, TUNING_EPISODES))
-        for scenario in scenarios
-        for family, family_options in options.items()
-        for option in family_options
-    ]
-    picks, _ = _picks(config_of, candidates, executor)
-    untuned = {"tube": ((), 1.0), "oracle": ((), 1.0)}
-    return {
-        s.label: untuned | {f: picks[(s.label, f)] for f in options} for s in scenarios
-    }
-
-
-def _with_rate(structure, rate):
-    changes = dict(structure) | {"adaptation_rate": rate}
-    return tuple(sorted(changes.items()))
+            best[(label, family)] = score
+            picks[label][family] = option
+    return picks, scores
 
 
 def report(config_of, scenarios, picks, executor=None):
-    """{scenario label: {family: (held-out seeds, episodes) array of
+    """Stage 2: {scenario label: {family: (held-out seeds, episodes) array of
     tracking_rms}}, every run at once."""
     jobs = [
-        (config_of[s.label], Task(s, family, seed, learning, gain, s.episodes))
+        (
+            config_of[s.label],
+            Task(s, family, seed, learning, gain, s.episodes, q),
+        )
         for s in scenarios
-        for family, (learning, gain) in picks[s.label].items()
+        for family, (learning, gain, q) in picks[s.label].items()
         for seed in HELD_OUT_SEEDS
     ]
     tables = {}
@@ -288,13 +306,14 @@ def _authority(config, scenario):
     return with_estimated_authority(replace(config, model=model))[0]
 
 
-def run_study(scenarios=SCENARIOS, executor=None):
-    """Stage 1, then stages 2 and 3 for every scenario.
+def run_study(scenarios=SCENARIOS, executor=None, config=None):
+    """Stages 1 and 2 for every scenario (``config``: :func:`study_config`).
 
     Returns:
-        (structure pick, its scores, {scenario label: (picks, table, u^a_max)}).
+        ({(label, family, option): tuning score},
+        {scenario label: (picks, table, u^a_max)}).
     """
-    config = study_config()
+    config = study_config() if config is None else config
     plants = {}  # Algorithm 1 once per plant: the noise columns share one
 
     def configured(scenario):
@@ -304,21 +323,16 @@ def run_study(scenarios=SCENARIOS, executor=None):
         return plants[key]
 
     config_of = {s.label: configured(s) for s in scenarios}
-    structure, scores = tune_structure(configured(Scenario("paper")), executor)
-    picks = tune_gains(config_of, scenarios, structure, executor)
+    picks, scores = tune(config_of, scenarios, executor)
     tables = report(config_of, scenarios, picks, executor)
-    return (
-        structure,
-        scores,
-        {
-            s.label: (
-                picks[s.label],
-                tables[s.label],
-                config_of[s.label].controller.learning_authority,
-            )
-            for s in scenarios
-        },
-    )
+    return scores, {
+        s.label: (
+            picks[s.label],
+            tables[s.label],
+            config_of[s.label].controller.learning_authority,
+        )
+        for s in scenarios
+    }
 
 
 def format_table(results):
@@ -345,15 +359,22 @@ def format_table(results):
     return "\n".join(lines)
 
 
-def format_picks(structure, results):
-    lines = [f"stage 1 (paper task, seeds {TUNING_SEEDS}): Deep MPC {dict(structure)}"]
+def format_picks(results):
+    """One line per scenario: each tuned family's pick."""
+    lines = [f"Deep MPC's structure (fixed): {dict(DEEP_STRUCTURE)}"]
     for label, (picks, _, _) in results.items():
-        rate = {f: dict(picks[f][0])["adaptation_rate"] for f in ("deep", "hybrid")}
-        lines.append(
-            f"stage 2, {label}: observer γ = {picks['observer'][1]:g}; Deep θ = "
-            f"{rate['deep']:g}; hybrid θ = {rate['hybrid']:g}, γ = "
-            f"{picks['hybrid'][1]:g}"
-        )
+        parts = []
+        for family, (learning, gain, q) in picks.items():
+            words = []
+            if learning:
+                words.append(f"θ = {dict(learning)['adaptation_rate']:g}")
+            if family in ("observer", "hybrid"):
+                words.append(f"γ = {gain:g}")
+            if q:
+                words.append(f"q = {q:g}")
+            if words:
+                parts.append(f"{family} {', '.join(words)}")
+        lines.append(f"{label}: " + "; ".join(parts))
     return "\n".join(lines)
 
 
@@ -393,14 +414,18 @@ def plot_learning_curves(results, path):
     plt.close(fig)
 
 
-def _json(structure, scores, results):
+def _json(scores, results):
     return {
-        "structure": dict(structure),
-        "structure_scores": [[dict(k), v] for k, v in scores.items()],
+        "held_out_seeds": list(HELD_OUT_SEEDS),
+        "tuning_seeds": list(TUNING_SEEDS),
+        "tuning_scores": [
+            [label, family, dict(option[0]), option[1], option[2], score]
+            for (label, family, option), score in scores.items()
+        ],
         "scenarios": {
             label: {
                 "ua_max": ua_max,
-                "picks": {f: [dict(o), g] for f, (o, g) in picks.items()},
+                "picks": {f: [dict(o), g, q] for f, (o, g, q) in picks.items()},
                 "tracking_rms": {f: v.tolist() for f, v in table.items()},
             }
             for label, (picks, table, ua_max) in results.items()
@@ -421,7 +446,9 @@ def frequency_scenarios():
 
 def main(argv=None):
     parser = argparse.ArgumentParser(prog=__spec__.name if __spec__ else None)
-    parser.add_argument("--jobs", type=int, default=2)
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--jobs", type=int, default=2)
+    where.add_argument("--scheduler", metavar="ADDRESS", help="a Dask scheduler")
     parser.add_argument(
         "--frequencies", action="store_true",
         help="the sweep of h's spatial frequency ω instead of the scenarios",
@@ -430,20 +457,28 @@ def main(argv=None):
     args = parser.parse_args(argv)
     start = time.perf_counter()
     scenarios = frequency_scenarios() if args.frequencies else SCENARIOS
-    if args.jobs > 1:
+    if args.scheduler:
+        from distributed import Client
+
+        with Client(args.scheduler) as client:
+            scores, results = run_study(scenarios, client.get_executor())
+        workers = f"the Dask cluster at {args.scheduler}"
+    elif args.jobs > 1:
         with default_executor(args.jobs) as executor:
-            structure, scores, results = run_study(scenarios, executor)
+            scores, results = run_study(scenarios, executor)
+        workers = f"{args.jobs} workers"
     else:
-        structure, scores, results = run_study(scenarios)
+        scores, results = run_study(scenarios)
+        workers = "1 process"
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "fair_study.json").write_text(
-        json.dumps(_json(structure, scores, results), indent=1) + "\n"
+        json.dumps(_json(scores, results), indent=1) + "\n"
     )
     plot_learning_curves(results, out / "learning_curves.png")
-    print(format_picks(structure, results))
+    print(format_picks(results))
     print(format_table(results))
-    print(f"wall time {time.perf_counter() - start:.0f} s on {args.jobs} workers; "
+    print(f"wall time {time.perf_counter() - start:.0f} s on {workers}; "
           f"wrote {out}/fair_study.json and learning_curves.png")  # fmt: skip
     return 0
 

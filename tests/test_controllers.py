@@ -13,6 +13,7 @@ from pydrake.systems.primitives import LogVectorOutput
 from drake_deepmpc.closed_loop import build_closed_loop, set_initial_state, simulate
 from drake_deepmpc.config import (
     ControllerConfig,
+    EstimatorConfig,
     LearningConfig,
     TrackingMpcConfig,
     replace,
@@ -28,6 +29,7 @@ from drake_deepmpc.systems.feature_trainer import FeatureTrainer
 from drake_deepmpc.systems.reference_governor import ReferenceGovernor
 from drake_deepmpc.systems.replay_buffer import ReplayBuffer
 from drake_deepmpc.systems.tracking_mpc import TrackingMPC
+from drake_deepmpc.world.noisy_sensor import NoisySensor
 from drake_deepmpc.world.plant import ControlAffinePlant
 
 LEARNING = LearningConfig(training_period=8, sgd_iterations=20, buffer_capacity=20)
@@ -128,6 +130,18 @@ def _skid_steer_loop(robot):
     return build_closed_loop(robot, controller), [robot.initial_state, shifted], 18
 
 
+def _estimated_loop(robot):
+    """Deep MPC behind an extended Kalman filter, on a noisy sensor."""
+    std = [0.02, 0.01, 0.02, 0.02, 0.05]
+    estimator = EstimatorConfig(kind="ekf", measurement_std=std, process_std=std)
+    config = replace(_config(), estimator=estimator)
+    controller = build_deep_mpc_controller(robot, config, name="deep")
+    sensor = NoisySensor(robot.time_step, std, seed=3)
+    shifted = robot.initial_state + [0.05, 0.05, -0.05, 0, 0.1]
+    loop = build_closed_loop(robot, controller, sensor=sensor)
+    return loop, [robot.initial_state, shifted], 18
+
+
 def _torch_network_loop(robot):
     from own_networks import residual_softsign
 
@@ -162,11 +176,18 @@ def _system_pendulum_loop(robot):
     "make_loop",
     [
         _skid_steer_loop,
+        _estimated_loop,
         _torch_network_loop,
         _multibody_pendulum_loop,
         _system_pendulum_loop,
     ],
-    ids=["skid-steer", "torch-network", "multibody-plant-model", "system-model"],
+    ids=[
+        "skid-steer",
+        "skid-steer-ekf",
+        "torch-network",
+        "multibody-plant-model",
+        "system-model",
+    ],
 )
 def test_two_contexts_in_two_threads_equal_the_serial_runs(
     robot, make_loop, switch_often
@@ -205,7 +226,10 @@ def test_two_contexts_in_two_threads_equal_the_serial_runs(
     assert not errors
     for context, alone in zip(contexts, serial):
         logged = {"state": alone.states[:-1]} | alone.signals
-        for name in ("state", "control", "learning_control", "mpc_diagnostics"):
+        names = ("state", "control", "learning_control", "mpc_diagnostics")
+        if "estimated_state" in loop.loggers:
+            names += ("estimated_state",)
+        for name in names:
             data = loop.loggers[name].FindLog(context).data().T
             expected = logged[name]
             if name == "mpc_diagnostics":  # all but the wall time

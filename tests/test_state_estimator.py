@@ -3,6 +3,8 @@ model, its faults, its config, and the closed loop under sensor noise."""
 
 import numpy as np
 import pytest
+from double_integrator import DoubleIntegrator
+from feedthrough import feedthroughs
 from pydrake.systems.analysis import Simulator
 
 from drake_deepmpc.config import ControllerConfig, EstimatorConfig, replace
@@ -13,7 +15,6 @@ from drake_deepmpc.systems.state_estimator import (
     EstimatorMemory,
     ExtendedKalmanFilter,
 )
-from tests.double_integrator import DoubleIntegrator
 
 R_STD = [0.05, 0.02, 0.1, 0.03]
 Q_STD = [0.01, 0.02, 0.005, 0.04]
@@ -62,6 +63,13 @@ def test_on_a_linear_model_it_is_the_kalman_filter():
         model._A, model._g, np.diag(np.square(R_STD)), np.diag(np.square(Q_STD)),
         ys, us,
     ))  # fmt: skip
+
+
+def test_only_the_measurement_feeds_through():
+    assert feedthroughs(_filter(DoubleIntegrator())) == {
+        ("measurement", "estimated_state"),
+        ("measurement", "estimator_diagnostics"),
+    }
 
 
 def test_a_lost_measurement_keeps_the_prediction_and_a_bad_input_restarts():

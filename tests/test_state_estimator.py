@@ -139,3 +139,29 @@ def test_under_sensor_noise_the_estimator_lowers_the_tracking_error():
     # A fresh context reproduces the run bit for bit.
     again = _noisy_run(True)
     np.testing.assert_array_equal(again.log.states, filtered.log.states)
+
+
+R_DOCS = [0.045, 0.015, 0.047, 0.045, 0.09]
+DOCS_YAML = """
+estimator: {kind: ekf, measurement_std: [0.045, 0.015, 0.047, 0.045, 0.09],
+            process_std: [0.015, 0.005, 0.016, 0.015, 0.03]}
+"""
+
+
+@pytest.mark.parametrize("name", ["tube", "observer", "deep", "hybrid", "oracle"])
+def test_every_family_takes_the_estimator_from_yaml(robot, name):
+    from pydrake.common.yaml import yaml_load_typed
+
+    from drake_deepmpc.experiments.paper import BUILDERS
+
+    config = yaml_load_typed(schema=ControllerConfig, data=DOCS_YAML)
+    config = replace(config, learning_authority=3.0)
+    controller = BUILDERS[name](robot, config)
+    estimator = controller.estimator()
+    assert isinstance(estimator, ExtendedKalmanFilter)
+    np.testing.assert_array_equal(np.diag(estimator.R), np.square(R_DOCS))
+    assert controller.HasOutputPort("estimated_state")
+    assert (
+        BUILDERS[name](robot, replace(config, estimator=EstimatorConfig())).estimator()
+        is None
+    )

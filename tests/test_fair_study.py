@@ -73,6 +73,12 @@ def test_every_family_has_the_same_budget():
     assert not held_out & set(fair_study.TUNING_SEEDS + fair_study.DEVELOPMENT_SEEDS)
 
 
+def test_deep_structure_is_the_tuned_presets():
+    learning = load_config("deep_mpc_tuned.yaml").controller.learning
+    for name, value in fair_study.DEEP_STRUCTURE:
+        assert getattr(learning, name) == value, name
+
+
 def test_the_picks_are_the_least_scores_and_ignore_held_out_runs(
     config, small_grids, monkeypatch
 ):

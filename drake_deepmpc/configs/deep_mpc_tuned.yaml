@@ -1,8 +1,10 @@
-# The paper's experiment (paper.yaml) with the learning options the fair
-# study picked: `python -m drake_deepmpc.experiments.fair_study` (stage 1 on
-# the paper task's tuning seeds, stage 2's gains on the same seeds; held-out
-# numbers in docs/observer.md). `python -m drake_deepmpc run deep_mpc_tuned.yaml
-# --episodes 10` runs it. The paper's defaults (paper.yaml) are unchanged.
+# The paper's experiment (paper.yaml) with the learning options of the fair
+# study (`python -m drake_deepmpc.experiments.fair_study`): the structure an
+# earlier version's stage 1 picked on the paper task's tuning seeds, which the
+# study now keeps fixed (DEEP_STRUCTURE), and θ = 0.9, its pick on the paper
+# task's tuning seeds; held-out numbers in docs/observer.md. `python -m
+# drake_deepmpc run deep_mpc_tuned.yaml --episodes 10` runs it. The paper's
+# defaults (paper.yaml) are unchanged.
 controller:
   # Algorithm 1 on the paper's plant (what `run --ua-max auto` computes).
   learning_authority: 3.0701

@@ -3,7 +3,8 @@ on the skid-steer, each family tuned with the same budget on tuning seeds
 and reported on held-out seeds that no choice has seen (docs/observer.md).
 
 The procedure and its grids are declared here, before any run on
-:data:`HELD_OUT_SEEDS`:
+:data:`HELD_OUT_SEEDS` (how the grids came to be, from earlier studies and
+tuning-seed runs: docs/observer.md):
 
 1. **Tuning, per scenario.** On :data:`TUNING_SEEDS` each family runs its
    :data:`CANDIDATES` (:data:`GRID_SIZE` each for the observer, Deep MPC and

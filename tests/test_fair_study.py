@@ -52,8 +52,6 @@ def small_grids(monkeypatch):
             "observer": [(None, 0.3)],
             "deep": [(0.5, None)],
             "hybrid": [(0.5, 0.3)],
-            "tube": [(None, None)],
-            "oracle": [(None, None)],
         },
     }
     monkeypatch.setattr(fair_study, "GAINS", gains)

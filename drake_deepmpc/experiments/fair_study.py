@@ -7,7 +7,7 @@ The procedure and its grids are declared here, before any run on
 tuning-seed runs: docs/observer.md):
 
 1. **Tuning, per scenario.** On :data:`TUNING_SEEDS` each family runs its
-   :data:`CANDIDATES` (:data:`GRID_SIZE` each for the observer, Deep MPC and
+   :func:`candidates` (:data:`GRID_SIZE` each for the observer, Deep MPC and
    the hybrid; with the estimator tube MPC and the oracle choose its Q too)
    for :data:`TUNING_EPISODES` episodes (fewer if the scenario has fewer);
    the lowest mean tracking_rms of the last episode picks. Deep MPC's
@@ -62,6 +62,7 @@ DEEP_STRUCTURE = (
     ("projection", "l1"),
     ("training_target", "joint"),
 )
+#: Candidates per tuned family (observer, Deep, hybrid) in every column.
 GRID_SIZE = 6
 #: The estimator's process noise, q times X's half-width per sample.
 PROCESS_FRACTIONS = (0.01, 0.03)
@@ -78,8 +79,6 @@ GAINS = {
         "observer": [(None, g) for g in (0.5, 0.2, 0.1)],
         "deep": [(r, None) for r in (0.1, 0.3, 0.6)],
         "hybrid": [(0.5, 0.5), (0.5, 0.2), (0.9, 0.2)],
-        "tube": [(None, None)],
-        "oracle": [(None, None)],
     },
 }
 #: The fast-varying h: a period of 0.52 m of lane, about 13 samples at v_r.

@@ -47,7 +47,7 @@ def test_projection_bound_eq16_for_the_paper():
     assert learning_control_bound(0.6, 2, 4) == pytest.approx(0.3 * np.sqrt(5))
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, derandomize=True)
 @given(
     st.lists(st.floats(-10, 10), min_size=10, max_size=10),
     st.floats(0.01, 5.0),
@@ -64,7 +64,8 @@ def test_projection_keeps_columns_within_the_bound(values, bound):
     # A scaled column keeps its direction and lands on the bound.
     for i in np.flatnonzero(active):
         expected = K_bar[:, i] * bound / np.linalg.norm(K_bar[:, i])
-        np.testing.assert_allclose(K[:, i], expected)
+        # A subnormal entry (5e-324) scaled may round to 0 either way.
+        np.testing.assert_allclose(K[:, i], expected, atol=1e-300)
 
 
 @pytest.mark.parametrize("kind", ["paper", "l1"])

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from drake_deepmpc.config import GOVERNOR_SOLVERS, replace
-from drake_deepmpc.experiments.config import load_config, make_skid_steer
+from drake_deepmpc.experiments.experiment_config import load_config
 from drake_deepmpc.experiments.paper import run_experiment
 from drake_deepmpc.experiments.plain_loop import run_plain_loop
 from drake_deepmpc.experiments.soak import run_soak
@@ -116,7 +116,7 @@ def paired_rounds(steps, rounds=ROUNDS):
         the peer's MPC step}).
     """
     config = _config(MODES[0][1])
-    model = make_skid_steer(config.model)
+    model = config.model.make_model()
     plan = ReferencePlanner(model, config.controller).plan(
         model.initial_state, model.state_setpoint
     )
@@ -180,7 +180,7 @@ def horizon_scaling(steps, horizons=(10, 20, 40, 80), rounds=ROUNDS):
         for label, backend in MODES:
             for N in horizons:
                 config = _config(backend, horizon=N)
-                model = make_skid_steer(config.model)
+                model = config.model.make_model()
                 result = run_plain_loop(model, config.controller, steps)
                 runs.setdefault((label, N), []).append(result.controller_step_times())
     return {key: _pooled(per_round) for key, per_round in runs.items()}
@@ -318,7 +318,7 @@ def governor_times(repeats=3):
     """9: one eq. (8) plan, N = 100, per governor solver (median; the
     program built once, as a Context's is)."""
     config = load_config()
-    model = make_skid_steer(config.model)
+    model = config.model.make_model()
     out = {}
     for solver in GOVERNOR_SOLVERS:
         controller = replace(
@@ -352,7 +352,7 @@ def soak(samples):
     # samples beside them (``make soak``'s note).
     governor = replace(config.controller.governor, replan_worker="process")
     controller = replace(config.controller, learning_authority=3.0, governor=governor)
-    return run_soak(make_skid_steer(config.model), controller, samples)
+    return run_soak(config.model.make_model(), controller, samples)
 
 
 def feature_map_costs(steps, rounds=ROUNDS, training_rounds=20):
@@ -363,7 +363,7 @@ def feature_map_costs(steps, rounds=ROUNDS, training_rounds=20):
     the two loops' u_t lie apart."""
     config = _config(Qp("daqp"))
     controller = config.controller
-    model = make_skid_steer(config.model)
+    model = config.model.make_model()
     learning = controller.learning
     builtin = FeatureNetwork(model.num_states, learning.hidden_sizes)
     params = builtin.initial_parameters(learning.seed)

@@ -36,12 +36,11 @@ from pydrake.systems.primitives import LogVectorOutput
 from drake_deepmpc.closed_loop import ClosedLoop, is_continuous, simulate
 from drake_deepmpc.config import REPLAN_WORKERS, TRAINING_WORKERS, replace
 from drake_deepmpc.controllers import build_deep_mpc_controller
-from drake_deepmpc.experiments.config import load_config, make_model
-from drake_deepmpc.models.skid_steer import SkidSteerConfig
+from drake_deepmpc.experiments.experiment_config import load_config
+from drake_deepmpc.experiments.robots import SkidSteerConfig
 from drake_deepmpc.systems.reference_governor import GovernorDiagnostics
 from drake_deepmpc.world.alternating_target import AlternatingTarget
 from drake_deepmpc.world.plant import ControlAffinePlant
-from drake_deepmpc.world.plants import make_plant
 
 CHANGE, SAMPLES = 130, 200
 
@@ -77,7 +76,7 @@ def _scenario(name, offset, training_worker):
     """(model, a function of the worker giving the controller config, the
     target's offset, a function making a fresh plant) of ``name``."""
     config = load_config(name)
-    model = make_model(config.model)
+    model = config.model.make_model()
     c = config.controller
     skid_steer = isinstance(config.model, SkidSteerConfig)
     move = np.zeros(model.num_states)
@@ -95,7 +94,7 @@ def _scenario(name, offset, training_worker):
     def controller_config(worker):
         return replace(c, governor=replace(c.governor, replan_worker=worker))
 
-    return model, controller_config, move, lambda: make_plant(config.model, model)
+    return model, controller_config, move, lambda: config.model.make_plant(model)
 
 
 def main():

@@ -30,7 +30,7 @@ from pydrake.systems.analysis import Simulator
 
 from drake_deepmpc.config import replace
 from drake_deepmpc.controllers import CONTROLLERS
-from drake_deepmpc.experiments.config import SCENARIOS, load_config, make_model
+from drake_deepmpc.experiments.experiment_config import SCENARIOS, load_config
 from drake_deepmpc.experiments.paper import run_experiment, with_estimated_authority
 from drake_deepmpc.systems.constraint_monitor import ConstraintDiagnostics
 from drake_deepmpc.systems.feature_trainer import TrainingDiagnostics
@@ -131,7 +131,7 @@ def hold_error(config, log):
 def scenario_rows(name, steps=None):
     """The table rows of scenario ``name`` and its Algorithm 1 line."""
     config, w_max = load_config(name), None
-    model = make_model(config.model)
+    model = config.model.make_model()
     if config.controller.learning_authority is None:
         config = replace(config, controller=config.controller.resolved(model))
     else:

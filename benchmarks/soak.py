@@ -9,7 +9,7 @@ import argparse
 from pathlib import Path
 
 from drake_deepmpc.config import replace
-from drake_deepmpc.experiments.config import load_config, make_skid_steer
+from drake_deepmpc.experiments.experiment_config import load_config
 from drake_deepmpc.experiments.soak import run_soak
 
 
@@ -28,7 +28,7 @@ def main():
         # without), which would show in the p99 drift as noise.
         governor=replace(config.controller.governor, replan_worker="process"),
     )
-    result = run_soak(make_skid_steer(config.model), controller, args.samples)
+    result = run_soak(config.model.make_model(), controller, args.samples)
     first_mb = result.memory_mb[0][1]
     last_mb = result.memory_mb[-1][1]
     growth = 100 * (last_mb / first_mb - 1)

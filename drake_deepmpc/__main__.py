@@ -9,18 +9,15 @@ from pathlib import Path
 
 from drake_deepmpc import __version__
 from drake_deepmpc.config import replace
-from drake_deepmpc.experiments.config import (
+from drake_deepmpc.experiments.experiment_config import (
     PACKAGED,
-    DrakeRobotConfig,
-    SkidSteerConfig,
     dump_config,
     load_config,
-    make_model,
 )
+from drake_deepmpc.experiments.robots import DrakeRobotConfig, SkidSteerConfig
 from drake_deepmpc.learning.adaptation import PROJECTIONS
 from drake_deepmpc.learning.experience_selection import SELECTIONS
 from drake_deepmpc.optimization.backends import SHORTHANDS, shorthand
-from drake_deepmpc.world.plants import make_plant
 
 
 class _Parser(argparse.ArgumentParser):
@@ -174,7 +171,7 @@ def _configure(args):
     if args.steps is not None:
         config = replace(config, steps=args.steps)
     config.validate()
-    model = make_model(config.model)
+    model = config.model.make_model()
     config.controller.validate(model)
     return config, model
 
@@ -185,8 +182,8 @@ def _render_diagrams(args):
     from drake_deepmpc.visualization import render_diagram
 
     config = load_config(args.config)
-    model = make_model(config.model)
-    plant = make_plant(config.model, model)
+    model = config.model.make_model()
+    plant = config.model.make_plant(model)
     controller = build_deep_mpc_controller(
         model,
         config.controller,

@@ -13,11 +13,10 @@ from drake_deepmpc.config import (
     ReferenceGovernorConfig,
     TrackingMpcConfig,
 )
-from drake_deepmpc.experiments.config import load_config, make_model
+from drake_deepmpc.experiments.experiment_config import load_config
 from drake_deepmpc.models import ControlAffineModel
 from drake_deepmpc.models.drake_system import SystemModel
 from drake_deepmpc.models.multibody import MultibodyPlantModel
-from drake_deepmpc.world.plants import make_plant
 
 
 class PendulumSystemModel(SystemModel):
@@ -46,8 +45,8 @@ def packaged_pendulum():
     """(model, config, plant) of ``pendulum.yaml``: the MultibodyPlantModel,
     the ExperimentConfig and its continuous MultibodyRobot."""
     config = load_config("pendulum.yaml")
-    model = make_model(config.model)
-    return model, config, make_plant(config.model, model)
+    model = config.model.make_model()
+    return model, config, config.model.make_plant(model)
 
 
 def live_plant_pendulum():

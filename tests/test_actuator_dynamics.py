@@ -9,12 +9,11 @@ from paper import paper_controller, paper_mpc
 from pydrake.systems.analysis import Simulator
 
 from drake_deepmpc.config import replace
-from drake_deepmpc.experiments.config import load_config
+from drake_deepmpc.experiments.experiment_config import load_config
 from drake_deepmpc.experiments.paper import run_episodes
-from drake_deepmpc.models.skid_steer import SkidSteerConfig, make_skid_steer
+from drake_deepmpc.experiments.robots import SkidSteerConfig
 from drake_deepmpc.world.actuator_dynamics import ActuatedPlant, ActuatorDynamics
 from drake_deepmpc.world.plant import ControlAffinePlant, DisturbanceJumpPlant
-from drake_deepmpc.world.plants import make_plant
 
 TS = 0.05
 
@@ -83,8 +82,8 @@ def test_the_plant_behind_the_actuator_is_driven_by_v_k():
         disturbance_jump=[1.5, -0.5],
         disturbance_jump_sample=2,
     )
-    robot = make_skid_steer(config)
-    plant = make_plant(config, robot)
+    robot = config.make_model()
+    plant = config.make_plant(robot)
     assert isinstance(plant, ActuatedPlant)
     assert isinstance(plant.plant(), DisturbanceJumpPlant)  # composed with h's jump
     assert plant.get_input_port(0).get_name() == "control"
@@ -111,14 +110,14 @@ def test_the_plant_behind_the_actuator_is_driven_by_v_k():
 
 def test_the_default_plant_is_unchanged():
     config = SkidSteerConfig()
-    assert make_plant(config, make_skid_steer(config)) is None
+    assert config.make_plant(config.make_model()) is None
     paper = load_config().model
     assert (paper.input_delay, paper.input_lag) == (0, 0.0)
-    assert make_plant(paper, make_skid_steer(paper)) is None
+    assert paper.make_plant(paper.make_model()) is None
     jump = SkidSteerConfig(disturbance_jump=[1.0, 1.0])
-    assert type(make_plant(jump, make_skid_steer(jump))) is DisturbanceJumpPlant
+    assert type(jump.make_plant(jump.make_model())) is DisturbanceJumpPlant
     lag = SkidSteerConfig(input_lag=0.1)
-    plant = make_plant(lag, make_skid_steer(lag))
+    plant = lag.make_plant(lag.make_model())
     assert type(plant.plant()) is ControlAffinePlant
 
 
@@ -131,7 +130,7 @@ def test_a_delayed_tube_mpc_loop_runs_on_the_delayed_plant():
     assert states.shape == (11, 5) and np.all(np.isfinite(states))
     assert not np.allclose(states, nominal["tube"].log.states)
     # x_{k+1} is eq. (1) with u_{k−1} (0 at k = 0), not with u_k.
-    robot = make_skid_steer(delayed.model)
+    robot = delayed.model.make_model()
     applied = np.vstack([np.zeros((1, 2)), u[:-1]])
     for k in range(10):
         np.testing.assert_allclose(
@@ -179,12 +178,12 @@ def test_the_oracle_cancels_h_when_its_input_acts():
     from drake_deepmpc.controllers import build_oracle_mpc_controller
 
     model_config = SkidSteerConfig(input_delay=1, input_lag=0.1)
-    robot = make_skid_steer(model_config)
+    robot = model_config.make_model()
     config = paper_controller(
         learning_authority=3.5, mpc=paper_mpc(solver="daqp")
     )
     controller = build_oracle_mpc_controller(robot, config)
-    loop = build_closed_loop(robot, controller, plant=make_plant(model_config, robot))
+    loop = build_closed_loop(robot, controller, plant=model_config.make_plant(robot))
     log = simulate(loop, 30)
     h = log["disturbance"]
     assert np.max(np.abs(h)) < 3.5 and np.max(np.abs(h)) > 1.0  # never clipped

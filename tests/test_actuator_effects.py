@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 from pydrake.multibody.plant import MultibodyPlant
 
-from drake_deepmpc.world.actuator_effects import ActuatorEffects, ActuatorEffectsConfig
+from drake_deepmpc.experiments.robots import ActuatorEffectsConfig
+from drake_deepmpc.world.actuator_effects import ActuatorEffects
 from drake_deepmpc.world.multibody_robot import parse_robot
 
 CART_POLE = "package://drake/examples/multibody/cart_pole/cart_pole.sdf"

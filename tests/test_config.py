@@ -14,7 +14,7 @@ from drake_deepmpc.config import (
     TrackingMpcConfig,
     replace,
 )
-from drake_deepmpc.experiments.config import (
+from drake_deepmpc.experiments.experiment_config import (
     ExperimentConfig,
     dump_config,
     load_config,
@@ -29,7 +29,8 @@ def test_packaged_paper_config_is_the_default_but_for_its_controller():
 
 def test_the_paper_numbers_have_one_source(robot):
     config = load_config()
-    assert robot.config == config.model and robot.config.mass == 15.0
+    shared = {name: getattr(config.model, name) for name in vars(robot.config)}
+    assert vars(robot.config) == shared and robot.config.mass == 15.0
     np.testing.assert_array_equal(config.model.initial_state, robot.initial_state)
     controller = config.controller
     assert controller.mpc.terminal_weights == [1e5] * 5
@@ -203,7 +204,7 @@ governor:
 
 def test_the_tuned_preset_is_the_paper_with_the_studys_picks():
     from drake_deepmpc.experiments.authority import estimate_learning_authority
-    from drake_deepmpc.experiments.config import load_config, make_model
+    from drake_deepmpc.experiments.experiment_config import load_config
 
     paper, tuned = load_config(), load_config("deep_mpc_tuned.yaml")
     picked = {
@@ -215,7 +216,7 @@ def test_the_tuned_preset_is_the_paper_with_the_studys_picks():
     assert tuned.controller.learning == replace(paper.controller.learning, **picked)
     assert (tuned.model, tuned.steps) == (paper.model, paper.steps)
     # Its u^a_max is Algorithm 1's with its own solver (daqp), to 4 decimals.
-    model = make_model(tuned.model)
+    model = tuned.model.make_model()
     _, ua_max = estimate_learning_authority(
         model, tuned.controller, tuned.authority_estimation
     )

@@ -8,9 +8,8 @@ from pydrake.systems.analysis import Simulator
 
 from drake_deepmpc.closed_loop import build_closed_loop, simulate
 from drake_deepmpc.controllers import build_tube_mpc_controller
-from drake_deepmpc.experiments.config import load_config
+from drake_deepmpc.experiments.experiment_config import load_config
 from drake_deepmpc.experiments.paper import run_controller
-from drake_deepmpc.models.skid_steer import make_skid_steer
 from drake_deepmpc.systems.constraint_monitor import (
     ConstraintDiagnostics,
     ConstraintMonitor,
@@ -87,7 +86,7 @@ def test_a_wrong_input_sign_is_reported_while_every_solve_succeeds():
 
 def test_the_paper_run_has_no_violation():
     config = load_config()
-    model = make_skid_steer(config.model)
+    model = config.model.make_model()
     result = run_controller("deep", model, config.controller, config.steps)
     diagnostics = ConstraintDiagnostics(result.log["constraint_diagnostics"].T)
     assert len(diagnostics.state_violations) == config.steps

@@ -5,11 +5,7 @@ from pydrake.systems.analysis import Simulator
 
 from drake_deepmpc.controllers import build_deep_mpc_controller
 from drake_deepmpc.models.control_affine import ControlAffineModel
-from drake_deepmpc.models.skid_steer import (
-    SkidSteerConfig,
-    SkidSteerRobot,
-    make_skid_steer,
-)
+from drake_deepmpc.models.skid_steer import SkidSteerParameters, SkidSteerRobot
 from drake_deepmpc.world.plant import ControlAffinePlant
 
 
@@ -52,7 +48,7 @@ def test_paper_constants(robot):
 
 
 def test_the_skid_steer_is_built_from_its_config():
-    config = SkidSteerConfig(
+    config = SkidSteerParameters(
         mass=20.0,
         inertia=0.2,
         wheel_distance=0.15,
@@ -73,12 +69,7 @@ def test_the_skid_steer_is_built_from_its_config():
     np.testing.assert_allclose(
         robot.f(x)[:2], x[:2] + 0.1 * 0.9 * np.array([np.cos(0.3), np.sin(0.3)])
     )
-    # make_skid_steer is the same robot; keywords replace the config's fields;
-    # the robot keeps its own copy of the config.
-    np.testing.assert_array_equal(
-        make_skid_steer(config).nominal_dynamics(x, [1.0, 2.0]),
-        robot.nominal_dynamics(x, [1.0, 2.0]),
-    )
+    # Keywords replace the config's fields; the robot keeps its own copy.
     moved = SkidSteerRobot(config, initial_state=[0.0, 0.1, 0.0, 0.0, 0.0])
     np.testing.assert_array_equal(moved.initial_state, [0.0, 0.1, 0.0, 0.0, 0.0])
     assert moved.u_max == 8.0

@@ -11,10 +11,8 @@ from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from drake_deepmpc.experiments.robots import DrakeRobotConfig
-from drake_deepmpc.world.actuator_effects import ActuatorEffectsConfig
+from drake_deepmpc.experiments.robots import ActuatorEffectsConfig, DrakeRobotConfig
 from drake_deepmpc.world.multibody_robot import MultibodyRobot, parse_robot
-from drake_deepmpc.world.plants import make_plant
 
 CART_POLE = "package://drake/examples/multibody/cart_pole/cart_pole.sdf"
 PENDULUM = "package://drake/examples/pendulum/Pendulum.urdf"
@@ -259,7 +257,7 @@ def test_a_config_holding_the_model_text_builds_the_model_and_the_robot():
     config.validate()
     model = config.make_model()
     assert model.plant.HasBodyNamed("Pole")
-    robot = make_plant(config, model)
+    robot = config.make_plant(model)
     heavy = MultibodyRobot(CART_POLE, EFFECTS, [1.0], np.zeros(4), {"Pole": 1.5})
     np.testing.assert_array_equal(_xdot(robot, X, [1.0]), _xdot(heavy, X, [1.0]))
     with pytest.raises(ValueError, match="model.file"):

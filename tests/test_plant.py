@@ -2,13 +2,9 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from drake_deepmpc.models.skid_steer import (
-    SkidSteerConfig,
-    SkidSteerRobot,
-    make_skid_steer,
-)
+from drake_deepmpc.experiments.robots import SkidSteerConfig
+from drake_deepmpc.models.skid_steer import SkidSteerRobot
 from drake_deepmpc.world.plant import ControlAffinePlant, DisturbanceJumpPlant
-from drake_deepmpc.world.plants import make_plant
 
 
 def test_ports_and_no_feedthrough(robot):
@@ -53,17 +49,17 @@ def _states(plant, u, samples):
 
 def test_default_skid_steer_keeps_the_papers_h(rng):
     config = SkidSteerConfig()
-    robot = make_skid_steer(config)
+    robot = config.make_model()
     for x in rng.uniform(-1, 1, size=(20, 5)):
         np.testing.assert_array_equal(robot.h(x), -robot.rolling_resistance(x))
-    assert make_plant(config, robot) is None
+    assert config.make_plant(robot) is None
 
 
 def test_fast_varying_disturbance_is_opposite_on_the_tracks(rng):
     config = SkidSteerConfig(
         disturbance_sine_amplitude=1.5, disturbance_sine_frequency=12.0
     )
-    robot, paper = make_skid_steer(config), SkidSteerRobot()
+    robot, paper = config.make_model(), SkidSteerRobot()
     for x in rng.uniform(-1, 1, size=(20, 5)):
         wave = 1.5 * np.sin(12.0 * x[0])
         np.testing.assert_allclose(robot.h(x) - paper.h(x), [wave, -wave], atol=1e-14)
@@ -77,8 +73,8 @@ def test_fast_varying_disturbance_is_opposite_on_the_tracks(rng):
 
 def test_the_disturbance_jumps_at_its_sample():
     config = SkidSteerConfig(disturbance_jump=[1.5, -0.5], disturbance_jump_sample=2)
-    robot = make_skid_steer(config)
-    plant = make_plant(config, robot)
+    robot = config.make_model()
+    plant = config.make_plant(robot)
     assert isinstance(plant, DisturbanceJumpPlant)
     assert [plant.get_output_port(i).get_name() for i in range(2)] == [
         "state",

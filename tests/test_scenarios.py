@@ -17,38 +17,35 @@ from drake_deepmpc.controllers import (
     build_deep_mpc_controller,
     build_tube_mpc_controller,
 )
-from drake_deepmpc.experiments.config import (
+from drake_deepmpc.experiments.experiment_config import (
     SCENARIOS,
     ExperimentConfig,
     load_config,
-    make_model,
 )
-from drake_deepmpc.experiments.quadrotor import QuadrotorConfig
-from drake_deepmpc.experiments.robots import DrakeRobotConfig
+from drake_deepmpc.experiments.robots import DrakeRobotConfig, QuadrotorConfig
 from drake_deepmpc.models.drake_system import SystemModel
 from drake_deepmpc.models.multibody import MultibodyPlantModel
 from drake_deepmpc.visualization import start_meshcat
-from drake_deepmpc.world.plants import make_plant
 
 
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_each_packaged_scenario_builds_its_model_and_plant(name):
     config = load_config(name)
-    model = make_model(config.model)
+    model = config.model.make_model()
     kind = MultibodyPlantModel if name != "quadrotor.yaml" else SystemModel
     assert type(model) is kind
     assert isinstance(config.model, (DrakeRobotConfig, QuadrotorConfig))
     # The robots' derivatives compile: the default, fast on every robot.
     assert model.derivatives == "symbolic"
     config.controller.validate(model)
-    plant = make_plant(config.model, model)
+    plant = config.model.make_plant(model)
     assert plant.num_continuous_states() == model.num_states
     assert plant.GetInputPort("control").size() == model.num_inputs
 
 
 def test_a_scenario_run_stays_in_the_sets_and_repeats_bit_for_bit():
     config = load_config("pendulum.yaml")
-    model = make_model(config.model)
+    model = config.model.make_model()
     controller_config = replace(config.controller, learning_authority=0.5)
     logs = []
     for _ in range(2):
@@ -56,7 +53,7 @@ def test_a_scenario_run_stays_in_the_sets_and_repeats_bit_for_bit():
             model, controller_config, continuous_plant=True
         )
         loop = build_closed_loop(
-            model, controller, plant=make_plant(config.model, model)
+            model, controller, plant=config.model.make_plant(model)
         )
         context = loop.diagram.CreateDefaultContext()
         set_initial_state(loop, context, model.initial_state)
@@ -71,7 +68,7 @@ def test_a_scenario_run_stays_in_the_sets_and_repeats_bit_for_bit():
 
 def test_the_quadrotor_never_pulls_and_learns_its_payload():
     config = load_config("quadrotor.yaml")
-    model = make_model(config.model)
+    model = config.model.make_model()
     np.testing.assert_array_equal(model.input_lower, np.zeros(4))
     np.testing.assert_array_equal(model.input_upper, np.full(4, 4.0))
     controller_config = replace(
@@ -85,7 +82,7 @@ def test_the_quadrotor_never_pulls_and_learns_its_payload():
     ):
         controller = build(model, controller_config, continuous_plant=True)
         loop = build_closed_loop(
-            model, controller, plant=make_plant(config.model, model)
+            model, controller, plant=config.model.make_plant(model)
         )
         context = loop.diagram.CreateDefaultContext()
         set_initial_state(loop, context, model.initial_state)
@@ -101,11 +98,11 @@ def test_the_quadrotor_never_pulls_and_learns_its_payload():
 
 def test_initialize_plans_from_a_state_set_in_the_robot():
     config = load_config("pendulum.yaml")
-    model = make_model(config.model)
+    model = config.model.make_model()
     controller = build_deep_mpc_controller(
         model, config.controller, continuous_plant=True
     )
-    loop = build_closed_loop(model, controller, plant=make_plant(config.model, model))
+    loop = build_closed_loop(model, controller, plant=config.model.make_plant(model))
     context = loop.diagram.CreateDefaultContext()
     x0 = model.initial_state + np.array([0.1, 0.2])
     set_initial_state(loop, context, x0)
@@ -139,7 +136,7 @@ def test_robot_config_errors_name_the_field():
         " actuator_effects: {bias: [0.1, 0.2]}}"
     )
     with pytest.raises(ValueError, match="model.actuator_effects.bias"):
-        make_model(config.model)
+        config.model.make_model()
 
 
 def test_cli_runs_a_packaged_scenario(tmp_path, capsys):
@@ -204,7 +201,7 @@ def test_the_acrobot_balances_its_biased_elbow_with_deep_mpc():
     which leaves the elbow motor's friction and bias to its tube, drifts
     away (0.52 rad at the end)."""
     config = load_config("acrobot.yaml")
-    model = make_model(config.model)
+    model = config.model.make_model()
     controller_config = replace(
         config.controller,
         learning=replace(config.controller.learning, training_worker="thread"),
@@ -216,7 +213,7 @@ def test_the_acrobot_balances_its_biased_elbow_with_deep_mpc():
     ):
         controller = build(model, controller_config, continuous_plant=True)
         loop = build_closed_loop(
-            model, controller, plant=make_plant(config.model, model)
+            model, controller, plant=config.model.make_plant(model)
         )
         context = loop.diagram.CreateDefaultContext()
         set_initial_state(loop, context, model.initial_state)

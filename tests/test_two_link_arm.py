@@ -7,7 +7,7 @@ from pydrake.systems.analysis import Simulator
 
 from drake_deepmpc.config import ControllerConfig, replace
 from drake_deepmpc.controllers import CONTROLLERS
-from drake_deepmpc.experiments.config import load_config, make_model
+from drake_deepmpc.experiments.experiment_config import load_config
 from drake_deepmpc.experiments.paper import run_experiment
 from drake_deepmpc.world.setpoint_schedule import TargetChange
 
@@ -17,13 +17,13 @@ def test_the_arm_runs_its_set_point_change_with_every_controller():
     # The scenario leaves the controller to the defaults.
     assert config.controller == ControllerConfig()
     change = config.targets[0]
-    Ts = make_model(config.model).time_step
+    Ts = config.model.make_model().time_step
     config = replace(
         config, steps=8, targets=[TargetChange(4 * Ts, change.setpoint)]
     )
     results = run_experiment(config)
     assert list(results) == list(CONTROLLERS)
-    model = make_model(config.model)
+    model = config.model.make_model()
     for name, result in results.items():
         log = result.log
         assert log.states.shape == (9, 4), name
@@ -47,7 +47,7 @@ def test_the_arm_holds_for_200_samples_then_changes_its_set_point():
 
 @pytest.mark.parametrize("scenario", ["two_link_arm.yaml", "pendulum.yaml"])
 def test_default_controller_config_builds_for_a_4_and_a_2_state_model(scenario):
-    model = make_model(load_config(scenario).model)
+    model = load_config(scenario).model.make_model()
     assert model.num_states in (4, 2)
     config = ControllerConfig().resolved(model)
     assert len(config.mpc.state_weights) == model.num_states

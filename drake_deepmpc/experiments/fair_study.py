@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from drake_deepmpc.config import replace
-from drake_deepmpc.experiments.config import load_config, make_skid_steer
+from drake_deepmpc.experiments.experiment_config import load_config
 from drake_deepmpc.experiments.paper import (
     LEARNING_CONTROLLERS,
     episode_metrics,
@@ -176,7 +176,7 @@ def run_task(config, task: Task):
     arguments; see :func:`~drake_deepmpc.experiments.paper.episode_metrics`)."""
     scenario = task.scenario
     scenario_config = replace(config, model=replace(config.model, **scenario.model))
-    base = make_skid_steer(scenario_config.model)
+    base = scenario_config.model.make_model()
     half_width = (np.asarray(base.state_upper) - np.asarray(base.state_lower)) / 2
     noise = scenario.noise_fraction * half_width
     controller = _with_options(config.controller, task, half_width)
@@ -205,11 +205,9 @@ def _new_lane(config, name, episodes):
 
 
 def _episode_from(config, name, network):
-    from drake_deepmpc.experiments.config import make_model
     from drake_deepmpc.experiments.paper import run_controller
-    from drake_deepmpc.world.plants import make_plant
 
-    model = make_model(config.model)
+    model = config.model.make_model()
     result = run_controller(
         name,
         model,
@@ -218,7 +216,7 @@ def _episode_from(config, name, network):
         deadline=config.deadline,
         measurement_noise=config.measurement_noise,
         noise_seed=config.noise_seed,
-        plant=make_plant(config.model, model),
+        plant=config.model.make_plant(model),
         start_network=network,
     )
     return result.metrics["tracking_rms"]

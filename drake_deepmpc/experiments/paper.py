@@ -24,7 +24,7 @@ from drake_deepmpc.closed_loop import (
 from drake_deepmpc.config import replace
 from drake_deepmpc.controllers import CONTROLLERS, build_oracle_mpc_controller
 from drake_deepmpc.experiments.authority import algorithm1_report
-from drake_deepmpc.experiments.config import ExperimentConfig, make_model
+from drake_deepmpc.experiments.experiment_config import ExperimentConfig
 from drake_deepmpc.metrics import (
     closed_loop_metrics,
     hybrid_metrics,
@@ -33,7 +33,6 @@ from drake_deepmpc.metrics import (
 )
 from drake_deepmpc.validation import require
 from drake_deepmpc.world.noisy_sensor import NoisySensor
-from drake_deepmpc.world.plants import make_plant
 
 #: The controllers with a learned map, which an episode hands to the next.
 LEARNING_CONTROLLERS = ("deep", "hybrid")
@@ -173,14 +172,14 @@ def run_episodes(
     ``load_network_from`` if given, and saves the last episode's network to
     ``save_network_to`` when given. Tube and observer MPC keep nothing
     between episodes, so their episodes are the same run again. ``model`` is
-    ``make_model(config.model)`` if the caller has built it already.
+    ``config.model.make_model()`` if the caller has built it already.
 
     Returns:
         A list of ``episodes`` dicts name -> :class:`RunResult`.
     """
     config.validate()
     require(episodes >= 1, "episodes", episodes, "an integer >= 1")
-    model = make_model(config.model) if model is None else model
+    model = config.model.make_model() if model is None else model
     config = replace(config, controller=config.controller.resolved(model))
     runs = [{} for _ in range(episodes)]
     plan = None
@@ -206,7 +205,7 @@ def run_episodes(
                 reference_plan=plan,
                 measurement_noise=config.measurement_noise,
                 noise_seed=config.noise_seed,
-                plant=make_plant(config.model, model),
+                plant=config.model.make_plant(model),
                 targets=config.targets or None,
                 **options,
             )
@@ -252,7 +251,7 @@ def run_experiment(
     Returns:
         A dict name -> :class:`RunResult`.
     """
-    model = make_model(config.model)
+    model = config.model.make_model()
     config = replace(config, controller=config.controller.resolved(model))
     (results,) = run_episodes(
         config,
@@ -290,15 +289,15 @@ def with_algorithm1_report(config: ExperimentConfig, model=None):
     plant, times ``config.authority_estimation.margin`` (see
     :func:`~drake_deepmpc.experiments.authority.algorithm1_report`, which
     warns when the model error is largely unmatched); ``model`` is
-    ``make_model(config.model)`` if the caller has built it.
+    ``config.model.make_model()`` if the caller has built it.
 
     Returns:
         (new config, the :class:`DisturbanceReport` of the runs).
     """
-    model = make_model(config.model) if model is None else model
+    model = config.model.make_model() if model is None else model
     estimation = config.authority_estimation
     report = algorithm1_report(
-        model, config.controller, estimation, make_plant(config.model, model)
+        model, config.controller, estimation, config.model.make_plant(model)
     )
     controller = replace(
         config.controller, learning_authority=report.ua_max * estimation.margin

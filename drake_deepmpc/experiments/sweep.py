@@ -29,7 +29,7 @@ from drake_deepmpc.experiments.authority_report import (
     authority_report,
     infeasible_report,
 )
-from drake_deepmpc.experiments.config import ExperimentConfig, make_skid_steer
+from drake_deepmpc.experiments.experiment_config import ExperimentConfig
 from drake_deepmpc.planning.reference_planner import InfeasibleReferenceError
 
 #: The metrics kept per controller in the sweep's table.
@@ -84,7 +84,7 @@ def seeded_start(config, controller, seed):
     (:func:`initial_state` with the config's spread): where each seed of a
     study starts."""
     spread = np.asarray(config.authority_estimation.initial_state_spread, float)
-    x0 = initial_state(make_skid_steer(config.model), controller, seed, spread)
+    x0 = initial_state(config.model.make_model(), controller, seed, spread)
     model = replace(config.model, initial_state=x0.tolist())
     return replace(config, model=model, controller=controller)
 
@@ -102,7 +102,7 @@ def run_point(config: ExperimentConfig, point: SweepPoint) -> dict:
     measurement noise): a pure function of its arguments."""
     from drake_deepmpc.experiments.paper import run_controller
 
-    base = make_skid_steer(config.model)
+    base = config.model.make_model()
     controller = replace(
         config.controller,
         learning_authority=point.ua_max,
@@ -112,7 +112,7 @@ def run_point(config: ExperimentConfig, point: SweepPoint) -> dict:
     )
     spread = np.asarray(config.authority_estimation.initial_state_spread, dtype=float)
     x0 = initial_state(base, controller, point.seed, spread)
-    model = make_skid_steer(_scaled(config.model, point, x0))
+    model = _scaled(config.model, point, x0).make_model()
     row = {
         "projection": point.projection,
         "disturbance_scale": point.disturbance_scale,
@@ -182,12 +182,12 @@ def sweep(
         A :class:`SweepResult`.
     """
     start = time.perf_counter()
-    model = make_skid_steer(config.model)
+    model = config.model.make_model()
     algorithm1 = {}
     for scale in disturbance_scales:
-        scaled = make_skid_steer(
-            _scaled(config.model, SweepPoint(0, 0, "paper", scale))
-        )
+        scaled = _scaled(
+            config.model, SweepPoint(0, 0, "paper", scale)
+        ).make_model()
         algorithm1[float(scale)] = estimate_learning_authority(
             scaled, config.controller, config.authority_estimation
         )[1]

@@ -14,15 +14,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from drake_deepmpc.models.control_affine import ControlAffineModel
-from drake_deepmpc.validation import require
+from drake_deepmpc.validation import require, require_length
 
 STATE_NAMES = ["x [m]", "y [m]", "θ [rad]", "v [m/s]", "ω [rad/s]"]
 INPUT_NAMES = ["F_L [N]", "F_R [N]"]
 
 
 @dataclass
-class SkidSteerConfig:
-    """The robot of §6 (eq. 18); the defaults are the paper's values."""
+class SkidSteerParameters:
+    """The model of §6 (eq. 18); the defaults are the paper's values. An
+    experiment's skid-steer config adds the fields only its plant has."""
 
     mass: float = 15.0  # M [kg]
     inertia: float = 0.1  # I [kg m²]
@@ -46,72 +47,21 @@ class SkidSteerConfig:
     # tracks: h(s) += a·sin(ω·x)·[1, −1] (a = 0: the paper's h).
     disturbance_sine_amplitude: float = 0.0  # a [N]
     disturbance_sine_frequency: float = 12.0  # ω [rad/m]
-    # A jump of the true plant's h at sample k_j: h += Δ from t = k_j·Ts on
-    # (empty: none). h(s) cannot see time, so the plant applies it
-    # (DisturbanceJumpPlant), not the robot model.
-    disturbance_jump: list[float] = field(default_factory=list)  # Δ [N]
-    disturbance_jump_sample: int = 50  # k_j
-    # What the actuators do to the command before the robot feels it, which
-    # the controller's model does not know (the plant's ActuatorDynamics):
-    # u_{k−d} is applied at sample k (zeros before), then lagged,
-    # v_k = a v_{k−1} + (1 − a) u_{k−d} with a = exp(−Ts/τ) (τ = 0: none).
-    input_delay: int = 0  # d [samples]
-    input_lag: float = 0.0  # τ [s]
 
     def validate(self, prefix="model."):
         """ValueError naming the field unless the robot can be built."""
         for name in ("mass", "inertia", "wheel_distance", "time_step", "force_max"):
             value = getattr(self, name)
-            if not value > 0:
-                raise ValueError(
-                    f"{prefix}{name}={value!r} is invalid; allowed: (0, inf)"
-                )
+            require(value > 0, f"{prefix}{name}", value, "(0, inf)")
         for name in (
             "disturbance_scale",
             "disturbance_sine_amplitude",
             "disturbance_sine_frequency",
         ):
             value = getattr(self, name)
-            if not 0 <= value < math.inf:
-                raise ValueError(
-                    f"{prefix}{name}={value!r} is invalid; allowed: [0, inf)"
-                )
-        jump = list(self.disturbance_jump)
-        if len(jump) not in (0, len(INPUT_NAMES)) or not np.all(np.isfinite(jump)):
-            raise ValueError(
-                f"{prefix}disturbance_jump={jump!r} is invalid; allowed: empty (no "
-                f"jump) or a list of {len(INPUT_NAMES)} finite numbers"
-            )
-        if not self.disturbance_jump_sample >= 0:
-            raise ValueError(
-                f"{prefix}disturbance_jump_sample={self.disturbance_jump_sample!r} "
-                "is invalid; allowed: an integer >= 0"
-            )
-        require(
-            isinstance(self.input_delay, int) and self.input_delay >= 0,
-            f"{prefix}input_delay",
-            self.input_delay,
-            "an integer >= 0",
-        )
-        require(
-            0 <= self.input_lag < math.inf,
-            f"{prefix}input_lag",
-            self.input_lag,
-            "[0, inf) (τ [s]; 0: no lag)",
-        )
+            require(0 <= value < math.inf, f"{prefix}{name}", value, "[0, inf)")
         for name in ("state_lower", "state_upper", "initial_state"):
-            value = list(getattr(self, name))
-            if len(value) != len(STATE_NAMES):
-                raise ValueError(
-                    f"{prefix}{name}={value!r} is invalid; allowed: a list of "
-                    f"{len(STATE_NAMES)} numbers"
-                )
-
-
-def make_skid_steer(config: SkidSteerConfig):
-    """The :class:`SkidSteerRobot` a :class:`SkidSteerConfig` describes (its
-    ``disturbance_jump`` is the plant's, :class:`DisturbanceJumpPlant`'s)."""
-    return SkidSteerRobot(config)
+            require_length(f"{prefix}{name}", getattr(self, name), len(STATE_NAMES))
 
 
 class SkidSteerRobot(ControlAffineModel):
@@ -126,16 +76,16 @@ class SkidSteerRobot(ControlAffineModel):
     the lane) with u^s = 0.
 
     Args:
-        config: A :class:`SkidSteerConfig` (default: the paper's robot). Its
-            ``disturbance_jump`` is not the robot's: h(s) cannot see time, so
-            the plant (:class:`DisturbanceJumpPlant`) applies it.
+        config: :class:`SkidSteerParameters`, or an experiment's
+            ``SkidSteerConfig`` (default: the paper's robot); the fields
+            that only the plant has are not the model's.
         **changes: Fields of ``config`` to replace, as with
             ``dataclasses.replace`` (e.g. ``initial_state=x0``).
     """
 
-    def __init__(self, config: SkidSteerConfig | None = None, **changes):
+    def __init__(self, config: SkidSteerParameters | None = None, **changes):
         # A copy: the robot does not change when the caller's config does.
-        config = copy.deepcopy(config or SkidSteerConfig())
+        config = copy.deepcopy(config or SkidSteerParameters())
         self.config = dataclasses.replace(config, **changes)
         self.config.validate(prefix="")
         c = self.config

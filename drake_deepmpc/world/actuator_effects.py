@@ -1,51 +1,8 @@
 """What a real actuator adds to a MultibodyPlant's ideal one: friction and a
 bias, in the actuators' own units."""
 
-from dataclasses import dataclass, field
-
 import numpy as np
 from pydrake.systems.framework import LeafSystem
-
-from drake_deepmpc.validation import require
-
-
-@dataclass
-class ActuatorEffectsConfig:
-    """Matched effects of a real actuator, one entry per actuator (empty:
-    none): τ_d = −b v − c tanh(v/ε) + τ_bias on the actuated joints."""
-
-    viscous_friction: list[float] = field(default_factory=list)  # b
-    coulomb_friction: list[float] = field(default_factory=list)  # c
-    smoothing_velocity: float = 0.05  # ε [m/s or rad/s]
-    bias: list[float] = field(default_factory=list)  # τ_bias
-
-    def validate(self, prefix="model.actuator_effects."):
-        """ValueError naming the field unless the effects are usable."""
-        require(
-            self.smoothing_velocity > 0,
-            f"{prefix}smoothing_velocity",
-            self.smoothing_velocity,
-            "(0, inf)",
-        )
-        for name in ("viscous_friction", "coulomb_friction"):
-            value = list(getattr(self, name))
-            require(
-                all(v >= 0 for v in value),
-                f"{prefix}{name}",
-                value,
-                "empty or entries >= 0, one per actuator",
-            )
-
-    def check_actuators(self, count, prefix="model.actuator_effects."):
-        """ValueError unless each list is empty or has ``count`` entries."""
-        for name in ("viscous_friction", "coulomb_friction", "bias"):
-            value = list(getattr(self, name))
-            require(
-                len(value) in (0, count),
-                f"{prefix}{name}",
-                value,
-                f"empty or a list of {count} numbers (one per actuator)",
-            )
 
 
 class ActuatorEffects(LeafSystem):

@@ -1,9 +1,10 @@
 """The configuration of an experiment: the robot, the controller, T, and
 Algorithm 1's data runs (``--ua-max auto``).
 
-The robot is the paper's skid-steer (:class:`SkidSteerConfig`, the default)
-or one of Drake's robots from a URDF/SDF (``model: !DrakeRobotConfig``, see
-:mod:`drake_deepmpc.experiments.robots`). The defaults are the paper's §6
+The robot is one of :mod:`drake_deepmpc.experiments.robots`: the paper's
+skid-steer (the default), a robot from a URDF/SDF (``model:
+!DrakeRobotConfig``) or Drake's quadrotor (``model: !QuadrotorConfig``).
+The defaults are the paper's §6
 values; ``python -m drake_deepmpc config`` prints them all as YAML. The
 packaged ``configs/paper.yaml`` is the experiment with every field at its
 default; the other packaged files are the Drake-robot scenarios.
@@ -12,14 +13,11 @@ default; the other packaged files are the Drake-robot scenarios.
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Union
 
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
 from drake_deepmpc.config import ControllerConfig
-from drake_deepmpc.experiments.quadrotor import QuadrotorConfig
-from drake_deepmpc.experiments.robots import DrakeRobotConfig
-from drake_deepmpc.models.skid_steer import SkidSteerConfig, make_skid_steer
+from drake_deepmpc.experiments.robots import RobotConfig, SkidSteerConfig
 from drake_deepmpc.validation import require, require_length
 from drake_deepmpc.world.setpoint_schedule import TargetChange, checked_changes
 
@@ -29,15 +27,10 @@ __all__ = [
     "SCENARIOS",
     "TUNED_CONFIG",
     "AuthorityEstimationConfig",
-    "DrakeRobotConfig",
     "ExperimentConfig",
-    "QuadrotorConfig",
-    "SkidSteerConfig",
     "TargetChange",
     "dump_config",
     "load_config",
-    "make_model",
-    "make_skid_steer",
 ]
 
 
@@ -71,11 +64,7 @@ class ExperimentConfig:
     """The paper's numerical experiment (§6)."""
 
     steps: int = 100  # T
-    # Drake's typed YAML reads a tagged union (!DrakeRobotConfig) only as a
-    # typing.Union, not as X | Y.
-    model: Union[SkidSteerConfig, DrakeRobotConfig, QuadrotorConfig] = field(  # noqa: UP007
-        default_factory=SkidSteerConfig
-    )
+    model: RobotConfig = field(default_factory=SkidSteerConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     authority_estimation: AuthorityEstimationConfig = field(
         default_factory=AuthorityEstimationConfig
@@ -145,13 +134,6 @@ PACKAGED = tuple(
         key=lambda name: (name != PAPER_CONFIG, name),
     )
 )  # fmt: skip
-
-
-def make_model(model_config):
-    """The controller's model a ``model`` section describes."""
-    if isinstance(model_config, SkidSteerConfig):
-        return make_skid_steer(model_config)
-    return model_config.make_model()
 
 
 def load_config(path: str | Path | None = None) -> ExperimentConfig:

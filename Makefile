@@ -50,7 +50,7 @@ bench: $(BENCH_STAMP)
 
 # 20,000 samples with set-point changes and faults: memory and step-time drift.
 soak: $(STAMP)
-	$(PY) benchmarks/soak.py
+	$(PY) benchmarks/soak_report.py
 
 scenarios: $(STAMP)
 	MPLBACKEND=Agg $(PY) benchmarks/scenarios.py

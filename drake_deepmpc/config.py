@@ -196,8 +196,8 @@ class ReferenceGovernorConfig:
     # (x^s).
     tightening_center: str = "box_center"
     # The backend: the exact-Hessian SQP on whole QPs (X_r bounds every
-    # state, which no condensed QP holds), 6–7x faster than SNOPT at
-    # N_ref = 100; !Snopt {options}, !Ipopt {options}; or a shorthand: sqp,
+    # state, which no condensed QP holds), several times faster than SNOPT
+    # at N_ref = 100 (`make bench` section 8); !Snopt {options}, !Ipopt {options}; or a shorthand: sqp,
     # snopt, ipopt. An interior-point QP stops about its default 1e-8 inside
     # the active bounds, which costs a plan ~1e-7 of eq. (8) (more than
     # SNOPT's optimality tolerance on the packaged pendulum and cart-pole);
@@ -209,9 +209,9 @@ class ReferenceGovernorConfig:
     )
     # A re-plan to a new target runs in a worker thread and switches in this
     # many samples after the request, from the old plan's reference point at
-    # that sample: a re-plan from rest on the skid-steer falls back to SNOPT
-    # (0.5–1.2 s alone, up to 1.8 s beside the loop), which inside one sample
-    # would stall it. 0: inside the request's sample, switching at the next.
+    # that sample: a re-plan from rest on the skid-steer falls back to SNOPT,
+    # which takes many samples' time (docs/benchmarks.md, "Figures behind
+    # the code's choices") and inside one sample would stall it. 0: inside the request's sample, switching at the next.
     replan_delay: int = 40  # [samples]
     # Where a background re-plan runs: "thread" (of the controller's process,
     # which SNOPT's solve holds the interpreter's lock from for tens of ms at

@@ -2,9 +2,9 @@
 
 `concurrent.futures.ProcessPoolExecutor` hands each call to a manager thread
 and a queue-feeder thread of the submitting process; waking them in a control
-sample cost that sample 2.5–8 ms here (the interpreter lock passing between
-the threads at its 5 ms switch interval), against 0.1–0.25 ms with the
-interval at 0.5 ms. This worker has no helper thread in the submitting
+sample costs that sample the interpreter lock passing between the threads at
+its switch interval (docs/benchmarks.md, "Figures behind the code's
+choices"). This worker has no helper thread in the submitting
 process: :meth:`WorkerProcess.submit` pickles and writes the call in the
 caller's thread, and :meth:`WorkerFuture.result` reads the answers there.
 
@@ -181,9 +181,8 @@ class SharedWorker:
 
     def _started(self):
         worker = WorkerProcess()
-        # The interpreter's start and the imports now (once: ≈ 0.25 s for the
-        # trainer's, 0.7 s for the governor's with pydrake), not
-        # beside the loop's first samples nor in its first job.
+        # The interpreter's start and the imports now (once; docs/benchmarks.md
+        # times it), not beside the loop's first samples nor in its first job.
         try:
             worker.submit(self._ready).result()
         except BrokenProcessPool:

@@ -30,8 +30,8 @@ controller:
     tightening_center: setpoint
   learning:
     projection: l1
-    # A round (≈ 90–170 ms here) does not fit the paper's one-sample window
-    # at Ts = 20 ms: train in a worker process and hand over 12 samples
+    # A round does not fit the paper's one-sample window at Ts = 20 ms
+    # (docs/benchmarks.md): train in a worker process and hand over 12 samples
     # (240 ms) after T_k (docs/learning.md, sizing transfer_delay).
     training_worker: process
     transfer_delay: 12

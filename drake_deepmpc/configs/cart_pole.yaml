@@ -33,14 +33,14 @@ controller:
     projection: l1
     # Train in a worker process (a round in the loop's interpreter slows
     # its samples) and hand over 4 samples (200 ms) after T_k, room for a
-    # round (≈ 40–100 ms here; docs/learning.md, sizing transfer_delay).
+    # round (docs/benchmarks.md; docs/learning.md, sizing transfer_delay).
     training_worker: process
     transfer_delay: 4
     sgd_iterations: 200
     # The fair study's picks (deep_mpc_tuned.yaml, docs/observer.md): the
     # faster update law, the output layer trained with the hidden ones, K
-    # carried over the hand-over. Deep MPC's tracking 0.0100, 0.48× tube
-    # MPC's (`make scenarios`), against 0.57× with the paper's options.
+    # carried over the hand-over: Deep MPC tracks closer than with the
+    # paper's options (docs/benchmarks.md, `make scenarios`).
     adaptation_rate: 0.9
     training_target: joint
     handover: continuous

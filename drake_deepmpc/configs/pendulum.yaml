@@ -34,7 +34,7 @@ controller:
     projection: l1
     # Train in a worker process (a round in the loop's interpreter slows
     # its samples) and hand over 4 samples (200 ms) after T_k, room for a
-    # round (≈ 40–100 ms here; docs/learning.md, sizing transfer_delay).
+    # round (docs/benchmarks.md; docs/learning.md, sizing transfer_delay).
     training_worker: process
     transfer_delay: 4
     sgd_iterations: 200

@@ -24,8 +24,8 @@ FOURIER = "drake_deepmpc.learning.networks:skid_steer_fourier_features"
 #: The learning options every Deep MPC row shares: the ℓ1 projection (u^a
 #: gets its whole authority), the measured disturbance as labels
 #: (docs/learning.md), and rounds handed over 10 samples (0.5 s) after they
-#: start, a window a torch network's round fits (0.2–0.5 s; the built-in
-#: MLP's takes 35–100 ms, `make bench` section 11).
+#: start, a window a torch network's round fits (`make bench` section 11
+#: times the rounds of both).
 LEARNING = {"projection": "l1", "labels": "disturbance", "transfer_delay": 10}
 #: (row label, controller, changes to the learning config): each network
 #: with the paper's training target (the hidden layers, K frozen) and with

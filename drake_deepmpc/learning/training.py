@@ -1,9 +1,9 @@
 """Supervised training of the hidden layers with the output layer frozen.
 
 The built-in MLP's loss and gradient are written out in numpy: a round (200
-SGD steps on the paper's 5-8-12-4 network) then takes ≈ 30 ms, inside the 50
-ms window of a one-sample transfer delay, where torch's autograd pays its
-per-operation overhead every step (``make bench`` times both). The tests
+SGD steps on the paper's 5-8-12-4 network) then fits the window of a
+one-sample transfer delay, where torch's autograd pays its per-operation
+overhead every step (``make bench`` section 11 times both). The tests
 hold this gradient equal to autograd's on the MLP's torch twin. Any other
 network trains by autograd
 (:class:`~drake_deepmpc.learning.torch_feature_map.TorchFeatureMap`).
@@ -38,8 +38,8 @@ class TrainingSettings:
         size = min(self.batch_size, count)
         for _ in range(self.iterations):
             # A round in a thread of the loop's interpreter hands the lock
-            # back every step: a sample waiting for it then waits one step
-            # (≈ 0.2 ms), not the interpreter's 5 ms switch interval.
+            # back every step: a sample waiting for it then waits one SGD
+            # step, not the interpreter's switch interval.
             time.sleep(0)
             yield rng.choice(count, size=size, replace=False)
 

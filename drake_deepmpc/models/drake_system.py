@@ -18,7 +18,7 @@ sampled states and inputs. The derivatives (``jacobians=``) come from
 - ``"central_differences"``: the double system, every perturbed point of a
   horizon in one C++ batch call (relative error near ε^{2/3} ≈ 4e-11);
 - ``"autodiff"``: the system's ``ToAutoDiffXd()`` copy, exact, one
-  evaluation per knot (the slowest: 0.1–0.4 ms a knot).
+  evaluation per knot (the slowest; ``make bench`` section 7).
 
 The default (None) is the first of the two fast ones the system allows:
 symbolic where it traces and the compiled result matches autodiff at seeded

@@ -32,8 +32,8 @@ def _worker_ready():
 REPLAN_WORKER = SharedWorker("governor.replan_worker", _worker_ready)
 
 #: The planners whose programs a worker process keeps: a sweep builds
-#: governors on many configs, and the skid-steer's pair of N_ref = 100
-#: programs holds ≈ 10 MB.
+#: governors on many configs, and a pair of N_ref = 100 programs is large
+#: (docs/benchmarks.md, "Figures behind the code's choices").
 _PLANNERS_KEPT = 4
 
 

@@ -24,8 +24,7 @@ def main():
         learning_authority=3.0,
         mpc=replace(config.controller.mpc, solver="clarabel"),
         # In a thread, each re-plan's SNOPT solve slows the samples beside it
-        # (3000 samples: 13 ms median from a change to its switch, 3.5 ms
-        # without), which would show in the p99 drift as noise.
+        # (docs/benchmarks.md), which would show in the p99 drift as noise.
         governor=replace(config.controller.governor, replan_worker="process"),
     )
     result = run_soak(config.model.make_model(), controller, args.samples)

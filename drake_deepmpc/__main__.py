@@ -14,7 +14,7 @@ from drake_deepmpc.experiments.experiment_config import (
     dump_config,
     load_config,
 )
-from drake_deepmpc.experiments.robots import DrakeRobotConfig, SkidSteerConfig
+from drake_deepmpc.experiments.robots import SkidSteerConfig
 from drake_deepmpc.learning.adaptation import PROJECTIONS
 from drake_deepmpc.learning.experience_selection import SELECTIONS
 from drake_deepmpc.optimization.backends import SHORTHANDS, shorthand
@@ -316,9 +316,10 @@ def _run(args):
     if args.meshcat_html:
         from drake_deepmpc.visualization import save_meshcat_html
 
-        robot = config.model if isinstance(config.model, DrakeRobotConfig) else None
+        # A URDF/SDF robot is drawn from its file, the others as the lane.
+        robot_file = getattr(config.model, "file", None)
         path = save_meshcat_html(
-            model, runs[-1], args.meshcat_html, robot_file=robot and robot.file
+            model, runs[-1], args.meshcat_html, robot_file=robot_file
         )
         print(f"wrote the Meshcat animation {path}")
     return 0

@@ -197,11 +197,11 @@ class ReferenceGovernorConfig:
     tightening_center: str = "box_center"
     # The backend: the exact-Hessian SQP on whole QPs (X_r bounds every
     # state, which no condensed QP holds), several times faster than SNOPT
-    # at N_ref = 100 (`make bench` section 8); !Snopt {options}, !Ipopt {options}; or a shorthand: sqp,
-    # snopt, ipopt. An interior-point QP stops about its default 1e-8 inside
-    # the active bounds, which costs a plan ~1e-7 of eq. (8) (more than
-    # SNOPT's optimality tolerance on the packaged pendulum and cart-pole);
-    # offline, the tighter QPs are cheap.
+    # at N_ref = 100 (`make bench` section 8); !Snopt {options}, !Ipopt
+    # {options}; or a shorthand: sqp, snopt, ipopt. An interior-point QP
+    # stops about its default 1e-8 inside the active bounds, which costs a
+    # plan ~1e-7 of eq. (8) (more than SNOPT's optimality tolerance on the
+    # packaged pendulum and cart-pole); offline, the tighter QPs are cheap.
     solver: SolverChoice = field(default_factory=lambda: copy.deepcopy(GOVERNOR_SQP))
     # Plans where the SQP does not converge.
     fallback: Snopt | Ipopt = field(
@@ -211,7 +211,8 @@ class ReferenceGovernorConfig:
     # many samples after the request, from the old plan's reference point at
     # that sample: a re-plan from rest on the skid-steer falls back to SNOPT,
     # which takes many samples' time (docs/benchmarks.md, "Figures behind
-    # the code's choices") and inside one sample would stall it. 0: inside the request's sample, switching at the next.
+    # the code's choices") and inside one sample would stall it. 0: inside
+    # the request's sample, switching at the next.
     replan_delay: int = 40  # [samples]
     # Where a background re-plan runs: "thread" (of the controller's process,
     # which SNOPT's solve holds the interpreter's lock from for tens of ms at

@@ -8,7 +8,7 @@ from feedthrough import feedthroughs
 from pydrake.systems.analysis import Simulator
 
 from drake_deepmpc.config import ControllerConfig, EstimatorConfig, replace
-from drake_deepmpc.experiments.config import load_config, make_skid_steer
+from drake_deepmpc.experiments.experiment_config import load_config
 from drake_deepmpc.experiments.paper import run_controller
 from drake_deepmpc.systems.state_estimator import (
     EstimatorDiagnostics,
@@ -106,7 +106,7 @@ def test_a_bad_estimator_section_names_its_field(changes, field):
 
 def _noisy_run(estimator):
     config = load_config("deep_mpc_tuned.yaml")
-    model = make_skid_steer(config.model)
+    model = config.model.make_model()
     half_width = (model.state_upper - model.state_lower) / 2
     noise = (0.05 * half_width).tolist()
     controller = replace(

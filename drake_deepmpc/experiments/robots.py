@@ -286,7 +286,11 @@ def _zeros():
 
 @dataclass
 class QuadrotorConfig:
-    """Drake's quadrotor flown from x_0 to the point x^s."""
+    """Drake's `QuadrotorPlant` flown from x_0 to the point x^s: the model is
+    the plant itself (a :class:`~drake_deepmpc.models.drake_system.SystemModel`,
+    explicit Euler at Ts), the true plant the same quadrotor with a payload,
+    each rotor's thrust in [0, ``max_thrust``]: rotors push, they do not
+    pull."""
 
     time_step: float = 0.02  # Ts [s]
     initial_state: list[float] = field(default_factory=_zeros)  # x_0

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from drake_deepmpc.config import GOVERNOR_SOLVERS, replace
-from drake_deepmpc.experiments.experiment_config import load_config
+from drake_deepmpc.experiments.config import load_config
 from drake_deepmpc.experiments.paper import run_experiment
 from drake_deepmpc.experiments.plain_loop import run_plain_loop
 from drake_deepmpc.experiments.soak import run_soak

@@ -36,7 +36,7 @@ from pydrake.systems.primitives import LogVectorOutput
 from drake_deepmpc.closed_loop import ClosedLoop, is_continuous, simulate
 from drake_deepmpc.config import REPLAN_WORKERS, TRAINING_WORKERS, replace
 from drake_deepmpc.controllers import build_deep_mpc_controller
-from drake_deepmpc.experiments.experiment_config import load_config
+from drake_deepmpc.experiments.config import load_config
 from drake_deepmpc.experiments.robots import SkidSteerConfig
 from drake_deepmpc.systems.reference_governor import GovernorDiagnostics
 from drake_deepmpc.world.alternating_target import AlternatingTarget

@@ -30,7 +30,7 @@ from pydrake.systems.analysis import Simulator
 
 from drake_deepmpc.config import replace
 from drake_deepmpc.controllers import CONTROLLERS
-from drake_deepmpc.experiments.experiment_config import SCENARIOS, load_config
+from drake_deepmpc.experiments.config import SCENARIOS, load_config
 from drake_deepmpc.experiments.paper import run_experiment, with_estimated_authority
 from drake_deepmpc.systems.constraint_monitor import ConstraintDiagnostics
 from drake_deepmpc.systems.feature_trainer import TrainingDiagnostics

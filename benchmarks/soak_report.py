@@ -9,7 +9,7 @@ import argparse
 from pathlib import Path
 
 from drake_deepmpc.config import replace
-from drake_deepmpc.experiments.experiment_config import load_config
+from drake_deepmpc.experiments.config import load_config
 from drake_deepmpc.experiments.soak import run_soak
 
 

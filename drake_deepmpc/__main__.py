@@ -9,7 +9,7 @@ from pathlib import Path
 
 from drake_deepmpc import __version__
 from drake_deepmpc.config import replace
-from drake_deepmpc.experiments.experiment_config import (
+from drake_deepmpc.experiments.config import (
     PACKAGED,
     dump_config,
     load_config,

@@ -44,7 +44,7 @@ z (selection)       ``LearningConfig.selection``
 ==================  ==============================================
 
 The experiment's configuration (the skid-steer robot, T, Algorithm 1's runs)
-is in :mod:`drake_deepmpc.experiments.experiment_config`.
+is in :mod:`drake_deepmpc.experiments.config`.
 """
 
 import copy

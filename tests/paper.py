@@ -3,7 +3,7 @@ with some fields changed. Most tests were written against the paper's
 values, which the package's defaults (for a robot at its own rate) are not."""
 
 from drake_deepmpc.config import replace
-from drake_deepmpc.experiments.experiment_config import load_config
+from drake_deepmpc.experiments.config import load_config
 
 _PAPER = load_config().controller
 

@@ -13,7 +13,7 @@ from drake_deepmpc.config import (
     ReferenceGovernorConfig,
     TrackingMpcConfig,
 )
-from drake_deepmpc.experiments.experiment_config import load_config
+from drake_deepmpc.experiments.config import load_config
 from drake_deepmpc.models import ControlAffineModel
 from drake_deepmpc.models.drake_system import SystemModel
 from drake_deepmpc.models.multibody import MultibodyPlantModel

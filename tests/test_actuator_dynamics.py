@@ -9,7 +9,7 @@ from paper import paper_controller, paper_mpc
 from pydrake.systems.analysis import Simulator
 
 from drake_deepmpc.config import replace
-from drake_deepmpc.experiments.experiment_config import load_config
+from drake_deepmpc.experiments.config import load_config
 from drake_deepmpc.experiments.paper import run_episodes
 from drake_deepmpc.experiments.robots import SkidSteerConfig
 from drake_deepmpc.world.actuator_dynamics import ActuatedPlant, ActuatorDynamics

@@ -14,7 +14,7 @@ from drake_deepmpc.config import (
     TrackingMpcConfig,
     replace,
 )
-from drake_deepmpc.experiments.experiment_config import (
+from drake_deepmpc.experiments.config import (
     ExperimentConfig,
     dump_config,
     load_config,
@@ -204,7 +204,7 @@ governor:
 
 def test_the_tuned_preset_is_the_paper_with_the_studys_picks():
     from drake_deepmpc.experiments.authority import estimate_learning_authority
-    from drake_deepmpc.experiments.experiment_config import load_config
+    from drake_deepmpc.experiments.config import load_config
 
     paper, tuned = load_config(), load_config("deep_mpc_tuned.yaml")
     picked = {

@@ -8,7 +8,7 @@ from pydrake.systems.analysis import Simulator
 
 from drake_deepmpc.closed_loop import build_closed_loop, simulate
 from drake_deepmpc.controllers import build_tube_mpc_controller
-from drake_deepmpc.experiments.experiment_config import load_config
+from drake_deepmpc.experiments.config import load_config
 from drake_deepmpc.experiments.paper import run_controller
 from drake_deepmpc.systems.constraint_monitor import (
     ConstraintDiagnostics,

@@ -11,7 +11,7 @@ from drake_deepmpc.config import (
     replace,
 )
 from drake_deepmpc.controllers import CONTROLLERS, build_observer_mpc_controller
-from drake_deepmpc.experiments.experiment_config import ExperimentConfig
+from drake_deepmpc.experiments.config import ExperimentConfig
 from drake_deepmpc.experiments.paper import RunResult, format_table, run_controller
 from drake_deepmpc.experiments.plain_loop import run_plain_loop
 from drake_deepmpc.systems.disturbance_observer import (

@@ -7,7 +7,7 @@ from drake_deepmpc.__main__ import main
 from drake_deepmpc.checkpoint import network_state
 from drake_deepmpc.config import replace
 from drake_deepmpc.experiments import paper
-from drake_deepmpc.experiments.experiment_config import load_config
+from drake_deepmpc.experiments.config import load_config
 
 _ARRAYS = ("K", "params", "trainer_params", "buffer_states", "buffer_labels")
 

@@ -8,7 +8,7 @@ import pytest
 
 from drake_deepmpc.config import replace
 from drake_deepmpc.experiments import fair_study
-from drake_deepmpc.experiments.experiment_config import load_config
+from drake_deepmpc.experiments.config import load_config
 from drake_deepmpc.experiments.fair_study import (
     Scenario,
     Task,

@@ -18,7 +18,7 @@ from drake_deepmpc.controllers import (
     build_hybrid_mpc_controller,
     build_observer_mpc_controller,
 )
-from drake_deepmpc.experiments.experiment_config import ExperimentConfig
+from drake_deepmpc.experiments.config import ExperimentConfig
 from drake_deepmpc.experiments.paper import run_episodes
 from drake_deepmpc.systems.adaptive_output_layer import LearningDiagnostics
 from drake_deepmpc.systems.feature_trainer import TrainingDiagnostics

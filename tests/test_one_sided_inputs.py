@@ -20,7 +20,7 @@ from drake_deepmpc.controllers import (
     build_tube_mpc_controller,
 )
 from drake_deepmpc.experiments.authority_report import infeasible_report
-from drake_deepmpc.experiments.experiment_config import ExperimentConfig
+from drake_deepmpc.experiments.config import ExperimentConfig
 from drake_deepmpc.experiments.robots import DrakeRobotConfig
 from drake_deepmpc.experiments.sweep import default_ua_grid
 from drake_deepmpc.learning.disturbance_bounds import estimate_disturbance_bounds

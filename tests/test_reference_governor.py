@@ -313,7 +313,7 @@ def test_a_nan_target_leaves_the_process_alive():
         from pydrake.systems.analysis import Simulator
         from pydrake.systems.framework import DiagramBuilder
         from pydrake.systems.primitives import ConstantVectorSource
-        from drake_deepmpc.experiments.experiment_config import load_config
+        from drake_deepmpc.experiments.config import load_config
         from drake_deepmpc.models.skid_steer import SkidSteerRobot
         from drake_deepmpc.systems.reference_governor import (
             GovernorDiagnostics,

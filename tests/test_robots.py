@@ -6,7 +6,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from drake_deepmpc.experiments.experiment_config import load_config
+from drake_deepmpc.experiments.config import load_config
 from drake_deepmpc.experiments.robots import (
     ActuatorEffectsConfig,
     DrakeRobotConfig,

@@ -17,7 +17,7 @@ from drake_deepmpc.controllers import (
     build_deep_mpc_controller,
     build_tube_mpc_controller,
 )
-from drake_deepmpc.experiments.experiment_config import (
+from drake_deepmpc.experiments.config import (
     SCENARIOS,
     ExperimentConfig,
     load_config,

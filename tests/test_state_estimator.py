@@ -8,7 +8,7 @@ from feedthrough import feedthroughs
 from pydrake.systems.analysis import Simulator
 
 from drake_deepmpc.config import ControllerConfig, EstimatorConfig, replace
-from drake_deepmpc.experiments.experiment_config import load_config
+from drake_deepmpc.experiments.config import load_config
 from drake_deepmpc.experiments.paper import run_controller
 from drake_deepmpc.systems.state_estimator import (
     EstimatorDiagnostics,

@@ -6,7 +6,7 @@ import pytest
 
 from drake_deepmpc.__main__ import main
 from drake_deepmpc.config import replace
-from drake_deepmpc.experiments.experiment_config import load_config
+from drake_deepmpc.experiments.config import load_config
 from drake_deepmpc.experiments.sweep import (
     SweepPoint,
     default_executor,

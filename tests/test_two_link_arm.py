@@ -7,7 +7,7 @@ from pydrake.systems.analysis import Simulator
 
 from drake_deepmpc.config import ControllerConfig, replace
 from drake_deepmpc.controllers import CONTROLLERS
-from drake_deepmpc.experiments.experiment_config import load_config
+from drake_deepmpc.experiments.config import load_config
 from drake_deepmpc.experiments.paper import run_experiment
 from drake_deepmpc.world.setpoint_schedule import TargetChange
 

@@ -13,7 +13,7 @@ from drake_deepmpc.closed_loop import build_closed_loop, simulate
 from drake_deepmpc.controllers import build_deep_mpc_controller
 from drake_deepmpc.experiments.authority import estimate_learning_authority
 from drake_deepmpc.experiments.authority_report import authority_report
-from drake_deepmpc.experiments.experiment_config import AuthorityEstimationConfig
+from drake_deepmpc.experiments.config import AuthorityEstimationConfig
 from drake_deepmpc.learning.disturbance_bounds import (
     UNMATCHED_SHARE_WARNING,
     UnmatchedUncertaintyWarning,

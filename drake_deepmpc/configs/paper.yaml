@@ -2,7 +2,7 @@
 # "Algorithmic design and implementation considerations of deep MPC".
 #
 # The robot (eq. 18, drake_deepmpc/models/skid_steer.py), T and Algorithm 1's
-# runs (drake_deepmpc/experiments/experiment_config.py) are at their defaults, which are
+# runs (drake_deepmpc/experiments/config.py) are at their defaults, which are
 # the paper's. The controller's defaults are for a robot at its own rate
 # (drake_deepmpc/config.py), so the paper's own choices are pinned here.
 # `python -m drake_deepmpc config` prints every field with its value; copy

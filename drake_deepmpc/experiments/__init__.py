@@ -1,5 +1,5 @@
 """Experiments: the paper's §6 run (``paper``), its configuration
-(``experiment_config``), every robot it selects, each making its model and
+(``config``), every robot it selects, each making its model and
 its plant (``robots``), Algorithm 1's data
 runs for ``--ua-max auto`` (``authority``), the learning-authority and
 solver reports printed after a run (``authority_report``,

@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from drake_deepmpc.config import replace
-from drake_deepmpc.experiments.experiment_config import load_config
+from drake_deepmpc.experiments.config import load_config
 from drake_deepmpc.experiments.paper import (
     LEARNING_CONTROLLERS,
     episode_metrics,

@@ -15,7 +15,7 @@ import time
 import numpy as np
 
 from drake_deepmpc.config import replace
-from drake_deepmpc.experiments.experiment_config import load_config
+from drake_deepmpc.experiments.config import load_config
 from drake_deepmpc.experiments.fair_study import FAST
 from drake_deepmpc.experiments.paper import episode_metrics, with_estimated_authority
 from drake_deepmpc.experiments.sweep import default_executor, seeded_start

@@ -24,7 +24,7 @@ from drake_deepmpc.closed_loop import (
 from drake_deepmpc.config import replace
 from drake_deepmpc.controllers import CONTROLLERS, build_oracle_mpc_controller
 from drake_deepmpc.experiments.authority import algorithm1_report
-from drake_deepmpc.experiments.experiment_config import ExperimentConfig
+from drake_deepmpc.experiments.config import ExperimentConfig
 from drake_deepmpc.metrics import (
     closed_loop_metrics,
     hybrid_metrics,

@@ -29,7 +29,7 @@ from drake_deepmpc.experiments.authority_report import (
     authority_report,
     infeasible_report,
 )
-from drake_deepmpc.experiments.experiment_config import ExperimentConfig
+from drake_deepmpc.experiments.config import ExperimentConfig
 from drake_deepmpc.planning.reference_planner import InfeasibleReferenceError
 
 #: The metrics kept per controller in the sweep's table.

@@ -17,7 +17,12 @@ from pathlib import Path
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
 from drake_deepmpc.config import ControllerConfig
-from drake_deepmpc.experiments.robots import RobotConfig, SkidSteerConfig
+from drake_deepmpc.experiments.robots import (
+    DrakeRobotConfig,
+    QuadrotorConfig,
+    RobotConfig,
+    SkidSteerConfig,
+)
 from drake_deepmpc.validation import require, require_length
 from drake_deepmpc.world.setpoint_schedule import TargetChange, checked_changes
 
@@ -27,10 +32,16 @@ __all__ = [
     "SCENARIOS",
     "TUNED_CONFIG",
     "AuthorityEstimationConfig",
+    "DrakeRobotConfig",
     "ExperimentConfig",
+    "QuadrotorConfig",
+    "RobotConfig",
+    "SkidSteerConfig",
     "TargetChange",
     "dump_config",
     "load_config",
+    "make_model",
+    "make_skid_steer",
 ]
 
 
@@ -168,3 +179,14 @@ def load_config(path: str | Path | None = None) -> ExperimentConfig:
 def dump_config(config: ExperimentConfig) -> str:
     """``config`` as YAML, every field spelled out (``load_config`` reads it)."""
     return yaml_dump_typed(config)
+
+
+def make_model(robot: RobotConfig):
+    """The controller's model of ``robot`` (any section ``model:`` selects):
+    ``robot.make_model()``."""
+    return robot.make_model()
+
+
+def make_skid_steer(robot: SkidSteerConfig | None = None):
+    """The paper's skid-steer model of ``robot`` (None: the §6 defaults)."""
+    return (robot or SkidSteerConfig()).make_model()

@@ -48,19 +48,27 @@ class SampledSystem(LeafSystem):
 
     def __init__(self, time_step):
         super().__init__()
-        self._memory_groups = {}
+        self._memory_slices = {}
+        self._memory_index = None
         self._step_entry = None
         self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._store_next_memory)
 
     def declare_memory(self, **groups):
-        """Declares the memory's groups, each a discrete-state vector given by
-        its size (zeros at first) or its initial values."""
+        """Declares the memory's groups, each given by its size (zeros at
+        first) or its initial values. The groups are consecutive slices of one
+        discrete-state vector, so that a sample reads and writes its memory
+        in one call each."""
+        initial, start = [], 0
         for name, value in groups.items():
             if np.ndim(value) == 0:
-                model = int(value)
-            else:
-                model = BasicVector(np.asarray(value, dtype=float))
-            self._memory_groups[name] = self.DeclareDiscreteState(model)
+                value = np.zeros(int(value))
+            value = np.asarray(value, dtype=float)
+            self._memory_slices[name] = slice(start, start + value.size)
+            start += value.size
+            initial.append(value)
+        self._memory_index = self.DeclareDiscreteState(
+            BasicVector(np.concatenate(initial))
+        )
 
     def declare_step(self, description, inputs=()):
         """Declares the step: :meth:`calc_step`, cached per Context, on the
@@ -95,11 +103,9 @@ class SampledSystem(LeafSystem):
 
     def memory(self, context):
         """The memory held in ``context``."""
+        values = context.get_discrete_state(self._memory_index).CopyToVector()
         return self.memory_from_vectors(
-            {
-                name: context.get_discrete_state(group).CopyToVector()
-                for name, group in self._memory_groups.items()
-            }
+            {name: values[part] for name, part in self._memory_slices.items()}
         )
 
     def set_memory(self, context, memory):
@@ -110,8 +116,9 @@ class SampledSystem(LeafSystem):
         """Writes ``memory`` into ``discrete_state`` (the `DiscreteValues` of
         an update, e.g. of an event of the subclass's own)."""
         vectors = self.memory_vectors(memory)
-        for name, group in self._memory_groups.items():
-            discrete_state.get_mutable_vector(group).SetFromVector(vectors[name])
+        discrete_state.get_mutable_vector(self._memory_index).SetFromVector(
+            np.concatenate([np.ravel(vectors[name]) for name in self._memory_slices])
+        )
 
     # What a subclass writes.
     def calc_step(self, context, memory):
@@ -123,7 +130,8 @@ class SampledSystem(LeafSystem):
         raise NotImplementedError
 
     def memory_vectors(self, memory) -> dict:
-        """``memory`` as {group name: vector}, one entry per group."""
+        """``memory`` as {group name: vector}, one entry per group, of the
+        group's size."""
         raise NotImplementedError
 
     def memory_from_vectors(self, vectors: dict):

@@ -111,15 +111,19 @@ class LearningStep:
 
     def diagnostics(self):
         """The ``learning_diagnostics`` vector (a :data:`LearningDiagnostics`)."""
-        view = LearningDiagnostics(np.zeros(len(LearningDiagnostics.get_fields())))
-        view.projection_active = float(self.projection_active)
-        view.compute_time_ms = 1e3 * self.compute_time
-        view.feature_version = float(self.feature_version)
-        view.state_fault = float(self.state_fault)
-        view.clipped = float(self.clipped)
-        view.feature_fault = float(self.feature_fault)
-        view.feature_peak = self.feature_peak
-        return view[:]
+        # In LearningDiagnostics' field order.
+        return np.array(
+            [
+                self.projection_active,
+                1e3 * self.compute_time,
+                self.feature_version,
+                self.state_fault,
+                self.clipped,
+                self.feature_fault,
+                self.feature_peak,
+            ],
+            dtype=float,
+        )
 
     def map_correction_vector(self, m):
         """δ_t, zeros where there is none."""

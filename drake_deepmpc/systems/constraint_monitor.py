@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.common.containers import namedview
 
+from drake_deepmpc.numerics import all_finite
 from drake_deepmpc.systems.sampled_system import SampledSystem
 
 #: The ``constraint_diagnostics`` output port: ``state_violation`` (the largest
@@ -18,8 +19,6 @@ ConstraintDiagnostics = namedview(
     ["state_violation", "input_violation", "state_violations", "input_violations"],
 )
 
-# The counts of the samples before the current one, in the discrete state.
-_Counts = namedview("ConstraintCounts", ["state_violations", "input_violations"])
 
 
 def input_violation(model, u) -> float:
@@ -27,7 +26,7 @@ def input_violation(model, u) -> float:
     (||u||_inf − u_max for the symmetric box), 0 inside (NaN for a
     non-finite u)."""
     u = np.asarray(u, dtype=float)
-    if not np.all(np.isfinite(u)):
+    if not all_finite(u):
         return np.nan
     excursion = np.maximum(model.input_lower - u, u - model.input_upper)
     return float(max(np.max(excursion), 0.0))
@@ -70,42 +69,42 @@ class ConstraintMonitor(SampledSystem):
     def __init__(self, model):
         super().__init__(model.time_step)
         self.model = model
-        self.declare_memory(counts=len(_Counts.get_fields()))
+        # The samples before the current one with x outside X and u outside U.
+        self.declare_memory(counts=2)
         self._state_port = self.DeclareVectorInputPort("state", model.num_states)
         self._control_port = self.DeclareVectorInputPort("control", model.num_inputs)
         self.declare_step("constraint check", [self._state_port, self._control_port])
         self.declare_step_output(
             "constraint_diagnostics",
             len(ConstraintDiagnostics.get_fields()),
-            lambda diagnostics: diagnostics[:],
+            lambda diagnostics: diagnostics,
         )
 
     def violations(self, x, u):
         """(state_violation, input_violation) of one sample."""
         x = np.asarray(x, dtype=float)
-        state = self.model.state_violation(x) if np.all(np.isfinite(x)) else np.nan
+        state = self.model.state_violation(x) if all_finite(x) else np.nan
         return state, input_violation(self.model, u)
 
     def calc_step(self, context, counts):
         state, control = self.violations(
             self._state_port.Eval(context), self._control_port.Eval(context)
         )
-        diagnostics = ConstraintDiagnostics(
-            np.zeros(len(ConstraintDiagnostics.get_fields()))
+        # In ConstraintDiagnostics' field order.
+        return np.array(
+            [
+                state,
+                control,
+                counts[0] + _violated(state),
+                counts[1] + _violated(control),
+            ]
         )
-        diagnostics.state_violation = state
-        diagnostics.input_violation = control
-        diagnostics.state_violations = counts.state_violations + _violated(state)
-        diagnostics.input_violations = counts.input_violations + _violated(control)
-        return diagnostics
 
     def calc_next_memory(self, context, diagnostics):
-        return _Counts(
-            np.array([diagnostics.state_violations, diagnostics.input_violations])
-        )
+        return diagnostics[2:]
 
     def memory_vectors(self, counts):
-        return {"counts": counts[:]}
+        return {"counts": counts}
 
     def memory_from_vectors(self, vectors):
-        return _Counts(vectors["counts"])
+        return vectors["counts"]

@@ -36,10 +36,9 @@ class ObserverStep:
 
     def diagnostics(self):
         """The ``observer_diagnostics`` vector (an :data:`ObserverDiagnostics`)."""
-        view = ObserverDiagnostics(np.zeros(len(ObserverDiagnostics.get_fields())))
-        view.raw_norm = np.nan if self.raw is None else np.max(np.abs(self.raw))
-        view.state_fault = float(self.state_fault)
-        return view[:]
+        raw_norm = np.nan if self.raw is None else np.max(np.abs(self.raw))
+        # In ObserverDiagnostics' field order.
+        return np.array([raw_norm, self.state_fault], dtype=float)
 
 
 class DisturbanceObserver(SampledSystem):

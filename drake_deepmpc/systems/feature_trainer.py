@@ -129,6 +129,14 @@ class TrainerState:
         count = self.params.size
         return result[:count], (result[count:] if result.size > count else None)
 
+    def __deepcopy__(self, memo):
+        # Drake deep-copies the trainer's state at every sample's update. Its
+        # arrays are replaced, never written in place (see advance), so a
+        # copy shares them; the pending job copies as TrainingJob does.
+        copied = copy.copy(self)
+        copied.pending = copy.deepcopy(self.pending, memo)
+        return copied
+
     def wait_so_far(self):
         """[s] the hand-overs blocked for, the pending round's included."""
         return self.waited + (self.pending.waited if self.pending else 0.0)
@@ -376,11 +384,15 @@ class FeatureTrainer(LeafSystem):
 
     def _calc_diagnostics(self, context, output):
         state = self.trainer_state(context)
-        view = TrainingDiagnostics(np.zeros(len(TrainingDiagnostics.get_fields())))
-        view.released, view.rejected = state.released_version, state.rejected
-        view.round_ms_max = 1e3 * state.round_time_max
-        view.overruns = state.overruns
-        output.SetFromVector(view[:])
+        # In TrainingDiagnostics' field order.
+        output.SetFromVector(
+            [
+                state.released_version,
+                state.rejected,
+                1e3 * state.round_time_max,
+                state.overruns,
+            ]
+        )
 
     def _read_inputs(self, context):
         K = self._K_port.Eval(context).reshape(self.network.num_features, self._m)

@@ -6,7 +6,13 @@ from __future__ import annotations
 
 import numpy as np
 from pydrake.common.containers import namedview
-from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import (
+    BasicVector,
+    EventStatus,
+    LeafSystem,
+    ValueProducer,
+)
 
 from drake_deepmpc.planning.reference_planner import (
     ReferencePlan,
@@ -219,6 +225,15 @@ class ReferenceGovernor(LeafSystem):
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
         self.DeclarePeriodicDiscreteUpdateEvent(model.time_step, 0.0, self._advance)
         deps = {self.xd_ticket()}
+        # Both reference outputs read one preview a sample.
+        self._preview_entry = self.DeclareCacheEntry(
+            description="reference preview",
+            value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make(object()),
+                calc=lambda context, value: value.set_value(self._preview(context)),
+            ),
+            prerequisites_of_calc=deps,
+        )
         self.DeclareVectorOutputPort(
             "state_reference",
             (N + 1) * n,
@@ -430,14 +445,20 @@ class ReferenceGovernor(LeafSystem):
     def _preview(self, context, step=None):
         book = self._book_value(context)
         step = book.step if step is None else step
+        n, m = self.model.num_states, self.model.num_inputs
+        # Read-only views of the plan in the Context: the preview copies only
+        # its rows.
+        plan = ReferencePlan(
+            context.get_discrete_state(self._plan_states).value().reshape(-1, n),
+            context.get_discrete_state(self._plan_inputs).value().reshape(-1, m),
+            float(book.plan_cost),
+        )
         return reference_preview(
-            self.get_plan(context),
-            int(round(step - book.plan_start)),
-            self.preview_horizon,
+            plan, int(round(step - book.plan_start)), self.preview_horizon
         )
 
     def _calc_states(self, context, output):
-        output.SetFromVector(self.preview(context)[0].ravel())
+        output.SetFromVector(self._preview_entry.Eval(context)[0].ravel())
 
     def _calc_inputs(self, context, output):
-        output.SetFromVector(self.preview(context)[1].ravel())
+        output.SetFromVector(self._preview_entry.Eval(context)[1].ravel())

@@ -213,10 +213,10 @@ class ReplayBuffer(SampledSystem):
 
     def _calc_diagnostics(self, context, output):
         states = self.eval_step(context).states
-        view = BufferDiagnostics(np.zeros(len(BufferDiagnostics.get_fields())))
-        view.count = states.shape[0]
-        view.sigma_min_states = rank_margin(states)
-        view.sigma_min_features = np.nan
+        sigma_min_features = np.nan
         if self._params_port.HasValue(context):
-            view.sigma_min_features = rank_margin(self.features(context)(states))
-        output.SetFromVector(view[:])
+            sigma_min_features = rank_margin(self.features(context)(states))
+        # In BufferDiagnostics' field order.
+        output.SetFromVector(
+            [states.shape[0], rank_margin(states), sigma_min_features]
+        )

@@ -408,10 +408,14 @@ class TrackingMPC(SampledSystem):
 
 
 def _diagnostics(step):
-    diagnostics = MpcDiagnostics(np.zeros(len(MpcDiagnostics.get_fields())))
-    diagnostics.solved = float(step.solved)
-    diagnostics.status = float(int(step.status))
-    diagnostics.solve_time_ms = 1e3 * step.solve_time
-    diagnostics.cost = step.cost
-    diagnostics.failures = step.failures
-    return diagnostics[:]
+    # In MpcDiagnostics' field order.
+    return np.array(
+        [
+            step.solved,
+            int(step.status),
+            1e3 * step.solve_time,
+            step.cost,
+            step.failures,
+        ],
+        dtype=float,
+    )

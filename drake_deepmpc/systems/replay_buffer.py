@@ -15,6 +15,7 @@ from drake_deepmpc.learning.experience_selection import (
 )
 from drake_deepmpc.numerics import all_finite
 from drake_deepmpc.systems.adaptive_output_layer import HiddenParameters
+from drake_deepmpc.systems.context_scratch import declare_context_scratch
 from drake_deepmpc.systems.sampled_system import SampledSystem
 
 
@@ -70,6 +71,21 @@ def record(
     states, labels = states.copy(), labels.copy()
     states[slot], labels[slot] = x, label
     return BufferContents(states, labels, x)
+
+
+class _LastValue:
+    """The value of a pure function at its last arguments (arrays), kept
+    until they change."""
+
+    def __init__(self):
+        self._arguments, self._value = None, None
+
+    def of(self, function, *arguments):
+        last = self._arguments
+        if last is None or not all(map(np.array_equal, last, arguments)):
+            self._arguments = tuple(np.array(a) for a in arguments)
+            self._value = function(*arguments)
+        return self._value
 
 
 #: The ``buffer_diagnostics`` output port: ``count`` (points held),
@@ -148,6 +164,15 @@ class ReplayBuffer(SampledSystem):
                 HiddenParameters(0, np.zeros(self.network.num_parameters))
             ),
         )
+        # The diagnostics' rank margins, each an SVD, at the last contents
+        # and hidden layers: the points change in few samples once the buffer
+        # is full, and Drake's cache recomputes at every sample's update.
+        self._state_margin = declare_context_scratch(
+            self, _LastValue, "the rank margin of the last states held"
+        )
+        self._feature_margin = declare_context_scratch(
+            self, _LastValue, "the rank margin of the last features held"
+        )
         # The step is the pairs held: no input reaches the outputs but the
         # hidden layers, which only the diagnostics read.
         self.declare_step("replay buffer contents")
@@ -215,8 +240,13 @@ class ReplayBuffer(SampledSystem):
         states = self.eval_step(context).states
         sigma_min_features = np.nan
         if self._params_port.HasValue(context):
-            sigma_min_features = rank_margin(self.features(context)(states))
+            params = self._params_port.Eval(context).params
+            sigma_min_features = self._feature_margin(context).of(
+                self._features_margin, params, states
+            )
+        sigma_min_states = self._state_margin(context).of(rank_margin, states)
         # In BufferDiagnostics' field order.
-        output.SetFromVector(
-            [states.shape[0], rank_margin(states), sigma_min_features]
-        )
+        output.SetFromVector([states.shape[0], sigma_min_states, sigma_min_features])
+
+    def _features_margin(self, params, states):
+        return rank_margin(self.network.features_rows(params, states))

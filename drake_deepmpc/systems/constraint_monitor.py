@@ -20,7 +20,6 @@ ConstraintDiagnostics = namedview(
 )
 
 
-
 def input_violation(model, u) -> float:
     """The largest excursion of u outside U = [input_lower, input_upper]
     (||u||_inf − u_max for the symmetric box), 0 inside (NaN for a

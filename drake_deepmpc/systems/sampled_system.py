@@ -116,9 +116,9 @@ class SampledSystem(LeafSystem):
         """Writes ``memory`` into ``discrete_state`` (the `DiscreteValues` of
         an update, e.g. of an event of the subclass's own)."""
         vectors = self.memory_vectors(memory)
-        discrete_state.get_mutable_vector(self._memory_index).SetFromVector(
-            np.concatenate([np.ravel(vectors[name]) for name in self._memory_slices])
-        )
+        values = discrete_state.get_mutable_value(self._memory_index)
+        for name, part in self._memory_slices.items():
+            values[part] = vectors[name]
 
     # What a subclass writes.
     def calc_step(self, context, memory):

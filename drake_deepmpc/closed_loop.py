@@ -278,19 +278,16 @@ def simulate(
     for k in range(steps):
         if realtime:
             time.sleep(max(0.0, origin + k * Ts - time.perf_counter()))
-        start, waited, replan_waited = (
-            time.perf_counter(),
-            waits.total(),
-            replans.total(),
-        )
+        # Read before the clock starts: the reads are the measurement's, not
+        # the sample's.
+        waited, replan_waited = waits.total(), replans.total()
+        start = time.perf_counter()
         # Half a sample past t_k: sample k's outputs and updates are done and
         # the plant holds x_{k+1}, whatever the rounding of k·Ts.
         simulator.AdvanceTo((k + 0.5) * Ts)
+        elapsed = time.perf_counter() - start
         wait_ms[k] = 1e3 * (waits.total() - waited)
-        step_ms[k] = (
-            1e3 * (time.perf_counter() - start - replans.total() + replan_waited)
-            - wait_ms[k]
-        )
+        step_ms[k] = 1e3 * (elapsed - replans.total() + replan_waited) - wait_ms[k]
         if bar is not None:
             bar.update()
     if bar is not None:

@@ -17,6 +17,10 @@ def unconnected_state_error(system):
 
 def eval_state(system, port, context):
     """x_t from ``system``'s ``port``, or :func:`unconnected_state_error`."""
-    if not port.HasValue(context):
-        raise unconnected_state_error(system)
-    return port.Eval(context)
+    try:
+        return port.Eval(context)
+    except RuntimeError:
+        # Checked only on failure: HasValue evaluates the port a second time.
+        if port.HasValue(context):
+            raise
+        raise unconnected_state_error(system) from None

@@ -1,0 +1,86 @@
+"""The cost of a closed-loop sample against the CasADi peer's MPC step, in
+paired rounds: each round runs the peer's tube MPC loop
+(:mod:`casadi_peer`), the plain loop of Deep MPC (the algorithm alone:
+adaptation + buffer + MPC) and the paper's Deep MPC run in the Drake
+diagram (``run --solver daqp``'s ``controller_step_ms_median``), so that a
+slow spell of a shared machine falls on all three alike. Prints each
+round's medians and ratios, then the medians over the rounds. A benchmark:
+nothing here asserts a time.
+
+    python benchmarks/sample_cost.py --rounds 5
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from drake_deepmpc.config import replace
+from drake_deepmpc.experiments.config import load_config, make_skid_steer
+from drake_deepmpc.experiments.paper import run_experiment
+from drake_deepmpc.experiments.plain_loop import run_plain_loop
+from drake_deepmpc.systems.reference_governor import ReferenceGovernor
+
+sys.path.insert(0, str(Path(__file__).parent))
+from bench import _peer_run  # noqa: E402
+
+
+def _daqp(config):
+    controller = config.controller
+    mpc = replace(controller.mpc, solver="daqp")
+    return replace(config, controller=replace(controller, mpc=mpc))
+
+
+def paired_round(config, model, plan, steps):
+    """One round: {name: per-sample times [ms]} of the peer's MPC step, the
+    plain loop's Deep MPC step and the diagram's Deep MPC sample."""
+    peer, _, _ = _peer_run(model, config, plan, steps)
+    plain = run_plain_loop(model, config.controller, steps).controller_step_times()
+    diagram = run_experiment(config, controllers=["deep"])["deep"].log.step_ms
+    return {
+        "peer": 1e3 * np.asarray(peer),
+        "plain": 1e3 * np.asarray(plain),
+        "diagram": np.asarray(diagram),
+    }
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--rounds", type=int, default=5)
+    args = parser.parse_args()
+    config = _daqp(load_config())
+    steps = config.steps
+    model = make_skid_steer(config.model)
+    plan = ReferenceGovernor(model, config.controller).plan(
+        model.initial_state, model.state_setpoint
+    )
+    ratios = {"plain": [], "diagram": []}
+    medians = {"peer": [], "plain": [], "diagram": []}
+    p99 = {"peer": [], "plain": [], "diagram": []}
+    for k in range(args.rounds):
+        times = paired_round(config, model, plan, steps)
+        for name, t in times.items():
+            medians[name].append(np.median(t))
+            p99[name].append(np.percentile(t, 99))
+        for name in ratios:
+            ratios[name].append(medians[name][-1] / medians["peer"][-1])
+        print(
+            f"round {k}: peer {medians['peer'][-1]:.3f} ms, plain loop "
+            f"{medians['plain'][-1]:.3f} ms ({ratios['plain'][-1]:.3f}x), diagram "
+            f"{medians['diagram'][-1]:.3f} ms ({ratios['diagram'][-1]:.3f}x)",
+            flush=True,
+        )
+    print(f"medians over {args.rounds} rounds (ms; p99 the rounds' median p99):")
+    for name in medians:
+        ratio = "" if name == "peer" else f", {np.median(ratios[name]):.3f}x the peer"
+        print(
+            f"  {name}: median {np.median(medians[name]):.3f}, "
+            f"p99 {np.median(p99[name]):.3f}{ratio}"
+        )
+
+
+if __name__ == "__main__":
+    main()

@@ -246,7 +246,7 @@ class ReferenceGovernor(LeafSystem):
         self.DeclareVectorOutputPort(
             "governor_diagnostics",
             len(GovernorDiagnostics.get_fields()),
-            lambda c, out: out.SetFromVector(self._book_value(c)[:]),
+            lambda c, out: out.SetFromVector(c.get_discrete_state(self._book).value()),
             prerequisites_of_calc=deps,
         )
 

@@ -22,7 +22,7 @@ from drake_deepmpc.config import replace
 from drake_deepmpc.experiments.config import load_config, make_skid_steer
 from drake_deepmpc.experiments.paper import run_experiment
 from drake_deepmpc.experiments.plain_loop import run_plain_loop
-from drake_deepmpc.systems.reference_governor import ReferenceGovernor
+from drake_deepmpc.planning.reference_planner import ReferencePlanner
 
 sys.path.insert(0, str(Path(__file__).parent))
 from bench import _peer_run  # noqa: E402
@@ -54,7 +54,7 @@ def main():
     config = _daqp(load_config())
     steps = config.steps
     model = make_skid_steer(config.model)
-    plan = ReferenceGovernor(model, config.controller).plan(
+    plan = ReferencePlanner(model, config.controller).plan(
         model.initial_state, model.state_setpoint
     )
     ratios = {"plain": [], "diagram": []}

@@ -42,13 +42,13 @@ class EstimatorStep:
 
     def diagnostics(self):
         """The ``estimator_diagnostics`` vector (an :data:`EstimatorDiagnostics`)."""
-        view = EstimatorDiagnostics(np.zeros(len(EstimatorDiagnostics.get_fields())))
-        view.innovation_norm = (
+        innovation_norm = (
             np.nan if self.innovation is None else np.max(np.abs(self.innovation))
         )
-        view.measurement_fault = float(self.measurement_fault)
-        view.reset = float(self.reset)
-        return view[:]
+        # In EstimatorDiagnostics' field order.
+        return np.array(
+            [innovation_norm, self.measurement_fault, self.reset], dtype=float
+        )
 
 
 class ExtendedKalmanFilter(SampledSystem):

@@ -24,7 +24,12 @@ from drake_deepmpc.optimization.backends import Qp, Sqp
 
 def test_packaged_paper_config_is_the_default_but_for_its_controller():
     paper, default = load_config(), ExperimentConfig()
-    assert replace(paper, controller=default.controller) == default
+    pinned = replace(
+        paper,
+        controller=default.controller,
+        authority_estimation=default.authority_estimation,
+    )
+    assert pinned == default
 
 
 def test_the_paper_numbers_have_one_source(robot):
@@ -95,6 +100,16 @@ def test_spread_length_follows_the_model():
     )
     with pytest.raises(ValueError, match="a list of 5 numbers"):
         config.validate()
+
+
+def test_an_empty_spread_is_a_share_of_x_for_any_robot():
+    for name in ("paper.yaml", "two_link_arm.yaml", "quadrotor.yaml"):
+        config = load_config(name)
+        estimation = replace(config.authority_estimation, initial_state_spread=[])
+        replace(config, authority_estimation=estimation).validate()
+        model = config.model.make_model()
+        half_width = 0.5 * (model.state_upper - model.state_lower)
+        np.testing.assert_allclose(estimation.spread(model), 0.02 * half_width)
 
 
 def test_unknown_yaml_key_is_refused(tmp_path):

@@ -30,3 +30,6 @@ controller:
     handover: continuous
   observer:
     gain: 1.0
+# Algorithm 1's M tube runs start from x_0 + U(-spread, spread).
+authority_estimation:
+  initial_state_spread: [0.1, 0.05, 0.1, 0.1, 0.2]

@@ -29,3 +29,6 @@ controller:
     adaptation_rate: 0.5
     training_target: features
     handover: switch
+# Algorithm 1's M tube runs start from x_0 + U(-spread, spread).
+authority_estimation:
+  initial_state_spread: [0.1, 0.05, 0.1, 0.1, 0.2]

@@ -32,7 +32,7 @@ def sample_initial_states(model, controller_config, estimation):
         model,
         replace(controller_config, learning_authority=0.0),
         np.random.default_rng(estimation.seed),
-        estimation.initial_state_spread,
+        estimation.spread(model),
         estimation.trajectories,
     )
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
+import numpy as np
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
 from drake_deepmpc.config import ControllerConfig
@@ -45,16 +46,20 @@ __all__ = [
 ]
 
 
+#: Algorithm 1's initial states by default: x_0 perturbed by up to this share
+#: of each half-width of X.
+SPREAD_SHARE = 0.02
+
+
 @dataclass
 class AuthorityEstimationConfig:
     """``--ua-max auto``: Algorithm 1 on M tube-MPC runs of the true plant."""
 
     trajectories: int = 4  # M
     steps: int = 100
-    # Initial states x_0 + U(−spread, spread), kept inside X_r.
-    initial_state_spread: list[float] = field(
-        default_factory=lambda: [0.1, 0.05, 0.1, 0.1, 0.2]
-    )
+    # Initial states x_0 + U(−spread, spread), kept inside X_r (empty:
+    # SPREAD_SHARE of each coordinate's half-width of X, see spread()).
+    initial_state_spread: list[float] = field(default_factory=list)
     margin: float = 1.0
     seed: int = 0
 
@@ -65,9 +70,17 @@ class AuthorityEstimationConfig:
             value = getattr(self, name)
             require(value >= 1, f"{prefix}.{name}", value, "an integer >= 1")
         require(self.margin >= 1, f"{prefix}.margin", self.margin, "[1, inf)")
-        require_length(
-            f"{prefix}.initial_state_spread", self.initial_state_spread, num_states
-        )
+        if self.initial_state_spread:
+            require_length(
+                f"{prefix}.initial_state_spread", self.initial_state_spread, num_states
+            )
+
+    def spread(self, model):
+        """The half-widths of x_0's perturbations for ``model``: the field's,
+        or :data:`SPREAD_SHARE` of each half-width of X when it is empty."""
+        if self.initial_state_spread:
+            return np.asarray(self.initial_state_spread, dtype=float)
+        return SPREAD_SHARE * 0.5 * (model.state_upper - model.state_lower)
 
 
 @dataclass

@@ -83,8 +83,9 @@ def seeded_start(config, controller, seed):
     """``config`` with ``controller`` and the x_0 of ``seed``
     (:func:`initial_state` with the config's spread): where each seed of a
     study starts."""
-    spread = np.asarray(config.authority_estimation.initial_state_spread, float)
-    x0 = initial_state(config.model.make_model(), controller, seed, spread)
+    base = config.model.make_model()
+    spread = config.authority_estimation.spread(base)
+    x0 = initial_state(base, controller, seed, spread)
     model = replace(config.model, initial_state=x0.tolist())
     return replace(config, model=model, controller=controller)
 
@@ -110,7 +111,7 @@ def run_point(config: ExperimentConfig, point: SweepPoint) -> dict:
             config.controller.learning, seed=point.seed, projection=point.projection
         ),
     )
-    spread = np.asarray(config.authority_estimation.initial_state_spread, dtype=float)
+    spread = config.authority_estimation.spread(base)
     x0 = initial_state(base, controller, point.seed, spread)
     model = _scaled(config.model, point, x0).make_model()
     row = {

@@ -77,3 +77,13 @@ def test_each_list_is_empty_or_one_entry_per_actuator():
     ActuatorEffectsConfig(bias=[0.1, 0.2], viscous_friction=[1, 2]).check_actuators(2)
     with pytest.raises(ValueError, match="bias.*a list of 1 numbers"):
         ActuatorEffectsConfig(bias=[0.1, 0.2]).check_actuators(1)
+
+
+def test_a_friction_list_of_the_wrong_length_is_refused():
+    """One entry per actuator: a list of another length is no broadcast."""
+    plant = parse_robot(CART_POLE, MultibodyPlant(0.0))
+    assert plant.num_actuators() == 1
+    with pytest.raises(ValueError, match=r"actuator_effects.viscous_friction"):
+        ActuatorEffects(plant, [0.5, 0.2], [0.0], 0.1, [0.0])
+    with pytest.raises(ValueError, match=r"smoothing_velocity"):
+        ActuatorEffects(plant, [0.0], [0.0], 0.0, [0.0])

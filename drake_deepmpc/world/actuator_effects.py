@@ -4,6 +4,8 @@ bias, in the actuators' own units."""
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
+from drake_deepmpc.validation import require, require_length
+
 
 class ActuatorEffects(LeafSystem):
     """τ_d = −b ⊙ v_a − c ⊙ tanh(v_a / ε) + τ_bias, with v_a = Bᵀv the
@@ -34,10 +36,14 @@ class ActuatorEffects(LeafSystem):
         super().__init__()
         self._Bt = plant.MakeActuationMatrix().T
         self._nq = plant.num_positions()
-        self._viscous = np.asarray(viscous_friction, dtype=float)
-        self._coulomb = np.asarray(coulomb_friction, dtype=float)
+        m = plant.num_actuators()
+        self._viscous = _per_actuator("viscous_friction", viscous_friction, m)
+        self._coulomb = _per_actuator("coulomb_friction", coulomb_friction, m)
         self._epsilon = float(smoothing_velocity)
-        self._bias = np.asarray(bias, dtype=float)
+        require(
+            self._epsilon > 0, "smoothing_velocity", smoothing_velocity, "(0, inf)"
+        )
+        self._bias = _per_actuator("bias", bias, m)
         state = self.DeclareVectorInputPort("state", plant.num_multibody_states())
         self.DeclareVectorOutputPort(
             "actuation_disturbance",
@@ -55,3 +61,10 @@ class ActuatorEffects(LeafSystem):
 
     def _calc(self, context, output):
         output.SetFromVector(self.disturbance(self.get_input_port(0).Eval(context)))
+
+
+def _per_actuator(name, values, num_actuators):
+    """``values`` as an array of one entry per actuator (ValueError naming
+    ``name`` otherwise: a shorter list is no broadcast)."""
+    require_length(f"actuator_effects.{name}", values, num_actuators)
+    return np.asarray(values, dtype=float)

@@ -209,16 +209,31 @@ class ControlAffineModel:
 
     # The model, as the subclass defines it.
     def f(self, x):
-        """Known drift f(x): an n-vector."""
+        """Known drift f(x): an n-vector.
+
+        Args:
+            x: The state, an n-vector.
+        """
         raise NotImplementedError
 
     def g(self, x):
-        """Known input matrix g(x): an n x m array, left-invertible on X."""
+        """Known input matrix g(x): an n x m array, left-invertible on X.
+
+        Args:
+            x: The state, an n-vector.
+        """
         raise NotImplementedError
 
     def h(self, x):
         """True matched uncertainty h(x) (m-vector); only the simulated plant
-        uses it, so a model of a real plant may leave it undefined."""
+        uses it, so a model of a real plant may leave it undefined.
+
+        Args:
+            x: The state, an n-vector.
+
+        Raises:
+            NotImplementedError: unless a subclass defines it.
+        """
         raise NotImplementedError(
             f"{type(self).__name__} does not define h(x), which only a "
             "simulated plant (ControlAffinePlant, true_dynamics) needs"
@@ -226,20 +241,50 @@ class ControlAffineModel:
 
     # Derived quantities.
     def nominal_dynamics(self, x, u):
-        """f̄(x, u) = f(x) + g(x) u, the controller's model."""
+        """f̄(x, u) = f(x) + g(x) u, the controller's model.
+
+        Args:
+            x: The state x_t, an n-vector.
+            u: The input u_t, an m-vector.
+
+        Returns:
+            The predicted next state, an n-vector.
+        """
         return self.f(x) + self.g(x) @ u
 
     def true_dynamics(self, x, u):
-        """Eq. (1): f(x) + g(x) (u + h(x)), the plant."""
+        """Eq. (1): f(x) + g(x) (u + h(x)), the plant.
+
+        Args:
+            x: The state x_t, an n-vector.
+            u: The input u_t, an m-vector.
+
+        Returns:
+            The plant's next state x_{t+1}, an n-vector.
+        """
         return self.f(x) + self.g(x) @ (u + self.h(x))
 
     def g_pinv(self, x):
-        """Left inverse g(x)^† = (g^T g)^{-1} g^T."""
+        """Left inverse g(x)^† = (g^T g)^{-1} g^T.
+
+        Args:
+            x: The state, an n-vector.
+
+        Returns:
+            An m x n array.
+        """
         g = np.asarray(self.g(x), dtype=float)
         return np.linalg.solve(g.T @ g, g.T)
 
     def equilibrium_input(self, x):
-        """The u with f̄(x, u) = x in the least-squares sense: g^†(x - f(x))."""
+        """The u with f̄(x, u) = x in the least-squares sense: g^†(x - f(x)).
+
+        Args:
+            x: The state to hold, an n-vector.
+
+        Returns:
+            The input, an m-vector.
+        """
         return self.g_pinv(x) @ (np.asarray(x, dtype=float) - self.f(x))
 
     @staticmethod
@@ -256,7 +301,15 @@ class ControlAffineModel:
 
     def nominal_jacobians(self, x, u):
         """(A, B) = (∂f̄/∂x, ∂f̄/∂u) at (x, u): compiled from the symbolic
-        trace, else by autodiff, unless overridden."""
+        trace, else by autodiff, unless overridden.
+
+        Args:
+            x: The state, an n-vector.
+            u: The input, an m-vector.
+
+        Returns:
+            A (n, n) and B (n, m).
+        """
         if self._symbolic is None:
             return self._autodiff_jacobians(x, u)
         A, B = self.nominal_jacobians_batch(np.atleast_2d(x), np.atleast_2d(u))
@@ -269,14 +322,24 @@ class ControlAffineModel:
         return J[:, :n], J[:, n:]
 
     def nominal_dynamics_batch(self, X, U):
-        """f̄ over the rows of X (K, n) and U (K, m); returns (K, n)."""
+        """f̄ over the rows of X (K, n) and U (K, m); returns (K, n).
+
+        Args:
+            X: States, one per row (K, n).
+            U: Inputs, one per row (K, m).
+        """
         if self._symbolic is not None:
             return self._symbolic.dynamics(np.hstack([X, U]))
         return np.array([self.nominal_dynamics(x, u) for x, u in zip(X, U)])
 
     def nominal_rollout(self, x, inputs):
         """States x_0 = x, x_{i+1} = f̄(x_i, u_i) over the rows of ``inputs``
-        (K, m); returns (K+1, n)."""
+        (K, m); returns (K+1, n).
+
+        Args:
+            x: The initial state x_0, an n-vector.
+            inputs: The inputs u_0..u_{K-1}, one per row (K, m).
+        """
         states = [np.asarray(x, dtype=float)]
         if self._symbolic is not None:
             try:
@@ -296,7 +359,12 @@ class ControlAffineModel:
 
     def nominal_jacobians_batch(self, X, U):
         """A (K, n, n) and B (K, n, m) over the rows of X and U: compiled and
-        vectorized from the symbolic trace, else row by row."""
+        vectorized from the symbolic trace, else row by row.
+
+        Args:
+            X: States, one per row (K, n).
+            U: Inputs, one per row (K, m).
+        """
         if self._symbolic is not None:
             J = self._symbolic.jacobian(np.hstack([X, U]))
             n = self.num_states
@@ -309,7 +377,12 @@ class ControlAffineModel:
         the MPC's linearization needs, in one pass where the model can share
         the work (the compiled trace does; override it with the analytic
         models' common subexpressions). A subclass's own batch methods win
-        over the compiled trace."""
+        over the compiled trace.
+
+        Args:
+            X: States, one per row (K, n).
+            U: Inputs, one per row (K, m).
+        """
         base, cls = ControlAffineModel, type(self)
         if (
             self._symbolic is not None
@@ -334,6 +407,11 @@ class ControlAffineModel:
         near ε^{2/3} ≈ 4e-11 relative to f̄'s third and first derivatives
         (Drake's autodiff does not nest, so it gives no second derivatives).
         Override it with analytic Hessians where speed or accuracy matters.
+
+        Args:
+            X: States, one per row (K, n).
+            U: Inputs, one per row (K, m).
+            weights: The weights w of each knot's n components of f̄ (K, n).
         """
         X, U = np.atleast_2d(X).astype(float), np.atleast_2d(U).astype(float)
         W = np.atleast_2d(weights).astype(float)
@@ -353,7 +431,11 @@ class ControlAffineModel:
         return 0.5 * (H + H.transpose(0, 2, 1))
 
     def state_violation(self, x):
-        """Largest excursion of x outside X (0 when x is inside)."""
+        """Largest excursion of x outside X (0 when x is inside).
+
+        Args:
+            x: The state, an n-vector.
+        """
         x = np.asarray(x, dtype=float)
         return float(
             np.max(
@@ -415,11 +497,19 @@ class ControlAffineModel:
                 )
 
     def to_actuation(self, u):
-        """τ = S u: u (an m-vector, or rows of them) in the actuators' units."""
+        """τ = S u: u (an m-vector, or rows of them) in the actuators' units.
+
+        Args:
+            u: Inputs in the model's units: an m-vector or rows of them.
+        """
         return self.actuation_scale * np.asarray(u, dtype=float)
 
     def from_actuation(self, tau):
-        """u = S⁻¹ τ: actuator commands (an m-vector, or rows) in the model's units."""
+        """u = S⁻¹ τ: actuator commands (an m-vector, or rows) in the model's units.
+
+        Args:
+            tau: Actuator commands: an m-vector or rows of them.
+        """
         return np.asarray(tau, dtype=float) / self.actuation_scale
 
 
@@ -446,6 +536,12 @@ def input_box(input_lower, input_upper, num_inputs, u_max=None):
     Both None gives [−u_max, u_max] in each of the ``num_inputs``
     components; otherwise both must be ``num_inputs`` finite numbers with
     lower < upper.
+
+    Args:
+        input_lower: The lower bounds of U (``num_inputs`` numbers), or None.
+        input_upper: The upper bounds of U (``num_inputs`` numbers), or None.
+        num_inputs: m, the number of inputs.
+        u_max: The half-width of the symmetric box when both bounds are None.
 
     Raises:
         ValueError: naming ``input_lower`` or ``input_upper`` when only one

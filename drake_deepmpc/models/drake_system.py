@@ -73,7 +73,13 @@ _REBUILT = frozenset(
 def recipe(arguments, field, context):
     """The arguments of a model's ``__init__`` (its ``locals()`` on entry)
     that rebuild it, or None when they hold a live Drake object: ``field``
-    a `System`, or a ``context``."""
+    a `System`, or a ``context``.
+
+    Args:
+        arguments: The ``locals()`` of the model's ``__init__`` on entry.
+        field: The name of the argument that holds the system or its factory.
+        context: The model's ``context`` argument (None unless given).
+    """
     arguments = {k: v for k, v in arguments.items() if k not in ("self", "__class__")}
     if isinstance(arguments[field], System) or context is not None:
         return None
@@ -83,6 +89,10 @@ def recipe(arguments, field, context):
 def built_system(system, field):
     """``system`` if it is a `System`, else what the factory ``system()``
     builds.
+
+    Args:
+        system: A `System`, or a function of no arguments that builds one.
+        field: The argument's name, for the error.
 
     Raises:
         ValueError: naming ``field`` when it is neither.
@@ -386,19 +396,35 @@ class SystemModel(ControlAffineModel):
     # in (x, rate), so it maps batches of knots and transposed Jacobians too.
     def discretize(self, x, rate):
         """x_{t+1} from x_t and the system's ``rate`` (ẋ or the next state),
-        both (..., n)."""
+        both (..., n).
+
+        Args:
+            x: The states x_t (..., n).
+            rate: The system's rate at x_t: ẋ (continuous) or x_{t+1} (discrete),
+                (..., n).
+        """
         if not self.continuous:
             return rate
         return x + self.time_step * rate
 
     def step(self, x, u):
-        """F(x, u)."""
+        """F(x, u).
+
+        Args:
+            x: The state x_t, an n-vector.
+            u: The input u_t (model units), an m-vector.
+        """
         tau = self._scale * np.asarray(u, dtype=float)
         x = np.asarray(x, dtype=float)
         return self.discretize(x, self._double.rate(x, tau))
 
     def step_and_jacobians(self, x, u):
-        """(F(x, u), ∂F/∂x, ∂F/∂u) by the model's ``jacobians``."""
+        """(F(x, u), ∂F/∂x, ∂F/∂u) by the model's ``jacobians``.
+
+        Args:
+            x: The state x_t, an n-vector.
+            u: The input u_t (model units), an m-vector.
+        """
         if self.jacobians == "autodiff":
             return self._step_and_autodiff(x, u)
         F, A, B = self.nominal_linearization_batch(np.atleast_2d(x), np.atleast_2d(u))
@@ -508,7 +534,11 @@ class SystemModel(ControlAffineModel):
 
 def system_text(system):
     """How an error names ``system``: its class and its name, e.g. "system
-    QuadrotorPlant (unnamed)" or "system MultibodyPlant 'arm'"."""
+    QuadrotorPlant (unnamed)" or "system MultibodyPlant 'arm'".
+
+    Args:
+        system: A Drake `System`.
+    """
     kind = re.sub(r"_\[.*\]$", "", type(system).__name__)
     name = system.get_name()
     return f"system {kind} {name!r}" if name else f"system {kind} (unnamed)"

@@ -36,13 +36,27 @@ _TEXT_FILE_TYPES = {"robot": "urdf", "sdf": "sdf"}
 
 def is_model_text(source):
     """Whether ``source`` is the text of a model rather than a path or URL:
-    an XML document begins with '<', which no path or URL does."""
+    an XML document begins with '<', which no path or URL does.
+
+    Args:
+        source: What the caller gave as the model: text, a path or a URL.
+    """
     return isinstance(source, str) and source.lstrip().startswith("<")
 
 
 def model_text_file_type(text, file_type=None):
     """Drake's file_type of model ``text``: ``file_type`` if given, else by
-    the text's root element."""
+    the text's root element.
+
+    Args:
+        text: A URDF's or SDF's text.
+        file_type: Drake's file type ("urdf", "sdf", ...), or None to read it
+            from the root element.
+
+    Raises:
+        ValueError: naming ``file_type`` when it is not one Drake parses, or
+            when ``text`` is not XML or its root is neither <robot> nor <sdf>.
+    """
     allowed = sorted(_TEXT_FILE_TYPES.values())
     if file_type is not None:
         if file_type not in allowed:
@@ -65,7 +79,14 @@ def model_text_file_type(text, file_type=None):
 def parsed_plant(source):
     """A finalized continuous `MultibodyPlant` of ``source``: a URDF/SDF's
     text (:func:`is_model_text`; the format from its root element), a path
-    or a ``package://`` URL."""
+    or a ``package://`` URL.
+
+    Args:
+        source: A URDF's or SDF's text, a file path or a ``package://`` URL.
+
+    Raises:
+        ValueError: as :func:`model_text_file_type`, for text.
+    """
     plant = MultibodyPlant(0.0)
     parser = Parser(plant)
     if is_model_text(source):

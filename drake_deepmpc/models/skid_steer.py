@@ -49,7 +49,14 @@ class SkidSteerParameters:
     disturbance_sine_frequency: float = 12.0  # ω [rad/m]
 
     def validate(self, prefix="model."):
-        """ValueError naming the field unless the robot can be built."""
+        """ValueError naming the field unless the robot can be built.
+
+        Args:
+            prefix: What the error puts before the field's name.
+
+        Raises:
+            ValueError: naming the first field out of its range.
+        """
         for name in ("mass", "inertia", "wheel_distance", "time_step", "force_max"):
             value = getattr(self, name)
             require(value > 0, f"{prefix}{name}", value, "(0, inf)")
@@ -107,7 +114,11 @@ class SkidSteerRobot(ControlAffineModel):
         )
 
     def drift(self, s):
-        """The continuous-time drift a(s) of eq. (18)."""
+        """The continuous-time drift a(s) of eq. (18).
+
+        Args:
+            s: The state (x, y, θ, v, ω).
+        """
         _, _, theta, v, omega = s
         speed = v + self.config.reference_speed
         zero = 0.0 * v
@@ -122,11 +133,19 @@ class SkidSteerRobot(ControlAffineModel):
         return self._g
 
     def g_pinv(self, x):
-        """g is constant: its left inverse is computed once."""
+        """g is constant: its left inverse is computed once.
+
+        Args:
+            x: The state (unused: g does not depend on it).
+        """
         return self._g_pinv
 
     def rolling_resistance(self, s):
-        """R(s) of §6."""
+        """R(s) of §6.
+
+        Args:
+            s: The state (x, y, θ, v, ω).
+        """
         x, y, theta, v, omega = s
         return np.array(
             [

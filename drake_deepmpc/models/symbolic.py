@@ -82,7 +82,12 @@ class NotTraceableError(ValueError):
 
 class CompiledFunction:
     """A function generated from symbolic expressions. It keeps its source,
-    so it pickles (the sweep sends models to worker processes)."""
+    so it pickles (the sweep sends models to worker processes).
+
+    Args:
+        name: The generated function's name.
+        source: Its Python source.
+    """
 
     def __init__(self, name, source):
         self.name, self.source = name, source
@@ -259,6 +264,11 @@ def compile_rows(name, expressions, variables):
     """A numpy function of Z (K, len(variables)) returning ``(K, *shape)`` of the
     array ``expressions`` evaluated at each row (one knot) of Z.
 
+    Args:
+        name: The generated function's name.
+        expressions: An array of symbolic expressions (any shape).
+        variables: The symbolic variables, one per column of Z.
+
     Raises:
         NotTraceableError: for an expression without a numpy counterpart.
     """
@@ -272,6 +282,10 @@ class SymbolicDerivatives:
     expressions ``fbar`` (n,) of the variables ``z`` = (x, u).
 
     :meth:`of_model` traces them from a model's f and g.
+
+    Args:
+        fbar: f̄'s n symbolic expressions.
+        z: The symbolic variables (x, u), n+m of them.
 
     Raises:
         NotTraceableError: when an expression has no numpy counterpart.
@@ -300,6 +314,9 @@ class SymbolicDerivatives:
     def of_model(cls, model):
         """The derivatives of ``model``'s f̄(x, u) = f(x) + g(x) u, traced on
         symbolic variables.
+
+        Args:
+            model: A :class:`~drake_deepmpc.models.ControlAffineModel`.
 
         Raises:
             NotTraceableError: when f or g cannot be evaluated on symbolic

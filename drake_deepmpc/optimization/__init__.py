@@ -18,7 +18,16 @@ from drake_deepmpc.optimization.sqp import LinearizedTrajectoryProgram
 
 def make_trajectory_program(model, horizon, Q, R, Qf, backend):
     """The program ``backend`` solves: the NLP for :class:`Snopt` and
-    :class:`Ipopt`, the linearized one for :class:`Sqp` and :class:`Qp`."""
+    :class:`Ipopt`, the linearized one for :class:`Sqp` and :class:`Qp`.
+
+    Args:
+        model: A :class:`~drake_deepmpc.models.ControlAffineModel`.
+        horizon: N.
+        Q: Stage state weight (n x n).
+        R: Stage input weight (m x m).
+        Qf: Terminal weight (n x n); zeros for none.
+        backend: An :class:`Sqp`, :class:`Qp`, :class:`Snopt` or :class:`Ipopt`.
+    """
     if isinstance(backend, (Sqp, Qp)):
         return LinearizedTrajectoryProgram(model, horizon, Q, R, Qf, backend)
     return TrajectoryProgram(model, horizon, Q, R, Qf, backend)

@@ -75,7 +75,14 @@ class Sqp:
 
     def validate(self, prefix):
         """Raises ValueError naming the field (``prefix`` + its name) that is
-        outside its allowed range."""
+        outside its allowed range.
+
+        Args:
+            prefix: The path of this backend in the configuration, e.g. "mpc.solver".
+
+        Raises:
+            ValueError: naming the first field out of its allowed range.
+        """
         _validate_qp(
             self.qp,
             self.iterations,
@@ -102,7 +109,14 @@ class Qp:
 
     def validate(self, prefix):
         """Raises ValueError naming the field (``prefix`` + its name) that is
-        outside its allowed range."""
+        outside its allowed range.
+
+        Args:
+            prefix: The path of this backend in the configuration, e.g. "mpc.solver".
+
+        Raises:
+            ValueError: naming the first field out of its allowed range.
+        """
         _validate_qp(
             self.solver,
             self.iterations,
@@ -127,7 +141,11 @@ class Snopt:
 
     def validate(self, prefix):
         """Nothing to check here: the options are the solver's own, which it
-        checks when it solves."""
+        checks when it solves.
+
+        Args:
+            prefix: The path of this backend in the configuration (unused).
+        """
 
 
 @dataclass
@@ -154,7 +172,11 @@ class Ipopt:
 
     def validate(self, prefix):
         """Nothing to check here: the options are the solver's own, which it
-        checks when it solves."""
+        checks when it solves.
+
+        Args:
+            prefix: The path of this backend in the configuration (unused).
+        """
 
 
 #: What ``mpc.solver`` holds: a backend, or its shorthand (see the table).
@@ -183,7 +205,17 @@ def _validate_qp(solver, iterations, tolerance, prefix, name, options, options_n
 
 def resolve(choice, prefix="mpc.solver"):
     """The backend a ``solver`` field names (a shorthand string or a backend),
-    validated; ValueError naming ``prefix`` otherwise."""
+    validated; ValueError naming ``prefix`` otherwise.
+
+    Args:
+        choice: One of :data:`SHORTHANDS`, or an :class:`Sqp`, :class:`Qp`,
+            :class:`Snopt` or :class:`Ipopt`.
+        prefix: The field's path, for the error.
+
+    Raises:
+        ValueError: naming ``prefix`` (or one of its fields) when ``choice`` is
+            neither, or is out of its allowed range.
+    """
     if isinstance(choice, str):
         require(choice in SHORTHANDS, prefix, choice, f"one of {SHORTHANDS}")
         choice = {
@@ -205,7 +237,11 @@ def resolve(choice, prefix="mpc.solver"):
 
 
 def shorthand(backend) -> str:
-    """The shorthand nearest ``backend`` (its solver's name), for reports."""
+    """The shorthand nearest ``backend`` (its solver's name), for reports.
+
+    Args:
+        backend: An :class:`Sqp`, :class:`Qp`, :class:`Snopt` or :class:`Ipopt`.
+    """
     if isinstance(backend, Sqp):
         return "sqp"
     if isinstance(backend, Qp):
@@ -214,7 +250,11 @@ def shorthand(backend) -> str:
 
 
 def qp_solver(backend):
-    """(name, options) of the QP solver of an :class:`Sqp` or :class:`Qp`."""
+    """(name, options) of the QP solver of an :class:`Sqp` or :class:`Qp`.
+
+    Args:
+        backend: An :class:`Sqp` or a :class:`Qp`.
+    """
     if isinstance(backend, Sqp):
         return backend.qp, backend.qp_options
     return backend.solver, backend.options
@@ -238,6 +278,10 @@ QP_DEFAULTS = {
 def make_solver(name, options):
     """A Drake solver by name and its `SolverOptions` holding ``options``.
 
+    Args:
+        name: A Drake solver's name, e.g. "daqp", "clarabel", "snopt".
+        options: The solver's options by name (numeric strings become numbers).
+
     Raises:
         ValueError: if the solver is not in this Drake build.
     """
@@ -251,13 +295,23 @@ def make_solver(name, options):
 
 
 def qp_options(name, options):
-    """A Drake QP solver's defaults (:data:`QP_DEFAULTS`) with ``options``."""
+    """A Drake QP solver's defaults (:data:`QP_DEFAULTS`) with ``options``.
+
+    Args:
+        name: The QP solver's name.
+        options: The options the configuration gives, which win.
+    """
     return {**QP_DEFAULTS.get(name, {}), **options}
 
 
 def nlp_options(backend, degrees_of_freedom):
     """The options of an NLP backend for a program of ``degrees_of_freedom``
-    free inputs (see :class:`Ipopt` on its quasi-Newton memory)."""
+    free inputs (see :class:`Ipopt` on its quasi-Newton memory).
+
+    Args:
+        backend: A :class:`Snopt` or an :class:`Ipopt`.
+        degrees_of_freedom: The program's number of free inputs, N·m.
+    """
     if isinstance(backend, Ipopt):
         memory = max(30, int(degrees_of_freedom))
         return {"limited_memory_max_history": memory, **backend.options}
@@ -265,7 +319,11 @@ def nlp_options(backend, degrees_of_freedom):
 
 
 def option_values(options):
-    """``options`` with each numeric string (YAML's ``1e-3``) a number."""
+    """``options`` with each numeric string (YAML's ``1e-3``) a number.
+
+    Args:
+        options: Solver options by name.
+    """
     return {key: _option_value(value) for key, value in options.items()}
 
 

@@ -78,7 +78,18 @@ class CondensedQp:
         cannot be solved (then the whole QP is); for the exact SQP with the
         Lagrangian's Hessian at ``multipliers`` (from the guess when None).
         ``rollout``: the guess's states are the nominal rollout of its inputs
-        from x_0, so the defects are zero and only the Jacobians are taken."""
+        from x_0, so the defects are zero and only the Jacobians are taken.
+
+        Args:
+            program: The linearized program
+                (:class:`~drake_deepmpc.optimization.sqp.LinearizedTrajectoryProgram`)
+                whose bounds, reference and weights the QP reads.
+            X: The linearization point's states x̄ (N+1, n).
+            U: The linearization point's inputs ū (N, m).
+            rollout: Whether X is the nominal rollout of U from x_0.
+            multipliers: The dynamics' multipliers λ (N, n) for the exact SQP's
+                Hessian, or None.
+        """
         start = time.perf_counter()
         N, n, m = self._shape
         G = self._sens
@@ -173,7 +184,13 @@ class CondensedQp:
     def multipliers(self, program, solution):
         """The condensed exact QP's λ: the adjoint recursion on its gradient
         in x_1..x_N, the tracking cost's plus the curvature's of stages
-        1..N−1 about the QP's linearization point."""
+        1..N−1 about the QP's linearization point.
+
+        Args:
+            program: The program the QP was condensed from.
+            solution: The QP's solution, a
+                :class:`~drake_deepmpc.optimization.problem.TrajectorySolution`.
+        """
         A, D, X, U = self._terms
         states, inputs = solution.states, solution.inputs
         n = self._shape[1]
@@ -185,7 +202,12 @@ class CondensedQp:
 
 def adjoint(A, gradient):
     """λ (N, n) with gradient_{k−1} = λ_{k−1} − A_kᵀ λ_k for x_1..x_N
-    (``gradient`` (N, n)), Drake's sign convention ∇J = ∇cᵀλ."""
+    (``gradient`` (N, n)), Drake's sign convention ∇J = ∇cᵀλ.
+
+    Args:
+        A: The dynamics' Jacobians ∂f̄/∂x at each knot (N, n, n).
+        gradient: The cost's gradient in x_1..x_N (N, n).
+    """
     lam = np.empty_like(gradient)
     lam[-1] = gradient[-1]
     for k in range(len(gradient) - 1, 0, -1):

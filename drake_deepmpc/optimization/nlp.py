@@ -18,7 +18,13 @@ _KNOT_CONSTRAINT_HORIZON = 40
 def jacobian_pattern(N, n, m):
     """(rows, cols) of the nonzeros of x_{i+1} − f̄(x_i, u_i), i < N, over
     z = (x_0..x_N, u_0..u_{N−1}): residual block i has them in x_{i+1} (the
-    identity), x_i (−A_i, dense) and u_i (−B_i, dense)."""
+    identity), x_i (−A_i, dense) and u_i (−B_i, dense).
+
+    Args:
+        N: The horizon.
+        n: The number of states.
+        m: The number of inputs.
+    """
     nx = (N + 1) * n
     rows, cols = [], []
     for i in range(N):
@@ -38,7 +44,15 @@ def jacobian_pattern(N, n, m):
 
 def dynamics_jacobian(A, B, rows, cols, size):
     """The Jacobian of x_{i+1} − (A_i x_i + B_i u_i) over z = (x, u), dense,
-    its nonzeros at (``rows``, ``cols``) (:func:`jacobian_pattern`)."""
+    its nonzeros at (``rows``, ``cols``) (:func:`jacobian_pattern`).
+
+    Args:
+        A: ∂f̄/∂x at each knot (N, n, n).
+        B: ∂f̄/∂u at each knot (N, n, m).
+        rows: The nonzeros' rows, from :func:`jacobian_pattern`.
+        cols: The nonzeros' columns, from :func:`jacobian_pattern`.
+        size: The number of decision variables, (N+1)·n + N·m.
+    """
     N, n = A.shape[:2]
     J = np.zeros((N * n, size))
     J[rows, cols] = np.concatenate(
@@ -149,7 +163,13 @@ class TrajectoryProgram(TrajectoryProblem):
 
     def solve(self, states_guess, inputs_guess, rollout=False) -> TrajectorySolution:
         """Solves from the initial guess (x (N+1, n), u (N, m)); ``rollout``
-        is :class:`LinearizedTrajectoryProgram`'s hint, of no use here."""
+        is :class:`LinearizedTrajectoryProgram`'s hint, of no use here.
+
+        Args:
+            states_guess: The initial guess's states (N+1, n).
+            inputs_guess: The initial guess's inputs (N, m).
+            rollout: Ignored (the linearized program's hint).
+        """
         guess = np.concatenate([np.ravel(states_guess), np.ravel(inputs_guess)])
         return self._solve_once(self._solver, self._options, guess)
 

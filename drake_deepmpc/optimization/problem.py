@@ -49,7 +49,17 @@ class ProblemData(NamedTuple):
 
 class TrajectoryProblem:
     """Variables, box bounds and the tracking cost
-    Σ ||x_i − x^r_i||²_Q + ||u_i − u^r_i||²_R + ||x_N − x^r_N||²_{Q_f}."""
+    Σ ||x_i − x^r_i||²_Q + ||u_i − u^r_i||²_R + ||x_N − x^r_N||²_{Q_f}.
+
+    Args:
+        model: A :class:`~drake_deepmpc.models.ControlAffineModel`.
+        horizon: N.
+        Q: Stage state weight (n x n).
+        R: Stage input weight (m x m).
+        Qf: Terminal weight (n x n); zeros for none.
+        one_tracking_cost: Whether the tracking cost is one quadratic cost on
+            all of z (what the QP programs read back) rather than one per knot.
+    """
 
     def __init__(self, model, horizon, Q, R, Qf, one_tracking_cost=False):
         self.model = model
@@ -176,12 +186,24 @@ class TrajectoryProblem:
         return H
 
     def set_state_bounds(self, i, lower, upper):
-        """Box bounds on x_i."""
+        """Box bounds on x_i.
+
+        Args:
+            i: The knot, 0..N.
+            lower: The lower bounds (n,).
+            upper: The upper bounds (n,).
+        """
         n = self._n
         self._set_bounds(slice(i * n, (i + 1) * n), lower, upper)
 
     def set_input_bounds(self, i, lower, upper):
-        """Box bounds on u_i."""
+        """Box bounds on u_i.
+
+        Args:
+            i: The knot, 0..N-1.
+            lower: The lower bounds (m,).
+            upper: The upper bounds (m,).
+        """
         j = self._nx + i * self._m
         self._set_bounds(slice(j, j + self._m), lower, upper)
 
@@ -191,14 +213,23 @@ class TrajectoryProblem:
 
     def clip_to_bounds(self, solution: TrajectorySolution) -> TrajectorySolution:
         """``solution`` with every x_i and u_i clipped into the box bounds the
-        setters put: away from them only by a solver's constraint tolerance."""
+        setters put: away from them only by a solver's constraint tolerance.
+
+        Args:
+            solution: A :class:`TrajectorySolution` of this problem, clipped in place.
+        """
         z = np.concatenate([solution.states.ravel(), solution.inputs.ravel()])
         X, U = self._unpack(np.minimum(np.maximum(z, self._lower), self._upper))
         solution.states, solution.inputs = X, U
         return solution
 
     def set_reference(self, state_reference, input_reference):
-        """The tracked trajectory: x^r (N+1, n) and u^r (N, m)."""
+        """The tracked trajectory: x^r (N+1, n) and u^r (N, m).
+
+        Args:
+            state_reference: x^r (N+1, n).
+            input_reference: u^r (N, m).
+        """
         self._state_reference[...] = state_reference
         self._input_reference[...] = input_reference
         self._changed()

@@ -157,7 +157,12 @@ class LinearizedTrajectoryProgram(TrajectoryProblem):
         self._state_weights_1 = np.ascontiguousarray(self._state_weights[1:])
 
     def linearize(self, states, inputs):
-        """Sets the dynamics' linearization about x̄ (N+1, n), ū (N, m)."""
+        """Sets the dynamics' linearization about x̄ (N+1, n), ū (N, m).
+
+        Args:
+            states: x̄ (N+1, n).
+            inputs: ū (N, m).
+        """
         X, U = np.asarray(states), np.asarray(inputs)
         F, A, B = self.model.nominal_linearization_batch(X[:-1], U)
         c = F - np.einsum("kij,kj->ki", A, X[:-1]) - np.einsum("kij,kj->ki", B, U)
@@ -168,13 +173,23 @@ class LinearizedTrajectoryProgram(TrajectoryProblem):
 
     def adjoint_multipliers(self, states):
         """λ (N, n) that make the Lagrangian stationary in x_1..x_N at x̄
-        (N+1, n), with the A_i of the last :meth:`linearize`."""
+        (N+1, n), with the A_i of the last :meth:`linearize`.
+
+        Args:
+            states: x̄ (N+1, n).
+        """
         gradient = self.state_gradient(np.asarray(states, dtype=float))
         return adjoint(self._linearization[0], gradient)
 
     def set_curvature(self, states, inputs, multipliers):
         """Sets the curvature costs for the Lagrangian's Hessian about (x̄, ū)
-        (the last :meth:`linearize`) with multipliers λ (N, n)."""
+        (the last :meth:`linearize`) with multipliers λ (N, n).
+
+        Args:
+            states: x̄ (N+1, n).
+            inputs: ū (N, m).
+            multipliers: λ (N, n).
+        """
         self._set_curvature(states, inputs, multipliers, self._pins(), None)
 
     def _set_curvature(self, states, inputs, multipliers, pins, start):
@@ -295,6 +310,12 @@ class LinearizedTrajectoryProgram(TrajectoryProblem):
         its inputs from x_0, x_{i+1} = f̄(x_i, u_i) (as the MPC's shifted
         guess, ``model.nominal_rollout``, is): the first condensed QP then
         takes only the Jacobians of f̄, its defects being zero.
+
+        Args:
+            states_guess: The initial guess's states (N+1, n).
+            inputs_guess: The initial guess's inputs (N, m).
+            rollout: Whether the guess's states are the nominal rollout of its
+                inputs from x_0.
 
         Raises:
             ValueError: under a condensed backend, from :meth:`check_backend`.
@@ -420,13 +441,22 @@ class LinearizedTrajectoryProgram(TrajectoryProblem):
             )
 
     def state_gradient(self, states):
-        """∇ of the tracking cost in x_1..x_N at ``states``: (N, n)."""
+        """∇ of the tracking cost in x_1..x_N at ``states``: (N, n).
+
+        Args:
+            states: The states x_0..x_N (N+1, n).
+        """
         error = (states[1:] - self._state_reference[1:])[:, :, None]
         return 2.0 * np.matmul(self._state_weights_1, error)[:, :, 0]
 
     def cost(self, states, inputs):
         """The program's cost at (x, u), Σ ||x_i − x^r_i||²_{W_i} +
-        ||u_i − u^r_i||²_R, from the errors (no cancellation)."""
+        ||u_i − u^r_i||²_R, from the errors (no cancellation).
+
+        Args:
+            states: x (N+1, n).
+            inputs: u (N, m).
+        """
         error = self._errors
         np.subtract(states, self._state_reference, out=self._state_errors)
         np.subtract(inputs, self._input_reference, out=self._input_errors)

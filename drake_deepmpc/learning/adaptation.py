@@ -43,12 +43,23 @@ def projection_bound(ua_max, num_inputs, num_tanh):
     Since ``|φ_k| <= 1`` and φ_0 = 1, a column inside the bound gives
     ``|u^a_i| <= W̄ ||φ|| <= W̄ sqrt(1 + n_2)``; eq. (10) keeps u = u^a + u^m in U
     whatever u^a is.
+
+    Args:
+        ua_max: The learning authority u^a_max.
+        num_inputs: n_u, the number of inputs.
+        num_tanh: n_2, the tanh features (φ has n_2 + 1 entries).
     """
     return ua_max / np.sqrt(num_inputs * (1.0 + 0.25 * num_tanh))
 
 
 def learning_control_bound(ua_max, num_inputs, num_tanh):
-    """The bound on ||u^a||_inf that the projection guarantees, W̄ sqrt(1+n_2)."""
+    """The bound on ||u^a||_inf that the projection guarantees, W̄ sqrt(1+n_2).
+
+    Args:
+        ua_max: The learning authority u^a_max.
+        num_inputs: n_u, the number of inputs.
+        num_tanh: n_2, the tanh features.
+    """
     return projection_bound(ua_max, num_inputs, num_tanh) * np.sqrt(1.0 + num_tanh)
 
 
@@ -70,6 +81,10 @@ def update_output_layer(K, phi, apparent_disturbance, adaptation_rate):
 def project_columns(K_bar, bound):
     """Eq. (15): scales each column with norm above ``bound`` back onto it.
 
+    Args:
+        K_bar: The unprojected output layer K̄ (p, m).
+        bound: W̄, the largest ℓ2 norm of a column.
+
     Returns:
         (K, active): the projected matrix and, per column, whether it was
         scaled.
@@ -86,6 +101,10 @@ def project_columns(K_bar, bound):
 def project_columns_l1(K_bar, radius):
     """The Euclidean projection of each column onto the ℓ1 ball of
     ``radius`` (Duchi, Shalev-Shwartz, Singer and Chandra, 2008).
+
+    Args:
+        K_bar: The unprojected output layer K̄ (p, m).
+        radius: The ℓ1 ball's radius.
 
     Returns:
         (K, active): the projected matrix and, per column, whether it moved.
@@ -122,20 +141,40 @@ class Projection:
     learning_control_bound: float
 
     def project(self, K_bar):
-        """(K, active per column)."""
+        """(K, active per column).
+
+        Args:
+            K_bar: The unprojected output layer K̄ (p, m).
+        """
         if self.kind == "l1":
             return project_columns_l1(K_bar, self.radius)
         return project_columns(K_bar, self.radius)
 
     def norms(self, K):
         """The norm each column is bounded in (ℓ1 or ℓ2), per column; K may
-        carry leading axes, e.g. a log of K_t."""
+        carry leading axes, e.g. a log of K_t.
+
+        Args:
+            K: Output layers (..., p, m).
+        """
         order = 1 if self.kind == "l1" else 2
         return np.linalg.norm(K, ord=order, axis=-2)
 
 
 def make_projection(kind, ua_max, num_inputs, num_tanh) -> Projection:
-    """The :class:`Projection` ``kind`` for a learning authority ``ua_max``."""
+    """The :class:`Projection` ``kind`` for a learning authority ``ua_max``.
+
+    Args:
+        kind: One of :data:`PROJECTIONS`: "paper" (eq. (15)'s ℓ2 columns
+            bounded by eq. (16)) or "l1" (each column in the ℓ1 ball of radius
+            ``ua_max``).
+        ua_max: The learning authority u^a_max.
+        num_inputs: n_u, the number of inputs.
+        num_tanh: n_2, the tanh features.
+
+    Raises:
+        ValueError: naming ``projection`` when ``kind`` is unknown.
+    """
     if kind == "l1":
         return Projection("l1", float(ua_max), float(ua_max))
     if kind != "paper":

@@ -19,7 +19,13 @@ SELECTIONS = ("state", "features")
 
 
 def is_novel(z, z_last, threshold):
-    """Record z when ||z − z_last||² / ||z|| >= ε (or nothing is recorded yet)."""
+    """Record z when ||z − z_last||² / ||z|| >= ε (or nothing is recorded yet).
+
+    Args:
+        z: The candidate point.
+        z_last: The last recorded point, or None.
+        threshold: ε.
+    """
     if z_last is None:
         return True
     # np.sum and np.linalg.norm's own arithmetic, without their overhead.
@@ -28,14 +34,22 @@ def is_novel(z, z_last, threshold):
 
 
 def min_singular_value(Z):
-    """σ_min of the data matrix whose columns are the rows of ``Z``."""
+    """σ_min of the data matrix whose columns are the rows of ``Z``.
+
+    Args:
+        Z: The points, one per row (p, d).
+    """
     return float(np.linalg.svd(Z.T, compute_uv=False)[-1])
 
 
 def rank_margin(Z):
     """σ_d of the d×p data matrix whose columns are the rows of ``Z``: > 0
     exactly when the points span R^d (concurrent learning's rank condition),
-    0 while p < d."""
+    0 while p < d.
+
+    Args:
+        Z: The points, one per row (p, d).
+    """
     count, dimension = Z.shape
     return 0.0 if count < dimension else min_singular_value(Z)
 

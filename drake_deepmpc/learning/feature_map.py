@@ -34,13 +34,27 @@ class FeatureMap(Protocol):
     num_parameters: int  # the size of ``params``
 
     def initial_parameters(self, seed: int) -> np.ndarray:
-        """The parameters of φ_0."""
+        """The parameters of φ_0.
+
+        Args:
+            seed: Seeds the draw of the initial parameters.
+        """
 
     def features(self, params, x) -> np.ndarray:
-        """φ(x) for one state: a (p,) array with φ[0] = 1."""
+        """φ(x) for one state: a (p,) array with φ[0] = 1.
+
+        Args:
+            params: The flat parameters of the hidden layers.
+            x: The state, an n-vector.
+        """
 
     def features_rows(self, params, X) -> np.ndarray:
-        """φ for each row of a (K, n) X: a (K, p) array."""
+        """φ for each row of a (K, n) X: a (K, p) array.
+
+        Args:
+            params: The flat parameters of the hidden layers.
+            X: States, one per row (K, n).
+        """
 
     def train(self, params, K, states, labels, settings, project=None):
         """One training round: minimize the mean of ||Kᵀφ(x) − label||² over
@@ -49,27 +63,63 @@ class FeatureMap(Protocol):
         frozen, or with ``project`` (the output layer's projection, K → K)
         trained too and projected every step.
 
+        Args:
+            params: The flat parameters to start from.
+            K: The output layer K_{T_k} (p, m).
+            states: The stored states, one per row (p̄, n).
+            labels: Their labels, one per row (p̄, m).
+            settings: The round's
+                :class:`~drake_deepmpc.learning.training.TrainingSettings`.
+            project: The output layer's projection (K → K), or None to freeze K.
+
         Returns:
             (params, K): new float64 arrays.
         """
 
     def check_optimizer(self, name, options):
-        """ValueError naming ``learning.optimizer`` unless it can train this map."""
+        """ValueError naming ``learning.optimizer`` unless it can train this map.
+
+        Args:
+            name: ``learning.optimizer``, a ``torch.optim`` optimizer's name.
+            options: ``learning.optimizer_options``, its keyword arguments.
+
+        Raises:
+            ValueError: naming ``learning.optimizer`` or its options.
+        """
 
     def signature(self) -> str:
         """The architecture, as a checkpoint records it."""
 
     def state_dict(self, params) -> dict:
         """Named arrays of the network at ``params`` (a torch state_dict's
-        names), as a checkpoint stores them."""
+        names), as a checkpoint stores them.
+
+        Args:
+            params: The flat parameters.
+        """
 
     def parameters_from_state_dict(self, arrays, source) -> np.ndarray:
         """``params`` of a :meth:`state_dict`; ValueError naming ``source``
-        if the arrays are not this network's."""
+        if the arrays are not this network's.
+
+        Args:
+            arrays: The named arrays, as :meth:`state_dict` gives them.
+            source: What the error names as their origin, e.g. a checkpoint's path.
+
+        Raises:
+            ValueError: naming ``source`` when the arrays are not this network's.
+        """
 
 
 def load_factory(path):
-    """The callable at ``path``, "package.module:name"."""
+    """The callable at ``path``, "package.module:name".
+
+    Args:
+        path: "package.module:name", as ``learning.network`` gives it.
+
+    Raises:
+        ValueError: naming ``learning.network`` when nothing callable is there.
+    """
     module_name, _, name = path.partition(":")
     try:
         factory = getattr(importlib.import_module(module_name), name)
@@ -90,6 +140,13 @@ def make_feature_map(learning, num_states, network=None) -> FeatureMap:
     makes (called with torch's RNG seeded by ``learning.seed``), else the
     built-in MLP of ``learning.hidden_sizes``; checked against n and
     ``learning.optimizer``.
+
+    Args:
+        learning: The controller's
+            :class:`~drake_deepmpc.config.LearningConfig`.
+        num_states: n, the model's number of states.
+        network: A :class:`FeatureMap` or a ``torch.nn.Module`` of (..., n)
+            float64 states, or None.
 
     Raises:
         ValueError: naming ``network`` (or the field) if it does not fit.

@@ -68,6 +68,9 @@ class FeatureNetwork:
         .manual_seed(seed), dtype=float64)``, bit for bit (the tests hold them
         equal), made with numpy's MT19937, the same engine, so that building
         a controller does not import torch.
+
+        Args:
+            seed: Seeds the draws.
         """
         engine = np.random.RandomState(int(seed))
         pieces = []
@@ -78,7 +81,11 @@ class FeatureNetwork:
         return np.concatenate(pieces)
 
     def layers(self, params):
-        """(W, b) of each hidden layer, as views of the flat ``params``."""
+        """(W, b) of each hidden layer, as views of the flat ``params``.
+
+        Args:
+            params: The flat parameters.
+        """
         return [
             (params[w:b].reshape(shape), params[b:end])
             for w, b, end, shape in self._slices
@@ -89,6 +96,10 @@ class FeatureNetwork:
 
         The main loop's hot path: the layers of :meth:`layers`, sliced in
         place.
+
+        Args:
+            params: The flat parameters of the hidden layers.
+            x: The state, an n-vector.
         """
         h = np.asarray(x, dtype=float)
         params = np.asarray(params)
@@ -108,7 +119,12 @@ class FeatureNetwork:
         (K, n_2+1) array, :meth:`features` row by row up to rounding. The
         replay buffer evaluates it on its p̄ stored states every sample (its
         diagnostics, and its selection on φ), where a loop over the rows
-        costs about 25 times as much."""
+        costs about 25 times as much.
+
+        Args:
+            params: The flat parameters of the hidden layers.
+            X: States, one per row (K, n).
+        """
         H = np.asarray(X, dtype=float).reshape(-1, self.num_states)
         last = len(self._layers) - 1
         for i, (W, b) in enumerate(self.layers(np.asarray(params))):
@@ -120,14 +136,29 @@ class FeatureNetwork:
         """The round of :meth:`FeatureMap.train
         <drake_deepmpc.learning.feature_map.FeatureMap.train>`: plain SGD
         with the gradient written out in numpy
-        (:mod:`~drake_deepmpc.learning.training`)."""
+        (:mod:`~drake_deepmpc.learning.training`).
+
+        Args:
+            params, K, states, labels, settings, project: As for
+                :meth:`FeatureMap.train
+                <drake_deepmpc.learning.feature_map.FeatureMap.train>`.
+        """
         if project is None:
             params = train_hidden_layers(self, params, K, states, labels, settings)
             return params, np.array(K, dtype=float)
         return train_jointly(self, params, K, states, labels, settings, project)
 
     def check_optimizer(self, name, options):
-        """The built-in MLP trains with the paper's SGD only."""
+        """The built-in MLP trains with the paper's SGD only.
+
+        Args:
+            name: ``learning.optimizer``.
+            options: ``learning.optimizer_options``.
+
+        Raises:
+            ValueError: naming ``learning.optimizer`` unless it is "SGD" without
+                options.
+        """
         if name != "SGD" or options:
             raise ValueError(
                 f"learning.optimizer={name!r} with options {dict(options)!r} is "
@@ -141,7 +172,11 @@ class FeatureNetwork:
         then Linear and Tanh, float64, with ``params`` as its weights (None:
         torch's own initialization): its flat parameters are this network's
         (``TorchFeatureMap(network.torch_module(params), n)`` gives the same
-        φ)."""
+        φ).
+
+        Args:
+            params: The flat parameters, or None.
+        """
         import torch
         from torch import nn
 
@@ -162,7 +197,11 @@ class FeatureNetwork:
         return f"FeatureNetwork(n={self.num_states}, hidden_sizes={sizes})"
 
     def state_dict(self, params) -> dict:
-        """The arrays of :meth:`torch_module`'s state_dict at ``params``."""
+        """The arrays of :meth:`torch_module`'s state_dict at ``params``.
+
+        Args:
+            params: The flat parameters.
+        """
         arrays = {}
         for i, (W, b) in enumerate(self.layers(np.asarray(params, dtype=float))):
             arrays[f"{2 * i}.weight"], arrays[f"{2 * i}.bias"] = W.copy(), b.copy()
@@ -170,7 +209,16 @@ class FeatureNetwork:
 
     def parameters_from_state_dict(self, arrays, source) -> np.ndarray:
         """``params`` of a :meth:`state_dict`; ValueError naming ``source``
-        if the arrays are not this network's."""
+        if the arrays are not this network's.
+
+        Args:
+            arrays: The named arrays, as :meth:`state_dict` gives them.
+            source: What the error names as their origin, e.g. a checkpoint's path.
+
+        Raises:
+            ValueError: naming ``source`` when the tensors' names or shapes are not
+                this network's.
+        """
         expected = self.state_dict(np.zeros(self.num_parameters))
         shapes = {name: np.shape(value) for name, value in arrays.items()}
         if shapes != {name: value.shape for name, value in expected.items()}:

@@ -42,6 +42,11 @@ class FourierFeatures(nn.Module):
         self.output = nn.Linear(2 * frequencies, num_features).double()
 
     def forward(self, x):
+        """φ(x) without its constant φ_0: the n_2 tanh features.
+
+        Args:
+            x: States (..., n), float64.
+        """
         z = x @ self.projection.T + self.phase
         return torch.tanh(self.output(torch.cat([torch.sin(z), torch.cos(z)], -1)))
 
@@ -49,5 +54,9 @@ class FourierFeatures(nn.Module):
 def skid_steer_fourier_features(num_states):
     """:class:`FourierFeatures` for the skid-steer's fast-varying h (the lane
     position x at up to 16 rad/m; y, θ, v and ω at 1 per unit), 24
-    frequencies, n_2 = 8."""
+    frequencies, n_2 = 8.
+
+    Args:
+        num_states: n (5 for the skid-steer).
+    """
     return FourierFeatures(num_states, 24, [16.0, 1.0, 1.0, 1.0, 1.0], 8)

@@ -111,18 +111,32 @@ class TorchFeatureMap:
     def initial_parameters(self, seed=None) -> np.ndarray:
         """The module's own parameters, flat (``seed`` is not used: a module
         is seeded when it is made, see
-        :func:`~drake_deepmpc.learning.feature_map.make_feature_map`)."""
+        :func:`~drake_deepmpc.learning.feature_map.make_feature_map`).
+
+        Args:
+            seed: Unused.
+        """
         return self._initial.copy()
 
     def features_rows(self, params, X) -> np.ndarray:
-        """φ for each row of a (K, n) X: a (K, n_2+1) array."""
+        """φ for each row of a (K, n) X: a (K, n_2+1) array.
+
+        Args:
+            params: The module's flat parameters.
+            X: States, one per row (K, n).
+        """
         X = np.asarray(X, dtype=float).reshape(-1, self.num_states)
         with torch.no_grad():
             H = self._call(torch.tensor(params, dtype=torch.float64), torch.tensor(X))
         return np.hstack([np.ones((X.shape[0], 1)), H.numpy()])
 
     def features(self, params, x) -> np.ndarray:
-        """φ(x) for one state: an (n_2+1,) array with φ[0] = 1."""
+        """φ(x) for one state: an (n_2+1,) array with φ[0] = 1.
+
+        Args:
+            params: The module's flat parameters.
+            x: The state, an n-vector.
+        """
         return self.features_rows(params, x)[0]
 
     def train(self, params, K, states, labels, settings, project=None):
@@ -134,7 +148,13 @@ class TorchFeatureMap:
         The round trains this thread's copy of the module in place, not
         through ``functional_call``, whose re-parametrization every step
         costs more than the step; evaluation always passes every parameter,
-        so what the copy holds afterwards changes no φ."""
+        so what the copy holds afterwards changes no φ.
+
+        Args:
+            params, K, states, labels, settings, project: As for
+                :meth:`FeatureMap.train
+                <drake_deepmpc.learning.feature_map.FeatureMap.train>`.
+        """
         module = self._thread_module()
         weights = list(module.parameters())
         torch.nn.utils.vector_to_parameters(
@@ -159,7 +179,16 @@ class TorchFeatureMap:
 
     def check_optimizer(self, name, options):
         """ValueError naming ``learning.optimizer`` (or its options) unless
-        ``torch.optim.<name>(..., **options)`` can be made."""
+        ``torch.optim.<name>(..., **options)`` can be made.
+
+        Args:
+            name: ``learning.optimizer``, a ``torch.optim`` optimizer's name.
+            options: ``learning.optimizer_options``, its keyword arguments.
+
+        Raises:
+            ValueError: naming ``learning.optimizer`` when ``name`` is not an
+                optimizer, or ``learning.optimizer_options`` when it rejects them.
+        """
         kind = getattr(torch.optim, str(name), None)
         if not (isinstance(kind, type) and issubclass(kind, torch.optim.Optimizer)):
             raise ValueError(
@@ -193,7 +222,11 @@ class TorchFeatureMap:
 
     def state_dict(self, params) -> dict:
         """The module's state_dict arrays at ``params`` (numpy), as a
-        checkpoint stores them."""
+        checkpoint stores them.
+
+        Args:
+            params: The module's flat parameters.
+        """
         pieces = np.split(np.asarray(params, dtype=float), np.cumsum(self._sizes)[:-1])
         arrays = {
             name: piece.reshape(shape)
@@ -205,7 +238,16 @@ class TorchFeatureMap:
 
     def parameters_from_state_dict(self, arrays, source) -> np.ndarray:
         """``params`` of a :meth:`state_dict`; ValueError naming ``source``
-        if the arrays are not this network's."""
+        if the arrays are not this network's.
+
+        Args:
+            arrays: The named arrays, as :meth:`state_dict` gives them.
+            source: What the error names as their origin, e.g. a checkpoint's path.
+
+        Raises:
+            ValueError: naming ``source`` when the tensors' names or shapes, or the
+                buffers' values, are not this module's.
+        """
         expected = self.state_dict(self._initial)
         if set(arrays) != set(expected):
             raise ValueError(

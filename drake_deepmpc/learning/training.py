@@ -31,7 +31,11 @@ class TrainingSettings:
     def minibatches(self, count):
         """The row indices of each iteration's minibatch of ``count`` points,
         drawn without replacement from ``numpy.random.default_rng(seed)``
-        (the same for every feature map)."""
+        (the same for every feature map).
+
+        Args:
+            count: The number of stored points.
+        """
         if count == 0:
             return
         rng = np.random.default_rng(self.seed)
@@ -87,7 +91,16 @@ def loss_and_gradient(network, params, K, states, labels, output_gradient=False)
 
 
 def feature_loss(network, params, K, states, labels):
-    """Mean over the points of ||Kᵀ φ(x) − label||² (float)."""
+    """Mean over the points of ||Kᵀ φ(x) − label||² (float).
+
+    Args:
+        network: The built-in MLP, a
+            :class:`~drake_deepmpc.learning.features.FeatureNetwork`.
+        params: Its flat parameters.
+        K: The output layer (p, m).
+        states: The points' states (p̄, n).
+        labels: Their labels (p̄, m).
+    """
     return loss_and_gradient(network, params, K, states, labels)[0]
 
 
@@ -96,6 +109,15 @@ def train_hidden_layers(network, params, K, states, labels, settings):
     T_k): the output layer frozen at K = K_{T_k}, one plain SGD step on mean
     ||Kᵀ φ(x) − label||² per minibatch of ``settings``
     (:class:`TrainingSettings`).
+
+    Args:
+        network: The built-in MLP, a
+            :class:`~drake_deepmpc.learning.features.FeatureNetwork`.
+        params: Its flat parameters to start from.
+        K: The frozen output layer K_{T_k} (p, m).
+        states: The stored states (p̄, n).
+        labels: Their labels (p̄, m).
+        settings: The round's :class:`TrainingSettings`.
 
     Returns:
         The trained parameters as a new float64 array.
@@ -119,6 +141,11 @@ def train_jointly(network, params, K, states, labels, settings, project):
     :meth:`Projection.project`) after every step, so that the K handed to
     the main loop keeps ||u^a||_inf within the projection's bound.
 
+    Args:
+        network, params, K, states, labels, settings: As for
+            :func:`train_hidden_layers` (K is where the output layer starts).
+        project: The output layer's projection, K → K.
+
     Returns:
         (params, K): new float64 arrays.
     """
@@ -141,7 +168,20 @@ def training_round(network, params, K, states, labels, settings, projection=None
     map's :meth:`~drake_deepmpc.learning.feature_map.FeatureMap.train` with
     K frozen or, given the output layer's ``projection`` (``training_target:
     joint``), trained too (the result is then the parameters followed by K
-    row by row). A round that raises returns NaN, which the trainer rejects."""
+    row by row). A round that raises returns NaN, which the trainer rejects.
+
+    Args:
+        network: The feature map (a
+            :class:`~drake_deepmpc.learning.feature_map.FeatureMap`).
+        params: Its flat parameters to start from.
+        K: The output layer K_{T_k} (p, m).
+        states: The stored states (p̄, n).
+        labels: Their labels (p̄, m).
+        settings: The round's :class:`TrainingSettings`.
+        projection: The output layer's
+            :class:`~drake_deepmpc.learning.adaptation.Projection`, or None to
+            freeze K.
+    """
     try:
         project = None if projection is None else projection.project
         params, K = network.train(params, K, states, labels, settings, project)
@@ -161,7 +201,11 @@ def worker_ready(network=None):
     """What a new training process runs first (importing this module), and
     what shows that a feature map reaches it: one round of one step on it,
     so that the first real round pays no import (torch's optimizers load
-    their machinery at the first step). Returns True."""
+    their machinery at the first step). Returns True.
+
+    Args:
+        network: A feature map to train one step, or None.
+    """
     if network is not None:
         n, p = network.num_states, network.num_features
         settings = TrainingSettings(1, 1, 0.0, 0)

@@ -18,7 +18,16 @@ from drake_deepmpc.planning.sets import tightened_sets
 
 def perturbed_initial_states(model, controller_config, rng, spread, count):
     """``count`` initial states x_0 + U(−spread, spread) drawn from ``rng``,
-    clipped into the tightened X_r of ``controller_config``."""
+    clipped into the tightened X_r of ``controller_config``.
+
+    Args:
+        model: The controller's model.
+        controller_config: The :class:`~drake_deepmpc.config.ControllerConfig`
+            whose tightened X_r bounds the states.
+        rng: A ``numpy.random.Generator``.
+        spread: Per state, the half-width of the uniform offset (n,).
+        count: The number of states.
+    """
     lo, hi, _ = tightened_sets(model, controller_config)
     spread = np.asarray(spread, dtype=float)
     offsets = rng.uniform(-spread, spread, size=(count, spread.size))
@@ -27,7 +36,16 @@ def perturbed_initial_states(model, controller_config, rng, spread, count):
 
 def sample_initial_states(model, controller_config, estimation):
     """M initial states from ``estimation.seed``, inside the X_r of a
-    u^a_max = 0 controller."""
+    u^a_max = 0 controller.
+
+    Args:
+        model: The controller's model.
+        controller_config: The controller's
+            :class:`~drake_deepmpc.config.ControllerConfig`.
+        estimation: The Algorithm 1 settings, an
+            :class:`~drake_deepmpc.experiments.config.AuthorityEstimationConfig`
+            (M = ``trajectories``, ``seed``, ``initial_state_spread``).
+    """
     return perturbed_initial_states(
         model,
         replace(controller_config, learning_authority=0.0),
@@ -41,6 +59,15 @@ def collect_tube_trajectories(model, controller_config, estimation, plant=None):
     """Runs the tube-MPC closed loop with u^a_max = 0 (all authority to the
     MPC) on the true plant (``plant``, or eq. (1) with the model's h if None)
     from each sampled initial state.
+
+    Args:
+        model: The controller's model.
+        controller_config: The controller's
+            :class:`~drake_deepmpc.config.ControllerConfig` (its authority is
+            set to 0).
+        estimation: The Algorithm 1 settings, an
+            :class:`~drake_deepmpc.experiments.config.AuthorityEstimationConfig`.
+        plant: The simulated plant, or None.
 
     Returns:
         A list of (states, inputs) pairs.
@@ -64,6 +91,10 @@ def algorithm1_report(model, controller_config, estimation, plant=None):
     :func:`collect_tube_trajectories`), with the unmatched share of the model
     error; warns (:class:`UnmatchedUncertaintyWarning`) when it is large.
 
+    Args:
+        model, controller_config, estimation, plant: As for
+            :func:`collect_tube_trajectories`.
+
     Returns:
         A :class:`DisturbanceReport`; its u^a_max is without
         ``estimation.margin``.
@@ -77,6 +108,10 @@ def algorithm1_report(model, controller_config, estimation, plant=None):
 def estimate_learning_authority(model, controller_config, estimation, plant=None):
     """Algorithm 1 on tube-MPC data (:func:`algorithm1_report`), times
     ``estimation.margin``.
+
+    Args:
+        model, controller_config, estimation, plant: As for
+            :func:`collect_tube_trajectories`.
 
     Returns:
         (w_max, u^a_max·margin).

@@ -79,6 +79,13 @@ def authority_report(model, log, ua_max, projection=None) -> AuthorityReport:
     (:class:`~drake_deepmpc.learning.disturbance_bounds.DisturbanceReport`):
     no u^a cancels that part, whatever the authority. Given the layer's
     ``projection``, the report says which bound limits u^a.
+
+    Args:
+        model: The controller's model.
+        log: The run's :class:`~drake_deepmpc.closed_loop.SimulationLog`.
+        ua_max: The run's learning authority u^a_max.
+        projection: The output layer's
+            :class:`~drake_deepmpc.learning.adaptation.Projection`, or None.
     """
     mpc_failures = infeasible_failures(log)
     active = LearningDiagnostics(log["learning_diagnostics"].T).projection_active
@@ -133,7 +140,13 @@ def _binding(model, log, ua_max, share, projection):
 
 def infeasible_report(model, ua_max, error) -> AuthorityReport:
     """The report of a run the reference governor refused (eq. 8 infeasible
-    in the tightened U_r ⊂ Ū): the MPC had too little authority left."""
+    in the tightened U_r ⊂ Ū): the MPC had too little authority left.
+
+    Args:
+        model: The controller's model.
+        ua_max: The run's learning authority u^a_max.
+        error: The governor's error, quoted in the warning.
+    """
     report = AuthorityReport(ua_max, float("nan"), float("nan"), 0)
     report.warnings.append(
         f"the MPC failed before it started: with u^a_max = {ua_max:.3g} only Ū = "

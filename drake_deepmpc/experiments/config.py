@@ -64,7 +64,14 @@ class AuthorityEstimationConfig:
     seed: int = 0
 
     def validate(self, num_states):
-        """ValueError naming the field unless usable with n = ``num_states``."""
+        """ValueError naming the field unless usable with n = ``num_states``.
+
+        Args:
+            num_states: n, the model's number of states.
+
+        Raises:
+            ValueError: naming the first field out of its allowed range.
+        """
         prefix = "authority_estimation"
         for name in ("trajectories", "steps"):
             value = getattr(self, name)
@@ -165,6 +172,9 @@ def load_config(path: str | Path | None = None) -> ExperimentConfig:
     ``path`` is a file, the name of a packaged config (one of
     :data:`PACKAGED`), or None for the paper's.
 
+    Args:
+        path: A YAML file, a packaged config's name, or None.
+
     Raises:
         ValueError: for a missing file, bad YAML, an unknown key (Drake's
             typed loader refuses it) or an invalid value.
@@ -190,16 +200,29 @@ def load_config(path: str | Path | None = None) -> ExperimentConfig:
 
 
 def dump_config(config: ExperimentConfig) -> str:
-    """``config`` as YAML, every field spelled out (``load_config`` reads it)."""
+    """``config`` as YAML, every field spelled out (``load_config`` reads it).
+
+    Args:
+        config: An :class:`ExperimentConfig`.
+    """
     return yaml_dump_typed(config)
 
 
 def make_model(robot: RobotConfig):
     """The controller's model of ``robot`` (any section ``model:`` selects):
-    ``robot.make_model()``."""
+    ``robot.make_model()``.
+
+    Args:
+        robot: The ``model:`` section, one of the robot configs.
+    """
     return robot.make_model()
 
 
 def make_skid_steer(robot: SkidSteerConfig | None = None):
-    """The paper's skid-steer model of ``robot`` (None: the §6 defaults)."""
+    """The paper's skid-steer model of ``robot`` (None: the §6 defaults).
+
+    Args:
+        robot: A :class:`~drake_deepmpc.experiments.robots.SkidSteerConfig`, or
+            None.
+    """
     return (robot or SkidSteerConfig()).make_model()

@@ -127,7 +127,12 @@ FAMILIES = ("tube", "oracle", "observer", "deep", "hybrid")
 def candidates(family, estimator):
     """The options ``family`` is tuned over: (learning changes, observer
     gain, q), the grids of :data:`GAINS` (the paper's γ = 1 and no learning
-    changes where a family has no such choice)."""
+    changes where a family has no such choice).
+
+    Args:
+        family: A controller family of :data:`FAMILIES`.
+        estimator: Whether the scenario puts the EKF before the controller.
+    """
     grid = GAINS[estimator].get(family, [(None, None)])
     fractions = PROCESS_FRACTIONS if estimator else (0.0,)
     options = []
@@ -173,7 +178,12 @@ def _with_options(controller, task, half_width):
 
 def run_task(config, task: Task):
     """tracking_rms of each episode of ``task`` (a pure function of its
-    arguments; see :func:`~drake_deepmpc.experiments.paper.episode_metrics`)."""
+    arguments; see :func:`~drake_deepmpc.experiments.paper.episode_metrics`).
+
+    Args:
+        config: The scenario's experiment config (its u^a_max set).
+        task: The run.
+    """
     scenario = task.scenario
     scenario_config = replace(config, model=replace(config.model, **scenario.model))
     base = scenario_config.model.make_model()
@@ -232,7 +242,11 @@ def _run_all(jobs, executor):
 
 def tuned_families(scenario):
     """The families tuned on ``scenario``: the observer, Deep MPC and the
-    hybrid; with the estimator tube MPC and the oracle too (its Q)."""
+    hybrid; with the estimator tube MPC and the oracle too (its Q).
+
+    Args:
+        scenario: A :class:`Scenario`.
+    """
     if scenario.estimator:
         return FAMILIES
     return ("observer", "deep", "hybrid")
@@ -243,8 +257,14 @@ def tune(config_of, scenarios, executor=None):
     least mean last-episode tracking_rms on :data:`TUNING_SEEDS` (the first
     candidate on a tie), every scenario's tuning runs at once.
 
+    Args:
+        config_of: {scenario label: its experiment config}.
+        scenarios: The scenarios (:class:`Scenario`).
+        executor: A ``concurrent.futures`` executor, or None to run serially.
+
     Returns:
-        (the picks, {(label, family, option): score})."""
+        (the picks, {(label, family, option): score}).
+    """
     jobs, keys = [], []
     for scenario in scenarios:
         episodes = min(scenario.episodes, TUNING_EPISODES)
@@ -271,7 +291,14 @@ def tune(config_of, scenarios, executor=None):
 
 def report(config_of, scenarios, picks, executor=None):
     """Stage 2: {scenario label: {family: (held-out seeds, episodes) array of
-    tracking_rms}}, every run at once."""
+    tracking_rms}}, every run at once.
+
+    Args:
+        config_of: {scenario label: its experiment config}.
+        scenarios: The scenarios (:class:`Scenario`).
+        picks: Stage 1's picks, as :func:`tune` returns them.
+        executor: A ``concurrent.futures`` executor, or None to run serially.
+    """
     jobs = [
         (
             config_of[s.label],
@@ -307,6 +334,11 @@ def _authority(config, scenario):
 def run_study(scenarios=SCENARIOS, executor=None, config=None):
     """Stages 1 and 2 for every scenario (``config``: :func:`study_config`).
 
+    Args:
+        scenarios: The scenarios (:class:`Scenario`), the table's columns.
+        executor: A ``concurrent.futures`` executor, or None to run serially.
+        config: The base experiment config, or None.
+
     Returns:
         ({(label, family, option): tuning score},
         {scenario label: (picks, table, u^a_max)}).
@@ -335,7 +367,11 @@ def run_study(scenarios=SCENARIOS, executor=None, config=None):
 
 def format_table(results):
     """Markdown: per scenario the last episode, mean ± std over the held-out
-    seeds, and its ratio to the best observer (the observer's pick)."""
+    seeds, and its ratio to the best observer (the observer's pick).
+
+    Args:
+        results: The second result of :func:`run_study`.
+    """
     families = list(FAMILIES)
     lines = [
         "| scenario (episode) | u^a_max | "
@@ -358,7 +394,11 @@ def format_table(results):
 
 
 def format_picks(results):
-    """One line per scenario: each tuned family's pick."""
+    """One line per scenario: each tuned family's pick.
+
+    Args:
+        results: The second result of :func:`run_study`.
+    """
     lines = [f"Deep MPC's structure (fixed): {dict(DEEP_STRUCTURE)}"]
     for label, (picks, _, _) in results.items():
         parts = []
@@ -380,7 +420,12 @@ def plot_learning_curves(results, path):
     """tracking_rms against episode, mean ± std over the held-out seeds, one
     band per family, one panel per scenario of more episodes than the
     tuning ran. An oracle that cancels h exactly (rms at rounding level) has
-    no place on the log axis and is left out."""
+    no place on the log axis and is left out.
+
+    Args:
+        results: The second result of :func:`run_study`.
+        path: The figure's file.
+    """
     import matplotlib.pyplot as plt
 
     from drake_deepmpc.plotting import COLORS
@@ -444,7 +489,11 @@ def frequency_scenarios():
 
 def main(argv=None):
     """The study's command line (``python -m drake_deepmpc.experiments.fair_study
-    --help``); returns the exit status."""
+    --help``); returns the exit status.
+
+    Args:
+        argv: The arguments, or None for ``sys.argv[1:]``.
+    """
     parser = argparse.ArgumentParser(prog=__spec__.name if __spec__ else None)
     where = parser.add_mutually_exclusive_group()
     where.add_argument("--jobs", type=int, default=2)

@@ -44,7 +44,11 @@ ROWS = (
 
 
 def study_config(steps=None):
-    """The paper's experiment on the fast h at Algorithm 1's u^a_max."""
+    """The paper's experiment on the fast h at Algorithm 1's u^a_max.
+
+    Args:
+        steps: Samples per episode, or None for the paper's.
+    """
     config = load_config()
     controller = replace(
         config.controller,
@@ -63,7 +67,15 @@ def study_config(steps=None):
 def run_row(config, name, changes, seed, episodes):
     """(tracking_rms per episode, the longest training round [ms], rounds
     over their window) of one row on seed ``seed``'s x_0 (a pure function:
-    the executor's task)."""
+    the executor's task).
+
+    Args:
+        config: The experiment config of :func:`study_config`.
+        name: The controller's name (a key of ``CONTROLLERS``).
+        changes: The row's changes to the learning config.
+        seed: Seeds x_0 and the learning.
+        episodes: The number of episodes.
+    """
     controller = replace(
         config.controller,
         learning=replace(config.controller.learning, seed=seed, **changes),
@@ -78,7 +90,14 @@ def run_row(config, name, changes, seed, episodes):
 
 def study(config, seeds, episodes, executor=None):
     """{row label: ((seeds, episodes) array of tracking_rms, the longest
-    training round [ms], rounds over their window)}."""
+    training round [ms], rounds over their window)}.
+
+    Args:
+        config: The experiment config of :func:`study_config`.
+        seeds: The seeds of x_0, one run of each row per seed.
+        episodes: The number of episodes of each run.
+        executor: A ``concurrent.futures`` executor, or None to run serially.
+    """
     tasks = [
         (label, (config, name, changes, seed, episodes))
         for label, name, changes in ROWS
@@ -103,7 +122,14 @@ def study(config, seeds, episodes, executor=None):
 
 def format_table(table, shown, ua_max, seeds):
     """Markdown: episodes ``shown`` (1-based) as columns, and the ratio of
-    each row's last shown episode to the observer's."""
+    each row's last shown episode to the observer's.
+
+    Args:
+        table: What :func:`study` returns.
+        shown: The episodes shown, 1-based, ascending.
+        ua_max: u^a_max, for the caption.
+        seeds: The seeds of the runs, for the caption.
+    """
     lines = [
         f"tracking_rms, mean ± std over {len(seeds)} seeds of x_0, u^a_max = "
         f"{ua_max:.2f} (Algorithm 1 on the fast h)",
@@ -126,7 +152,11 @@ def format_table(table, shown, ua_max, seeds):
 def main(argv=None):
     """The study's command line (``python -m
     drake_deepmpc.experiments.feature_map_study --help``); returns the exit
-    status."""
+    status.
+
+    Args:
+        argv: The arguments, or None for ``sys.argv[1:]``.
+    """
     parser = argparse.ArgumentParser(prog=__spec__.name if __spec__ else None)
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--episodes", type=int, default=10)

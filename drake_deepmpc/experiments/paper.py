@@ -78,6 +78,12 @@ def run_controller(
     Simulator (with a progress bar on stderr if ``progress``).
 
     Args:
+        name: The controller, a key of :data:`BUILDERS`.
+        model: The controller's model.
+        controller_config: The controller's
+            :class:`~drake_deepmpc.config.ControllerConfig`.
+        steps: The number of samples.
+        progress: Whether to show a progress bar on stderr.
         load_from: Deep MPC only: start from a network saved by
             :func:`~drake_deepmpc.checkpoint.save_network` in this file.
         save_to: Deep MPC only: save the learned network to this file.
@@ -174,6 +180,21 @@ def run_episodes(
     between episodes, so their episodes are the same run again. ``model`` is
     ``config.model.make_model()`` if the caller has built it already.
 
+    Args:
+        config: The :class:`~drake_deepmpc.experiments.config.ExperimentConfig`.
+        episodes: The number of episodes, >= 1.
+        controllers: The controllers' names (keys of :data:`BUILDERS`), or
+            None for all of :data:`CONTROLLERS`.
+        progress: Whether to show a progress bar on stderr.
+        load_network_from: A network file for Deep MPC's first episode, or None.
+        save_network_to: Where to save Deep MPC's last network, or None.
+        realtime: Pace the simulation at the wall clock.
+        model: ``config``'s model if already built, or None.
+
+    Raises:
+        ValueError: naming ``episodes`` when it is below 1, or the config's
+            first invalid field.
+
     Returns:
         A list of ``episodes`` dicts name -> :class:`RunResult`.
     """
@@ -217,7 +238,13 @@ def run_episodes(
 def episode_metrics(config, name, episodes):
     """The metrics of each of ``episodes`` episodes of controller ``name``
     (:func:`run_episodes`). A controller that keeps nothing between episodes
-    runs once: its one run is every episode's."""
+    runs once: its one run is every episode's.
+
+    Args:
+        config: The :class:`~drake_deepmpc.experiments.config.ExperimentConfig`.
+        name: The controller, a key of :data:`BUILDERS`.
+        episodes: The number of episodes.
+    """
     count = episodes if name in LEARNING_CONTROLLERS else 1
     metrics = [run[name].metrics for run in run_episodes(config, count, [name])]
     return metrics + metrics[-1:] * (episodes - count)
@@ -225,7 +252,11 @@ def episode_metrics(config, name, episodes):
 
 def episode_results(runs):
     """The runs of :func:`run_episodes` as one dict: name -> result for one
-    episode, ``<name>_episode_<k>`` (k = 1..K) -> result for K > 1."""
+    episode, ``<name>_episode_<k>`` (k = 1..K) -> result for K > 1.
+
+    Args:
+        runs: What :func:`run_episodes` returns.
+    """
     if len(runs) == 1:
         return dict(runs[0])
     return {
@@ -247,6 +278,16 @@ def run_experiment(
     """One episode of :func:`run_episodes` and, if ``out_dir`` is given,
     ``metrics.json``, one ``<name>.npz`` log per controller and the figures
     there. With ``realtime`` the runs are paced at the wall clock.
+
+    Args:
+        config: The :class:`~drake_deepmpc.experiments.config.ExperimentConfig`.
+        controllers: The controllers' names, or None for all of
+            :data:`CONTROLLERS`.
+        out_dir: The directory of the results, or None to write nothing.
+        progress: Whether to show a progress bar on stderr.
+        load_network_from: A network file Deep MPC starts from, or None.
+        save_network_to: Where to save Deep MPC's learned network, or None.
+        realtime: Pace the simulation at the wall clock.
 
     Returns:
         A dict name -> :class:`RunResult`.
@@ -277,6 +318,9 @@ def with_estimated_authority(config: ExperimentConfig, model=None):
     """``config`` with u^a_max from Algorithm 1 (see
     :func:`with_algorithm1_report`).
 
+    Args:
+        config, model: As for :func:`with_algorithm1_report`.
+
     Returns:
         (new config, w_max).
     """
@@ -290,6 +334,10 @@ def with_algorithm1_report(config: ExperimentConfig, model=None):
     :func:`~drake_deepmpc.experiments.authority.algorithm1_report`, which
     warns when the model error is largely unmatched); ``model`` is
     ``config.model.make_model()`` if the caller has built it.
+
+    Args:
+        config: The :class:`~drake_deepmpc.experiments.config.ExperimentConfig`.
+        model: ``config``'s model if already built, or None.
 
     Returns:
         (new config, the :class:`DisturbanceReport` of the runs).
@@ -307,7 +355,15 @@ def with_algorithm1_report(config: ExperimentConfig, model=None):
 
 def write_results(model, results, out_dir: Path, ua_max, figures_of=None):
     """Writes ``metrics.json``, ``<name>.npz`` logs and the PNG figures (of
-    ``figures_of``, results keyed by controller name; None: ``results``)."""
+    ``figures_of``, results keyed by controller name; None: ``results``).
+
+    Args:
+        model: The controllers' model.
+        results: name -> :class:`RunResult`.
+        out_dir: The directory (made if missing).
+        ua_max: u^a_max, drawn in the learning figure.
+        figures_of: name -> :class:`RunResult` for the figures, or None.
+    """
     from drake_deepmpc.plotting import save_figures
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -320,7 +376,11 @@ def write_results(model, results, out_dir: Path, ua_max, figures_of=None):
 
 def format_table(results) -> str:
     """The numeric metrics of each controller side by side, as plain text,
-    then each controller's solver statuses."""
+    then each controller's solver statuses.
+
+    Args:
+        results: name -> :class:`RunResult`.
+    """
     names = list(results)
     keys = []
     for name in names:

@@ -57,6 +57,15 @@ def run_plain_loop(
     diagram uses; ``network`` as for
     :func:`~drake_deepmpc.controllers.build_deep_mpc_controller`.
 
+    Args:
+        model: The controller's model (its h is the plant's).
+        config: The :class:`~drake_deepmpc.config.ControllerConfig`.
+        steps: The number of samples.
+        learning: Whether to run Algorithm 3's learning (Deep MPC).
+        x0: The initial state, or None for the model's.
+        observer: Whether to run observer MPC (with ``learning`` false).
+        network: The feature map, or None.
+
     Returns:
         A :class:`PlainLoopResult`.
     """

@@ -53,7 +53,14 @@ class SkidSteerConfig(SkidSteerParameters):
     input_lag: float = 0.0  # τ [s]
 
     def validate(self, prefix="model."):
-        """ValueError naming the field unless the robot can be built."""
+        """ValueError naming the field unless the robot can be built.
+
+        Args:
+            prefix: What the error puts before the field's name.
+
+        Raises:
+            ValueError: naming the first field out of its allowed range.
+        """
         super().validate(prefix)
         jump = list(self.disturbance_jump)
         m = len(SKID_STEER_INPUTS)
@@ -92,7 +99,12 @@ class SkidSteerConfig(SkidSteerParameters):
         behind :class:`~drake_deepmpc.world.actuator_dynamics.ActuatorDynamics`
         in an :class:`~drake_deepmpc.world.actuator_dynamics.ActuatedPlant`
         if ``input_delay`` or ``input_lag`` is set; None if neither (the
-        loop then simulates eq. (1) with the model's h)."""
+        loop then simulates eq. (1) with the model's h).
+
+        Args:
+            model: The controller's
+                :class:`~drake_deepmpc.models.skid_steer.SkidSteerRobot`.
+        """
         plant = None
         if len(self.disturbance_jump):
             plant = DisturbanceJumpPlant(
@@ -117,7 +129,14 @@ class ActuatorEffectsConfig:
     bias: list[float] = field(default_factory=list)  # τ_bias
 
     def validate(self, prefix="model.actuator_effects."):
-        """ValueError naming the field unless the effects are usable."""
+        """ValueError naming the field unless the effects are usable.
+
+        Args:
+            prefix: What the error puts before the field's name.
+
+        Raises:
+            ValueError: naming the first field out of its allowed range.
+        """
         require(
             self.smoothing_velocity > 0,
             f"{prefix}smoothing_velocity",
@@ -134,7 +153,15 @@ class ActuatorEffectsConfig:
             )
 
     def check_actuators(self, count, prefix="model.actuator_effects."):
-        """ValueError unless each list is empty or has ``count`` entries."""
+        """ValueError unless each list is empty or has ``count`` entries.
+
+        Args:
+            count: The plant's number of actuators.
+            prefix: What the error puts before the field's name.
+
+        Raises:
+            ValueError: naming the first list of another length.
+        """
         for name in ("viscous_friction", "coulomb_friction", "bias"):
             value = list(getattr(self, name))
             require(
@@ -178,7 +205,14 @@ class DrakeRobotConfig:
 
     def validate(self, prefix="model."):
         """ValueError naming the field unless the fields are usable (the
-        plant's own sizes are checked when the model is built)."""
+        plant's own sizes are checked when the model is built).
+
+        Args:
+            prefix: What the error puts before the field's name.
+
+        Raises:
+            ValueError: naming the first field out of its allowed range.
+        """
         require(
             bool(self.file.strip()),
             f"{prefix}file",
@@ -252,7 +286,11 @@ class DrakeRobotConfig:
         return model
 
     def make_plant(self, model) -> MultibodyRobot:
-        """A fresh simulated robot for one closed loop."""
+        """A fresh simulated robot for one closed loop.
+
+        Args:
+            model: The controller's model (its ``actuation_scale`` is used).
+        """
         return MultibodyRobot(
             self.file,
             self.actuator_effects,
@@ -305,7 +343,14 @@ class QuadrotorConfig:
     jacobians: str | None = None
 
     def validate(self, prefix="model."):
-        """ValueError naming the field unless the fields are usable."""
+        """ValueError naming the field unless the fields are usable.
+
+        Args:
+            prefix: What the error puts before the field's name.
+
+        Raises:
+            ValueError: naming the first field out of its allowed range.
+        """
         require(self.time_step > 0, f"{prefix}time_step", self.time_step, "(0, inf)")
         for name in ("initial_state", "state_setpoint", "state_lower", "state_upper"):
             value = getattr(self, name)
@@ -338,7 +383,12 @@ class QuadrotorConfig:
         )
 
     def make_plant(self, model) -> QuadrotorRobot:
-        """A fresh simulated quadrotor for one closed loop."""
+        """A fresh simulated quadrotor for one closed loop.
+
+        Args:
+            model: The controller's model (unused: the quadrotor's own parameters
+                and ``mass_scale`` make the plant).
+        """
         return QuadrotorRobot(self.mass_scale)
 
 

@@ -45,7 +45,12 @@ class SoakResult:
     wall_time: float = 0.0
 
     def window_p99(self, first, last):
-        """p99 step time [ms] of samples first..last−1."""
+        """p99 step time [ms] of samples first..last−1.
+
+        Args:
+            first: The window's first sample.
+            last: One past its last sample.
+        """
         return float(np.percentile(self.step_ms[first:last], 99))
 
 
@@ -75,6 +80,10 @@ def run_soak(
     """Deep MPC on ``model``'s plant for ``samples`` samples.
 
     Args:
+        model: The controller's model (its h is the plant's).
+        controller_config: The controller's
+            :class:`~drake_deepmpc.config.ControllerConfig`.
+        samples: The number of samples.
         target_period: The set-point switches every this many samples, so the
             governor re-plans (in the background, switching
             ``governor.replan_delay`` samples later).

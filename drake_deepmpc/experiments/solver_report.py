@@ -14,7 +14,11 @@ INFEASIBLE_STATUSES = ("InfeasibleConstraints", "InfeasibleOrUnbounded")
 
 
 def infeasible_failures(log) -> int:
-    """Failed samples whose status says eq. (13) was infeasible."""
+    """Failed samples whose status says eq. (13) was infeasible.
+
+    Args:
+        log: A run's :class:`~drake_deepmpc.closed_loop.SimulationLog`.
+    """
     return sum(failure_counts(log).get(name, 0) for name in INFEASIBLE_STATUSES)
 
 
@@ -24,6 +28,12 @@ def solver_warning(controller, solver, log, threshold):
     None.
 
     It names the solver, the samples and their statuses and says what to try.
+
+    Args:
+        controller: The controller's name, for the message.
+        solver: The MPC's solver shorthand.
+        log: The run's :class:`~drake_deepmpc.closed_loop.SimulationLog`.
+        threshold: The share of samples above which it warns.
     """
     samples = log["mpc_diagnostics"].shape[0]
     failures = failure_counts(log)

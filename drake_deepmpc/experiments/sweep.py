@@ -59,14 +59,24 @@ class SweepResult:
     wall_time: float = 0.0
 
     def column(self, name):
-        """One column of the rows as a float array."""
+        """One column of the rows as a float array.
+
+        Args:
+            name: The column's name, a key of each row.
+        """
         return np.array([row[name] for row in self.rows], dtype=float)
 
 
 def default_ua_grid(model, algorithm1_value, count=7):
     """0 to 0.9 of the largest admissible u^a_max (half the narrowest input
     range: u_max for the symmetric box), with the paper's 0.6 and the
-    Algorithm 1 value, each kept only where admissible."""
+    Algorithm 1 value, each kept only where admissible.
+
+    Args:
+        model: The controller's model.
+        algorithm1_value: Algorithm 1's u^a_max.
+        count: The number of evenly spaced values.
+    """
     limit = model.input_half_width
     grid = set(np.round(np.linspace(0.0, 0.9 * limit, count), 6).tolist())
     grid |= {0.6, round(float(algorithm1_value), 6)}
@@ -74,7 +84,15 @@ def default_ua_grid(model, algorithm1_value, count=7):
 
 
 def initial_state(model, controller_config, seed, spread):
-    """x_0 + U(−spread, spread) from ``seed``, clipped into X_r."""
+    """x_0 + U(−spread, spread) from ``seed``, clipped into X_r.
+
+    Args:
+        model: The controller's model.
+        controller_config: The :class:`~drake_deepmpc.config.ControllerConfig`
+            whose X_r bounds x_0.
+        seed: Seeds the draw.
+        spread: Per state, the half-width of the offset (n,).
+    """
     rng = np.random.default_rng([seed, 7])
     return perturbed_initial_states(model, controller_config, rng, spread, 1)[0]
 
@@ -82,7 +100,13 @@ def initial_state(model, controller_config, seed, spread):
 def seeded_start(config, controller, seed):
     """``config`` with ``controller`` and the x_0 of ``seed``
     (:func:`initial_state` with the config's spread): where each seed of a
-    study starts."""
+    study starts.
+
+    Args:
+        config: The :class:`~drake_deepmpc.experiments.config.ExperimentConfig`.
+        controller: The controller config of the run.
+        seed: Seeds x_0.
+    """
     base = config.model.make_model()
     spread = config.authority_estimation.spread(base)
     x0 = initial_state(base, controller, seed, spread)
@@ -100,7 +124,12 @@ def _scaled(model_config, point, x0=None):
 
 def run_point(config: ExperimentConfig, point: SweepPoint) -> dict:
     """Tube, Deep and observer MPC at ``point`` (with the config's
-    measurement noise): a pure function of its arguments."""
+    measurement noise): a pure function of its arguments.
+
+    Args:
+        config: The :class:`~drake_deepmpc.experiments.config.ExperimentConfig`.
+        point: The grid point: u^a_max, seed, projection and disturbance scale.
+    """
     from drake_deepmpc.experiments.paper import run_controller
 
     base = config.model.make_model()
@@ -160,7 +189,11 @@ def run_point(config: ExperimentConfig, point: SweepPoint) -> dict:
 
 def default_executor(jobs):
     """A process pool of ``jobs`` workers (spawned: torch and Drake do not
-    survive a fork with their threads)."""
+    survive a fork with their threads).
+
+    Args:
+        jobs: The number of worker processes.
+    """
     return ProcessPoolExecutor(
         max_workers=jobs, mp_context=multiprocessing.get_context("spawn")
     )
@@ -178,6 +211,16 @@ def sweep(
     """Runs the grid ``projections`` × ``disturbance_scales`` × ``ua_values``
     × ``seeds`` (default u^a_max grid: :func:`default_ua_grid` at scale 1)
     on ``executor`` (None: one run after another in this process).
+
+    Args:
+        config: The :class:`~drake_deepmpc.experiments.config.ExperimentConfig`.
+        ua_values: The u^a_max values, or None for the default grid.
+        seeds: The seeds of x_0 and the learning.
+        executor: A ``concurrent.futures`` executor, or None.
+        progress: Whether to show a progress bar of the runs on stderr.
+        projections: The projections, of
+            :data:`~drake_deepmpc.learning.adaptation.PROJECTIONS`.
+        disturbance_scales: The factors on h's scale.
 
     Returns:
         A :class:`SweepResult`.
@@ -222,7 +265,15 @@ def _row_key(row):
 
 
 def write_csv(result: SweepResult, path):
-    """One row per run (the per-run report text included)."""
+    """One row per run (the per-run report text included).
+
+    Args:
+        result: The :class:`SweepResult`.
+        path: The CSV file.
+
+    Returns:
+        The path.
+    """
     path = Path(path)
     with path.open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(result.rows[0]))
@@ -233,7 +284,11 @@ def write_csv(result: SweepResult, path):
 
 def summarize(result: SweepResult):
     """Per (projection, disturbance scale, u^a_max): mean and standard
-    deviation over seeds, and rates."""
+    deviation over seeds, and rates.
+
+    Args:
+        result: The :class:`SweepResult`.
+    """
     table = []
     groups = sorted({_row_key(r)[:3] for r in result.rows})
     for projection, scale, value in groups:
@@ -267,7 +322,12 @@ def summarize(result: SweepResult):
 
 
 def format_summary(result: SweepResult, steps):
-    """The summary table as plain text."""
+    """The summary table as plain text.
+
+    Args:
+        result: The :class:`SweepResult`.
+        steps: The samples per run, for the failure rate's caption.
+    """
     algorithm1 = ", ".join(
         f"{value:.4f} at scale {scale:g}"
         for scale, value in result.algorithm1_ua_max.items()
@@ -304,7 +364,12 @@ def plot_sweep(result: SweepResult, steps):
     """Per disturbance scale: tracking_rms against u^a_max (mean ± std over
     seeds) of tube and observer MPC and of Deep MPC for each projection,
     Algorithm 1's value, and Deep MPC's failure rate on a second axis; one
-    legend, right of the axes."""
+    legend, right of the axes.
+
+    Args:
+        result: The :class:`SweepResult`.
+        steps: The samples per run, the failure rate's denominator.
+    """
     import matplotlib.pyplot as plt
 
     from drake_deepmpc.plotting import COLORS, LABELS, LEGEND_WIDTH

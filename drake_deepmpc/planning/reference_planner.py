@@ -97,12 +97,21 @@ class ReferencePlanner:
         """Why ``target`` cannot be planned to, found before any solve, or
         None: :func:`~drake_deepmpc.planning.sets.setpoint_problem` on this
         planner's sets, evaluated on ``model`` (a Context's copy of the
-        model; None: the planner's own)."""
+        model; None: the planner's own).
+
+        Args:
+            target: The set-point x^s.
+            model: The model to evaluate it on, or None.
+        """
         return setpoint_problem(model or self.model, self._config, target, self.sets)
 
     def make_program(self, backend=None):
         """A new program of eq. (8) on X_r and U_r (x_0 and x_N set per plan)
-        for ``backend`` (None: ``governor.solver``'s)."""
+        for ``backend`` (None: ``governor.solver``'s).
+
+        Args:
+            backend: An optimization backend, or None.
+        """
         gov = self._governor
         n = self.model.num_states
         # Its own model, as for the MPC's program: one per Context.
@@ -129,7 +138,11 @@ class ReferencePlanner:
         return (self.make_program(),)
 
     def fell_back(self, plan) -> bool:
-        """Whether ``plan`` is the fallback's, after the SQP did not converge."""
+        """Whether ``plan`` is the fallback's, after the SQP did not converge.
+
+        Args:
+            plan: A :class:`ReferencePlan` of this planner.
+        """
         fallback = shorthand(self._governor.fallback)
         return isinstance(self._backend, Sqp) and plan.solver == fallback
 
@@ -140,6 +153,8 @@ class ReferencePlanner:
         says so).
 
         Args:
+            x0: The measured state x_0.
+            target: The set-point x^s.
             program: The program to solve (from :meth:`make_program`); a new
                 one when None.
             fallback_program: The ``governor.fallback`` program (from
@@ -198,7 +213,12 @@ class ReferencePlanner:
         """(plan or None when eq. 8 found none, its wall time [s]) of a
         re-plan ``request`` [start, target] on ``programs`` (from
         :meth:`make_programs`): a pure function of the request, whether it
-        runs in the sample, a thread or the worker process."""
+        runs in the sample, a thread or the worker process.
+
+        Args:
+            request: [start, target], the 2n-vector of the re-plan's x_0 and x^s.
+            programs: (program, fallback program), as :meth:`plan` takes them.
+        """
         start = time.perf_counter()
         n = self.model.num_states
         try:
@@ -250,7 +270,13 @@ def _converged(model, solution):
 
 
 def reference_preview(plan: ReferencePlan, step: int, horizon: int):
-    """(x^r_{t..t+N}, u^r_{t..t+N−1}) of ``plan`` at step t, held at the end."""
+    """(x^r_{t..t+N}, u^r_{t..t+N−1}) of ``plan`` at step t, held at the end.
+
+    Args:
+        plan: The :class:`ReferencePlan`.
+        step: t, the plan's sample.
+        horizon: N.
+    """
     last = plan.states.shape[0] - 1
     rows = np.minimum(np.arange(step, step + horizon + 1), last)
     return plan.states[rows], plan.inputs[rows[:-1]]

@@ -51,16 +51,30 @@ class ReplanJob:
         self._future = None
 
     def holds(self, request):
-        """Whether this job re-plans ``request`` already."""
+        """Whether this job re-plans ``request`` already.
+
+        Args:
+            request: [start, target], a re-plan's 2n-vector.
+        """
         return self.request is not None and np.array_equal(self.request, request)
 
     def submit(self, request, future):
-        """Holds ``future``, the answer to ``request`` (x^r_s, x^s)."""
+        """Holds ``future``, the answer to ``request`` (x^r_s, x^s).
+
+        Args:
+            request: [start, target], a re-plan's 2n-vector.
+            future: The future of :meth:`ReferencePlanner.replan
+                <drake_deepmpc.planning.reference_planner.ReferencePlanner.replan>`.
+        """
         self.request, self._future = request, future
 
     def result(self, in_sample):
         """(plan or None, its wall time, how long this call waited) [s]; a
-        re-plan whose worker process died is ``in_sample()`` instead."""
+        re-plan whose worker process died is ``in_sample()`` instead.
+
+        Args:
+            in_sample: A function of no arguments that re-plans in this thread.
+        """
         start = time.perf_counter()
         try:
             plan, duration = self._future.result()
@@ -116,7 +130,13 @@ class ReplanDispatch:
 
     def start(self, job, request, programs):
         """Starts re-planning ``request`` in ``job`` (a Context's), unless it
-        holds it already; ``programs()`` gives the Context's programs."""
+        holds it already; ``programs()`` gives the Context's programs.
+
+        Args:
+            job: The Context's :class:`ReplanJob`.
+            request: [start, target], a re-plan's 2n-vector.
+            programs: A function of no arguments returning the Context's programs.
+        """
         if job.holds(request):
             return
         job.settle()  # one re-plan at a time on the Context's programs
@@ -130,7 +150,13 @@ class ReplanDispatch:
     def result(self, job, request, programs):
         """:meth:`ReplanJob.result` of ``job``; a re-plan whose worker
         process died is solved here, on the Context's ``programs()`` (the
-        same plan)."""
+        same plan).
+
+        Args:
+            job: The Context's :class:`ReplanJob`.
+            request: [start, target], the job's request.
+            programs: A function of no arguments returning the Context's programs.
+        """
         return job.result(lambda: self.planner.replan(request, programs()))
 
 

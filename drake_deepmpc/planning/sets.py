@@ -20,7 +20,12 @@ REFUSAL_REASONS = ("nonfinite", "outside", "not_equilibrium", "unreachable")
 def reduced_input_bounds(model, learning_authority):
     """Ū = [input_lower + u^a_max, input_upper − u^a_max] per component: what
     the MPC keeps of U for u_{t+i|t}, i ≥ 1 (eq. 12), whatever u^a ∈
-    [−u^a_max, u^a_max] is added to it. Returns (lower, upper)."""
+    [−u^a_max, u^a_max] is added to it. Returns (lower, upper).
+
+    Args:
+        model: The controller's model.
+        learning_authority: u^a_max.
+    """
     return (
         model.input_lower + learning_authority,
         model.input_upper - learning_authority,
@@ -72,7 +77,17 @@ def tightened_sets(model, config):
 
 def check_tightened_sets(model, config):
     """ValueError unless the tightening shrinks X (about the origin, X must
-    contain it) and the set-point lies in X_r (its input: setpoint_problem)."""
+    contain it) and the set-point lies in X_r (its input: setpoint_problem).
+
+    Args:
+        model: The controller's model.
+        config: The :class:`~drake_deepmpc.config.ControllerConfig`.
+
+    Raises:
+        ValueError: naming ``governor.tightening_center`` when X does not
+            contain the origin it scales about, or ``state_setpoint`` when it
+            lies outside X_r.
+    """
     outside = np.any(model.state_lower > 0) or np.any(model.state_upper < 0)
     if config.governor.tightening_center == "origin" and outside:
         raise ValueError(
@@ -93,7 +108,16 @@ def check_tightened_sets(model, config):
 
 def coordinates_outside(model, symbol, x, lo, hi, bound_format):
     """ "symbol[i] (name) = x_i not in [lo_i, hi_i]" for each coordinate of x
-    outside [lo, hi] (the bounds in ``bound_format``), joined; "" if none."""
+    outside [lo, hi] (the bounds in ``bound_format``), joined; "" if none.
+
+    Args:
+        model: The model (its ``state_names``).
+        symbol: The vector's name in the message, e.g. "x^s".
+        x: The vector (n,).
+        lo: The lower bounds (n,).
+        hi: The upper bounds (n,).
+        bound_format: The bounds' format spec, e.g. ".4g".
+    """
     return ", ".join(
         f"{symbol}[{i}] ({model.state_names[i]}) = {x[i]:g} not in "
         f"[{lo[i]:{bound_format}}, {hi[i]:{bound_format}}]"
@@ -115,6 +139,9 @@ def setpoint_problem(model, config, xs, sets=None):
     outside Ū (what the learning authority leaves) or outside U_r.
 
     Args:
+        model: The controller's model.
+        config: The :class:`~drake_deepmpc.config.ControllerConfig`.
+        xs: The set-point x^s.
         sets: ``tightened_sets(model, config)`` if the caller has them.
 
     Returns:

@@ -155,5 +155,10 @@ class ActuatedPlant(Diagram):
 
     def set_state(self, root_context, x):
         """Sets the plant's x in ``root_context``, the context of the diagram
-        this one is part of (or of this one); the actuator's memory stays."""
+        this one is part of (or of this one); the actuator's memory stays.
+
+        Args:
+            root_context: The root diagram's context.
+            x: The plant's state.
+        """
         self._plant.GetMyMutableContextFromRoot(root_context).SetDiscreteState(x)

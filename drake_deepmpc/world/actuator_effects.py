@@ -53,7 +53,11 @@ class ActuatorEffects(LeafSystem):
         )
 
     def disturbance(self, x):
-        """τ_d at the plant state x = [q; v]."""
+        """τ_d at the plant state x = [q; v].
+
+        Args:
+            x: The plant state [q; v].
+        """
         v = self._Bt @ np.asarray(x, dtype=float)[self._nq :]
         return (
             -self._viscous * v - self._coulomb * np.tanh(v / self._epsilon) + self._bias

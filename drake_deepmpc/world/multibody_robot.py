@@ -26,6 +26,7 @@ def parse_robot(source, plant, link_mass_scale=None, file_type=None):
             string that begins with '<', see :func:`is_model_text`). Any mesh
             that text names must be a ``package://`` URL or an absolute path:
             text has no folder to resolve a relative one against.
+        plant: The `MultibodyPlant` to add them to, not yet finalized.
         link_mass_scale: {link name: factor} multiplying those links' masses
             and rotational inertias (a payload, or a mass the file has
             wrong); a file is then parsed from its edited text, so the same
@@ -33,6 +34,11 @@ def parse_robot(source, plant, link_mass_scale=None, file_type=None):
         file_type: The text's format, "urdf" or "sdf"; None: from its root
             element (<robot> or <sdf>). Only for text (a file's is its
             suffix).
+
+    Raises:
+        ValueError: naming ``file_type`` when it is given for a path or URL
+            or is not one Drake parses, and ``model.link_mass_scale`` for a
+            link the model does not have with an inertial.
     """
     _add_models(Parser(plant), source, link_mass_scale, file_type)
     plant.Finalize()
@@ -194,7 +200,12 @@ class MultibodyRobot(Diagram):
 
     def set_state(self, root_context, x):
         """Sets x = [q; v] in ``root_context``, the context of the diagram
-        this robot is part of (or of the robot itself)."""
+        this robot is part of (or of the robot itself).
+
+        Args:
+            root_context: The root diagram's context.
+            x: [q; v].
+        """
         self._plant.SetPositionsAndVelocities(
             self._plant.GetMyMutableContextFromRoot(root_context), x
         )

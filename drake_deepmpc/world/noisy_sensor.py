@@ -47,12 +47,21 @@ class NoisySensor(LeafSystem):
         )
 
     def noise(self, step):
-        """v_k of sample ``step``."""
+        """v_k of sample ``step``.
+
+        Args:
+            step: k, the sample (with the sensor's seed, it seeds the draw).
+        """
         rng = np.random.default_rng([self.seed, int(step)])
         return self.std * rng.standard_normal(self.std.size)
 
     def measure(self, x, step):
-        """x̃_k = x_k + v_k."""
+        """x̃_k = x_k + v_k.
+
+        Args:
+            x: The true state x_k.
+            step: k, the sample.
+        """
         return np.asarray(x, dtype=float) + self.noise(step)
 
     def _calc(self, context, output):

@@ -11,7 +11,11 @@ from pydrake.systems.primitives import ConstantVectorSource
 
 def heavier_quadrotor(mass_scale):
     """Drake's default `QuadrotorPlant` with its mass times ``mass_scale``
-    (a payload); arm length, inertia and rotor constants unchanged."""
+    (a payload); arm length, inertia and rotor constants unchanged.
+
+    Args:
+        mass_scale: The factor on the mass.
+    """
     nominal = QuadrotorPlant()
     return QuadrotorPlant(
         mass_scale * nominal.m(),

@@ -64,7 +64,11 @@ class SetpointSchedule(LeafSystem):
         )
 
     def setpoint_at(self, time):
-        """The set-point in force at ``time`` [s]."""
+        """The set-point in force at ``time`` [s].
+
+        Args:
+            time: The time [s].
+        """
         reached = self.times - _TIME_TOLERANCE * np.maximum(1.0, self.times) <= time
         return self.setpoints[np.count_nonzero(reached)]
 
@@ -75,6 +79,11 @@ class SetpointSchedule(LeafSystem):
 def checked_changes(changes, num_states):
     """The times (k,) and set-points (k, n) of a schedule's ``changes``
     ((time, set-point) pairs or :class:`TargetChange` entries).
+
+    Args:
+        changes: (time, set-point) pairs or :class:`TargetChange` entries, in
+            increasing time.
+        num_states: n.
 
     Raises:
         ValueError: naming ``targets[k]`` for an entry that is no pair, a

@@ -137,7 +137,11 @@ class TrackingMpcConfig:
 
     def resolved(self, model):
         """A copy with the weights left None derived from ``model`` by
-        Bryson's rule: 1/(half the width of X or U)² per coordinate."""
+        Bryson's rule: 1/(half the width of X or U)² per coordinate.
+
+        Args:
+            model: The controller's model.
+        """
         state, inputs, terminal = (
             self.state_weights,
             self.input_weights,
@@ -161,7 +165,14 @@ class TrackingMpcConfig:
         return backends.resolve(self.solver, "mpc.solver")
 
     def validate(self, model):
-        """ValueError naming the field unless this section fits ``model``."""
+        """ValueError naming the field unless this section fits ``model``.
+
+        Args:
+            model: The controller's model.
+
+        Raises:
+            ValueError: naming the first ``mpc.`` field out of its allowed range.
+        """
         n, m = model.num_states, model.num_inputs
         _require_at_least_one(self, "mpc", ("horizon",))
         for name, size in (
@@ -363,7 +374,11 @@ class LearningConfig:
 
     def resolved(self, time_step):
         """A copy with ``transfer_delay`` and ``sgd_iterations`` left None
-        chosen for the sample time ``time_step`` (see the fields)."""
+        chosen for the sample time ``time_step`` (see the fields).
+
+        Args:
+            time_step: Ts [s].
+        """
         delay = self.transfer_delay
         if delay is None:
             delay = self.training_period
@@ -496,7 +511,15 @@ class EstimatorConfig:
     process_std: list[float] = field(default_factory=list)
 
     def validate(self, model):
-        """ValueError naming the field unless this section fits ``model``."""
+        """ValueError naming the field unless this section fits ``model``.
+
+        Args:
+            model: The controller's model.
+
+        Raises:
+            ValueError: naming the first ``estimator.`` field out of its allowed
+                range.
+        """
         require(
             self.kind in ESTIMATORS, "estimator.kind", self.kind, f"one of {ESTIMATORS}"
         )
@@ -536,6 +559,9 @@ class ControllerConfig:
         """A validated copy with every field left None chosen for ``model``
         (the module's docstring says how); the controllers build from it.
 
+        Args:
+            model: The controller's model.
+
         Raises:
             ValueError: naming the field, unless the config fits ``model``.
         """
@@ -555,7 +581,14 @@ class ControllerConfig:
 
     def validate(self, model):
         """ValueError naming the field unless this config fits ``model``
-        (fields left None are chosen by :meth:`resolved`)."""
+        (fields left None are chosen by :meth:`resolved`).
+
+        Args:
+            model: The controller's model.
+
+        Raises:
+            ValueError: naming the first field out of its allowed range.
+        """
         ua = self.learning_authority
         # Ū = [input_lower + u^a_max, input_upper − u^a_max] must not be empty:
         # 2·u^a_max < min(input_upper − input_lower).
@@ -588,5 +621,10 @@ def _pickles(model):
 
 
 def replace(config, **changes):
-    """A deep copy of a config dataclass with some fields changed."""
+    """A deep copy of a config dataclass with some fields changed.
+
+    Args:
+        config: A config dataclass.
+        **changes: The fields to change and their new values.
+    """
     return dataclasses.replace(copy.deepcopy(config), **changes)

@@ -124,7 +124,11 @@ class PreviewPaths(LeafSystem):
 
     def swept_box(self, context):
         """(lower, upper) corners of the box the robot's illustration geometry
-        swept so far in ``context`` (the root's or this system's)."""
+        swept so far in ``context`` (the root's or this system's).
+
+        Args:
+            context: The root context or this system's.
+        """
         swept = self._swept(self.GetMyContextFromRoot(context))
         return swept.lower.copy(), swept.upper.copy()
 
@@ -203,6 +207,10 @@ class MeshcatRecording:
         in ``context`` (the root context after the run, e.g.
         ``simulator.get_context()``), points the camera at both and writes
         the scene and its recording as one standalone HTML file.
+
+        Args:
+            path: The HTML file (its folder is made if missing).
+            context: The root context after the run.
 
         Returns:
             The path written.

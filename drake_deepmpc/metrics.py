@@ -20,14 +20,23 @@ from drake_deepmpc.systems.tracking_mpc import (
 def status_counts(log, failed_only=False) -> dict:
     """{solver status: samples} of a run's ``mpc_diagnostics`` log, most
     common first (e.g. {"SolutionFound": 91, "IterationLimit": 9}); with
-    ``failed_only``, the failed samples' statuses only."""
+    ``failed_only``, the failed samples' statuses only.
+
+    Args:
+        log: A run's :class:`~drake_deepmpc.closed_loop.SimulationLog`.
+        failed_only: Whether to count the failed samples only.
+    """
     mpc = MpcDiagnostics(log["mpc_diagnostics"].T)
     codes = mpc.status[mpc.solved == 0] if failed_only else mpc.status
     return dict(Counter(status_name(code) for code in codes).most_common())
 
 
 def failure_counts(log) -> dict:
-    """The failed samples' solver statuses and their counts."""
+    """The failed samples' solver statuses and their counts.
+
+    Args:
+        log: A run's :class:`~drake_deepmpc.closed_loop.SimulationLog`.
+    """
     return status_counts(log, failed_only=True)
 
 
@@ -165,7 +174,11 @@ def _learning_control_metrics(log, ua_max):
 def hybrid_metrics(log) -> dict:
     """The hybrid's split of u^a: ``map_part_rms`` and ``observer_part_rms``,
     sqrt(mean ||·||²) over the run of the learned map's part and the
-    observer's part of u^a_t (``map_control``, ``observer_part``)."""
+    observer's part of u^a_t (``map_control``, ``observer_part``).
+
+    Args:
+        log: A hybrid run's :class:`~drake_deepmpc.closed_loop.SimulationLog`.
+    """
 
     def rms(values):
         return float(np.sqrt(np.mean(np.sum(values**2, axis=1))))
@@ -179,6 +192,10 @@ def hybrid_metrics(log) -> dict:
 def observer_metrics(log, ua_max):
     """Metrics of the disturbance observer in an observer-MPC run, named as
     their :func:`learning_metrics` counterparts.
+
+    Args:
+        log: An observer-MPC run's :class:`~drake_deepmpc.closed_loop.SimulationLog`.
+        ua_max: The run's u^a_max.
 
     Returns:
         A dict: ``utilde_rms`` (last half) and ``utilde_rms_last_50`` of

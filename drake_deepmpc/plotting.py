@@ -36,7 +36,12 @@ LEGEND_WIDTH = 2.1
 
 
 def legend_outside(ax, **options):
-    """The legend of ``ax`` right of it, off the data."""
+    """The legend of ``ax`` right of it, off the data.
+
+    Args:
+        ax: A matplotlib ``Axes``.
+        **options: More keyword arguments of ``Axes.legend``.
+    """
     return ax.legend(
         loc="upper left",
         bbox_to_anchor=(1.01, 1.0),
@@ -63,7 +68,12 @@ def _fit_margins(fig):
 
 def plot_states(model, results):
     """Fig. 3: each state of every controller against the reference, each
-    axis scaled to the curves (X's bounds are far outside them)."""
+    axis scaled to the curves (X's bounds are far outside them).
+
+    Args:
+        model: The controllers' model.
+        results: name -> :class:`~drake_deepmpc.experiments.paper.RunResult`.
+    """
     n = model.num_states
     fig, axes = plt.subplots(n, 1, figsize=(9, 1.6 * n + 0.6), sharex=True)
     first = next(iter(results.values()))
@@ -99,7 +109,12 @@ ON_REFERENCE = 1e-9
 def plot_tracking_error(model, results):
     """||x_t − x^r_t|| of every controller against time, on a log scale: a
     3× difference between controllers, lost in the states plot, is a
-    visible gap here."""
+    visible gap here.
+
+    Args:
+        model: The controllers' model.
+        results: name -> :class:`~drake_deepmpc.experiments.paper.RunResult`.
+    """
     fig, ax = plt.subplots(figsize=(9, 3.2))
     errors = {
         name: np.linalg.norm(r.log.states - r.reference_states, axis=1)
@@ -126,7 +141,12 @@ def plot_tracking_error(model, results):
 
 
 def plot_inputs(model, results):
-    """u_t of every controller with U's bounds, input_lower and input_upper."""
+    """u_t of every controller with U's bounds, input_lower and input_upper.
+
+    Args:
+        model: The controllers' model.
+        results: name -> :class:`~drake_deepmpc.experiments.paper.RunResult`.
+    """
     m = model.num_inputs
     fig, axes = plt.subplots(m, 1, figsize=(9, 1.8 * m + 0.6), sharex=True)
     axes = np.atleast_1d(axes)
@@ -159,7 +179,14 @@ def plot_learning(model, result, ua_max):
     ±u^a_max, the bound u^a meets where it is lower (a column of K on eq.
     (16)'s ball reaches only W̄ on the bias: the paper's projection), and the
     samples t_j where a training round's φ_j is handed over (where u^a
-    jumps)."""
+    jumps).
+
+    Args:
+        model: The controller's model.
+        result: The Deep MPC run's
+            :class:`~drake_deepmpc.experiments.paper.RunResult`.
+        ua_max: u^a_max.
+    """
     h = result.log["disturbance"]
     ua = result.log["learning_control"]
     t = np.arange(h.shape[0]) * model.time_step
@@ -198,7 +225,14 @@ def plot_learning(model, result, ua_max):
 def save_figures(model, results, out_dir, ua_max=None):
     """Writes ``states.png``, ``tracking_error.png``, ``inputs.png`` and,
     with a Deep MPC run, ``learning.png`` into ``out_dir``; returns the
-    paths."""
+    paths.
+
+    Args:
+        model: The controllers' model.
+        results: name -> :class:`~drake_deepmpc.experiments.paper.RunResult`.
+        out_dir: The directory, a `Path`.
+        ua_max: u^a_max, for the learning figure.
+    """
     paths = []
     figures = [
         ("states.png", plot_states(model, results)),

@@ -58,6 +58,11 @@ def diagram_svg(diagram, max_depth=1, outputs=None):
     reads at page width. ``max_depth`` 0 draws the diagram as one block with
     its ports, 1 its blocks.
 
+    Args:
+        diagram: A Drake `Diagram`.
+        max_depth: The depth of subsystems drawn.
+        outputs: The names of the output ports to draw, or None for all.
+
     Returns:
         The SVG text, or None (with a message on stdout) when ``dot`` is not
         installed.
@@ -143,6 +148,11 @@ def render_diagram(diagram, path, max_depth=1):
     """Renders ``diagram.GetGraphvizString()`` with Graphviz's ``dot`` into
     ``path`` (the format from its suffix, e.g. .svg or .png).
 
+    Args:
+        diagram: A Drake `Diagram`.
+        path: The picture's file.
+        max_depth: The depth of subsystems drawn.
+
     Returns:
         The path written, or None (with a message on stdout) when ``dot`` is
         not installed.
@@ -176,7 +186,13 @@ def _pose(state):
 
 
 def draw_lane(meshcat, model, reference_states):
-    """The two crop rows along the lane and the reference path x^r."""
+    """The two crop rows along the lane and the reference path x^r.
+
+    Args:
+        meshcat: A pydrake `Meshcat`.
+        model: The skid-steer model (its X gives the lane's extent).
+        reference_states: x^r_0..x^r_T (T+1, n).
+    """
     x_lo, x_hi = model.state_lower[0], model.state_upper[0]
     length = x_hi - x_lo + 1.0
     for side in (-1, 1):
@@ -203,7 +219,13 @@ def draw_lane(meshcat, model, reference_states):
 
 def animate_runs(meshcat, model, results):
     """Records every run's robot (body and heading) driving its logged states
-    and publishes the recording (play it in the Meshcat page)."""
+    and publishes the recording (play it in the Meshcat page).
+
+    Args:
+        meshcat: A pydrake `Meshcat`.
+        model: The skid-steer model.
+        results: name -> :class:`~drake_deepmpc.experiments.paper.RunResult`.
+    """
     first = next(iter(results.values()))
     draw_lane(meshcat, model, first.reference_states)
     fps = 1.0 / model.time_step
@@ -252,7 +274,11 @@ _PAD = 0.05
 
 
 def run_color(name):
-    """The colour of run ``name``'s robot: its colour in the figures."""
+    """The colour of run ``name``'s robot: its colour in the figures.
+
+    Args:
+        name: The run's controller name.
+    """
     return RUN_COLORS.get(name, Rgba(0.5, 0.5, 0.5, 1))
 
 
@@ -267,6 +293,12 @@ def animate_robot_runs(meshcat, file, model, results):
     space its geometry sweeps over the whole recording, so no robot ever
     covers another, and the camera looks along +y at all of them and their
     labels (:func:`frame_camera`).
+
+    Args:
+        meshcat: A pydrake `Meshcat`.
+        file: The robot's URDF/SDF: a path, a ``package://`` URL or its text.
+        model: The controllers' model.
+        results: name -> :class:`~drake_deepmpc.experiments.paper.RunResult`.
     """
     _record_side_by_side(
         meshcat,
@@ -281,7 +313,13 @@ def animate_quadrotor_runs(meshcat, model, results):
     each tip, in its run's colour) flying its logged states, with the path
     it flew (its colour) and the reference x^r (black), side by side and
     labelled as :func:`animate_robot_runs` places robots. Drawn here
-    rather than by Drake's `QuadrotorGeometry`, whose mesh is a download."""
+    rather than by Drake's `QuadrotorGeometry`, whose mesh is a download.
+
+    Args:
+        meshcat: A pydrake `Meshcat`.
+        model: The quadrotor model.
+        results: name -> :class:`~drake_deepmpc.experiments.paper.RunResult`.
+    """
     _record_side_by_side(
         meshcat,
         model,
@@ -333,7 +371,11 @@ def _side_by_side(swept, axis):
 
 
 def box_union(boxes):
-    """The (lower, upper) corners of the box around all of ``boxes``."""
+    """The (lower, upper) corners of the box around all of ``boxes``.
+
+    Args:
+        boxes: (lower, upper) corner pairs.
+    """
     return np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
 
 
@@ -425,7 +467,13 @@ def _distance(lower, upper):
 def frame_camera(meshcat, lower, upper):
     """Places Meshcat's default camera on the −y side of the box [lower,
     upper], looking along +y (x to the right, z up) at its centre from just
-    far enough that the whole box is in view (:func:`_distance`)."""
+    far enough that the whole box is in view (:func:`_distance`).
+
+    Args:
+        meshcat: A pydrake `Meshcat`.
+        lower: The box's lower corner (3,).
+        upper: The box's upper corner (3,).
+    """
     center = (lower + upper) / 2
     distance = _distance(lower, upper)
     # A little above the centre: the robots' tops and the floor both show.
@@ -440,6 +488,12 @@ def add_labels(meshcat, names, boxes, axis):
     than :data:`LABEL_WIDTH` of the box's larger side), above it in a row
     (``axis`` 0), no wider there than its share of the row. All the
     names are drawn at one size, so none looks more important.
+
+    Args:
+        meshcat: A pydrake `Meshcat`.
+        names: The runs' controller names.
+        boxes: Each robot's (lower, upper) box, in the order of ``names``.
+        axis: 2 for robots in a column, 0 for a row.
 
     Returns:
         The plates' (lower, upper) boxes.
@@ -580,7 +634,18 @@ def save_meshcat_html(model, results, path, meshcat=None, robot_file=None):
     """Writes the animation of :func:`animate_runs` (or, given the robot's
     ``robot_file``, of :func:`animate_robot_runs`; for a model of Drake's
     `QuadrotorPlant`, of :func:`animate_quadrotor_runs`) as a standalone
-    HTML file."""
+    HTML file.
+
+    Args:
+        model: The controllers' model.
+        results: name -> :class:`~drake_deepmpc.experiments.paper.RunResult`.
+        path: The HTML file (its folder is made if missing).
+        meshcat: A pydrake `Meshcat`, or None to start one.
+        robot_file: The robot's URDF/SDF, or None.
+
+    Returns:
+        The path written.
+    """
     meshcat = meshcat or start_meshcat()
     if isinstance(getattr(model, "system", None), QuadrotorPlant):
         animate_quadrotor_runs(meshcat, model, results)

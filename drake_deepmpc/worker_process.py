@@ -70,7 +70,12 @@ def _serve(connection):
 class WorkerFuture:
     """The answer to one call of a :class:`WorkerProcess`, kept once read:
     an answer leaves the pipe when read, and copies of a Drake state that
-    share this future may each ask for it."""
+    share this future may each ask for it.
+
+    Args:
+        worker: The :class:`WorkerProcess` that runs the job.
+        job: The job's number.
+    """
 
     def __init__(self, worker, job):
         self._worker, self._job = worker, job
@@ -112,6 +117,10 @@ class WorkerProcess:
     def submit(self, function, *args) -> WorkerFuture:
         """Sends ``function(*args)`` (both pickled) to the worker.
 
+        Args:
+            function: A picklable function.
+            *args: Its picklable arguments.
+
         Raises:
             BrokenProcessPool: if the worker died.
         """
@@ -124,7 +133,14 @@ class WorkerProcess:
         return WorkerFuture(self, job)
 
     def collect(self, job):
-        """(ok, value) of ``job``, read from the pipe when it arrives."""
+        """(ok, value) of ``job``, read from the pipe when it arrives.
+
+        Args:
+            job: The job's number.
+
+        Raises:
+            BrokenProcessPool: if the worker died.
+        """
         with self._receive_lock:
             while job not in self._answers:
                 try:
@@ -157,6 +173,10 @@ class SharedWorker:
     every system and Context of its kind. Each kind has its own: a worker
     runs its calls one after the other, and a re-plan queued behind a
     training round (or the reverse) would miss its window.
+
+    Args:
+        field: The configuration field that chose the worker, for messages.
+        ready: The picklable function of no arguments it runs first.
     """
 
     def __init__(self, field, ready):
@@ -196,7 +216,11 @@ class SharedWorker:
 
     def restarted(self, broken) -> WorkerProcess:
         """A new worker process in place of ``broken``, whose worker died
-        (once, should two systems find it broken)."""
+        (once, should two systems find it broken).
+
+        Args:
+            broken: The :class:`WorkerProcess` found dead.
+        """
         with self._lock:
             if self._worker is broken:
                 broken.shutdown()
@@ -209,7 +233,12 @@ class SharedWorker:
         earlier job's worker died, a new one starts, inside this call
         (0.25–0.7 s: only after a death); if none can, the future fails with
         ``BrokenProcessPool``, as for a worker that dies while running the
-        job."""
+        job.
+
+        Args:
+            function: A picklable function.
+            *args: Its picklable arguments.
+        """
         try:
             worker = self.worker()
             try:

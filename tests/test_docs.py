@@ -2,6 +2,7 @@
 Sphinx (warnings as errors, as ``make docs``) and a page rendered by headless
 Chromium."""
 
+import dataclasses
 import importlib
 import inspect
 import json
@@ -88,10 +89,14 @@ def test_every_system_draws_its_ports_and_documents_its_arguments():
     assert missing == []
 
 
-def _undocumented_arguments(name, function, doc):
-    """The parameters of ``function`` that its docstring's Args do not name."""
+def _undocumented_arguments(name, function, doc, variadic=True):
+    """The parameters of ``function`` that its docstring's Args do not name
+    (with ``variadic`` false, *args and **kwargs need not be named)."""
     parameters = [
-        p for p in inspect.signature(function).parameters if p not in ("self", "cls")
+        parameter
+        for parameter, p in inspect.signature(function).parameters.items()
+        if parameter not in ("self", "cls")
+        and (variadic or p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD))
     ]
     args = doc.split("Args:", 1)[1] if "Args:" in doc else ""
     args = re.split(r"^\S", args, maxsplit=1, flags=re.M)[0]  # up to Returns:
@@ -100,6 +105,59 @@ def _undocumented_arguments(name, function, doc):
     named = {n.lstrip("*") for entry in entries for n in entry.split(", ")}
     return [f"{name}: argument {p!r} undocumented" for p in parameters
             if p not in named]  # fmt: skip
+
+
+#: Modules (and packages, with their modules) not yet held to naming every
+#: argument in an ``Args:`` section (issue 34); the lead removes each once
+#: it is documented.
+ARGS_NOT_YET_CHECKED = (
+    "drake_deepmpc.systems",
+    "drake_deepmpc.controllers",
+    "drake_deepmpc.closed_loop",
+)
+
+
+def _constructor(cls):
+    """The ``__init__`` the package defines for ``cls`` (its own or a base
+    class's), or None: a dataclass's or NamedTuple's is generated from its
+    fields, documented where they are declared, and an exception's or
+    other class's is Python's or Drake's."""
+    init = next((c.__dict__["__init__"] for c in cls.__mro__ if "__init__" in
+                 c.__dict__), None)  # fmt: skip
+    generated = dataclasses.is_dataclass(cls) or hasattr(cls, "_fields")
+    ours = getattr(init, "__module__", "").startswith(drake_deepmpc.__name__)
+    return init if ours and not generated else None
+
+
+def _callables(module):
+    """(name, callable, docstring) of each public function, method (static
+    and class methods too) and constructor ``module`` defines; a method
+    without a docstring of its own has the one it overrides."""
+    for qualified, value in _public(module):
+        if not inspect.isclass(value):
+            yield qualified, value, inspect.getdoc(value)
+            continue
+        if _constructor(value) is not None:
+            yield qualified, value, inspect.getdoc(value)
+        for name, member in vars(value).items():
+            if isinstance(member, staticmethod | classmethod):
+                member = member.__func__
+            if not name.startswith("_") and inspect.isfunction(member):
+                method = getattr(value, name)
+                yield f"{qualified}.{name}", method, inspect.getdoc(method)
+
+
+def test_every_public_function_method_and_constructor_names_its_arguments():
+    missing = []
+    for module in _modules():
+        name = module.__name__
+        if any(name == m or name.startswith(f"{m}.") for m in ARGS_NOT_YET_CHECKED):
+            continue
+        for qualified, function, doc in _callables(module):
+            missing += _undocumented_arguments(
+                qualified, function, doc or "", variadic=False
+            )
+    assert missing == []
 
 
 @pytest.mark.parametrize(

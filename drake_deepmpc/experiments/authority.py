@@ -44,7 +44,7 @@ def sample_initial_states(model, controller_config, estimation):
             :class:`~drake_deepmpc.config.ControllerConfig`.
         estimation: The Algorithm 1 settings, an
             :class:`~drake_deepmpc.experiments.config.AuthorityEstimationConfig`
-            (M = ``trajectories``, ``seed``, ``initial_state_spread``).
+            (M = ``trajectories``, ``seed`` and its ``spread(model)``).
     """
     return perturbed_initial_states(
         model,

@@ -84,7 +84,11 @@ class AuthorityEstimationConfig:
 
     def spread(self, model):
         """The half-widths of x_0's perturbations for ``model``: the field's,
-        or :data:`SPREAD_SHARE` of each half-width of X when it is empty."""
+        or :data:`SPREAD_SHARE` of each half-width of X when it is empty.
+
+        Args:
+            model: The controller's model (its X).
+        """
         if self.initial_state_spread:
             return np.asarray(self.initial_state_spread, dtype=float)
         return SPREAD_SHARE * 0.5 * (model.state_upper - model.state_lower)

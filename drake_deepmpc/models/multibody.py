@@ -90,11 +90,13 @@ def parsed_plant(source):
     plant = MultibodyPlant(0.0)
     parser = Parser(plant)
     if is_model_text(source):
-        parser.AddModelsFromString(source, model_text_file_type(source))
+        instances = parser.AddModelsFromString(source, model_text_file_type(source))
     elif "://" in source:
-        parser.AddModels(url=source)
+        instances = parser.AddModels(url=source)
     else:
-        parser.AddModels(source)
+        instances = parser.AddModels(source)
+    # Errors name a system by its name: the file's robot, not "(unnamed)".
+    plant.set_name(", ".join(plant.GetModelInstanceName(i) for i in instances))
     plant.Finalize()
     return plant
 

@@ -239,7 +239,8 @@ def test_a_set_point_input_outside_u_r_is_named():
     model = PlanarThruster(input_lower=LOWER, input_upper=[4.0, 11.0])
     with pytest.raises(
         ValueError,
-        match=r"u\^s = \[0.0, 9.81\], outside U_r = \[-2.7, 2.7\] × \[1.45, 9.55\]",
+        match=r"u\^s = \[0.0, 9.81\] \(in the model's input units\), outside "
+        r"U_r = \[-2.7, 2.7\] × \[1.45, 9.55\]",
     ):
         ReferencePlanner(model, _config(1.0))
 

@@ -172,6 +172,10 @@ def test_origin_tightening_is_the_paper_scaling(robot, controller_config):
         (0.6, 1.0, 0.0, "outside U = [-1, 1]; allowed: an x^s that an input"),
         (0.7, 3.0, 1.5, "outside Ū = [-1.5, 1.5]; allowed: u^s inside Ū"),
         (0.6, 3.0, 1.5, "outside U_r = [-1.35, 1.35]; allowed: u^s inside U_r"),
+        # 3 − 1.5799/0.9: the largest authority whose U_r holds it.
+        (0.7, 3.0, 1.5, "lower learning_authority to at most 1.245"),
+        # 1.385 > 0.9·1.5 even at u^a_max = 0.
+        (0.6, 1.5, 0.0, "no learning authority does: raise governor.tightening"),
     ],
 )
 def test_a_setpoint_held_only_outside_the_input_sets_names_which(

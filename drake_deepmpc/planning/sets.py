@@ -183,6 +183,14 @@ def setpoint_problem(model, config, xs, sets=None):
             "an x^s that some input holds, f̄(x^s, u^s) = x^s (e.g. a state at "
             "rest)"
         )
+    tightening = config.governor.tightening
+    most = largest_authority(model, us, tightening)
+    authority = (
+        f"lower learning_authority to at most {most:.4g}"
+        if most >= 0
+        else "no learning authority does: raise governor.tightening towards 1 "
+        "or widen U (the effort limits)"
+    )
     for name, (lower, upper), fix in (
         (
             "U",
@@ -193,18 +201,34 @@ def setpoint_problem(model, config, xs, sets=None):
             "Ū",
             reduced_input_bounds(model, config.learning_authority),
             f"u^s inside Ū = U less the learning authority u^a_max = "
-            f"{config.learning_authority:g}: lower learning_authority",
+            f"{config.learning_authority:g}: {authority}",
         ),
         (
             "U_r",
             u_r,
-            f"u^s inside U_r = governor.tightening ({config.governor.tightening:g}) "
-            "× Ū: raise governor.tightening towards 1 or lower learning_authority",
+            f"u^s inside U_r = governor.tightening ({tightening:g}) × Ū: {authority}",
         ),
     ):
         if np.any(us < lower) or np.any(us > upper):
             return "not_equilibrium", (
-                f"holding it takes u^s = {_rounded(us)}, outside {name} = "
-                f"{box_text(lower, upper)}; allowed: {fix}"
+                f"holding it takes u^s = {_rounded(us)} (in the model's input "
+                f"units), outside {name} = {box_text(lower, upper)}; allowed: {fix}"
             )
     return None
+
+
+def largest_authority(model, input_setpoint, tightening):
+    """The largest u^a_max whose U_r still holds ``input_setpoint``, or a
+    negative number when none does: U_r is Ū shrunk by ``tightening`` about
+    its centre, so u^s needs |u^s − c| ≤ tightening·(w/2 − u^a_max) in each
+    component (c, w the centre and width of U).
+
+    Args:
+        model: The :class:`~drake_deepmpc.models.ControlAffineModel` (U).
+        input_setpoint: u^s, (m,).
+        tightening: ``governor.tightening``, in (0, 1].
+    """
+    centre = 0.5 * (model.input_lower + model.input_upper)
+    half_width = 0.5 * (model.input_upper - model.input_lower)
+    offset = np.abs(np.asarray(input_setpoint, dtype=float) - centre)
+    return float(np.min(half_width - offset / tightening))

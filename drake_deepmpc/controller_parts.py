@@ -10,6 +10,7 @@ import numpy as np
 from pydrake.systems.primitives import Adder, Gain, ZeroOrderHold
 
 from drake_deepmpc.learning.feature_map import make_feature_map
+from drake_deepmpc.planning.reference_planner import ReferencePlanner
 from drake_deepmpc.systems.adaptive_output_layer import AdaptiveOutputLayer
 from drake_deepmpc.systems.constraint_monitor import ConstraintMonitor
 from drake_deepmpc.systems.disturbance_observer import DisturbanceObserver
@@ -47,15 +48,20 @@ def export_outputs(builder, system, names):
 def add_governed_mpc(builder, model, config, reference_plan) -> GovernedMpc:
     """Adds the governor, the MPC (and the estimator) from the resolved
     ``config``; exports ``state`` and ``target``."""
+    planner = ReferencePlanner(model, config)
     governor = builder.AddNamedSystem(
         "reference_governor",
-        ReferenceGovernor(model, config, reference_plan),
+        ReferenceGovernor(
+            model, planner, config.governor, config.mpc.horizon, reference_plan
+        ),
     )
-    mpc = builder.AddNamedSystem("tracking_mpc", TrackingMPC(model, config))
+    mpc = builder.AddNamedSystem(
+        "tracking_mpc", TrackingMPC(model, config.mpc, config.learning_authority)
+    )
     estimator = None
     if config.estimator.kind == "ekf":
         estimator = builder.AddNamedSystem(
-            "state_estimator", ExtendedKalmanFilter(model, config)
+            "state_estimator", ExtendedKalmanFilter(model, config.estimator)
         )
         builder.ExportInput(estimator.GetInputPort("measurement"), "state")
     else:
@@ -140,14 +146,16 @@ def add_learned_map(builder, parts, model, config, network):
     learning = config.learning
     network = make_feature_map(learning, model.num_states, network)
     params0 = network.initial_parameters(learning.seed)
+    ua_max = config.learning_authority
     layer = builder.AddNamedSystem(
-        "adaptive_output_layer", AdaptiveOutputLayer(model, config, network, params0)
+        "adaptive_output_layer",
+        AdaptiveOutputLayer(model, learning, ua_max, network, params0),
     )
     buffer = builder.AddNamedSystem(
-        "replay_buffer", ReplayBuffer(model, config, network)
+        "replay_buffer", ReplayBuffer(model, learning, network)
     )
     trainer = builder.AddNamedSystem(
-        "feature_trainer", FeatureTrainer(model, config, network, params0)
+        "feature_trainer", FeatureTrainer(model, learning, ua_max, network, params0)
     )
     parts.connect_state(builder, layer.GetInputPort("state"))
     if buffer.HasInputPort("state"):  # labels: the network's output
@@ -187,7 +195,8 @@ def export_learned_map(builder, layer, buffer, trainer):
 def add_observer(builder, parts, model, config):
     """Adds the observer, reading x_t; returns it."""
     observer = builder.AddNamedSystem(
-        "disturbance_observer", DisturbanceObserver(model, config)
+        "disturbance_observer",
+        DisturbanceObserver(model, config.observer, config.learning_authority),
     )
     parts.connect_state(builder, observer.GetInputPort("state"))
     return observer

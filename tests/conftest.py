@@ -26,9 +26,9 @@ def planner(robot, controller_config):
 
 @pytest.fixture(scope="session")
 def governor(robot, controller_config):
-    from drake_deepmpc.systems.reference_governor import ReferenceGovernor
+    from systems_of_config import reference_governor
 
-    return ReferenceGovernor(robot, controller_config)
+    return reference_governor(robot, controller_config)
 
 
 @pytest.fixture(scope="session")

@@ -4,12 +4,12 @@ to new features, without a closed loop or an MPC solve."""
 import numpy as np
 import pytest
 from paper import paper_controller, paper_learning
+from systems_of_config import output_layer
 
 from drake_deepmpc.config import replace
 from drake_deepmpc.learning.adaptation import project_columns
 from drake_deepmpc.learning.features import FeatureNetwork
 from drake_deepmpc.systems.adaptive_output_layer import (
-    AdaptiveOutputLayer,
     HiddenParameters,
     LearningDiagnostics,
     LearningMemory,
@@ -24,7 +24,7 @@ def network():
 @pytest.fixture(scope="module")
 def layer(robot, network):
     config = replace(paper_controller(), learning_authority=3.0)
-    return AdaptiveOutputLayer(robot, config, network, network.initial_parameters(0))
+    return output_layer(robot, config, network, network.initial_parameters(0))
 
 
 def _context(layer, x, um=(0.0, 0.0), memory=None):
@@ -153,7 +153,7 @@ def test_the_l1_projection_keeps_the_learning_control_within_the_authority(
         learning_authority=3.0,
         learning=replace(paper_controller().learning, projection="l1"),
     )
-    layer = AdaptiveOutputLayer(robot, config, network, network.initial_parameters(0))
+    layer = output_layer(robot, config, network, network.initial_parameters(0))
     assert layer.projection.kind == "l1" and layer.bound == 3.0
     memory, x = _previous_sample(robot, network, np.random.default_rng(4))
     memory.K = np.full((5, 2), 5.0)  # far outside the ball
@@ -183,7 +183,7 @@ def test_the_disturbance_estimate_is_h_at_the_previous_state(layer, robot, netwo
 
 
 def _handover(robot, network, learning, offer):
-    layer = AdaptiveOutputLayer(
+    layer = output_layer(
         robot,
         replace(paper_controller(), learning_authority=3.0, learning=learning),
         network,

@@ -7,6 +7,7 @@ from kkt import assert_kkt, input_box, linearized_rollout, push_onto_bounds
 from paper import paper_controller, paper_mpc
 from pydrake.solvers import SolutionResult
 from pydrake.systems.analysis import Simulator
+from systems_of_config import tracking_mpc
 
 from drake_deepmpc.closed_loop import build_closed_loop
 from drake_deepmpc.config import replace
@@ -14,7 +15,6 @@ from drake_deepmpc.controllers import build_tube_mpc_controller
 from drake_deepmpc.optimization.backends import Qp
 from drake_deepmpc.planning import reference_preview
 from drake_deepmpc.systems.tracking_mpc import (
-    TrackingMPC,
     first_input_bounds,
     shifted_guess,
 )
@@ -23,7 +23,7 @@ from drake_deepmpc.systems.tracking_mpc import (
 def _mpc(robot, solver="daqp", iterations=1, options=None):
     backend = Qp(solver, iterations=iterations, options=options or {})
     config = replace(paper_controller(), mpc=paper_mpc(solver=backend))
-    return TrackingMPC(robot, config)
+    return tracking_mpc(robot, config)
 
 
 def _sample(robot, mpc, paper_plan, seed, adversarial):
@@ -298,7 +298,7 @@ def test_daqp_settings_pass_through_and_unknown_ones_name_the_field(robot, paper
     assert free.last_path == "condensed"
     backend = Qp("daqp", options={"iter_limit": 1})
     config = replace(paper_controller(), mpc=paper_mpc(solver=backend))
-    capped = TrackingMPC(robot, config)
+    capped = tracking_mpc(robot, config)
     program = capped.make_program()
     program.solve(*_set_up(capped, program, x, ua, xr, ur))
     assert program.last_path == "full"  # DAQP stopped: Clarabel solved it

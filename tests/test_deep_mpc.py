@@ -3,6 +3,7 @@ import pytest
 from feedthrough import feedthroughs
 from paper import paper_controller, paper_learning
 from pydrake.systems.analysis import Simulator
+from systems_of_config import output_layer
 
 from drake_deepmpc.closed_loop import build_closed_loop, simulate
 from drake_deepmpc.config import replace
@@ -15,7 +16,6 @@ from drake_deepmpc.experiments.plain_loop import run_plain_loop
 from drake_deepmpc.learning.features import FeatureNetwork
 from drake_deepmpc.metrics import learning_metrics
 from drake_deepmpc.systems.adaptive_output_layer import (
-    AdaptiveOutputLayer,
     LearningDiagnostics,
 )
 from drake_deepmpc.systems.replay_buffer import BufferDiagnostics
@@ -166,7 +166,7 @@ def test_update_law_uses_the_previous_sample(robot, deep_config, deep_log):
     np.testing.assert_allclose(utilde[1:], expected, atol=1e-12)
     network = FeatureNetwork(5, deep_config.learning.hidden_sizes)
     params0 = network.initial_parameters(deep_config.learning.seed)
-    layer = AdaptiveOutputLayer(robot, deep_config, network, params0)
+    layer = output_layer(robot, deep_config, network, params0)
     K = deep_log["output_layer"].reshape(-1, 5, 2)
     for t in (5, 21):  # an ordinary sample, and the first transfer t_1
         phi = network.features(params0, deep_log.states[t - 1])

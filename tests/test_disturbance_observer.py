@@ -4,6 +4,7 @@ and measurement noise."""
 import numpy as np
 import pytest
 from paper import paper_controller, paper_mpc
+from systems_of_config import disturbance_observer
 
 from drake_deepmpc.closed_loop import build_closed_loop, simulate
 from drake_deepmpc.config import (
@@ -15,7 +16,6 @@ from drake_deepmpc.experiments.config import ExperimentConfig
 from drake_deepmpc.experiments.paper import RunResult, format_table, run_controller
 from drake_deepmpc.experiments.plain_loop import run_plain_loop
 from drake_deepmpc.systems.disturbance_observer import (
-    DisturbanceObserver,
     ObserverDiagnostics,
     ObserverMemory,
 )
@@ -61,7 +61,7 @@ def _run_constant(robot, observer, w, steps=3):
 
 def test_recovers_a_constant_matched_disturbance_in_one_step(robot):
     w = np.array([0.7, -1.1])
-    observer = DisturbanceObserver(robot, _config())
+    observer = disturbance_observer(robot, _config())
     outputs, context = _run_constant(robot, observer, w)
     np.testing.assert_array_equal(outputs[0], 0.0)  # t = 0: no previous sample
     for ua in outputs[1:]:
@@ -72,21 +72,21 @@ def test_recovers_a_constant_matched_disturbance_in_one_step(robot):
 
 def test_gain_filters_the_estimate(robot):
     w, gain = np.array([0.5, 0.25]), 0.3
-    outputs, _ = _run_constant(robot, DisturbanceObserver(robot, _config(gain)), w)
+    outputs, _ = _run_constant(robot, disturbance_observer(robot, _config(gain)), w)
     for k, ua in enumerate(outputs):
         np.testing.assert_allclose(ua, -(1 - (1 - gain) ** k) * w, atol=1e-12)
 
 
 def test_output_respects_the_learning_authority(robot):
     w = np.array([25.0, -0.5])
-    outputs, context = _run_constant(robot, DisturbanceObserver(robot, _config()), w)
+    outputs, context = _run_constant(robot, disturbance_observer(robot, _config()), w)
     for ua in outputs:
         assert np.max(np.abs(ua)) <= UA_MAX
     np.testing.assert_allclose(outputs[-1], [-UA_MAX, 0.5], atol=1e-12)
 
 
 def test_a_non_finite_state_gives_zero_and_starts_afresh(robot):
-    observer = DisturbanceObserver(robot, _config())
+    observer = disturbance_observer(robot, _config())
     memory = ObserverMemory(np.array([1.0, 2.0]), (robot.initial_state, np.zeros(2)))
     bad = np.full(5, np.nan)
     step = observer.step(memory, bad)
@@ -96,7 +96,7 @@ def test_a_non_finite_state_gives_zero_and_starts_afresh(robot):
 
 
 def test_control_has_no_feedthrough(robot):
-    observer = DisturbanceObserver(robot, _config())
+    observer = disturbance_observer(robot, _config())
     control = observer.GetInputPort("control").get_index()
     state = observer.GetInputPort("state").get_index()
     for i in range(observer.num_output_ports()):
@@ -170,7 +170,7 @@ def test_a_map_correction_leaves_what_the_updated_map_misses(robot):
     observer that moved its estimate by δ_t at t has corrected that much."""
     w, gain = np.array([0.5, 0.25]), 0.3
     delta = np.array([0.2, -0.1])
-    observer = DisturbanceObserver(robot, _config(gain))
+    observer = disturbance_observer(robot, _config(gain))
     context = observer.CreateDefaultContext()
     observer.GetInputPort("map_correction").FixValue(context, delta)
     x, u = np.array(robot.initial_state, float), np.array([0.3, -0.2])

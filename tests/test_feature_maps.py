@@ -14,6 +14,7 @@ from own_networks import (
     residual_softsign,
 )
 from paper import paper_controller, paper_learning
+from systems_of_config import output_layer
 
 from drake_deepmpc.config import replace
 from drake_deepmpc.learning.adaptation import make_projection
@@ -23,7 +24,6 @@ from drake_deepmpc.learning.networks import skid_steer_fourier_features
 from drake_deepmpc.learning.torch_feature_map import TorchFeatureMap
 from drake_deepmpc.learning.training import TrainingSettings, loss_and_gradient
 from drake_deepmpc.systems.adaptive_output_layer import (
-    AdaptiveOutputLayer,
     LearningDiagnostics,
     UnboundedFeaturesWarning,
 )
@@ -221,7 +221,7 @@ def test_config_mistakes_name_the_field():
 def test_features_beyond_one_are_clipped_at_the_projections_bound(robot):
     config = replace(paper_controller(), learning_authority=2.0)
     network = TorchFeatureMap(Unbounded(5), 5)
-    layer = AdaptiveOutputLayer(robot, config, network, network.initial_parameters())
+    layer = output_layer(robot, config, network, network.initial_parameters())
     context = layer.CreateDefaultContext()
     K = np.full((network.num_features, 2), 0.2)  # inside the paper's ball
     memory = layer.memory(context)

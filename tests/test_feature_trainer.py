@@ -15,6 +15,7 @@ import pytest
 from paper import paper_controller, paper_learning, paper_mpc
 from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
+from systems_of_config import feature_trainer
 
 from drake_deepmpc.config import (
     TRAINING_WORKERS,
@@ -51,7 +52,7 @@ def inputs():
 def _run(robot, network, inputs, steps, learning=LEARNING, patch=None):
     """Simulates the trainer alone on fixed inputs; returns the offers and
     diagnostics of samples 0..steps−1."""
-    trainer = FeatureTrainer(
+    trainer = feature_trainer(
         robot,
         replace(paper_controller(), learning=learning),
         network,
@@ -80,7 +81,7 @@ def _run(robot, network, inputs, steps, learning=LEARNING, patch=None):
 
 def test_no_feedthrough(robot, network):
     params = network.initial_parameters(0)
-    trainer = FeatureTrainer(robot, paper_controller(), network, params)
+    trainer = feature_trainer(robot, paper_controller(), network, params)
     assert not trainer.HasAnyDirectFeedthrough()
 
 
@@ -128,7 +129,7 @@ def test_a_round_whose_worker_process_dies_is_rejected_and_the_next_trains(
     robot, network, inputs
 ):
     learning = replace(LEARNING, background_training=True, training_worker="process")
-    trainer = FeatureTrainer(
+    trainer = feature_trainer(
         robot,
         replace(paper_controller(), learning=learning),
         network,

@@ -10,6 +10,7 @@ from pydrake.common.yaml import yaml_load_typed
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import PrismaticJoint, SpatialInertia
 from pydrake.systems.primitives import LinearSystem
+from systems_of_config import reference_governor, tracking_mpc
 
 from drake_deepmpc.closed_loop import build_closed_loop, simulate
 from drake_deepmpc.config import (
@@ -35,8 +36,7 @@ from drake_deepmpc.planning import (
 )
 from drake_deepmpc.plotting import plot_inputs
 from drake_deepmpc.systems.constraint_monitor import input_violation
-from drake_deepmpc.systems.reference_governor import ReferenceGovernor
-from drake_deepmpc.systems.tracking_mpc import TrackingMPC, first_input_bounds
+from drake_deepmpc.systems.tracking_mpc import first_input_bounds
 
 GRAVITY = 9.81
 LOWER, UPPER = [-4.0, 0.0], [4.0, 20.0]
@@ -160,7 +160,7 @@ def test_learning_authority_must_leave_half_the_narrowest_range(thruster):
 
 
 def test_u_bar_is_the_box_shrunk_by_the_authority_per_component(thruster):
-    mpc = TrackingMPC(thruster, _config(1.5))
+    mpc = tracking_mpc(thruster, _config(1.5))
     lower, upper = mpc.u_bar
     np.testing.assert_array_equal(lower, [-2.5, 1.5])
     np.testing.assert_array_equal(upper, [2.5, 18.5])
@@ -186,7 +186,7 @@ def test_an_unreachable_reference_saturates_at_eq10_and_u_bar(thruster, sign):
         terminal_weights=[0.0] * 4,
         input_weights=[1.0, 1.0],
     )
-    mpc = TrackingMPC(thruster, replace(_config(1.5), mpc=weights))
+    mpc = tracking_mpc(thruster, replace(_config(1.5), mpc=weights))
     x = thruster.initial_state
     ua = np.array([0.5, -1.0])
     step = mpc.solve(x, ua, np.tile(x, (11, 1)), np.full((10, 2), sign * 50.0))
@@ -225,13 +225,13 @@ def test_the_paper_sets_are_the_symmetric_ones_to_the_bit(robot, controller_conf
 
 def test_a_plan_stays_in_u_r_and_ends_on_the_hover_input(thruster):
     config = _config(1.5)
-    plan = ReferenceGovernor(thruster, config).default_plan
+    plan = reference_governor(thruster, config).default_plan
     _, _, (u_lo, u_hi) = tightened_sets(thruster, config)
     assert np.all(plan.inputs >= u_lo - 1e-9) and np.all(plan.inputs <= u_hi + 1e-9)
     np.testing.assert_allclose(plan.inputs[-1], [0.0, GRAVITY])
     # The symmetric box of the same u_max would brake by pushing down.
     symmetric = PlanarThruster(input_lower=None, input_upper=None, u_max=20.0)
-    assert np.min(ReferenceGovernor(symmetric, config).default_plan.inputs) < 0.0
+    assert np.min(reference_governor(symmetric, config).default_plan.inputs) < 0.0
 
 
 def test_a_set_point_input_outside_u_r_is_named():

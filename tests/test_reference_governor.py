@@ -26,6 +26,7 @@ from pydrake.multibody.parsing import PackageMap
 from pydrake.systems.analysis import InitializeParams, Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+from systems_of_config import reference_governor
 
 from drake_deepmpc.closed_loop import ClosedLoop, build_closed_loop, simulate
 from drake_deepmpc.config import (
@@ -47,7 +48,6 @@ from drake_deepmpc.planning import (
 from drake_deepmpc.planning.replanning import REPLAN_WORKER
 from drake_deepmpc.systems.reference_governor import (
     GovernorDiagnostics,
-    ReferenceGovernor,
     RefusedTargetWarning,
     refused_targets_warning,
 )
@@ -100,7 +100,7 @@ def governor_in_the_sample(robot, controller_config):
     config = replace(
         controller_config, governor=paper_governor(replan_delay=0)
     )
-    return ReferenceGovernor(robot, config)
+    return reference_governor(robot, config)
 
 
 def _started(governor, robot, x0=None):
@@ -217,7 +217,7 @@ def process_governor(robot, governor):
     """A governor whose re-plans run in the worker process."""
     gov = paper_governor(replan_delay=PROCESS_DELAY, replan_worker="process")
     config = replace(paper_controller(), governor=gov)
-    return ReferenceGovernor(robot, config, governor.default_plan)
+    return reference_governor(robot, config, governor.default_plan)
 
 
 def test_two_contexts_replanning_in_one_worker_process_equal_the_serial_runs(
@@ -315,14 +315,23 @@ def test_a_nan_target_leaves_the_process_alive():
         from pydrake.systems.primitives import ConstantVectorSource
         from drake_deepmpc.experiments.config import load_config
         from drake_deepmpc.models.skid_steer import SkidSteerRobot
+        from drake_deepmpc.planning.reference_planner import ReferencePlanner
         from drake_deepmpc.systems.reference_governor import (
             GovernorDiagnostics,
             ReferenceGovernor,
         )
 
         robot = SkidSteerRobot()
+        config = load_config().controller.resolved(robot)
         builder = DiagramBuilder()
-        governor = builder.AddSystem(ReferenceGovernor(robot, load_config().controller))
+        governor = builder.AddSystem(
+            ReferenceGovernor(
+                robot,
+                ReferencePlanner(robot, config),
+                config.governor,
+                config.mpc.horizon,
+            )
+        )
         state = builder.AddSystem(ConstantVectorSource(robot.initial_state))
         target = builder.AddSystem(ConstantVectorSource(robot.state_setpoint))
         builder.Connect(state.get_output_port(), governor.GetInputPort("state"))
@@ -390,7 +399,7 @@ def short_governor(robot):
     """N_ref = 40 samples (2 s): x_0 reaches x^s, but 1.8 m backwards does
     not fit (at most 0.55 m/s in reverse, inside X_r)."""
     config = replace(paper_controller(), governor=paper_governor(horizon=40))
-    return ReferenceGovernor(robot, config)
+    return reference_governor(robot, config)
 
 
 def test_an_unreachable_target_is_refused_once_and_the_plan_kept(
@@ -526,7 +535,7 @@ def test_a_model_that_does_not_pickle_cannot_replan_in_a_process(make_model):
     with pytest.raises(
         ValueError, match=r"governor\.replan_worker='process' is invalid.*'thread'"
     ):
-        ReferenceGovernor(make_model(), config)
+        reference_governor(make_model(), config)
 
 
 def test_a_replan_whose_worker_process_dies_is_solved_at_its_switch(
@@ -570,7 +579,7 @@ def test_a_plan_the_sqp_does_not_converge_on_falls_back_and_is_counted(
         solver=dataclasses.replace(GOVERNOR_SQP, iterations=2)
     )
     config = replace(paper_controller(), governor=governor_config)
-    governor = ReferenceGovernor(robot, config)
+    governor = reference_governor(robot, config)
     assert governor.default_plan.solver == "snopt"
     assert governor.default_plan.cost == pytest.approx(paper_plan.cost, rel=1e-6)
     context = governor.CreateDefaultContext()
@@ -594,11 +603,11 @@ def test_a_plan_the_sqp_does_not_converge_on_falls_back_and_is_counted(
 
 
 def test_a_given_default_plan_is_used_and_checked(robot, controller_config, governor):
-    again = ReferenceGovernor(robot, controller_config, governor.default_plan)
+    again = reference_governor(robot, controller_config, governor.default_plan)
     assert again.default_plan is governor.default_plan
     wrong = replace(governor.default_plan, states=governor.default_plan.states[:-1])
     with pytest.raises(ValueError, match="default_plan"):
-        ReferenceGovernor(robot, controller_config, wrong)
+        reference_governor(robot, controller_config, wrong)
 
 
 def test_a_closed_loop_runs_with_x_away_from_the_origin():
@@ -623,7 +632,7 @@ def test_an_initial_target_is_checked_as_at_run_time(robot, governor):
         with pytest.raises(ValueError, match="target=.* at initialization: " + cause):
             Simulator(governor, context).Initialize()
     model = PendulumWithAWeakSpot()
-    weak = ReferenceGovernor(model, upright_config("box_center"))
+    weak = reference_governor(model, upright_config("box_center"))
     context = weak.CreateDefaultContext()
     weak.GetInputPort("state").FixValue(context, model.initial_state)
     weak.GetInputPort("target").FixValue(context, [np.pi + 0.3, 0.0])
@@ -705,7 +714,7 @@ def test_a_drake_model_replans_in_a_process_to_the_threads_bits():
     plans = {}
     for worker in REPLAN_WORKERS:
         gov = replace(config.governor, replan_delay=PROCESS_DELAY, replan_worker=worker)
-        governor = ReferenceGovernor(model, replace(config, governor=gov))
+        governor = reference_governor(model, replace(config, governor=gov))
         context, target, simulator = _started(governor, model)
         target.GetMutableData().set_value(new)
         simulator.AdvanceTo((switch + 0.5) * model.time_step)

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from feedthrough import feedthroughs
 from paper import paper_controller, paper_learning
+from systems_of_config import replay_buffer
 
 from drake_deepmpc.config import replace
 from drake_deepmpc.learning.experience_selection import min_singular_value, rank_margin
@@ -15,7 +16,6 @@ from drake_deepmpc.systems.adaptive_output_layer import HiddenParameters
 from drake_deepmpc.systems.replay_buffer import (
     BufferContents,
     BufferDiagnostics,
-    ReplayBuffer,
     record,
 )
 
@@ -23,7 +23,7 @@ from drake_deepmpc.systems.replay_buffer import (
 def _buffer(robot, config):
     """The system, on the built-in MLP of the config's hidden_sizes."""
     network = FeatureNetwork(robot.num_states, config.learning.hidden_sizes)
-    return ReplayBuffer(robot, config, network)
+    return replay_buffer(robot, config, network)
 
 
 def test_selection_never_decreases_sigma_min_and_respects_capacity():

@@ -12,6 +12,7 @@ from kkt import (
     tracking_cost,
 )
 from paper import paper_controller, paper_governor, paper_mpc
+from systems_of_config import tracking_mpc
 
 from drake_deepmpc.closed_loop import build_closed_loop, simulate
 from drake_deepmpc.config import (
@@ -24,7 +25,6 @@ from drake_deepmpc.optimization.backends import SHORTHANDS, Qp, Sqp
 from drake_deepmpc.planning import ReferencePlanner, reference_preview
 from drake_deepmpc.systems.tracking_mpc import (
     MpcDiagnostics,
-    TrackingMPC,
     shifted_guess,
 )
 
@@ -37,7 +37,7 @@ def _rollout_and_tolerance(robot, mpc, x, ua, ur):
     linearized rollout, to the QP solver's accuracy), or the NLP (the model's
     own rollout) for the backends that iterate to convergence; three
     Gauss-Newton QPs come only near the NLP's point."""
-    backend = mpc._mpc_config.backend()
+    backend = mpc.backend
     if isinstance(backend, Qp) and backend.iterations == 1:
         guess = shifted_guess(robot, x, ua, ur, None, mpc.u_bar)
         return (lambda u: linearized_rollout(robot, x, guess, u)), 1e-6
@@ -51,7 +51,7 @@ def test_each_mpc_solver_meets_its_problems_kkt_conditions_with_bounds_active(
     robot, paper_plan, solver, seed
 ):
     config = replace(paper_controller(), mpc=paper_mpc(solver=solver))
-    mpc = TrackingMPC(robot, config)
+    mpc = tracking_mpc(robot, config)
     rng = np.random.default_rng(seed)
     xr, ur = reference_preview(paper_plan, 10 + 20 * seed, mpc.horizon)
     x = xr[0] + rng.normal(scale=[0.05, 0.05, 0.1, 0.1, 0.3])

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from kkt import assert_kkt, input_box, nonlinear_rollout, push_onto_bounds
 from paper import paper_controller, paper_mpc
+from systems_of_config import tracking_mpc
 
 from drake_deepmpc.config import replace
 from drake_deepmpc.models import ControlAffineModel
@@ -12,7 +13,6 @@ from drake_deepmpc.optimization import LinearizedTrajectoryProgram
 from drake_deepmpc.optimization.backends import Qp, Sqp
 from drake_deepmpc.planning import reference_preview
 from drake_deepmpc.systems.tracking_mpc import (
-    TrackingMPC,
     first_input_bounds,
     shifted_guess,
     status_name,
@@ -20,7 +20,7 @@ from drake_deepmpc.systems.tracking_mpc import (
 
 
 def _mpc(robot, **mpc):
-    return TrackingMPC(robot, replace(paper_controller(), mpc=paper_mpc(**mpc)))
+    return tracking_mpc(robot, replace(paper_controller(), mpc=paper_mpc(**mpc)))
 
 
 @pytest.fixture(scope="module")
@@ -235,8 +235,8 @@ def test_exact_sqp_runs_a_user_model(paper_plan):
     xr = np.linspace(model.initial_state, model.state_setpoint, 11)
     ur = np.tile(model.input_setpoint, (10, 1))
     x = model.initial_state + np.array([0.05, -0.2])
-    exact = TrackingMPC(model, config).solve(x, np.zeros(1), xr, ur)
-    converged = TrackingMPC(model, plain).solve(x, np.zeros(1), xr, ur)
+    exact = tracking_mpc(model, config).solve(x, np.zeros(1), xr, ur)
+    converged = tracking_mpc(model, plain).solve(x, np.zeros(1), xr, ur)
     assert exact.solved and converged.solved
     np.testing.assert_allclose(exact.inputs, converged.inputs, atol=1e-5)
     assert exact.iterations < converged.iterations

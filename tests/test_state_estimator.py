@@ -22,7 +22,7 @@ Q_STD = [0.01, 0.02, 0.005, 0.04]
 
 def _filter(model):
     estimator = EstimatorConfig(kind="ekf", measurement_std=R_STD, process_std=Q_STD)
-    return ExtendedKalmanFilter(model, replace(ControllerConfig(), estimator=estimator))
+    return ExtendedKalmanFilter(model, estimator)
 
 
 def _kalman(A, B, R, Q, ys, ws):

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 from paper import paper_controller, paper_mpc
+from systems_of_config import tracking_mpc
 
 from drake_deepmpc.config import replace
 from drake_deepmpc.optimization.backends import Qp, Snopt
@@ -8,14 +9,13 @@ from drake_deepmpc.planning import reference_preview
 from drake_deepmpc.systems.tracking_mpc import (
     STATE_NOT_FINITE,
     MpcDiagnostics,
-    TrackingMPC,
     status_name,
 )
 
 
 @pytest.fixture(scope="module")
 def mpc(robot, controller_config):
-    return TrackingMPC(robot, controller_config)
+    return tracking_mpc(robot, controller_config)
 
 
 def test_ports_and_feedthrough(mpc):
@@ -67,7 +67,7 @@ def test_first_input_uses_only_the_authority_learning_leaves(robot, paper_plan):
     weights = paper_mpc(
         state_weights=[0.0] * 5, terminal_weights=[0.0] * 5, input_weights=[1.0, 1.0]
     )
-    mpc = TrackingMPC(robot, replace(paper_controller(), mpc=weights))
+    mpc = tracking_mpc(robot, replace(paper_controller(), mpc=weights))
     xr, ur = reference_preview(paper_plan, 0, 10)
     ur = np.full_like(ur, 50.0)
     ua = np.array([0.6, -0.6])
@@ -84,7 +84,7 @@ def test_failed_solve_falls_back_to_the_previous_plan_within_bounds(robot, paper
         paper_controller(),
         mpc=paper_mpc(solver=Snopt({"Major iterations limit": 1})),
     )
-    mpc = TrackingMPC(robot, config)
+    mpc = tracking_mpc(robot, config)
     xr, ur = reference_preview(paper_plan, 5, 10)
     previous_inputs = np.full((10, 2), 9.9)
     previous = (np.zeros((11, 5)), previous_inputs)
@@ -98,7 +98,7 @@ def test_failed_solve_falls_back_to_the_previous_plan_within_bounds(robot, paper
 
 
 def test_a_state_that_is_not_finite_falls_back_without_a_solve(robot, paper_plan):
-    mpc = TrackingMPC(robot, paper_controller())
+    mpc = tracking_mpc(robot, paper_controller())
     xr, ur = reference_preview(paper_plan, 0, 10)
     step = mpc.solve(np.full(5, np.nan), np.zeros(2), xr, ur)
     assert not step.solved and step.status == STATE_NOT_FINITE
@@ -107,7 +107,7 @@ def test_a_state_that_is_not_finite_falls_back_without_a_solve(robot, paper_plan
 
 
 def test_diagnostics_port_counts_failures_in_the_context(robot, paper_plan):
-    mpc = TrackingMPC(robot, replace(paper_controller(), mpc=paper_mpc()))
+    mpc = tracking_mpc(robot, replace(paper_controller(), mpc=paper_mpc()))
     context = mpc.CreateDefaultContext()
     xr, ur = reference_preview(paper_plan, 0, 10)
     state = mpc.GetInputPort("state").FixValue(context, robot.initial_state)
@@ -146,7 +146,7 @@ def test_unconnected_learning_control_reads_as_zero(robot, mpc, paper_plan):
 @pytest.fixture(scope="module", params=["clarabel", "osqp"])
 def real_time_mpc(robot, request):
     config = replace(paper_controller(), mpc=paper_mpc(solver=request.param))
-    return TrackingMPC(robot, config)
+    return tracking_mpc(robot, config)
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -169,7 +169,7 @@ def test_sqp_to_convergence_solves_the_exact_nlp(robot, mpc, paper_plan):
         paper_controller(),
         mpc=paper_mpc(solver=Qp("clarabel", iterations=30, tolerance=1e-10)),
     )
-    sqp = TrackingMPC(robot, config)
+    sqp = tracking_mpc(robot, config)
     xr, ur = reference_preview(paper_plan, 20, 10)
     x = xr[0] + np.array([0.05, -0.04, 0.1, 0.05, 0.2])
     exact = mpc.solve(x, np.array([0.3, -0.3]), xr, ur)
@@ -188,7 +188,7 @@ def test_sqp_to_convergence_solves_the_exact_nlp(robot, mpc, paper_plan):
 def test_eq10_holds_even_when_learning_control_exceeds_u_max(robot, paper_plan):
     # Eq. (16) bounds |u^a_i| by 1.118 u^a_max only, above u_max when
     # u^a_max > 0.89 u_max: u^a + u^m must stay in U all the same.
-    mpc = TrackingMPC(robot, replace(paper_controller(), learning_authority=9.0))
+    mpc = tracking_mpc(robot, replace(paper_controller(), learning_authority=9.0))
     xr, ur = reference_preview(paper_plan, 10, 10)
     ua = np.array([10.05, -10.05])
     step = mpc.solve(xr[0], ua, xr, ur)

@@ -60,7 +60,8 @@ def run_plain_loop(
     Returns:
         A :class:`PlainLoopResult`.
     """
-    mpc = TrackingMPC(model, config)
+    config = config.resolved(model)
+    mpc = TrackingMPC(model, config.mpc, config.learning_authority)
     program = mpc.make_program()
     x = np.array(model.initial_state if x0 is None else x0, dtype=float)
     plan = ReferencePlanner(model, config).plan(x, model.state_setpoint)
@@ -68,8 +69,9 @@ def run_plain_loop(
     if learning:
         network = make_feature_map(lc, model.num_states, network)
         params0 = network.initial_parameters(lc.seed)
-        layer = AdaptiveOutputLayer(model, config, network, params0)
-        trainer = FeatureTrainer(model, config, network, params0)
+        ua_max = config.learning_authority
+        layer = AdaptiveOutputLayer(model, lc, ua_max, network, params0)
+        trainer = FeatureTrainer(model, lc, ua_max, network, params0)
         memory = LearningMemory(
             np.zeros((network.num_features, model.num_inputs)), params0, 0, None
         )
@@ -80,7 +82,7 @@ def run_plain_loop(
     if observer:
         if learning:
             raise ValueError("observer=True needs learning=False")
-        dob = DisturbanceObserver(model, config)
+        dob = DisturbanceObserver(model, config.observer, config.learning_authority)
         dob_memory = ObserverMemory(np.zeros(model.num_inputs), None)
     times = {"adaptation": [], "buffer": [], "mpc": []}
     previous, states, controls, failures = None, [x], [], 0

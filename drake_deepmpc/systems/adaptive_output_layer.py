@@ -199,24 +199,27 @@ class AdaptiveOutputLayer(SampledSystem):
 
     Args:
         model: The :class:`ControlAffineModel` (f̄, g^†).
-        config: A :class:`ControllerConfig` (``learning`` and u^a_max).
+        learning: The ``learning`` section (``adaptation_rate``,
+            ``projection``, ``handover``).
+        learning_authority: u^a_max, the projection's bound on u^a.
         network: The feature map φ, a
             :class:`~drake_deepmpc.learning.feature_map.FeatureMap`.
         initial_parameters: The hidden-layer parameters of φ_0.
     """
 
-    def __init__(self, model, config, network, initial_parameters):
+    def __init__(
+        self, model, learning, learning_authority, network, initial_parameters
+    ):
         super().__init__(model.time_step)
-        config = config.resolved(model)
         self.model = model
         self._model = declare_model_scratch(self, model)
         self.network = network
-        self.adaptation_rate = config.learning.adaptation_rate
-        self.handover = config.learning.handover
+        self.adaptation_rate = learning.adaptation_rate
+        self.handover = learning.handover
         n, m = model.num_states, model.num_inputs
         p = network.num_features
         self.projection = make_projection(
-            config.learning.projection, config.learning_authority, m, p - 1
+            learning.projection, learning_authority, m, p - 1
         )
         self.bound = self.projection.radius
         self._K_shape = (p, m)

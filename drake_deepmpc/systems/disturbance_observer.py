@@ -83,17 +83,17 @@ class DisturbanceObserver(SampledSystem):
 
     Args:
         model: The :class:`ControlAffineModel` (f, g^†, Ts).
-        config: A :class:`ControllerConfig` (``observer.gain`` and u^a_max).
+        observer: The ``observer`` section (``gain``).
+        learning_authority: u^a_max, the bound of ||u^a||_inf.
     """
 
-    def __init__(self, model, config):
+    def __init__(self, model, observer, learning_authority):
         super().__init__(model.time_step)
-        config = config.resolved(model)
-        config.observer.validate()
+        observer.validate()
         self.model = model
         self._model = declare_model_scratch(self, model)
-        self.gain = config.observer.gain
-        self.bound = config.learning_authority
+        self.gain = observer.gain
+        self.bound = learning_authority
         n, m = model.num_states, model.num_inputs
         self.declare_memory(
             estimate=m, has_previous=1, previous_state=n, previous_control=m

@@ -197,17 +197,20 @@ class FeatureTrainer(LeafSystem):
 
     Args:
         model: The :class:`ControlAffineModel` (Ts, n, m).
-        config: A :class:`ControllerConfig` (``learning`` section).
+        learning: The ``learning`` section, resolved for Ts (the
+            controllers resolve the config once).
+        learning_authority: u^a_max (the projection of K with
+            ``training_target`` "joint").
         network: The feature map φ, a
             :class:`~drake_deepmpc.learning.feature_map.FeatureMap` (with
             ``training_worker: process``, one that pickles).
         initial_parameters: The parameters of φ_0, shared with the main loop.
     """
 
-    def __init__(self, model, config, network, initial_parameters):
+    def __init__(
+        self, model, learning, learning_authority, network, initial_parameters
+    ):
         super().__init__()
-        config = config.resolved(model)
-        learning = config.learning
         self.network = network
         self.learning = copy.deepcopy(learning)
         self.time_step = model.time_step
@@ -215,7 +218,7 @@ class FeatureTrainer(LeafSystem):
         # training_target "joint" projects K onto the layer's set every step.
         self.projection = make_projection(
             learning.projection,
-            config.learning_authority,
+            learning_authority,
             model.num_inputs,
             network.num_features - 1,
         )

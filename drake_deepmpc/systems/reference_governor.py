@@ -175,24 +175,33 @@ class ReferenceGovernor(LeafSystem):
 
     Args:
         model: The :class:`ControlAffineModel` (its f̄, X, U, x^s, u^s).
-        config: A :class:`ControllerConfig` (governor horizon and tightening,
-            the MPC's Q and R, and u^a_max for Ū).
+        planner: The :class:`ReferencePlanner` of ``model`` (eq. 8 on the
+            governor's sets, the MPC's Q and R).
+        governor: The ``governor`` section, resolved for ``model``
+            (``replan_delay``, ``replan_worker``).
+        preview_horizon: N, the MPC's horizon: the references' length.
         default_plan: The plan from x_0 to x^s if the caller has it (another
             controller's governor on the same model and config:
             :attr:`default_plan`); solved at construction otherwise.
     """
 
-    def __init__(self, model, config, default_plan: ReferencePlan = None):
+    def __init__(
+        self,
+        model,
+        planner: ReferencePlanner,
+        governor,
+        preview_horizon,
+        default_plan: ReferencePlan = None,
+    ):
         super().__init__()
-        config = config.resolved(model)
         self.model = model
-        self.preview_horizon = N = config.mpc.horizon
-        self._planner = planner = ReferencePlanner(model, config)
-        self._delay = config.governor.replan_delay
+        self.preview_horizon = N = preview_horizon
+        self._planner = planner
+        self._delay = governor.replan_delay
         # Before the default plan's solve: a model that cannot reach the
         # worker process is refused first.
         self._dispatch = ReplanDispatch(
-            planner, config.governor.replan_worker if self._delay else "thread"
+            planner, governor.replan_worker if self._delay else "thread"
         )
         self._programs = declare_context_scratch(
             self, planner.make_programs, "solver scratch: a re-plan's programs"

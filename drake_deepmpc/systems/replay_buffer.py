@@ -135,16 +135,15 @@ class ReplayBuffer(SampledSystem):
 
     Args:
         model: The :class:`ControlAffineModel` (for n and m).
-        config: A :class:`ControllerConfig` (``learning.buffer_capacity``,
-            ``learning.novelty_threshold``, ``learning.selection``).
+        learning: The ``learning`` section (``buffer_capacity``,
+            ``novelty_threshold``, ``selection``, ``labels``).
         network: The feature map φ the layer uses, a
             :class:`~drake_deepmpc.learning.feature_map.FeatureMap`.
     """
 
-    def __init__(self, model, config, network):
+    def __init__(self, model, learning, network):
         super().__init__(model.time_step)
         self._n, self._m = n, m = model.num_states, model.num_inputs
-        learning = config.learning
         self.capacity = learning.buffer_capacity
         self.threshold = learning.novelty_threshold
         self.selection = learning.selection

@@ -93,16 +93,16 @@ class ExtendedKalmanFilter(SampledSystem):
 
     Args:
         model: The :class:`ControlAffineModel` (f, g, their Jacobians, Ts).
-        config: A :class:`ControllerConfig` (its ``estimator`` section).
+        estimator: The ``estimator`` section (σ_y, σ_x).
     """
 
-    def __init__(self, model, config):
+    def __init__(self, model, estimator):
         super().__init__(model.time_step)
-        config.estimator.validate(model)
+        estimator.validate(model)
         self.model = model
         self._model = declare_model_scratch(self, model)
-        self.R = np.diag(np.square(config.estimator.measurement_std))
-        self.Q = np.diag(np.square(config.estimator.process_std))
+        self.R = np.diag(np.square(estimator.measurement_std))
+        self.Q = np.diag(np.square(estimator.process_std))
         n, m = model.num_states, model.num_inputs
         self.declare_memory(
             has_previous=1, estimate=n, covariance=n * n, previous_input=m

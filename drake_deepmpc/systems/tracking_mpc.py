@@ -171,21 +171,22 @@ class TrackingMPC(SampledSystem):
 
     Args:
         model: The :class:`ControlAffineModel`.
-        config: A :class:`ControllerConfig` (``mpc`` section and u^a_max).
+        mpc: The ``mpc`` section, its weights resolved for ``model`` (the
+            controllers resolve the config once).
+        learning_authority: u^a_max, which Ū leaves to u^a.
 
     Attributes:
         u_bar: Ū as (lower, upper) m-vectors (:func:`reduced_input_bounds`).
     """
 
-    def __init__(self, model, config):
+    def __init__(self, model, mpc, learning_authority):
         super().__init__(model.time_step)
-        config = config.resolved(model)
         self.model = model
-        self.horizon = N = config.mpc.horizon
-        self._mpc_config = config.mpc
-        self.backend = config.mpc.backend()
+        self.horizon = N = mpc.horizon
+        self._mpc_config = mpc
+        self.backend = mpc.backend()
         n, m = model.num_states, model.num_inputs
-        self.u_bar = reduced_input_bounds(model, config.learning_authority)
+        self.u_bar = reduced_input_bounds(model, learning_authority)
         self._program = declare_program_scratch(self, self.make_program)
         # The sample interval and time of the last solve between samples, per
         # Context: scratch like the program, read only to refuse a second one.

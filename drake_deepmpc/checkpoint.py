@@ -36,9 +36,9 @@ def network_state(controller, root_context):
         root_context: A context of ``controller`` or of a diagram holding it.
     """
     layer, trainer, buffer = _systems(controller)
-    memory = layer.memory(layer.GetMyContextFromRoot(root_context))
+    memory = layer.learning_memory(layer.GetMyContextFromRoot(root_context))
     trained = trainer.trainer_state(trainer.GetMyContextFromRoot(root_context))
-    contents = buffer.memory(buffer.GetMyContextFromRoot(root_context))
+    contents = buffer.contents(buffer.GetMyContextFromRoot(root_context))
     return {
         "K": memory.K.copy(),
         "params": memory.params.copy(),
@@ -156,7 +156,7 @@ def set_network_state(controller, root_context, network, source="network"):
     K, _ = layer.projection.project(network["K"])
     # Copies: one state may start several runs, whose contexts must not
     # share arrays.
-    layer.set_memory(
+    layer.set_learning_memory(
         layer.GetMyMutableContextFromRoot(root_context),
         LearningMemory(K, network["params"].copy(), version, None),
     )
@@ -167,7 +167,7 @@ def set_network_state(controller, root_context, network, source="network"):
         ),
     )
     last = network["buffer_states"][-1].copy() if count else None
-    buffer.set_memory(
+    buffer.set_contents(
         buffer.GetMyMutableContextFromRoot(root_context),
         BufferContents(
             network["buffer_states"].copy(), network["buffer_labels"].copy(), last

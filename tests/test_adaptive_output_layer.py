@@ -32,7 +32,7 @@ def _context(layer, x, um=(0.0, 0.0), memory=None):
     layer.GetInputPort("state").FixValue(context, np.asarray(x, dtype=float))
     layer.GetInputPort("mpc_control").FixValue(context, np.asarray(um, dtype=float))
     if memory is not None:
-        layer.set_memory(context, memory)
+        layer.set_learning_memory(context, memory)
     return context
 
 
@@ -125,7 +125,7 @@ def test_the_update_stores_the_sample_for_the_next_one(layer, robot, network):
     context = _context(layer, x, um, memory)
     K = layer.GetOutputPort("output_layer").Eval(context).reshape(5, 2)
     context.SetDiscreteState(layer.EvalUniquePeriodicDiscreteUpdate(context))
-    stored = layer.memory(context)
+    stored = layer.learning_memory(context)
     np.testing.assert_array_equal(stored.K, K)
     np.testing.assert_array_equal(stored.previous[0], x)
     np.testing.assert_array_equal(stored.previous[1], um)
@@ -142,7 +142,8 @@ def test_a_state_that_is_not_finite_gives_no_learning_control(layer, robot, netw
     np.testing.assert_array_equal(out["output_layer"], memory.K.ravel())
     assert LearningDiagnostics(out["learning_diagnostics"]).state_fault == 1
     context.SetDiscreteState(layer.EvalUniquePeriodicDiscreteUpdate(context))
-    assert layer.memory(context).previous is None  # the next sample starts afresh
+    # The next sample starts afresh.
+    assert layer.learning_memory(context).previous is None
 
 
 def test_the_l1_projection_keeps_the_learning_control_within_the_authority(
@@ -245,7 +246,7 @@ def test_features_that_are_not_finite_give_no_learning_control(layer, robot, net
         layer.GetOutputPort("map_correction").Eval(context), 0
     )
     context.SetDiscreteState(layer.EvalUniquePeriodicDiscreteUpdate(context))
-    assert layer.memory(context).previous is None  # no update with a NaN φ
+    assert layer.learning_memory(context).previous is None  # no update with a NaN φ
 
 
 @pytest.mark.parametrize("switch", [False, True])

@@ -224,9 +224,9 @@ def test_features_beyond_one_are_clipped_at_the_projections_bound(robot):
     layer = output_layer(robot, config, network, network.initial_parameters())
     context = layer.CreateDefaultContext()
     K = np.full((network.num_features, 2), 0.2)  # inside the paper's ball
-    memory = layer.memory(context)
+    memory = layer.learning_memory(context)
     memory.K = K
-    layer.set_memory(context, memory)
+    layer.set_learning_memory(context, memory)
     x = np.array([1.0, 0.5, 0.3, 1.0, 2.0])
     layer.GetInputPort("state").FixValue(context, x)
     layer.GetInputPort("mpc_control").FixValue(context, np.zeros(2))

@@ -55,7 +55,7 @@ def test_an_own_network_runs_trains_and_hands_over(own_run):
     training = TrainingDiagnostics(log["training_diagnostics"][-1])
     assert (training.released, training.rejected) == (1, 0)
     layer = loop.controller.layer()
-    memory = layer.memory(layer.GetMyContextFromRoot(log.context))
+    memory = layer.learning_memory(layer.GetMyContextFromRoot(log.context))
     assert memory.feature_version == 2
     assert not np.allclose(memory.params, layer.network.initial_parameters())
     assert np.all(np.isfinite(log.states))

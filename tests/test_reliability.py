@@ -211,15 +211,15 @@ def test_a_run_starts_from_a_saved_network(learned):
     context = loop.diagram.CreateDefaultContext()
     load_network(path, loop.controller, context)
     layer = loop.controller.layer()
-    memory = layer.memory(layer.GetMyContextFromRoot(context))
-    saved = layer.memory(layer.GetMyContextFromRoot(log.context))
+    memory = layer.learning_memory(layer.GetMyContextFromRoot(context))
+    saved = layer.learning_memory(layer.GetMyContextFromRoot(log.context))
     np.testing.assert_allclose(memory.K, saved.K, rtol=1e-12)  # already within W̄
     np.testing.assert_array_equal(memory.params, saved.params)
     assert memory.feature_version == saved.feature_version == 2
     buffer = loop.controller.buffer()
     np.testing.assert_array_equal(
-        buffer.memory(buffer.GetMyContextFromRoot(context)).states,
-        buffer.memory(buffer.GetMyContextFromRoot(log.context)).states,
+        buffer.contents(buffer.GetMyContextFromRoot(context)).states,
+        buffer.contents(buffer.GetMyContextFromRoot(log.context)).states,
     )
     again = simulate(loop, 25, context)
     # The learned K acts from the first sample: u^a_0 is already far from zero.
@@ -233,7 +233,7 @@ def test_a_network_loaded_under_less_authority_is_projected(learned, robot):
     context = smaller.CreateDefaultContext()
     load_network(path, smaller, context)
     layer = smaller.layer()
-    K = layer.memory(layer.GetMyContextFromRoot(context)).K
+    K = layer.learning_memory(layer.GetMyContextFromRoot(context)).K
     assert np.all(np.linalg.norm(K, axis=0) <= layer.bound * (1 + 1e-12))
 
 

@@ -83,13 +83,13 @@ def test_the_system_records_minus_the_learning_control(robot):
 def test_contents_round_trip_through_the_context(robot):
     buffer = _buffer(robot, paper_controller())
     context = buffer.CreateDefaultContext()
-    empty = buffer.memory(context)
+    empty = buffer.contents(context)
     assert empty.states.shape == (0, 5) and empty.last is None
     rng = np.random.default_rng(0)
     saved = BufferContents(rng.normal(size=(7, 5)), rng.normal(size=(7, 2)), None)
     saved.last = saved.states[-1]
-    buffer.set_memory(context, saved)
-    loaded = buffer.memory(context)
+    buffer.set_contents(context, saved)
+    loaded = buffer.contents(context)
     for name in ("states", "labels", "last"):
         np.testing.assert_array_equal(getattr(loaded, name), getattr(saved, name))
 
@@ -102,7 +102,7 @@ def test_disturbance_labels_record_the_previous_state_and_h(robot):
     buffer.GetInputPort("previous_state").FixValue(context, robot.initial_state)
     buffer.GetInputPort("disturbance_estimate").FixValue(context, [0.5, -0.25])
     context.SetDiscreteState(buffer.EvalUniquePeriodicDiscreteUpdate(context))
-    contents = buffer.memory(context)
+    contents = buffer.contents(context)
     np.testing.assert_array_equal(contents.states, [robot.initial_state])
     np.testing.assert_array_equal(contents.labels, [[0.5, -0.25]])
 
@@ -177,7 +177,7 @@ def test_the_system_selects_on_the_features_of_its_hidden_parameters(robot):
     context = buffer.CreateDefaultContext()
     port = buffer.GetInputPort("hidden_parameters")
     rng = np.random.default_rng(2)
-    expected = buffer.memory(context)
+    expected = buffer.contents(context)
     for k in range(30):
         # The hidden layers are replaced every 10 samples, as at t_j.
         params = network.initial_parameters(k // 10)
@@ -186,7 +186,7 @@ def test_the_system_selects_on_the_features_of_its_hidden_parameters(robot):
         features = partial(network.features_rows, params)
         expected = record(expected, x, -ua, 6, learning.novelty_threshold, features)
         _offer(buffer, context, x, ua)
-        contents = buffer.memory(context)
+        contents = buffer.contents(context)
         for name in ("states", "labels", "last"):
             np.testing.assert_array_equal(
                 getattr(contents, name), getattr(expected, name)
@@ -219,7 +219,7 @@ def test_state_selection_ignores_the_hidden_parameters(robot):
         buffer.CreateDefaultContext(),
     )
     rng = np.random.default_rng(4)
-    expected = buffer.memory(unconnected)
+    expected = buffer.contents(unconnected)
     for k in range(25):
         params = network.initial_parameters(k)
         buffer.GetInputPort("hidden_parameters").FixValue(
@@ -229,7 +229,7 @@ def test_state_selection_ignores_the_hidden_parameters(robot):
         expected = record(expected, x, -ua, 5, config.learning.novelty_threshold)
         for context in (unconnected, connected):
             _offer(buffer, context, x, ua)
-            contents = buffer.memory(context)
+            contents = buffer.contents(context)
             np.testing.assert_array_equal(contents.states, expected.states)
             np.testing.assert_array_equal(contents.labels, expected.labels)
     view = BufferDiagnostics(

@@ -2,20 +2,12 @@
 read from it, feedthrough only from the step's inputs, and the memory in the
 Context."""
 
-from dataclasses import dataclass
-
 import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
 from drake_deepmpc.systems.sampled_system import SampledSystem
-
-
-@dataclass
-class Tally:
-    total: np.ndarray
-    samples: int
 
 
 class Accumulator(SampledSystem):
@@ -36,15 +28,9 @@ class Accumulator(SampledSystem):
         self.steps += 1
         return memory.total + self.u.Eval(context)
 
-    def calc_next_memory(self, context, step):
-        samples = self.memory(context).samples + 1
-        return Tally(step + self.w.Eval(context), samples)
-
-    def memory_vectors(self, memory):
-        return {"total": memory.total, "samples": [memory.samples]}
-
-    def memory_from_vectors(self, vectors):
-        return Tally(vectors["total"], int(vectors["samples"][0]))
+    def update_memory(self, context, step, memory):
+        memory.total = step + self.w.Eval(context)
+        memory.samples += 1  # the other groups hold the current memory
 
 
 def _context(system, u, w):
@@ -78,11 +64,11 @@ def test_only_the_steps_inputs_feed_through():
     assert not system.HasDirectFeedthrough(system.w.get_index(), 0)
 
 
-def test_set_memory_round_trips_and_renews_the_step():
+def test_set_memory_writes_the_groups_and_renews_the_step():
     system = Accumulator()
     context = _context(system, [0.0, 0.0], [0.0, 0.0])
     np.testing.assert_array_equal(system.output.Eval(context), [1.0, 2.0])
-    system.set_memory(context, Tally(np.array([-3.0, 4.0]), 7))
+    system.set_memory(context, total=[-3.0, 4.0], samples=7)
     memory = system.memory(context)
     np.testing.assert_array_equal(memory.total, [-3.0, 4.0])
     assert memory.samples == 7

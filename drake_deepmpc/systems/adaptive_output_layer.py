@@ -365,46 +365,61 @@ class AdaptiveOutputLayer(SampledSystem):
             feature_peak=float(np.max(np.abs(phi[1:]), initial=0.0)),
         )
 
+    def learning_memory(self, context) -> LearningMemory:
+        """The :class:`LearningMemory` held in ``context``."""
+        return self._learning_memory(self.memory(context))
+
+    def set_learning_memory(self, context, memory: LearningMemory):
+        """Stores ``memory`` in ``context`` (e.g. a saved network's)."""
+        self.set_memory(
+            context,
+            K=memory.K,
+            params=memory.params,
+            feature_version=memory.feature_version,
+            **self._previous_groups(memory.previous),
+        )
+
+    def _learning_memory(self, memory):
+        previous = None
+        if memory.has_previous[0]:
+            previous = tuple(getattr(memory, name) for name in _PREVIOUS)
+        return LearningMemory(
+            memory.K.reshape(self._K_shape),
+            memory.params,
+            int(memory.feature_version[0]),
+            previous,
+        )
+
+    def _previous_groups(self, previous):
+        """The groups of (x_{t−1}, u^m_{t−1}, φ_j(x_{t−1})), or None."""
+        n, m = self.model.num_states, self.model.num_inputs
+        values = previous or (
+            np.zeros(n),
+            np.zeros(m),
+            np.zeros(self.network.num_features),
+        )
+        return {"has_previous": float(previous is not None)} | dict(
+            zip(_PREVIOUS, values)
+        )
+
     def calc_step(self, context, memory):
         return self.step(
-            memory,
+            self._learning_memory(memory),
             eval_state(self, self._state_port, context),
             self._hidden_parameters(context),
             self._model(context),
         )
 
-    def calc_next_memory(self, context, step):
+    def update_memory(self, context, step, memory):
         um = self._mpc_port.Eval(context)
         # After a corrupt sample the next one starts afresh (no update law).
         fresh = step.state_fault or step.feature_fault or not all_finite(um)
         previous = None if fresh else (self._state_port.Eval(context), um, step.phi)
-        return LearningMemory(step.K, step.params, step.feature_version, previous)
-
-    def memory_vectors(self, memory):
-        n, m = self.model.num_states, self.model.num_inputs
-        previous = memory.previous or (
-            np.zeros(n),
-            np.zeros(m),
-            np.zeros(self.network.num_features),
-        )
-        return {
-            "K": np.ravel(memory.K),
-            "params": memory.params,
-            "has_previous": [float(memory.previous is not None)],
-            "feature_version": [float(memory.feature_version)],
-            **dict(zip(_PREVIOUS, previous)),
-        }
-
-    def memory_from_vectors(self, vectors):
-        previous = None
-        if vectors["has_previous"][0]:
-            previous = tuple(vectors[name] for name in _PREVIOUS)
-        return LearningMemory(
-            vectors["K"].reshape(self._K_shape),
-            vectors["params"],
-            int(vectors["feature_version"][0]),
-            previous,
-        )
+        memory.K = np.ravel(step.K)
+        memory.params = step.params
+        memory.feature_version = step.feature_version
+        for name, value in self._previous_groups(previous).items():
+            setattr(memory, name, value)
 
     def _hidden_parameters(self, context):
         if not self._params_port.HasValue(context):

@@ -85,10 +85,11 @@ class ConstraintMonitor(SampledSystem):
         state = self.model.state_violation(x) if all_finite(x) else np.nan
         return state, input_violation(self.model, u)
 
-    def calc_step(self, context, counts):
+    def calc_step(self, context, memory):
         state, control = self.violations(
             self._state_port.Eval(context), self._control_port.Eval(context)
         )
+        counts = memory.counts
         # In ConstraintDiagnostics' field order.
         return np.array(
             [
@@ -99,11 +100,5 @@ class ConstraintMonitor(SampledSystem):
             ]
         )
 
-    def calc_next_memory(self, context, diagnostics):
-        return diagnostics[2:]
-
-    def memory_vectors(self, counts):
-        return {"counts": counts}
-
-    def memory_from_vectors(self, vectors):
-        return vectors["counts"]
+    def update_memory(self, context, diagnostics, memory):
+        memory.counts = diagnostics[2:]

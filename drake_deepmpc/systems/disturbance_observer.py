@@ -152,26 +152,25 @@ class DisturbanceObserver(SampledSystem):
         correction = None
         if self._correction_port.HasValue(context):
             correction = self._correction_port.Eval(context)
-        return self.step(memory, x, self._model(context), correction)
-
-    def calc_next_memory(self, context, step):
-        x, u = self._state_port.Eval(context), self._control_port.Eval(context)
-        return self.next_memory(step, x, u)
-
-    def memory_vectors(self, memory):
-        n, m = self.model.num_states, self.model.num_inputs
-        x, u = memory.previous or (np.zeros(n), np.zeros(m))
-        return {
-            # A non-finite ŵ would pass through the filter to every later
-            # sample; stored as a number, the next samples recover from it.
-            "estimate": np.nan_to_num(np.asarray(memory.estimate, dtype=float)),
-            "has_previous": [float(memory.previous is not None)],
-            "previous_state": x,
-            "previous_control": u,
-        }
-
-    def memory_from_vectors(self, vectors):
         previous = None
-        if vectors["has_previous"][0]:
-            previous = (vectors["previous_state"], vectors["previous_control"])
-        return ObserverMemory(vectors["estimate"], previous)
+        if memory.has_previous[0]:
+            previous = (memory.previous_state, memory.previous_control)
+        return self.step(
+            ObserverMemory(memory.estimate, previous),
+            x,
+            self._model(context),
+            correction,
+        )
+
+    def update_memory(self, context, step, memory):
+        x, u = self._state_port.Eval(context), self._control_port.Eval(context)
+        previous = self.next_memory(step, x, u).previous
+        # A non-finite ŵ would pass through the filter to every later
+        # sample; stored as a number, the next samples recover from it.
+        memory.estimate = np.nan_to_num(np.asarray(step.estimate, dtype=float))
+        memory.has_previous = float(previous is not None)
+        n, m = self.model.num_states, self.model.num_inputs
+        memory.previous_state, memory.previous_control = previous or (
+            np.zeros(n),
+            np.zeros(m),
+        )

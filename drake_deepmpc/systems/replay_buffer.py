@@ -204,11 +204,35 @@ class ReplayBuffer(SampledSystem):
         params = self._params_port.Eval(context).params
         return lambda states: self.network.features_rows(params, states)
 
-    def calc_step(self, context, memory):
-        return memory
+    def contents(self, context) -> BufferContents:
+        """The :class:`BufferContents` held in ``context``."""
+        return self.eval_step(context)
 
-    def calc_next_memory(self, context, step):
-        return record(
+    def set_contents(self, context, contents: BufferContents):
+        """Stores ``contents`` in ``context`` (e.g. a saved buffer's)."""
+        self.set_memory(context, **self._groups(contents))
+
+    def _groups(self, contents):
+        count = contents.states.shape[0]
+        slots = np.zeros((self.capacity, self._n + self._m))
+        slots[:count] = np.hstack([contents.states, contents.labels])
+        has_last = contents.last is not None
+        return {
+            "count": float(count),
+            "has_last": float(has_last),
+            "last": contents.last if has_last else np.zeros(self._n),
+            "slots": slots.ravel(),
+        }
+
+    def calc_step(self, context, memory):
+        # The step is the pairs held.
+        count = int(memory.count[0])
+        slots = memory.slots.reshape(self.capacity, self._n + self._m)[:count]
+        last = memory.last if memory.has_last[0] else None
+        return BufferContents(slots[:, : self._n], slots[:, self._n :], last)
+
+    def update_memory(self, context, step, memory):
+        contents = record(
             step,
             self._state_port.Eval(context),
             self._sign * self._label_port.Eval(context),
@@ -216,24 +240,9 @@ class ReplayBuffer(SampledSystem):
             self.threshold,
             self.features(context) if self.selection == "features" else None,
         )
-
-    def memory_vectors(self, contents):
-        count = contents.states.shape[0]
-        slots = np.zeros((self.capacity, self._n + self._m))
-        slots[:count] = np.hstack([contents.states, contents.labels])
-        has_last = contents.last is not None
-        return {
-            "count": [float(count)],
-            "has_last": [float(has_last)],
-            "last": contents.last if has_last else np.zeros(self._n),
-            "slots": slots.ravel(),
-        }
-
-    def memory_from_vectors(self, vectors):
-        count = int(vectors["count"][0])
-        slots = vectors["slots"].reshape(self.capacity, self._n + self._m)[:count]
-        last = vectors["last"] if vectors["has_last"][0] else None
-        return BufferContents(slots[:, : self._n], slots[:, self._n :], last)
+        if contents is not step:  # a pair recorded
+            for name, value in self._groups(contents).items():
+                setattr(memory, name, value)
 
     def _calc_diagnostics(self, context, output):
         states = self.eval_step(context).states

@@ -3,11 +3,13 @@ outputs read from it, and a memory kept in the Context.
 
 At each sample t = k·Ts a system computes its step from its inputs and the
 memory the previous sample left, once (a cache entry that every output and
-the update of the sample read), and leaves the memory of the next sample in
-its discrete state (a periodic discrete update, applied together with every
-other system's at t). A subclass declares its memory groups, the inputs of its
-step and its outputs, and writes its step, its next memory, and how its
-memory maps to the groups; the events, the cache entry and the port
+the update of the sample read), and writes the memory of the next sample
+into its discrete state (a periodic discrete update, applied together with
+every other system's at t). The memory is a set of named groups, slices of
+one discrete-state vector: a step reads them and an update writes them in
+place, with no copy of the memory in another form. A subclass declares the
+groups, the inputs of its step and its outputs in its constructor, and
+writes its step and its update; the events, the cache entry and the port
 prerequisites are :class:`SampledSystem`'s, as `LeafSystem`'s helpers hide
 the event plumbing.
 """
@@ -19,6 +21,27 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 
+class Memory:
+    """The groups of a sampled system's memory by name (``memory.K``), each
+    a view of its slice of the discrete-state vector: read in a step,
+    assigned in an update (``memory.K = K.ravel()`` writes the slice)."""
+
+    __slots__ = ("_values", "_slices")
+
+    def __init__(self, values, slices):
+        object.__setattr__(self, "_values", values)
+        object.__setattr__(self, "_slices", slices)
+
+    def __getattr__(self, name):
+        try:
+            return self._values[self._slices[name]]
+        except KeyError:
+            raise AttributeError(name) from None
+
+    def __setattr__(self, name, value):
+        self._values[self._slices[name]] = value
+
+
 class SampledSystem(LeafSystem):
     """A `LeafSystem` sampled every Ts from t = 0 whose memory lives in the
     Context's discrete state.
@@ -28,18 +51,18 @@ class SampledSystem(LeafSystem):
     reads, and :meth:`declare_step_output` for each output read from the
     step (or declares a port of its own on :meth:`step_ticket`). It writes
 
-    - :meth:`calc_step`: the sample's step from the Context and the memory;
-    - :meth:`calc_next_memory`: the memory the next sample starts from;
-    - :meth:`memory_vectors` and :meth:`memory_from_vectors`: its memory as
-      the groups' vectors, and back.
+    - :meth:`calc_step`: the sample's step from the Context and the
+      :class:`Memory`;
+    - :meth:`update_memory`: writes the memory the next sample starts from
+      into the groups (which hold the current memory until written).
 
     It then has :meth:`memory` and :meth:`set_memory` for a Context,
-    :meth:`eval_step`, and :meth:`store_memory` for an event of its own
+    :meth:`eval_step`, and :meth:`discrete_memory` for an event of its own
     (e.g. an initialization that computes the first memory).
 
     The step depends on the declared inputs and the memory only: an input it
-    does not list (one that only :meth:`calc_next_memory` reads) has no
-    direct feedthrough to any output declared on the step, so it closes no
+    does not list (one that only :meth:`update_memory` reads) has no direct
+    feedthrough to any output declared on the step, so it closes no
     algebraic loop.
 
     Args:
@@ -51,13 +74,12 @@ class SampledSystem(LeafSystem):
         self._memory_slices = {}
         self._memory_index = None
         self._step_entry = None
-        self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._store_next_memory)
+        self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
 
     def declare_memory(self, **groups):
         """Declares the memory's groups, each given by its size (zeros at
-        first) or its initial values. The groups are consecutive slices of one
-        discrete-state vector, so that a sample reads and writes its memory
-        in one call each."""
+        first) or its initial values, consecutive slices of one
+        discrete-state vector."""
         initial, start = [], 0
         for name, value in groups.items():
             if np.ndim(value) == 0:
@@ -101,47 +123,40 @@ class SampledSystem(LeafSystem):
         """The step of ``context``'s sample (computed once, then cached)."""
         return self._step_entry.Eval(context)
 
-    def memory(self, context):
-        """The memory held in ``context``."""
+    def memory(self, context) -> Memory:
+        """The memory held in ``context``, group by group (of a copy: what a
+        step keeps of it outlives the Context's next change)."""
         values = context.get_discrete_state(self._memory_index).CopyToVector()
-        return self.memory_from_vectors(
-            {name: values[part] for name, part in self._memory_slices.items()}
-        )
+        return Memory(values, self._memory_slices)
 
-    def set_memory(self, context, memory):
-        """Stores ``memory`` in ``context`` (e.g. a saved one)."""
-        self.store_memory(context.get_mutable_discrete_state(), memory)
+    def set_memory(self, context, **groups):
+        """Writes ``groups`` (name: values) into ``context``'s memory (e.g. a
+        saved one); the groups not named keep their values."""
+        values = context.get_discrete_state(self._memory_index).CopyToVector()
+        memory = Memory(values, self._memory_slices)
+        for name, value in groups.items():
+            setattr(memory, name, np.ravel(value))
+        context.SetDiscreteState(self._memory_index, values)
 
-    def store_memory(self, discrete_state, memory):
-        """Writes ``memory`` into ``discrete_state`` (the `DiscreteValues` of
-        an update, e.g. of an event of the subclass's own)."""
-        vectors = self.memory_vectors(memory)
+    def discrete_memory(self, discrete_state) -> Memory:
+        """The memory in ``discrete_state`` (the `DiscreteValues` of an
+        update, e.g. of an event of the subclass's own), to write."""
         values = discrete_state.get_mutable_value(self._memory_index)
-        for name, part in self._memory_slices.items():
-            values[part] = vectors[name]
+        return Memory(values, self._memory_slices)
 
     # What a subclass writes.
-    def calc_step(self, context, memory):
+    def calc_step(self, context, memory: Memory):
         """The step of ``context``'s sample, from its inputs and ``memory``."""
         raise NotImplementedError
 
-    def calc_next_memory(self, context, step):
-        """The memory the next sample starts from, after ``step``."""
-        raise NotImplementedError
-
-    def memory_vectors(self, memory) -> dict:
-        """``memory`` as {group name: vector}, one entry per group, of the
-        group's size."""
-        raise NotImplementedError
-
-    def memory_from_vectors(self, vectors: dict):
-        """The memory of {group name: vector} (copies, the memory's own)."""
+    def update_memory(self, context, step, memory: Memory):
+        """Writes into ``memory`` the memory the next sample starts from,
+        after ``step``."""
         raise NotImplementedError
 
     def _calc_step(self, context, value):
         value.set_value(self.calc_step(context, self.memory(context)))
 
-    def _store_next_memory(self, context, discrete_state):
-        self.store_memory(
-            discrete_state, self.calc_next_memory(context, self.eval_step(context))
-        )
+    def _update(self, context, discrete_state):
+        step = self.eval_step(context)
+        self.update_memory(context, step, self.discrete_memory(discrete_state))

@@ -158,31 +158,21 @@ class ExtendedKalmanFilter(SampledSystem):
 
     def calc_step(self, context, memory):
         y = eval_state(self, self._measurement, context)
-        return self.step(memory, y, self._model(context))
-
-    def calc_next_memory(self, context, step):
-        return self.next_memory(
-            step, self._control.Eval(context), self._disturbance.Eval(context)
-        )
-
-    def memory_vectors(self, memory):
-        n, m = self.model.num_states, self.model.num_inputs
-        x, P, w = memory.previous or (np.zeros(n), np.zeros((n, n)), np.zeros(m))
-        return {
-            "has_previous": [float(memory.previous is not None)],
-            "estimate": x,
-            "covariance": np.ravel(P),
-            "previous_input": w,
-        }
-
-    def memory_from_vectors(self, vectors):
-        if not vectors["has_previous"][0]:
-            return EstimatorMemory(None)
-        n = self.model.num_states
-        return EstimatorMemory(
-            (
-                vectors["estimate"],
-                vectors["covariance"].reshape(n, n),
-                vectors["previous_input"],
+        previous = None
+        if memory.has_previous[0]:
+            n = self.model.num_states
+            previous = (
+                memory.estimate,
+                memory.covariance.reshape(n, n),
+                memory.previous_input,
             )
-        )
+        return self.step(EstimatorMemory(previous), y, self._model(context))
+
+    def update_memory(self, context, step, memory):
+        previous = self.next_memory(
+            step, self._control.Eval(context), self._disturbance.Eval(context)
+        ).previous
+        n, m = self.model.num_states, self.model.num_inputs
+        x, P, w = previous or (np.zeros(n), np.zeros((n, n)), np.zeros(m))
+        memory.has_previous = float(previous is not None)
+        memory.estimate, memory.covariance, memory.previous_input = x, P.ravel(), w

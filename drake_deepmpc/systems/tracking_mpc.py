@@ -78,14 +78,6 @@ class MpcStep:
     failures: int = 0  # failed samples so far, this one included (in a Context)
 
 
-@dataclass
-class MpcMemory:
-    """What a Context's MPC carries to the next sample."""
-
-    plan: tuple | None  # the last plan (states, inputs), None before any
-    failures: int  # failed samples so far
-
-
 def first_input_bounds(model, learning_control):
     """Eq. (10): u_{t|t} ∈ U − u^a_t, i.e. [input_lower − u^a, input_upper −
     u^a] per component."""
@@ -335,31 +327,17 @@ class TrackingMPC(SampledSystem):
 
     def previous_plan(self, context):
         """The plan stored in ``context`` as ``(states, inputs)``, or None."""
-        return self.memory(context).plan
+        return self._plan(self.memory(context))
 
     def failure_count(self, context):
         """Number of failed samples before the context's current one."""
-        return self.memory(context).failures
+        return int(self.memory(context).failures[0])
 
-    def memory_vectors(self, memory):
-        N, n, m = self.horizon, self.model.num_states, self.model.num_inputs
-        states, inputs = memory.plan or (np.zeros((N + 1, n)), np.zeros((N, m)))
-        return {
-            "plan_states": states.ravel(),
-            "plan_inputs": inputs.ravel(),
-            "has_plan": [float(memory.plan is not None)],
-            "failures": [float(memory.failures)],
-        }
-
-    def memory_from_vectors(self, vectors):
+    def _plan(self, memory):
+        if not memory.has_plan[0]:
+            return None
         n, m = self.model.num_states, self.model.num_inputs
-        plan = None
-        if vectors["has_plan"][0]:
-            plan = (
-                vectors["plan_states"].reshape(-1, n),
-                vectors["plan_inputs"].reshape(-1, m),
-            )
-        return MpcMemory(plan, int(vectors["failures"][0]))
+        return memory.plan_states.reshape(-1, n), memory.plan_inputs.reshape(-1, m)
 
     def _learning_control(self, context):
         if self._learning_port.HasValue(context):
@@ -398,14 +376,17 @@ class TrackingMPC(SampledSystem):
             self._learning_control(context),
             self._xref_port.Eval(context).reshape(N + 1, n),
             self._uref_port.Eval(context).reshape(N, m),
-            memory.plan,
+            self._plan(memory),
             self.get_program(context),
         )
-        step.failures = memory.failures + (not step.solved)
+        step.failures = int(memory.failures[0]) + (not step.solved)
         return step
 
-    def calc_next_memory(self, context, step):
-        return MpcMemory((step.states, step.inputs), step.failures)
+    def update_memory(self, context, step, memory):
+        memory.plan_states = step.states.ravel()
+        memory.plan_inputs = step.inputs.ravel()
+        memory.has_plan = 1.0
+        memory.failures = step.failures
 
 
 def _diagnostics(step):

@@ -6,12 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 from pydrake.common.containers import namedview
-from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import (
-    BasicVector,
     EventStatus,
-    LeafSystem,
-    ValueProducer,
 )
 
 from drake_deepmpc.planning.reference_planner import (
@@ -25,6 +21,7 @@ from drake_deepmpc.systems.context_scratch import (
     declare_context_scratch,
     declare_model_scratch,
 )
+from drake_deepmpc.systems.sampled_system import SampledSystem
 from drake_deepmpc.systems.state_input import eval_state
 
 _REASON_WORDS = {
@@ -114,7 +111,7 @@ def refused_targets_warning(controller, diagnostics, time_step):
     return "\n".join(lines) or None
 
 
-class ReferenceGovernor(LeafSystem):
+class ReferenceGovernor(SampledSystem):
     """Plans (x^r, u^r) once by Algorithm 2 and outputs its preview each step.
 
     .. pydrake_system::
@@ -193,7 +190,7 @@ class ReferenceGovernor(LeafSystem):
         preview_horizon,
         default_plan: ReferencePlan = None,
     ):
-        super().__init__()
+        super().__init__(model.time_step)
         self.model = model
         self.preview_horizon = N = preview_horizon
         self._planner = planner
@@ -213,50 +210,30 @@ class ReferenceGovernor(LeafSystem):
         )
 
         n, m = model.num_states, model.num_inputs
-        self._default_plan = self._checked_default_plan(default_plan)
-        self._plan_states = self.DeclareDiscreteState(
-            BasicVector(self._default_plan.states.ravel())
+        self._default_plan = plan = self._checked_default_plan(default_plan)
+        self.declare_memory(
+            plan_states=plan.states.ravel(),
+            plan_inputs=plan.inputs.ravel(),
+            book=self._initial_book(plan)[:],
+            # The x^s of the plan in force.
+            target=model.state_setpoint,
+            # The pending re-plan: [x^r at its switch sample, its target].
+            request=2 * n,
+            # The last target refused: [its reason's code, the target].
+            refused=1 + n,
         )
-        self._plan_inputs = self.DeclareDiscreteState(
-            BasicVector(self._default_plan.inputs.ravel())
-        )
-        self._book = self.DeclareDiscreteState(
-            BasicVector(self._initial_book(self._default_plan)[:])
-        )
-        # The x^s of the plan in force.
-        self._target = self.DeclareDiscreteState(BasicVector(model.state_setpoint))
-        # The pending re-plan: [x^r at its switch sample, its target].
-        self._request = self.DeclareDiscreteState(BasicVector(np.zeros(2 * n)))
-        # The last target refused: [its reason's code, the target].
-        self._refused = self.DeclareDiscreteState(BasicVector(np.zeros(1 + n)))
         self._state_port = self.DeclareVectorInputPort("state", n)
         self._target_port = self.DeclareVectorInputPort("target", n)
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
-        self.DeclarePeriodicDiscreteUpdateEvent(model.time_step, 0.0, self._advance)
-        deps = {self.xd_ticket()}
-        # Both reference outputs read one preview a sample.
-        self._preview_entry = self.DeclareCacheEntry(
-            description="reference preview",
-            value_producer=ValueProducer(
-                allocate=lambda: AbstractValue.Make(object()),
-                calc=lambda context, value: value.set_value(self._preview(context)),
-            ),
-            prerequisites_of_calc=deps,
-        )
-        self.DeclareVectorOutputPort(
-            "state_reference",
-            (N + 1) * n,
-            self._calc_states,
-            prerequisites_of_calc=deps,
-        )
-        self.DeclareVectorOutputPort(
-            "input_reference", N * m, self._calc_inputs, prerequisites_of_calc=deps
-        )
-        self.DeclareVectorOutputPort(
+        # Both reference outputs read one preview a sample; the step is
+        # (x^r, u^r, the book), on the memory alone.
+        self.declare_step("reference preview")
+        self.declare_step_output("state_reference", (N + 1) * n, lambda s: s[0].ravel())
+        self.declare_step_output("input_reference", N * m, lambda s: s[1].ravel())
+        self.declare_step_output(
             "governor_diagnostics",
             len(GovernorDiagnostics.get_fields()),
-            lambda c, out: out.SetFromVector(c.get_discrete_state(self._book).value()),
-            prerequisites_of_calc=deps,
+            lambda s: s[2],
         )
 
     @property
@@ -293,41 +270,31 @@ class ReferenceGovernor(LeafSystem):
         book.fallback_plans = self._planner.fell_back(plan)
         return book
 
-    def _book_value(self, context):
-        return GovernorDiagnostics(
-            context.get_discrete_state(self._book).CopyToVector()
-        )
-
     def diagnostics(self, context):
         """The :data:`GovernorDiagnostics` of ``context`` (its output port's value)."""
-        return self._book_value(context)
+        return GovernorDiagnostics(self.memory(context).book)
 
     def replan_wait(self, context):
         """[s] how long the switch samples of ``context`` have waited for
         their background re-plans so far (a measurement)."""
-        return 1e-3 * float(self._book_value(context).replan_wait_ms)
+        return 1e-3 * float(self.diagnostics(context).replan_wait_ms)
 
     def get_plan(self, context) -> ReferencePlan:
         """The plan held in ``context`` (the current one after any re-plan)."""
+        return self._plan(self.memory(context))
+
+    def _plan(self, memory):
         n, m = self.model.num_states, self.model.num_inputs
         return ReferencePlan(
-            context.get_discrete_state(self._plan_states).CopyToVector().reshape(-1, n),
-            context.get_discrete_state(self._plan_inputs).CopyToVector().reshape(-1, m),
-            float(self._book_value(context).plan_cost),
-        )
-
-    def _store_plan(self, discrete_state, plan):
-        discrete_state.get_mutable_vector(self._plan_states).SetFromVector(
-            plan.states.ravel()
-        )
-        discrete_state.get_mutable_vector(self._plan_inputs).SetFromVector(
-            plan.inputs.ravel()
+            memory.plan_states.reshape(-1, n),
+            memory.plan_inputs.reshape(-1, m),
+            float(GovernorDiagnostics(memory.book).plan_cost),
         )
 
     def _target_value(self, context):
         if self._target_port.HasValue(context):
             return self._target_port.Eval(context)
-        return context.get_discrete_state(self._target).CopyToVector()
+        return self.memory(context).target
 
     def _initialize(self, context, discrete_state):
         # A re-plan from an earlier run of this Context may still be solving
@@ -354,39 +321,44 @@ class ReferenceGovernor(LeafSystem):
             plan = self._default_plan
         else:
             plan = self._planner.plan(x0, target, *self._programs(context))
-        self._store_plan(discrete_state, plan)
-        discrete_state.get_mutable_vector(self._book).SetFromVector(
-            self._initial_book(plan)[:]
+        memory = self.discrete_memory(discrete_state)
+        memory.plan_states, memory.plan_inputs = (
+            plan.states.ravel(),
+            plan.inputs.ravel(),
         )
-        discrete_state.get_mutable_vector(self._target).SetFromVector(target)
-        for index in (self._request, self._refused):
-            discrete_state.get_mutable_vector(index).SetZero()
+        memory.book = self._initial_book(plan)[:]
+        memory.target = target
+        memory.request = memory.refused = 0.0
         return EventStatus.Succeeded()
 
-    def _advance(self, context, discrete_state):
-        book = self._book_value(context)
+    def calc_step(self, context, memory):
+        return (*self._preview(memory), memory.book)
+
+    def update_memory(self, context, step, memory):
+        # ``memory`` holds the current memory until written.
+        book = GovernorDiagnostics(memory.book.copy())
         book.step += 1
         if book.replan_switch:
-            request = context.get_discrete_state(self._request).CopyToVector()
+            request = memory.request.copy()
             if self._delay:
                 # A clone of a Context carries the request but not its job.
                 self._start_replan(context, request)
         else:
-            request = self._read_target(context, discrete_state, book)
+            request = self._read_target(context, memory, book)
         if book.replan_switch and book.step >= book.replan_switch:
-            self._switch(context, discrete_state, book, request)
-        discrete_state.get_mutable_vector(self._book).SetFromVector(book[:])
+            self._switch(context, memory, book, request)
+        memory.book = book[:]
 
-    def _read_target(self, context, discrete_state, book):
+    def _read_target(self, context, memory, book):
         """The re-plan request for the ``target`` on the port, or None when
         it is the plan's, refused before or refused now."""
         target = self._target_value(context)
-        if np.array_equal(target, context.get_discrete_state(self._target).value()):
+        if np.array_equal(target, memory.target):
             # A refused value that comes back later is a new refusal.
-            discrete_state.get_mutable_vector(self._refused).SetZero()
+            memory.refused = 0.0
             book.refusal = 0
             return None
-        refused = context.get_discrete_state(self._refused).value()
+        refused = memory.refused
         if refused[0] and np.array_equal(target, refused[1:], equal_nan=True):
             book.refusal = refused[0]
             return None
@@ -394,14 +366,14 @@ class ReferenceGovernor(LeafSystem):
         if problem is not None:
             # A NaN would reach the program's constraints, where Drake asserts
             # and ends the process; the others cannot be planned to.
-            self._refuse(discrete_state, book, problem[0], target)
+            self._refuse(memory, book, problem[0], target)
             return None
         # The new plan starts from the reference point the MPC will track at
         # the switch, which the plan in force already fixes.
         book.replan_switch = book.step + self._delay
-        start = self._preview(context, book.replan_switch)[0][0]
+        start = self._preview(memory, book.replan_switch)[0][0]
         request = np.concatenate([start, target])
-        discrete_state.get_mutable_vector(self._request).SetFromVector(request)
+        memory.request = request
         book.refusal = 0
         if self._delay:
             self._start_replan(context, request)
@@ -412,16 +384,14 @@ class ReferenceGovernor(LeafSystem):
             self._replan_job(context), request, lambda: self._programs(context)
         )
 
-    def _refuse(self, discrete_state, book, reason, target):
+    def _refuse(self, memory, book, reason, target):
         code = REFUSAL_REASONS.index(reason) + 1
         field = f"refused_{reason}"
         setattr(book, field, getattr(book, field) + 1)
         book.refusal = code
-        discrete_state.get_mutable_vector(self._refused).SetFromVector(
-            np.concatenate([[code], target])
-        )
+        memory.refused = np.concatenate([[code], target])
 
-    def _switch(self, context, discrete_state, book, request):
+    def _switch(self, context, memory, book, request):
         """Follows the pending re-plan from this sample on, or refuses its
         target as unreachable when it found no trajectory."""
 
@@ -440,34 +410,25 @@ class ReferenceGovernor(LeafSystem):
         book.replan_switch = 0
         target = request[self.model.num_states :]
         if plan is None:
-            self._refuse(discrete_state, book, "unreachable", target)
+            self._refuse(memory, book, "unreachable", target)
             return
-        self._store_plan(discrete_state, plan)
+        memory.plan_states, memory.plan_inputs = (
+            plan.states.ravel(),
+            plan.inputs.ravel(),
+        )
         book.plan_start, book.plan_cost = book.step, plan.cost
         book.fallback_plans += self._planner.fell_back(plan)
-        discrete_state.get_mutable_vector(self._target).SetFromVector(target)
+        memory.target = target
 
     def preview(self, context):
         """(x^r_{t..t+N}, u^r_{t..t+N−1}) at the context's step t."""
-        return self._preview(context)
+        return self._preview(self.memory(context))
 
-    def _preview(self, context, step=None):
-        book = self._book_value(context)
+    def _preview(self, memory, step=None):
+        """The preview of the plan in ``memory`` at ``step`` (None: the
+        memory's step t)."""
+        book = GovernorDiagnostics(memory.book)
         step = book.step if step is None else step
-        n, m = self.model.num_states, self.model.num_inputs
-        # Read-only views of the plan in the Context: the preview copies only
-        # its rows.
-        plan = ReferencePlan(
-            context.get_discrete_state(self._plan_states).value().reshape(-1, n),
-            context.get_discrete_state(self._plan_inputs).value().reshape(-1, m),
-            float(book.plan_cost),
-        )
         return reference_preview(
-            plan, int(round(step - book.plan_start)), self.preview_horizon
+            self._plan(memory), int(round(step - book.plan_start)), self.preview_horizon
         )
-
-    def _calc_states(self, context, output):
-        output.SetFromVector(self._preview_entry.Eval(context)[0].ravel())
-
-    def _calc_inputs(self, context, output):
-        output.SetFromVector(self._preview_entry.Eval(context)[1].ravel())

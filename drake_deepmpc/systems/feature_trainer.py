@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.common.containers import namedview
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import EventStatus, LeafSystem
+from pydrake.systems.framework import EventStatus
 
 from drake_deepmpc.learning.adaptation import make_projection
 from drake_deepmpc.learning.training import (
@@ -23,6 +23,7 @@ from drake_deepmpc.learning.training import (
 )
 from drake_deepmpc.systems.adaptive_output_layer import HiddenParameters
 from drake_deepmpc.systems.replay_buffer import BufferContents
+from drake_deepmpc.systems.sampled_system import SampledSystem
 from drake_deepmpc.worker_process import SharedWorker, WorkerProcess
 
 #: The worker process of ``learning.training_worker: process``.
@@ -156,7 +157,7 @@ class TrainerState:
         )
 
 
-class FeatureTrainer(LeafSystem):
+class FeatureTrainer(SampledSystem):
     """Trains the hidden layers every ``training_period`` samples.
 
     .. pydrake_system::
@@ -210,7 +211,7 @@ class FeatureTrainer(LeafSystem):
     def __init__(
         self, model, learning, learning_authority, network, initial_parameters
     ):
-        super().__init__()
+        super().__init__(model.time_step)
         self.network = network
         self.learning = copy.deepcopy(learning)
         self.time_step = model.time_step
@@ -235,16 +236,6 @@ class FeatureTrainer(LeafSystem):
                 max_workers=1, thread_name_prefix="feature_trainer"
             )
         params0 = np.asarray(initial_parameters, dtype=float).copy()
-        self._state = self.DeclareAbstractState(
-            AbstractValue.Make(self.initial_state(params0))
-        )
-        n, p = model.num_states, network.num_features
-        empty = BufferContents(np.zeros((0, n)), np.zeros((0, self._m)), None)
-        self._buffer_port = self.DeclareAbstractInputPort(
-            "replay_buffer", AbstractValue.Make(empty)
-        )
-        self._K_port = self.DeclareVectorInputPort("output_layer", p * self._m)
-        self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
         # Every sample, though only T_k and t_j change anything: Drake times
         # a periodic event as offset + k·period in floating point, so events
         # of period training_period·Ts miss the samples k·Ts by an ulp (the
@@ -253,19 +244,27 @@ class FeatureTrainer(LeafSystem):
         # own: it splits a continuous plant's integration (the pendulum's
         # states move by 1e-13), and one an ulp late (training_period 8:
         # 0.45 + 6·0.4 s after the sample at 2.85 s) trains on the next K.
-        self.DeclarePeriodicUnrestrictedUpdateEvent(model.time_step, 0.0, self._update)
-        deps = {self.time_ticket(), self.all_state_ticket()}
+        self.declare_abstract_memory(self.initial_state(params0))
+        n, p = model.num_states, network.num_features
+        empty = BufferContents(np.zeros((0, n)), np.zeros((0, self._m)), None)
+        self._buffer_port = self.DeclareAbstractInputPort(
+            "replay_buffer", AbstractValue.Make(empty)
+        )
+        self._K_port = self.DeclareVectorInputPort("output_layer", p * self._m)
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
+        # The step is (the offer, the diagnostics), on the state and the
+        # time: no input reaches an output.
+        self.declare_step("the trainer's offer", on_time=True)
         self.DeclareAbstractOutputPort(
             "hidden_parameters",
             lambda: AbstractValue.Make(HiddenParameters(0, params0)),
-            self._calc_output,
-            prerequisites_of_calc=deps,
+            lambda context, output: output.set_value(self.eval_step(context)[0]),
+            prerequisites_of_calc={self.step_ticket()},
         )
-        self.DeclareVectorOutputPort(
+        self.declare_step_output(
             "training_diagnostics",
             len(TrainingDiagnostics.get_fields()),
-            self._calc_diagnostics,
-            prerequisites_of_calc=deps,
+            lambda step: step[1],
         )
 
     @staticmethod
@@ -361,11 +360,11 @@ class FeatureTrainer(LeafSystem):
 
     def trainer_state(self, context) -> TrainerState:
         """The :class:`TrainerState` held in ``context``."""
-        return context.get_abstract_state(self._state).get_value()
+        return self.memory(context)
 
     def set_trainer_state(self, context, state: TrainerState):
         """Stores ``state`` in ``context`` (e.g. a saved network)."""
-        context.get_mutable_abstract_state(self._state).set_value(state)
+        self.set_abstract_memory(context, state)
 
     def _step_index(self, context):
         start = self.trainer_state(context).start_time
@@ -375,41 +374,32 @@ class FeatureTrainer(LeafSystem):
         # Count samples from the Simulator's initial time, as the governor does.
         current = copy.copy(self.trainer_state(context))
         current.start_time = context.get_time()
-        state.get_mutable_abstract_state(self._state).set_value(current)
+        self.set_abstract_memory(state, current)
         return EventStatus.Succeeded()
 
-    def _calc_output(self, context, output):
-        output.set_value(
-            self.trainer_state(context).offer(
-                self._step_index(context), self.learning.max_parameter_magnitude
-            )
+    def calc_step(self, context, memory):
+        offer = memory.offer(
+            self._step_index(context), self.learning.max_parameter_magnitude
         )
-
-    def _calc_diagnostics(self, context, output):
-        state = self.trainer_state(context)
         # In TrainingDiagnostics' field order.
-        output.SetFromVector(
+        diagnostics = np.array(
             [
-                state.released_version,
-                state.rejected,
-                1e3 * state.round_time_max,
-                state.overruns,
-            ]
+                memory.released_version,
+                memory.rejected,
+                1e3 * memory.round_time_max,
+                memory.overruns,
+            ],
+            dtype=float,
         )
+        return offer, diagnostics
 
     def _read_inputs(self, context):
         K = self._K_port.Eval(context).reshape(self.network.num_features, self._m)
         return K, self._buffer_port.Eval(context)
 
-    def _update(self, context, state):
-        new = self.advance(
-            self.trainer_state(context),
-            self._step_index(context),
-            lambda: self._read_inputs(context),
+    def update_memory(self, context, step, memory):
+        # None leaves the state untouched, so that Drake keeps every cached
+        # output of this sample (the MPC solve among them).
+        return self.advance(
+            memory, self._step_index(context), lambda: self._read_inputs(context)
         )
-        if new is None:
-            # Leave the state untouched, so that Drake keeps every cached
-            # output of this sample (the MPC solve among them).
-            return EventStatus.DidNothing()
-        state.get_mutable_abstract_state(self._state).set_value(new)
-        return EventStatus.Succeeded()

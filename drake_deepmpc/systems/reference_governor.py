@@ -111,6 +111,35 @@ def refused_targets_warning(controller, diagnostics, time_step):
     return "\n".join(lines) or None
 
 
+def checked_default_plan(planner, plan=None) -> ReferencePlan:
+    """``plan`` if it runs from the planner's model's x_0 to x^s over N_ref
+    steps (ValueError naming ``default_plan`` otherwise), or with None that
+    plan solved."""
+    model = planner.model
+    if plan is None:
+        return planner.plan(model.initial_state, model.state_setpoint)
+    shape = (planner.horizon + 1, model.num_states)
+    if (
+        plan.states.shape != shape
+        or not np.array_equal(plan.states[0], model.initial_state)
+        or not np.allclose(plan.states[-1], model.state_setpoint, atol=1e-8)
+    ):
+        raise ValueError(
+            f"default_plan has states of shape {plan.states.shape} from "
+            f"{plan.states[0].tolist()}; allowed: {shape}, from x_0="
+            f"{model.initial_state.tolist()} to x^s={model.state_setpoint.tolist()}"
+        )
+    return plan
+
+
+def initial_book(planner, plan):
+    """The :data:`GovernorDiagnostics` of a Context that starts on ``plan``."""
+    book = GovernorDiagnostics(np.zeros(len(GovernorDiagnostics.get_fields())))
+    book.plan_cost = plan.cost
+    book.fallback_plans = planner.fell_back(plan)
+    return book
+
+
 class ReferenceGovernor(SampledSystem):
     """Plans (x^r, u^r) once by Algorithm 2 and outputs its preview each step.
 
@@ -210,11 +239,11 @@ class ReferenceGovernor(SampledSystem):
         )
 
         n, m = model.num_states, model.num_inputs
-        self._default_plan = plan = self._checked_default_plan(default_plan)
+        self._default_plan = plan = checked_default_plan(planner, default_plan)
         self.declare_memory(
             plan_states=plan.states.ravel(),
             plan_inputs=plan.inputs.ravel(),
-            book=self._initial_book(plan)[:],
+            book=initial_book(self._planner, plan)[:],
             # The x^s of the plan in force.
             target=model.state_setpoint,
             # The pending re-plan: [x^r at its switch sample, its target].
@@ -246,29 +275,6 @@ class ReferenceGovernor(SampledSystem):
         """The plan from the model's x_0 to x^s, which a Context starting
         there follows without solving eq. (8) again."""
         return self._default_plan
-
-    def _checked_default_plan(self, plan):
-        model = self.model
-        if plan is None:
-            return self._planner.plan(model.initial_state, model.state_setpoint)
-        shape = (self._planner.horizon + 1, model.num_states)
-        if (
-            plan.states.shape != shape
-            or not np.array_equal(plan.states[0], model.initial_state)
-            or not np.allclose(plan.states[-1], model.state_setpoint, atol=1e-8)
-        ):
-            raise ValueError(
-                f"default_plan has states of shape {plan.states.shape} from "
-                f"{plan.states[0].tolist()}; allowed: {shape}, from x_0="
-                f"{model.initial_state.tolist()} to x^s={model.state_setpoint.tolist()}"
-            )
-        return plan
-
-    def _initial_book(self, plan):
-        book = GovernorDiagnostics(np.zeros(len(GovernorDiagnostics.get_fields())))
-        book.plan_cost = plan.cost
-        book.fallback_plans = self._planner.fell_back(plan)
-        return book
 
     def diagnostics(self, context):
         """The :data:`GovernorDiagnostics` of ``context`` (its output port's value)."""
@@ -326,7 +332,7 @@ class ReferenceGovernor(SampledSystem):
             plan.states.ravel(),
             plan.inputs.ravel(),
         )
-        memory.book = self._initial_book(plan)[:]
+        memory.book = initial_book(self._planner, plan)[:]
         memory.target = target
         memory.request = memory.refused = 0.0
         return EventStatus.Succeeded()

@@ -18,7 +18,12 @@ from __future__ import annotations
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+from pydrake.systems.framework import (
+    BasicVector,
+    EventStatus,
+    LeafSystem,
+    ValueProducer,
+)
 
 
 class Memory:
@@ -71,10 +76,11 @@ class SampledSystem(LeafSystem):
 
     def __init__(self, time_step):
         super().__init__()
+        self._time_step = time_step
         self._memory_slices = {}
         self._memory_index = None
+        self._abstract_index = None
         self._step_entry = None
-        self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
 
     def declare_memory(self, **groups):
         """Declares the memory's groups, each given by its size (zeros at
@@ -91,11 +97,28 @@ class SampledSystem(LeafSystem):
         self._memory_index = self.DeclareDiscreteState(
             BasicVector(np.concatenate(initial))
         )
+        self.DeclarePeriodicDiscreteUpdateEvent(self._time_step, 0.0, self._update)
 
-    def declare_step(self, description, inputs=()):
+    def declare_abstract_memory(self, value):
+        """Declares the memory as one abstract ``value`` instead of groups,
+        for a memory no vector holds (a running job). Drake changes abstract
+        state only in an unrestricted update, which copies the value at each
+        sample: :meth:`update_memory` then returns the next memory, or None
+        when the sample changes nothing (so that Drake keeps every cached
+        output of the sample)."""
+        self._abstract_index = self.DeclareAbstractState(AbstractValue.Make(value))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(
+            self._time_step, 0.0, self._update_abstract
+        )
+
+    def declare_step(self, description, inputs=(), on_time=False):
         """Declares the step: :meth:`calc_step`, cached per Context, on the
-        ``inputs`` (input ports) and the memory."""
-        tickets = {port.ticket() for port in inputs} | {self.xd_ticket()}
+        ``inputs`` (input ports), the memory and, ``on_time``, the time."""
+        abstract = self._abstract_index is not None
+        tickets = {port.ticket() for port in inputs}
+        tickets.add(self.xa_ticket() if abstract else self.xd_ticket())
+        if on_time:
+            tickets.add(self.time_ticket())
         self._step_entry = self.DeclareCacheEntry(
             description=description,
             value_producer=ValueProducer(
@@ -125,7 +148,10 @@ class SampledSystem(LeafSystem):
 
     def memory(self, context) -> Memory:
         """The memory held in ``context``, group by group (of a copy: what a
-        step keeps of it outlives the Context's next change)."""
+        step keeps of it outlives the Context's next change); the abstract
+        value of :meth:`declare_abstract_memory` as it is."""
+        if self._abstract_index is not None:
+            return context.get_abstract_state(self._abstract_index).get_value()
         values = context.get_discrete_state(self._memory_index).CopyToVector()
         return Memory(values, self._memory_slices)
 
@@ -137,6 +163,11 @@ class SampledSystem(LeafSystem):
         for name, value in groups.items():
             setattr(memory, name, np.ravel(value))
         context.SetDiscreteState(self._memory_index, values)
+
+    def set_abstract_memory(self, state, value):
+        """Writes the abstract memory ``value`` into ``state`` (a Context, or
+        the `State` of an unrestricted update of the subclass's own)."""
+        state.get_mutable_abstract_state(self._abstract_index).set_value(value)
 
     def discrete_memory(self, discrete_state) -> Memory:
         """The memory in ``discrete_state`` (the `DiscreteValues` of an
@@ -151,7 +182,7 @@ class SampledSystem(LeafSystem):
 
     def update_memory(self, context, step, memory: Memory):
         """Writes into ``memory`` the memory the next sample starts from,
-        after ``step``."""
+        after ``step`` (an abstract memory: returns it, or None)."""
         raise NotImplementedError
 
     def _calc_step(self, context, value):
@@ -160,3 +191,12 @@ class SampledSystem(LeafSystem):
     def _update(self, context, discrete_state):
         step = self.eval_step(context)
         self.update_memory(context, step, self.discrete_memory(discrete_state))
+
+    def _update_abstract(self, context, state):
+        memory = self.update_memory(
+            context, self.eval_step(context), self.memory(context)
+        )
+        if memory is None:
+            return EventStatus.DidNothing()
+        self.set_abstract_memory(state, memory)
+        return EventStatus.Succeeded()

@@ -534,7 +534,8 @@ class ControllerConfig:
 
     def resolved(self, model) -> "ControllerConfig":
         """A validated copy with every field left None chosen for ``model``
-        (the module's docstring says how); the controllers build from it.
+        (the module's docstring says how) and each ``solver`` its backend;
+        the controllers build from it.
 
         Raises:
             ValueError: naming the field, unless the config fits ``model``.
@@ -550,6 +551,9 @@ class ControllerConfig:
         if resolved.governor.replan_worker is None:
             worker = "process" if _pickles(model) else "thread"
             resolved.governor.replan_worker = worker
+        # The solver choices resolved once: each section holds its backend.
+        resolved.mpc.solver = resolved.mpc.backend()
+        resolved.governor.solver = resolved.governor.backend()
         resolved.validate(model)
         return resolved
 

@@ -185,7 +185,9 @@ def sweep(
     model = config.model.make_model()
     algorithm1 = {}
     for scale in disturbance_scales:
-        scaled = _scaled(config.model, SweepPoint(0, 0, "paper", scale)).make_model()
+        scaled = _scaled(
+            config.model, SweepPoint(0, 0, "paper", scale)
+        ).make_model()
         algorithm1[float(scale)] = estimate_learning_authority(
             scaled, config.controller, config.authority_estimation
         )[1]

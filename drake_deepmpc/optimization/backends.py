@@ -164,7 +164,9 @@ SHORTHANDS = ("sqp", "daqp", "clarabel", "osqp", "snopt", "ipopt")
 
 
 def _validate_qp(solver, iterations, tolerance, prefix, name, options, options_name):
-    require(solver in QP_SOLVERS, f"{prefix}.{name}", solver, f"one of {QP_SOLVERS}")
+    require(
+        solver in QP_SOLVERS, f"{prefix}.{name}", solver, f"one of {QP_SOLVERS}"
+    )
     if solver == "daqp":
         # DAQP takes its settings as keyword arguments: an unknown one would
         # raise a TypeError in the first sample, not a failed solve.

@@ -191,3 +191,4 @@ def adjoint(A, gradient):
     for k in range(len(gradient) - 1, 0, -1):
         lam[k - 1] = gradient[k - 1] + A[k].T @ lam[k]
     return lam
+

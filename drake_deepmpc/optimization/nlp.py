@@ -152,3 +152,4 @@ class TrajectoryProgram(TrajectoryProblem):
         is :class:`LinearizedTrajectoryProgram`'s hint, of no use here."""
         guess = np.concatenate([np.ravel(states_guess), np.ravel(inputs_guess)])
         return self._solve_once(self._solver, self._options, guess)
+

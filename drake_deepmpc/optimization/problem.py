@@ -76,12 +76,9 @@ class TrajectoryProblem:
         lower, upper = self._lower, self._upper
         #: The bounds and the reference, read-only (:class:`ProblemData`).
         self.data = ProblemData(
-            lower[:nx].reshape(N + 1, n),
-            upper[:nx].reshape(N + 1, n),
-            lower[nx:].reshape(N, m),
-            upper[nx:].reshape(N, m),
-            self._state_reference.view(),
-            self._input_reference.view(),
+            lower[:nx].reshape(N + 1, n), upper[:nx].reshape(N + 1, n),
+            lower[nx:].reshape(N, m), upper[nx:].reshape(N, m),
+            self._state_reference.view(), self._input_reference.view(),
         )
         for view in self.data:
             view.flags.writeable = False
@@ -234,3 +231,5 @@ class TrajectoryProblem:
     def _unpack(self, z):
         N, n, m = self.horizon, self._n, self._m
         return z[: self._nx].reshape(N + 1, n), z[self._nx :].reshape(N, m)
+
+

@@ -1,7 +1,6 @@
 """The ``state`` input every part of a controller reads, and the error for it
 left unconnected."""
 
-
 def unconnected_state_error(system):
     """The RuntimeError for ``system``'s unconnected ``state`` input, naming
     the controller that exports it (Drake's own error names only the inner

@@ -32,7 +32,12 @@ class GovernedMpc:
 
     def connect_state(self, builder, port):
         """Feeds ``port`` the controller's x_t: the ``state`` input, or the
-        estimator's x̂_t."""
+        estimator's x̂_t.
+
+        Args:
+            builder: The `DiagramBuilder` of the controller.
+            port: The input port that reads x_t.
+        """
         if self.estimator is None:
             builder.ConnectInput("state", port)
         else:
@@ -40,14 +45,27 @@ class GovernedMpc:
 
 
 def export_outputs(builder, system, names):
-    """Exports ``system``'s outputs ``names`` under the same names."""
+    """Exports ``system``'s outputs ``names`` under the same names.
+
+    Args:
+        builder: The `DiagramBuilder` of the controller.
+        system: A system added to ``builder``.
+        names: Its output ports' names.
+    """
     for name in names:
         builder.ExportOutput(system.GetOutputPort(name), name)
 
 
 def add_governed_mpc(builder, model, config, reference_plan) -> GovernedMpc:
     """Adds the governor, the MPC (and the estimator) from the resolved
-    ``config``; exports ``state`` and ``target``."""
+    ``config``; exports ``state`` and ``target``.
+
+    Args:
+        builder: The `DiagramBuilder` of the controller.
+        model: The :class:`~drake_deepmpc.models.ControlAffineModel`.
+        config: The controller's config, resolved for ``model``.
+        reference_plan: The governor's plan from x_0 to x^s, or None.
+    """
     planner = ReferencePlanner(model, config)
     governor = builder.AddNamedSystem(
         "reference_governor",
@@ -79,7 +97,14 @@ def add_governed_mpc(builder, model, config, reference_plan) -> GovernedMpc:
 
 def add_control_sum(builder, parts, model, learning_control):
     """u_t = u^a_t + u^m_t, with u^a_t also bounding the MPC's first input
-    (eq. 10). Returns u_t's port."""
+    (eq. 10). Returns u_t's port.
+
+    Args:
+        builder: The `DiagramBuilder` of the controller.
+        parts: The controller's :class:`GovernedMpc`.
+        model: The :class:`~drake_deepmpc.models.ControlAffineModel`.
+        learning_control: The output port of u^a_t.
+    """
     adder = builder.AddNamedSystem("control_sum", Adder(2, model.num_inputs))
     builder.Connect(learning_control, parts.mpc.GetInputPort("learning_control"))
     builder.Connect(learning_control, adder.get_input_port(0))
@@ -91,7 +116,16 @@ def export_control(builder, parts, model, control, learning_control, continuous_
     """Exports u_t (``control``, in the model's units) as the diagram's
     ``control``: watched by a :class:`ConstraintMonitor`, scaled to the
     actuators' units, held over the sample when the plant is continuous; and
-    feeds the estimator u_t and ĥ_t = −u^a_t. Returns the monitor."""
+    feeds the estimator u_t and ĥ_t = −u^a_t. Returns the monitor.
+
+    Args:
+        builder: The `DiagramBuilder` of the controller.
+        parts: The controller's :class:`GovernedMpc`.
+        model: The :class:`~drake_deepmpc.models.ControlAffineModel`.
+        control: The output port of u_t (the model's units).
+        learning_control: The output port of u^a_t.
+        continuous_plant: Hold ``control`` over each sample.
+    """
     monitor = builder.AddNamedSystem("constraint_monitor", ConstraintMonitor(model))
     parts.connect_state(builder, monitor.GetInputPort("state"))
     builder.Connect(control, monitor.GetInputPort("control"))
@@ -128,7 +162,12 @@ def export_control(builder, parts, model, control, learning_control, continuous_
 
 
 def export_plan(builder, parts):
-    """Exports the MPC's and the governor's outputs."""
+    """Exports the MPC's and the governor's outputs.
+
+    Args:
+        builder: The `DiagramBuilder` of the controller.
+        parts: The controller's :class:`GovernedMpc`.
+    """
     export_outputs(
         builder, parts.mpc, ("mpc_control", "mpc_diagnostics", "predicted_states")
     )
@@ -142,7 +181,16 @@ def export_plan(builder, parts):
 def add_learned_map(builder, parts, model, config, network):
     """Adds the layer, the buffer and the trainer of one feature map and
     wires them to each other and to x_t (not the layer's ``mpc_control``).
-    Returns (layer, buffer, trainer)."""
+    Returns (layer, buffer, trainer).
+
+    Args:
+        builder: The `DiagramBuilder` of the controller.
+        parts: The controller's :class:`GovernedMpc`.
+        model: The :class:`~drake_deepmpc.models.ControlAffineModel`.
+        config: The controller's config, resolved for ``model``.
+        network: The feature map φ (a torch module or a FeatureMap), or
+            None: ``learning.network``'s, else the built-in MLP.
+    """
     learning = config.learning
     network = make_feature_map(learning, model.num_states, network)
     params0 = network.initial_parameters(learning.seed)
@@ -184,7 +232,12 @@ def add_learned_map(builder, parts, model, config, network):
 
 
 def export_learned_map(builder, layer, buffer, trainer):
-    """Exports the learned map's diagnostics."""
+    """Exports the learned map's diagnostics.
+
+    Args:
+        builder: The `DiagramBuilder` of the controller.
+        layer, buffer, trainer: The systems of :func:`add_learned_map`.
+    """
     export_outputs(
         builder, layer, ("output_layer", "learning_diagnostics", "apparent_disturbance")
     )
@@ -193,7 +246,14 @@ def export_learned_map(builder, layer, buffer, trainer):
 
 
 def add_observer(builder, parts, model, config):
-    """Adds the observer, reading x_t; returns it."""
+    """Adds the observer, reading x_t; returns it.
+
+    Args:
+        builder: The `DiagramBuilder` of the controller.
+        parts: The controller's :class:`GovernedMpc`.
+        model: The :class:`~drake_deepmpc.models.ControlAffineModel`.
+        config: The controller's config, resolved for ``model``.
+    """
     observer = builder.AddNamedSystem(
         "disturbance_observer",
         DisturbanceObserver(model, config.observer, config.learning_authority),

@@ -3,11 +3,13 @@ outputs read from it, and a memory kept in the Context.
 
 At each sample t = k·Ts a system computes its step from its inputs and the
 memory the previous sample left, once (a cache entry that every output and
-the update of the sample read), and leaves the memory of the next sample in
-its discrete state (a periodic discrete update, applied together with every
-other system's at t). A subclass declares its memory groups, the inputs of its
-step and its outputs, and writes its step, its next memory, and how its
-memory maps to the groups; the events, the cache entry and the port
+the update of the sample read), and writes the memory of the next sample
+into its discrete state (a periodic discrete update, applied together with
+every other system's at t). The memory is a set of named groups, slices of
+one discrete-state vector: a step reads them and an update writes them in
+place, with no copy of the memory in another form. A subclass declares the
+groups, the inputs of its step and its outputs in its constructor, and
+writes its step and its update; the events, the cache entry and the port
 prerequisites are :class:`SampledSystem`'s, as `LeafSystem`'s helpers hide
 the event plumbing.
 """
@@ -16,7 +18,33 @@ from __future__ import annotations
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+from pydrake.systems.framework import (
+    BasicVector,
+    EventStatus,
+    LeafSystem,
+    ValueProducer,
+)
+
+
+class Memory:
+    """The groups of a sampled system's memory by name (``memory.K``), each
+    a view of its slice of the discrete-state vector: read in a step,
+    assigned in an update (``memory.K = K.ravel()`` writes the slice)."""
+
+    __slots__ = ("_values", "_slices")
+
+    def __init__(self, values, slices):
+        object.__setattr__(self, "_values", values)
+        object.__setattr__(self, "_slices", slices)
+
+    def __getattr__(self, name):
+        try:
+            return self._values[self._slices[name]]
+        except KeyError:
+            raise AttributeError(name) from None
+
+    def __setattr__(self, name, value):
+        self._values[self._slices[name]] = value
 
 
 class SampledSystem(LeafSystem):
@@ -28,18 +56,18 @@ class SampledSystem(LeafSystem):
     reads, and :meth:`declare_step_output` for each output read from the
     step (or declares a port of its own on :meth:`step_ticket`). It writes
 
-    - :meth:`calc_step`: the sample's step from the Context and the memory;
-    - :meth:`calc_next_memory`: the memory the next sample starts from;
-    - :meth:`memory_vectors` and :meth:`memory_from_vectors`: its memory as
-      the groups' vectors, and back.
+    - :meth:`calc_step`: the sample's step from the Context and the
+      :class:`Memory`;
+    - :meth:`update_memory`: writes the memory the next sample starts from
+      into the groups (which hold the current memory until written).
 
     It then has :meth:`memory` and :meth:`set_memory` for a Context,
-    :meth:`eval_step`, and :meth:`store_memory` for an event of its own
+    :meth:`eval_step`, and :meth:`discrete_memory` for an event of its own
     (e.g. an initialization that computes the first memory).
 
     The step depends on the declared inputs and the memory only: an input it
-    does not list (one that only :meth:`calc_next_memory` reads) has no
-    direct feedthrough to any output declared on the step, so it closes no
+    does not list (one that only :meth:`update_memory` reads) has no direct
+    feedthrough to any output declared on the step, so it closes no
     algebraic loop.
 
     Args:
@@ -48,16 +76,16 @@ class SampledSystem(LeafSystem):
 
     def __init__(self, time_step):
         super().__init__()
+        self._time_step = time_step
         self._memory_slices = {}
         self._memory_index = None
+        self._abstract_index = None
         self._step_entry = None
-        self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._store_next_memory)
 
     def declare_memory(self, **groups):
         """Declares the memory's groups, each given by its size (zeros at
-        first) or its initial values. The groups are consecutive slices of one
-        discrete-state vector, so that a sample reads and writes its memory
-        in one call each."""
+        first) or its initial values, consecutive slices of one
+        discrete-state vector."""
         initial, start = [], 0
         for name, value in groups.items():
             if np.ndim(value) == 0:
@@ -69,11 +97,28 @@ class SampledSystem(LeafSystem):
         self._memory_index = self.DeclareDiscreteState(
             BasicVector(np.concatenate(initial))
         )
+        self.DeclarePeriodicDiscreteUpdateEvent(self._time_step, 0.0, self._update)
 
-    def declare_step(self, description, inputs=()):
+    def declare_abstract_memory(self, value):
+        """Declares the memory as one abstract ``value`` instead of groups,
+        for a memory no vector holds (a running job). Drake changes abstract
+        state only in an unrestricted update, which copies the value at each
+        sample: :meth:`update_memory` then returns the next memory, or None
+        when the sample changes nothing (so that Drake keeps every cached
+        output of the sample)."""
+        self._abstract_index = self.DeclareAbstractState(AbstractValue.Make(value))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(
+            self._time_step, 0.0, self._update_abstract
+        )
+
+    def declare_step(self, description, inputs=(), on_time=False):
         """Declares the step: :meth:`calc_step`, cached per Context, on the
-        ``inputs`` (input ports) and the memory."""
-        tickets = {port.ticket() for port in inputs} | {self.xd_ticket()}
+        ``inputs`` (input ports), the memory and, ``on_time``, the time."""
+        abstract = self._abstract_index is not None
+        tickets = {port.ticket() for port in inputs}
+        tickets.add(self.xa_ticket() if abstract else self.xd_ticket())
+        if on_time:
+            tickets.add(self.time_ticket())
         self._step_entry = self.DeclareCacheEntry(
             description=description,
             value_producer=ValueProducer(
@@ -101,47 +146,57 @@ class SampledSystem(LeafSystem):
         """The step of ``context``'s sample (computed once, then cached)."""
         return self._step_entry.Eval(context)
 
-    def memory(self, context):
-        """The memory held in ``context``."""
+    def memory(self, context) -> Memory:
+        """The memory held in ``context``, group by group (of a copy: what a
+        step keeps of it outlives the Context's next change); the abstract
+        value of :meth:`declare_abstract_memory` as it is."""
+        if self._abstract_index is not None:
+            return context.get_abstract_state(self._abstract_index).get_value()
         values = context.get_discrete_state(self._memory_index).CopyToVector()
-        return self.memory_from_vectors(
-            {name: values[part] for name, part in self._memory_slices.items()}
-        )
+        return Memory(values, self._memory_slices)
 
-    def set_memory(self, context, memory):
-        """Stores ``memory`` in ``context`` (e.g. a saved one)."""
-        self.store_memory(context.get_mutable_discrete_state(), memory)
+    def set_memory(self, context, **groups):
+        """Writes ``groups`` (name: values) into ``context``'s memory (e.g. a
+        saved one); the groups not named keep their values."""
+        values = context.get_discrete_state(self._memory_index).CopyToVector()
+        memory = Memory(values, self._memory_slices)
+        for name, value in groups.items():
+            setattr(memory, name, np.ravel(value))
+        context.SetDiscreteState(self._memory_index, values)
 
-    def store_memory(self, discrete_state, memory):
-        """Writes ``memory`` into ``discrete_state`` (the `DiscreteValues` of
-        an update, e.g. of an event of the subclass's own)."""
-        vectors = self.memory_vectors(memory)
+    def set_abstract_memory(self, state, value):
+        """Writes the abstract memory ``value`` into ``state`` (a Context, or
+        the `State` of an unrestricted update of the subclass's own)."""
+        state.get_mutable_abstract_state(self._abstract_index).set_value(value)
+
+    def discrete_memory(self, discrete_state) -> Memory:
+        """The memory in ``discrete_state`` (the `DiscreteValues` of an
+        update, e.g. of an event of the subclass's own), to write."""
         values = discrete_state.get_mutable_value(self._memory_index)
-        for name, part in self._memory_slices.items():
-            values[part] = vectors[name]
+        return Memory(values, self._memory_slices)
 
     # What a subclass writes.
-    def calc_step(self, context, memory):
+    def calc_step(self, context, memory: Memory):
         """The step of ``context``'s sample, from its inputs and ``memory``."""
         raise NotImplementedError
 
-    def calc_next_memory(self, context, step):
-        """The memory the next sample starts from, after ``step``."""
-        raise NotImplementedError
-
-    def memory_vectors(self, memory) -> dict:
-        """``memory`` as {group name: vector}, one entry per group, of the
-        group's size."""
-        raise NotImplementedError
-
-    def memory_from_vectors(self, vectors: dict):
-        """The memory of {group name: vector} (copies, the memory's own)."""
+    def update_memory(self, context, step, memory: Memory):
+        """Writes into ``memory`` the memory the next sample starts from,
+        after ``step`` (an abstract memory: returns it, or None)."""
         raise NotImplementedError
 
     def _calc_step(self, context, value):
         value.set_value(self.calc_step(context, self.memory(context)))
 
-    def _store_next_memory(self, context, discrete_state):
-        self.store_memory(
-            discrete_state, self.calc_next_memory(context, self.eval_step(context))
+    def _update(self, context, discrete_state):
+        step = self.eval_step(context)
+        self.update_memory(context, step, self.discrete_memory(discrete_state))
+
+    def _update_abstract(self, context, state):
+        memory = self.update_memory(
+            context, self.eval_step(context), self.memory(context)
         )
+        if memory is None:
+            return EventStatus.DidNothing()
+        self.set_abstract_memory(state, memory)
+        return EventStatus.Succeeded()

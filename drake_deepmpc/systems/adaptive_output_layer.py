@@ -104,7 +104,12 @@ class LearningStep:
     disturbance_sample: tuple | None = None
 
     def disturbance_sample_vectors(self, n, m):
-        """(x_{t−1}, ĥ(x_{t−1})), NaN where there is none."""
+        """(x_{t−1}, ĥ(x_{t−1})), NaN where there is none.
+
+        Args:
+            n: The state's dimension (of the NaN x_{t−1}).
+            m: The input's dimension (of the NaN ĥ).
+        """
         if self.disturbance_sample is None:
             return np.full(n, np.nan), np.full(m, np.nan)
         return self.disturbance_sample
@@ -126,7 +131,11 @@ class LearningStep:
         )
 
     def map_correction_vector(self, m):
-        """δ_t, zeros where there is none."""
+        """δ_t, zeros where there is none.
+
+        Args:
+            m: The input's dimension (of the zeros).
+        """
         return np.zeros(m) if self.map_correction is None else self.map_correction
 
 
@@ -366,11 +375,20 @@ class AdaptiveOutputLayer(SampledSystem):
         )
 
     def learning_memory(self, context) -> LearningMemory:
-        """The :class:`LearningMemory` held in ``context``."""
+        """The :class:`LearningMemory` held in ``context``.
+
+        Args:
+            context: This system's Context.
+        """
         return self._learning_memory(self.memory(context))
 
     def set_learning_memory(self, context, memory: LearningMemory):
-        """Stores ``memory`` in ``context`` (e.g. a saved network's)."""
+        """Stores ``memory`` in ``context`` (e.g. a saved network's).
+
+        Args:
+            context: This system's Context, written.
+            memory: The :class:`LearningMemory` stored.
+        """
         self.set_memory(
             context,
             K=memory.K,

@@ -23,7 +23,13 @@ ConstraintDiagnostics = namedview(
 def input_violation(model, u) -> float:
     """The largest excursion of u outside U = [input_lower, input_upper]
     (||u||_inf − u_max for the symmetric box), 0 inside (NaN for a
-    non-finite u)."""
+    non-finite u).
+
+    Args:
+        model: The :class:`~drake_deepmpc.models.ControlAffineModel` whose
+            box U is checked.
+        u: The input, in the model's units.
+    """
     u = np.asarray(u, dtype=float)
     if not all_finite(u):
         return np.nan
@@ -80,7 +86,13 @@ class ConstraintMonitor(SampledSystem):
         )
 
     def violations(self, x, u):
-        """(state_violation, input_violation) of one sample."""
+        """(state_violation, input_violation) of one sample (NaN for a
+        non-finite x or u).
+
+        Args:
+            x: The sample's state x_t.
+            u: The sample's input u_t, in the model's units.
+        """
         x = np.asarray(x, dtype=float)
         state = self.model.state_violation(x) if all_finite(x) else np.nan
         return state, input_violation(self.model, u)
@@ -101,4 +113,11 @@ class ConstraintMonitor(SampledSystem):
         )
 
     def update_memory(self, context, diagnostics, memory):
+        """Keeps the sample's counts for the next sample.
+
+        Args:
+            context: This system's Context at the sample.
+            diagnostics: The sample's step, a :data:`ConstraintDiagnostics`.
+            memory: The groups to write.
+        """
         memory.counts = diagnostics[2:]

@@ -55,7 +55,15 @@ def declare_context_scratch(system, make, description):
 
 def declare_program_scratch(system, make_program):
     """:func:`declare_context_scratch` of one `MathematicalProgram` per
-    Context (the governor's and the MPC's solver scratch)."""
+    Context (the governor's and the MPC's solver scratch).
+
+    Args:
+        system: The LeafSystem being constructed.
+        make_program: Builds the system's `MathematicalProgram`.
+
+    Returns:
+        A function ``context -> program``.
+    """
     return declare_context_scratch(
         system, make_program, "solver scratch: one MathematicalProgram per Context"
     )
@@ -63,7 +71,16 @@ def declare_program_scratch(system, make_program):
 
 def declare_model_scratch(system, model):
     """:func:`declare_context_scratch` of ``model.with_own_scratch()``: the
-    model that the callbacks of each Context evaluate."""
+    model that the callbacks of each Context evaluate.
+
+    Args:
+        system: The LeafSystem being constructed.
+        model: The :class:`~drake_deepmpc.models.ControlAffineModel` copied
+            per Context.
+
+    Returns:
+        A function ``context -> model``.
+    """
     return declare_context_scratch(
         system, model.with_own_scratch, "model evaluation scratch: one per Context"
     )

@@ -142,7 +142,13 @@ class DisturbanceObserver(SampledSystem):
 
     def next_memory(self, step: ObserverStep, x, u) -> ObserverMemory:
         """The memory the next sample starts from, after ``step`` at x_t with
-        the applied u_t (fresh after a fault or a non-finite u_t)."""
+        the applied u_t (fresh after a fault or a non-finite u_t).
+
+        Args:
+            step: The sample's :class:`ObserverStep`.
+            x: The sample's state x_t.
+            u: The input u_t applied at the sample.
+        """
         fresh = step.state_fault or not np.all(np.isfinite(u))
         previous = None if fresh else (np.asarray(x, float), np.asarray(u, float))
         return ObserverMemory(step.estimate, previous)

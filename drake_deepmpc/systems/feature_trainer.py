@@ -63,6 +63,13 @@ class TrainingJob:
     copying never waits for the thread. The wall-clock figures (``duration``
     of the round, once done, and ``waited``, how long :meth:`result` blocked)
     are measurements only: nothing computed from them reaches the loop.
+
+    Args:
+        future: The running round's future, resolving to (parameters,
+            duration); None for a finished round.
+        result: A finished round's parameters; None while running.
+        duration: [s] a finished round's wall time.
+        size: The result's size, for the NaN result of a dead worker.
     """
 
     def __init__(self, future=None, result=None, duration=0.0, size=0):
@@ -92,7 +99,12 @@ class TrainingJob:
 
 
 def acceptable(params, limit):
-    """Trained parameters are accepted when finite and no entry exceeds ``limit``."""
+    """Trained parameters are accepted when finite and no entry exceeds ``limit``.
+
+    Args:
+        params: A round's result.
+        limit: ``learning.max_parameter_magnitude``.
+    """
     return bool(np.all(np.isfinite(params)) and np.max(np.abs(params)) <= limit)
 
 
@@ -126,7 +138,11 @@ class TrainerState:
 
     def split(self, result):
         """(hidden-layer parameters, flat K or None) of a round's result:
-        the parameters, followed by K with training_target "joint"."""
+        the parameters, followed by K with training_target "joint".
+
+        Args:
+            result: The round's flat result.
+        """
         count = self.params.size
         return result[:count], (result[count:] if result.size > count else None)
 
@@ -143,11 +159,21 @@ class TrainerState:
         return self.waited + (self.pending.waited if self.pending else 0.0)
 
     def due(self, step):
-        """The pending round is handed over at sample ``step`` (t_j)."""
+        """The pending round is handed over at sample ``step`` (t_j).
+
+        Args:
+            step: The sample's index t/Ts.
+        """
         return self.pending is not None and step >= self.release_step
 
     def offer(self, step, limit) -> HiddenParameters:
-        """The parameters on offer to the main loop at sample ``step``."""
+        """The parameters on offer to the main loop at sample ``step``: the
+        pending round's at t_j if :func:`acceptable`, else the last released.
+
+        Args:
+            step: The sample's index t/Ts.
+            limit: ``learning.max_parameter_magnitude``.
+        """
         if self.due(step):
             result = self.pending.result()
             if acceptable(result, limit):
@@ -269,13 +295,31 @@ class FeatureTrainer(SampledSystem):
 
     @staticmethod
     def initial_state(initial_parameters) -> TrainerState:
-        """The trainer's state before any round."""
+        """The trainer's state before any round.
+
+        Args:
+            initial_parameters: The parameters of φ_0.
+        """
         params = np.asarray(initial_parameters, dtype=float)
         return TrainerState(params.copy(), 0, params.copy())
 
     def train(self, params, K, states, labels, round_index) -> np.ndarray:
         """One training round k as a pure function (see the class doc); a
-        round that raises returns NaN parameters, which the trainer rejects."""
+        round that raises returns NaN parameters, which the trainer rejects.
+
+        Args:
+            params: The trainer's hidden-layer parameters, trained from.
+            K: K_{T_k}, (n_2+1, m), the output layer frozen for the round
+                (with training_target "joint" trained from).
+            states: The buffer's states, (count, n).
+            labels: Their labels, (count, m).
+            round_index: k, with ``learning.seed`` the seed of the
+                minibatches.
+
+        Returns:
+            The trained parameters (followed by K, row by row, with
+            training_target "joint").
+        """
         return training_round(
             *self._round_arguments(params, K, states, labels, round_index)
         )
@@ -299,13 +343,23 @@ class FeatureTrainer(SampledSystem):
         return self.train(*args), time.perf_counter() - start
 
     def is_training_step(self, step):
-        """Sample ``step`` is some T_k, k >= 1."""
+        """Sample ``step`` is some T_k, k >= 1.
+
+        Args:
+            step: The sample's index t/Ts.
+        """
         return step > 0 and step % self.learning.training_period == 0
 
     def advance(self, state: TrainerState, step, read_inputs) -> TrainerState | None:
         """Algorithm 3's trainer at the end of sample ``step``, as a pure
         function: at t_j the pending round is released (or rejected), at T_k
         a new round starts on ``read_inputs()`` = (K_{T_k}, buffer contents).
+
+        Args:
+            state: The trainer's :class:`TrainerState` at the sample.
+            step: The sample's index t/Ts.
+            read_inputs: Reads (K_{T_k}, the buffer's contents), called only
+                at T_k.
 
         Returns:
             The new state, or None when the sample changes nothing.
@@ -359,11 +413,20 @@ class FeatureTrainer(SampledSystem):
         )
 
     def trainer_state(self, context) -> TrainerState:
-        """The :class:`TrainerState` held in ``context``."""
+        """The :class:`TrainerState` held in ``context``.
+
+        Args:
+            context: This system's Context.
+        """
         return self.memory(context)
 
     def set_trainer_state(self, context, state: TrainerState):
-        """Stores ``state`` in ``context`` (e.g. a saved network)."""
+        """Stores ``state`` in ``context`` (e.g. a saved network).
+
+        Args:
+            context: This system's Context, written.
+            state: The :class:`TrainerState` stored.
+        """
         self.set_abstract_memory(context, state)
 
     def _step_index(self, context):

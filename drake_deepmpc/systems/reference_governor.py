@@ -114,7 +114,17 @@ def refused_targets_warning(controller, diagnostics, time_step):
 def checked_default_plan(planner, plan=None) -> ReferencePlan:
     """``plan`` if it runs from the planner's model's x_0 to x^s over N_ref
     steps (ValueError naming ``default_plan`` otherwise), or with None that
-    plan solved."""
+    plan solved.
+
+    Args:
+        planner: The :class:`ReferencePlanner` whose model and N_ref the
+            plan must match.
+        plan: A precomputed :class:`ReferencePlan`, or None to solve eq. (8)
+            from x_0 to x^s.
+
+    Raises:
+        ValueError: ``plan``'s states are not (N_ref+1, n) from x_0 to x^s.
+    """
     model = planner.model
     if plan is None:
         return planner.plan(model.initial_state, model.state_setpoint)
@@ -133,7 +143,12 @@ def checked_default_plan(planner, plan=None) -> ReferencePlan:
 
 
 def initial_book(planner, plan):
-    """The :data:`GovernorDiagnostics` of a Context that starts on ``plan``."""
+    """The :data:`GovernorDiagnostics` of a Context that starts on ``plan``.
+
+    Args:
+        planner: The :class:`ReferencePlanner` that solved ``plan``.
+        plan: The :class:`ReferencePlan` started on.
+    """
     book = GovernorDiagnostics(np.zeros(len(GovernorDiagnostics.get_fields())))
     book.plan_cost = plan.cost
     book.fallback_plans = planner.fell_back(plan)
@@ -277,16 +292,28 @@ class ReferenceGovernor(SampledSystem):
         return self._default_plan
 
     def diagnostics(self, context):
-        """The :data:`GovernorDiagnostics` of ``context`` (its output port's value)."""
+        """The :data:`GovernorDiagnostics` of ``context`` (its output port's value).
+
+        Args:
+            context: This system's Context.
+        """
         return GovernorDiagnostics(self.memory(context).book)
 
     def replan_wait(self, context):
         """[s] how long the switch samples of ``context`` have waited for
-        their background re-plans so far (a measurement)."""
+        their background re-plans so far (a measurement).
+
+        Args:
+            context: This system's Context.
+        """
         return 1e-3 * float(self.diagnostics(context).replan_wait_ms)
 
     def get_plan(self, context) -> ReferencePlan:
-        """The plan held in ``context`` (the current one after any re-plan)."""
+        """The plan held in ``context`` (the current one after any re-plan).
+
+        Args:
+            context: This system's Context.
+        """
         return self._plan(self.memory(context))
 
     def _plan(self, memory):
@@ -427,7 +454,11 @@ class ReferenceGovernor(SampledSystem):
         memory.target = target
 
     def preview(self, context):
-        """(x^r_{t..t+N}, u^r_{t..t+N−1}) at the context's step t."""
+        """(x^r_{t..t+N}, u^r_{t..t+N−1}) at the context's step t.
+
+        Args:
+            context: This system's Context.
+        """
         return self._preview(self.memory(context))
 
     def _preview(self, memory, step=None):

@@ -47,6 +47,15 @@ def record(
     that most increases the minimum singular value of the data matrix
     [z_1 … z_p̄]; it is dropped when no slot does. The buffer holds x either
     way.
+
+    Args:
+        contents: The buffer's :class:`BufferContents` before the offer.
+        x: The offered state.
+        label: Its label.
+        capacity: p̄, the most points held.
+        threshold: ε, the novelty threshold.
+        features: The columns z of a (k, n) array of states, or None for
+            z = x.
     """
     x = np.asarray(x, dtype=float)
     label = np.asarray(label, dtype=float)
@@ -192,6 +201,12 @@ class ReplayBuffer(SampledSystem):
     def features(self, context):
         """φ row by row under the hidden layers on ``hidden_parameters``.
 
+        Args:
+            context: This system's Context.
+
+        Returns:
+            A function from a (k, n) array of states to their features.
+
         Raises:
             RuntimeError: if ``hidden_parameters`` is not connected.
         """
@@ -205,11 +220,20 @@ class ReplayBuffer(SampledSystem):
         return lambda states: self.network.features_rows(params, states)
 
     def contents(self, context) -> BufferContents:
-        """The :class:`BufferContents` held in ``context``."""
+        """The :class:`BufferContents` held in ``context``.
+
+        Args:
+            context: This system's Context.
+        """
         return self.eval_step(context)
 
     def set_contents(self, context, contents: BufferContents):
-        """Stores ``contents`` in ``context`` (e.g. a saved buffer's)."""
+        """Stores ``contents`` in ``context`` (e.g. a saved buffer's).
+
+        Args:
+            context: This system's Context, written.
+            contents: The :class:`BufferContents` stored.
+        """
         self.set_memory(context, **self._groups(contents))
 
     def _groups(self, contents):

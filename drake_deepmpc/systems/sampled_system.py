@@ -29,7 +29,13 @@ from pydrake.systems.framework import (
 class Memory:
     """The groups of a sampled system's memory by name (``memory.K``), each
     a view of its slice of the discrete-state vector: read in a step,
-    assigned in an update (``memory.K = K.ravel()`` writes the slice)."""
+    assigned in an update (``memory.K = K.ravel()`` writes the slice).
+
+    Args:
+        values: The discrete-state vector the groups are slices of (a copy
+            to read, or the update's mutable vector to write).
+        slices: Each group's name and its `slice` of ``values``.
+    """
 
     __slots__ = ("_values", "_slices")
 
@@ -105,7 +111,11 @@ class SampledSystem(LeafSystem):
         state only in an unrestricted update, which copies the value at each
         sample: :meth:`update_memory` then returns the next memory, or None
         when the sample changes nothing (so that Drake keeps every cached
-        output of the sample)."""
+        output of the sample).
+
+        Args:
+            value: The initial memory (any Python object Drake can copy).
+        """
         self._abstract_index = self.DeclareAbstractState(AbstractValue.Make(value))
         self.DeclarePeriodicUnrestrictedUpdateEvent(
             self._time_step, 0.0, self._update_abstract
@@ -113,7 +123,14 @@ class SampledSystem(LeafSystem):
 
     def declare_step(self, description, inputs=(), on_time=False):
         """Declares the step: :meth:`calc_step`, cached per Context, on the
-        ``inputs`` (input ports), the memory and, ``on_time``, the time."""
+        ``inputs`` (input ports), the memory and, ``on_time``, the time.
+
+        Args:
+            description: The cache entry's description (Drake's diagnostics).
+            inputs: The input ports the step reads; an input not listed has
+                no direct feedthrough to the step's outputs.
+            on_time: Whether the step also reads the Context's time.
+        """
         abstract = self._abstract_index is not None
         tickets = {port.ticket() for port in inputs}
         tickets.add(self.xa_ticket() if abstract else self.xd_ticket())
@@ -128,7 +145,16 @@ class SampledSystem(LeafSystem):
         )
 
     def declare_step_output(self, name, size, value):
-        """Declares the vector output ``name`` of ``size``: ``value(step)``."""
+        """Declares the vector output ``name`` of ``size``: ``value(step)``.
+
+        Args:
+            name: The output port's name.
+            size: The output's dimension.
+            value: The output's value from the step: ``value(step)``.
+
+        Returns:
+            The declared `OutputPort`.
+        """
         return self.DeclareVectorOutputPort(
             name,
             size,
@@ -143,13 +169,21 @@ class SampledSystem(LeafSystem):
         return self._step_entry.ticket()
 
     def eval_step(self, context):
-        """The step of ``context``'s sample (computed once, then cached)."""
+        """The step of ``context``'s sample (computed once, then cached).
+
+        Args:
+            context: This system's Context.
+        """
         return self._step_entry.Eval(context)
 
     def memory(self, context) -> Memory:
         """The memory held in ``context``, group by group (of a copy: what a
         step keeps of it outlives the Context's next change); the abstract
-        value of :meth:`declare_abstract_memory` as it is."""
+        value of :meth:`declare_abstract_memory` as it is.
+
+        Args:
+            context: This system's Context.
+        """
         if self._abstract_index is not None:
             return context.get_abstract_state(self._abstract_index).get_value()
         values = context.get_discrete_state(self._memory_index).CopyToVector()
@@ -157,7 +191,11 @@ class SampledSystem(LeafSystem):
 
     def set_memory(self, context, **groups):
         """Writes ``groups`` (name: values) into ``context``'s memory (e.g. a
-        saved one); the groups not named keep their values."""
+        saved one); the groups not named keep their values.
+
+        Args:
+            context: This system's Context, written.
+        """
         values = context.get_discrete_state(self._memory_index).CopyToVector()
         memory = Memory(values, self._memory_slices)
         for name, value in groups.items():
@@ -166,23 +204,49 @@ class SampledSystem(LeafSystem):
 
     def set_abstract_memory(self, state, value):
         """Writes the abstract memory ``value`` into ``state`` (a Context, or
-        the `State` of an unrestricted update of the subclass's own)."""
+        the `State` of an unrestricted update of the subclass's own).
+
+        Args:
+            state: The Context or `State` written.
+            value: The memory written.
+        """
         state.get_mutable_abstract_state(self._abstract_index).set_value(value)
 
     def discrete_memory(self, discrete_state) -> Memory:
         """The memory in ``discrete_state`` (the `DiscreteValues` of an
-        update, e.g. of an event of the subclass's own), to write."""
+        update, e.g. of an event of the subclass's own), to write.
+
+        Args:
+            discrete_state: The update's `DiscreteValues`.
+        """
         values = discrete_state.get_mutable_value(self._memory_index)
         return Memory(values, self._memory_slices)
 
     # What a subclass writes.
     def calc_step(self, context, memory: Memory):
-        """The step of ``context``'s sample, from its inputs and ``memory``."""
+        """The step of ``context``'s sample, from its inputs and ``memory``.
+
+        Args:
+            context: This system's Context, whose declared inputs the step
+                reads.
+            memory: The memory the previous sample left (a :class:`Memory`,
+                or the abstract memory).
+
+        Returns:
+            The step, cached for the sample's outputs and its update.
+        """
         raise NotImplementedError
 
     def update_memory(self, context, step, memory: Memory):
         """Writes into ``memory`` the memory the next sample starts from,
-        after ``step`` (an abstract memory: returns it, or None)."""
+        after ``step`` (an abstract memory: returns it, or None).
+
+        Args:
+            context: This system's Context at the sample.
+            step: The sample's step (:meth:`eval_step`).
+            memory: The groups to write, holding the current memory until
+                written (an abstract memory: the current one, to read).
+        """
         raise NotImplementedError
 
     def _calc_step(self, context, value):

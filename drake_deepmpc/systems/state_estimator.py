@@ -149,7 +149,13 @@ class ExtendedKalmanFilter(SampledSystem):
 
     def next_memory(self, step: EstimatorStep, u, disturbance) -> EstimatorMemory:
         """The memory the next sample starts from, after ``step`` with the
-        applied u_t and ĥ_t (None: restart, if any of them is not finite)."""
+        applied u_t and ĥ_t (None: restart, if any of them is not finite).
+
+        Args:
+            step: The sample's :class:`EstimatorStep`.
+            u: The input u_t applied at the sample (``control``).
+            disturbance: ĥ_t, the ``disturbance_estimate`` at the sample.
+        """
         w = np.asarray(u, dtype=float) + np.asarray(disturbance, dtype=float)
         parts = (step.estimate, step.covariance, w)
         if not all(np.all(np.isfinite(p)) for p in parts):

@@ -4,7 +4,14 @@ left unconnected."""
 def unconnected_state_error(system):
     """The RuntimeError for ``system``'s unconnected ``state`` input, naming
     the controller that exports it (Drake's own error names only the inner
-    port)."""
+    port).
+
+    Args:
+        system: The system whose ``state`` input is unconnected.
+
+    Returns:
+        The `RuntimeError` to raise.
+    """
     path = system.GetSystemPathname()
     controller = path.rpartition("::")[0]
     where = f"the controller {controller}" if controller else path
@@ -16,7 +23,20 @@ def unconnected_state_error(system):
 
 
 def eval_state(system, port, context):
-    """x_t from ``system``'s ``port``, or :func:`unconnected_state_error`."""
+    """x_t from ``system``'s ``port``, or :func:`unconnected_state_error`.
+
+    Args:
+        system: The system that owns ``port``.
+        port: Its ``state`` input port.
+        context: The system's Context.
+
+    Returns:
+        x_t, the port's value.
+
+    Raises:
+        RuntimeError: ``port`` is unconnected (:func:`unconnected_state_error`),
+            or Drake's own error from evaluating a connected one.
+    """
     try:
         return port.Eval(context)
     except RuntimeError:

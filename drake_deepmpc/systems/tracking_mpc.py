@@ -56,7 +56,12 @@ class OffSampleSolveError(RuntimeError):
 
 def status_name(code) -> str:
     """The name of a ``status`` code: a `SolutionResult` without its ``k``
-    (e.g. "IterationLimit"), or one of this module's own."""
+    (e.g. "IterationLimit"), or one of this module's own.
+
+    Args:
+        code: An :class:`MpcStep`'s ``status`` (an int, or a float read
+            back from ``mpc_diagnostics``).
+    """
     code = int(code)
     if code in _OWN_STATUS_NAMES:
         return _OWN_STATUS_NAMES[code]
@@ -80,7 +85,16 @@ class MpcStep:
 
 def first_input_bounds(model, learning_control):
     """Eq. (10): u_{t|t} ∈ U − u^a_t, i.e. [input_lower − u^a, input_upper −
-    u^a] per component."""
+    u^a] per component.
+
+    Args:
+        model: The :class:`~drake_deepmpc.models.ControlAffineModel` whose
+            box U is shifted.
+        learning_control: u^a_t.
+
+    Returns:
+        (lower, upper) of u_{t|t}.
+    """
     return model.input_lower - learning_control, model.input_upper - learning_control
 
 
@@ -91,6 +105,16 @@ def shifted_guess(
     before any plan), clipped into eq. (10) (``bounds``, when the caller has
     them: :func:`first_input_bounds`) and Ū (``u_bar``: its (lower, upper),
     :func:`reduced_input_bounds`), rolled out from x with f̄.
+
+    Args:
+        model: The model the program plans with (its ``nominal_rollout``).
+        x: The state x_t rolled out from.
+        learning_control: u^a_t, for eq. (10) when ``bounds`` is None.
+        input_reference: u^r_{t..t+N−1}, (N, m), the guess before any plan.
+        previous: The previous sample's plan ``(states, inputs)``, or None.
+        u_bar: Ū's (lower, upper), for the inputs after the first.
+        bounds: Eq. (10)'s (lower, upper) of u_{t|t}, or None to compute
+            them.
 
     Returns:
         (states (N+1, n), inputs (N, m)).
@@ -233,7 +257,11 @@ class TrackingMPC(SampledSystem):
         constraint: every later sample of that Context solves the change.
         A condensed backend (``mpc.solver`` sqp or daqp) solves only the
         package's own program: a program extended under one fails at
-        initialization, naming a backend that solves it whole."""
+        initialization, naming a backend that solves it whole.
+
+        Args:
+            context: This system's Context.
+        """
         return self._program(context)
 
     def _check_backend(self, context, discrete_state):
@@ -326,11 +354,19 @@ class TrackingMPC(SampledSystem):
         )
 
     def previous_plan(self, context):
-        """The plan stored in ``context`` as ``(states, inputs)``, or None."""
+        """The plan stored in ``context`` as ``(states, inputs)``, or None.
+
+        Args:
+            context: This system's Context.
+        """
         return self._plan(self.memory(context))
 
     def failure_count(self, context):
-        """Number of failed samples before the context's current one."""
+        """Number of failed samples before the context's current one.
+
+        Args:
+            context: This system's Context.
+        """
         return int(self.memory(context).failures[0])
 
     def _plan(self, memory):

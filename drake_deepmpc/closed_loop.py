@@ -169,7 +169,11 @@ def _logged_control(builder, model, controller):
 
 def is_continuous(plant) -> bool:
     """Whether ``plant`` (a `System`, or None for eq. (1)'s discrete plant)
-    has continuous state: its controller then needs ``continuous_plant=True``."""
+    has continuous state: its controller then needs ``continuous_plant=True``.
+
+    Args:
+        plant: The plant `System` of :func:`build_closed_loop`, or None.
+    """
     return plant is not None and plant.num_continuous_states() > 0
 
 
@@ -178,7 +182,13 @@ def set_initial_state(loop: ClosedLoop, context, x0):
     a :class:`ControlAffinePlant`, the continuous state of a continuous plant
     (e.g. a :class:`~drake_deepmpc.world.multibody_robot.MultibodyRobot`,
     whose only continuous state is [q; v]), the driven plant's state of an
-    :class:`~drake_deepmpc.world.actuator_dynamics.ActuatedPlant`."""
+    :class:`~drake_deepmpc.world.actuator_dynamics.ActuatedPlant`.
+
+    Args:
+        loop: The :class:`ClosedLoop` of :func:`build_closed_loop`.
+        context: The root context of ``loop.diagram``, written.
+        x0: The plant's initial state x_0, (n,).
+    """
     plant_context = loop.plant.GetMyMutableContextFromRoot(context)
     if plant_context.num_continuous_states():
         plant_context.SetContinuousState(x0)
@@ -218,7 +228,11 @@ class SimulationLog:
 
     def save(self, path):
         """Writes the log as an ``.npz`` file (times, states, every signal,
-        the step times)."""
+        the step times).
+
+        Args:
+            path: The file written (`numpy.savez` adds ``.npz`` when missing).
+        """
         np.savez(
             path,
             times=self.times,
@@ -255,6 +269,11 @@ def simulate(
     faster.
 
     Args:
+        loop: The :class:`ClosedLoop` of :func:`build_closed_loop`.
+        steps: T, the number of samples run.
+        context: The root context of ``loop.diagram`` to run from (e.g. one
+            :func:`set_initial_state` wrote), or None for a fresh default
+            one.
         progress: A label; if given, a progress bar is drawn on stderr when it
             is a terminal.
         realtime: Pace the samples at the wall clock, as a loop on a robot
@@ -262,6 +281,12 @@ def simulate(
             before it ends, when that overran), and a background training
             round has the time in between.
         deadline: The budget [s] of a sample's computation (None: Ts).
+
+    Returns:
+        The :class:`SimulationLog` of samples 0..T−1 and x_T.
+
+    Raises:
+        RuntimeError: the loggers did not record one entry per sample.
     """
     if context is None:
         context = loop.diagram.CreateDefaultContext()
@@ -340,7 +365,18 @@ def deadline_warning(controller, log, deadline):
 
     It names the misses, the measured p99 and maximum, and what makes a
     sample faster for this controller (its MPC's solver and model
-    derivatives, its training worker)."""
+    derivatives, its training worker).
+
+    Args:
+        controller: The run's controller (a built controller Diagram; its
+            ``mpc`` and ``trainer`` accessors, where it has them, name the
+            fixes).
+        log: The run's :class:`SimulationLog`.
+        deadline: The budget [s] of a sample's computation.
+
+    Returns:
+        The warning's message, or None when no sample missed.
+    """
     step_ms = np.asarray(log.step_ms)
     budget_ms = 1e3 * deadline
     misses = int(np.sum(step_ms > budget_ms))
@@ -376,7 +412,14 @@ def deadline_warning(controller, log, deadline):
 
 class TrainingWaits:
     """How long a Deep MPC controller's hand-overs of training rounds have
-    blocked so far, read from the trainer's state in the root context."""
+    blocked so far, read from the trainer's state in the root context.
+
+    Args:
+        trainer: The controller's
+            :class:`~drake_deepmpc.systems.feature_trainer.FeatureTrainer`,
+            or None.
+        root_context: The root context of the run's diagram.
+    """
 
     def __init__(self, trainer, root_context):
         self.trainer, self.root_context = trainer, root_context
@@ -392,7 +435,14 @@ class TrainingWaits:
 class ReplanWaits:
     """How long a controller's reference governor has waited at switch
     samples for its background re-plans so far, read from its state in the
-    root context."""
+    root context.
+
+    Args:
+        governor: The controller's
+            :class:`~drake_deepmpc.systems.reference_governor.ReferenceGovernor`,
+            or None.
+        root_context: The root context of the run's diagram.
+    """
 
     def __init__(self, governor, root_context):
         self.governor, self.root_context = governor, root_context
@@ -414,7 +464,13 @@ class ReplanWaits:
 
 class ProgressBar:
     """A `tqdm` bar ``label: k/T samples`` on ``file`` (default stderr), drawn
-    only when that is a terminal."""
+    only when that is a terminal.
+
+    Args:
+        label: The bar's description.
+        steps: T, the samples the bar counts to.
+        file: The stream drawn on, or None for stderr.
+    """
 
     def __init__(self, label, steps, file=None):
         self.bar = tqdm(

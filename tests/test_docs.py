@@ -107,16 +107,6 @@ def _undocumented_arguments(name, function, doc, variadic=True):
             if p not in named]  # fmt: skip
 
 
-#: Modules (and packages, with their modules) not yet held to naming every
-#: argument in an ``Args:`` section (issue 34); the lead removes each once
-#: it is documented.
-ARGS_NOT_YET_CHECKED = (
-    "drake_deepmpc.systems",
-    "drake_deepmpc.controllers",
-    "drake_deepmpc.closed_loop",
-)
-
-
 def _constructor(cls):
     """The ``__init__`` the package defines for ``cls`` (its own or a base
     class's), or None: a dataclass's or NamedTuple's is generated from its
@@ -150,9 +140,6 @@ def _callables(module):
 def test_every_public_function_method_and_constructor_names_its_arguments():
     missing = []
     for module in _modules():
-        name = module.__name__
-        if any(name == m or name.startswith(f"{m}.") for m in ARGS_NOT_YET_CHECKED):
-            continue
         for qualified, function, doc in _callables(module):
             missing += _undocumented_arguments(
                 qualified, function, doc or "", variadic=False

@@ -220,7 +220,7 @@ def setpoint_problem(model, config, xs, sets=None):
 def largest_authority(model, input_setpoint, tightening):
     """The largest u^a_max whose U_r still holds ``input_setpoint``, or a
     negative number when none does: U_r is Ū shrunk by ``tightening`` about
-    its centre, so u^s needs |u^s − c| ≤ tightening·(w/2 − u^a_max) in each
+    its centre, so u^s needs ``|u^s − c| ≤ tightening·(w/2 − u^a_max)`` in each
     component (c, w the centre and width of U).
 
     Args:

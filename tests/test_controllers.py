@@ -215,6 +215,7 @@ def test_two_contexts_in_two_threads_equal_the_serial_runs(
                 simulator.AdvanceTo((k + 0.5) * loop.time_step)
         except Exception as error:  # reported below, not lost in the thread
             errors.append(error)
+            barrier.abort()  # the other thread, at the barrier, fails too
 
     threads = [threading.Thread(target=run, args=(c,)) for c in contexts]
     for thread in threads:

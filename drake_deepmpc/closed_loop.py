@@ -20,6 +20,7 @@ from drake_deepmpc.systems.adaptive_output_layer import (
     unbounded_features_warning,
 )
 from drake_deepmpc.systems.reference_governor import (
+    GovernorDiagnostics,
     RefusedTargetWarning,
     refused_targets_warning,
 )
@@ -399,12 +400,13 @@ def deadline_warning(controller, log, deadline):
             "interpreter with the loop)"
         )
     fixes.append("a longer deadline")
+    late = np.flatnonzero(step_ms > budget_ms)
     return (
         f"{misses} of {step_ms.size} samples of {controller.get_name()} missed "
         f"their {budget_ms:g} ms deadline (p99 {np.percentile(step_ms, 99):.1f} "
         f"ms, max {step_ms.max():.1f} ms"
         + (f", solver {solver}" if solver else "")
-        + "). To fix it: "
+        + f"; at {late_sample_kinds(trainer, log, late)}). To fix it: "
         + "; ".join(fixes)
         + "."
     )
@@ -489,3 +491,38 @@ class ProgressBar:
     def close(self):
         """Ends the bar's line."""
         self.bar.close()
+
+
+def late_sample_kinds(trainer, log, late):
+    """The late samples ``late`` by what else they did: start a training
+    round (T_k), receive one (t_j), switch to a re-plan, or none of these.
+
+    Args:
+        trainer: The controller's ``FeatureTrainer``, or None.
+        log: The run's :class:`SimulationLog`.
+        late: The indices of the samples that missed their deadline.
+
+    Returns:
+        Text such as "a round's start T_k [20, 40]; other samples [3]".
+    """
+    switches = set()
+    if "governor_diagnostics" in log.signals:
+        plan_start = GovernorDiagnostics(log["governor_diagnostics"].T).plan_start
+        switches = set(np.flatnonzero(np.diff(plan_start, prepend=plan_start[0])))
+    kinds = {}
+    for k in map(int, late):
+        kind = "other samples"
+        if trainer is not None:
+            period = trainer.learning.training_period
+            delay = trainer.learning.transfer_delay
+            if k >= period and k % period == 0:
+                kind = "a round's start T_k"
+            elif k - delay >= period and (k - delay) % period == 0:
+                kind = "a hand-over t_j"
+        if kind == "other samples" and k in switches:
+            kind = "a re-plan's switch"
+        kinds.setdefault(kind, []).append(k)
+    return "; ".join(
+        f"{kind} {samples[:5]}" + ("…" if len(samples) > 5 else "")
+        for kind, samples in kinds.items()
+    )

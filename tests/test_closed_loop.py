@@ -86,7 +86,23 @@ def test_a_run_that_misses_its_deadline_ends_with_a_warning(tube_loop, tube_log)
     with pytest.warns(DeadlineWarning, match="3 of 3 samples of controller") as seen:
         log = simulate(tube_loop, 3, deadline=1e-9)
     assert "p99" in str(seen[0].message) and "a longer deadline" in str(seen[0].message)
+    assert "at other samples [0, 1, 2])" in str(seen[0].message)
     np.testing.assert_array_equal(log.states, tube_log.states[:4])
+
+
+def test_the_warning_says_what_the_late_samples_did():
+    from types import SimpleNamespace
+
+    from drake_deepmpc.closed_loop import late_sample_kinds
+
+    trainer = SimpleNamespace(
+        learning=SimpleNamespace(training_period=20, transfer_delay=1)
+    )
+    log = SimpleNamespace(signals={})
+    assert late_sample_kinds(trainer, log, [5, 20, 21, 40]) == (
+        "other samples [5]; a round's start T_k [20, 40]; a hand-over t_j [21]"
+    )
+    assert late_sample_kinds(None, log, [20]) == "other samples [20]"
 
 
 def test_realtime_paces_the_samples_at_the_wall_clock(robot, tube_loop, tube_log):

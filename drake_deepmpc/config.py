@@ -40,7 +40,7 @@ z (selection)       ``LearningConfig.selection``
 (beyond the paper)  ``LearningConfig.labels``, ``training_target``,
                     ``handover``
 γ (observer)        ``ObserverConfig.gain``
-(beyond the paper)  ``EstimatorConfig`` (R, Q of the EKF)
+(beyond the paper)  ``EstimatorConfig`` (R, Q of the EKF, d's σ)
 ==================  ==============================================
 
 The experiment's configuration (the skid-steer robot, T, Algorithm 1's runs)
@@ -477,7 +477,7 @@ class ObserverConfig:
 
 
 #: The values of ``estimator.kind``.
-ESTIMATORS = ("none", "ekf")
+ESTIMATORS = ("none", "ekf", "ekf_disturbance")
 
 
 @dataclass
@@ -487,13 +487,18 @@ class EstimatorConfig:
     its x̂_t feeds the MPC, the governor, the observer and the learning."""
 
     # "none": the controller reads the measurement as x_t; "ekf": an
-    # extended Kalman filter on the model with the controller's ĥ = −u^a.
+    # extended Kalman filter on the model with the controller's ĥ = −u^a;
+    # "ekf_disturbance": the same filter with a disturbance state d, what ĥ
+    # misses, estimated alongside x.
     kind: str = "none"
-    # σ of the measurement noise per state, R = diag(σ²) (ekf only).
+    # σ of the measurement noise per state, R = diag(σ²) (both filters).
     measurement_std: list[float] = field(default_factory=list)
     # σ per state of what the model with ĥ misses in one sample,
-    # Q = diag(σ²) (ekf only).
+    # Q = diag(σ²) (both filters).
     process_std: list[float] = field(default_factory=list)
+    # σ per input of d's random walk per sample, d_{t+1} = d_t + w_d, in the
+    # model's input units; also d_0's prior (ekf_disturbance only).
+    disturbance_std: list[float] = field(default_factory=list)
 
     def validate(self, model):
         """ValueError naming the field unless this section fits ``model``."""
@@ -502,7 +507,7 @@ class EstimatorConfig:
         )
         if self.kind == "none":
             return
-        n = model.num_states
+        n, m = model.num_states, model.num_inputs
         require_length("estimator.measurement_std", self.measurement_std, n)
         require_length("estimator.process_std", self.process_std, n)
         r, q = np.asarray(self.measurement_std), np.asarray(self.process_std)
@@ -517,6 +522,16 @@ class EstimatorConfig:
             "estimator.process_std",
             q.tolist(),
             "finite entries >= 0",
+        )
+        if self.kind != "ekf_disturbance":
+            return
+        require_length("estimator.disturbance_std", self.disturbance_std, m)
+        d = np.asarray(self.disturbance_std)
+        require(
+            np.all(d > 0) and np.all(np.isfinite(d)),
+            "estimator.disturbance_std",
+            d.tolist(),
+            "finite entries > 0 (0 would never move d̂ from 0: use kind ekf)",
         )
 
 

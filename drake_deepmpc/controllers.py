@@ -72,7 +72,7 @@ class _GovernedMpc(Diagram):
         )
         self._mpc = builder.AddNamedSystem("tracking_mpc", TrackingMPC(model, config))
         self._estimator = None
-        if config.estimator.kind == "ekf":
+        if config.estimator.kind != "none":
             self._estimator = builder.AddNamedSystem(
                 "state_estimator", ExtendedKalmanFilter(model, config)
             )

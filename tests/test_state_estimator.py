@@ -20,8 +20,16 @@ R_STD = [0.05, 0.02, 0.1, 0.03]
 Q_STD = [0.01, 0.02, 0.005, 0.04]
 
 
-def _filter(model):
-    estimator = EstimatorConfig(kind="ekf", measurement_std=R_STD, process_std=Q_STD)
+D_STD = [0.02, 0.03]
+
+
+def _filter(model, kind="ekf"):
+    estimator = EstimatorConfig(
+        kind=kind,
+        measurement_std=R_STD,
+        process_std=Q_STD,
+        disturbance_std=D_STD if kind == "ekf_disturbance" else [],
+    )
     return ExtendedKalmanFilter(model, replace(ControllerConfig(), estimator=estimator))
 
 
@@ -65,10 +73,100 @@ def test_on_a_linear_model_it_is_the_kalman_filter():
     ))  # fmt: skip
 
 
+def _augmented_kalman(A, B, R, Q, D, ys, ws):
+    """The textbook Kalman filter on z = (x, d), d⁺ = d: z_0 = (y_0, 0),
+    P_0 = diag(R, D)."""
+    n, m = B.shape
+    F = np.block([[A, B], [np.zeros((m, n)), np.eye(m)]])
+    G = np.vstack([B, np.zeros((m, m))])
+    H = np.eye(n, n + m)
+    Qz = np.block([[Q, np.zeros((n, m))], [np.zeros((m, n)), D]])
+    z = np.concatenate([ys[0], np.zeros(m)])
+    P = np.block([[R, np.zeros((n, m))], [np.zeros((m, n)), D]])
+    out = [z]
+    for y, w in zip(ys[1:], ws[:-1]):
+        z, P = F @ z + G @ w, F @ P @ F.T + Qz
+        K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
+        z, P = z + K @ (y - H @ z), (np.eye(n + m) - K @ H) @ P
+        out.append(z)
+    return np.array(out)
+
+
+def _run_ports(ekf, ys, us, hs):
+    """(estimated_state, disturbance_residual) of each sample, through the
+    ports and a Simulator."""
+    context = ekf.CreateDefaultContext()
+    simulator = Simulator(ekf, context)
+    simulator.Initialize()
+    estimates = []
+    for k in range(len(ys)):
+        ekf.GetInputPort("measurement").FixValue(context, ys[k])
+        estimates.append(np.concatenate([
+            ekf.GetOutputPort("estimated_state").Eval(context),
+            ekf.GetOutputPort("disturbance_residual").Eval(context),
+        ]))  # fmt: skip
+        ekf.GetInputPort("control").FixValue(context, us[k])
+        ekf.GetInputPort("disturbance_estimate").FixValue(context, hs[k])
+        simulator.AdvanceTo((k + 0.5) * ekf.model.time_step)
+    return np.array(estimates)
+
+
+def test_with_a_disturbance_state_it_is_the_augmented_kalman_filter():
+    model = DoubleIntegrator()
+    rng = np.random.default_rng(4)
+    steps = 30
+    ys = rng.normal(size=(steps, 4))
+    us, hs = rng.normal(size=(steps, 2)), rng.normal(size=(steps, 2))
+    estimates = _run_ports(_filter(model, "ekf_disturbance"), ys, us, hs)
+    expected = _augmented_kalman(
+        model._A, model._g, np.diag(np.square(R_STD)), np.diag(np.square(Q_STD)),
+        np.diag(np.square(D_STD)), ys, us + hs,
+    )  # fmt: skip
+    np.testing.assert_allclose(estimates, expected, rtol=0, atol=1e-12)
+    # d̂ moves: the filter is not the plain one.
+    assert np.max(np.abs(expected[1:, 4:])) > 0.01
+
+
+def _biased_run(kind, bias, steps=300):
+    """x̂ − x and ẑ_t of a filter on the double integrator whose input
+    carries a constant bias that ĥ = 0 misses, under measurement noise."""
+    model = DoubleIntegrator()
+    ekf = _filter(model, kind)
+    rng = np.random.default_rng(1)
+    x = np.array(model.initial_state)
+    memory, errors, estimates = EstimatorMemory(None), [], []
+    for k in range(steps):
+        step = ekf.step(memory, x + rng.normal(size=4) * R_STD)
+        errors.append(step.estimate[:4] - x)
+        estimates.append(step.estimate)
+        u = -0.5 * x[:2] - x[2:] + 0.3 * np.sin(0.1 * k)
+        memory = ekf.next_memory(step, u, np.zeros(2))
+        x = model.f(x) + model.g(x) @ (u + bias)
+    return np.array(errors), np.array(estimates)
+
+
+def test_the_disturbance_state_learns_a_constant_input_bias():
+    bias = np.array([0.3, -0.2])
+    errors, estimates = _biased_run("ekf_disturbance", bias)
+    # d̂ converges to the bias ...
+    np.testing.assert_allclose(estimates[150:, 4:].mean(axis=0), bias, atol=0.03)
+    # ... and x̂ has no steady lag, where the plain filter's lags by far more
+    # than its noise.
+    plain, _ = _biased_run("ekf", bias)
+    lag, plain_lag = np.abs(errors[150:].mean(axis=0)), np.abs(plain[150:].mean(axis=0))
+    assert np.all(lag < 0.01)
+    assert plain_lag[0] > 0.1 and plain_lag[2] > 0.3
+
+
 def test_only_the_measurement_feeds_through():
     assert feedthroughs(_filter(DoubleIntegrator())) == {
         ("measurement", "estimated_state"),
         ("measurement", "estimator_diagnostics"),
+    }
+    assert feedthroughs(_filter(DoubleIntegrator(), "ekf_disturbance")) == {
+        ("measurement", "estimated_state"),
+        ("measurement", "estimator_diagnostics"),
+        ("measurement", "disturbance_residual"),
     }
 
 
@@ -96,6 +194,10 @@ def test_a_lost_measurement_keeps_the_prediction_and_a_bad_input_restarts():
          "estimator.measurement_std"),
         ({"kind": "ekf", "measurement_std": R_STD, "process_std": [-1.0] * 4},
          "estimator.process_std"),
+        ({"kind": "ekf_disturbance", "measurement_std": R_STD, "process_std": Q_STD,
+          "disturbance_std": [0.1] * 4}, "estimator.disturbance_std"),
+        ({"kind": "ekf_disturbance", "measurement_std": R_STD, "process_std": Q_STD,
+          "disturbance_std": [0.1, 0.0]}, "estimator.disturbance_std"),
     ],
 )  # fmt: skip
 def test_a_bad_estimator_section_names_its_field(changes, field):

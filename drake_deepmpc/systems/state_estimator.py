@@ -1,5 +1,6 @@
 """An extended Kalman filter on the control-affine model, with the
-controller's own estimate of h in its prediction."""
+controller's own estimate of h in its prediction and, optionally, a
+disturbance state for what that estimate misses."""
 
 from __future__ import annotations
 
@@ -24,8 +25,8 @@ EstimatorDiagnostics = namedview(
 @dataclass
 class EstimatorMemory:
     """What the filter carries from t−1 to t (all of it lives in a Context):
-    x̂_{t−1|t−1}, P_{t−1|t−1} and w_{t−1} = u_{t−1} + ĥ_{t−1}, or None at
-    t = 0 and after a reset."""
+    ẑ_{t−1|t−1} (x̂, then d̂ if the filter has it), P_{t−1|t−1} and w_{t−1} =
+    u_{t−1} + ĥ_{t−1}, or None at t = 0 and after a reset."""
 
     previous: tuple | None
 
@@ -34,8 +35,8 @@ class EstimatorMemory:
 class EstimatorStep:
     """One sample of the filter."""
 
-    estimate: np.ndarray  # x̂_{t|t}
-    covariance: np.ndarray  # P_{t|t}
+    estimate: np.ndarray  # ẑ_{t|t}: x̂_{t|t}, then d̂_{t|t} if the filter has it
+    covariance: np.ndarray  # P_{t|t}, of ẑ
     innovation: np.ndarray | None = None  # y_t − x̂_{t|t−1}
     measurement_fault: bool = False
     reset: bool = False
@@ -65,6 +66,7 @@ class ExtendedKalmanFilter(SampledSystem):
         output_ports:
         - estimated_state
         - estimator_diagnostics
+        - disturbance_residual (optional)
 
     The prediction carries the controller's estimate of h: with w_{t−1} =
     u_{t−1} + ĥ_{t−1} (``control`` the applied u, ``disturbance_estimate``
@@ -80,8 +82,19 @@ class ExtendedKalmanFilter(SampledSystem):
 
     R = diag(σ_y²) and Q = diag(σ_x²), σ_y = ``estimator.measurement_std``
     and σ_x = ``estimator.process_std``. At t = 0 the filter starts at x̂_0 =
-    y_0, P_0 = R. A non-finite y_t leaves the prediction (x̂_t =
-    x̂_{t|t−1}, P_t = P_{t|t−1}) and sets measurement_fault; a non-finite
+    y_0, P_0 = R.
+
+    With ``estimator.kind`` "ekf_disturbance" the state is z = (x, d), d the
+    part of h that ĥ misses, in input units, a random walk d_{t+1} = d_t +
+    w_d, w_d ~ N(0, diag(σ_d²)), σ_d = ``estimator.disturbance_std``: the
+    prediction is x̂_{t|t−1} = f(x̂_{t−1}) + g(x̂_{t−1})(w_{t−1} + d̂_{t−1}),
+    d̂_{t|t−1} = d̂_{t−1}, with A = [[∂/∂x, g(x̂_{t−1})], [0, I]] and Q =
+    diag(σ_x², σ_d²); y_t measures x alone, and z_0 = (y_0, 0), P_0 =
+    diag(R, σ_d²). A constant error of ĥ then leaves no steady lag of x̂.
+    ``disturbance_residual`` (only with it) is d̂_t.
+
+    A non-finite y_t leaves the prediction (x̂_t = x̂_{t|t−1}, P_t =
+    P_{t|t−1}) and sets measurement_fault; a non-finite
     prediction, or a non-finite u_t or ĥ_t stored for the next sample,
     restarts the filter from the next measurement (reset).
 
@@ -101,28 +114,39 @@ class ExtendedKalmanFilter(SampledSystem):
         config.estimator.validate(model)
         self.model = model
         self._model = declare_model_scratch(self, model)
-        self.R = np.diag(np.square(config.estimator.measurement_std))
-        self.Q = np.diag(np.square(config.estimator.process_std))
+        estimator = config.estimator
+        self.R = np.diag(np.square(estimator.measurement_std))
         n, m = model.num_states, model.num_inputs
+        # d's size: m with the disturbance state, else 0 (then z = x and
+        # every step is the plain filter's).
+        self._d = m if estimator.kind == "ekf_disturbance" else 0
+        d_variance = np.square(estimator.disturbance_std[: self._d])
+        self.Q = np.diag(np.concatenate([np.square(estimator.process_std), d_variance]))
+        self._P0 = np.diag(np.concatenate([np.diag(self.R), d_variance]))
+        size = n + self._d
         self.declare_memory(
-            has_previous=1, estimate=n, covariance=n * n, previous_input=m
+            has_previous=1, estimate=size, covariance=size * size, previous_input=m
         )
         self._measurement = self.DeclareVectorInputPort("measurement", n)
         self._control = self.DeclareVectorInputPort("control", m)
         self._disturbance = self.DeclareVectorInputPort("disturbance_estimate", m)
         self.declare_step("extended Kalman filter step", [self._measurement])
-        self.declare_step_output("estimated_state", n, lambda s: s.estimate)
+        self.declare_step_output("estimated_state", n, lambda s: s.estimate[:n])
         self.declare_step_output(
             "estimator_diagnostics",
             len(EstimatorDiagnostics.get_fields()),
             EstimatorStep.diagnostics,
         )
+        if self._d:
+            self.declare_step_output(
+                "disturbance_residual", m, lambda s: s.estimate[n:]
+            )
 
     def step(self, memory: EstimatorMemory, y, model=None) -> EstimatorStep:
         """The filter for one sample, as a pure function.
 
         Args:
-            memory: (x̂_{t−1}, P_{t−1}, w_{t−1}), or None.
+            memory: (ẑ_{t−1}, P_{t−1}, w_{t−1}), or None.
             y: y_t.
             model: The model to evaluate (None: :attr:`model`; a Context's
                 samples evaluate that Context's own copy).
@@ -131,21 +155,34 @@ class ExtendedKalmanFilter(SampledSystem):
         y = np.asarray(y, dtype=float)
         finite = bool(np.all(np.isfinite(y)))
         if memory.previous is None:
-            return EstimatorStep(y.copy(), self.R.copy(), None, not finite, True)
-        x, P, w = memory.previous
-        x_pred = model.f(x) + model.g(x) @ w
-        A, _ = model.nominal_jacobians(x, w)
+            return self._start(y, finite)
+        z, P, w = memory.previous
+        n = y.size
+        x, d = z[:n], z[n:]
+        if self._d:
+            w = w + d
+        z_pred = np.concatenate([model.f(x) + model.g(x) @ w, d])
+        A, B = model.nominal_jacobians(x, w)
+        if self._d:
+            A = np.block([[A, B], [np.zeros((self._d, n)), np.eye(self._d)]])
         P_pred = A @ P @ A.T + self.Q
-        if not (np.all(np.isfinite(x_pred)) and np.all(np.isfinite(P_pred))):
-            return EstimatorStep(y.copy(), self.R.copy(), None, not finite, True)
+        if not (np.all(np.isfinite(z_pred)) and np.all(np.isfinite(P_pred))):
+            return self._start(y, finite)
         if not finite:
-            return EstimatorStep(x_pred, P_pred, None, measurement_fault=True)
-        # K = P⁻ S⁻¹ with S = P⁻ + R; both are symmetric, so K = (S⁻¹ P⁻)ᵀ.
-        gain = np.linalg.solve(P_pred + self.R, P_pred).T
-        innovation = y - x_pred
-        keep = np.eye(x.size) - gain
+            return EstimatorStep(z_pred, P_pred, None, measurement_fault=True)
+        # K = P⁻Hᵀ S⁻¹ with H = [I 0], S = H P⁻ Hᵀ + R; both P⁻ and S are
+        # symmetric, so K = (S⁻¹ H P⁻)ᵀ.
+        gain = np.linalg.solve(P_pred[:n, :n] + self.R, P_pred[:n]).T
+        innovation = y - z_pred[:n]
+        keep = np.eye(z.size)
+        keep[:, :n] -= gain  # I − K H
         P_new = keep @ P_pred @ keep.T + gain @ self.R @ gain.T
-        return EstimatorStep(x_pred + gain @ innovation, P_new, innovation)
+        return EstimatorStep(z_pred + gain @ innovation, P_new, innovation)
+
+    def _start(self, y, finite):
+        """z_0 = (y_0, 0), P_0 = diag(R, σ_d²): the filter's (re)start."""
+        z = np.concatenate([y, np.zeros(self._d)])
+        return EstimatorStep(z, self._P0.copy(), None, not finite, True)
 
     def next_memory(self, step: EstimatorStep, u, disturbance) -> EstimatorMemory:
         """The memory the next sample starts from, after ``step`` with the
@@ -166,11 +203,15 @@ class ExtendedKalmanFilter(SampledSystem):
         )
 
     def memory_vectors(self, memory):
-        n, m = self.model.num_states, self.model.num_inputs
-        x, P, w = memory.previous or (np.zeros(n), np.zeros((n, n)), np.zeros(m))
+        size, m = self.model.num_states + self._d, self.model.num_inputs
+        z, P, w = memory.previous or (
+            np.zeros(size),
+            np.zeros((size, size)),
+            np.zeros(m),
+        )
         return {
             "has_previous": [float(memory.previous is not None)],
-            "estimate": x,
+            "estimate": z,
             "covariance": np.ravel(P),
             "previous_input": w,
         }
@@ -178,11 +219,11 @@ class ExtendedKalmanFilter(SampledSystem):
     def memory_from_vectors(self, vectors):
         if not vectors["has_previous"][0]:
             return EstimatorMemory(None)
-        n = self.model.num_states
+        size = self.model.num_states + self._d
         return EstimatorMemory(
             (
                 vectors["estimate"],
-                vectors["covariance"].reshape(n, n),
+                vectors["covariance"].reshape(size, size),
                 vectors["previous_input"],
             )
         )

@@ -20,8 +20,9 @@ tuning-seed runs: docs/observer.md):
    episodes.
 
 A noise column runs each family without and with the
-:class:`~drake_deepmpc.systems.state_estimator.ExtendedKalmanFilter` (R the
-sensor's, Q = q²·diag(half-width of X)² with q from the family's candidates).
+:class:`~drake_deepmpc.systems.state_estimator.ExtendedKalmanFilter` with its
+disturbance state (R the sensor's, Q = q²·diag(half-width of X)² with q from
+the family's candidates, d's σ :data:`DISTURBANCE_STD`).
 
 ``python -m drake_deepmpc.experiments.fair_study [--jobs J | --scheduler
 ADDRESS] [--frequencies] [--out DIR]`` prints the picks, the table (the last
@@ -66,6 +67,10 @@ DEEP_STRUCTURE = (
 GRID_SIZE = 6
 #: The estimator's process noise, q times X's half-width per sample.
 PROCESS_FRACTIONS = (0.01, 0.03)
+#: σ_d of the estimator's disturbance state per sample [N], 1 % of the
+#: skid-steer's input half-width: the least sum of the families' best
+#: tuning-seed scores over σ_d ∈ {0.03, 0.1, 0.3, 1} (docs/observer.md).
+DISTURBANCE_STD = 0.1
 #: Each family's candidates, (θ or None, γ or None), without and with the
 #: estimator; with it each of the three is tried at every q of
 #: :data:`PROCESS_FRACTIONS` (so GRID_SIZE each either way).
@@ -152,16 +157,17 @@ class Task:
     process_fraction: float = 0.0  # the estimator's q (with scenario.estimator)
 
 
-def _with_options(controller, task, half_width):
+def _with_options(controller, task, half_width, num_inputs):
     """``controller`` with ``task``'s learning, γ and estimator (R the
-    sensor's σ², Q = (q·half-width)²)."""
+    sensor's σ², Q = (q·half-width)², d's σ :data:`DISTURBANCE_STD`)."""
     changes = {}
     if task.scenario.estimator:
         changes["estimator"] = replace(
             controller.estimator,
-            kind="ekf",
+            kind="ekf_disturbance",
             measurement_std=(task.scenario.noise_fraction * half_width).tolist(),
             process_std=(task.process_fraction * half_width).tolist(),
+            disturbance_std=[DISTURBANCE_STD] * num_inputs,
         )
     return replace(
         controller,
@@ -179,7 +185,7 @@ def run_task(config, task: Task):
     base = scenario_config.model.make_model()
     half_width = (np.asarray(base.state_upper) - np.asarray(base.state_lower)) / 2
     noise = scenario.noise_fraction * half_width
-    controller = _with_options(config.controller, task, half_width)
+    controller = _with_options(config.controller, task, half_width, base.num_inputs)
     run_config = seeded_start(scenario_config, controller, task.seed)
     run_config = replace(
         run_config,

@@ -267,3 +267,8 @@ def test_every_family_takes_the_estimator_from_yaml(robot, name):
         BUILDERS[name](robot, replace(config, estimator=EstimatorConfig())).estimator()
         is None
     )
+    augmented = replace(
+        config.estimator, kind="ekf_disturbance", disturbance_std=[0.1, 0.1]
+    )
+    estimator = BUILDERS[name](robot, replace(config, estimator=augmented)).estimator()
+    assert estimator.HasOutputPort("disturbance_residual")

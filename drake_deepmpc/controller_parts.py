@@ -24,7 +24,7 @@ from drake_deepmpc.systems.tracking_mpc import TrackingMPC
 @dataclass(frozen=True)
 class GovernedMpc:
     """The parts every controller has: the governor, the MPC and, with
-    ``estimator.kind`` "ekf", the estimator whose x̂_t every part reads."""
+    ``estimator.kind`` other than "none", the estimator whose x̂_t every part reads."""
 
     governor: ReferenceGovernor
     mpc: TrackingMPC
@@ -77,7 +77,7 @@ def add_governed_mpc(builder, model, config, reference_plan) -> GovernedMpc:
         "tracking_mpc", TrackingMPC(model, config.mpc, config.learning_authority)
     )
     estimator = None
-    if config.estimator.kind == "ekf":
+    if config.estimator.kind != "none":
         estimator = builder.AddNamedSystem(
             "state_estimator", ExtendedKalmanFilter(model, config.estimator)
         )

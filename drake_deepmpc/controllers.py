@@ -81,7 +81,7 @@ class _Controller(Diagram):
         return self._parts.estimator
 
     def get_input_port_state(self):
-        """x_t (the measurement y_t with ``estimator.kind`` "ekf")."""
+        """x_t (the measurement y_t with an ``estimator.kind`` other than "none")."""
         return self.GetInputPort("state")
 
     def get_input_port_target(self):

@@ -340,23 +340,10 @@ class AdaptiveOutputLayer(SampledSystem):
             if not all_finite(correction):  # new features failing at x_{t−1}
                 correction = None
         phi = self.network.features(params, x)
-        if not all_finite(phi):
-            # The network failed at a finite x_t: no learning control, and
-            # the next sample does not update K with this φ.
-            return LearningStep(
-                np.zeros(self.model.num_inputs),
-                K,
-                params,
-                version,
-                phi,
-                active,
-                utilde,
-                time.perf_counter() - start,
-                disturbance_sample=sample,
-                feature_fault=True,
-                map_correction=correction,
-            )
-        ua = -K.T @ phi
+        # A network that fails at a finite x_t gives no learning control, and
+        # the next sample does not update K with this φ.
+        fault = not all_finite(phi)
+        ua = np.zeros(self.model.num_inputs) if fault else -K.T @ phi
         bound = self.projection.learning_control_bound
         clipped = bool(np.any(np.abs(ua) > bound))
         return LearningStep(
@@ -370,8 +357,9 @@ class AdaptiveOutputLayer(SampledSystem):
             time.perf_counter() - start,
             disturbance_sample=sample,
             clipped=clipped,
+            feature_fault=fault,
             map_correction=correction,
-            feature_peak=float(np.max(np.abs(phi[1:]), initial=0.0)),
+            feature_peak=0.0 if fault else float(np.max(np.abs(phi[1:]), initial=0.0)),
         )
 
     def learning_memory(self, context) -> LearningMemory:

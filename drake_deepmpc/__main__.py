@@ -179,7 +179,7 @@ def _configure(args):
 def _render_diagrams(args):
     from drake_deepmpc.closed_loop import build_closed_loop, is_continuous
     from drake_deepmpc.controllers import build_deep_mpc_controller
-    from drake_deepmpc.visualization import render_diagram
+    from drake_deepmpc.diagram_pictures import render_diagram
 
     config = load_config(args.config)
     model = config.model.make_model()

@@ -11,6 +11,10 @@ from drake_deepmpc.config import replace
 from drake_deepmpc.models import ControlAffineModel
 from drake_deepmpc.optimization import LinearizedTrajectoryProgram
 from drake_deepmpc.optimization.backends import Qp, Sqp
+from drake_deepmpc.optimization.sqp import (
+    dense_positive_definite,
+    stagewise_positive_definite,
+)
 from drake_deepmpc.planning import reference_preview
 from drake_deepmpc.systems.tracking_mpc import (
     first_input_bounds,
@@ -256,21 +260,29 @@ def test_stagewise_convexity_check_agrees_with_the_dense_one(robot):
     H = program._tracking_hessian + np.bincount(
         program._block_entries, weights=indefinite.ravel(), minlength=size * size
     ).reshape(size, size)
+
+    def dense(blocks):
+        return dense_positive_definite(
+            blocks, program._tracking_hessian, program._block_entries
+        )
+
     # Adding s·I to every block adds s (x_i once per block it is in) along
     # the diagonal; find the threshold by bisection on the dense check.
     low, high = 0.0, 100.0
     for _ in range(60):
         shift = 0.5 * (low + high)
         blocks = indefinite + shift * np.eye(d)
-        if program._dense_positive_definite(blocks):
+        if dense(blocks):
             high = shift
         else:
             low = shift
     assert np.linalg.eigvalsh(H)[0] < 0  # the unshifted Hessian is indefinite
     for shift, expected in [(low * (1 - 1e-6), False), (high * (1 + 1e-6), True)]:
         blocks = indefinite + shift * np.eye(d)
-        assert program._dense_positive_definite(blocks) is expected
-        assert program._stagewise_positive_definite(blocks) is expected
+        assert dense(blocks) is expected
+        assert stagewise_positive_definite(
+            blocks, program._state_weights, program._input_weight
+        ) is expected
 
 
 @pytest.mark.parametrize("t, seed", [(0, 0), (20, 2), (60, 4)])

@@ -21,7 +21,7 @@ import daqp
 import numpy as np
 from pydrake.solvers import SolutionResult
 
-from drake_deepmpc.numerics import cholesky_or_none
+from drake_deepmpc.numerics import all_finite, cholesky_or_none
 from drake_deepmpc.optimization.backends import option_values
 from drake_deepmpc.optimization.problem import TrajectorySolution
 
@@ -214,3 +214,44 @@ def adjoint(A, gradient):
         lam[k - 1] = gradient[k - 1] + A[k].T @ lam[k]
     return lam
 
+
+def program_counts(prog):
+    """The counts of ``prog``'s variables, indeterminates, costs and
+    constraints, whose change says that it was extended.
+
+    Args:
+        prog: A Drake ``MathematicalProgram``.
+    """
+    return (
+        prog.num_vars(),
+        prog.num_indeterminates(),
+        len(prog.GetAllCosts()),
+        len(prog.GetAllConstraints()),
+    )
+
+
+def check_condensable(backend, data, extended):
+    """ValueError unless the condensed ``backend`` can solve the program: it
+    needs the package's own program, x_0 pinned and no x_i, i >= 1, bounded.
+
+    Args:
+        backend: The condensed backend, named in the error.
+        data: The program's bounds (``state_lower``, ``state_upper``).
+        extended: Whether costs, constraints or variables were added.
+    """
+    x_lower, x_upper = data.state_lower, data.state_upper
+    x0_pinned = all_finite(x_lower[0]) and bool((x_lower[0] == x_upper[0]).all())
+    bounded = np.isfinite(x_lower[1:]).any() or np.isfinite(x_upper[1:]).any()
+    if extended or not x0_pinned or bounded:
+        what = (
+            "has costs, constraints or variables added to it"
+            if extended
+            else "bounds a state other than a pinned x_0"
+        )
+        raise ValueError(
+            f"the trajectory program {what}, which the condensed backend "
+            f"{backend!r} (QPs in the inputs alone, by DAQP) does not "
+            "solve; allowed: a backend that solves the program whole, e.g. "
+            "mpc.solver: !Sqp {qp: clarabel} or !Qp {solver: clarabel} "
+            "(or !Snopt {})"
+        )

@@ -6,14 +6,19 @@ from __future__ import annotations
 
 import numpy as np
 
-from drake_deepmpc.numerics import all_finite, cholesky_or_none
+from drake_deepmpc.numerics import cholesky_or_none
 from drake_deepmpc.optimization.backends import (
     Sqp,
     make_solver,
     qp_options,
     qp_solver,
 )
-from drake_deepmpc.optimization.condensing import CondensedQp, adjoint
+from drake_deepmpc.optimization.condensing import (
+    CondensedQp,
+    adjoint,
+    check_condensable,
+    program_counts,
+)
 from drake_deepmpc.optimization.nlp import dynamics_jacobian, jacobian_pattern
 from drake_deepmpc.optimization.problem import TrajectoryProblem, TrajectorySolution
 
@@ -121,30 +126,14 @@ class LinearizedTrajectoryProgram(TrajectoryProblem):
                 )
                 for i in range(N)
             ]
-            self._blocks = np.array(
-                [
-                    np.concatenate(
-                        [
-                            i * n + np.arange(n),
-                            self._nx + i * m + np.arange(m),
-                            (i + 1) * n + np.arange(n),
-                        ]
-                    )
-                    for i in range(N)
-                ]
-            )
-            # Flat indices of each block's entries in the (z, z) Hessian.
-            size = self._vars.size
-            self._block_entries = (
-                self._blocks[:, :, None] * size + self._blocks[:, None, :]
-            ).ravel()
+            self._block_entries = block_entries(N, n, m)
             self._curvature = None  # (blocks, linear, constants) of the costs
             self.penalty = np.nan  # ρ of the last set_curvature
         #: Whether the exact SQP's last full QP clipped its curvature.
         self.clipped = False
         #: "condensed" or "full": how the last QP was solved.
         self.last_path = None
-        self._counts = self._program_counts()
+        self._counts = program_counts(self._prog)
         self._condensed = (
             CondensedQp(N, n, m, self._state_weights[1:], self._input_weight, options)
             if condensed
@@ -193,106 +182,22 @@ class LinearizedTrajectoryProgram(TrajectoryProblem):
         self._set_curvature(states, inputs, multipliers, self._pins(), None)
 
     def _set_curvature(self, states, inputs, multipliers, pins, start):
-        N, n = self.horizon, self._n
         X, U = np.asarray(states), np.asarray(inputs)
-        A, B, c = self._linearization
-        D = self._embed(self.model.nominal_hessians_batch(X[:-1], U, multipliers))
-        # M_i w_i = x_{i+1} − A_i x_i − B_i u_i on w_i = (x_i, u_i, x_{i+1}).
-        M = np.concatenate([-A, -B, np.broadcast_to(np.eye(n), (N, n, n))], axis=2)
-        # ½ρ||M_i w_i − c_i||², plus ½ρ||z − z_pin||² on the variables whose
-        # bounds pin them (x_0 in the MPC): zero, with zero gradient, where
-        # feasible; the Hessian need be positive definite along the others.
-        pin_diagonal, pin_values = pins
-        penalty = np.einsum("kri,krj->kij", M, M) + pin_diagonal
-        penalty_linear = -np.einsum("kri,kr->ki", M, c) - pin_values
-        penalty_constant = 0.5 * (
-            np.einsum("kr,kr->k", c, c)
-            + np.einsum("kii,ki->k", pin_diagonal, pin_values**2)
+        D = self.model.nominal_hessians_batch(X[:-1], U, multipliers)
+        # The program's Hessian without the curvature, for positive_definite.
+        tracking = (self._tracking_hessian, self._block_entries)
+        tracking += (self._state_weights, self._input_weight)
+        D = stage_hessians(D, self._n, self._m)
+        blocks, linear, constants, self.penalty, self.clipped = convexify(
+            D, X, U, self._linearization, pins, start, tracking
         )
-        rho = start or max(1.0, 0.1 * float(np.max(np.abs(D))))
-        self.clipped = False
-        for _ in range(8):
-            if self._is_positive_definite(D + rho * penalty):
-                break
-            rho *= 4.0
-        else:
-            # λ far from the solution's: the Hessian is indefinite on the
-            # constraints' null space too. Clip D_i; the cost's Hessian keeps
-            # the sum convex without ρ, which only worsens the conditioning.
-            values, vectors = np.linalg.eigh(D)
-            D = np.einsum("kij,kj,klj->kil", vectors, np.maximum(values, 0), vectors)
-            self.clipped = True
-            rho = 0.0
-        self.penalty = float(rho)
-        blocks = D + rho * penalty
-        W = self._block_values(X, U)
-        DW = np.einsum("kij,kj->ki", D, W)
-        linear = rho * penalty_linear - DW
-        constants = 0.5 * np.sum(DW * W, axis=1) + rho * penalty_constant
         self._curvature = (blocks, linear, constants)
         for cost, K, b, k in zip(self.curvature_costs, blocks, linear, constants):
             # Not convex alone (D_i is indefinite); the program's Hessian is.
             cost.evaluator().UpdateCoefficients(K, b, k, is_convex=True)
 
-    def _block_values(self, X, U):
-        return np.concatenate([X[:-1], U, X[1:]], axis=1)
-
     def _pins(self):
-        """The variables the bounds pin (lower = upper), split into the blocks
-        (x_i, u_i, x_{i+1}), each variable in one block only (x_N in the
-        last): a (N, d, d) diagonal of ones and the (N, d) pinned values."""
-        N, n, m = self.horizon, self._n, self._m
-        pinned = self._lower == self._upper
-        values = np.where(pinned, self._lower, 0.0)
-        blocks = []
-        for v in (pinned.astype(float), values):
-            out = np.zeros((N, 2 * n + m))
-            out[:, :n] = v[: N * n].reshape(N, n)
-            out[:, n : n + m] = v[self._nx :].reshape(N, m)
-            out[-1, n + m :] = v[N * n : self._nx]
-            blocks.append(out)
-        return np.einsum("ki,ij->kij", blocks[0], np.eye(2 * n + m)), blocks[1]
-
-    def _embed(self, D):
-        n = self._n
-        out = np.zeros((self.horizon, 2 * n + self._m, 2 * n + self._m))
-        out[:, : D.shape[1], : D.shape[2]] = D
-        return out
-
-    def _is_positive_definite(self, blocks):
-        """Whether the program's Hessian, the cost's plus the curvature
-        ``blocks``, is positive definite, by a Cholesky factorization: of the
-        dense Hessian for a short horizon; stage by stage for a long one,
-        where the dense one's O((N·(n+m))³) would dominate the sample."""
-        if self.horizon < _STAGEWISE_HORIZON:
-            return self._dense_positive_definite(blocks)
-        return self._stagewise_positive_definite(blocks)
-
-    def _dense_positive_definite(self, blocks):
-        size = self._vars.size
-        H = self._tracking_hessian + np.bincount(
-            self._block_entries, weights=blocks.ravel(), minlength=size * size
-        ).reshape(size, size)
-        return cholesky_or_none(H) is not None
-
-    def _stagewise_positive_definite(self, blocks):
-        # Ordered by stage, (x_0, u_0), (x_1, u_1), …, x_N, the Hessian is
-        # block tridiagonal: block i couples stage i only with x_{i+1}. Its
-        # block Cholesky factorization carries into x_{i+1} the Schur
-        # complement of stage i, O(N·(n+m)³) in all.
-        n, d = self._n, self._n + self._m
-        W, R = 2.0 * self._state_weights, 2.0 * self._input_weight
-        carry = np.zeros((n, n))
-        for i, block in enumerate(blocks):
-            S = block[:d, :d].copy()
-            S[:n, :n] += W[i] + carry
-            S[n:, n:] += R
-            L = cholesky_or_none(S)
-            if L is None:
-                return False
-            E = np.linalg.solve(L, block[:d, d:])  # L⁻¹ O_iᵀ, O_i = block[d:, :d]
-            carry = block[d:, d:] - E.T @ E
-        return cholesky_or_none(W[-1] + carry) is not None
+        return pin_blocks(self._lower, self._upper, self.horizon, self._n, self._m)
 
     def solve(self, states_guess, inputs_guess, rollout=False) -> TrajectorySolution:
         """k (S)QP iterations from the guess (x (N+1, n), u (N, m)).
@@ -362,13 +267,7 @@ class LinearizedTrajectoryProgram(TrajectoryProblem):
                     self.horizon, self._n
                 )
                 # Report J alone, without the curvature costs.
-                W = self._block_values(X, U)
-                blocks, linear, constants = self._curvature
-                solution.cost -= float(
-                    0.5 * np.einsum("ki,kij,kj->", W, blocks, W)
-                    + np.sum(linear * W)
-                    + np.sum(constants)
-                )
+                solution.cost -= curvature_cost(X, U, self._curvature)
             last = qps == self.iterations
             if last and self.tolerance == 0.0:
                 # k QPs, no test (the real-time mode): what the backend asks.
@@ -377,7 +276,7 @@ class LinearizedTrajectoryProgram(TrajectoryProblem):
             step = max(np.max(np.abs(X - X_guess)), np.max(np.abs(U - U_guess)))
             if step <= self.tolerance or (
                 self.exact_hessian
-                and self._error_estimate(step, previous_step) <= self.tolerance
+                and error_estimate(step, previous_step, self.clipped) <= self.tolerance
             ):
                 converged = True
                 break
@@ -391,54 +290,17 @@ class LinearizedTrajectoryProgram(TrajectoryProblem):
         solution.converged = converged and solution.success
         return solution
 
-    def _error_estimate(self, step, previous_step):
-        """The exact SQP's distance from the fixed point after a step d_k,
-        estimated from the last two steps: with the exact Hessian the steps
-        contract quadratically, θ_{k+1} ≈ θ_k² for θ_k = d_k / d_{k−1}, so the
-        error is about θ²·d_k/(1 − θ); after clipping (linear convergence) it
-        is θ·d_k/(1 − θ)."""
-        theta = step / previous_step
-        if not (np.isfinite(previous_step) and theta < 1.0):
-            return np.inf
-        rate = theta if self.clipped else theta**2
-        return rate * step / (1.0 - theta)
-
     def _dynamics_jacobian(self, A, B):
         return dynamics_jacobian(A, B, self._jac_rows, self._jac_cols, self._vars.size)
-
-    def _program_counts(self):
-        prog = self._prog
-        return (
-            prog.num_vars(),
-            prog.num_indeterminates(),
-            len(prog.GetAllCosts()),
-            len(prog.GetAllConstraints()),
-        )
 
     def check_backend(self):
         """ValueError unless the backend can solve the program as it stands:
         a condensed one needs the package's own program (the counts of
         variables, costs and constraints are those at construction), x_0
         pinned and no x_i, i >= 1, bounded."""
-        if self._condensed is None:
-            return
-        extended = self._exposed and self._program_counts() != self._counts
-        x_lower, x_upper = self.data.state_lower, self.data.state_upper
-        x0_pinned = all_finite(x_lower[0]) and bool((x_lower[0] == x_upper[0]).all())
-        bounded = np.isfinite(x_lower[1:]).any() or np.isfinite(x_upper[1:]).any()
-        if extended or not x0_pinned or bounded:
-            what = (
-                "has costs, constraints or variables added to it"
-                if extended
-                else "bounds a state other than a pinned x_0"
-            )
-            raise ValueError(
-                f"the trajectory program {what}, which the condensed backend "
-                f"{self.backend!r} (QPs in the inputs alone, by DAQP) does not "
-                "solve; allowed: a backend that solves the program whole, e.g. "
-                "mpc.solver: !Sqp {qp: clarabel} or !Qp {solver: clarabel} "
-                "(or !Snopt {})"
-            )
+        if self._condensed is not None:
+            extended = self._exposed and program_counts(self._prog) != self._counts
+            check_condensable(self.backend, self.data, extended)
 
     def state_gradient(self, states):
         """∇ of the tracking cost in x_1..x_N at ``states``: (N, n).
@@ -461,3 +323,226 @@ class LinearizedTrajectoryProgram(TrajectoryProblem):
         np.subtract(states, self._state_reference, out=self._state_errors)
         np.subtract(inputs, self._input_reference, out=self._input_errors)
         return 0.5 * float(error @ (self._tracking_hessian @ error))
+
+
+def block_entries(horizon, num_states, num_inputs):
+    """The flat indices, in the program's (z, z) Hessian, of the entries of
+    each curvature block on (x_i, u_i, x_{i+1}), z = (x_0..x_N, u_0..u_{N−1}).
+
+    Args:
+        horizon, num_states, num_inputs: N, n, m.
+    """
+    N, n, m = horizon, num_states, num_inputs
+    nx = (N + 1) * n
+    blocks = np.array(
+        [
+            np.concatenate(
+                [
+                    i * n + np.arange(n),
+                    nx + i * m + np.arange(m),
+                    (i + 1) * n + np.arange(n),
+                ]
+            )
+            for i in range(N)
+        ]
+    )
+    size = nx + N * m
+    return (blocks[:, :, None] * size + blocks[:, None, :]).ravel()
+
+
+def pin_blocks(lower, upper, horizon, num_states, num_inputs):
+    """The variables the bounds pin (lower = upper), split into the blocks
+    (x_i, u_i, x_{i+1}), each variable in one block only (x_N in the
+    last): a (N, d, d) diagonal of ones and the (N, d) pinned values.
+
+    Args:
+        lower, upper: The bounds on z = (x_0..x_N, u_0..u_{N−1}).
+        horizon, num_states, num_inputs: N, n, m.
+    """
+    N, n, m = horizon, num_states, num_inputs
+    nx = (N + 1) * n
+    pinned = lower == upper
+    values = np.where(pinned, lower, 0.0)
+    blocks = []
+    for v in (pinned.astype(float), values):
+        out = np.zeros((N, 2 * n + m))
+        out[:, :n] = v[: N * n].reshape(N, n)
+        out[:, n : n + m] = v[nx:].reshape(N, m)
+        out[-1, n + m :] = v[N * n : nx]
+        blocks.append(out)
+    return np.einsum("ki,ij->kij", blocks[0], np.eye(2 * n + m)), blocks[1]
+
+
+def stage_hessians(D, num_states, num_inputs):
+    """The Hessians D_i on (x_i, u_i) embedded in the blocks (N, d, d) on
+    (x_i, u_i, x_{i+1}), d = 2n + m.
+
+    Args:
+        D: The Hessians (N, n + m, n + m).
+        num_states, num_inputs: n, m.
+    """
+    d = 2 * num_states + num_inputs
+    out = np.zeros((len(D), d, d))
+    out[:, : D.shape[1], : D.shape[2]] = D
+    return out
+
+
+def block_values(X, U):
+    """The blocks' variables w_i = (x_i, u_i, x_{i+1}) at (X, U): (N, d).
+
+    Args:
+        X: States (N+1, n).
+        U: Inputs (N, m).
+    """
+    return np.concatenate([X[:-1], U, X[1:]], axis=1)
+
+
+def convexify(D, X, U, linearization, pins, start, tracking):
+    """The curvature costs' (blocks, linear terms, constants, ρ, clipped):
+    ½ (w_i − w̄_i)ᵀ D_i (w_i − w̄_i) plus ρ times the penalty on the
+    linearized dynamics and the pins, ρ raised fourfold from ``start`` (or
+    from the D_i's scale) up to 8 times until the program's Hessian is
+    positive definite (:func:`positive_definite`); else the D_i clipped to
+    their positive semidefinite parts and ρ = 0.
+
+    Args:
+        D: The Lagrangian's Hessians on the blocks (N, d, d).
+        X: The linearization point's states x̄ (N+1, n).
+        U: The linearization point's inputs ū (N, m).
+        linearization: (A, B, c) of the linearized dynamics.
+        pins: The pinned variables, from :func:`pin_blocks`.
+        start: The first ρ to try, or None.
+        tracking: The last arguments of :func:`positive_definite` (the
+            tracking cost's Hessian, the blocks' entries in it, the weights).
+    """
+    A, B, c = linearization
+    N, n = c.shape
+    # M_i w_i = x_{i+1} − A_i x_i − B_i u_i on w_i = (x_i, u_i, x_{i+1}).
+    M = np.concatenate([-A, -B, np.broadcast_to(np.eye(n), (N, n, n))], axis=2)
+    # ½ρ||M_i w_i − c_i||², plus ½ρ||z − z_pin||² on the variables whose
+    # bounds pin them (x_0 in the MPC): zero, with zero gradient, where
+    # feasible; the Hessian need be positive definite along the others.
+    pin_diagonal, pin_values = pins
+    penalty = np.einsum("kri,krj->kij", M, M) + pin_diagonal
+    penalty_linear = -np.einsum("kri,kr->ki", M, c) - pin_values
+    penalty_constant = 0.5 * (
+        np.einsum("kr,kr->k", c, c)
+        + np.einsum("kii,ki->k", pin_diagonal, pin_values**2)
+    )
+    rho = start or max(1.0, 0.1 * float(np.max(np.abs(D))))
+    clipped = False
+    for _ in range(8):
+        if positive_definite(D + rho * penalty, *tracking):
+            break
+        rho *= 4.0
+    else:
+        # λ far from the solution's: the Hessian is indefinite on the
+        # constraints' null space too. Clip D_i; the cost's Hessian keeps
+        # the sum convex without ρ, which only worsens the conditioning.
+        values, vectors = np.linalg.eigh(D)
+        D = np.einsum("kij,kj,klj->kil", vectors, np.maximum(values, 0), vectors)
+        clipped = True
+        rho = 0.0
+    blocks = D + rho * penalty
+    W = block_values(X, U)
+    DW = np.einsum("kij,kj->ki", D, W)
+    linear = rho * penalty_linear - DW
+    constants = 0.5 * np.sum(DW * W, axis=1) + rho * penalty_constant
+    return blocks, linear, constants, float(rho), clipped
+
+
+def curvature_cost(X, U, curvature):
+    """The curvature costs' value at (X, U).
+
+    Args:
+        X: States (N+1, n).
+        U: Inputs (N, m).
+        curvature: The costs' (blocks, linear terms, constants).
+    """
+    W = block_values(X, U)
+    blocks, linear, constants = curvature
+    return float(
+        0.5 * np.einsum("ki,kij,kj->", W, blocks, W)
+        + np.sum(linear * W)
+        + np.sum(constants)
+    )
+
+
+def positive_definite(blocks, hessian, entries, state_weights, input_weight):
+    """Whether the program's Hessian, the cost's plus the curvature
+    ``blocks``, is positive definite, by a Cholesky factorization: of the
+    dense Hessian for a short horizon; stage by stage for a long one,
+    where the dense one's O((N·(n+m))³) would dominate the sample.
+
+    Args:
+        blocks: The curvature blocks (N, d, d).
+        hessian: The tracking cost's Hessian in z.
+        entries: The blocks' flat indices in it (:func:`block_entries`).
+        state_weights: W_0..W_N (N+1, n, n).
+        input_weight: R (m, m).
+    """
+    if len(blocks) < _STAGEWISE_HORIZON:
+        return dense_positive_definite(blocks, hessian, entries)
+    return stagewise_positive_definite(blocks, state_weights, input_weight)
+
+
+def dense_positive_definite(blocks, hessian, entries):
+    """:func:`positive_definite` by one dense factorization.
+
+    Args:
+        blocks: The curvature blocks (N, d, d).
+        hessian: The tracking cost's Hessian in z.
+        entries: The blocks' flat indices in it (:func:`block_entries`).
+    """
+    size = len(hessian)
+    H = hessian + np.bincount(
+        entries, weights=blocks.ravel(), minlength=size * size
+    ).reshape(size, size)
+    return cholesky_or_none(H) is not None
+
+
+def stagewise_positive_definite(blocks, state_weights, input_weight):
+    """:func:`positive_definite` by a block Cholesky factorization.
+
+    Args:
+        blocks: The curvature blocks (N, d, d).
+        state_weights: W_0..W_N (N+1, n, n).
+        input_weight: R (m, m).
+    """
+    # Ordered by stage, (x_0, u_0), (x_1, u_1), …, x_N, the Hessian is
+    # block tridiagonal: block i couples stage i only with x_{i+1}. Its
+    # block Cholesky factorization carries into x_{i+1} the Schur
+    # complement of stage i, O(N·(n+m)³) in all.
+    n = state_weights.shape[-1]
+    d = n + len(input_weight)
+    W, R = 2.0 * state_weights, 2.0 * input_weight
+    carry = np.zeros((n, n))
+    for i, block in enumerate(blocks):
+        S = block[:d, :d].copy()
+        S[:n, :n] += W[i] + carry
+        S[n:, n:] += R
+        L = cholesky_or_none(S)
+        if L is None:
+            return False
+        E = np.linalg.solve(L, block[:d, d:])  # L⁻¹ O_iᵀ, O_i = block[d:, :d]
+        carry = block[d:, d:] - E.T @ E
+    return cholesky_or_none(W[-1] + carry) is not None
+
+
+def error_estimate(step, previous_step, clipped):
+    """The exact SQP's distance from the fixed point after a step d_k,
+    estimated from the last two steps: with the exact Hessian the steps
+    contract quadratically, θ_{k+1} ≈ θ_k² for θ_k = d_k / d_{k−1}, so the
+    error is about θ²·d_k/(1 − θ); after clipping (linear convergence) it
+    is θ·d_k/(1 − θ).
+
+    Args:
+        step: d_k, the last step's largest change of a variable.
+        previous_step: d_{k−1} (inf for the first step).
+        clipped: Whether the last QP clipped its curvature.
+    """
+    theta = step / previous_step
+    if not (np.isfinite(previous_step) and theta < 1.0):
+        return np.inf
+    rate = theta if clipped else theta**2
+    return rate * step / (1.0 - theta)

@@ -5,8 +5,14 @@ from pydrake.systems.analysis import Simulator
 
 from drake_deepmpc.controllers import build_deep_mpc_controller
 from drake_deepmpc.models.control_affine import ControlAffineModel
+from drake_deepmpc.models.derivatives import autodiff_jacobians
 from drake_deepmpc.models.skid_steer import SkidSteerParameters, SkidSteerRobot
 from drake_deepmpc.world.plant import ControlAffinePlant
+
+
+def _autodiff(model, x, u):
+    """(A, B) of ``model`` at (x, u) by Drake's autodiff."""
+    return autodiff_jacobians(model.nominal_dynamics, model.num_states, x, u)
 
 
 def test_one_step_matches_eq18_by_hand(robot):
@@ -98,7 +104,7 @@ def test_skid_steer_jacobians_are_the_closed_form_and_autodiff(robot, rng):
     )
     np.testing.assert_allclose(A, expected, rtol=1e-15, atol=1e-17)
     for k in range(8):
-        A_ad, B_ad = robot._autodiff_jacobians(X[k], U[k])
+        A_ad, B_ad = _autodiff(robot, X[k], U[k])
         np.testing.assert_allclose(A[k], A_ad, atol=1e-14)
         np.testing.assert_allclose(B[k], B_ad, atol=1e-14)
     np.testing.assert_allclose(

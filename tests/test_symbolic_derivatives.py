@@ -6,8 +6,14 @@ import numpy as np
 import pytest
 
 from drake_deepmpc.models.control_affine import ControlAffineModel
+from drake_deepmpc.models.derivatives import autodiff_jacobians
 from drake_deepmpc.models.skid_steer import SkidSteerRobot
 from drake_deepmpc.models.symbolic import SymbolicDerivatives
+
+
+def _autodiff(model, x, u):
+    """(A, B) of ``model`` at (x, u) by Drake's autodiff."""
+    return autodiff_jacobians(model.nominal_dynamics, model.num_states, x, u)
 
 
 class _Arm(ControlAffineModel):
@@ -91,7 +97,7 @@ def test_a_user_model_traces_and_equals_autodiff(rng):
     X, U = _samples(model, rng)
     A, B = model.nominal_jacobians_batch(X, U)
     for k, (x, u) in enumerate(zip(X, U)):
-        A_ad, B_ad = model._autodiff_jacobians(x, u)
+        A_ad, B_ad = _autodiff(model, x, u)
         np.testing.assert_allclose(A[k], A_ad, rtol=1e-12, atol=1e-14)
         np.testing.assert_allclose(B[k], B_ad, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(
@@ -133,8 +139,8 @@ def test_hessians_are_second_derivatives(rng, model_type, compiled):
         for j in range(z.size):
             e = np.zeros(z.size)
             e[j] = step
-            up = np.hstack(model._autodiff_jacobians((z + e)[:3], (z + e)[3:]))
-            down = np.hstack(model._autodiff_jacobians((z - e)[:3], (z - e)[3:]))
+            up = np.hstack(_autodiff(model, (z + e)[:3], (z + e)[3:]))
+            down = np.hstack(_autodiff(model, (z - e)[:3], (z - e)[3:]))
             columns.append(w @ (up - down) / (2 * step))
         np.testing.assert_allclose(H[k], np.array(columns).T, atol=1e-7)
 
@@ -153,7 +159,7 @@ def test_at_a_kink_the_derivative_is_autodiffs_one_sided_value():
     model = _Arm()
     x, u = np.array([0.0, 0.3, 0.2]), np.array([1.0, -1.0])
     A, B = model.nominal_jacobians(x, u)
-    A_ad, B_ad = model._autodiff_jacobians(x, u)
+    A_ad, B_ad = _autodiff(model, x, u)
     np.testing.assert_allclose(A, A_ad, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(B, B_ad, rtol=1e-12, atol=1e-15)
 
@@ -163,19 +169,19 @@ def test_a_model_that_does_not_trace_keeps_autodiff(rng):
     assert model.derivatives == "autodiff"
     X, U = _samples(model, rng, count=3)
     A, _ = model.nominal_jacobians_batch(X, U)
-    np.testing.assert_allclose(A[1], _Arm()._autodiff_jacobians(X[1], U[1])[0])
+    np.testing.assert_allclose(A[1], _autodiff(_Arm(), X[1], U[1])[0])
 
 
 def test_a_model_with_its_own_jacobians_is_not_traced(rng):
     class _OwnJacobians(_Arm):
         def nominal_jacobians(self, x, u):
-            return self._autodiff_jacobians(x, u)
+            return _autodiff(self, x, u)
 
     model = _OwnJacobians()
     assert model.derivatives == "subclass"
     X, U = _samples(model, rng, count=2)
     A, _ = model.nominal_jacobians_batch(X, U)
-    np.testing.assert_array_equal(A[1], model._autodiff_jacobians(X[1], U[1])[0])
+    np.testing.assert_array_equal(A[1], _autodiff(model, X[1], U[1])[0])
 
 
 def test_the_skid_steer_is_traced_as_a_user_model_is():

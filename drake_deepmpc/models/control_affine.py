@@ -10,9 +10,16 @@ f̄(x, u) = f(x) + g(x) u.
 from __future__ import annotations
 
 import numpy as np
-from pydrake.autodiffutils import ExtractGradient, InitializeAutoDiff
 
-from drake_deepmpc.models.symbolic import SymbolicDerivatives
+from drake_deepmpc.models.derivatives import (
+    autodiff_jacobians,
+    checked_trace,
+    compiled_linearization,
+    dynamics_batch,
+    hessians_batch,
+    jacobians_batch,
+    rollout,
+)
 
 
 class ControlAffineModel:
@@ -83,74 +90,14 @@ class ControlAffineModel:
         self.time_step = float(time_step)
         self.initial_state = np.asarray(initial_state, dtype=float)
         self.state_setpoint = np.asarray(state_setpoint, dtype=float)
-        n = self.num_states
-        if self.time_step <= 0:
-            raise ValueError(
-                f"time_step={time_step!r} is invalid for the model "
-                f"{type(self).__name__}; allowed: (0, inf) seconds"
-            )
-        _check_u_max(u_max, input_lower, input_upper)
-        _check_shape("state_upper", self.state_upper, (n,))
-        _check_shape("initial_state", self.initial_state, (n,))
-        _check_shape("state_setpoint", self.state_setpoint, (n,))
-        for name, value in [
-            ("state_lower", self.state_lower),
-            ("state_upper", self.state_upper),
-            ("initial_state", self.initial_state),
-            ("state_setpoint", self.state_setpoint),
-        ]:
-            if not np.all(np.isfinite(value)):
-                raise ValueError(f"{name}={value} must be finite")
-        if np.any(self.state_lower >= self.state_upper):
-            raise ValueError(
-                f"state box X is empty: state_lower={self.state_lower} must be "
-                f"< state_upper={self.state_upper} elementwise"
-            )
-        for name, x in [
-            ("initial_state", self.initial_state),
-            ("state_setpoint", self.state_setpoint),
-        ]:
-            if np.any(x < self.state_lower) or np.any(x > self.state_upper):
-                raise ValueError(
-                    f"{name}={x.tolist()} lies outside X; allowed: inside "
-                    f"[{self.state_lower.tolist()}, {self.state_upper.tolist()}]"
-                )
-        self._check_model_shapes()
-        self.input_lower, self.input_upper = input_box(
-            input_lower, input_upper, self.num_inputs, u_max
-        )
-        self.u_max = (
-            float(u_max)
-            if u_max is not None
-            else float(np.max(np.maximum(-self.input_lower, self.input_upper)))
-        )
-        self.state_names = list(state_names or [f"x{i}" for i in range(n)])
-        self.input_names = list(
-            input_names or [f"u{i}" for i in range(self.num_inputs)]
-        )
-        self._check_left_invertible()
-        if input_setpoint is None:
-            input_setpoint = self.equilibrium_input(self.state_setpoint)
-        self.input_setpoint = np.asarray(input_setpoint, dtype=float)
-        _check_shape("input_setpoint", self.input_setpoint, (self.num_inputs,))
-        residual = self.state_setpoint - self.nominal_dynamics(
-            self.state_setpoint, self.input_setpoint
-        )
-        if np.max(np.abs(residual)) > 1e-8:
-            raise ValueError(
-                "(state_setpoint, input_setpoint) is not an equilibrium of the "
-                f"nominal dynamics: x^s - f̄(x^s, u^s) = {residual}"
-            )
-        m = self.num_inputs
-        scale = np.ones(m) if actuation_scale is None else actuation_scale
-        self.actuation_scale = np.asarray(scale, dtype=float)
-        if self.actuation_scale.shape != (m,) or not np.all(
-            np.isfinite(self.actuation_scale) & (self.actuation_scale > 0)
-        ):
-            raise ValueError(
-                f"actuation_scale={np.asarray(scale).tolist()} is invalid; "
-                f"allowed: {m} finite numbers > 0"
-            )
+        _check_arguments(self, time_step, u_max, input_lower, input_upper)
+        box = input_box(input_lower, input_upper, self.num_inputs, u_max)
+        self.input_lower, self.input_upper = box
+        self.u_max = _u_max(u_max, *box)
+        self.state_names = _names(state_names, "x", self.num_states)
+        self.input_names = _names(input_names, "u", self.num_inputs)
+        self.input_setpoint = _checked_input_setpoint(self, input_setpoint)
+        self.actuation_scale = _actuation_scale(actuation_scale, self.num_inputs)
         self._symbolic = self._trace_derivatives()
 
     @property
@@ -158,43 +105,14 @@ class ControlAffineModel:
         """How f̄'s derivatives are computed: "subclass" (its own
         :meth:`nominal_jacobians`), "symbolic" (compiled from a trace of f
         and g) or "autodiff" (f or g did not trace)."""
-        if type(self).nominal_jacobians is not ControlAffineModel.nominal_jacobians:
-            return "subclass"
-        return "autodiff" if self._symbolic is None else "symbolic"
+        return _derivatives(self)
 
     def _trace_derivatives(self):
         """The compiled :class:`SymbolicDerivatives`, or None: when the
         subclass has its own Jacobians or dynamics, or f and g do not trace,
         or the compiled f̄ or Jacobian disagree with the float model or
         autodiff at seeded samples of X × U."""
-        base = ControlAffineModel
-        if (
-            type(self).nominal_jacobians is not base.nominal_jacobians
-            or type(self).nominal_dynamics is not base.nominal_dynamics
-        ):
-            return None
-        try:
-            compiled = SymbolicDerivatives.of_model(self)
-            rng = np.random.default_rng(0)
-            X = rng.uniform(self.state_lower, self.state_upper, (4, self.num_states))
-            U = rng.uniform(self.input_lower, self.input_upper, (4, self.num_inputs))
-            expected = [self.nominal_dynamics(x, u) for x, u in zip(X, U)]
-            jacobians = [
-                np.hstack(self._autodiff_jacobians(x, u)) for x, u in zip(X, U)
-            ]
-        except (ArithmeticError, ValueError, TypeError, RuntimeError):
-            return None
-        Z = np.hstack([X, U])
-        checks = [
-            (compiled.dynamics(Z), expected),
-            (compiled.jacobian(Z), jacobians),
-            (self._compiled_rollout_or_nan(compiled, X, U), expected),
-        ]
-        for actual, wanted in checks:
-            wanted = np.asarray(wanted, dtype=float)
-            if not np.allclose(actual, wanted, rtol=1e-9, atol=1e-9, equal_nan=True):
-                return None
-        return compiled
+        return _traced(self)
 
     def with_own_scratch(self):
         """A model that gives this one's answers and shares no evaluation
@@ -287,18 +205,6 @@ class ControlAffineModel:
         """
         return self.g_pinv(x) @ (np.asarray(x, dtype=float) - self.f(x))
 
-    @staticmethod
-    def _compiled_rollout_or_nan(compiled, X, U):
-        """The compiled one-knot step at each row; NaN where ``math`` raises
-        (there numpy, and so :meth:`nominal_rollout`, gives inf or NaN)."""
-        rows = []
-        for z in np.hstack([X, U]).tolist():
-            try:
-                rows.append(compiled.step(z))
-            except (ArithmeticError, ValueError):
-                rows.append([np.nan] * X.shape[1])
-        return np.array(rows)
-
     def nominal_jacobians(self, x, u):
         """(A, B) = (∂f̄/∂x, ∂f̄/∂u) at (x, u): compiled from the symbolic
         trace, else by autodiff, unless overridden.
@@ -311,15 +217,9 @@ class ControlAffineModel:
             A (n, n) and B (n, m).
         """
         if self._symbolic is None:
-            return self._autodiff_jacobians(x, u)
+            return autodiff_jacobians(self.nominal_dynamics, self.num_states, x, u)
         A, B = self.nominal_jacobians_batch(np.atleast_2d(x), np.atleast_2d(u))
         return A[0], B[0]
-
-    def _autodiff_jacobians(self, x, u):
-        n = self.num_states
-        z = InitializeAutoDiff(np.concatenate([x, u])).ravel()
-        J = ExtractGradient(self.nominal_dynamics(z[:n], z[n:]))
-        return J[:, :n], J[:, n:]
 
     def nominal_dynamics_batch(self, X, U):
         """f̄ over the rows of X (K, n) and U (K, m); returns (K, n).
@@ -328,9 +228,7 @@ class ControlAffineModel:
             X: States, one per row (K, n).
             U: Inputs, one per row (K, m).
         """
-        if self._symbolic is not None:
-            return self._symbolic.dynamics(np.hstack([X, U]))
-        return np.array([self.nominal_dynamics(x, u) for x, u in zip(X, U)])
+        return dynamics_batch(self._symbolic, self.nominal_dynamics, X, U)
 
     def nominal_rollout(self, x, inputs):
         """States x_0 = x, x_{i+1} = f̄(x_i, u_i) over the rows of ``inputs``
@@ -340,22 +238,7 @@ class ControlAffineModel:
             x: The initial state x_0, an n-vector.
             inputs: The inputs u_0..u_{K-1}, one per row (K, m).
         """
-        states = [np.asarray(x, dtype=float)]
-        if self._symbolic is not None:
-            try:
-                return self._compiled_rollout(states[0], inputs)
-            except (ArithmeticError, ValueError):
-                pass  # math raises where numpy gives inf or NaN: step in numpy
-        for u in inputs:
-            states.append(self.nominal_dynamics(states[-1], u))
-        return np.array(states)
-
-    def _compiled_rollout(self, x, inputs):
-        step = self._symbolic.step
-        states = [x.tolist()]
-        for u in np.asarray(inputs, dtype=float).tolist():
-            states.append(step(states[-1] + u))
-        return np.array(states)
+        return rollout(self._symbolic, self.nominal_dynamics, x, inputs)
 
     def nominal_jacobians_batch(self, X, U):
         """A (K, n, n) and B (K, n, m) over the rows of X and U: compiled and
@@ -365,12 +248,7 @@ class ControlAffineModel:
             X: States, one per row (K, n).
             U: Inputs, one per row (K, m).
         """
-        if self._symbolic is not None:
-            J = self._symbolic.jacobian(np.hstack([X, U]))
-            n = self.num_states
-            return J[:, :, :n], J[:, :, n:]
-        pairs = [self.nominal_jacobians(x, u) for x, u in zip(X, U)]
-        return np.array([a for a, _ in pairs]), np.array([b for _, b in pairs])
+        return jacobians_batch(self._symbolic, self.nominal_jacobians, X, U)
 
     def nominal_linearization_batch(self, X, U):
         """(f̄ (K, n), A (K, n, n), B (K, n, m)) over the rows of X and U: what
@@ -383,16 +261,7 @@ class ControlAffineModel:
             X: States, one per row (K, n).
             U: Inputs, one per row (K, m).
         """
-        base, cls = ControlAffineModel, type(self)
-        if (
-            self._symbolic is not None
-            and cls.nominal_dynamics_batch is base.nominal_dynamics_batch
-            and cls.nominal_jacobians_batch is base.nominal_jacobians_batch
-        ):
-            L = self._symbolic.linearization(np.hstack([X, U]))
-            n = self.num_states
-            return L[:, :, 0], L[:, :, 1 : 1 + n], L[:, :, 1 + n :]
-        return (self.nominal_dynamics_batch(X, U), *self.nominal_jacobians_batch(X, U))
+        return _linearization_batch(self, X, U)
 
     def nominal_hessians_batch(self, X, U, weights):
         """Weighted second derivatives of f̄ at each row of X, U:
@@ -413,22 +282,8 @@ class ControlAffineModel:
             U: Inputs, one per row (K, m).
             weights: The weights w of each knot's n components of f̄ (K, n).
         """
-        X, U = np.atleast_2d(X).astype(float), np.atleast_2d(U).astype(float)
-        W = np.atleast_2d(weights).astype(float)
-        if self._symbolic is not None and self._symbolic.hessian is not None:
-            return self._symbolic.hessian(np.hstack([X, U, W]))
-        K, n = X.shape
-        Z = np.hstack([X, U])
-        d = Z.shape[1]
-        steps = np.finfo(float).eps ** (1.0 / 3.0) * np.maximum(1.0, np.abs(Z))
-        offsets = np.einsum("kj,jl->jkl", steps, np.eye(d))  # (d, K, d)
-        Zs = np.concatenate([Z + offsets, Z - offsets]).reshape(2 * d * K, d)
-        A, B = self.nominal_jacobians_batch(Zs[:, :n], Zs[:, n:])
-        J = np.concatenate([A, B], axis=2).reshape(2, d, K, n, d)
-        # dJ[j, k] = ∂/∂z_j of the Jacobian at knot k: (n, d).
-        dJ = (J[0] - J[1]) / (2.0 * steps.T[:, :, None, None])
-        H = np.einsum("kr,jkrl->kjl", W, dJ)
-        return 0.5 * (H + H.transpose(0, 2, 1))
+        jacobians = self.nominal_jacobians_batch
+        return hessians_batch(self._symbolic, jacobians, X, U, weights)
 
     def state_violation(self, x):
         """Largest excursion of x outside X (0 when x is inside).
@@ -436,12 +291,7 @@ class ControlAffineModel:
         Args:
             x: The state, an n-vector.
         """
-        x = np.asarray(x, dtype=float)
-        return float(
-            np.max(
-                np.maximum(np.maximum(self.state_lower - x, x - self.state_upper), 0.0)
-            )
-        )
+        return _excursion(x, self.state_lower, self.state_upper)
 
     @property
     def input_half_width(self) -> float:
@@ -455,46 +305,7 @@ class ControlAffineModel:
     def has_h(self) -> bool:
         """Whether the subclass defines :meth:`h`; only the simulated plant
         (:meth:`true_dynamics`) needs it, never the controller."""
-        return type(self).h is not ControlAffineModel.h
-
-    def _check_model_shapes(self):
-        # Broadcasting would hide a wrong length until a solver fails (e.g. an
-        # f of length 1 passes the equilibrium check), so check the shapes at
-        # x^s once. Sets num_inputs, which g defines.
-        n, xs = self.num_states, self.state_setpoint
-        g = np.asarray(self.g(xs), dtype=float)
-        if g.ndim != 2 or g.shape[0] != n:
-            raise ValueError(
-                f"g(x) returns shape {g.shape} at x^s; expected ({n}, m), n = "
-                f"{n} states by m inputs"
-            )
-        m = self.num_inputs = g.shape[1]
-        f = np.asarray(self.f(xs), dtype=float)
-        if f.shape != (n,):
-            raise ValueError(f"f(x) returns shape {f.shape} at x^s; expected ({n},)")
-        if self.has_h:
-            h = np.asarray(self.h(xs), dtype=float)
-            if h.shape != (m,):
-                raise ValueError(
-                    f"h(x) returns shape {h.shape} at x^s; expected ({m},), one "
-                    "entry per input (or leave h undefined: only a simulated "
-                    "plant needs it)"
-                )
-
-    def _check_left_invertible(self):
-        # g must be left-invertible on all of X (assumption 1-f); check it at
-        # the set-point, x_0 and a seeded sample of X.
-        rng = np.random.default_rng(0)
-        samples = rng.uniform(
-            self.state_lower, self.state_upper, size=(32, self.num_states)
-        )
-        for x in [self.state_setpoint, self.initial_state, *samples]:
-            g = np.asarray(self.g(x), dtype=float)
-            s = np.linalg.svd(g, compute_uv=False)
-            if s[-1] <= 1e-12 * max(s[0], 1.0):
-                raise ValueError(
-                    f"g(x) is not left-invertible at x={x}: singular values {s}"
-                )
+        return _overrides(self, "h")
 
     def to_actuation(self, u):
         """τ = S u: u (an m-vector, or rows of them) in the actuators' units.
@@ -511,6 +322,166 @@ class ControlAffineModel:
             tau: Actuator commands: an m-vector or rows of them.
         """
         return np.asarray(tau, dtype=float) / self.actuation_scale
+
+
+def _overrides(model, *names):
+    """Whether the class of ``model`` defines any of the methods ``names``
+    of :class:`ControlAffineModel` itself."""
+    cls = type(model)
+    return any(getattr(cls, n) is not getattr(ControlAffineModel, n) for n in names)
+
+
+def _derivatives(model):
+    """``derivatives``: "subclass", "symbolic" or "autodiff"."""
+    if _overrides(model, "nominal_jacobians"):
+        return "subclass"
+    return "autodiff" if model._symbolic is None else "symbolic"
+
+
+def _traced(model):
+    """``_trace_derivatives``: None when the subclass has its own Jacobians
+    or dynamics, else :func:`checked_trace`."""
+    if _overrides(model, "nominal_jacobians", "nominal_dynamics"):
+        return None
+    return checked_trace(model)
+
+
+def _linearization_batch(model, X, U):
+    """``nominal_linearization_batch``: the compiled trace's one pass unless
+    the subclass has batch methods of its own, which then win."""
+    batches = ("nominal_dynamics_batch", "nominal_jacobians_batch")
+    if model._symbolic is not None and not _overrides(model, *batches):
+        return compiled_linearization(model._symbolic, X, U)
+    return (model.nominal_dynamics_batch(X, U), *model.nominal_jacobians_batch(X, U))
+
+
+def _u_max(u_max, input_lower, input_upper):
+    """u_max, or the smallest ||u||_inf bound of the box when it is None."""
+    if u_max is not None:
+        return float(u_max)
+    return float(np.max(np.maximum(-input_lower, input_upper)))
+
+
+def _names(names, prefix, size):
+    """``names`` as a list, or prefix0, prefix1, ... when None."""
+    return list(names or [f"{prefix}{i}" for i in range(size)])
+
+
+def _excursion(x, lower, upper):
+    """The largest excursion of x outside [lower, upper] (0 inside)."""
+    x = np.asarray(x, dtype=float)
+    return float(np.max(np.maximum(np.maximum(lower - x, x - upper), 0.0)))
+
+
+def _check_arguments(model, time_step, u_max, input_lower, input_upper):
+    """The constructor's checks of Ts, of the way U is given, of X, x_0 and
+    x^s (set on ``model``), then of the shapes f, g and h return at x^s
+    (which sets ``num_inputs``)."""
+    n = model.num_states
+    if model.time_step <= 0:
+        raise ValueError(
+            f"time_step={time_step!r} is invalid for the model "
+            f"{type(model).__name__}; allowed: (0, inf) seconds"
+        )
+    _check_u_max(u_max, input_lower, input_upper)
+    _check_shape("state_upper", model.state_upper, (n,))
+    _check_shape("initial_state", model.initial_state, (n,))
+    _check_shape("state_setpoint", model.state_setpoint, (n,))
+    for name, value in [
+        ("state_lower", model.state_lower),
+        ("state_upper", model.state_upper),
+        ("initial_state", model.initial_state),
+        ("state_setpoint", model.state_setpoint),
+    ]:
+        if not np.all(np.isfinite(value)):
+            raise ValueError(f"{name}={value} must be finite")
+    if np.any(model.state_lower >= model.state_upper):
+        raise ValueError(
+            f"state box X is empty: state_lower={model.state_lower} must be "
+            f"< state_upper={model.state_upper} elementwise"
+        )
+    for name, x in [
+        ("initial_state", model.initial_state),
+        ("state_setpoint", model.state_setpoint),
+    ]:
+        if np.any(x < model.state_lower) or np.any(x > model.state_upper):
+            raise ValueError(
+                f"{name}={x.tolist()} lies outside X; allowed: inside "
+                f"[{model.state_lower.tolist()}, {model.state_upper.tolist()}]"
+            )
+    _check_model_shapes(model)
+
+
+def _check_model_shapes(model):
+    # Broadcasting would hide a wrong length until a solver fails (e.g. an
+    # f of length 1 passes the equilibrium check), so check the shapes at
+    # x^s once. Sets num_inputs, which g defines.
+    n, xs = model.num_states, model.state_setpoint
+    g = np.asarray(model.g(xs), dtype=float)
+    if g.ndim != 2 or g.shape[0] != n:
+        raise ValueError(
+            f"g(x) returns shape {g.shape} at x^s; expected ({n}, m), n = "
+            f"{n} states by m inputs"
+        )
+    m = model.num_inputs = g.shape[1]
+    f = np.asarray(model.f(xs), dtype=float)
+    if f.shape != (n,):
+        raise ValueError(f"f(x) returns shape {f.shape} at x^s; expected ({n},)")
+    if model.has_h:
+        h = np.asarray(model.h(xs), dtype=float)
+        if h.shape != (m,):
+            raise ValueError(
+                f"h(x) returns shape {h.shape} at x^s; expected ({m},), one "
+                "entry per input (or leave h undefined: only a simulated "
+                "plant needs it)"
+            )
+
+
+def _check_left_invertible(model):
+    # g must be left-invertible on all of X (assumption 1-f); check it at
+    # the set-point, x_0 and a seeded sample of X.
+    rng = np.random.default_rng(0)
+    samples = rng.uniform(
+        model.state_lower, model.state_upper, size=(32, model.num_states)
+    )
+    for x in [model.state_setpoint, model.initial_state, *samples]:
+        g = np.asarray(model.g(x), dtype=float)
+        s = np.linalg.svd(g, compute_uv=False)
+        if s[-1] <= 1e-12 * max(s[0], 1.0):
+            raise ValueError(
+                f"g(x) is not left-invertible at x={x}: singular values {s}"
+            )
+
+
+def _checked_input_setpoint(model, input_setpoint):
+    """u^s (g(x^s)^† (x^s - f(x^s)) for None) once g is left-invertible and
+    (x^s, u^s) is an equilibrium of f̄, or ValueError."""
+    _check_left_invertible(model)
+    if input_setpoint is None:
+        input_setpoint = model.equilibrium_input(model.state_setpoint)
+    input_setpoint = np.asarray(input_setpoint, dtype=float)
+    _check_shape("input_setpoint", input_setpoint, (model.num_inputs,))
+    residual = model.state_setpoint - model.nominal_dynamics(
+        model.state_setpoint, input_setpoint
+    )
+    if np.max(np.abs(residual)) > 1e-8:
+        raise ValueError(
+            "(state_setpoint, input_setpoint) is not an equilibrium of the "
+            f"nominal dynamics: x^s - f̄(x^s, u^s) = {residual}"
+        )
+    return input_setpoint
+
+
+def _actuation_scale(actuation_scale, m):
+    """S as m finite numbers > 0 (ones for None), or ValueError."""
+    scale = np.ones(m) if actuation_scale is None else actuation_scale
+    checked = np.asarray(scale, dtype=float)
+    if checked.shape != (m,) or not np.all(np.isfinite(checked) & (checked > 0)):
+        raise ValueError(
+            f"actuation_scale={np.asarray(scale).tolist()} is invalid; "
+            f"allowed: {m} finite numbers > 0"
+        )
+    return checked
 
 
 def _check_u_max(u_max, input_lower, input_upper):

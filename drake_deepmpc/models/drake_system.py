@@ -44,25 +44,19 @@ import re
 
 import numpy as np
 from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
-from pydrake.common import Parallelism
 from pydrake.symbolic import Expression, MakeVectorVariable
-from pydrake.systems.analysis import (
-    BatchEvalTimeDerivatives,
-    BatchEvalUniquePeriodicDiscreteUpdate,
-)
 from pydrake.systems.framework import System
 
 from drake_deepmpc.models.control_affine import ControlAffineModel, input_box
+from drake_deepmpc.models.derivatives import central_difference_points
 from drake_deepmpc.models.symbolic import NotTraceableError, SymbolicDerivatives
+from drake_deepmpc.models.system_evaluator import SystemEvaluator
 
 # F(x, u) − F(x, 0) − g(x) u may differ by rounding only: this many ulps of
 # the largest term.
 _AFFINE_TOLERANCE = 1e-8
 #: The values of ``jacobians`` (None: the first of the first two the system allows).
 JACOBIANS = ("symbolic", "central_differences", "autodiff")
-# One thread: the batch runs inside a control sample, next to a training
-# thread, and must give the same bits every run.
-_SERIAL = Parallelism(1)
 #: What a model's pickle leaves out: its Drake objects and what is compiled
 #: from them, which unpickling builds again from the model's recipe.
 _REBUILT = frozenset(
@@ -115,65 +109,6 @@ def _rebuilt(cls, init, arguments, state):
     model.__dict__.update(state)
     init.__init__(model, **arguments)
     return model
-
-
-class _Evaluator:
-    """One scalar type's copy of the system, a context with its input port
-    fixed once, and the one-step map in that scalar type."""
-
-    def __init__(self, system, context, input_port_index, continuous, dtype):
-        self.system = system
-        self.context = context
-        self.continuous = continuous
-        self.dtype = dtype
-        port = system.get_input_port(input_port_index)
-        self.input_port_index = port.get_index()
-        zeros = np.zeros(port.size()).astype(dtype)
-        self._input = port.FixValue(context, zeros)
-        if continuous:
-            self._derivatives = system.AllocateTimeDerivatives()
-
-    def clone(self):
-        """An evaluator of the same system and parameters in a context of its own."""
-        return _Evaluator(
-            self.system,
-            self.context.Clone(),
-            self.input_port_index,
-            self.continuous,
-            self.dtype,
-        )
-
-    def rate(self, x, tau):
-        """ẋ (continuous) or x_{t+1} (discrete) at (x, τ)."""
-        self._input.GetMutableData().get_mutable_value().SetFromVector(tau)
-        if self.continuous:
-            self.context.SetContinuousState(x)
-            self.system.CalcTimeDerivatives(self.context, self._derivatives)
-            return self._derivatives.CopyToVector()
-        self.context.SetDiscreteState(x)
-        return (
-            self.system.EvalUniquePeriodicDiscreteUpdate(self.context)
-            .get_vector(0)
-            .CopyToVector()
-        )
-
-    def rates(self, X, T):
-        """:meth:`rate` at every row of X (K, n), T (K, m), in one batch call
-        (double only)."""
-        args = (
-            self.system,
-            self.context,
-            np.zeros((1, len(X))),
-            np.asfortranarray(X.T),
-            np.asfortranarray(T.T),
-        )
-        if self.continuous:
-            rates = BatchEvalTimeDerivatives(*args, self.input_port_index, _SERIAL)
-        else:
-            rates = BatchEvalUniquePeriodicDiscreteUpdate(
-                *args, 1, self.input_port_index, _SERIAL
-            )
-        return rates.T
 
 
 class SystemModel(ControlAffineModel):
@@ -238,11 +173,7 @@ class SystemModel(ControlAffineModel):
     ):
         arguments = recipe(locals(), "system", context)
         self.system = system = built_system(system, "system")
-        if jacobians is not None and jacobians not in JACOBIANS:
-            raise ValueError(
-                f"jacobians={jacobians!r} is invalid; allowed: None or one of "
-                f"{JACOBIANS}"
-            )
+        _check_jacobians(jacobians)
         # The base class's checks evaluate g by autodiff, before the trace.
         self.jacobians = "autodiff"
         continuous, time_step = _state_kind(system, time_step)
@@ -253,17 +184,11 @@ class SystemModel(ControlAffineModel):
             lower, upper = input_box(input_lower, input_upper, self._scale.size)
             input_lower, input_upper = lower / self._scale, upper / self._scale
         context = context.Clone() if context else system.CreateDefaultContext()
-        try:
-            ad_system = system.ToAutoDiffXd()
-        except Exception as error:
-            raise ValueError(
-                f"{system_text(system)} does not support AutoDiffXd "
-                f"(ToAutoDiffXd failed: {error}); the model needs its Jacobians"
-            ) from error
+        ad_system = _autodiff_copy(system)
         ad_context = ad_system.CreateDefaultContext()
         ad_context.SetTimeStateAndParametersFrom(context)
-        self._double = _Evaluator(system, context, port_index, continuous, float)
-        self._autodiff = _Evaluator(
+        self._double = SystemEvaluator(system, context, port_index, continuous, float)
+        self._autodiff = SystemEvaluator(
             ad_system, ad_context, port_index, continuous, object
         )
         # The base class's checks call f and g, which need Ts and S already
@@ -283,7 +208,7 @@ class SystemModel(ControlAffineModel):
             state_names=state_names,
             input_names=input_names,
         )
-        self._check_affine()
+        _check_affine(self)
         self._compiled = self._hessian = None
         self.jacobians = self._choose_jacobians(jacobians)
         # A subclass that builds the system itself records its own.
@@ -322,7 +247,7 @@ class SystemModel(ControlAffineModel):
             return requested
         try:
             self._compiled = self._trace_linearization()
-            self._check_compiled()
+            _check_compiled(self)
         except NotTraceableError as error:
             self._compiled = None
             if requested == "symbolic":
@@ -348,7 +273,7 @@ class SystemModel(ControlAffineModel):
             system = self.system.ToSymbolic()
             context = system.CreateDefaultContext()
             context.SetTimeStateAndParametersFrom(self._double.context)
-            evaluator = _Evaluator(
+            evaluator = SystemEvaluator(
                 system, context, self._double.input_port_index, self.continuous, object
             )
             # numpy's object loops report flags Drake's symbolic arithmetic
@@ -366,22 +291,6 @@ class SystemModel(ControlAffineModel):
             return L[:, :, 0], L[:, :, 1 : 1 + n], L[:, :, 1 + n :]
 
         return linearization
-
-    def _check_compiled(self):
-        # The compiled trace must be the system's own step: compare it with
-        # the double step and autodiff at seeded samples of X × U.
-        rng = np.random.default_rng(0)
-        X = rng.uniform(self.state_lower, self.state_upper, (4, self.num_states))
-        U = rng.uniform(self.input_lower, self.input_upper, (4, self.num_inputs))
-        F, A, B = self._compiled(X, U)
-        for k, (x, u) in enumerate(zip(X, U)):
-            for actual, wanted in zip(
-                (F[k], A[k], B[k]), self._step_and_autodiff(x, u)
-            ):
-                if not np.allclose(actual, wanted, rtol=1e-9, atol=1e-9):
-                    raise NotTraceableError(
-                        f"its compiled trace differs from the system at x={x.tolist()}"
-                    )
 
     def with_own_scratch(self):
         """A copy that evaluates in Contexts of its own (the same system and
@@ -483,7 +392,7 @@ class SystemModel(ControlAffineModel):
         if self.jacobians == "symbolic":
             return self._compiled(X, U)
         if self.jacobians == "central_differences":
-            return self._linearization_by_differences(X, U)
+            return _linearization_by_differences(self, X, U)
         return super().nominal_linearization_batch(X, U)
 
     def nominal_hessians_batch(self, X, U, weights):
@@ -491,45 +400,6 @@ class SystemModel(ControlAffineModel):
             X, U = np.atleast_2d(X).astype(float), np.atleast_2d(U).astype(float)
             return self._hessian(np.hstack([X, U, np.atleast_2d(weights)]))
         return super().nominal_hessians_batch(X, U, weights)
-
-    def _linearization_by_differences(self, X, U):
-        """(F, A, B) with the Jacobians by central differences in z = (x, τ),
-        steps h_j = ε^{1/3}·``max(1, |z_j|)`` (truncation and rounding errors both
-        near ε^{2/3}): the K knots and the 2(n+m) points of each in one batch
-        call."""
-        n, K = self.num_states, len(X)
-        Z = np.hstack([X, U * self._scale])
-        d = Z.shape[1]
-        steps = np.finfo(float).eps ** (1.0 / 3.0) * np.maximum(1.0, np.abs(Z))
-        offsets = np.einsum("kj,jl->jkl", steps, np.eye(d))  # (d, K, d)
-        points = np.concatenate([Z + offsets, Z - offsets]).reshape(2 * d * K, d)
-        points = np.concatenate([points, Z])
-        rates = self._double.rates(points[:, :n], points[:, n:])
-        F = self.discretize(X, rates[2 * d * K :])
-        rates = rates[: 2 * d * K].reshape(2, d, K, n)
-        # (K, d, n): row j of knot k is ∂rate/∂z_j, which discretize maps.
-        J_rate = ((rates[0] - rates[1]) / (2.0 * steps.T[:, :, None])).swapaxes(0, 1)
-        J = self.discretize(np.eye(d, n), J_rate).swapaxes(1, 2)
-        return F, J[:, :, :n], J[:, :, n:] * self._scale
-
-    def _check_affine(self):
-        # Eq. (1) needs F(x, u) = f(x) + g(x) u exactly; a system whose input
-        # enters nonlinearly (saturation, u², a motor model) cannot be used.
-        rng = np.random.default_rng(0)
-        n, m = self.num_states, self.num_inputs
-        states = rng.uniform(self.state_lower, self.state_upper, size=(8, n))
-        inputs = rng.uniform(self.input_lower, self.input_upper, size=(8, m))
-        for x, u in zip(np.vstack([self.state_setpoint, states]), inputs):
-            f, g, F = self.f(x), self.g(x), self.step(x, u)
-            error = np.max(np.abs(F - f - g @ u))
-            scale = max(np.max(np.abs(F)), np.max(np.abs(f)), 1.0)
-            if error > _AFFINE_TOLERANCE * scale:
-                raise ValueError(
-                    f"{system_text(self.system)} is not affine in its "
-                    f"input: at x={x.tolist()}, u={u.tolist()}, "
-                    f"|F(x, u) − f(x) − g(x) u| = {error:.3g}; eq. (1) needs "
-                    "x_{t+1} = f(x) + g(x) u"
-                )
 
 
 def system_text(system):
@@ -542,6 +412,79 @@ def system_text(system):
     kind = re.sub(r"_\[.*\]$", "", type(system).__name__)
     name = system.get_name()
     return f"system {kind} {name!r}" if name else f"system {kind} (unnamed)"
+
+
+def _check_jacobians(jacobians):
+    if jacobians is not None and jacobians not in JACOBIANS:
+        raise ValueError(
+            f"jacobians={jacobians!r} is invalid; allowed: None or one of "
+            f"{JACOBIANS}"
+        )
+
+
+def _autodiff_copy(system):
+    """``system.ToAutoDiffXd()``, or ValueError naming the system."""
+    try:
+        return system.ToAutoDiffXd()
+    except Exception as error:
+        raise ValueError(
+            f"{system_text(system)} does not support AutoDiffXd "
+            f"(ToAutoDiffXd failed: {error}); the model needs its Jacobians"
+        ) from error
+
+
+def _check_affine(model):
+    # Eq. (1) needs F(x, u) = f(x) + g(x) u exactly; a system whose input
+    # enters nonlinearly (saturation, u², a motor model) cannot be used.
+    rng = np.random.default_rng(0)
+    n, m = model.num_states, model.num_inputs
+    states = rng.uniform(model.state_lower, model.state_upper, size=(8, n))
+    inputs = rng.uniform(model.input_lower, model.input_upper, size=(8, m))
+    for x, u in zip(np.vstack([model.state_setpoint, states]), inputs):
+        f, g, F = model.f(x), model.g(x), model.step(x, u)
+        error = np.max(np.abs(F - f - g @ u))
+        scale = max(np.max(np.abs(F)), np.max(np.abs(f)), 1.0)
+        if error > _AFFINE_TOLERANCE * scale:
+            raise ValueError(
+                f"{system_text(model.system)} is not affine in its "
+                f"input: at x={x.tolist()}, u={u.tolist()}, "
+                f"|F(x, u) − f(x) − g(x) u| = {error:.3g}; eq. (1) needs "
+                "x_{t+1} = f(x) + g(x) u"
+            )
+
+
+def _check_compiled(model):
+    # The compiled trace must be the system's own step: compare it with
+    # the double step and autodiff at seeded samples of X × U.
+    rng = np.random.default_rng(0)
+    X = rng.uniform(model.state_lower, model.state_upper, (4, model.num_states))
+    U = rng.uniform(model.input_lower, model.input_upper, (4, model.num_inputs))
+    F, A, B = model._compiled(X, U)
+    for k, (x, u) in enumerate(zip(X, U)):
+        for actual, wanted in zip((F[k], A[k], B[k]), model._step_and_autodiff(x, u)):
+            if not np.allclose(actual, wanted, rtol=1e-9, atol=1e-9):
+                raise NotTraceableError(
+                    f"its compiled trace differs from the system at x={x.tolist()}"
+                )
+
+
+def _linearization_by_differences(model, X, U):
+    """(F, A, B) with the Jacobians by central differences in z = (x, τ),
+    steps h_j = ε^{1/3}·``max(1, |z_j|)`` (truncation and rounding errors both
+    near ε^{2/3}): the K knots and the 2(n+m) points of each in one batch
+    call."""
+    n, K = model.num_states, len(X)
+    Z = np.hstack([X, U * model._scale])
+    d = Z.shape[1]
+    steps, points = central_difference_points(Z)
+    points = np.concatenate([points, Z])
+    rates = model._double.rates(points[:, :n], points[:, n:])
+    F = model.discretize(X, rates[2 * d * K :])
+    rates = rates[: 2 * d * K].reshape(2, d, K, n)
+    # (K, d, n): row j of knot k is ∂rate/∂z_j, which discretize maps.
+    J_rate = ((rates[0] - rates[1]) / (2.0 * steps.T[:, :, None])).swapaxes(0, 1)
+    J = model.discretize(np.eye(d, n), J_rate).swapaxes(1, 2)
+    return F, J[:, :, :n], J[:, :, n:] * model._scale
 
 
 def _state_kind(system, time_step):

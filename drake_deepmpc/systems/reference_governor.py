@@ -4,6 +4,8 @@ re-plan. The planning itself is :mod:`drake_deepmpc.planning`'s."""
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from pydrake.common.containers import namedview
 from pydrake.systems.framework import (
@@ -153,6 +155,39 @@ def initial_book(planner, plan):
     book.plan_cost = plan.cost
     book.fallback_plans = planner.fell_back(plan)
     return book
+
+
+def refuse(memory, book, reason, target):
+    """Records the refusal of ``target`` for ``reason`` (one of
+    :data:`~drake_deepmpc.planning.REFUSAL_REASONS`): counted in the book,
+    flagged in ``refusal``, and the target kept so it is not checked again.
+
+    Args:
+        memory: The governor's memory, written.
+        book: Its :data:`GovernorDiagnostics` view, written.
+        reason: Why the target is refused.
+        target: The refused x^s.
+    """
+    code = REFUSAL_REASONS.index(reason) + 1
+    field = f"refused_{reason}"
+    setattr(book, field, getattr(book, field) + 1)
+    book.refusal = code
+    memory.refused = np.concatenate([[code], target])
+
+
+def held_plan(model, memory) -> ReferencePlan:
+    """The plan a governor's ``memory`` holds.
+
+    Args:
+        model: The governor's model (n, m).
+        memory: The governor's memory.
+    """
+    n, m = model.num_states, model.num_inputs
+    return ReferencePlan(
+        memory.plan_states.reshape(-1, n),
+        memory.plan_inputs.reshape(-1, m),
+        float(GovernorDiagnostics(memory.book).plan_cost),
+    )
 
 
 class ReferenceGovernor(SampledSystem):
@@ -314,15 +349,7 @@ class ReferenceGovernor(SampledSystem):
         Args:
             context: This system's Context.
         """
-        return self._plan(self.memory(context))
-
-    def _plan(self, memory):
-        n, m = self.model.num_states, self.model.num_inputs
-        return ReferencePlan(
-            memory.plan_states.reshape(-1, n),
-            memory.plan_inputs.reshape(-1, m),
-            float(GovernorDiagnostics(memory.book).plan_cost),
-        )
+        return held_plan(self.model, self.memory(context))
 
     def _target_value(self, context):
         if self._target_port.HasValue(context):
@@ -399,7 +426,7 @@ class ReferenceGovernor(SampledSystem):
         if problem is not None:
             # A NaN would reach the program's constraints, where Drake asserts
             # and ends the process; the others cannot be planned to.
-            self._refuse(memory, book, problem[0], target)
+            refuse(memory, book, problem[0], target)
             return None
         # The new plan starts from the reference point the MPC will track at
         # the switch, which the plan in force already fixes.
@@ -417,20 +444,11 @@ class ReferenceGovernor(SampledSystem):
             self._replan_job(context), request, lambda: self._programs(context)
         )
 
-    def _refuse(self, memory, book, reason, target):
-        code = REFUSAL_REASONS.index(reason) + 1
-        field = f"refused_{reason}"
-        setattr(book, field, getattr(book, field) + 1)
-        book.refusal = code
-        memory.refused = np.concatenate([[code], target])
-
     def _switch(self, context, memory, book, request):
         """Follows the pending re-plan from this sample on, or refuses its
         target as unreachable when it found no trajectory."""
 
-        def programs():
-            return self._programs(context)
-
+        programs = functools.partial(self._programs, context)
         if self._delay:
             plan, duration, waited = self._dispatch.result(
                 self._replan_job(context), request, programs
@@ -443,7 +461,7 @@ class ReferenceGovernor(SampledSystem):
         book.replan_switch = 0
         target = request[self.model.num_states :]
         if plan is None:
-            self._refuse(memory, book, "unreachable", target)
+            refuse(memory, book, "unreachable", target)
             return
         memory.plan_states, memory.plan_inputs = (
             plan.states.ravel(),
@@ -467,5 +485,7 @@ class ReferenceGovernor(SampledSystem):
         book = GovernorDiagnostics(memory.book)
         step = book.step if step is None else step
         return reference_preview(
-            self._plan(memory), int(round(step - book.plan_start)), self.preview_horizon
+            held_plan(self.model, memory),
+            int(round(step - book.plan_start)),
+            self.preview_horizon,
         )

@@ -2,9 +2,9 @@ import sys
 
 import numpy as np
 import pytest
-from paper import paper_controller
 
 from drake_deepmpc.models.skid_steer import SkidSteerRobot
+from tests.fixtures import paper_controller
 
 
 @pytest.fixture(scope="session")
@@ -26,7 +26,7 @@ def planner(robot, controller_config):
 
 @pytest.fixture(scope="session")
 def governor(robot, controller_config):
-    from systems_of_config import reference_governor
+    from tests.fixtures import reference_governor
 
     return reference_governor(robot, controller_config)
 

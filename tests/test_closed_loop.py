@@ -1,6 +1,5 @@
 import numpy as np
 import pytest
-from paper import paper_controller, paper_governor, paper_mpc
 
 from drake_deepmpc.closed_loop import DeadlineWarning, build_closed_loop, simulate
 from drake_deepmpc.config import (
@@ -9,6 +8,7 @@ from drake_deepmpc.config import (
 from drake_deepmpc.controllers import build_tube_mpc_controller
 from drake_deepmpc.experiments.plain_loop import run_plain_loop
 from drake_deepmpc.systems.tracking_mpc import MpcDiagnostics
+from tests.fixtures import paper_controller, paper_governor, paper_mpc
 
 STEPS = 30
 

@@ -5,8 +5,6 @@ import threading
 
 import numpy as np
 import pytest
-from paper import paper_controller, paper_learning, paper_mpc
-from pendulums import PendulumSystemModel, packaged_pendulum
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
@@ -29,6 +27,13 @@ from drake_deepmpc.systems.replay_buffer import ReplayBuffer
 from drake_deepmpc.systems.tracking_mpc import TrackingMPC
 from drake_deepmpc.world.noisy_sensor import NoisySensor
 from drake_deepmpc.world.plant import ControlAffinePlant
+from tests.fixtures import (
+    PendulumSystemModel,
+    packaged_pendulum,
+    paper_controller,
+    paper_learning,
+    paper_mpc,
+)
 
 LEARNING = paper_learning(training_period=8, sgd_iterations=20, buffer_capacity=20)
 
@@ -141,7 +146,7 @@ def _estimated_loop(robot):
 
 
 def _torch_network_loop(robot):
-    from own_networks import residual_softsign
+    from tests.fixtures import residual_softsign
 
     controller = build_deep_mpc_controller(
         robot, _config(), name="deep", network=residual_softsign(5)

@@ -58,7 +58,7 @@ def test_threads_submit_and_collect_their_own_answers(worker):
 def test_a_dead_worker_is_reported_to_its_callers():
     worker = WorkerProcess()
     assert worker.submit(abs, -3).result() == 3
-    os.kill(worker._process.pid, signal.SIGKILL)
+    os.kill(worker.pid, signal.SIGKILL)
     worker._process.join()
     with pytest.raises(BrokenProcessPool):
         worker.submit(abs, -3).result()

@@ -455,3 +455,21 @@ def relu_times_2(num_states):
         for parameter in network.parameters():
             parameter.mul_(2.0)
     return network.double()
+
+
+def headless_chromium(chromium, profile):
+    """The command line of a headless Chromium on this closed network (the
+    machine notes' flags: no background connections, a fresh profile in the
+    folder ``profile``), to which a test appends what to render."""
+    return [
+        chromium,
+        "--headless",
+        "--no-sandbox",  # as root, as in CI
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        f"--user-data-dir={profile}",
+    ]

@@ -19,6 +19,7 @@ from pydrake.systems.framework import Diagram, LeafSystem
 import drake_deepmpc
 from drake_deepmpc import checkpoint, closed_loop, controllers, models
 from drake_deepmpc.learning import disturbance_bounds
+from tests.fixtures import headless_chromium
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -215,16 +216,7 @@ def test_the_site_builds_without_warnings_and_a_page_renders_in_chromium(tmp_pat
     page.write_text(page.read_text().replace("</body>", PROBE + "</body>"))
     dom = subprocess.run(
         [
-            chromium,
-            "--headless",
-            "--no-sandbox",  # as root, as in CI
-            "--disable-gpu",
-            "--disable-quic",
-            "--no-first-run",
-            "--disable-background-networking",
-            "--disable-component-update",
-            "--disable-sync",
-            f"--user-data-dir={tmp_path / 'chromium-profile'}",
+            *headless_chromium(chromium, tmp_path / "chromium-profile"),
             "--virtual-time-budget=2000",
             "--dump-dom",
             page.as_uri(),

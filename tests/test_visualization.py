@@ -15,6 +15,7 @@ from drake_deepmpc.closed_loop import SimulationLog
 from drake_deepmpc.controllers import build_tube_mpc_controller
 from drake_deepmpc.experiments.paper import RunResult
 from drake_deepmpc.visualization import render_diagram, save_meshcat_html, start_meshcat
+from tests.fixtures import headless_chromium
 
 
 def test_render_diagram_skips_cleanly_without_graphviz(
@@ -132,16 +133,7 @@ def _screenshot(chromium, html, folder):
     png = folder / f"{html.stem}.png"
     subprocess.run(
         [
-            chromium,
-            "--headless",
-            "--no-sandbox",  # as root, as in CI
-            "--disable-gpu",
-            "--disable-quic",
-            "--no-first-run",
-            "--disable-background-networking",
-            "--disable-component-update",
-            "--disable-sync",
-            f"--user-data-dir={folder / 'chromium-profile'}",
+            *headless_chromium(chromium, folder / "chromium-profile"),
             f"--screenshot={png}",
             f"--window-size={SCREEN[0]},{SCREEN[1]}",
             # Virtual time: the page loads and plays 0.5 s of the recording,

@@ -28,6 +28,28 @@ from drake_deepmpc.models.multibody import MultibodyPlantModel
 from drake_deepmpc.visualization import start_meshcat
 
 
+def _tube_and_deep_runs(config, model, steps):
+    """``steps`` samples of tube and Deep MPC on the scenario ``config`` from
+    its x_0, training in a thread (no worker process for a short test)."""
+    controller_config = replace(
+        config.controller,
+        learning=replace(config.controller.learning, training_worker="thread"),
+    )
+    logs = {}
+    for name, build in (
+        ("tube", build_tube_mpc_controller),
+        ("deep", build_deep_mpc_controller),
+    ):
+        controller = build(model, controller_config, continuous_plant=True)
+        loop = build_closed_loop(
+            model, controller, plant=config.model.make_plant(model)
+        )
+        context = loop.diagram.CreateDefaultContext()
+        set_initial_state(loop, context, model.initial_state)
+        logs[name] = simulate(loop, steps, context)
+    return logs
+
+
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_each_packaged_scenario_builds_its_model_and_plant(name):
     config = load_config(name)
@@ -71,22 +93,7 @@ def test_the_quadrotor_never_pulls_and_learns_its_payload():
     model = config.model.make_model()
     np.testing.assert_array_equal(model.input_lower, np.zeros(4))
     np.testing.assert_array_equal(model.input_upper, np.full(4, 4.0))
-    controller_config = replace(
-        config.controller,
-        learning=replace(config.controller.learning, training_worker="thread"),
-    )
-    logs = {}
-    for name, build in (
-        ("tube", build_tube_mpc_controller),
-        ("deep", build_deep_mpc_controller),
-    ):
-        controller = build(model, controller_config, continuous_plant=True)
-        loop = build_closed_loop(
-            model, controller, plant=config.model.make_plant(model)
-        )
-        context = loop.diagram.CreateDefaultContext()
-        set_initial_state(loop, context, model.initial_state)
-        logs[name] = simulate(loop, 120, context)
+    logs = _tube_and_deep_runs(config, model, 120)
     for log in logs.values():
         assert np.min(log["control"]) >= 0.0  # thrust >= 0, every sample
         assert np.max(log["control"]) <= 4.0 + 1e-9
@@ -202,22 +209,8 @@ def test_the_acrobot_balances_its_biased_elbow_with_deep_mpc():
     away (0.52 rad at the end)."""
     config = load_config("acrobot.yaml")
     model = config.model.make_model()
-    controller_config = replace(
-        config.controller,
-        learning=replace(config.controller.learning, training_worker="thread"),
-    )
     error = {}
-    for name, build in (
-        ("tube", build_tube_mpc_controller),
-        ("deep", build_deep_mpc_controller),
-    ):
-        controller = build(model, controller_config, continuous_plant=True)
-        loop = build_closed_loop(
-            model, controller, plant=config.model.make_plant(model)
-        )
-        context = loop.diagram.CreateDefaultContext()
-        set_initial_state(loop, context, model.initial_state)
-        log = simulate(loop, config.steps, context)
+    for name, log in _tube_and_deep_runs(config, model, config.steps).items():
         assert max(model.state_violation(x) for x in log.states) == 0.0
         assert np.max(np.abs(log["control"])) <= model.u_max + 1e-9
         angles = log.states[:, :2] - model.state_setpoint[:2]

@@ -155,6 +155,11 @@ class WorkerProcess:
         """The worker's process id."""
         return self._process.pid
 
+    def is_alive(self):
+        """Whether the worker process is running (False once it ended, by
+        :meth:`shutdown` or killed from outside)."""
+        return self._process.is_alive()
+
     def shutdown(self):
         """Ends the worker (a running call is abandoned)."""
         self._connection.close()

@@ -5,6 +5,7 @@ import math
 import os
 import signal
 import threading
+import time
 from concurrent.futures.process import BrokenProcessPool
 
 import pytest
@@ -59,7 +60,8 @@ def test_a_dead_worker_is_reported_to_its_callers():
     worker = WorkerProcess()
     assert worker.submit(abs, -3).result() == 3
     os.kill(worker.pid, signal.SIGKILL)
-    worker._process.join()
+    while worker.is_alive():  # the signal is delivered asynchronously
+        time.sleep(0.01)
     with pytest.raises(BrokenProcessPool):
         worker.submit(abs, -3).result()
     worker.shutdown()
@@ -72,7 +74,7 @@ def test_an_interrupt_of_the_process_group_leaves_the_worker_serving(worker):
     assert worker.submit(abs, -1).result() == 1  # serving, its handler set
     os.kill(worker.pid, signal.SIGINT)
     assert worker.submit(abs, -5).result() == 5
-    assert worker._process.is_alive()
+    assert worker.is_alive()
 
 
 def test_an_answer_is_kept_for_every_copy_that_asks(worker):

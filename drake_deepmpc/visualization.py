@@ -222,7 +222,7 @@ def _record_side_by_side(meshcat, model, results, replay):
     # lets the camera come closer, so the robots are drawn larger. A
     # cart-pole, wide where it slides, stacks; a tall arm stands in a row.
     axis, boxes = min(
-        ((axis, _side_by_side(swept, axis)) for axis in (0, 2)),
+        ((axis, side_by_side(swept, axis)) for axis in (0, 2)),
         key=lambda layout: _distance(*box_union(layout[1])),
     )
     for name, (lower, _), (own_lower, _) in zip(results, boxes, swept):
@@ -234,11 +234,17 @@ def _record_side_by_side(meshcat, model, results, replay):
     meshcat.PublishRecording()
 
 
-def _side_by_side(swept, axis):
+def side_by_side(swept, axis):
     """The boxes ``swept`` shifted one after another along ``axis``,
-    ROBOT_GAP of the largest apart: x, left to right from the first where
-    it would stand alone; z, top to bottom down to the last where it would
-    stand alone (so none is lower)."""
+    :data:`ROBOT_GAP` of the largest apart: x, left to right from the first
+    where it would stand alone; z, top to bottom down to the last where it
+    would stand alone (so none is lower). How :func:`animate_robot_runs`
+    places the runs' robots.
+
+    Args:
+        swept: (lower, upper) corner pairs, the boxes each robot sweeps.
+        axis: 0 (a row along x) or 2 (a column along z).
+    """
     gap = ROBOT_GAP * max(upper[axis] - lower[axis] for lower, upper in swept)
     ordered = swept if axis == 0 else swept[::-1]
     boxes, edge = [], ordered[0][0][axis]

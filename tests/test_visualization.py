@@ -87,13 +87,13 @@ def test_robots_stand_side_by_side_their_gap_apart():
     box = (np.array([-1.0, -0.1, 0.2]), np.array([1.0, 0.1, 0.7]))
     # A row rightwards from the first, where it would stand alone; the gap
     # is ROBOT_GAP (0.25) of the widest.
-    row = visualization._side_by_side([box] * 3, 0)
+    row = visualization.side_by_side([box] * 3, 0)
     np.testing.assert_allclose(
         [lower for lower, _ in row],
         [[-1.0, -0.1, 0.2], [1.5, -0.1, 0.2], [4.0, -0.1, 0.2]],
     )
     # A column downwards to the last, where it would stand alone.
-    column = visualization._side_by_side([box] * 3, 2)
+    column = visualization.side_by_side([box] * 3, 2)
     np.testing.assert_allclose([upper[2] for _, upper in column], [1.95, 1.325, 0.7])
 
 

@@ -6,7 +6,10 @@ import numpy as np
 import pytest
 
 from drake_deepmpc.models.control_affine import ControlAffineModel
-from drake_deepmpc.models.derivatives import autodiff_jacobians
+from drake_deepmpc.models.derivatives import (
+    autodiff_jacobians,
+    hessians_by_differences,
+)
 from drake_deepmpc.models.skid_steer import SkidSteerRobot
 from drake_deepmpc.models.symbolic import SymbolicDerivatives
 
@@ -126,11 +129,13 @@ def test_hessians_are_second_derivatives(rng, model_type, compiled):
     # Compiled where Drake differentiates twice; central differences of the
     # compiled Jacobian where it does not (the NaN it puts at |x|'s kink).
     model = model_type()
-    assert (model._symbolic.hessian is not None) == compiled
+    assert (SymbolicDerivatives.of_model(model).hessian is not None) == compiled
     X, U = _samples(model, rng, count=5)
     W = rng.normal(size=(5, 3))
     H = model.nominal_hessians_batch(X, U, W)
     np.testing.assert_array_equal(H, H.transpose(0, 2, 1))
+    by_differences = hessians_by_differences(model.nominal_jacobians_batch, X, U, W)
+    assert np.array_equal(H, by_differences) != compiled
     # Central differences of the autodiff Jacobians.
     step = 1e-6
     for k, (x, u, w) in enumerate(zip(X, U, W)):

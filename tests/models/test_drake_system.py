@@ -240,7 +240,7 @@ def python_oscillator_(T):
             self.DeclareContinuousState(1, 1, 0)
 
         def _construct_copy(self, other, converter=None):
-            Impl._construct(self, converter=converter)
+            self._construct(converter=converter)
 
         def DoCalcTimeDerivatives(self, context, derivatives):  # noqa: N802
             q, v = context.get_continuous_state_vector().CopyToVector()

@@ -27,7 +27,9 @@ class _Parser(argparse.ArgumentParser):
         raise ValueError(message)
 
 
-def _parser():
+def argument_parser():
+    """The command line's parser: ``run``, ``sweep``, ``diagram`` and
+    ``config`` with their options; a bad argument raises ValueError."""
     parser = _Parser(prog="python -m drake_deepmpc")
     parser.add_argument(
         "--version", action="version", version=f"drake_deepmpc {__version__}"
@@ -141,9 +143,13 @@ def _add_common(command):
     command.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def _configure(args):
+def configure(args):
     """The config file with the command line's overrides, validated, every
     section against the robot's model before anything runs or prints.
+
+    Args:
+        args: The parsed command line of ``run`` or ``sweep``
+            (:func:`argument_parser`).
 
     Returns:
         (config, model).
@@ -210,7 +216,7 @@ def _show_config(args):
 def _sweep(args):
     from drake_deepmpc.experiments import sweep as grid
 
-    config, _ = _configure(args)
+    config, _ = configure(args)
     if not isinstance(config.model, SkidSteerConfig):
         raise ValueError(
             "sweep: the config's model is a Drake robot; the sweep's "
@@ -270,7 +276,7 @@ def _run(args):
     )
     from drake_deepmpc.experiments.solver_report import solver_warning
 
-    config, model = _configure(args)
+    config, model = configure(args)
     # The fields left None, chosen for the model: what the run prints uses.
     config = replace(config, controller=config.controller.resolved(model))
     if args.ua_max == "auto":
@@ -335,7 +341,7 @@ def main(argv=None):
     ``warning: …`` lines."""
     warnings.formatwarning = _format_warning
     try:
-        args = _parser().parse_args(argv)
+        args = argument_parser().parse_args(argv)
         return args.handler(args)
     except (ValueError, RuntimeError, OSError) as error:
         print(f"error: {error}", file=sys.stderr)

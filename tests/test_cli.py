@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from drake_deepmpc import configs
-from drake_deepmpc.__main__ import main
+from drake_deepmpc.__main__ import argument_parser, configure, main
 from drake_deepmpc.closed_loop import DeadlineWarning
 
 
@@ -134,10 +134,8 @@ def test_a_clean_run_gives_no_solver_warning(tmp_path, capsys):
 
 
 def test_projection_option_reaches_the_config(capsys):
-    from drake_deepmpc.__main__ import _configure, _parser
-
-    args = _parser().parse_args(["run", "--projection", "l1", "--ua-max", "3"])
-    config, _ = _configure(args)
+    args = argument_parser().parse_args(["run", "--projection", "l1", "--ua-max", "3"])
+    config, _ = configure(args)
     assert config.controller.learning.projection == "l1"
     assert config.controller.learning_authority == 3.0
     assert main(["run", "--projection", "linf"]) == 2
@@ -146,12 +144,10 @@ def test_projection_option_reaches_the_config(capsys):
 
 
 def test_selection_option_reaches_the_config(capsys):
-    from drake_deepmpc.__main__ import _configure, _parser
-
-    args = _parser().parse_args(["run", "--selection", "features"])
-    assert _configure(args)[0].controller.learning.selection == "features"
-    args = _parser().parse_args(["run", "--projection", "l1"])
-    assert _configure(args)[0].controller.learning.selection == "state"
+    args = argument_parser().parse_args(["run", "--selection", "features"])
+    assert configure(args)[0].controller.learning.selection == "features"
+    args = argument_parser().parse_args(["run", "--projection", "l1"])
+    assert configure(args)[0].controller.learning.selection == "state"
     assert main(["run", "--selection", "phi"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--selection" in err[0] and "features" in err[0]

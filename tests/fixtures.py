@@ -341,14 +341,18 @@ def nonlinear_rollout(model, x0, inputs):
     return np.array(states)
 
 
-def tracking_cost(program, states, inputs):
-    """Σ_i ||x_i − x^r_i||²_{W_i} + ||u_i − u^r_i||²_R with the weights and
-    references ``program`` (any trajectory program) was given."""
+def tracking_cost(mpc_config, program, states, inputs):
+    """Σ_{i<N} ||x_i − x^r_i||²_Q + ||x_N − x^r_N||²_{Q_f} + ||u_i − u^r_i||²_R
+    with the weights of ``mpc_config`` (a TrackingMpcConfig, resolved for
+    the program's model) and the references ``program`` (any trajectory
+    program) was given."""
+    weights = mpc_config.resolved(program.model)
     dx = states - program.data.state_reference
     du = inputs - program.data.input_reference
     return float(
-        np.einsum("ij,ijk,ik->", dx, program._state_weights, dx)
-        + np.einsum("ij,jk,ik->", du, program._input_weight, du)
+        np.sum(dx[:-1] ** 2 @ np.asarray(weights.state_weights))
+        + dx[-1] ** 2 @ np.asarray(weights.terminal_weights)
+        + np.sum(du**2 @ np.asarray(weights.input_weights))
     )
 
 

@@ -65,7 +65,7 @@ def test_each_mpc_solver_meets_its_problems_kkt_conditions_with_bounds_active(
     assert step.solved
 
     def cost(inputs):
-        return tracking_cost(program, rollout(inputs), inputs)
+        return tracking_cost(config.mpc, program, rollout(inputs), inputs)
 
     # An interior-point solver stops up to ~1e-6 off an active bound.
     lower, upper = input_box(mpc, ua)

@@ -7,8 +7,10 @@ import pytest
 from drake_deepmpc.config import replace
 from drake_deepmpc.models import ControlAffineModel
 from drake_deepmpc.optimization import LinearizedTrajectoryProgram
-from drake_deepmpc.optimization.backends import Qp, Sqp
+from drake_deepmpc.optimization.backends import Qp, Sqp, make_solver, qp_options
+from drake_deepmpc.optimization.condensing import CondensedQp
 from drake_deepmpc.optimization.sqp import (
+    block_entries,
     dense_positive_definite,
     stagewise_positive_definite,
 )
@@ -52,6 +54,11 @@ def exact_sqp(robot):
 @pytest.fixture(scope="module")
 def exact_sqp_whole(robot):
     return _mpc(robot, solver=Sqp(qp="clarabel", tolerance=1e-10))
+
+
+def _clarabel():
+    """Drake's Clarabel and the options the programs solve whole QPs with."""
+    return make_solver("clarabel", qp_options("clarabel", {}))
 
 
 def _sample(paper_plan, t, seed, pushed=False):
@@ -144,10 +151,11 @@ def test_adjoint_multipliers_are_drakes_duals_at_a_solution(robot, paper_plan):
         solution.inputs,
         program.adjoint_multipliers(solution.states),
     )
-    result = program._solver.Solve(
+    solver, options = _clarabel()
+    result = solver.Solve(
         program.prog,
         np.concatenate([solution.states.ravel(), solution.inputs.ravel()]),
-        program._options,
+        options,
     )
     duals = result.GetDualSolution(program.dynamics).reshape(10, 5)
     adjoint = program.adjoint_multipliers(solution.states)
@@ -253,24 +261,31 @@ def test_exact_sqp_runs_a_user_model(paper_plan):
 
 
 def test_stagewise_convexity_check_agrees_with_the_dense_one(robot):
+    N, n, m = 24, 5, 2
     program = LinearizedTrajectoryProgram(
-        robot, 24, np.eye(5), np.eye(2), np.eye(5), Sqp(qp="clarabel")
+        robot, N, np.eye(n), np.eye(m), np.eye(n), Sqp(qp="clarabel")
     )
+    # The program's tracking Hessian: its one quadratic cost on all of z.
+    size = program.prog.num_vars()
+    (tracking,) = [
+        cost.evaluator().Q()
+        for cost in program.prog.quadratic_costs()
+        if cost.variables().size == size
+    ]
+    entries = block_entries(N, n, m)
+    state_weights = np.tile(np.eye(n), (N + 1, 1, 1))  # Q_0..Q_{N-1}, Q_f
     rng = np.random.default_rng(0)
-    d = 2 * 5 + 2
-    G = rng.normal(size=(24, d, d))
+    d = 2 * n + m
+    G = rng.normal(size=(N, d, d))
     indefinite = 0.5 * (G + G.transpose(0, 2, 1))
     # Shift the curvature blocks across the whole Hessian's definiteness
     # threshold: both checks must flip at the same shift, to rounding.
-    size = program._vars.size
-    H = program._tracking_hessian + np.bincount(
-        program._block_entries, weights=indefinite.ravel(), minlength=size * size
+    H = tracking + np.bincount(
+        entries, weights=indefinite.ravel(), minlength=size * size
     ).reshape(size, size)
 
     def dense(blocks):
-        return dense_positive_definite(
-            blocks, program._tracking_hessian, program._block_entries
-        )
+        return dense_positive_definite(blocks, tracking, entries)
 
     # Adding s·I to every block adds s (x_i once per block it is in) along
     # the diagonal; find the threshold by bisection on the dense check.
@@ -286,9 +301,7 @@ def test_stagewise_convexity_check_agrees_with_the_dense_one(robot):
     for shift, expected in [(low * (1 - 1e-6), False), (high * (1 + 1e-6), True)]:
         blocks = indefinite + shift * np.eye(d)
         assert dense(blocks) is expected
-        assert stagewise_positive_definite(
-            blocks, program._state_weights, program._input_weight
-        ) is expected
+        assert stagewise_positive_definite(blocks, state_weights, np.eye(m)) is expected
 
 
 @pytest.mark.parametrize("t, seed", [(0, 0), (20, 2), (60, 4)])
@@ -323,13 +336,23 @@ def test_condensed_multipliers_are_drakes_duals(
     guess = shifted_guess(robot, x, ua, ur, None, exact_sqp.u_bar)
     fast.iterations = full.iterations = 1  # one QP from the guess's λ
     condensed = fast.solve(*guess)
-    full.solve(*guess)
     assert fast.last_path == "condensed"
-    lam = fast._condensed.multipliers(fast, condensed)
-    full_solution = full._solve_with_result(
-        full._solver, full._options, np.concatenate([g.ravel() for g in guess])
-    )[1]
-    duals = full_solution.GetDualSolution(full.dynamics).reshape(10, 5)
+    # That QP again, condensed as the program condenses it, for its λ.
+    mpc = paper_mpc().resolved(robot)
+    Q, R = np.diag(mpc.state_weights), np.diag(mpc.input_weights)
+    W = [Q] * 9 + [np.diag(mpc.terminal_weights)]  # W_1..W_N
+    qp = CondensedQp(10, 5, 2, W, R, exact_sqp.backend.qp_options)
+    again = qp.solve(fast, *guess)
+    np.testing.assert_array_equal(again.inputs, condensed.inputs)
+    lam = qp.multipliers(fast, again)
+    # The whole QP at the guess (its linearization and curvature set by the
+    # solve), solved again by Drake for its duals.
+    full.solve(*guess)
+    solver, options = _clarabel()
+    result = solver.Solve(
+        full.prog, np.concatenate([g.ravel() for g in guess]), options
+    )
+    duals = result.GetDualSolution(full.dynamics).reshape(10, 5)
     assert np.max(np.abs(duals)) > 1.0
     np.testing.assert_allclose(lam, duals, rtol=1e-4, atol=1e-4)
 

@@ -12,7 +12,7 @@ from drake_deepmpc.optimization.problem import TrajectoryProblem, TrajectorySolu
 #: From this horizon on, the NLP's dynamics are one constraint per knot
 #: rather than one on all of z (a Python call per knot is slower for a
 #: short horizon).
-_KNOT_CONSTRAINT_HORIZON = 40
+KNOT_CONSTRAINT_HORIZON = 40
 
 
 def jacobian_pattern(N, n, m):
@@ -143,7 +143,7 @@ class TrajectoryProgram(TrajectoryProblem):
             nlp_options(backend, self.horizon * self._m),
         )
         N = self.horizon
-        if N < _KNOT_CONSTRAINT_HORIZON:
+        if N < KNOT_CONSTRAINT_HORIZON:
             whole = _DynamicsResidual(model, N)
             self.dynamics = (whole.add_to(self._prog, self._vars, "nominal_dynamics"),)
         else:

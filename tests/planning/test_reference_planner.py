@@ -78,7 +78,7 @@ def test_a_long_horizon_nlp_has_one_dynamics_constraint_per_knot(
     per_knot = planner.make_program()
     assert len(per_knot.dynamics) == 100
     assert {b.variables().size for b in per_knot.dynamics} == {12}  # x_i, x_i+1, u_i
-    monkeypatch.setattr(nlp, "_KNOT_CONSTRAINT_HORIZON", 101)
+    monkeypatch.setattr(nlp, "KNOT_CONSTRAINT_HORIZON", 101)
     whole = planner.make_program()
     assert len(whole.dynamics) == 1
     a, b = (

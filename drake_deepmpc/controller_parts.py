@@ -44,6 +44,15 @@ class GovernedMpc:
             builder.Connect(self.estimator.GetOutputPort("estimated_state"), port)
 
 
+@dataclass(frozen=True)
+class LearnedMap:
+    """The systems of one learned feature map (:func:`add_learned_map`)."""
+
+    layer: AdaptiveOutputLayer
+    buffer: ReplayBuffer
+    trainer: FeatureTrainer
+
+
 def export_outputs(builder, system, names):
     """Exports ``system``'s outputs ``names`` under the same names.
 
@@ -116,7 +125,8 @@ def export_control(builder, parts, model, control, learning_control, continuous_
     """Exports u_t (``control``, in the model's units) as the diagram's
     ``control``: watched by a :class:`ConstraintMonitor`, scaled to the
     actuators' units, held over the sample when the plant is continuous; and
-    feeds the estimator u_t and ĥ_t = −u^a_t. Returns the monitor.
+    feeds the estimator u_t and ĥ_t = −u^a_t. Exports the MPC's and the
+    governor's outputs too. Returns the monitor.
 
     Args:
         builder: The `DiagramBuilder` of the controller.
@@ -148,6 +158,14 @@ def export_control(builder, parts, model, control, learning_control, continuous_
         # for whoever logs at t_k.
         builder.ExportOutput(applied, "control_sample")
     export_outputs(builder, monitor, ("constraint_diagnostics",))
+    export_outputs(
+        builder, parts.mpc, ("mpc_control", "mpc_diagnostics", "predicted_states")
+    )
+    export_outputs(
+        builder,
+        parts.governor,
+        ("state_reference", "input_reference", "governor_diagnostics"),
+    )
     if parts.estimator is not None:
         builder.Connect(control, parts.estimator.GetInputPort("control"))
         negate = builder.AddNamedSystem(
@@ -161,27 +179,9 @@ def export_control(builder, parts, model, control, learning_control, continuous_
     return monitor
 
 
-def export_plan(builder, parts):
-    """Exports the MPC's and the governor's outputs.
-
-    Args:
-        builder: The `DiagramBuilder` of the controller.
-        parts: The controller's :class:`GovernedMpc`.
-    """
-    export_outputs(
-        builder, parts.mpc, ("mpc_control", "mpc_diagnostics", "predicted_states")
-    )
-    export_outputs(
-        builder,
-        parts.governor,
-        ("state_reference", "input_reference", "governor_diagnostics"),
-    )
-
-
-def add_learned_map(builder, parts, model, config, network):
+def add_learned_map(builder, parts, model, config, network) -> LearnedMap:
     """Adds the layer, the buffer and the trainer of one feature map and
     wires them to each other and to x_t (not the layer's ``mpc_control``).
-    Returns (layer, buffer, trainer).
 
     Args:
         builder: The `DiagramBuilder` of the controller.
@@ -228,21 +228,23 @@ def add_learned_map(builder, parts, model, config, network):
             trainer.GetOutputPort("hidden_parameters"),
             system.GetInputPort("hidden_parameters"),
         )
-    return layer, buffer, trainer
+    return LearnedMap(layer, buffer, trainer)
 
 
-def export_learned_map(builder, layer, buffer, trainer):
+def export_learned_map(builder, learned):
     """Exports the learned map's diagnostics.
 
     Args:
         builder: The `DiagramBuilder` of the controller.
-        layer, buffer, trainer: The systems of :func:`add_learned_map`.
+        learned: The :class:`LearnedMap` of :func:`add_learned_map`.
     """
     export_outputs(
-        builder, layer, ("output_layer", "learning_diagnostics", "apparent_disturbance")
+        builder,
+        learned.layer,
+        ("output_layer", "learning_diagnostics", "apparent_disturbance"),
     )
-    export_outputs(builder, trainer, ("training_diagnostics",))
-    export_outputs(builder, buffer, ("buffer_diagnostics",))
+    export_outputs(builder, learned.trainer, ("training_diagnostics",))
+    export_outputs(builder, learned.buffer, ("buffer_diagnostics",))
 
 
 def add_observer(builder, parts, model, config):

@@ -41,7 +41,6 @@ from drake_deepmpc.controller_parts import (
     export_control,
     export_learned_map,
     export_outputs,
-    export_plan,
 )
 from drake_deepmpc.systems.adaptive_output_layer import AdaptiveOutputLayer
 from drake_deepmpc.systems.constraint_monitor import ConstraintMonitor
@@ -168,11 +167,26 @@ class TubeMpcController(_Controller):
         builder.Connect(ua, parts.mpc.GetInputPort("learning_control"))
         control = parts.mpc.GetOutputPort("mpc_control")
         monitor = export_control(builder, parts, model, control, ua, continuous_plant)
-        export_plan(builder, parts)
         self._build_into(builder, name, parts, monitor)
 
 
-class DeepMpcController(_Controller):
+class _LearningController(_Controller):
+    """The accessors of a controller with a learned map."""
+
+    def layer(self) -> AdaptiveOutputLayer:
+        """The map's :class:`AdaptiveOutputLayer`."""
+        return self._learned.layer
+
+    def buffer(self) -> ReplayBuffer:
+        """The :class:`ReplayBuffer`."""
+        return self._learned.buffer
+
+    def trainer(self) -> FeatureTrainer:
+        """The :class:`FeatureTrainer`."""
+        return self._learned.trainer
+
+
+class DeepMpcController(_LearningController):
     """Deep MPC (Algorithm 3): u_t = u^a_t + u^m_t.
 
     .. pydrake_system::
@@ -245,31 +259,20 @@ class DeepMpcController(_Controller):
         config = config.resolved(model)
         builder = DiagramBuilder()
         parts = add_governed_mpc(builder, model, config, reference_plan)
-        layer, buffer, trainer = add_learned_map(builder, parts, model, config, network)
-        ua = layer.GetOutputPort("learning_control")
+        learned = self._learned = add_learned_map(
+            builder, parts, model, config, network
+        )
+        ua = learned.layer.GetOutputPort("learning_control")
         builder.ExportOutput(ua, "learning_control")
         control = add_control_sum(builder, parts, model, ua)
         monitor = export_control(builder, parts, model, control, ua, continuous_plant)
-        export_plan(builder, parts)
         # The layer's eq. (14) subtracts u^m_t with f̄.
         builder.Connect(
-            parts.mpc.GetOutputPort("mpc_control"), layer.GetInputPort("mpc_control")
+            parts.mpc.GetOutputPort("mpc_control"),
+            learned.layer.GetInputPort("mpc_control"),
         )
-        export_learned_map(builder, layer, buffer, trainer)
-        self._layer, self._buffer, self._trainer = layer, buffer, trainer
+        export_learned_map(builder, learned)
         self._build_into(builder, name, parts, monitor)
-
-    def layer(self) -> AdaptiveOutputLayer:
-        """The :class:`AdaptiveOutputLayer`."""
-        return self._layer
-
-    def buffer(self) -> ReplayBuffer:
-        """The :class:`ReplayBuffer`."""
-        return self._buffer
-
-    def trainer(self) -> FeatureTrainer:
-        """The :class:`FeatureTrainer`."""
-        return self._trainer
 
 
 class ObserverMpcController(_Controller):
@@ -326,7 +329,6 @@ class ObserverMpcController(_Controller):
         ua = observer.GetOutputPort("learning_control")
         control = add_control_sum(builder, parts, model, ua)
         monitor = export_control(builder, parts, model, control, ua, continuous_plant)
-        export_plan(builder, parts)
         builder.Connect(control, observer.GetInputPort("control"))
         export_outputs(
             builder,
@@ -340,7 +342,7 @@ class ObserverMpcController(_Controller):
         return self._observer
 
 
-class HybridMpcController(_Controller):
+class HybridMpcController(_LearningController):
     """Deep MPC's learned map plus a one-step observer on what the map
     misses: u^a_t = clip(−K_tᵀφ_j(x_t) − ŵ_t, ±u^a_max).
 
@@ -409,9 +411,12 @@ class HybridMpcController(_Controller):
         config = config.resolved(model)
         builder = DiagramBuilder()
         parts = add_governed_mpc(builder, model, config, reference_plan)
-        layer, buffer, trainer = add_learned_map(builder, parts, model, config, network)
-        observer = add_observer(builder, parts, model, config)
-        hybrid = builder.AddNamedSystem(
+        learned = self._learned = add_learned_map(
+            builder, parts, model, config, network
+        )
+        layer = learned.layer
+        observer = self._observer = add_observer(builder, parts, model, config)
+        hybrid = self._hybrid = builder.AddNamedSystem(
             "hybrid_learning_control",
             HybridLearningControl(model.num_inputs, config.learning_authority),
         )
@@ -434,28 +439,13 @@ class HybridMpcController(_Controller):
         )
         control = add_control_sum(builder, parts, model, ua)
         monitor = export_control(builder, parts, model, control, ua, continuous_plant)
-        export_plan(builder, parts)
         # The map and the observer both measure against u_t − u^map_t.
         builder.Connect(control, hybrid.GetInputPort("control"))
         residual = hybrid.GetOutputPort("residual_control")
         builder.Connect(residual, layer.GetInputPort("mpc_control"))
         builder.Connect(residual, observer.GetInputPort("control"))
-        export_learned_map(builder, layer, buffer, trainer)
-        self._layer, self._buffer, self._trainer = layer, buffer, trainer
-        self._observer, self._hybrid = observer, hybrid
+        export_learned_map(builder, learned)
         self._build_into(builder, name, parts, monitor)
-
-    def layer(self) -> AdaptiveOutputLayer:
-        """The :class:`AdaptiveOutputLayer` of the map."""
-        return self._layer
-
-    def buffer(self) -> ReplayBuffer:
-        """The :class:`ReplayBuffer`."""
-        return self._buffer
-
-    def trainer(self) -> FeatureTrainer:
-        """The :class:`FeatureTrainer`."""
-        return self._trainer
 
     def observer(self) -> DisturbanceObserver:
         """The :class:`DisturbanceObserver` (of the map's miss)."""
@@ -534,7 +524,6 @@ class OracleMpcController(_Controller):
         control = add_control_sum(builder, parts, model, ua)
         monitor = export_control(builder, parts, model, control, ua, continuous_plant)
         builder.ExportOutput(ua, "learning_control")
-        export_plan(builder, parts)
         self._build_into(builder, name, parts, monitor)
 
     def get_input_port_disturbance(self):

@@ -63,7 +63,7 @@ from drake_deepmpc.learning.adaptation import PROJECTIONS
 from drake_deepmpc.learning.experience_selection import SELECTIONS
 from drake_deepmpc.optimization import backends
 from drake_deepmpc.optimization.backends import Ipopt, Snopt, SolverChoice, Sqp
-from drake_deepmpc.validation import require, require_length
+from drake_deepmpc.validation import require, require_length, require_one_of
 
 #: The shorthands of ``governor.solver``.
 GOVERNOR_SOLVERS = ("sqp", "snopt", "ipopt")
@@ -280,11 +280,8 @@ class ReferenceGovernorConfig:
         require(
             0 < self.tightening <= 1, "governor.tightening", self.tightening, "(0, 1]"
         )
-        require(
-            self.tightening_center in TIGHTENING_CENTERS,
-            "governor.tightening_center",
-            self.tightening_center,
-            f"one of {TIGHTENING_CENTERS}",
+        require_one_of(
+            "governor.tightening_center", self.tightening_center, TIGHTENING_CENTERS
         )
         self.backend()
         require(
@@ -447,39 +444,15 @@ class LearningConfig:
             self.novelty_threshold,
             "[0, inf)",
         )
-        require(
-            self.labels in LABELS, "learning.labels", self.labels, f"one of {LABELS}"
-        )
-        require(
-            self.projection in PROJECTIONS,
-            "learning.projection",
-            self.projection,
-            f"one of {PROJECTIONS}",
-        )
-        require(
-            self.selection in SELECTIONS,
-            "learning.selection",
-            self.selection,
-            f"one of {SELECTIONS}",
-        )
-        require(
-            self.training_target in TRAINING_TARGETS,
-            "learning.training_target",
-            self.training_target,
-            f"one of {TRAINING_TARGETS}",
-        )
-        require(
-            self.handover in HANDOVERS,
-            "learning.handover",
-            self.handover,
-            f"one of {HANDOVERS}",
-        )
-        require(
-            self.training_worker in TRAINING_WORKERS,
-            "learning.training_worker",
-            self.training_worker,
-            f"one of {TRAINING_WORKERS}",
-        )
+        for name, choices in (
+            ("labels", LABELS),
+            ("projection", PROJECTIONS),
+            ("selection", SELECTIONS),
+            ("training_target", TRAINING_TARGETS),
+            ("handover", HANDOVERS),
+            ("training_worker", TRAINING_WORKERS),
+        ):
+            require_one_of(f"learning.{name}", getattr(self, name), choices)
 
 
 @dataclass

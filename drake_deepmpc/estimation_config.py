@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from drake_deepmpc.validation import require, require_length
+from drake_deepmpc.validation import require, require_length, require_one_of
 
 
 @dataclass
@@ -57,9 +57,7 @@ class EstimatorConfig:
             ValueError: naming the first ``estimator.`` field out of its allowed
                 range.
         """
-        require(
-            self.kind in ESTIMATORS, "estimator.kind", self.kind, f"one of {ESTIMATORS}"
-        )
+        require_one_of("estimator.kind", self.kind, ESTIMATORS)
         if self.kind == "none":
             return
         n, m = model.num_states, model.num_inputs

@@ -18,6 +18,20 @@ def require(ok, name, value, allowed):
         raise ValueError(f"{name}={value!r} is invalid; allowed: {allowed}")
 
 
+def require_one_of(name, value, choices):
+    """ValueError naming the field unless ``value`` is one of ``choices``.
+
+    Args:
+        name: The field's name, e.g. "learning.labels".
+        value: Its value.
+        choices: The allowed values.
+
+    Raises:
+        ValueError: unless ``value`` is in ``choices``.
+    """
+    require(value in choices, name, value, f"one of {choices}")
+
+
 def require_length(name, value, length):
     """ValueError unless ``value`` is a list of ``length`` numbers.
 

@@ -43,7 +43,7 @@ from pydrake.solvers import (
     SolverOptions,
 )
 
-from drake_deepmpc.validation import require
+from drake_deepmpc.validation import require, require_one_of
 
 #: The QP solvers: DAQP on the condensed QP, Drake's on the whole one.
 QP_SOLVERS = ("daqp", "clarabel", "osqp")
@@ -73,26 +73,6 @@ class Sqp:
     tolerance: float = 1e-6
     qp_options: Options = field(default_factory=dict)  # the QP solver's
 
-    def validate(self, prefix):
-        """Raises ValueError naming the field (``prefix`` + its name) that is
-        outside its allowed range.
-
-        Args:
-            prefix: The path of this backend in the configuration, e.g. "mpc.solver".
-
-        Raises:
-            ValueError: naming the first field out of its allowed range.
-        """
-        _validate_qp(
-            self.qp,
-            self.iterations,
-            self.tolerance,
-            prefix,
-            "qp",
-            self.qp_options,
-            "qp_options",
-        )
-
 
 @dataclass
 class Qp:
@@ -107,26 +87,6 @@ class Qp:
     tolerance: float = 0.0
     options: Options = field(default_factory=dict)
 
-    def validate(self, prefix):
-        """Raises ValueError naming the field (``prefix`` + its name) that is
-        outside its allowed range.
-
-        Args:
-            prefix: The path of this backend in the configuration, e.g. "mpc.solver".
-
-        Raises:
-            ValueError: naming the first field out of its allowed range.
-        """
-        _validate_qp(
-            self.solver,
-            self.iterations,
-            self.tolerance,
-            prefix,
-            "solver",
-            self.options,
-            "options",
-        )
-
 
 @dataclass
 class Snopt:
@@ -138,14 +98,6 @@ class Snopt:
             "Major feasibility tolerance": 1e-9,
         }
     )
-
-    def validate(self, prefix):
-        """Nothing to check here: the options are the solver's own, which it
-        checks when it solves.
-
-        Args:
-            prefix: The path of this backend in the configuration (unused).
-        """
 
 
 @dataclass
@@ -170,14 +122,6 @@ class Ipopt:
         }
     )
 
-    def validate(self, prefix):
-        """Nothing to check here: the options are the solver's own, which it
-        checks when it solves.
-
-        Args:
-            prefix: The path of this backend in the configuration (unused).
-        """
-
 
 #: What ``mpc.solver`` holds: a backend, or its shorthand (see the table).
 SolverChoice = str | Sqp | Qp | Snopt | Ipopt
@@ -185,10 +129,15 @@ SolverChoice = str | Sqp | Qp | Snopt | Ipopt
 SHORTHANDS = ("sqp", "daqp", "clarabel", "osqp", "snopt", "ipopt")
 
 
-def _validate_qp(solver, iterations, tolerance, prefix, name, options, options_name):
-    require(
-        solver in QP_SOLVERS, f"{prefix}.{name}", solver, f"one of {QP_SOLVERS}"
+def _validate_qp(backend, prefix):
+    """ValueError naming the field of an :class:`Sqp` or :class:`Qp` (at
+    ``prefix``) that is out of its allowed range. (The NLPs' options are the
+    solver's own, which it checks when it solves.)"""
+    solver, options = qp_solver(backend)
+    name, options_name = (
+        ("qp", "qp_options") if isinstance(backend, Sqp) else ("solver", "options")
     )
+    require_one_of(f"{prefix}.{name}", solver, QP_SOLVERS)
     if solver == "daqp":
         # DAQP takes its settings as keyword arguments: an unknown one would
         # raise a TypeError in the first sample, not a failed solve.
@@ -199,6 +148,7 @@ def _validate_qp(solver, iterations, tolerance, prefix, name, options, options_n
                 key,
                 f"DAQP's settings {DAQP_SETTINGS}",
             )
+    iterations, tolerance = backend.iterations, backend.tolerance
     require(iterations >= 1, f"{prefix}.iterations", iterations, "an integer >= 1")
     require(tolerance >= 0, f"{prefix}.tolerance", tolerance, "[0, inf)")
 
@@ -217,22 +167,17 @@ def resolve(choice, prefix="mpc.solver"):
             neither, or is out of its allowed range.
     """
     if isinstance(choice, str):
-        require(choice in SHORTHANDS, prefix, choice, f"one of {SHORTHANDS}")
-        choice = {
-            "sqp": Sqp,
-            "daqp": lambda: Qp("daqp"),
-            "clarabel": lambda: Qp("clarabel"),
-            "osqp": lambda: Qp("osqp"),
-            "snopt": Snopt,
-            "ipopt": Ipopt,
-        }[choice]()
+        require_one_of(prefix, choice, SHORTHANDS)
+        backend = {"sqp": Sqp, "snopt": Snopt, "ipopt": Ipopt}.get(choice)
+        choice = backend() if backend else Qp(choice)
     require(
         isinstance(choice, (Sqp, Qp, Snopt, Ipopt)),
         prefix,
         choice,
         f"one of {SHORTHANDS} or !Sqp, !Qp, !Snopt, !Ipopt",
     )
-    choice.validate(prefix)
+    if isinstance(choice, (Sqp, Qp)):
+        _validate_qp(choice, prefix)
     return choice
 
 

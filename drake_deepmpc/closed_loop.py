@@ -459,9 +459,7 @@ class ReplanWaits:
         """The seconds blocked so far (0 without a re-planning governor)."""
         if self.governor is None:
             return 0.0
-        return self.governor.replan_wait(
-            self.governor.GetMyContextFromRoot(self.root_context)
-        )
+        return 1e-3 * float(self.diagnostics().replan_wait_ms)
 
 
 class ProgressBar:

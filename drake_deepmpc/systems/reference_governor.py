@@ -8,9 +8,7 @@ import functools
 
 import numpy as np
 from pydrake.common.containers import namedview
-from pydrake.systems.framework import (
-    EventStatus,
-)
+from pydrake.systems.framework import EventStatus
 
 from drake_deepmpc.planning.reference_planner import (
     ReferencePlan,
@@ -309,11 +307,8 @@ class ReferenceGovernor(SampledSystem):
         self.declare_step("reference preview")
         self.declare_step_output("state_reference", (N + 1) * n, lambda s: s[0].ravel())
         self.declare_step_output("input_reference", N * m, lambda s: s[1].ravel())
-        self.declare_step_output(
-            "governor_diagnostics",
-            len(GovernorDiagnostics.get_fields()),
-            lambda s: s[2],
-        )
+        book_size = len(GovernorDiagnostics.get_fields())
+        self.declare_step_output("governor_diagnostics", book_size, lambda s: s[2])
 
     @property
     def planner(self) -> ReferencePlanner:
@@ -333,15 +328,6 @@ class ReferenceGovernor(SampledSystem):
             context: This system's Context.
         """
         return GovernorDiagnostics(self.memory(context).book)
-
-    def replan_wait(self, context):
-        """[s] how long the switch samples of ``context`` have waited for
-        their background re-plans so far (a measurement).
-
-        Args:
-            context: This system's Context.
-        """
-        return 1e-3 * float(self.diagnostics(context).replan_wait_ms)
 
     def get_plan(self, context) -> ReferencePlan:
         """The plan held in ``context`` (the current one after any re-plan).
@@ -382,10 +368,8 @@ class ReferenceGovernor(SampledSystem):
         else:
             plan = self._planner.plan(x0, target, *self._programs(context))
         memory = self.discrete_memory(discrete_state)
-        memory.plan_states, memory.plan_inputs = (
-            plan.states.ravel(),
-            plan.inputs.ravel(),
-        )
+        memory.plan_states = plan.states.ravel()
+        memory.plan_inputs = plan.inputs.ravel()
         memory.book = initial_book(self._planner, plan)[:]
         memory.target = target
         memory.request = memory.refused = 0.0
@@ -447,7 +431,6 @@ class ReferenceGovernor(SampledSystem):
     def _switch(self, context, memory, book, request):
         """Follows the pending re-plan from this sample on, or refuses its
         target as unreachable when it found no trajectory."""
-
         programs = functools.partial(self._programs, context)
         if self._delay:
             plan, duration, waited = self._dispatch.result(
@@ -463,10 +446,8 @@ class ReferenceGovernor(SampledSystem):
         if plan is None:
             refuse(memory, book, "unreachable", target)
             return
-        memory.plan_states, memory.plan_inputs = (
-            plan.states.ravel(),
-            plan.inputs.ravel(),
-        )
+        memory.plan_states = plan.states.ravel()
+        memory.plan_inputs = plan.inputs.ravel()
         book.plan_start, book.plan_cost = book.step, plan.cost
         book.fallback_plans += self._planner.fell_back(plan)
         memory.target = target

@@ -97,7 +97,7 @@ class ControlAffineModel:
         self.state_names = _names(state_names, "x", self.num_states)
         self.input_names = _names(input_names, "u", self.num_inputs)
         self.input_setpoint = _checked_input_setpoint(self, input_setpoint)
-        self.actuation_scale = _actuation_scale(actuation_scale, self.num_inputs)
+        self.actuation_scale = checked_actuation_scale(actuation_scale, self.num_inputs)
         self._symbolic = self._trace_derivatives()
 
     @property
@@ -108,21 +108,18 @@ class ControlAffineModel:
         return _derivatives(self)
 
     def _trace_derivatives(self):
-        """The compiled :class:`SymbolicDerivatives`, or None: when the
-        subclass has its own Jacobians or dynamics, or f and g do not trace,
-        or the compiled f̄ or Jacobian disagree with the float model or
-        autodiff at seeded samples of X × U."""
+        """The compiled :class:`SymbolicDerivatives` of f̄, or None (see
+        :func:`_traced`); a subclass may override it."""
         return _traced(self)
 
     def with_own_scratch(self):
-        """A model that gives this one's answers and shares no evaluation
-        scratch with it: each Context of a system that evaluates the model
-        uses one (``declare_model_scratch`` of
-        :mod:`drake_deepmpc.systems.context_scratch`), so two Contexts
-        evaluate in two threads as they would serially. This model itself
-        here: f, g and h keep nothing between calls. A subclass that
-        evaluates in scratch memory (a Drake Context, a preallocated buffer)
-        returns a copy with scratch of its own."""
+        """A model with this one's answers and no evaluation scratch shared
+        with it, one per Context of a system that evaluates the model
+        (:func:`~drake_deepmpc.systems.context_scratch.declare_model_scratch`),
+        so two Contexts evaluate in two threads as serially. Here this model
+        itself (f, g and h keep nothing between calls); a subclass that
+        evaluates in scratch memory (a Drake Context, a buffer) returns a
+        copy with scratch of its own."""
         return self
 
     # The model, as the subclass defines it.
@@ -159,62 +156,48 @@ class ControlAffineModel:
 
     # Derived quantities.
     def nominal_dynamics(self, x, u):
-        """f̄(x, u) = f(x) + g(x) u, the controller's model.
+        """f̄(x, u) = f(x) + g(x) u, the controller's model: the predicted
+        next state, an n-vector.
 
         Args:
             x: The state x_t, an n-vector.
             u: The input u_t, an m-vector.
-
-        Returns:
-            The predicted next state, an n-vector.
         """
         return self.f(x) + self.g(x) @ u
 
     def true_dynamics(self, x, u):
-        """Eq. (1): f(x) + g(x) (u + h(x)), the plant.
+        """Eq. (1), the plant's x_{t+1} = f(x) + g(x) (u + h(x)), an n-vector.
 
         Args:
             x: The state x_t, an n-vector.
             u: The input u_t, an m-vector.
-
-        Returns:
-            The plant's next state x_{t+1}, an n-vector.
         """
         return self.f(x) + self.g(x) @ (u + self.h(x))
 
     def g_pinv(self, x):
-        """Left inverse g(x)^† = (g^T g)^{-1} g^T.
+        """Left inverse g(x)^† = (g^T g)^{-1} g^T, an m x n array.
 
         Args:
             x: The state, an n-vector.
-
-        Returns:
-            An m x n array.
         """
         g = np.asarray(self.g(x), dtype=float)
         return np.linalg.solve(g.T @ g, g.T)
 
     def equilibrium_input(self, x):
-        """The u with f̄(x, u) = x in the least-squares sense: g^†(x - f(x)).
+        """The u (an m-vector) with f̄(x, u) = x, least squares: g^†(x - f(x)).
 
         Args:
             x: The state to hold, an n-vector.
-
-        Returns:
-            The input, an m-vector.
         """
         return self.g_pinv(x) @ (np.asarray(x, dtype=float) - self.f(x))
 
     def nominal_jacobians(self, x, u):
-        """(A, B) = (∂f̄/∂x, ∂f̄/∂u) at (x, u): compiled from the symbolic
-        trace, else by autodiff, unless overridden.
+        """(A, B) = (∂f̄/∂x, ∂f̄/∂u) at (x, u), (n, n) and (n, m): compiled
+        from the symbolic trace, else by autodiff, unless overridden.
 
         Args:
             x: The state, an n-vector.
             u: The input, an m-vector.
-
-        Returns:
-            A (n, n) and B (n, m).
         """
         if self._symbolic is None:
             return autodiff_jacobians(self.nominal_dynamics, self.num_states, x, u)
@@ -340,7 +323,9 @@ def _derivatives(model):
 
 def _traced(model):
     """``_trace_derivatives``: None when the subclass has its own Jacobians
-    or dynamics, else :func:`checked_trace`."""
+    or dynamics, else :func:`checked_trace` (None also where f and g do not
+    trace, or the compiled f̄ or Jacobian disagree with the float model or
+    autodiff at seeded samples of X × U)."""
     if _overrides(model, "nominal_jacobians", "nominal_dynamics"):
         return None
     return checked_trace(model)
@@ -472,8 +457,16 @@ def _checked_input_setpoint(model, input_setpoint):
     return input_setpoint
 
 
-def _actuation_scale(actuation_scale, m):
-    """S as m finite numbers > 0 (ones for None), or ValueError."""
+def checked_actuation_scale(actuation_scale, m):
+    """S as m finite numbers > 0 (ones for None).
+
+    Args:
+        actuation_scale: The m scales, or None.
+        m: The number of inputs.
+
+    Raises:
+        ValueError: naming ``actuation_scale`` unless it is m finite numbers > 0.
+    """
     scale = np.ones(m) if actuation_scale is None else actuation_scale
     checked = np.asarray(scale, dtype=float)
     if checked.shape != (m,) or not np.all(np.isfinite(checked) & (checked > 0)):

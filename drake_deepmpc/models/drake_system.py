@@ -47,7 +47,11 @@ from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoD
 from pydrake.symbolic import Expression, MakeVectorVariable
 from pydrake.systems.framework import System
 
-from drake_deepmpc.models.control_affine import ControlAffineModel, input_box
+from drake_deepmpc.models.control_affine import (
+    ControlAffineModel,
+    checked_actuation_scale,
+    input_box,
+)
 from drake_deepmpc.models.derivatives import central_difference_points
 from drake_deepmpc.models.symbolic import NotTraceableError, SymbolicDerivatives
 from drake_deepmpc.models.system_evaluator import SystemEvaluator
@@ -179,7 +183,10 @@ class SystemModel(ControlAffineModel):
         continuous, time_step = _state_kind(system, time_step)
         self.continuous = continuous
         port_index = _input_port_index(system, input_port)
-        self._scale = _scale(actuation_scale, system.get_input_port(port_index).size())
+        # Checked here, not only by the base class: the input bounds are
+        # divided by S before it runs.
+        size = system.get_input_port(port_index).size()
+        self._scale = checked_actuation_scale(actuation_scale, size)
         if input_lower is not None or input_upper is not None:
             lower, upper = input_box(input_lower, input_upper, self._scale.size)
             input_lower, input_upper = lower / self._scale, upper / self._scale
@@ -417,8 +424,7 @@ def system_text(system):
 def _check_jacobians(jacobians):
     if jacobians is not None and jacobians not in JACOBIANS:
         raise ValueError(
-            f"jacobians={jacobians!r} is invalid; allowed: None or one of "
-            f"{JACOBIANS}"
+            f"jacobians={jacobians!r} is invalid; allowed: None or one of {JACOBIANS}"
         )
 
 
@@ -529,17 +535,3 @@ def _input_port_index(system, input_port):
             "ports; give input_port= (the index of u)"
         )
     return 0
-
-
-def _scale(actuation_scale, size):
-    if actuation_scale is None:
-        return np.ones(size)
-    scale = np.asarray(actuation_scale, dtype=float)
-    # Checked here, not only by the base class: the input bounds are divided
-    # by S before it runs.
-    if scale.shape != (size,) or not np.all(np.isfinite(scale) & (scale > 0)):
-        raise ValueError(
-            f"actuation_scale={scale.tolist()} is invalid; allowed: {size} "
-            "finite numbers > 0"
-        )
-    return scale

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from drake_deepmpc.config import replace
-from drake_deepmpc.experiments.config import load_config, make_skid_steer
+from drake_deepmpc.experiments.config import load_config
 from drake_deepmpc.experiments.paper import run_experiment
 from drake_deepmpc.experiments.plain_loop import run_plain_loop
 from drake_deepmpc.planning.reference_planner import ReferencePlanner
@@ -53,7 +53,7 @@ def main():
     args = parser.parse_args()
     config = _daqp(load_config())
     steps = config.steps
-    model = make_skid_steer(config.model)
+    model = config.model.make_model()
     plan = ReferencePlanner(model, config.controller).plan(
         model.initial_state, model.state_setpoint
     )

@@ -31,13 +31,9 @@ def status_counts(log, failed_only=False) -> dict:
     return dict(Counter(status_name(code) for code in codes).most_common())
 
 
-def failure_counts(log) -> dict:
-    """The failed samples' solver statuses and their counts.
-
-    Args:
-        log: A run's :class:`~drake_deepmpc.closed_loop.SimulationLog`.
-    """
-    return status_counts(log, failed_only=True)
+def _rms(rows):
+    """sqrt(mean_t ||row_t||²) over the rows."""
+    return float(np.sqrt(np.mean(np.sum(rows**2, axis=1))))
 
 
 def closed_loop_metrics(
@@ -159,15 +155,11 @@ def _learning_control_metrics(log, ua_max):
     last half and the last 50 samples, u^a_max and the peak |u^a| / u^a_max."""
     ua = log["learning_control"]
     utilde = ua + log["disturbance"]
-
-    def rms(rows):
-        return float(np.sqrt(np.mean(np.sum(rows**2, axis=1))))
-
     return {
-        "utilde_rms": rms(utilde[utilde.shape[0] // 2 :]),
+        "utilde_rms": _rms(utilde[utilde.shape[0] // 2 :]),
         "ua_max": float(ua_max),
         "ua_peak_ratio": float(np.max(np.abs(ua))) / ua_max if ua_max > 0 else 0.0,
-        "utilde_rms_last_50": rms(utilde[-50:]),
+        "utilde_rms_last_50": _rms(utilde[-50:]),
     }
 
 
@@ -179,13 +171,9 @@ def hybrid_metrics(log) -> dict:
     Args:
         log: A hybrid run's :class:`~drake_deepmpc.closed_loop.SimulationLog`.
     """
-
-    def rms(values):
-        return float(np.sqrt(np.mean(np.sum(values**2, axis=1))))
-
     return {
-        "map_part_rms": rms(log["map_control"]),
-        "observer_part_rms": rms(log["observer_part"]),
+        "map_part_rms": _rms(log["map_control"]),
+        "observer_part_rms": _rms(log["observer_part"]),
     }
 
 

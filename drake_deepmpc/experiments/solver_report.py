@@ -5,7 +5,7 @@ deadline misses are warned about by
 
 from __future__ import annotations
 
-from drake_deepmpc.metrics import failure_counts, status_counts
+from drake_deepmpc.metrics import status_counts
 
 #: Statuses that mean eq. (13) had no solution within the constraints, which
 #: a learning authority that leaves Ū too small can cause; any other failure
@@ -19,7 +19,10 @@ def infeasible_failures(log) -> int:
     Args:
         log: A run's :class:`~drake_deepmpc.closed_loop.SimulationLog`.
     """
-    return sum(failure_counts(log).get(name, 0) for name in INFEASIBLE_STATUSES)
+    return sum(
+        status_counts(log, failed_only=True).get(name, 0)
+        for name in INFEASIBLE_STATUSES
+    )
 
 
 def solver_warning(controller, solver, log, threshold):
@@ -36,7 +39,7 @@ def solver_warning(controller, solver, log, threshold):
         threshold: The share of samples above which it warns.
     """
     samples = log["mpc_diagnostics"].shape[0]
-    failures = failure_counts(log)
+    failures = status_counts(log, failed_only=True)
     count = sum(failures.values())
     not_converged = status_counts(log).get("NotConverged", 0)
     if samples == 0 or count + not_converged <= threshold * samples:

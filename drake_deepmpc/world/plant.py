@@ -57,14 +57,20 @@ class ControlAffinePlant(LeafSystem):
     def _disturbance_tickets(self):
         return {self.xd_ticket()}
 
+    def _jump(self, context):
+        """What adds to h at the context's time (none here)."""
+        return 0.0
+
     def _update(self, context, discrete_state):
         x = context.get_discrete_state_vector().CopyToVector()
         u = self.model.from_actuation(self.get_input_port(0).Eval(context))
-        discrete_state.set_value(self._model(context).true_dynamics(x, u))
+        model = self._model(context)
+        discrete_state.set_value(model.true_dynamics(x, u + self._jump(context)))
 
     def _calc_disturbance(self, context, output):
         x = context.get_discrete_state_vector().CopyToVector()
-        output.SetFromVector(np.asarray(self._model(context).h(x), dtype=float))
+        h = np.asarray(self._model(context).h(x), dtype=float) + self._jump(context)
+        output.SetFromVector(h)
 
 
 class DisturbanceJumpPlant(ControlAffinePlant):
@@ -118,14 +124,3 @@ class DisturbanceJumpPlant(ControlAffinePlant):
         # event time the Simulator computed.
         sample = round(context.get_time() / self.model.time_step)
         return self.jump if sample >= self.jump_sample else 0.0 * self.jump
-
-    def _update(self, context, discrete_state):
-        x = context.get_discrete_state_vector().CopyToVector()
-        u = self.model.from_actuation(self.get_input_port(0).Eval(context))
-        model = self._model(context)
-        discrete_state.set_value(model.true_dynamics(x, u + self._jump(context)))
-
-    def _calc_disturbance(self, context, output):
-        x = context.get_discrete_state_vector().CopyToVector()
-        h = np.asarray(self._model(context).h(x), dtype=float) + self._jump(context)
-        output.SetFromVector(h)

@@ -179,24 +179,16 @@ class TrackingMpcConfig:
         """
         n, m = model.num_states, model.num_inputs
         _require_at_least_one(self, "mpc", ("horizon",))
-        for name, size in (
-            ("state_weights", n),
-            ("input_weights", m),
-            ("terminal_weights", n),
+        for name, size, sign, allowed in (
+            ("state_weights", n, np.greater_equal, "entries >= 0 (Q ⪰ 0)"),
+            ("input_weights", m, np.greater, "entries > 0 (R ≻ 0)"),
+            ("terminal_weights", n, np.greater_equal, "entries >= 0 (Q ⪰ 0)"),
         ):
-            if getattr(self, name) is not None:
-                require_length(f"mpc.{name}", getattr(self, name), size)
-        for name in ("state_weights", "terminal_weights"):
-            if getattr(self, name) is not None:
-                w = np.asarray(getattr(self, name))
-                require(
-                    np.all(w >= 0), f"mpc.{name}", w.tolist(), "entries >= 0 (Q ⪰ 0)"
-                )
-        if self.input_weights is not None:
-            w = np.asarray(self.input_weights)
-            require(
-                np.all(w > 0), "mpc.input_weights", w.tolist(), "entries > 0 (R ≻ 0)"
-            )
+            weights = getattr(self, name)
+            if weights is not None:
+                require_length(f"mpc.{name}", weights, size)
+                w = np.asarray(weights)
+                require(np.all(sign(w, 0)), f"mpc.{name}", w.tolist(), allowed)
         self.backend()
 
 

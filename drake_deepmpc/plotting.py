@@ -52,6 +52,24 @@ def legend_outside(ax, **options):
     )
 
 
+def _stacked_axes(rows, row_height, title):
+    """A figure of ``rows`` axes stacked over one time axis, titled."""
+    fig, axes = plt.subplots(rows, 1, figsize=(9, row_height * rows + 0.6), sharex=True)
+    axes = np.atleast_1d(axes)
+    axes[0].set_title(title)
+    return fig, axes
+
+
+def _finish_stacked(fig, axes):
+    """Grids, the legend right of the top axes, the time label, the margins."""
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    legend_outside(axes[0])
+    axes[-1].set_xlabel("time [s]")
+    _fit_margins(fig)
+    return fig
+
+
 def _fit_margins(fig):
     """Fixed margins in inches around stacked axes, with room for a legend
     on the right: what tight_layout finds for these figures, without its
@@ -74,11 +92,9 @@ def plot_states(model, results):
         model: The controllers' model.
         results: name -> :class:`~drake_deepmpc.experiments.paper.RunResult`.
     """
-    n = model.num_states
-    fig, axes = plt.subplots(n, 1, figsize=(9, 1.6 * n + 0.6), sharex=True)
+    fig, axes = _stacked_axes(model.num_states, 1.6, "States against the reference")
     first = next(iter(results.values()))
     t = np.arange(first.log.states.shape[0]) * model.time_step
-    axes[0].set_title("States against the reference")
     for i, ax in enumerate(axes):
         ax.plot(
             t,
@@ -95,11 +111,7 @@ def plot_states(model, results):
                 label=LABELS.get(name, name),
             )
         ax.set_ylabel(model.state_names[i])
-        ax.grid(alpha=0.3)
-    legend_outside(axes[0])
-    axes[-1].set_xlabel("time [s]")
-    _fit_margins(fig)
-    return fig
+    return _finish_stacked(fig, axes)
 
 
 #: An error below this fraction of a figure's largest is on the reference.
@@ -147,10 +159,7 @@ def plot_inputs(model, results):
         model: The controllers' model.
         results: name -> :class:`~drake_deepmpc.experiments.paper.RunResult`.
     """
-    m = model.num_inputs
-    fig, axes = plt.subplots(m, 1, figsize=(9, 1.8 * m + 0.6), sharex=True)
-    axes = np.atleast_1d(axes)
-    axes[0].set_title(r"Inputs $u_t = u^a_t + u^m_t$")
+    fig, axes = _stacked_axes(model.num_inputs, 1.8, r"Inputs $u_t = u^a_t + u^m_t$")
     for i, ax in enumerate(axes):
         for name, r in results.items():
             u = r.log["control"]
@@ -167,11 +176,7 @@ def plot_inputs(model, results):
         )
         ax.axhline(model.input_lower[i], color="gray", lw=0.8, ls=":")
         ax.set_ylabel(model.input_names[i])
-        ax.grid(alpha=0.3)
-    legend_outside(axes[0])
-    axes[-1].set_xlabel("time [s]")
-    _fit_margins(fig)
-    return fig
+    return _finish_stacked(fig, axes)
 
 
 def plot_learning(model, result, ua_max):
@@ -190,12 +195,8 @@ def plot_learning(model, result, ua_max):
     h = result.log["disturbance"]
     ua = result.log["learning_control"]
     t = np.arange(h.shape[0]) * model.time_step
-    m = model.num_inputs
-    fig, axes = plt.subplots(m, 1, figsize=(9, 2.0 * m + 0.6), sharex=True)
-    axes = np.atleast_1d(axes)
-    axes[0].set_title(
-        rf"Learning: $h$, $u^a$ and $\tilde u$ ($u^a_{{max}}$ = {ua_max:.2f})"
-    )
+    title = rf"Learning: $h$, $u^a$ and $\tilde u$ ($u^a_{{max}}$ = {ua_max:.2f})"
+    fig, axes = _stacked_axes(model.num_inputs, 2.0, title)
     released = result.log.signals.get("training_diagnostics")
     handovers = []
     if released is not None:
@@ -215,11 +216,7 @@ def plot_learning(model, result, ua_max):
             label = r"hand-over of $\varphi_j$ ($t_j$)" if k == 0 else None
             ax.axvline(t_j, color="gray", lw=0.8, alpha=0.6, label=label)
         ax.set_ylabel(model.input_names[i])
-        ax.grid(alpha=0.3)
-    legend_outside(axes[0])
-    axes[-1].set_xlabel("time [s]")
-    _fit_margins(fig)
-    return fig
+    return _finish_stacked(fig, axes)
 
 
 def save_figures(model, results, out_dir, ua_max=None):

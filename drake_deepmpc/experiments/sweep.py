@@ -114,12 +114,9 @@ def seeded_start(config, controller, seed):
     return replace(config, model=model, controller=controller)
 
 
-def _scaled(model_config, point, x0=None):
+def _scaled(model_config, point):
     scale = model_config.disturbance_scale * point.disturbance_scale
-    changes = {"disturbance_scale": scale}
-    if x0 is not None:
-        changes["initial_state"] = x0.tolist()
-    return replace(model_config, **changes)
+    return replace(model_config, disturbance_scale=scale)
 
 
 def run_point(config: ExperimentConfig, point: SweepPoint) -> dict:
@@ -132,7 +129,6 @@ def run_point(config: ExperimentConfig, point: SweepPoint) -> dict:
     """
     from drake_deepmpc.experiments.paper import run_controller
 
-    base = config.model.make_model()
     controller = replace(
         config.controller,
         learning_authority=point.ua_max,
@@ -140,9 +136,9 @@ def run_point(config: ExperimentConfig, point: SweepPoint) -> dict:
             config.controller.learning, seed=point.seed, projection=point.projection
         ),
     )
-    spread = config.authority_estimation.spread(base)
-    x0 = initial_state(base, controller, point.seed, spread)
-    model = _scaled(config.model, point, x0).make_model()
+    seeded = seeded_start(config, controller, point.seed)
+    x0 = np.asarray(seeded.model.initial_state)
+    model = _scaled(seeded.model, point).make_model()
     row = {
         "projection": point.projection,
         "disturbance_scale": point.disturbance_scale,
@@ -229,9 +225,7 @@ def sweep(
     model = config.model.make_model()
     algorithm1 = {}
     for scale in disturbance_scales:
-        scaled = _scaled(
-            config.model, SweepPoint(0, 0, "paper", scale)
-        ).make_model()
+        scaled = _scaled(config.model, SweepPoint(0, 0, "paper", scale)).make_model()
         algorithm1[float(scale)] = estimate_learning_authority(
             scaled, config.controller, config.authority_estimation
         )[1]

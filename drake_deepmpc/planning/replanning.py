@@ -93,10 +93,10 @@ class ReplanJob:
 
 
 class ReplanDispatch:
-    """Starts and collects a governor's background re-plans where
-    ``worker`` says: "thread" (one thread, on each Context's own programs)
-    or "process" (:data:`REPLAN_WORKER`, on programs the worker builds once
-    from the pickled planner).
+    """Starts a governor's background re-plans (each collected by its
+    :meth:`ReplanJob.result`) where ``worker`` says: "thread" (one thread,
+    on each Context's own programs) or "process" (:data:`REPLAN_WORKER`, on
+    programs the worker builds once from the pickled planner).
 
     Either way the re-plans of all the governor's Contexts run one after
     another, as a worker process runs its calls: two SQP re-plans at once in
@@ -146,18 +146,6 @@ class ReplanDispatch:
         else:
             future = REPLAN_WORKER.submit(_replan_in_worker, self._payload, request)
         job.submit(request, future)
-
-    def result(self, job, request, programs):
-        """:meth:`ReplanJob.result` of ``job``; a re-plan whose worker
-        process died is solved here, on the Context's ``programs()`` (the
-        same plan).
-
-        Args:
-            job: The Context's :class:`ReplanJob`.
-            request: [start, target], the job's request.
-            programs: A function of no arguments returning the Context's programs.
-        """
-        return job.result(lambda: self.planner.replan(request, programs()))
 
 
 def _prepared_payload(planner):

@@ -4,8 +4,6 @@ re-plan. The planning itself is :mod:`drake_deepmpc.planning`'s."""
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 from pydrake.common.containers import namedview
 from pydrake.systems.framework import EventStatus
@@ -354,16 +352,15 @@ class ReferenceGovernor(SampledSystem):
             self._programs(context)
         x0 = eval_state(self, self._state_port, context)
         target = self._target_value(context)
-        if not np.array_equal(target, self.model.state_setpoint):
+        at_setpoint = np.array_equal(target, self.model.state_setpoint)
+        if not at_setpoint:
             problem = self._planner.target_problem(target, self._checked_model(context))
             if problem is not None:
                 raise ValueError(
                     f"target={target.tolist()} is invalid at initialization: "
                     f"{problem[1]}"
                 )
-        if np.array_equal(x0, self.model.initial_state) and np.array_equal(
-            target, self.model.state_setpoint
-        ):
+        if at_setpoint and np.array_equal(x0, self.model.initial_state):
             plan = self._default_plan
         else:
             plan = self._planner.plan(x0, target, *self._programs(context))
@@ -431,15 +428,17 @@ class ReferenceGovernor(SampledSystem):
     def _switch(self, context, memory, book, request):
         """Follows the pending re-plan from this sample on, or refuses its
         target as unreachable when it found no trajectory."""
-        programs = functools.partial(self._programs, context)
+
+        def in_sample():
+            return self._planner.replan(request, self._programs(context))
+
         if self._delay:
-            plan, duration, waited = self._dispatch.result(
-                self._replan_job(context), request, programs
-            )
+            # A re-plan whose worker process died is solved here: the same plan.
+            plan, duration, waited = self._replan_job(context).result(in_sample)
             book.replan_overruns += duration > self._delay * self.model.time_step
             book.replan_wait_ms += 1e3 * waited
         else:
-            plan, duration = self._planner.replan(request, programs())
+            plan, duration = in_sample()
         book.replan_ms_max = max(book.replan_ms_max, 1e3 * duration)
         book.replan_switch = 0
         target = request[self.model.num_states :]

@@ -20,7 +20,7 @@ from drake_deepmpc.models.drake_system import JACOBIANS, SystemModel
 from drake_deepmpc.models.multibody import MultibodyPlantModel
 from drake_deepmpc.models.skid_steer import INPUT_NAMES as SKID_STEER_INPUTS
 from drake_deepmpc.models.skid_steer import SkidSteerParameters, SkidSteerRobot
-from drake_deepmpc.validation import require, require_length
+from drake_deepmpc.validation import require, require_length, require_one_of
 from drake_deepmpc.world.actuator_dynamics import ActuatedPlant, ActuatorDynamics
 from drake_deepmpc.world.multibody_robot import MultibodyRobot
 from drake_deepmpc.world.plant import ControlAffinePlant, DisturbanceJumpPlant
@@ -251,12 +251,7 @@ class DrakeRobotConfig:
             lower,
             f"below input_upper={upper} in every component",
         )
-        require(
-            self.jacobians is None or self.jacobians in JACOBIANS,
-            f"{prefix}jacobians",
-            self.jacobians,
-            f"null or one of {JACOBIANS}",
-        )
+        require_one_of(f"{prefix}jacobians", self.jacobians, (None, *JACOBIANS))
         self.actuator_effects.validate(f"{prefix}actuator_effects.")
         for link, factor in self.link_mass_scale.items():
             require(
@@ -357,12 +352,7 @@ class QuadrotorConfig:
             require_length(f"{prefix}{name}", value, len(QUADROTOR_STATES))
         require(self.max_thrust > 0, f"{prefix}max_thrust", self.max_thrust, "(0, inf)")
         require(self.mass_scale > 0, f"{prefix}mass_scale", self.mass_scale, "(0, inf)")
-        require(
-            self.jacobians is None or self.jacobians in JACOBIANS,
-            f"{prefix}jacobians",
-            self.jacobians,
-            f"null or one of {JACOBIANS}",
-        )
+        require_one_of(f"{prefix}jacobians", self.jacobians, (None, *JACOBIANS))
 
     def make_model(self) -> SystemModel:
         """The controller's model: Drake's default quadrotor (built from its

@@ -40,6 +40,7 @@ its own copy.
 from __future__ import annotations
 
 import copy
+import functools
 import re
 
 import numpy as np
@@ -52,7 +53,10 @@ from drake_deepmpc.models.control_affine import (
     checked_actuation_scale,
     input_box,
 )
-from drake_deepmpc.models.derivatives import central_difference_points
+from drake_deepmpc.models.derivatives import (
+    central_difference_points,
+    compiled_linearization,
+)
 from drake_deepmpc.models.symbolic import NotTraceableError, SymbolicDerivatives
 from drake_deepmpc.models.system_evaluator import SystemEvaluator
 
@@ -292,12 +296,7 @@ class SystemModel(ControlAffineModel):
             raise NotTraceableError(f"its step does not trace ({error})") from error
         compiled = SymbolicDerivatives(fbar, z)
         self._hessian = compiled.hessian
-
-        def linearization(X, U):
-            L = compiled.linearization(np.hstack([X, U]))
-            return L[:, :, 0], L[:, :, 1 : 1 + n], L[:, :, 1 + n :]
-
-        return linearization
+        return functools.partial(compiled_linearization, compiled)
 
     def with_own_scratch(self):
         """A copy that evaluates in Contexts of its own (the same system and

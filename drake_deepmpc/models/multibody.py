@@ -312,7 +312,7 @@ def _check_plant(plant):
             f"{first!r} (SDF: <joint type=\"fixed\"> with <parent>world</parent>)"
         )
     nq, nv = plant.num_positions(), plant.num_velocities()
-    if nq != nv or not _qdot_is_v(plant):
+    if not plant.IsVelocityEqualToQDot():
         raise ValueError(
             f"plant has q̇ ≠ v ({nq} positions, {nv} velocities, e.g. a "
             "ball joint); the model's x = [q; v] needs q̇ = v"
@@ -324,18 +324,6 @@ def _check_plant(plant):
             f"{np.linalg.matrix_rank(B)} < {B.shape[1]} actuators: g(x) would "
             "not be left-invertible (two actuators drive the same motion)"
         )
-
-
-def _qdot_is_v(plant):
-    context = plant.CreateDefaultContext()
-    rng = np.random.default_rng(0)
-    nv = plant.num_velocities()
-    for _ in range(4):
-        plant.SetPositions(context, rng.uniform(-1.0, 1.0, plant.num_positions()))
-        v = rng.standard_normal(nv)
-        if not np.allclose(plant.MapVelocityToQDot(context, v), v, atol=1e-12):
-            return False
-    return True
 
 
 def _effort_limits(plant, effort_limits, bounded=False):

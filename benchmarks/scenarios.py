@@ -31,7 +31,7 @@ from pydrake.systems.analysis import Simulator
 from drake_deepmpc.config import replace
 from drake_deepmpc.controllers import CONTROLLERS
 from drake_deepmpc.experiments.config import SCENARIOS, load_config
-from drake_deepmpc.experiments.paper import run_experiment, with_estimated_authority
+from drake_deepmpc.experiments.paper import run_experiment, with_algorithm1_report
 from drake_deepmpc.systems.constraint_monitor import ConstraintDiagnostics
 from drake_deepmpc.systems.feature_trainer import TrainingDiagnostics
 from drake_deepmpc.systems.tracking_mpc import MpcDiagnostics
@@ -135,7 +135,8 @@ def scenario_rows(name, steps=None):
     if config.controller.learning_authority is None:
         config = replace(config, controller=config.controller.resolved(model))
     else:
-        config, w_max = with_estimated_authority(config, model)
+        config, report = with_algorithm1_report(config, model)
+        w_max = report.w_max
     if steps is not None:
         config = replace(config, steps=steps)
     results = run_experiment(config)

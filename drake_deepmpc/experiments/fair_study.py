@@ -45,7 +45,7 @@ from drake_deepmpc.experiments.paper import (
     LEARNING_CONTROLLERS,
     episode_metrics,
     run_episodes,
-    with_estimated_authority,
+    with_algorithm1_report,
 )
 from drake_deepmpc.experiments.sweep import default_executor, seeded_start
 
@@ -334,7 +334,7 @@ def study_config():
 def _authority(config, scenario):
     """Each scenario at Algorithm 1's u^a_max on its own plant."""
     model = replace(config.model, **scenario.model)
-    return with_estimated_authority(replace(config, model=model))[0]
+    return with_algorithm1_report(replace(config, model=model))[0]
 
 
 def run_study(scenarios=SCENARIOS, executor=None, config=None):

@@ -17,7 +17,7 @@ import numpy as np
 from drake_deepmpc.config import replace
 from drake_deepmpc.experiments.config import load_config
 from drake_deepmpc.experiments.fair_study import FAST
-from drake_deepmpc.experiments.paper import episode_metrics, with_estimated_authority
+from drake_deepmpc.experiments.paper import episode_metrics, with_algorithm1_report
 from drake_deepmpc.experiments.sweep import default_executor, seeded_start
 
 FOURIER = "drake_deepmpc.learning.networks:skid_steer_fourier_features"
@@ -61,7 +61,7 @@ def study_config(steps=None):
         model=replace(config.model, **FAST),
         controller=controller,
     )
-    return with_estimated_authority(config)[0]
+    return with_algorithm1_report(config)[0]
 
 
 def run_row(config, name, changes, seed, episodes):

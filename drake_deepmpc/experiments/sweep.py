@@ -58,14 +58,6 @@ class SweepResult:
     algorithm1_ua_max: dict  # disturbance scale -> u^a_max
     wall_time: float = 0.0
 
-    def column(self, name):
-        """One column of the rows as a float array.
-
-        Args:
-            name: The column's name, a key of each row.
-        """
-        return np.array([row[name] for row in self.rows], dtype=float)
-
 
 def default_ua_grid(model, algorithm1_value, count=7):
     """0 to 0.9 of the largest admissible u^a_max (half the narrowest input

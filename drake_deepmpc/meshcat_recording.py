@@ -10,12 +10,10 @@ from pathlib import Path
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import (
-    CalcObb,
     MeshcatVisualizer,
     MeshcatVisualizerParams,
     QueryObject,
     Rgba,
-    Role,
     Sphere,
 )
 from pydrake.math import RigidTransform
@@ -24,10 +22,11 @@ from pydrake.systems.framework import EventStatus, LeafSystem
 
 from drake_deepmpc.systems.context_scratch import declare_context_scratch
 from drake_deepmpc.visualization import (
-    BOX_CORNERS,
     add_labels,
     box_union,
     frame_camera,
+    geometry_box,
+    illustration_corners,
     run_color,
     start_meshcat,
 )
@@ -93,17 +92,7 @@ class PreviewPaths(LeafSystem):
         self._knots = np.unique(
             np.round(np.linspace(0, horizon, min(horizon + 1, PATH_MARKERS)))
         ).astype(int)
-        inspector = scene_graph.model_inspector()
-        boxes = [
-            (geometry, CalcObb(inspector.GetShape(geometry)))
-            for geometry in inspector.GetAllGeometryIds(Role.kIllustration)
-        ]
-        # Each box's corners in its geometry's frame (a half space has none).
-        self._corners = [
-            (geometry, box.pose().multiply((BOX_CORNERS * box.half_width()).T))
-            for geometry, box in boxes
-            if box is not None
-        ]
+        self._corners = illustration_corners(scene_graph)
         self._reference = self.DeclareVectorInputPort(
             "state_reference", (horizon + 1) * n
         )
@@ -166,17 +155,11 @@ class PreviewPaths(LeafSystem):
     def _geometry_box(self, context):
         """The box around the illustration geometry now (the frame's origin
         alone for a robot without any)."""
-        query = self._query.Eval(context)
-        points = [
-            query.GetPoseInWorld(geometry).multiply(corners)
-            for geometry, corners in self._corners
-        ]
-        if not points:
-            plant_context = self._plant_context(context)
-            origin = self._frame.CalcPoseInWorld(plant_context).multiply(self._point)
-            return origin, origin.copy()
-        points = np.hstack(points)
-        return points.min(axis=1), points.max(axis=1)
+        if self._corners:
+            return geometry_box(self._query.Eval(context), self._corners)
+        plant_context = self._plant_context(context)
+        origin = self._frame.CalcPoseInWorld(plant_context).multiply(self._point)
+        return origin, origin.copy()
 
 
 class _SweptBox:

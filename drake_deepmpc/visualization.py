@@ -277,34 +277,51 @@ def _replay(meshcat, file, model, name, result):
     plant_context = plant.GetMyMutableContextFromRoot(context)
     query = scene_graph.get_query_output_port()
     scene_context = scene_graph.GetMyContextFromRoot(context)
-    inspector = scene_graph.model_inspector()
-    boxes = [
-        (geometry, CalcObb(inspector.GetShape(geometry)))
-        for geometry in inspector.GetAllGeometryIds(Role.kIllustration)
-    ]
-    # Each box's corners in its geometry's frame (a half space has no box).
-    corners = [
-        (geometry, box.pose().multiply((BOX_CORNERS * box.half_width()).T))
-        for geometry, box in boxes
-        if box is not None
-    ]
-    lower, upper = np.full(3, np.inf), np.full(3, -np.inf)
+    corners = illustration_corners(scene_graph)
+    boxes = []
     for k, state in enumerate(result.log.states):
         context.SetTime(k * model.time_step)
         plant.SetPositionsAndVelocities(plant_context, state)
         diagram.ForcedPublish(context)
-        poses = query.Eval(scene_context)
-        for geometry, points in corners:
-            points = poses.GetPoseInWorld(geometry).multiply(points)
-            lower = np.minimum(lower, points.min(axis=1))
-            upper = np.maximum(upper, points.max(axis=1))
-    if not corners:  # nothing drawn: the robot is its frame's origin
-        lower, upper = np.zeros(3), np.zeros(3)
+        if corners:
+            boxes.append(geometry_box(query.Eval(scene_context), corners))
+    # Nothing drawn: the robot is its frame's origin.
+    lower, upper = box_union(boxes) if boxes else (np.zeros(3), np.zeros(3))
     return lower - _PAD, upper + _PAD
 
 
 #: The 8 corners of the cube [−1, 1]³ (times a box's half widths: its corners).
 BOX_CORNERS = np.array(list(itertools.product((-1.0, 1.0), repeat=3)))
+
+
+def illustration_corners(scene_graph):
+    """Each illustration geometry of ``scene_graph`` with the corners of its
+    bounding box in its own frame, (3, 8) (a half space has no box).
+
+    Args:
+        scene_graph: A `SceneGraph`.
+    """
+    inspector = scene_graph.model_inspector()
+    corners = []
+    for geometry in inspector.GetAllGeometryIds(Role.kIllustration):
+        box = CalcObb(inspector.GetShape(geometry))
+        if box is not None:
+            points = box.pose().multiply((BOX_CORNERS * box.half_width()).T)
+            corners.append((geometry, points))
+    return corners
+
+
+def geometry_box(query, corners):
+    """The (lower, upper) corners of the box around ``corners`` (of
+    :func:`illustration_corners`, not empty) where ``query`` poses them.
+
+    Args:
+        query: The `SceneGraph`'s `QueryObject`.
+        corners: The geometries and their corners in their own frames.
+    """
+    points = np.hstack([query.GetPoseInWorld(g).multiply(c) for g, c in corners])
+    return points.min(axis=1), points.max(axis=1)
+
 
 #: The drawn quadrotor: Drake's arm length [m] and a rotor's radius.
 _ARM, _ROTOR = 0.15, 0.06

@@ -75,24 +75,11 @@ def default_ua_grid(model, algorithm1_value, count=7):
     return sorted(v for v in grid if v < limit)
 
 
-def initial_state(model, controller_config, seed, spread):
-    """x_0 + U(−spread, spread) from ``seed``, clipped into X_r.
-
-    Args:
-        model: The controller's model.
-        controller_config: The :class:`~drake_deepmpc.config.ControllerConfig`
-            whose X_r bounds x_0.
-        seed: Seeds the draw.
-        spread: Per state, the half-width of the offset (n,).
-    """
-    rng = np.random.default_rng([seed, 7])
-    return perturbed_initial_states(model, controller_config, rng, spread, 1)[0]
-
-
 def seeded_start(config, controller, seed):
-    """``config`` with ``controller`` and the x_0 of ``seed``
-    (:func:`initial_state` with the config's spread): where each seed of a
-    study starts.
+    """``config`` with ``controller`` and the x_0 of ``seed``: x_0 +
+    U(−spread, spread) (the config's ``authority_estimation`` spread) drawn
+    from ``seed`` and clipped into the X_r of ``controller``, where each seed
+    of a study starts.
 
     Args:
         config: The :class:`~drake_deepmpc.experiments.config.ExperimentConfig`.
@@ -101,7 +88,8 @@ def seeded_start(config, controller, seed):
     """
     base = config.model.make_model()
     spread = config.authority_estimation.spread(base)
-    x0 = initial_state(base, controller, seed, spread)
+    rng = np.random.default_rng([seed, 7])
+    x0 = perturbed_initial_states(base, controller, rng, spread, 1)[0]
     model = replace(config.model, initial_state=x0.tolist())
     return replace(config, model=model, controller=controller)
 

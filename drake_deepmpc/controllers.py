@@ -559,17 +559,11 @@ def build_deep_mpc_controller(
         ValueError: for an invalid config.
         InfeasibleReferenceError: if eq. (8) has no solution from x_0.
     """
+    arguments = (model, config, name, reference_plan)
     if not config.learning.enabled:
-        return TubeMpcController(
-            model, config, name, reference_plan, continuous_plant=continuous_plant
-        )
+        return TubeMpcController(*arguments, continuous_plant=continuous_plant)
     return DeepMpcController(
-        model,
-        config,
-        name,
-        reference_plan,
-        continuous_plant=continuous_plant,
-        network=network,
+        *arguments, continuous_plant=continuous_plant, network=network
     )
 
 

@@ -74,26 +74,18 @@ def draw_lane(meshcat, model, reference_states):
         reference_states: x^r_0..x^r_T (T+1, n).
     """
     x_lo, x_hi = model.state_lower[0], model.state_upper[0]
-    length = x_hi - x_lo + 1.0
+    length, center = x_hi - x_lo + 1.0, (x_lo + x_hi) / 2
     for side in (-1, 1):
         path = f"lane/crop_row_{'left' if side > 0 else 'right'}"
         meshcat.SetObject(path, Box(length, 0.1, 0.25), Rgba(0.2, 0.6, 0.2, 1))
-        meshcat.SetTransform(
-            path, RigidTransform([(x_lo + x_hi) / 2, side * CROP_ROW_Y, 0.125])
-        )
+        meshcat.SetTransform(path, RigidTransform([center, side * CROP_ROW_Y, 0.125]))
     meshcat.SetObject(
         "lane/ground", Box(length, 2 * CROP_ROW_Y, 0.01), Rgba(0.55, 0.42, 0.3, 1)
     )
-    meshcat.SetTransform("lane/ground", RigidTransform([(x_lo + x_hi) / 2, 0, -0.005]))
-    points = np.vstack(
-        [
-            reference_states[:, 0],
-            reference_states[:, 1],
-            np.full(len(reference_states), 0.02),
-        ]
-    )
+    meshcat.SetTransform("lane/ground", RigidTransform([center, 0, -0.005]))
+    reference = reference_states[:, :2].T
+    points = np.vstack([reference, np.full(reference.shape[1], 0.02)])
     meshcat.SetLine("lane/reference", points, 3.0, Rgba(0, 0, 0, 1))
-    center = (x_lo + x_hi) / 2
     meshcat.SetCameraPose([center - 1.0, -2.2, 2.4], [center, 0.0, 0.0])
 
 
@@ -116,19 +108,12 @@ def animate_runs(meshcat, model, results):
         body = f"robots/{name}/body"
         color = run_color(name)
         meshcat.SetObject(body, Box(*ROBOT_SIZE), color)
-        meshcat.SetObject(
-            f"robots/{name}/body/heading", Box(0.25, 0.05, 0.05), Rgba(1, 1, 1, 1)
-        )
-        meshcat.SetTransform(
-            f"robots/{name}/body/heading", RigidTransform([0.15, 0, ROBOT_SIZE[2] / 2])
-        )
+        heading = f"{body}/heading"
+        meshcat.SetObject(heading, Box(0.25, 0.05, 0.05), Rgba(1, 1, 1, 1))
+        meshcat.SetTransform(heading, RigidTransform([0.15, 0, ROBOT_SIZE[2] / 2]))
         trail = result.log.states[:, :2].T
-        meshcat.SetLine(
-            f"robots/{name}/trail",
-            np.vstack([trail, np.full(trail.shape[1], 0.03)]),
-            2.0,
-            color,
-        )
+        points = np.vstack([trail, np.full(trail.shape[1], 0.03)])
+        meshcat.SetLine(f"robots/{name}/trail", points, 2.0, color)
         for k, state in enumerate(result.log.states):
             meshcat.SetTransform(body, _pose(state), k * model.time_step)
     meshcat.StopRecording()

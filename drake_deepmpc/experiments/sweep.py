@@ -366,10 +366,8 @@ def plot_sweep(result: SweepResult, steps):
             name = deep.get(projection, "deep")
             series = [("deep_tracking_rms", "-", name, f"Deep MPC ({projection})")]
             if projection == projections[0]:
-                series.append(("tube_tracking_rms", "--", "tube", LABELS["tube"]))
-                series.append(
-                    ("observer_tracking_rms", "--", "observer", LABELS["observer"])
-                )
+                for other in ("tube", "observer"):
+                    series.append((f"{other}_tracking_rms", "--", other, LABELS[other]))
             for key, style, color_of, label in series:
                 color = COLORS[color_of]
                 mean = np.array([s[key][0] for s in rows])
@@ -385,12 +383,8 @@ def plot_sweep(result: SweepResult, steps):
                 alpha=0.6,
                 label=f"Deep MPC's failure rate ({projection}), right axis",
             )
-        ax.axvline(
-            result.algorithm1_ua_max.get(scale, np.nan),
-            color="gray",
-            ls=":",
-            label="Algorithm 1's $u^a_{max}$",
-        )
+        algorithm1 = result.algorithm1_ua_max.get(scale, np.nan)
+        ax.axvline(algorithm1, color="gray", ls=":", label="Algorithm 1's $u^a_{max}$")
         ax.set_xlabel(r"learning authority $u^a_{max}$ [N]")
         ax.set_ylabel(r"tracking RMS $\|x - x^r\|$ (m, rad, m/s, rad/s)")
         ax.set_yscale("log")

@@ -208,4 +208,3 @@ def dump_config(config: ExperimentConfig) -> str:
         config: An :class:`ExperimentConfig`.
     """
     return yaml_dump_typed(config)
-

@@ -308,8 +308,8 @@ def _check_plant(plant):
             "to the world, so each gets a quaternion joint (q̇ ≠ v) and eq. (1) "
             "has no x = [q; v]; weld the base before Finalize(): "
             f"plant.WeldFrames(plant.world_frame(), plant.GetFrameByName({first!r}))"
-            f", or in the URDF a joint type=\"fixed\" from link \"world\" to "
-            f"{first!r} (SDF: <joint type=\"fixed\"> with <parent>world</parent>)"
+            f', or in the URDF a joint type="fixed" from link "world" to '
+            f'{first!r} (SDF: <joint type="fixed"> with <parent>world</parent>)'
         )
     nq, nv = plant.num_positions(), plant.num_velocities()
     if not plant.IsVelocityEqualToQDot():

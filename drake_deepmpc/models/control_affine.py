@@ -372,12 +372,8 @@ def _check_arguments(model, time_step, u_max, input_lower, input_upper):
     _check_shape("state_upper", model.state_upper, (n,))
     _check_shape("initial_state", model.initial_state, (n,))
     _check_shape("state_setpoint", model.state_setpoint, (n,))
-    for name, value in [
-        ("state_lower", model.state_lower),
-        ("state_upper", model.state_upper),
-        ("initial_state", model.initial_state),
-        ("state_setpoint", model.state_setpoint),
-    ]:
+    for name in ("state_lower", "state_upper", "initial_state", "state_setpoint"):
+        value = getattr(model, name)
         if not np.all(np.isfinite(value)):
             raise ValueError(f"{name}={value} must be finite")
     if np.any(model.state_lower >= model.state_upper):
@@ -385,10 +381,8 @@ def _check_arguments(model, time_step, u_max, input_lower, input_upper):
             f"state box X is empty: state_lower={model.state_lower} must be "
             f"< state_upper={model.state_upper} elementwise"
         )
-    for name, x in [
-        ("initial_state", model.initial_state),
-        ("state_setpoint", model.state_setpoint),
-    ]:
+    for name in ("initial_state", "state_setpoint"):
+        x = getattr(model, name)
         if np.any(x < model.state_lower) or np.any(x > model.state_upper):
             raise ValueError(
                 f"{name}={x.tolist()} lies outside X; allowed: inside "

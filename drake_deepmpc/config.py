@@ -63,7 +63,7 @@ from drake_deepmpc.learning.adaptation import PROJECTIONS
 from drake_deepmpc.learning.experience_selection import SELECTIONS
 from drake_deepmpc.optimization import backends
 from drake_deepmpc.optimization.backends import Ipopt, Snopt, SolverChoice, Sqp
-from drake_deepmpc.validation import require, require_length
+from drake_deepmpc.validation import require, require_length, require_one_of
 
 #: The shorthands of ``governor.solver``.
 GOVERNOR_SOLVERS = ("sqp", "snopt", "ipopt")
@@ -179,24 +179,16 @@ class TrackingMpcConfig:
         """
         n, m = model.num_states, model.num_inputs
         _require_at_least_one(self, "mpc", ("horizon",))
-        for name, size in (
-            ("state_weights", n),
-            ("input_weights", m),
-            ("terminal_weights", n),
+        for name, size, sign, allowed in (
+            ("state_weights", n, np.greater_equal, "entries >= 0 (Q ⪰ 0)"),
+            ("input_weights", m, np.greater, "entries > 0 (R ≻ 0)"),
+            ("terminal_weights", n, np.greater_equal, "entries >= 0 (Q ⪰ 0)"),
         ):
-            if getattr(self, name) is not None:
-                require_length(f"mpc.{name}", getattr(self, name), size)
-        for name in ("state_weights", "terminal_weights"):
-            if getattr(self, name) is not None:
-                w = np.asarray(getattr(self, name))
-                require(
-                    np.all(w >= 0), f"mpc.{name}", w.tolist(), "entries >= 0 (Q ⪰ 0)"
-                )
-        if self.input_weights is not None:
-            w = np.asarray(self.input_weights)
-            require(
-                np.all(w > 0), "mpc.input_weights", w.tolist(), "entries > 0 (R ≻ 0)"
-            )
+            weights = getattr(self, name)
+            if weights is not None:
+                require_length(f"mpc.{name}", weights, size)
+                w = np.asarray(weights)
+                require(np.all(sign(w, 0)), f"mpc.{name}", w.tolist(), allowed)
         self.backend()
 
 
@@ -280,11 +272,8 @@ class ReferenceGovernorConfig:
         require(
             0 < self.tightening <= 1, "governor.tightening", self.tightening, "(0, 1]"
         )
-        require(
-            self.tightening_center in TIGHTENING_CENTERS,
-            "governor.tightening_center",
-            self.tightening_center,
-            f"one of {TIGHTENING_CENTERS}",
+        require_one_of(
+            "governor.tightening_center", self.tightening_center, TIGHTENING_CENTERS
         )
         self.backend()
         require(
@@ -447,39 +436,15 @@ class LearningConfig:
             self.novelty_threshold,
             "[0, inf)",
         )
-        require(
-            self.labels in LABELS, "learning.labels", self.labels, f"one of {LABELS}"
-        )
-        require(
-            self.projection in PROJECTIONS,
-            "learning.projection",
-            self.projection,
-            f"one of {PROJECTIONS}",
-        )
-        require(
-            self.selection in SELECTIONS,
-            "learning.selection",
-            self.selection,
-            f"one of {SELECTIONS}",
-        )
-        require(
-            self.training_target in TRAINING_TARGETS,
-            "learning.training_target",
-            self.training_target,
-            f"one of {TRAINING_TARGETS}",
-        )
-        require(
-            self.handover in HANDOVERS,
-            "learning.handover",
-            self.handover,
-            f"one of {HANDOVERS}",
-        )
-        require(
-            self.training_worker in TRAINING_WORKERS,
-            "learning.training_worker",
-            self.training_worker,
-            f"one of {TRAINING_WORKERS}",
-        )
+        for name, choices in (
+            ("labels", LABELS),
+            ("projection", PROJECTIONS),
+            ("selection", SELECTIONS),
+            ("training_target", TRAINING_TARGETS),
+            ("handover", HANDOVERS),
+            ("training_worker", TRAINING_WORKERS),
+        ):
+            require_one_of(f"learning.{name}", getattr(self, name), choices)
 
 
 @dataclass

@@ -74,26 +74,18 @@ def draw_lane(meshcat, model, reference_states):
         reference_states: x^r_0..x^r_T (T+1, n).
     """
     x_lo, x_hi = model.state_lower[0], model.state_upper[0]
-    length = x_hi - x_lo + 1.0
+    length, center = x_hi - x_lo + 1.0, (x_lo + x_hi) / 2
     for side in (-1, 1):
         path = f"lane/crop_row_{'left' if side > 0 else 'right'}"
         meshcat.SetObject(path, Box(length, 0.1, 0.25), Rgba(0.2, 0.6, 0.2, 1))
-        meshcat.SetTransform(
-            path, RigidTransform([(x_lo + x_hi) / 2, side * CROP_ROW_Y, 0.125])
-        )
+        meshcat.SetTransform(path, RigidTransform([center, side * CROP_ROW_Y, 0.125]))
     meshcat.SetObject(
         "lane/ground", Box(length, 2 * CROP_ROW_Y, 0.01), Rgba(0.55, 0.42, 0.3, 1)
     )
-    meshcat.SetTransform("lane/ground", RigidTransform([(x_lo + x_hi) / 2, 0, -0.005]))
-    points = np.vstack(
-        [
-            reference_states[:, 0],
-            reference_states[:, 1],
-            np.full(len(reference_states), 0.02),
-        ]
-    )
+    meshcat.SetTransform("lane/ground", RigidTransform([center, 0, -0.005]))
+    reference = reference_states[:, :2].T
+    points = np.vstack([reference, np.full(reference.shape[1], 0.02)])
     meshcat.SetLine("lane/reference", points, 3.0, Rgba(0, 0, 0, 1))
-    center = (x_lo + x_hi) / 2
     meshcat.SetCameraPose([center - 1.0, -2.2, 2.4], [center, 0.0, 0.0])
 
 
@@ -116,19 +108,12 @@ def animate_runs(meshcat, model, results):
         body = f"robots/{name}/body"
         color = run_color(name)
         meshcat.SetObject(body, Box(*ROBOT_SIZE), color)
-        meshcat.SetObject(
-            f"robots/{name}/body/heading", Box(0.25, 0.05, 0.05), Rgba(1, 1, 1, 1)
-        )
-        meshcat.SetTransform(
-            f"robots/{name}/body/heading", RigidTransform([0.15, 0, ROBOT_SIZE[2] / 2])
-        )
+        heading = f"{body}/heading"
+        meshcat.SetObject(heading, Box(0.25, 0.05, 0.05), Rgba(1, 1, 1, 1))
+        meshcat.SetTransform(heading, RigidTransform([0.15, 0, ROBOT_SIZE[2] / 2]))
         trail = result.log.states[:, :2].T
-        meshcat.SetLine(
-            f"robots/{name}/trail",
-            np.vstack([trail, np.full(trail.shape[1], 0.03)]),
-            2.0,
-            color,
-        )
+        points = np.vstack([trail, np.full(trail.shape[1], 0.03)])
+        meshcat.SetLine(f"robots/{name}/trail", points, 2.0, color)
         for k, state in enumerate(result.log.states):
             meshcat.SetTransform(body, _pose(state), k * model.time_step)
     meshcat.StopRecording()
@@ -283,34 +268,51 @@ def _replay(meshcat, file, model, name, result):
     plant_context = plant.GetMyMutableContextFromRoot(context)
     query = scene_graph.get_query_output_port()
     scene_context = scene_graph.GetMyContextFromRoot(context)
-    inspector = scene_graph.model_inspector()
-    boxes = [
-        (geometry, CalcObb(inspector.GetShape(geometry)))
-        for geometry in inspector.GetAllGeometryIds(Role.kIllustration)
-    ]
-    # Each box's corners in its geometry's frame (a half space has no box).
-    corners = [
-        (geometry, box.pose().multiply((BOX_CORNERS * box.half_width()).T))
-        for geometry, box in boxes
-        if box is not None
-    ]
-    lower, upper = np.full(3, np.inf), np.full(3, -np.inf)
+    corners = illustration_corners(scene_graph)
+    boxes = []
     for k, state in enumerate(result.log.states):
         context.SetTime(k * model.time_step)
         plant.SetPositionsAndVelocities(plant_context, state)
         diagram.ForcedPublish(context)
-        poses = query.Eval(scene_context)
-        for geometry, points in corners:
-            points = poses.GetPoseInWorld(geometry).multiply(points)
-            lower = np.minimum(lower, points.min(axis=1))
-            upper = np.maximum(upper, points.max(axis=1))
-    if not corners:  # nothing drawn: the robot is its frame's origin
-        lower, upper = np.zeros(3), np.zeros(3)
+        if corners:
+            boxes.append(geometry_box(query.Eval(scene_context), corners))
+    # Nothing drawn: the robot is its frame's origin.
+    lower, upper = box_union(boxes) if boxes else (np.zeros(3), np.zeros(3))
     return lower - _PAD, upper + _PAD
 
 
 #: The 8 corners of the cube [−1, 1]³ (times a box's half widths: its corners).
 BOX_CORNERS = np.array(list(itertools.product((-1.0, 1.0), repeat=3)))
+
+
+def illustration_corners(scene_graph):
+    """Each illustration geometry of ``scene_graph`` with the corners of its
+    bounding box in its own frame, (3, 8) (a half space has no box).
+
+    Args:
+        scene_graph: A `SceneGraph`.
+    """
+    inspector = scene_graph.model_inspector()
+    corners = []
+    for geometry in inspector.GetAllGeometryIds(Role.kIllustration):
+        box = CalcObb(inspector.GetShape(geometry))
+        if box is not None:
+            points = box.pose().multiply((BOX_CORNERS * box.half_width()).T)
+            corners.append((geometry, points))
+    return corners
+
+
+def geometry_box(query, corners):
+    """The (lower, upper) corners of the box around ``corners`` (of
+    :func:`illustration_corners`, not empty) where ``query`` poses them.
+
+    Args:
+        query: The `SceneGraph`'s `QueryObject`.
+        corners: The geometries and their corners in their own frames.
+    """
+    points = np.hstack([query.GetPoseInWorld(g).multiply(c) for g, c in corners])
+    return points.min(axis=1), points.max(axis=1)
+
 
 #: The drawn quadrotor: Drake's arm length [m] and a rotor's radius.
 _ARM, _ROTOR = 0.15, 0.06

@@ -58,14 +58,6 @@ class SweepResult:
     algorithm1_ua_max: dict  # disturbance scale -> u^a_max
     wall_time: float = 0.0
 
-    def column(self, name):
-        """One column of the rows as a float array.
-
-        Args:
-            name: The column's name, a key of each row.
-        """
-        return np.array([row[name] for row in self.rows], dtype=float)
-
 
 def default_ua_grid(model, algorithm1_value, count=7):
     """0 to 0.9 of the largest admissible u^a_max (half the narrowest input
@@ -83,24 +75,11 @@ def default_ua_grid(model, algorithm1_value, count=7):
     return sorted(v for v in grid if v < limit)
 
 
-def initial_state(model, controller_config, seed, spread):
-    """x_0 + U(−spread, spread) from ``seed``, clipped into X_r.
-
-    Args:
-        model: The controller's model.
-        controller_config: The :class:`~drake_deepmpc.config.ControllerConfig`
-            whose X_r bounds x_0.
-        seed: Seeds the draw.
-        spread: Per state, the half-width of the offset (n,).
-    """
-    rng = np.random.default_rng([seed, 7])
-    return perturbed_initial_states(model, controller_config, rng, spread, 1)[0]
-
-
 def seeded_start(config, controller, seed):
-    """``config`` with ``controller`` and the x_0 of ``seed``
-    (:func:`initial_state` with the config's spread): where each seed of a
-    study starts.
+    """``config`` with ``controller`` and the x_0 of ``seed``: x_0 +
+    U(−spread, spread) (the config's ``authority_estimation`` spread) drawn
+    from ``seed`` and clipped into the X_r of ``controller``, where each seed
+    of a study starts.
 
     Args:
         config: The :class:`~drake_deepmpc.experiments.config.ExperimentConfig`.
@@ -109,17 +88,15 @@ def seeded_start(config, controller, seed):
     """
     base = config.model.make_model()
     spread = config.authority_estimation.spread(base)
-    x0 = initial_state(base, controller, seed, spread)
+    rng = np.random.default_rng([seed, 7])
+    x0 = perturbed_initial_states(base, controller, rng, spread, 1)[0]
     model = replace(config.model, initial_state=x0.tolist())
     return replace(config, model=model, controller=controller)
 
 
-def _scaled(model_config, point, x0=None):
+def _scaled(model_config, point):
     scale = model_config.disturbance_scale * point.disturbance_scale
-    changes = {"disturbance_scale": scale}
-    if x0 is not None:
-        changes["initial_state"] = x0.tolist()
-    return replace(model_config, **changes)
+    return replace(model_config, disturbance_scale=scale)
 
 
 def run_point(config: ExperimentConfig, point: SweepPoint) -> dict:
@@ -132,7 +109,6 @@ def run_point(config: ExperimentConfig, point: SweepPoint) -> dict:
     """
     from drake_deepmpc.experiments.paper import run_controller
 
-    base = config.model.make_model()
     controller = replace(
         config.controller,
         learning_authority=point.ua_max,
@@ -140,9 +116,9 @@ def run_point(config: ExperimentConfig, point: SweepPoint) -> dict:
             config.controller.learning, seed=point.seed, projection=point.projection
         ),
     )
-    spread = config.authority_estimation.spread(base)
-    x0 = initial_state(base, controller, point.seed, spread)
-    model = _scaled(config.model, point, x0).make_model()
+    seeded = seeded_start(config, controller, point.seed)
+    x0 = np.asarray(seeded.model.initial_state)
+    model = _scaled(seeded.model, point).make_model()
     row = {
         "projection": point.projection,
         "disturbance_scale": point.disturbance_scale,
@@ -229,9 +205,7 @@ def sweep(
     model = config.model.make_model()
     algorithm1 = {}
     for scale in disturbance_scales:
-        scaled = _scaled(
-            config.model, SweepPoint(0, 0, "paper", scale)
-        ).make_model()
+        scaled = _scaled(config.model, SweepPoint(0, 0, "paper", scale)).make_model()
         algorithm1[float(scale)] = estimate_learning_authority(
             scaled, config.controller, config.authority_estimation
         )[1]
@@ -392,10 +366,8 @@ def plot_sweep(result: SweepResult, steps):
             name = deep.get(projection, "deep")
             series = [("deep_tracking_rms", "-", name, f"Deep MPC ({projection})")]
             if projection == projections[0]:
-                series.append(("tube_tracking_rms", "--", "tube", LABELS["tube"]))
-                series.append(
-                    ("observer_tracking_rms", "--", "observer", LABELS["observer"])
-                )
+                for other in ("tube", "observer"):
+                    series.append((f"{other}_tracking_rms", "--", other, LABELS[other]))
             for key, style, color_of, label in series:
                 color = COLORS[color_of]
                 mean = np.array([s[key][0] for s in rows])
@@ -411,12 +383,8 @@ def plot_sweep(result: SweepResult, steps):
                 alpha=0.6,
                 label=f"Deep MPC's failure rate ({projection}), right axis",
             )
-        ax.axvline(
-            result.algorithm1_ua_max.get(scale, np.nan),
-            color="gray",
-            ls=":",
-            label="Algorithm 1's $u^a_{max}$",
-        )
+        algorithm1 = result.algorithm1_ua_max.get(scale, np.nan)
+        ax.axvline(algorithm1, color="gray", ls=":", label="Algorithm 1's $u^a_{max}$")
         ax.set_xlabel(r"learning authority $u^a_{max}$ [N]")
         ax.set_ylabel(r"tracking RMS $\|x - x^r\|$ (m, rad, m/s, rad/s)")
         ax.set_yscale("log")

@@ -4,13 +4,9 @@ re-plan. The planning itself is :mod:`drake_deepmpc.planning`'s."""
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 from pydrake.common.containers import namedview
-from pydrake.systems.framework import (
-    EventStatus,
-)
+from pydrake.systems.framework import EventStatus
 
 from drake_deepmpc.planning.reference_planner import (
     ReferencePlan,
@@ -309,11 +305,8 @@ class ReferenceGovernor(SampledSystem):
         self.declare_step("reference preview")
         self.declare_step_output("state_reference", (N + 1) * n, lambda s: s[0].ravel())
         self.declare_step_output("input_reference", N * m, lambda s: s[1].ravel())
-        self.declare_step_output(
-            "governor_diagnostics",
-            len(GovernorDiagnostics.get_fields()),
-            lambda s: s[2],
-        )
+        book_size = len(GovernorDiagnostics.get_fields())
+        self.declare_step_output("governor_diagnostics", book_size, lambda s: s[2])
 
     @property
     def planner(self) -> ReferencePlanner:
@@ -333,15 +326,6 @@ class ReferenceGovernor(SampledSystem):
             context: This system's Context.
         """
         return GovernorDiagnostics(self.memory(context).book)
-
-    def replan_wait(self, context):
-        """[s] how long the switch samples of ``context`` have waited for
-        their background re-plans so far (a measurement).
-
-        Args:
-            context: This system's Context.
-        """
-        return 1e-3 * float(self.diagnostics(context).replan_wait_ms)
 
     def get_plan(self, context) -> ReferencePlan:
         """The plan held in ``context`` (the current one after any re-plan).
@@ -368,24 +352,21 @@ class ReferenceGovernor(SampledSystem):
             self._programs(context)
         x0 = eval_state(self, self._state_port, context)
         target = self._target_value(context)
-        if not np.array_equal(target, self.model.state_setpoint):
+        at_setpoint = np.array_equal(target, self.model.state_setpoint)
+        if not at_setpoint:
             problem = self._planner.target_problem(target, self._checked_model(context))
             if problem is not None:
                 raise ValueError(
                     f"target={target.tolist()} is invalid at initialization: "
                     f"{problem[1]}"
                 )
-        if np.array_equal(x0, self.model.initial_state) and np.array_equal(
-            target, self.model.state_setpoint
-        ):
+        if at_setpoint and np.array_equal(x0, self.model.initial_state):
             plan = self._default_plan
         else:
             plan = self._planner.plan(x0, target, *self._programs(context))
         memory = self.discrete_memory(discrete_state)
-        memory.plan_states, memory.plan_inputs = (
-            plan.states.ravel(),
-            plan.inputs.ravel(),
-        )
+        memory.plan_states = plan.states.ravel()
+        memory.plan_inputs = plan.inputs.ravel()
         memory.book = initial_book(self._planner, plan)[:]
         memory.target = target
         memory.request = memory.refused = 0.0
@@ -448,25 +429,24 @@ class ReferenceGovernor(SampledSystem):
         """Follows the pending re-plan from this sample on, or refuses its
         target as unreachable when it found no trajectory."""
 
-        programs = functools.partial(self._programs, context)
+        def in_sample():
+            return self._planner.replan(request, self._programs(context))
+
         if self._delay:
-            plan, duration, waited = self._dispatch.result(
-                self._replan_job(context), request, programs
-            )
+            # A re-plan whose worker process died is solved here: the same plan.
+            plan, duration, waited = self._replan_job(context).result(in_sample)
             book.replan_overruns += duration > self._delay * self.model.time_step
             book.replan_wait_ms += 1e3 * waited
         else:
-            plan, duration = self._planner.replan(request, programs())
+            plan, duration = in_sample()
         book.replan_ms_max = max(book.replan_ms_max, 1e3 * duration)
         book.replan_switch = 0
         target = request[self.model.num_states :]
         if plan is None:
             refuse(memory, book, "unreachable", target)
             return
-        memory.plan_states, memory.plan_inputs = (
-            plan.states.ravel(),
-            plan.inputs.ravel(),
-        )
+        memory.plan_states = plan.states.ravel()
+        memory.plan_inputs = plan.inputs.ravel()
         book.plan_start, book.plan_cost = book.step, plan.cost
         book.fallback_plans += self._planner.fell_back(plan)
         memory.target = target

@@ -41,6 +41,8 @@ __all__ = [
     "TargetChange",
     "dump_config",
     "load_config",
+    "make_model",
+    "make_skid_steer",
 ]
 
 
@@ -208,3 +210,23 @@ def dump_config(config: ExperimentConfig) -> str:
         config: An :class:`ExperimentConfig`.
     """
     return yaml_dump_typed(config)
+
+
+def make_model(robot: RobotConfig):
+    """The controller's model of ``robot`` (any section ``model:`` selects):
+    ``robot.make_model()``.
+
+    Args:
+        robot: The ``model:`` section, one of the robot configs.
+    """
+    return robot.make_model()
+
+
+def make_skid_steer(robot: SkidSteerConfig | None = None):
+    """The paper's skid-steer model of ``robot`` (None: the §6 defaults).
+
+    Args:
+        robot: A :class:`~drake_deepmpc.experiments.robots.SkidSteerConfig`, or
+            None.
+    """
+    return (robot or SkidSteerConfig()).make_model()

@@ -314,6 +314,20 @@ def run_experiment(
     return results
 
 
+def with_estimated_authority(config: ExperimentConfig, model=None):
+    """``config`` with u^a_max from Algorithm 1 (see
+    :func:`with_algorithm1_report`).
+
+    Args:
+        config, model: As for :func:`with_algorithm1_report`.
+
+    Returns:
+        (new config, w_max).
+    """
+    config, report = with_algorithm1_report(config, model)
+    return config, report.w_max
+
+
 def with_algorithm1_report(config: ExperimentConfig, model=None):
     """``config`` with u^a_max from Algorithm 1 on tube-MPC runs of the true
     plant, times ``config.authority_estimation.margin`` (see

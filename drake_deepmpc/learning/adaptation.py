@@ -95,7 +95,9 @@ def project_columns(K_bar, bound):
     active = norms > bound * _rounding(K_bar.shape[0])
     if not active.any():
         return K_bar.copy(), active
-    return K_bar * np.where(active, bound / np.where(active, norms, 1.0), 1.0), active
+    # bound / norm on the active columns, 1 on the others, in one call.
+    scale = np.divide(bound, norms, out=np.ones_like(norms), where=active)
+    return K_bar * scale, active
 
 
 def project_columns_l1(K_bar, radius):

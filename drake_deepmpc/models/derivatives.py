@@ -141,7 +141,9 @@ def jacobians_batch(compiled, jacobians, X, U):
         U: Inputs, one per row (K, m).
     """
     if compiled is not None:
-        J = compiled.jacobian(np.hstack([X, U]))
+        # np.concatenate is np.hstack's own work on 2-d rows, without its
+        # overhead (a sample's condensed QP calls this once).
+        J = compiled.jacobian(np.concatenate((X, U), axis=1))
         n = np.shape(X)[1]
         return J[:, :, :n], J[:, :, n:]
     pairs = [jacobians(x, u) for x, u in zip(X, U)]

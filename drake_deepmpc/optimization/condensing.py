@@ -230,18 +230,18 @@ def program_counts(prog):
     )
 
 
-def check_condensable(backend, data, extended):
+def check_condensable(backend, data, bounded, extended):
     """ValueError unless the condensed ``backend`` can solve the program: it
     needs the package's own program, x_0 pinned and no x_i, i >= 1, bounded.
 
     Args:
         backend: The condensed backend, named in the error.
         data: The program's bounds (``state_lower``, ``state_upper``).
+        bounded: Whether some x_i, i >= 1, has a finite bound.
         extended: Whether costs, constraints or variables were added.
     """
-    x_lower, x_upper = data.state_lower, data.state_upper
-    x0_pinned = all_finite(x_lower[0]) and bool((x_lower[0] == x_upper[0]).all())
-    bounded = np.isfinite(x_lower[1:]).any() or np.isfinite(x_upper[1:]).any()
+    x_lower, x_upper = data.state_lower[0], data.state_upper[0]
+    x0_pinned = all_finite(x_lower) and bool((x_lower == x_upper).all())
     if extended or not x0_pinned or bounded:
         what = (
             "has costs, constraints or variables added to it"

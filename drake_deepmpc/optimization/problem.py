@@ -81,6 +81,10 @@ class TrajectoryProblem:
         self._stale = self._exposed = False
         self._lower = np.full(self._vars.size, -np.inf)
         self._upper = np.full(self._vars.size, np.inf)
+        #: Whether some x_i, i >= 1, has a finite bound (what a condensed
+        #: backend refuses), kept by :meth:`set_state_bounds` rather than
+        #: searched for at every solve.
+        self.later_states_bounded = False
         self._state_reference = np.zeros((N + 1, n))
         self._input_reference = np.zeros((N, m))
         lower, upper = self._lower, self._upper
@@ -195,6 +199,12 @@ class TrajectoryProblem:
         """
         n = self._n
         self._set_bounds(slice(i * n, (i + 1) * n), lower, upper)
+        if i:
+            later = slice(n, self._nx)
+            self.later_states_bounded = bool(
+                np.isfinite(self._lower[later]).any()
+                or np.isfinite(self._upper[later]).any()
+            )
 
     def set_input_bounds(self, i, lower, upper):
         """Box bounds on u_i.

@@ -300,7 +300,9 @@ class LinearizedTrajectoryProgram(TrajectoryProblem):
         pinned and no x_i, i >= 1, bounded."""
         if self._condensed is not None:
             extended = self._exposed and program_counts(self._prog) != self._counts
-            check_condensable(self.backend, self.data, extended)
+            check_condensable(
+                self.backend, self.data, self.later_states_bounded, extended
+            )
 
     def state_gradient(self, states):
         """∇ of the tracking cost in x_1..x_N at ``states``: (N, n).

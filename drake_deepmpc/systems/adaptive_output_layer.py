@@ -313,7 +313,8 @@ class AdaptiveOutputLayer(SampledSystem):
             K, columns = self.projection.project(K_bar)
             active = bool(columns.any())
             # u^a_{t−1} = −K_{t−1}ᵀ φ(x_{t−1}), so ĥ = ũ_{t−1} − u^a_{t−1}.
-            sample = (x_prev, utilde + memory.K.T @ phi_prev)
+            previous_map = memory.K.T @ phi_prev
+            sample = (x_prev, utilde + previous_map)
         else:
             utilde, sample = np.zeros(self.model.num_inputs), None
         params, version = memory.params, memory.feature_version
@@ -336,7 +337,7 @@ class AdaptiveOutputLayer(SampledSystem):
             phi_at_prev = phi_prev
             if version != memory.feature_version:  # φ_j switched at t
                 phi_at_prev = self.network.features(params, x_prev)
-            correction = K.T @ phi_at_prev - memory.K.T @ phi_prev
+            correction = K.T @ phi_at_prev - previous_map
             if not all_finite(correction):  # new features failing at x_{t−1}
                 correction = None
         phi = self.network.features(params, x)
@@ -345,7 +346,7 @@ class AdaptiveOutputLayer(SampledSystem):
         fault = not all_finite(phi)
         ua = np.zeros(self.model.num_inputs) if fault else -K.T @ phi
         bound = self.projection.learning_control_bound
-        clipped = bool(np.any(np.abs(ua) > bound))
+        clipped = bool(np.abs(ua).max() > bound)
         return LearningStep(
             np.clip(ua, -bound, bound) if clipped else ua,
             K,
@@ -359,7 +360,7 @@ class AdaptiveOutputLayer(SampledSystem):
             clipped=clipped,
             feature_fault=fault,
             map_correction=correction,
-            feature_peak=0.0 if fault else float(np.max(np.abs(phi[1:]), initial=0.0)),
+            feature_peak=0.0 if fault else float(np.abs(phi[1:]).max(initial=0.0)),
         )
 
     def learning_memory(self, context) -> LearningMemory:

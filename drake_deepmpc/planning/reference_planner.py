@@ -276,7 +276,14 @@ def reference_preview(plan: ReferencePlan, step: int, horizon: int):
         plan: The :class:`ReferencePlan`.
         step: t, the plan's sample.
         horizon: N.
+
+    Returns:
+        (x^r (N+1, n), u^r (N, m)): views of the plan's rows while the preview
+        lies inside it, copies once it holds the end.
     """
     last = plan.states.shape[0] - 1
+    if 0 <= step and step + horizon <= last:
+        end = step + horizon
+        return plan.states[step : end + 1], plan.inputs[step:end]
     rows = np.minimum(np.arange(step, step + horizon + 1), last)
     return plan.states[rows], plan.inputs[rows[:-1]]

@@ -175,18 +175,20 @@ def refuse(memory, book, reason, target):
     memory.refused = np.concatenate([[code], target])
 
 
-def held_plan(model, memory) -> ReferencePlan:
+def held_plan(model, memory, book=None) -> ReferencePlan:
     """The plan a governor's ``memory`` holds.
 
     Args:
         model: The governor's model (n, m).
         memory: The governor's memory.
+        book: Its :data:`GovernorDiagnostics`, when the caller has them.
     """
     n, m = model.num_states, model.num_inputs
+    book = GovernorDiagnostics(memory.book) if book is None else book
     return ReferencePlan(
         memory.plan_states.reshape(-1, n),
         memory.plan_inputs.reshape(-1, m),
-        float(GovernorDiagnostics(memory.book).plan_cost),
+        float(book.plan_cost),
     )
 
 
@@ -351,10 +353,13 @@ class ReferenceGovernor(SampledSystem):
         """
         return held_plan(self.model, self.memory(context))
 
-    def _target_value(self, context):
+    def _target_value(self, context, memory=None):
         if self._target_port.HasValue(context):
             return self._target_port.Eval(context)
-        return self.memory(context).target
+        if memory is None:
+            return self.memory(context).target
+        # A copy: an update writes the memory the value is read from.
+        return memory.target.copy()
 
     def _initialize(self, context, discrete_state):
         # A re-plan from an earlier run of this Context may still be solving
@@ -412,7 +417,7 @@ class ReferenceGovernor(SampledSystem):
     def _read_target(self, context, memory, book):
         """The re-plan request for the ``target`` on the port, or None when
         it is the plan's, refused before or refused now."""
-        target = self._target_value(context)
+        target = self._target_value(context, memory)
         if np.array_equal(target, memory.target):
             # A refused value that comes back later is a new refusal.
             memory.refused = 0.0
@@ -485,7 +490,7 @@ class ReferenceGovernor(SampledSystem):
         book = GovernorDiagnostics(memory.book)
         step = book.step if step is None else step
         return reference_preview(
-            held_plan(self.model, memory),
+            held_plan(self.model, memory, book),
             int(round(step - book.plan_start)),
             self.preview_horizon,
         )

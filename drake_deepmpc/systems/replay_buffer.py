@@ -82,6 +82,9 @@ def record(
     return BufferContents(states, labels, x)
 
 
+_NO_PARAMETERS = np.zeros(0)
+
+
 class _LastValue:
     """The value of a pure function at its last arguments (arrays), kept
     until they change."""
@@ -175,11 +178,8 @@ class ReplayBuffer(SampledSystem):
         # The diagnostics' rank margins, each an SVD, at the last contents
         # and hidden layers: the points change in few samples once the buffer
         # is full, and Drake's cache recomputes at every sample's update.
-        self._state_margin = declare_context_scratch(
-            self, _LastValue, "the rank margin of the last states held"
-        )
-        self._feature_margin = declare_context_scratch(
-            self, _LastValue, "the rank margin of the last features held"
+        self._margins = declare_context_scratch(
+            self, _LastValue, "the rank margins of the last states and features held"
         )
         # The step is the pairs held: no input reaches the outputs but the
         # hidden layers, which only the diagnostics read.
@@ -237,9 +237,9 @@ class ReplayBuffer(SampledSystem):
         self.set_memory(context, **self._groups(contents))
 
     def _groups(self, contents):
-        count = contents.states.shape[0]
-        slots = np.zeros((self.capacity, self._n + self._m))
-        slots[:count] = np.hstack([contents.states, contents.labels])
+        count, n = contents.states.shape[0], self._n
+        slots = np.zeros((self.capacity, n + self._m))
+        slots[:count, :n], slots[:count, n:] = contents.states, contents.labels
         has_last = contents.last is not None
         return {
             "count": float(count),
@@ -270,15 +270,18 @@ class ReplayBuffer(SampledSystem):
 
     def _calc_diagnostics(self, context, output):
         states = self.eval_step(context).states
-        sigma_min_features = np.nan
+        # No parameters (an empty vector) when hidden_parameters is not
+        # connected: then no features either.
+        params = _NO_PARAMETERS
         if self._params_port.HasValue(context):
             params = self._params_port.Eval(context).params
-            sigma_min_features = self._feature_margin(context).of(
-                self._features_margin, params, states
-            )
-        sigma_min_states = self._state_margin(context).of(rank_margin, states)
+        margins = self._margins(context).of(self._rank_margins, states, params)
         # In BufferDiagnostics' field order.
-        output.SetFromVector([states.shape[0], sigma_min_states, sigma_min_features])
+        output.SetFromVector([states.shape[0], *margins])
 
-    def _features_margin(self, params, states):
-        return rank_margin(self.network.features_rows(params, states))
+    def _rank_margins(self, states, params):
+        """(σ_d of the states, σ_d of their features, NaN without ``params``)."""
+        if not params.size:
+            return rank_margin(states), np.nan
+        features = self.network.features_rows(params, states)
+        return rank_margin(states), rank_margin(features)

@@ -170,17 +170,18 @@ class ControlAffineModel:
         """
         return self.f(x) + self.g(x) @ u
 
-    def true_dynamics(self, x, u):
+    def true_dynamics(self, x, u, h=None):
         """Eq. (1): f(x) + g(x) (u + h(x)), the plant.
 
         Args:
             x: The state x_t, an n-vector.
             u: The input u_t, an m-vector.
+            h: h(x_t), when the caller has it (None: computed here).
 
         Returns:
             The plant's next state x_{t+1}, an n-vector.
         """
-        return self.f(x) + self.g(x) @ (u + self.h(x))
+        return self.f(x) + self.g(x) @ (u + (self.h(x) if h is None else h))
 
     def g_pinv(self, x):
         """Left inverse g(x)^† = (g^T g)^{-1} g^T.

@@ -389,7 +389,12 @@ class AdaptiveOutputLayer(SampledSystem):
     def _learning_memory(self, memory):
         previous = None
         if memory.has_previous[0]:
-            previous = tuple(getattr(memory, name) for name in _PREVIOUS)
+            # In _PREVIOUS' order.
+            previous = (
+                memory.previous_state,
+                memory.previous_mpc_control,
+                memory.previous_features,
+            )
         return LearningMemory(
             memory.K.reshape(self._K_shape),
             memory.params,
@@ -421,12 +426,17 @@ class AdaptiveOutputLayer(SampledSystem):
         um = self._mpc_port.Eval(context)
         # After a corrupt sample the next one starts afresh (no update law).
         fresh = step.state_fault or step.feature_fault or not all_finite(um)
-        previous = None if fresh else (self._state_port.Eval(context), um, step.phi)
         memory.K = np.ravel(step.K)
         memory.params = step.params
         memory.feature_version = step.feature_version
-        for name, value in self._previous_groups(previous).items():
-            setattr(memory, name, value)
+        if fresh:
+            for name, value in self._previous_groups(None).items():
+                setattr(memory, name, value)
+        else:  # (x_t, u^m_t, φ_j(x_t)), the next sample's previous one
+            memory.has_previous = 1.0
+            memory.previous_state = self._state_port.Eval(context)
+            memory.previous_mpc_control = um
+            memory.previous_features = step.phi
 
     def _hidden_parameters(self, context):
         if not self._params_port.HasValue(context):

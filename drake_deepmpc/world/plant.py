@@ -43,11 +43,11 @@ class ControlAffinePlant(LeafSystem):
         self.model = model
         self._model = declare_model_scratch(self, model)
         m = model.num_inputs
-        self.DeclareVectorInputPort("control", m)
+        self._control_port = self.DeclareVectorInputPort("control", m)
         state = self.DeclareDiscreteState(BasicVector(model.initial_state))
         self.DeclarePeriodicDiscreteUpdateEvent(model.time_step, 0.0, self._update)
         self.DeclareStateOutputPort("state", state)
-        self.DeclareVectorOutputPort(
+        self._disturbance_port = self.DeclareVectorOutputPort(
             "disturbance",
             m,
             self._calc_disturbance,
@@ -59,8 +59,11 @@ class ControlAffinePlant(LeafSystem):
 
     def _update(self, context, discrete_state):
         x = context.get_discrete_state_vector().CopyToVector()
-        u = self.model.from_actuation(self.get_input_port(0).Eval(context))
-        discrete_state.set_value(self._model(context).true_dynamics(x, u))
+        u = self.model.from_actuation(self._control_port.Eval(context))
+        # h(x_t) as the ``disturbance`` output computed it (a loop logs it
+        # at t_k, before this update): not evaluated twice a sample.
+        h = self._disturbance_port.Eval(context)
+        discrete_state.set_value(self._model(context).true_dynamics(x, u, h))
 
     def _calc_disturbance(self, context, output):
         x = context.get_discrete_state_vector().CopyToVector()

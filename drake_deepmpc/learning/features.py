@@ -126,11 +126,16 @@ class FeatureNetwork:
             X: States, one per row (K, n).
         """
         H = np.asarray(X, dtype=float).reshape(-1, self.num_states)
-        last = len(self._layers) - 1
-        for i, (W, b) in enumerate(self.layers(np.asarray(params))):
-            H = H @ W.T + b
-            H = np.tanh(H) if i == last else np.maximum(H, 0.0)
-        return np.hstack([np.ones((H.shape[0], 1)), H])
+        params = np.asarray(params)
+        # :meth:`features`' slices of the layers, one pass over all the rows.
+        *relu_layers, (w, b, end, shape) = self._slices
+        for w_i, b_i, end_i, shape_i in relu_layers:
+            W = params[w_i:b_i].reshape(shape_i)
+            H = np.maximum(H @ W.T + params[b_i:end_i], 0.0)
+        features = np.empty((H.shape[0], self.num_features))
+        features[:, 0] = 1.0
+        features[:, 1:] = np.tanh(H @ params[w:b].reshape(shape).T + params[b:end])
+        return features
 
     def train(self, params, K, states, labels, settings, project=None):
         """The round of :meth:`FeatureMap.train

@@ -58,11 +58,21 @@ class CondensedQp:
             (self._sens[i - 1, :, 1 : 1 + i * m], self._sens[i, :, 1 : 1 + i * m])
             for i in range(1, N)
         ]
-        # The flat positions in G of each B_i (the columns of u_i in G[i]):
-        # one flat assignment costs a fraction of the 4-d fancy index's.
-        positions = np.arange(self._sens.size).reshape(self._sens.shape)
-        blocks = positions[:, :, 1:].reshape(N, n, N, m)
-        self._b_positions = blocks[np.arange(N), :, np.arange(N), :].ravel()
+        # Each B_i's block of G (the columns of u_i in G[i]) as one strided
+        # (N, n, m) view: a step of i moves one row block down and m
+        # columns right. One copy into it costs a fraction of an indexed
+        # assignment's.
+        s0, s1, s2 = self._sens.strides
+        self._b_blocks = np.lib.stride_tricks.as_strided(
+            self._sens[:, :, 1:], shape=(N, n, m), strides=(s0 + m * s2, s1, s2)
+        )
+        # Views of G that every QP reads: its free-response column, and the
+        # (N·n, 1 + N·m) matrix with Γ in its input columns.
+        self._free = self._sens[:, :, 0]
+        self._sens_rows = self._sens.reshape(N * n, 1 + N * m)
+        self._gamma = self._sens_rows[:, 1:]
+        self._weighted = np.empty_like(self._sens)  # W G
+        self._weighted_rows = self._weighted.reshape(N * n, 1 + N * m)
         # The exact SQP's stage variables w_i = (x_i, u_i) as functions of the
         # condensed QP's v: δw_i = T_i v + t_i, T_i = [Γ_i; E_i] (Γ_0 = 0: x_0
         # is pinned; E_i picks v_i).
@@ -106,16 +116,15 @@ class CondensedQp:
         offset_nonzero = offset.any()
         if offset_nonzero:
             G[0, :, 0] += A[0] @ offset
-        G.reshape(-1)[self._b_positions] = B.ravel()
+        self._b_blocks[...] = B
         for A_i, (previous, response) in zip(A[1:], self._sens_steps):
             np.matmul(A_i, previous, out=response)
-        if not rollout or offset_nonzero:
-            free = G[:, :, 0]  # δ_i = A_i δ_{i−1} + d_i
+        free = self._free
+        if not rollout or offset_nonzero:  # δ_i = A_i δ_{i−1} + d_i
             for i in range(1, N):
                 free[i] += A[i] @ free[i - 1]
-        Gm = G.reshape(N * n, 1 + N * m)
-        Gamma = Gm[:, 1:]
-        x_hat = X[1:] + G[:, :, 0]  # the states for u = ū
+        Gamma = self._gamma
+        x_hat = X[1:] + free  # the states for u = ū
         if program.exact_hessian:
             offsets = np.zeros((N, n + m))  # t_i: δw_i at v = 0
             offsets[0, :n] = offset
@@ -123,11 +132,12 @@ class CondensedQp:
         W = self._state_weights_1
         # G's first column becomes x̂ − x^r, so that one product W G holds
         # ½ the gradient of the state cost at x̂, y = W (x̂ − x^r), and WΓ.
-        np.subtract(x_hat, data.state_reference[1:], out=G[:, :, 0])
+        np.subtract(x_hat, data.state_reference[1:], out=free)
         # The cost in v = u − ū: ½ vᵀHv + gᵀv + const, with
         # H = 2 (ΓᵀWΓ + R̄) and g = 2 Γᵀy + 2 R̄ (ū − u^r).
         if N < _ADJOINT_HORIZON:
-            M = Gamma.T @ np.matmul(W, G).reshape(N * n, 1 + N * m)  # [Γᵀy | ΓᵀWΓ]
+            np.matmul(W, G, out=self._weighted)
+            M = Gamma.T @ self._weighted_rows  # [Γᵀy | ΓᵀWΓ]
         else:
             # By the adjoint recursion, O(N²) instead of the O(N³) product:
             # Y_k = [y_k | W_k Γ_k] + A_kᵀ Y_{k+1}, row block j = B_jᵀ Y_{j+1}.

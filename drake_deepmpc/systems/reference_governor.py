@@ -353,13 +353,10 @@ class ReferenceGovernor(SampledSystem):
         """
         return held_plan(self.model, self.memory(context))
 
-    def _target_value(self, context, memory=None):
+    def _target_value(self, context):
         if self._target_port.HasValue(context):
             return self._target_port.Eval(context)
-        if memory is None:
-            return self.memory(context).target
-        # A copy: an update writes the memory the value is read from.
-        return memory.target.copy()
+        return self.memory(context).target
 
     def _initialize(self, context, discrete_state):
         # A re-plan from an earlier run of this Context may still be solving
@@ -417,7 +414,10 @@ class ReferenceGovernor(SampledSystem):
     def _read_target(self, context, memory, book):
         """The re-plan request for the ``target`` on the port, or None when
         it is the plan's, refused before or refused now."""
-        target = self._target_value(context, memory)
+        if not self._target_port.HasValue(context):
+            # The memory's target throughout, which nothing refuses.
+            return None
+        target = self._target_port.Eval(context)
         if np.array_equal(target, memory.target):
             # A refused value that comes back later is a new refusal.
             memory.refused = 0.0

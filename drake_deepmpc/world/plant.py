@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from drake_deepmpc.models.control_affine import ControlAffineModel
 from drake_deepmpc.systems.context_scratch import declare_model_scratch
 
 
@@ -42,6 +43,12 @@ class ControlAffinePlant(LeafSystem):
             )
         self.model = model
         self._model = declare_model_scratch(self, model)
+        # Eq. (1) takes the h(x_t) the ``disturbance`` output computed (a
+        # loop logs it at t_k, before the update): h is not evaluated twice a
+        # sample. A model with a true_dynamics of its own computes its own.
+        self._reuses_h = (
+            type(model).true_dynamics is ControlAffineModel.true_dynamics
+        )
         m = model.num_inputs
         self._control_port = self.DeclareVectorInputPort("control", m)
         state = self.DeclareDiscreteState(BasicVector(model.initial_state))
@@ -60,10 +67,12 @@ class ControlAffinePlant(LeafSystem):
     def _update(self, context, discrete_state):
         x = context.get_discrete_state_vector().CopyToVector()
         u = self.model.from_actuation(self._control_port.Eval(context))
-        # h(x_t) as the ``disturbance`` output computed it (a loop logs it
-        # at t_k, before this update): not evaluated twice a sample.
-        h = self._disturbance_port.Eval(context)
-        discrete_state.set_value(self._model(context).true_dynamics(x, u, h))
+        model = self._model(context)
+        if self._reuses_h:
+            x_next = model.true_dynamics(x, u, self._disturbance_port.Eval(context))
+        else:
+            x_next = model.true_dynamics(x, u)
+        discrete_state.set_value(x_next)
 
     def _calc_disturbance(self, context, output):
         x = context.get_discrete_state_vector().CopyToVector()

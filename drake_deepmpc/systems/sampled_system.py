@@ -29,28 +29,43 @@ from pydrake.systems.framework import (
 class Memory:
     """The groups of a sampled system's memory by name (``memory.K``), each
     a view of its slice of the discrete-state vector: read in a step,
-    assigned in an update (``memory.K = K.ravel()`` writes the slice).
+    assigned in an update (``memory.K = K.ravel()`` writes the slice). Each
+    system's memory is an instance of its own subclass
+    (:func:`memory_type`), which has a property per group.
 
     Args:
         values: The discrete-state vector the groups are slices of (a copy
             to read, or the update's mutable vector to write).
-        slices: Each group's name and its `slice` of ``values``.
     """
 
-    __slots__ = ("_values", "_slices")
+    __slots__ = ("_values",)
 
-    def __init__(self, values, slices):
-        object.__setattr__(self, "_values", values)
-        object.__setattr__(self, "_slices", slices)
+    def __init__(self, values):
+        self._values = values
 
-    def __getattr__(self, name):
-        try:
-            return self._values[self._slices[name]]
-        except KeyError:
-            raise AttributeError(name) from None
 
-    def __setattr__(self, name, value):
-        self._values[self._slices[name]] = value
+def _group(where):
+    def read(memory):
+        return memory._values[where]
+
+    def write(memory, value):
+        memory._values[where] = value
+
+    return property(read, write)
+
+
+def memory_type(slices):
+    """The :class:`Memory` subclass of the groups ``slices`` (name: `slice`
+    of the vector), one property each: a group is an attribute of the
+    class, found by the ordinary lookup, not by a ``__getattr__`` that
+    every access of a group falls back to; a name that is no group raises
+    AttributeError.
+
+    Args:
+        slices: Each group's name and its `slice` of the values.
+    """
+    groups = {name: _group(where) for name, where in slices.items()}
+    return type("Memory", (Memory,), {"__slots__": (), **groups})
 
 
 class SampledSystem(LeafSystem):
@@ -103,6 +118,7 @@ class SampledSystem(LeafSystem):
         self._memory_index = self.DeclareDiscreteState(
             BasicVector(np.concatenate(initial))
         )
+        self._memory_type = memory_type(self._memory_slices)
         self.DeclarePeriodicDiscreteUpdateEvent(self._time_step, 0.0, self._update)
 
     def declare_abstract_memory(self, value):
@@ -187,7 +203,7 @@ class SampledSystem(LeafSystem):
         if self._abstract_index is not None:
             return context.get_abstract_state(self._abstract_index).get_value()
         values = context.get_discrete_state(self._memory_index).CopyToVector()
-        return Memory(values, self._memory_slices)
+        return self._memory_type(values)
 
     def set_memory(self, context, **groups):
         """Writes ``groups`` (name: values) into ``context``'s memory (e.g. a
@@ -197,7 +213,7 @@ class SampledSystem(LeafSystem):
             context: This system's Context, written.
         """
         values = context.get_discrete_state(self._memory_index).CopyToVector()
-        memory = Memory(values, self._memory_slices)
+        memory = self._memory_type(values)
         for name, value in groups.items():
             setattr(memory, name, np.ravel(value))
         context.SetDiscreteState(self._memory_index, values)
@@ -220,7 +236,7 @@ class SampledSystem(LeafSystem):
             discrete_state: The update's `DiscreteValues`.
         """
         values = discrete_state.get_mutable_value(self._memory_index)
-        return Memory(values, self._memory_slices)
+        return self._memory_type(values)
 
     # What a subclass writes.
     def calc_step(self, context, memory: Memory):

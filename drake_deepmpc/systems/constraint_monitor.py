@@ -34,7 +34,7 @@ def input_violation(model, u) -> float:
     if not all_finite(u):
         return np.nan
     excursion = np.maximum(model.input_lower - u, u - model.input_upper)
-    return float(max(np.max(excursion), 0.0))
+    return float(max(excursion.max(), 0.0))
 
 
 def _violated(excursion):

@@ -150,8 +150,10 @@ class TrainerState:
         # Drake deep-copies the trainer's state at every sample's update. Its
         # arrays are replaced, never written in place (see advance), so a
         # copy shares them; the pending job copies as TrainingJob does.
-        copied = copy.copy(self)
-        copied.pending = copy.deepcopy(self.pending, memo)
+        copied = object.__new__(TrainerState)  # copy.copy's result, faster
+        copied.__dict__.update(self.__dict__)
+        if self.pending is not None:
+            copied.pending = copy.deepcopy(self.pending, memo)
         return copied
 
     def wait_so_far(self):

@@ -165,14 +165,15 @@ class ControlAffineModel:
         """
         return self.f(x) + self.g(x) @ u
 
-    def true_dynamics(self, x, u):
+    def true_dynamics(self, x, u, h=None):
         """Eq. (1), the plant's x_{t+1} = f(x) + g(x) (u + h(x)), an n-vector.
 
         Args:
             x: The state x_t, an n-vector.
             u: The input u_t, an m-vector.
+            h: h(x_t), when the caller has it (None: computed here).
         """
-        return self.f(x) + self.g(x) @ (u + self.h(x))
+        return self.f(x) + self.g(x) @ (u + (self.h(x) if h is None else h))
 
     def g_pinv(self, x):
         """Left inverse g(x)^† = (g^T g)^{-1} g^T, an m x n array.

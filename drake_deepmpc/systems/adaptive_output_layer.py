@@ -313,7 +313,8 @@ class AdaptiveOutputLayer(SampledSystem):
             K, columns = self.projection.project(K_bar)
             active = bool(columns.any())
             # u^a_{t−1} = −K_{t−1}ᵀ φ(x_{t−1}), so ĥ = ũ_{t−1} − u^a_{t−1}.
-            sample = (x_prev, utilde + memory.K.T @ phi_prev)
+            previous_map = memory.K.T @ phi_prev
+            sample = (x_prev, utilde + previous_map)
         else:
             utilde, sample = np.zeros(self.model.num_inputs), None
         params, version = memory.params, memory.feature_version
@@ -336,7 +337,7 @@ class AdaptiveOutputLayer(SampledSystem):
             phi_at_prev = phi_prev
             if version != memory.feature_version:  # φ_j switched at t
                 phi_at_prev = self.network.features(params, x_prev)
-            correction = K.T @ phi_at_prev - memory.K.T @ phi_prev
+            correction = K.T @ phi_at_prev - previous_map
             if not all_finite(correction):  # new features failing at x_{t−1}
                 correction = None
         phi = self.network.features(params, x)
@@ -345,7 +346,7 @@ class AdaptiveOutputLayer(SampledSystem):
         fault = not all_finite(phi)
         ua = np.zeros(self.model.num_inputs) if fault else -K.T @ phi
         bound = self.projection.learning_control_bound
-        clipped = bool(np.any(np.abs(ua) > bound))
+        clipped = bool(np.abs(ua).max() > bound)
         return LearningStep(
             np.clip(ua, -bound, bound) if clipped else ua,
             K,
@@ -359,7 +360,7 @@ class AdaptiveOutputLayer(SampledSystem):
             clipped=clipped,
             feature_fault=fault,
             map_correction=correction,
-            feature_peak=0.0 if fault else float(np.max(np.abs(phi[1:]), initial=0.0)),
+            feature_peak=0.0 if fault else float(np.abs(phi[1:]).max(initial=0.0)),
         )
 
     def learning_memory(self, context) -> LearningMemory:
@@ -388,7 +389,12 @@ class AdaptiveOutputLayer(SampledSystem):
     def _learning_memory(self, memory):
         previous = None
         if memory.has_previous[0]:
-            previous = tuple(getattr(memory, name) for name in _PREVIOUS)
+            # In _PREVIOUS' order.
+            previous = (
+                memory.previous_state,
+                memory.previous_mpc_control,
+                memory.previous_features,
+            )
         return LearningMemory(
             memory.K.reshape(self._K_shape),
             memory.params,
@@ -420,12 +426,17 @@ class AdaptiveOutputLayer(SampledSystem):
         um = self._mpc_port.Eval(context)
         # After a corrupt sample the next one starts afresh (no update law).
         fresh = step.state_fault or step.feature_fault or not all_finite(um)
-        previous = None if fresh else (self._state_port.Eval(context), um, step.phi)
         memory.K = np.ravel(step.K)
         memory.params = step.params
         memory.feature_version = step.feature_version
-        for name, value in self._previous_groups(previous).items():
-            setattr(memory, name, value)
+        if fresh:
+            for name, value in self._previous_groups(None).items():
+                setattr(memory, name, value)
+        else:  # (x_t, u^m_t, φ_j(x_t)), the next sample's previous one
+            memory.has_previous = 1.0
+            memory.previous_state = self._state_port.Eval(context)
+            memory.previous_mpc_control = um
+            memory.previous_features = step.phi
 
     def _hidden_parameters(self, context):
         if not self._params_port.HasValue(context):

@@ -43,6 +43,17 @@ class GovernedMpc:
         else:
             builder.Connect(self.estimator.GetOutputPort("estimated_state"), port)
 
+    def connect_correction(self, builder, port):
+        """Feeds the estimator, if any, the controller's correction c_t of its
+        estimate of h at x_{t−1} (the estimator's ``disturbance_correction``).
+
+        Args:
+            builder: The `DiagramBuilder` of the controller.
+            port: The output port of c_t (the map's δ_t, the observer's c_t).
+        """
+        if self.estimator is not None:
+            builder.Connect(port, self.estimator.GetInputPort("disturbance_correction"))
+
 
 def export_outputs(builder, system, names):
     """Exports ``system``'s outputs ``names`` under the same names.

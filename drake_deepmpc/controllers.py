@@ -255,6 +255,7 @@ class DeepMpcController(_Controller):
         builder.Connect(
             parts.mpc.GetOutputPort("mpc_control"), layer.GetInputPort("mpc_control")
         )
+        parts.connect_correction(builder, layer.GetOutputPort("map_correction"))
         export_learned_map(builder, layer, buffer, trainer)
         self._layer, self._buffer, self._trainer = layer, buffer, trainer
         self._build_into(builder, name, parts, monitor)
@@ -328,6 +329,7 @@ class ObserverMpcController(_Controller):
         monitor = export_control(builder, parts, model, control, ua, continuous_plant)
         export_plan(builder, parts)
         builder.Connect(control, observer.GetInputPort("control"))
+        parts.connect_correction(builder, observer.GetOutputPort("estimate_correction"))
         export_outputs(
             builder,
             observer,
@@ -440,6 +442,8 @@ class HybridMpcController(_Controller):
         residual = hybrid.GetOutputPort("residual_control")
         builder.Connect(residual, layer.GetInputPort("mpc_control"))
         builder.Connect(residual, observer.GetInputPort("control"))
+        # ŵ follows the map's δ_t, so the observer's c_t is the hybrid's.
+        parts.connect_correction(builder, observer.GetOutputPort("estimate_correction"))
         export_learned_map(builder, layer, buffer, trainer)
         self._layer, self._buffer, self._trainer = layer, buffer, trainer
         self._observer, self._hybrid = observer, hybrid

@@ -33,6 +33,18 @@ class ObserverStep:
     estimate: np.ndarray  # ŵ_t
     raw: np.ndarray | None  # g(x_{t−1})^† (x_t − f(x_{t−1})) − u_{t−1}, or None
     state_fault: bool = False  # x_t was not finite: u^a_t = 0, ŵ kept
+    # c_t = γ (raw_t − ŵ_{t−1}): how far this sample's update moved the
+    # controller's estimate of h at x_{t−1}, beyond following the map's δ_t;
+    # None without a previous sample.
+    correction: np.ndarray | None = None
+
+    def correction_vector(self, m):
+        """c_t, zeros where there is none.
+
+        Args:
+            m: The input's dimension (of the zeros).
+        """
+        return np.zeros(m) if self.correction is None else self.correction
 
     def diagnostics(self):
         """The ``observer_diagnostics`` vector (an :data:`ObserverDiagnostics`)."""
@@ -55,6 +67,7 @@ class DisturbanceObserver(SampledSystem):
         output_ports:
         - learning_control
         - disturbance_estimate
+        - estimate_correction
         - observer_diagnostics
 
     Each sample t the matched disturbance of the last step, the quantity
@@ -78,8 +91,12 @@ class DisturbanceObserver(SampledSystem):
     ``learning_control`` is direct feedthrough of ``state`` (no extra sample
     of delay); ``control`` (u_t, the total input applied) is only stored for
     the next sample, so it has no feedthrough and closes no algebraic loop.
-    ``disturbance_estimate`` is ŵ_t; ``observer_diagnostics`` is an
-    :data:`ObserverDiagnostics` [raw_norm, state_fault].
+    ``disturbance_estimate`` is ŵ_t; ``estimate_correction`` is c_t =
+    ŵ_t − (ŵ_{t−1} − δ_t) = γ (raw_t − ŵ_{t−1}), how far the update moved the
+    controller's estimate of h at x_{t−1} (the observer's ŵ, the hybrid's
+    map plus ŵ; zeros without a previous sample), which a state estimator
+    with a disturbance state takes out of its own; ``observer_diagnostics``
+    is an :data:`ObserverDiagnostics` [raw_norm, state_fault].
 
     Args:
         model: The :class:`ControlAffineModel` (f, g^†, Ts).
@@ -107,6 +124,9 @@ class DisturbanceObserver(SampledSystem):
         self.declare_step_output("learning_control", m, lambda s: s.learning_control)
         self.declare_step_output("disturbance_estimate", m, lambda s: s.estimate)
         self.declare_step_output(
+            "estimate_correction", m, lambda s: s.correction_vector(m)
+        )
+        self.declare_step_output(
             "observer_diagnostics",
             len(ObserverDiagnostics.get_fields()),
             ObserverStep.diagnostics,
@@ -128,7 +148,7 @@ class DisturbanceObserver(SampledSystem):
         m = model.num_inputs
         if not np.all(np.isfinite(x)):
             return ObserverStep(np.zeros(m), memory.estimate, None, state_fault=True)
-        raw, estimate = None, memory.estimate
+        raw, estimate, correction = None, memory.estimate, None
         if memory.previous is not None:
             x_prev, u_prev = memory.previous
             raw = model.g_pinv(x_prev) @ (x - model.f(x_prev)) - u_prev
@@ -137,8 +157,9 @@ class DisturbanceObserver(SampledSystem):
                 raw = raw - map_correction
                 previous_estimate = previous_estimate - map_correction
             estimate = (1 - self.gain) * previous_estimate + self.gain * raw
+            correction = estimate - previous_estimate
         ua = np.clip(-estimate, -self.bound, self.bound)
-        return ObserverStep(ua, estimate, raw)
+        return ObserverStep(ua, estimate, raw, correction=correction)
 
     def next_memory(self, step: ObserverStep, x, u) -> ObserverMemory:
         """The memory the next sample starts from, after ``step`` at x_t with

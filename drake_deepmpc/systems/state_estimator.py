@@ -63,6 +63,7 @@ class ExtendedKalmanFilter(SampledSystem):
         - measurement
         - control
         - disturbance_estimate
+        - disturbance_correction (optional)
         output_ports:
         - estimated_state
         - estimator_diagnostics
@@ -93,6 +94,14 @@ class ExtendedKalmanFilter(SampledSystem):
     diag(R, σ_d²). A constant error of ĥ then leaves no steady lag of x̂.
     ``disturbance_residual`` (only with it) is d̂_t.
 
+    d̂_t is what ĥ_{t−1} missed at x_{t−1}. A controller that learns moves
+    its estimate there in the same sample, by c_t = ĥ_t(x_{t−1}) − ĥ_{t−1}
+    (``disturbance_correction``: the map's δ_t, the observer's move of ŵ);
+    what ĥ_t misses there is then d̂_t − c_t, and that is what the next
+    prediction carries, so an error the controller has corrected is not
+    corrected again by d̂ (as for the hybrid's observer, docs/observer.md).
+    Unconnected, and without the disturbance state, c_t = 0.
+
     A non-finite y_t leaves the prediction (x̂_t = x̂_{t|t−1}, P_t =
     P_{t|t−1}) and sets measurement_fault; a non-finite
     prediction, or a non-finite u_t or ĥ_t stored for the next sample,
@@ -100,9 +109,10 @@ class ExtendedKalmanFilter(SampledSystem):
 
     ``estimated_state`` and ``estimator_diagnostics`` (an
     :data:`EstimatorDiagnostics`) are direct feedthrough of ``measurement``:
-    x̂_t is ready in the sample of y_t. ``control`` and
-    ``disturbance_estimate`` are only stored for the next sample's
-    prediction, so they close no algebraic loop through the controller.
+    x̂_t is ready in the sample of y_t. ``control``,
+    ``disturbance_estimate`` and ``disturbance_correction`` are only stored
+    for the next sample's prediction, so they close no algebraic loop
+    through the controller.
 
     Args:
         model: The :class:`ControlAffineModel` (f, g, their Jacobians, Ts).
@@ -130,6 +140,7 @@ class ExtendedKalmanFilter(SampledSystem):
         self._measurement = self.DeclareVectorInputPort("measurement", n)
         self._control = self.DeclareVectorInputPort("control", m)
         self._disturbance = self.DeclareVectorInputPort("disturbance_estimate", m)
+        self._correction = self.DeclareVectorInputPort("disturbance_correction", m)
         self.declare_step("extended Kalman filter step", [self._measurement])
         self.declare_step_output("estimated_state", n, lambda s: s.estimate[:n])
         self.declare_step_output(
@@ -184,7 +195,9 @@ class ExtendedKalmanFilter(SampledSystem):
         z = np.concatenate([y, np.zeros(self._d)])
         return EstimatorStep(z, self._P0.copy(), None, not finite, True)
 
-    def next_memory(self, step: EstimatorStep, u, disturbance) -> EstimatorMemory:
+    def next_memory(
+        self, step: EstimatorStep, u, disturbance, correction=None
+    ) -> EstimatorMemory:
         """The memory the next sample starts from, after ``step`` with the
         applied u_t and ĥ_t (None: restart, if any of them is not finite).
 
@@ -192,9 +205,17 @@ class ExtendedKalmanFilter(SampledSystem):
             step: The sample's :class:`EstimatorStep`.
             u: The input u_t applied at the sample (``control``).
             disturbance: ĥ_t, the ``disturbance_estimate`` at the sample.
+            correction: c_t, how far the controller moved its estimate of h
+                at x_{t−1} in this sample (``disturbance_correction``),
+                taken out of d̂_t; None (or no disturbance state): none.
         """
         w = np.asarray(u, dtype=float) + np.asarray(disturbance, dtype=float)
-        parts = (step.estimate, step.covariance, w)
+        estimate = step.estimate
+        if self._d and correction is not None:
+            n = estimate.size - self._d
+            shift = np.concatenate([np.zeros(n), np.asarray(correction, float)])
+            estimate = estimate - shift
+        parts = (estimate, step.covariance, w)
         if not all(np.all(np.isfinite(p)) for p in parts):
             return EstimatorMemory(None)
         return EstimatorMemory(tuple(np.array(p, dtype=float) for p in parts))
@@ -212,8 +233,14 @@ class ExtendedKalmanFilter(SampledSystem):
         return self.step(EstimatorMemory(previous), y, self._model(context))
 
     def update_memory(self, context, step, memory):
+        correction = None
+        if self._correction.HasValue(context):
+            correction = self._correction.Eval(context)
         previous = self.next_memory(
-            step, self._control.Eval(context), self._disturbance.Eval(context)
+            step,
+            self._control.Eval(context),
+            self._disturbance.Eval(context),
+            correction,
         ).previous
         size, m = self.model.num_states + self._d, self.model.num_inputs
         x, P, w = previous or (np.zeros(size), np.zeros((size, size)), np.zeros(m))

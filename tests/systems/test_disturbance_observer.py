@@ -178,6 +178,13 @@ def test_a_map_correction_leaves_what_the_updated_map_misses(robot):
         _advance(observer, context, x, u)
         x = _with_constant_disturbance(robot, x, u, w)
         observer.GetInputPort("state").FixValue(context, x)
+        previous = expected
         expected = (1 - gain) * (expected - delta) + gain * (w - delta)
         estimate = observer.GetOutputPort("disturbance_estimate").Eval(context)
         np.testing.assert_allclose(estimate, expected, rtol=0, atol=1e-12)
+        # c_t = ŵ_t − (ŵ_{t−1} − δ_t) = γ (raw_t − ŵ_{t−1}): the observer's
+        # own move, beyond following the map.
+        correction = observer.GetOutputPort("estimate_correction").Eval(context)
+        np.testing.assert_allclose(
+            correction, gain * (w - previous), rtol=0, atol=1e-12
+        )

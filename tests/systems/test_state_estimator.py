@@ -129,6 +129,37 @@ def test_with_a_disturbance_state_it_is_the_augmented_kalman_filter():
     assert np.max(np.abs(expected[1:, 4:])) > 0.01
 
 
+def test_a_corrected_estimate_is_taken_out_of_the_disturbance_state():
+    """A controller that moves its ĥ by c_t each sample (here half of d̂_t)
+    and says so on ``disturbance_correction``: on a linear model ĥ_t + d̂_t
+    and x̂_t are those of the filter whose ĥ stays 0, so no error is
+    corrected twice."""
+    model = DoubleIntegrator()
+    rng = np.random.default_rng(5)
+    steps = 30
+    ys, us = rng.normal(size=(steps, 4)), rng.normal(size=(steps, 2))
+    alone = _run_ports(_filter(model, "ekf_disturbance"), ys, us, np.zeros((steps, 2)))
+    ekf = _filter(model, "ekf_disturbance")
+    context = ekf.CreateDefaultContext()
+    simulator = Simulator(ekf, context)
+    simulator.Initialize()
+    h, totals = np.zeros(2), []
+    for k in range(steps):
+        ekf.GetInputPort("measurement").FixValue(context, ys[k])
+        d = ekf.GetOutputPort("disturbance_residual").Eval(context)
+        x = ekf.GetOutputPort("estimated_state").Eval(context)
+        totals.append(np.concatenate([x, h + d]))
+        correction = 0.5 * d
+        h = h + correction
+        ekf.GetInputPort("control").FixValue(context, us[k])
+        ekf.GetInputPort("disturbance_estimate").FixValue(context, h)
+        ekf.GetInputPort("disturbance_correction").FixValue(context, correction)
+        simulator.AdvanceTo((k + 0.5) * ekf.model.time_step)
+    np.testing.assert_allclose(np.array(totals), alone, rtol=0, atol=1e-12)
+    # The corrections are not nothing: ĥ carries a good part of the total.
+    assert np.max(np.abs(h)) > 0.05
+
+
 def _biased_run(kind, bias, steps=300):
     """x̂ − x and ẑ_t of a filter on the double integrator whose input
     carries a constant bias that ĥ = 0 misses, under measurement noise."""
@@ -272,5 +303,20 @@ def test_every_family_takes_the_estimator_from_yaml(robot, name):
     augmented = replace(
         config.estimator, kind="ekf_disturbance", disturbance_std=[0.1, 0.1]
     )
-    estimator = BUILDERS[name](robot, replace(config, estimator=augmented)).estimator()
+    controller = BUILDERS[name](robot, replace(config, estimator=augmented))
+    estimator = controller.estimator()
     assert estimator.HasOutputPort("disturbance_residual")
+    # Whoever learns h says by how much it corrected it: the map's δ_t
+    # (Deep MPC), the observer's c_t (observer, hybrid); the oracle's h and
+    # tube MPC's 0 do not learn.
+    sources = {
+        (system.get_name(), system.get_output_port(index).get_name())
+        for (target, port), (system, index) in controller.connection_map().items()
+        if target is estimator
+        and target.get_input_port(port).get_name() == "disturbance_correction"
+    }
+    assert sources == {
+        "deep": {("adaptive_output_layer", "map_correction")},
+        "observer": {("disturbance_observer", "estimate_correction")},
+        "hybrid": {("disturbance_observer", "estimate_correction")},
+    }.get(name, set())

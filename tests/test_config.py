@@ -224,6 +224,7 @@ def test_the_tuned_preset_is_the_paper_with_the_studys_picks():
     paper, tuned = load_config(), load_config("deep_mpc_tuned.yaml")
     picked = {
         "adaptation_rate": 0.9,
+        "buffer_capacity": 200,
         "projection": "l1",
         "training_target": "joint",
         "handover": "continuous",

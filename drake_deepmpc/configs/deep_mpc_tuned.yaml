@@ -1,8 +1,9 @@
 # The paper's experiment (paper.yaml) with the learning options of the fair
 # study (`python -m drake_deepmpc.experiments.fair_study`): the structure an
-# earlier version's stage 1 picked on the paper task's tuning seeds, which the
-# study now keeps fixed (DEEP_STRUCTURE), and θ = 0.9, its pick on the paper
-# task's tuning seeds; held-out numbers in docs/observer.md. `python -m
+# earlier version's stage 1 picked on the paper task's tuning seeds and a replay
+# buffer of 200 samples, which the study keeps fixed (DEEP_STRUCTURE), and
+# θ = 0.9, its pick on the paper task's tuning seeds; held-out numbers in
+# docs/observer.md. `python -m
 # drake_deepmpc run deep_mpc_tuned.yaml --episodes 10` runs it. The paper's
 # defaults (paper.yaml) are unchanged.
 controller:
@@ -24,6 +25,8 @@ controller:
     transfer_delay: 1
     sgd_iterations: 200
     adaptation_rate: 0.9
+    # Two episodes' samples (the study's DEEP_STRUCTURE).
+    buffer_capacity: 200
     projection: l1
     labels: output
     training_target: joint

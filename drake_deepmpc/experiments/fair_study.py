@@ -56,8 +56,11 @@ TUNING_SEEDS = (100, 101)
 HELD_OUT_SEEDS = (900, 901, 902, 903, 904)
 TUNING_EPISODES = 3
 #: Deep MPC's options besides θ, and the hybrid map's: the earlier study's
-#: stage-1 pick on the paper task's tuning seeds (deep_mpc_tuned.yaml).
+#: stage-1 pick on the paper task's tuning seeds (deep_mpc_tuned.yaml), and
+#: a replay buffer of two episodes' samples (p̄ = 2T; the default 40 forgets
+#: the lane after a few episodes: docs/observer.md, development seeds).
 DEEP_STRUCTURE = (
+    ("buffer_capacity", 200),
     ("handover", "continuous"),
     ("labels", "output"),
     ("projection", "l1"),
@@ -71,20 +74,21 @@ PROCESS_FRACTIONS = (0.01, 0.03)
 #: skid-steer's input half-width: the least sum of the families' best
 #: tuning-seed scores over σ_d ∈ {0.03, 0.1, 0.3, 1} (docs/observer.md).
 DISTURBANCE_STD = 0.1
-#: Each family's candidates, (θ or None, γ or None), without and with the
-#: estimator; with it each of the three is tried at every q of
-#: :data:`PROCESS_FRACTIONS` (so GRID_SIZE each either way).
+#: The observer's γ and Deep MPC's θ, without and with the estimator; with
+#: it each is tried at every q of :data:`PROCESS_FRACTIONS`.
+_OBSERVER_GAINS = {False: (1.0, 0.7, 0.5, 0.3, 0.2, 0.1), True: (0.5, 0.2, 0.1)}
+_ADAPTATION_RATES = {False: (0.1, 0.3, 0.5, 0.7, 0.8, 0.9), True: (0.1, 0.3, 0.6)}
+#: Each family's candidates, (θ or None, γ or None), GRID_SIZE each either
+#: way. The hybrid's k-th pairs Deep MPC's k-th θ with the observer's k-th
+#: γ (both ascending): from slow learning on a slow observer, where either
+#: parent is best under noise, to the fast end of both.
 GAINS = {
-    False: {
-        "observer": [(None, g) for g in (1.0, 0.7, 0.5, 0.3, 0.2, 0.1)],
-        "deep": [(r, None) for r in (0.1, 0.3, 0.5, 0.7, 0.8, 0.9)],
-        "hybrid": [(r, g) for r in (0.5, 0.9) for g in (1.0, 0.5, 0.2)],
-    },
-    True: {
-        "observer": [(None, g) for g in (0.5, 0.2, 0.1)],
-        "deep": [(r, None) for r in (0.1, 0.3, 0.6)],
-        "hybrid": [(0.5, 0.5), (0.5, 0.2), (0.9, 0.2)],
-    },
+    e: {
+        "observer": [(None, g) for g in _OBSERVER_GAINS[e]],
+        "deep": [(r, None) for r in _ADAPTATION_RATES[e]],
+        "hybrid": list(zip(sorted(_ADAPTATION_RATES[e]), sorted(_OBSERVER_GAINS[e]))),
+    }
+    for e in (False, True)
 }
 #: The fast-varying h: a period of 0.52 m of lane, about 13 samples at v_r.
 FAST = {"disturbance_sine_amplitude": 1.5, "disturbance_sine_frequency": 12.0}

@@ -66,6 +66,11 @@ def test_every_family_has_the_same_budget():
     labels = [s.label for s in fair_study.SCENARIOS]
     for fraction in (1, 3, 5, 10):
         assert f"noise {fraction} %" in labels and f"noise {fraction} % + EKF" in labels
+    # The hybrid's k-th candidate: Deep MPC's k-th θ, the observer's k-th γ.
+    for grid in fair_study.GAINS.values():
+        rates = sorted(rate for rate, _ in grid["deep"])
+        gains = sorted(gain for _, gain in grid["observer"])
+        assert grid["hybrid"] == list(zip(rates, gains))
     held_out = set(fair_study.HELD_OUT_SEEDS)
     assert len(held_out) == 5
     assert not held_out & set(fair_study.TUNING_SEEDS + fair_study.DEVELOPMENT_SEEDS)

@@ -271,6 +271,7 @@ class DeepMpcController(_LearningController):
             parts.mpc.GetOutputPort("mpc_control"),
             learned.layer.GetInputPort("mpc_control"),
         )
+        parts.connect_correction(builder, learned.layer.GetOutputPort("map_correction"))
         export_learned_map(builder, learned)
         self._build_into(builder, name, parts, monitor)
 
@@ -330,6 +331,7 @@ class ObserverMpcController(_Controller):
         control = add_control_sum(builder, parts, model, ua)
         monitor = export_control(builder, parts, model, control, ua, continuous_plant)
         builder.Connect(control, observer.GetInputPort("control"))
+        parts.connect_correction(builder, observer.GetOutputPort("estimate_correction"))
         export_outputs(
             builder,
             observer,
@@ -444,6 +446,8 @@ class HybridMpcController(_LearningController):
         residual = hybrid.GetOutputPort("residual_control")
         builder.Connect(residual, layer.GetInputPort("mpc_control"))
         builder.Connect(residual, observer.GetInputPort("control"))
+        # ŵ follows the map's δ_t, so the observer's c_t is the hybrid's.
+        parts.connect_correction(builder, observer.GetOutputPort("estimate_correction"))
         export_learned_map(builder, learned)
         self._build_into(builder, name, parts, monitor)
 

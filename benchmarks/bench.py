@@ -603,7 +603,7 @@ def feature_map_section(steps):
         "",
         "u^a per sample: the adaptive layer's step (φ, eq. 14, the projection) in the "
         "plain loop, real-time mode. Training round: 200 SGD steps of 16 on a full "
-        f"buffer of 40 (the paper's), 20 rounds; its window is transfer_delay·Ts = {window:.0f} ms.",
+        f"buffer of 40 (the default p̄; the paper gives no size), 20 rounds; its window is transfer_delay·Ts = {window:.0f} ms.",
         "",
         "| feature map | u^a p50 [ms] | p99 | max | round p50 [ms] | p99 | max | rounds inside the window |",
         "| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |",

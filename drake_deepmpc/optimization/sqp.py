@@ -187,7 +187,8 @@ class LinearizedTrajectoryProgram(TrajectoryProblem):
         # The program's Hessian without the curvature, for positive_definite.
         tracking = (self._tracking_hessian, self._block_entries)
         tracking += (self._state_weights, self._input_weight)
-        D = stage_hessians(D, self._n, self._m)
+        # D_i on (x_i, u_i) embedded in the block on (x_i, u_i, x_{i+1}).
+        D = np.pad(D, ((0, 0), (0, self._n), (0, self._n)))
         blocks, linear, constants, self.penalty, self.clipped = convexify(
             D, X, U, self._linearization, pins, start, tracking
         )
@@ -371,20 +372,6 @@ def pin_blocks(lower, upper, horizon, num_states, num_inputs):
         out[-1, n + m :] = v[N * n : nx]
         blocks.append(out)
     return np.einsum("ki,ij->kij", blocks[0], np.eye(2 * n + m)), blocks[1]
-
-
-def stage_hessians(D, num_states, num_inputs):
-    """The Hessians D_i on (x_i, u_i) embedded in the blocks (N, d, d) on
-    (x_i, u_i, x_{i+1}), d = 2n + m.
-
-    Args:
-        D: The Hessians (N, n + m, n + m).
-        num_states, num_inputs: n, m.
-    """
-    d = 2 * num_states + num_inputs
-    out = np.zeros((len(D), d, d))
-    out[:, : D.shape[1], : D.shape[2]] = D
-    return out
 
 
 def block_values(X, U):

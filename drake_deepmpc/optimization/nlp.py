@@ -25,21 +25,12 @@ def jacobian_pattern(N, n, m):
         n: The number of states.
         m: The number of inputs.
     """
-    nx = (N + 1) * n
-    rows, cols = [], []
-    for i in range(N):
-        r = i * n + np.arange(n)
-        xi = i * n + np.arange(n)
-        ui = nx + i * m + np.arange(m)
-        rows.append(r)
-        cols.append(xi + n)
-        rr, cc = np.meshgrid(r, xi, indexing="ij")
-        rows.append(rr.ravel())
-        cols.append(cc.ravel())
-        rr, cc = np.meshgrid(r, ui, indexing="ij")
-        rows.append(rr.ravel())
-        cols.append(cc.ravel())
-    return np.concatenate(rows), np.concatenate(cols)
+    # Block i's rows are x_i's columns, i·n + (0..n−1); its u_i's follow x_N's.
+    x = np.arange(N * n).reshape(N, n)
+    u = (N + 1) * n + np.arange(N * m).reshape(N, m)
+    rows = [x, np.repeat(x, n, axis=1), np.repeat(x, m, axis=1)]
+    cols = [x + n, np.tile(x, n), np.tile(u, n)]
+    return np.concatenate(rows, axis=1).ravel(), np.concatenate(cols, axis=1).ravel()
 
 
 def dynamics_jacobian(A, B, rows, cols, size):
@@ -172,4 +163,3 @@ class TrajectoryProgram(TrajectoryProblem):
         """
         guess = np.concatenate([np.ravel(states_guess), np.ravel(inputs_guess)])
         return self._solve_once(self._solver, self._options, guess)
-

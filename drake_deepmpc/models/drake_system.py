@@ -59,6 +59,7 @@ from drake_deepmpc.models.derivatives import (
 )
 from drake_deepmpc.models.symbolic import NotTraceableError, SymbolicDerivatives
 from drake_deepmpc.models.system_evaluator import SystemEvaluator
+from drake_deepmpc.validation import require_one_of
 
 # F(x, u) − F(x, 0) − g(x) u may differ by rounding only: this many ulps of
 # the largest term.
@@ -181,7 +182,7 @@ class SystemModel(ControlAffineModel):
     ):
         arguments = recipe(locals(), "system", context)
         self.system = system = built_system(system, "system")
-        _check_jacobians(jacobians)
+        require_one_of("jacobians", jacobians, (None, *JACOBIANS))
         # The base class's checks evaluate g by autodiff, before the trace.
         self.jacobians = "autodiff"
         continuous, time_step = _state_kind(system, time_step)
@@ -418,13 +419,6 @@ def system_text(system):
     kind = re.sub(r"_\[.*\]$", "", type(system).__name__)
     name = system.get_name()
     return f"system {kind} {name!r}" if name else f"system {kind} (unnamed)"
-
-
-def _check_jacobians(jacobians):
-    if jacobians is not None and jacobians not in JACOBIANS:
-        raise ValueError(
-            f"jacobians={jacobians!r} is invalid; allowed: None or one of {JACOBIANS}"
-        )
 
 
 def _autodiff_copy(system):

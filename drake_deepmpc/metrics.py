@@ -67,10 +67,9 @@ def closed_loop_metrics(
     mpc = MpcDiagnostics(log["mpc_diagnostics"].T)
     step_ms = log.step_ms
     budget_ms = 1e3 * (model.time_step if deadline is None else deadline)
-    errors = np.sum((x - reference_states) ** 2, axis=1)
     setpoint = model.state_setpoint if setpoint is None else setpoint
     return {
-        "tracking_rms": float(np.sqrt(np.mean(errors))),
+        "tracking_rms": _rms(x - reference_states),
         "final_error": float(np.linalg.norm(x[-1] - setpoint)),
         "max_abs_u": float(np.max(np.abs(log["control"]))),
         "max_state_violation": max(model.state_violation(xt) for xt in x),

@@ -146,19 +146,16 @@ class TrackingMpcConfig:
         Args:
             model: The controller's model.
         """
-        state, inputs, terminal = (
-            self.state_weights,
-            self.input_weights,
-            self.terminal_weights,
-        )
+        state, inputs = self.state_weights, self.input_weights
+        terminal = self.terminal_weights
         if state is None:
             state = (4.0 / (model.state_upper - model.state_lower) ** 2).tolist()
         if inputs is None:
             inputs = (4.0 / (model.input_upper - model.input_lower) ** 2).tolist()
         if terminal is None:
             terminal = [TERMINAL_WEIGHT_FACTOR * w for w in state]
-        return dataclasses.replace(
-            copy.deepcopy(self),
+        return replace(
+            self,
             state_weights=list(state),
             input_weights=list(inputs),
             terminal_weights=list(terminal),
@@ -379,9 +376,7 @@ class LearningConfig:
         if iterations is None:
             budget = math.floor(SGD_ITERATIONS_PER_SECOND * delay * time_step)
             iterations = min(PAPER_SGD_ITERATIONS, max(1, budget))
-        return dataclasses.replace(
-            copy.deepcopy(self), transfer_delay=delay, sgd_iterations=iterations
-        )
+        return replace(self, transfer_delay=delay, sgd_iterations=iterations)
 
     def validate(self):
         """ValueError naming the field unless this section is usable."""
@@ -471,8 +466,8 @@ class ControllerConfig:
             ValueError: naming the field, unless the config fits ``model``.
         """
         self.validate(model)
-        resolved = dataclasses.replace(
-            copy.deepcopy(self),
+        resolved = replace(
+            self,
             mpc=self.mpc.resolved(model),
             learning=self.learning.resolved(model.time_step),
         )

@@ -58,13 +58,6 @@ def start_meshcat():
     return Meshcat(params)
 
 
-def _pose(state):
-    x, y, theta = state[:3]
-    return RigidTransform(
-        RotationMatrix.MakeZRotation(theta), [x, y, ROBOT_SIZE[2] / 2]
-    )
-
-
 def draw_lane(meshcat, model, reference_states):
     """The two crop rows along the lane and the reference path x^r.
 
@@ -114,8 +107,10 @@ def animate_runs(meshcat, model, results):
         trail = result.log.states[:, :2].T
         points = np.vstack([trail, np.full(trail.shape[1], 0.03)])
         meshcat.SetLine(f"robots/{name}/trail", points, 2.0, color)
-        for k, state in enumerate(result.log.states):
-            meshcat.SetTransform(body, _pose(state), k * model.time_step)
+        for k, (x, y, theta) in enumerate(result.log.states[:, :3]):
+            rotation = RotationMatrix.MakeZRotation(theta)
+            pose = RigidTransform(rotation, [x, y, ROBOT_SIZE[2] / 2])
+            meshcat.SetTransform(body, pose, k * model.time_step)
     meshcat.StopRecording()
     meshcat.PublishRecording()
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import warnings
 from pathlib import Path
@@ -226,8 +227,6 @@ def _sweep(args):
         raise ValueError(
             f"--seeds={args.seeds} / --jobs={args.jobs} is invalid; allowed: >= 1"
         )
-    seeds = tuple(range(args.seeds))
-    progress = not args.quiet
     axes = {
         "projections": tuple(
             args.projections or [config.controller.learning.projection]
@@ -239,20 +238,18 @@ def _sweep(args):
             f"--disturbance-scales={list(args.disturbance_scales)} is invalid; "
             "allowed: numbers >= 0"
         )
-    if args.scheduler:
-        from distributed import Client
+    with contextlib.ExitStack() as stack:
+        executor = None
+        if args.scheduler:
+            from distributed import Client
 
-        with Client(args.scheduler) as client:
-            result = grid.sweep(
-                config, args.ua_values, seeds, client.get_executor(), progress, **axes
-            )
-    elif args.jobs > 1:
-        with grid.default_executor(args.jobs) as executor:
-            result = grid.sweep(
-                config, args.ua_values, seeds, executor, progress, **axes
-            )
-    else:
-        result = grid.sweep(config, args.ua_values, seeds, None, progress, **axes)
+            executor = stack.enter_context(Client(args.scheduler)).get_executor()
+        elif args.jobs > 1:
+            executor = stack.enter_context(grid.default_executor(args.jobs))
+        seeds = tuple(range(args.seeds))
+        result = grid.sweep(
+            config, args.ua_values, seeds, executor, not args.quiet, **axes
+        )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     grid.write_csv(result, out / "sweep.csv")

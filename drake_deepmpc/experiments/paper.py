@@ -382,13 +382,9 @@ def format_table(results) -> str:
         results: name -> :class:`RunResult`.
     """
     names = list(results)
-    keys = []
-    for name in names:
-        keys += [
-            k
-            for k, v in results[name].metrics.items()
-            if k not in keys and not isinstance(v, dict)
-        ]
+    pairs = (pair for name in names for pair in results[name].metrics.items())
+    # The numeric metrics once each, in the order the controllers report them.
+    keys = list(dict.fromkeys(k for k, v in pairs if not isinstance(v, dict)))
     width = max(len(k) for k in keys)
     lines = [f"{'metric':<{width}}" + "".join(f"{n:>14}" for n in names)]
     for key in keys:

@@ -98,26 +98,15 @@ def study(config, seeds, episodes, executor=None):
         episodes: The number of episodes of each run.
         executor: A ``concurrent.futures`` executor, or None to run serially.
     """
-    tasks = [
-        (label, (config, name, changes, seed, episodes))
-        for label, name, changes in ROWS
-        for seed in seeds
-    ]
-    if executor is None:
-        results = [run_row(*args) for _, args in tasks]
-    else:
-        results = [f.result() for f in [executor.submit(run_row, *a) for _, a in tasks]]
-    table = {label: [] for label, _, _ in ROWS}
-    for (label, _), result in zip(tasks, results):
-        table[label].append(result)
-    return {
-        label: (
-            np.array([r[0] for r in rows]),
-            max(r[1] for r in rows),
-            sum(r[2] for r in rows),
-        )
-        for label, rows in table.items()
-    }
+    calls = [(config, *row[1:], seed, episodes) for row in ROWS for seed in seeds]
+    # Row-major: each row's runs, one per seed, in turn.
+    results = list((executor.map if executor else map)(run_row, *zip(*calls)))
+    table = {}
+    for i, (label, _, _) in enumerate(ROWS):
+        rows = results[i * len(seeds) : (i + 1) * len(seeds)]
+        runs = np.array([r[0] for r in rows])
+        table[label] = (runs, max(r[1] for r in rows), sum(r[2] for r in rows))
+    return table
 
 
 def format_table(table, shown, ua_max, seeds):

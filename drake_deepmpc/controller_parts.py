@@ -1,12 +1,13 @@
 """The parts every controller is assembled from, each a function that adds
-systems to a `DiagramBuilder` and wires them: the governed MPC, the control
-sum and its output, the learned map, the observer."""
+systems to a `DiagramBuilder` and wires them: the governed MPC (which starts
+the builder), the control sum and its output, the learned map, the observer."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Adder, Gain, ZeroOrderHold
 
 from drake_deepmpc.learning.feature_map import make_feature_map
@@ -65,16 +66,18 @@ def export_outputs(builder, system, names):
         builder.ExportOutput(system.GetOutputPort(name), name)
 
 
-def add_governed_mpc(builder, model, config, reference_plan) -> GovernedMpc:
-    """Adds the governor, the MPC (and the estimator) from the resolved
-    ``config``; exports ``state`` and ``target``.
+def start_controller(model, config, reference_plan):
+    """A controller's `DiagramBuilder` with the governor, the MPC (and the
+    estimator) of ``config`` resolved for ``model``; exports ``state`` and
+    ``target``. Returns (builder, resolved config, :class:`GovernedMpc`).
 
     Args:
-        builder: The `DiagramBuilder` of the controller.
         model: The :class:`~drake_deepmpc.models.ControlAffineModel`.
-        config: The controller's config, resolved for ``model``.
+        config: The controller's config.
         reference_plan: The governor's plan from x_0 to x^s, or None.
     """
+    config = config.resolved(model)
+    builder = DiagramBuilder()
     planner = ReferencePlanner(model, config)
     governor = builder.AddNamedSystem(
         "reference_governor",
@@ -101,7 +104,7 @@ def add_governed_mpc(builder, model, config, reference_plan) -> GovernedMpc:
     builder.ExportInput(governor.GetInputPort("target"), "target")
     for name in ("state_reference", "input_reference"):
         builder.Connect(governor.GetOutputPort(name), mpc.GetInputPort(name))
-    return parts
+    return builder, config, parts
 
 
 def add_control_sum(builder, parts, model, learning_control):

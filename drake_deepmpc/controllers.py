@@ -26,7 +26,7 @@ functions of :mod:`~drake_deepmpc.controller_parts`, which add parts to a
 from __future__ import annotations
 
 import numpy as np
-from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.framework import Diagram
 from pydrake.systems.primitives import (
     ConstantVectorSource,
     Gain,
@@ -35,12 +35,12 @@ from pydrake.systems.primitives import (
 
 from drake_deepmpc.controller_parts import (
     add_control_sum,
-    add_governed_mpc,
     add_learned_map,
     add_observer,
     export_control,
     export_learned_map,
     export_outputs,
+    start_controller,
 )
 from drake_deepmpc.systems.adaptive_output_layer import AdaptiveOutputLayer
 from drake_deepmpc.systems.constraint_monitor import ConstraintMonitor
@@ -157,9 +157,7 @@ class TubeMpcController(_Controller):
         self, model, config, name=None, reference_plan=None, *, continuous_plant=False
     ):
         super().__init__()
-        config = config.resolved(model)
-        builder = DiagramBuilder()
-        parts = add_governed_mpc(builder, model, config, reference_plan)
+        builder, config, parts = start_controller(model, config, reference_plan)
         zero = builder.AddNamedSystem(
             "zero_learning_control", ConstantVectorSource(np.zeros(model.num_inputs))
         )
@@ -256,9 +254,7 @@ class DeepMpcController(_LearningController):
                 "learning.enabled=False is invalid for a DeepMpcController; "
                 "allowed: True (build_deep_mpc_controller gives tube MPC then)"
             )
-        config = config.resolved(model)
-        builder = DiagramBuilder()
-        parts = add_governed_mpc(builder, model, config, reference_plan)
+        builder, config, parts = start_controller(model, config, reference_plan)
         learned = self._learned = add_learned_map(
             builder, parts, model, config, network
         )
@@ -322,9 +318,7 @@ class ObserverMpcController(_Controller):
         self, model, config, name=None, reference_plan=None, *, continuous_plant=False
     ):
         super().__init__()
-        config = config.resolved(model)
-        builder = DiagramBuilder()
-        parts = add_governed_mpc(builder, model, config, reference_plan)
+        builder, config, parts = start_controller(model, config, reference_plan)
         observer = self._observer = add_observer(builder, parts, model, config)
         ua = observer.GetOutputPort("learning_control")
         control = add_control_sum(builder, parts, model, ua)
@@ -408,9 +402,7 @@ class HybridMpcController(_LearningController):
         network=None,
     ):
         super().__init__()
-        config = config.resolved(model)
-        builder = DiagramBuilder()
-        parts = add_governed_mpc(builder, model, config, reference_plan)
+        builder, config, parts = start_controller(model, config, reference_plan)
         learned = self._learned = add_learned_map(
             builder, parts, model, config, network
         )
@@ -510,9 +502,7 @@ class OracleMpcController(_Controller):
         self, model, config, name=None, reference_plan=None, *, continuous_plant=False
     ):
         super().__init__()
-        config = config.resolved(model)
-        builder = DiagramBuilder()
-        parts = add_governed_mpc(builder, model, config, reference_plan)
+        builder, config, parts = start_controller(model, config, reference_plan)
         m, bound = model.num_inputs, config.learning_authority
         negate = builder.AddNamedSystem("negate", Gain(-1.0, m))
         clip = builder.AddNamedSystem(

@@ -52,6 +52,11 @@ def legend_outside(ax, **options):
     )
 
 
+def _style(name):
+    """The colour and legend label of ``name`` (a run or a signal)."""
+    return {"color": COLORS.get(name), "label": LABELS.get(name, name)}
+
+
 def _stacked_axes(rows, row_height, title):
     """A figure of ``rows`` axes stacked over one time axis, titled."""
     fig, axes = plt.subplots(rows, 1, figsize=(9, row_height * rows + 0.6), sharex=True)
@@ -96,20 +101,9 @@ def plot_states(model, results):
     first = next(iter(results.values()))
     t = np.arange(first.log.states.shape[0]) * model.time_step
     for i, ax in enumerate(axes):
-        ax.plot(
-            t,
-            first.reference_states[:, i],
-            "--",
-            color=COLORS["reference"],
-            label=LABELS["reference"],
-        )
+        ax.plot(t, first.reference_states[:, i], "--", **_style("reference"))
         for name, r in results.items():
-            ax.plot(
-                t,
-                r.log.states[:, i],
-                color=COLORS.get(name),
-                label=LABELS.get(name, name),
-            )
+            ax.plot(t, r.log.states[:, i], **_style(name))
         ax.set_ylabel(model.state_names[i])
     return _finish_stacked(fig, axes)
 
@@ -140,7 +134,7 @@ def plot_tracking_error(model, results):
         t = np.arange(error.size) * model.time_step
         shown = np.where(error > floor, error, np.nan)
         lowest = min(lowest, np.nanmin(shown, initial=np.inf))
-        ax.semilogy(t, shown, color=COLORS.get(name), label=LABELS.get(name, name))
+        ax.semilogy(t, shown, **_style(name))
     if np.isfinite(lowest):
         ax.set_ylim(bottom=lowest / 2)
     ax.set_title("Tracking error")
@@ -164,13 +158,7 @@ def plot_inputs(model, results):
         for name, r in results.items():
             u = r.log["control"]
             t = np.arange(u.shape[0]) * model.time_step
-            ax.step(
-                t,
-                u[:, i],
-                where="post",
-                color=COLORS.get(name),
-                label=LABELS.get(name, name),
-            )
+            ax.step(t, u[:, i], where="post", **_style(name))
         ax.axhline(
             model.input_upper[i], color="gray", lw=0.8, ls=":", label="bounds of U"
         )
@@ -202,9 +190,9 @@ def plot_learning(model, result, ua_max):
     if released is not None:
         handovers = t[:-1][np.diff(released[:, 0]) > 0]
     for i, ax in enumerate(axes):
-        ax.plot(t, h[:, i], color=COLORS["disturbance"], label=LABELS["disturbance"])
+        ax.plot(t, h[:, i], **_style("disturbance"))
         ax.plot(t, ua[:, i], color=COLORS["deep"], label=r"$u^a_t$")
-        ax.plot(t, ua[:, i] + h[:, i], color=COLORS["utilde"], label=LABELS["utilde"])
+        ax.plot(t, ua[:, i] + h[:, i], **_style("utilde"))
         ax.axhline(ua_max, color="gray", lw=0.8, ls=":", label=r"$\pm u^a_{max}$")
         ax.axhline(-ua_max, color="gray", lw=0.8, ls=":")
         projection = result.projection

@@ -105,12 +105,17 @@ class ControlAffineModel:
         """How f̄'s derivatives are computed: "subclass" (its own
         :meth:`nominal_jacobians`), "symbolic" (compiled from a trace of f
         and g) or "autodiff" (f or g did not trace)."""
-        return _derivatives(self)
+        if _overrides(self, "nominal_jacobians"):
+            return "subclass"
+        return "autodiff" if self._symbolic is None else "symbolic"
 
     def _trace_derivatives(self):
-        """The compiled :class:`SymbolicDerivatives` of f̄, or None (see
-        :func:`_traced`); a subclass may override it."""
-        return _traced(self)
+        """The compiled :class:`SymbolicDerivatives` of f̄, or None: where the
+        subclass has its own Jacobians or dynamics, or :func:`checked_trace`
+        finds none; a subclass may override it."""
+        if _overrides(self, "nominal_jacobians", "nominal_dynamics"):
+            return None
+        return checked_trace(self)
 
     def with_own_scratch(self):
         """A model with this one's answers and no evaluation scratch shared
@@ -244,7 +249,10 @@ class ControlAffineModel:
             X: States, one per row (K, n).
             U: Inputs, one per row (K, m).
         """
-        return _linearization_batch(self, X, U)
+        batches = ("nominal_dynamics_batch", "nominal_jacobians_batch")
+        if self._symbolic is not None and not _overrides(self, *batches):
+            return compiled_linearization(self._symbolic, X, U)
+        return (self.nominal_dynamics_batch(X, U), *self.nominal_jacobians_batch(X, U))
 
     def nominal_hessians_batch(self, X, U, weights):
         """Weighted second derivatives of f̄ at each row of X, U:
@@ -274,7 +282,9 @@ class ControlAffineModel:
         Args:
             x: The state, an n-vector.
         """
-        return _excursion(x, self.state_lower, self.state_upper)
+        x = np.asarray(x, dtype=float)
+        excursion = np.maximum(self.state_lower - x, x - self.state_upper)
+        return float(np.max(np.maximum(excursion, 0.0)))
 
     @property
     def input_half_width(self) -> float:
@@ -314,32 +324,6 @@ def _overrides(model, *names):
     return any(getattr(cls, n) is not getattr(ControlAffineModel, n) for n in names)
 
 
-def _derivatives(model):
-    """``derivatives``: "subclass", "symbolic" or "autodiff"."""
-    if _overrides(model, "nominal_jacobians"):
-        return "subclass"
-    return "autodiff" if model._symbolic is None else "symbolic"
-
-
-def _traced(model):
-    """``_trace_derivatives``: None when the subclass has its own Jacobians
-    or dynamics, else :func:`checked_trace` (None also where f and g do not
-    trace, or the compiled f̄ or Jacobian disagree with the float model or
-    autodiff at seeded samples of X × U)."""
-    if _overrides(model, "nominal_jacobians", "nominal_dynamics"):
-        return None
-    return checked_trace(model)
-
-
-def _linearization_batch(model, X, U):
-    """``nominal_linearization_batch``: the compiled trace's one pass unless
-    the subclass has batch methods of its own, which then win."""
-    batches = ("nominal_dynamics_batch", "nominal_jacobians_batch")
-    if model._symbolic is not None and not _overrides(model, *batches):
-        return compiled_linearization(model._symbolic, X, U)
-    return (model.nominal_dynamics_batch(X, U), *model.nominal_jacobians_batch(X, U))
-
-
 def _u_max(u_max, input_lower, input_upper):
     """u_max, or the smallest ||u||_inf bound of the box when it is None."""
     if u_max is not None:
@@ -350,12 +334,6 @@ def _u_max(u_max, input_lower, input_upper):
 def _names(names, prefix, size):
     """``names`` as a list, or prefix0, prefix1, ... when None."""
     return list(names or [f"{prefix}{i}" for i in range(size)])
-
-
-def _excursion(x, lower, upper):
-    """The largest excursion of x outside [lower, upper] (0 inside)."""
-    x = np.asarray(x, dtype=float)
-    return float(np.max(np.maximum(np.maximum(lower - x, x - upper), 0.0)))
 
 
 def _check_arguments(model, time_step, u_max, input_lower, input_upper):

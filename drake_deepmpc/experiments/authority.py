@@ -34,31 +34,12 @@ def perturbed_initial_states(model, controller_config, rng, spread, count):
     return np.clip(model.initial_state + offsets, lo, hi)
 
 
-def sample_initial_states(model, controller_config, estimation):
-    """M initial states from ``estimation.seed``, inside the X_r of a
-    u^a_max = 0 controller.
-
-    Args:
-        model: The controller's model.
-        controller_config: The controller's
-            :class:`~drake_deepmpc.config.ControllerConfig`.
-        estimation: The Algorithm 1 settings, an
-            :class:`~drake_deepmpc.experiments.config.AuthorityEstimationConfig`
-            (M = ``trajectories``, ``seed`` and its ``spread(model)``).
-    """
-    return perturbed_initial_states(
-        model,
-        replace(controller_config, learning_authority=0.0),
-        np.random.default_rng(estimation.seed),
-        estimation.spread(model),
-        estimation.trajectories,
-    )
-
-
 def collect_tube_trajectories(model, controller_config, estimation, plant=None):
     """Runs the tube-MPC closed loop with u^a_max = 0 (all authority to the
     MPC) on the true plant (``plant``, or eq. (1) with the model's h if None)
-    from each sampled initial state.
+    from M = ``estimation.trajectories`` initial states drawn from
+    ``estimation.seed`` (:func:`perturbed_initial_states` with its
+    ``spread(model)``, inside that controller's X_r).
 
     Args:
         model: The controller's model.
@@ -78,7 +59,9 @@ def collect_tube_trajectories(model, controller_config, estimation, plant=None):
     )
     loop = build_closed_loop(model, controller, plant=plant)
     trajectories = []
-    for x0 in sample_initial_states(model, controller_config, estimation):
+    rng = np.random.default_rng(estimation.seed)
+    spread, count = estimation.spread(model), estimation.trajectories
+    for x0 in perturbed_initial_states(model, config, rng, spread, count):
         context = loop.diagram.CreateDefaultContext()
         set_initial_state(loop, context, x0)
         log = simulate(loop, estimation.steps, context)

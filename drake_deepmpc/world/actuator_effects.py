@@ -40,9 +40,7 @@ class ActuatorEffects(LeafSystem):
         self._viscous = _per_actuator("viscous_friction", viscous_friction, m)
         self._coulomb = _per_actuator("coulomb_friction", coulomb_friction, m)
         self._epsilon = float(smoothing_velocity)
-        require(
-            self._epsilon > 0, "smoothing_velocity", smoothing_velocity, "(0, inf)"
-        )
+        require(self._epsilon > 0, "smoothing_velocity", smoothing_velocity, "(0, inf)")
         self._bias = _per_actuator("bias", bias, m)
         state = self.DeclareVectorInputPort("state", plant.num_multibody_states())
         self.DeclareVectorOutputPort(

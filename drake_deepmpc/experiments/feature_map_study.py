@@ -10,6 +10,7 @@ and its wall time.
 """
 
 import argparse
+import contextlib
 import time
 
 import numpy as np
@@ -155,11 +156,9 @@ def main(argv=None):
     start = time.perf_counter()
     config = study_config(args.steps)
     seeds = tuple(range(args.seeds))
-    if args.jobs > 1:
-        with default_executor(args.jobs) as executor:
-            table = study(config, seeds, args.episodes, executor)
-    else:
-        table = study(config, seeds, args.episodes)
+    pool = default_executor(args.jobs) if args.jobs > 1 else contextlib.nullcontext()
+    with pool as executor:
+        table = study(config, seeds, args.episodes, executor)
     shown = sorted({1, min(3, args.episodes), args.episodes})
     print(format_table(table, shown, config.controller.learning_authority, seeds))
     for label, (values, _, _) in table.items():

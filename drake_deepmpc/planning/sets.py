@@ -52,7 +52,10 @@ def tightened_sets(model, config):
     """
     gov = config.governor
     gov.validate()
-    factor = gov.tightening
+
+    def shrunk(lo, hi, c):
+        return c + gov.tightening * (lo - c), c + gov.tightening * (hi - c)
+
     lower, upper = model.state_lower, model.state_upper
     center = {
         "origin": np.zeros_like(lower),
@@ -64,15 +67,8 @@ def tightened_sets(model, config):
     # move the symmetric paper box's U_r wherever u^s ≠ 0; the centre keeps
     # every component's margin a fixed share of its range.
     u_lower, u_upper = reduced_input_bounds(model, config.learning_authority)
-    u_center = (u_lower + u_upper) / 2
-    return (
-        center + factor * (lower - center),
-        center + factor * (upper - center),
-        (
-            u_center + factor * (u_lower - u_center),
-            u_center + factor * (u_upper - u_center),
-        ),
-    )
+    u_r = shrunk(u_lower, u_upper, (u_lower + u_upper) / 2)
+    return (*shrunk(lower, upper, center), u_r)
 
 
 def check_tightened_sets(model, config):

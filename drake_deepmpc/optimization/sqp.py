@@ -187,8 +187,7 @@ class LinearizedTrajectoryProgram(TrajectoryProblem):
         # The program's Hessian without the curvature, for positive_definite.
         tracking = (self._tracking_hessian, self._block_entries)
         tracking += (self._state_weights, self._input_weight)
-        # D_i on (x_i, u_i) embedded in the block on (x_i, u_i, x_{i+1}).
-        D = np.pad(D, ((0, 0), (0, self._n), (0, self._n)))
+        D = np.pad(D, ((0, 0), (0, self._n), (0, self._n)))  # on (x_i, u_i, x_{i+1})
         blocks, linear, constants, self.penalty, self.clipped = convexify(
             D, X, U, self._linearization, pins, start, tracking
         )

@@ -10,6 +10,7 @@ and its wall time.
 """
 
 import argparse
+import contextlib
 import time
 
 import numpy as np
@@ -98,26 +99,15 @@ def study(config, seeds, episodes, executor=None):
         episodes: The number of episodes of each run.
         executor: A ``concurrent.futures`` executor, or None to run serially.
     """
-    tasks = [
-        (label, (config, name, changes, seed, episodes))
-        for label, name, changes in ROWS
-        for seed in seeds
-    ]
-    if executor is None:
-        results = [run_row(*args) for _, args in tasks]
-    else:
-        results = [f.result() for f in [executor.submit(run_row, *a) for _, a in tasks]]
-    table = {label: [] for label, _, _ in ROWS}
-    for (label, _), result in zip(tasks, results):
-        table[label].append(result)
-    return {
-        label: (
-            np.array([r[0] for r in rows]),
-            max(r[1] for r in rows),
-            sum(r[2] for r in rows),
-        )
-        for label, rows in table.items()
-    }
+    calls = [(config, *row[1:], seed, episodes) for row in ROWS for seed in seeds]
+    # Row-major: each row's runs, one per seed, in turn.
+    results = list((executor.map if executor else map)(run_row, *zip(*calls)))
+    table = {}
+    for i, (label, _, _) in enumerate(ROWS):
+        rows = results[i * len(seeds) : (i + 1) * len(seeds)]
+        runs = np.array([r[0] for r in rows])
+        table[label] = (runs, max(r[1] for r in rows), sum(r[2] for r in rows))
+    return table
 
 
 def format_table(table, shown, ua_max, seeds):
@@ -166,11 +156,9 @@ def main(argv=None):
     start = time.perf_counter()
     config = study_config(args.steps)
     seeds = tuple(range(args.seeds))
-    if args.jobs > 1:
-        with default_executor(args.jobs) as executor:
-            table = study(config, seeds, args.episodes, executor)
-    else:
-        table = study(config, seeds, args.episodes)
+    pool = default_executor(args.jobs) if args.jobs > 1 else contextlib.nullcontext()
+    with pool as executor:
+        table = study(config, seeds, args.episodes, executor)
     shown = sorted({1, min(3, args.episodes), args.episodes})
     print(format_table(table, shown, config.controller.learning_authority, seeds))
     for label, (values, _, _) in table.items():

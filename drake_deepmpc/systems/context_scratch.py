@@ -14,6 +14,8 @@ guards a Context's own evaluations (the MPC's record of off-sample solves).
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import ValueProducer
 
+from drake_deepmpc.models.control_affine import ControlAffineModel
+
 
 class _Scratch:
     def __init__(self, make):
@@ -71,7 +73,9 @@ def declare_program_scratch(system, make_program):
 
 def declare_model_scratch(system, model):
     """:func:`declare_context_scratch` of ``model.with_own_scratch()``: the
-    model that the callbacks of each Context evaluate.
+    model that the callbacks of each Context evaluate. A model whose
+    ``with_own_scratch`` is the base class's keeps no scratch: every Context
+    evaluates it itself, with no cache entry to look up at each call.
 
     Args:
         system: The LeafSystem being constructed.
@@ -81,6 +85,8 @@ def declare_model_scratch(system, model):
     Returns:
         A function ``context -> model``.
     """
+    if type(model).with_own_scratch is ControlAffineModel.with_own_scratch:
+        return lambda context: model
     return declare_context_scratch(
         system, model.with_own_scratch, "model evaluation scratch: one per Context"
     )

@@ -431,9 +431,9 @@ class FeatureTrainer(SampledSystem):
         """
         self.set_abstract_memory(context, state)
 
-    def _step_index(self, context):
-        start = self.trainer_state(context).start_time
-        return int(round((context.get_time() - start) / self.time_step))
+    def _step_index(self, context, state):
+        # ``state``: the TrainerState the caller has read from ``context``.
+        return int(round((context.get_time() - state.start_time) / self.time_step))
 
     def _initialize(self, context, state):
         # Count samples from the Simulator's initial time, as the governor does.
@@ -444,7 +444,7 @@ class FeatureTrainer(SampledSystem):
 
     def calc_step(self, context, memory):
         offer = memory.offer(
-            self._step_index(context), self.learning.max_parameter_magnitude
+            self._step_index(context, memory), self.learning.max_parameter_magnitude
         )
         # In TrainingDiagnostics' field order.
         diagnostics = np.array(
@@ -466,5 +466,7 @@ class FeatureTrainer(SampledSystem):
         # None leaves the state untouched, so that Drake keeps every cached
         # output of this sample (the MPC solve among them).
         return self.advance(
-            memory, self._step_index(context), lambda: self._read_inputs(context)
+            memory,
+            self._step_index(context, memory),
+            lambda: self._read_inputs(context),
         )

@@ -107,7 +107,7 @@ def rollout(compiled, dynamics, x, inputs):
     states = [np.asarray(x, dtype=float)]
     if compiled is not None:
         try:
-            return compiled_rollout(compiled.step, states[0], inputs)
+            return compiled_rollout(compiled.step.function, states[0], inputs)
         except (ArithmeticError, ValueError):
             pass  # math raises where numpy gives inf or NaN: step in numpy
     for u in inputs:

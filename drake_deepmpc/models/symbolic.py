@@ -87,14 +87,19 @@ class CompiledFunction:
     Args:
         name: The generated function's name.
         source: Its Python source.
+
+    Attributes:
+        function: The compiled function itself, for a caller that calls it
+            many times a sample (a rollout's knots) without this wrapper's
+            call.
     """
 
     def __init__(self, name, source):
         self.name, self.source = name, source
-        self._function = _compile(name, source)
+        self.function = _compile(name, source)
 
     def __call__(self, *args):
-        return self._function(*args)
+        return self.function(*args)
 
     def __getstate__(self):
         return {"name": self.name, "source": self.source}

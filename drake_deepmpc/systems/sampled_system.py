@@ -115,8 +115,9 @@ class SampledSystem(LeafSystem):
             self._memory_slices[name] = slice(start, start + value.size)
             start += value.size
             initial.append(value)
-        self._memory_index = self.DeclareDiscreteState(
-            BasicVector(np.concatenate(initial))
+        # As an int: Drake's index type costs a conversion at every look-up.
+        self._memory_index = int(
+            self.DeclareDiscreteState(BasicVector(np.concatenate(initial)))
         )
         self._memory_type = memory_type(self._memory_slices)
         self.DeclarePeriodicDiscreteUpdateEvent(self._time_step, 0.0, self._update)
@@ -132,7 +133,7 @@ class SampledSystem(LeafSystem):
         Args:
             value: The initial memory (any Python object Drake can copy).
         """
-        self._abstract_index = self.DeclareAbstractState(AbstractValue.Make(value))
+        self._abstract_index = int(self.DeclareAbstractState(AbstractValue.Make(value)))
         self.DeclarePeriodicUnrestrictedUpdateEvent(
             self._time_step, 0.0, self._update_abstract
         )
@@ -190,7 +191,8 @@ class SampledSystem(LeafSystem):
         Args:
             context: This system's Context.
         """
-        return self._step_entry.Eval(context)
+        # Eval's own value, without its cast through the value's type.
+        return self._step_entry.EvalAbstract(context).get_value()
 
     def memory(self, context) -> Memory:
         """The memory held in ``context``, group by group (of a copy: what a

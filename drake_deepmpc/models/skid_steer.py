@@ -119,7 +119,9 @@ class SkidSteerRobot(ControlAffineModel):
         Args:
             s: The state (x, y, θ, v, ω).
         """
-        _, _, theta, v, omega = s
+        # As Python floats (or the Expressions of a trace): numpy's scalar
+        # arithmetic is the same IEEE operations at several times the cost.
+        _, _, theta, v, omega = np.asarray(s).tolist()
         speed = v + self.config.reference_speed
         zero = 0.0 * v
         return np.array(
@@ -146,7 +148,7 @@ class SkidSteerRobot(ControlAffineModel):
         Args:
             s: The state (x, y, θ, v, ω).
         """
-        x, y, theta, v, omega = s
+        x, y, theta, v, omega = np.asarray(s).tolist()  # as in drift
         return np.array(
             [
                 -2.0 * np.cos(theta) + omega * y - v * theta + omega,

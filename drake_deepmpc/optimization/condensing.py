@@ -105,12 +105,15 @@ class CondensedQp:
         G = self._sens
         # G[i] = ∂x_{i+1}/∂(1, u): G[i] = A_i G[i−1] + [d_i, 0.., B_i, ..0],
         # d_i = f̄(x̄_i, ū_i) − x̄_{i+1} the defect (zero for a rollout).
-        G.fill(0.0)
+        # Only the free column changes from one QP to the next: the input
+        # columns above each B_i stay the zeros they were made as.
+        free = self._free
         if rollout:
             A, B = program.model.nominal_jacobians_batch(X[:-1], U)
+            free.fill(0.0)
         else:
             F, A, B = program.model.nominal_linearization_batch(X[:-1], U)
-            G[:, :, 0] = F - X[1:]
+            np.subtract(F, X[1:], out=free)
         data = program.data
         offset = data.state_lower[0] - X[0]  # zero for a guess rolled out from x_0
         offset_nonzero = offset.any()
@@ -119,12 +122,12 @@ class CondensedQp:
         self._b_blocks[...] = B
         for A_i, (previous, response) in zip(A[1:], self._sens_steps):
             np.matmul(A_i, previous, out=response)
-        free = self._free
+        x_hat = X[1:]  # the states for u = ū: the guess's for a rollout from x_0
         if not rollout or offset_nonzero:  # δ_i = A_i δ_{i−1} + d_i
             for i in range(1, N):
                 free[i] += A[i] @ free[i - 1]
+            x_hat = x_hat + free
         Gamma = self._gamma
-        x_hat = X[1:] + free  # the states for u = ū
         if program.exact_hessian:
             offsets = np.zeros((N, n + m))  # t_i: δw_i at v = 0
             offsets[0, :n] = offset

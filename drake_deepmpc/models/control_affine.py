@@ -285,7 +285,7 @@ class ControlAffineModel:
         """
         x = np.asarray(x, dtype=float)
         excursion = np.maximum(self.state_lower - x, x - self.state_upper)
-        return float(np.max(np.maximum(excursion, 0.0)))
+        return max(float(excursion.max()), 0.0)  # NaN stays NaN
 
     @property
     def input_half_width(self) -> float:

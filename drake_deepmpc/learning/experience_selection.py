@@ -58,13 +58,29 @@ def best_replacement(Z, z):
     """The slot whose replacement by z most increases σ_min, or None when no
     replacement increases it (the point is then dropped).
 
+    σ_min is each candidate's SVD, as :func:`min_singular_value`. When there
+    are at least d points, the candidates' σ_min² are first bounded by the
+    least eigenvalue of their d×d Gram matrices ZᵀZ − z_i z_iᵀ + zzᵀ (a few
+    times cheaper than p SVDs of d×p): only the slots whose bound reaches
+    the largest within the Gram matrices' rounding are decided by SVD, so
+    the slot chosen is the one the SVD of every candidate would choose.
+
     Args:
         Z: The full buffer's points, (p, d), one per row.
         z: The candidate point, (d,).
     """
-    p = Z.shape[0]
-    candidates = np.repeat(Z[None], p, axis=0)
-    candidates[np.arange(p), np.arange(p)] = z
+    p, d = Z.shape
+    slots = np.arange(p)
+    if p >= d and np.isfinite(Z).all() and np.isfinite(z).all():
+        gram = Z.T @ Z + np.outer(z, z)
+        squared = np.linalg.eigvalsh(gram - Z[:, :, None] * Z[:, None, :])[:, 0]
+        # Generous next to the rounding of a Gram matrix, of its least
+        # eigenvalue and of the SVD's σ_min², each O((p + d)·eps·||Z||²).
+        rounding = 16 * (p + 10 * d) * np.finfo(float).eps * (np.sum(Z * Z) + z @ z)
+        slots = np.flatnonzero(squared >= squared.max() - 2 * rounding)
+    candidates = np.repeat(Z[None], slots.size, axis=0)
+    candidates[np.arange(slots.size), slots] = z
     sigma = np.linalg.svd(np.swapaxes(candidates, 1, 2), compute_uv=False)[:, -1]
+    # The first of the largest, as np.argmax over all p candidates.
     best = int(np.argmax(sigma))
-    return best if sigma[best] > min_singular_value(Z) else None
+    return int(slots[best]) if sigma[best] > min_singular_value(Z) else None

@@ -2,9 +2,11 @@
 controller's systems built from a whole config, feedthrough and KKT
 checks, and networks of a user's own (importable by name)."""
 
+import contextlib
 import math
 
 import numpy as np
+import pytest
 import torch
 from pydrake.examples import PendulumPlant
 from pydrake.systems.framework import BasicVector, LeafSystem
@@ -477,3 +479,21 @@ def headless_chromium(chromium, profile):
         "--disable-sync",
         f"--user-data-dir={profile}",
     ]
+
+
+@contextlib.contextmanager
+def local_dask_executor():
+    """An executor of a real Dask LocalCluster of two worker processes, one
+    thread each (skips the test where ``distributed`` is missing)."""
+    distributed = pytest.importorskip("distributed")
+    with (
+        distributed.LocalCluster(
+            n_workers=2,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+        ) as cluster,
+        distributed.Client(cluster) as client,
+    ):
+        yield client.get_executor()

@@ -19,6 +19,7 @@ from drake_deepmpc.experiments.fair_study import (
     run_task,
     tune,
 )
+from tests.fixtures import local_dask_executor
 
 NOISY = Scenario("noise 3 % + EKF", noise_fraction=0.03, episodes=2, estimator=True)
 PAPER = Scenario("paper", episodes=2)
@@ -142,21 +143,10 @@ def test_a_new_lane_carries_the_network(config):
 
 
 def test_a_dask_cluster_gives_the_serial_picks_and_report(config, small_grids):
-    distributed = pytest.importorskip("distributed")
     config_of = {"paper": config}
     picks, scores = tune(config_of, [PAPER])
     table = report(config_of, [PAPER], picks)
-    with (
-        distributed.LocalCluster(
-            n_workers=2,
-            threads_per_worker=1,
-            processes=True,
-            host="127.0.0.1",
-            dashboard_address=None,
-        ) as cluster,
-        distributed.Client(cluster) as client,
-    ):
-        executor = client.get_executor()
+    with local_dask_executor() as executor:
         on_dask, dask_scores = tune(config_of, [PAPER], executor)
         dask_table = report(config_of, [PAPER], on_dask, executor)
     assert on_dask == picks and dask_scores == scores

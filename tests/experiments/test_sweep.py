@@ -15,6 +15,7 @@ from drake_deepmpc.experiments.sweep import (
     run_point,
     sweep,
 )
+from tests.fixtures import local_dask_executor
 
 STEPS = 15
 UA_VALUES = (0.6, 3.0)
@@ -69,18 +70,8 @@ def test_process_pool_gives_the_serial_results(config, serial):
 
 
 def test_dask_local_cluster_gives_the_serial_results(config, serial):
-    distributed = pytest.importorskip("distributed")
-    with (
-        distributed.LocalCluster(
-            n_workers=2,
-            threads_per_worker=1,
-            processes=True,
-            host="127.0.0.1",
-            dashboard_address=None,
-        ) as cluster,
-        distributed.Client(cluster) as client,
-    ):
-        result = sweep(config, UA_VALUES, SEEDS, client.get_executor(), progress=False)
+    with local_dask_executor() as executor:
+        result = sweep(config, UA_VALUES, SEEDS, executor, progress=False)
     assert _numbers(result) == _numbers(serial)
 
 

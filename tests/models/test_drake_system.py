@@ -185,30 +185,28 @@ def test_a_quaternion_floating_base_is_refused():
     assert 'type="fixed"' in str(error.value)
 
 
+def _scalar_model(system, **options):
+    """A one-state SystemModel of ``system``: X = [−1, 1], |u| ≤ 1, x_0 =
+    x^s = 0 (``options`` as SystemModel's)."""
+    return SystemModel(
+        system,
+        state_lower=[-1.0],
+        state_upper=[1.0],
+        u_max=1.0,
+        initial_state=[0.0],
+        state_setpoint=[0.0],
+        **options,
+    )
+
+
 @pytest.mark.parametrize("time_step", [-0.05, 0.0, None])
 def test_a_bad_time_step_names_the_unnamed_system(time_step):
     system = LinearSystem(-np.eye(1), np.eye(1), np.eye(1), np.zeros((1, 1)))
     with pytest.raises(ValueError, match=r"continuous system LinearSystem \(unnamed\)"):
-        SystemModel(
-            system,
-            time_step=time_step,
-            state_lower=[-1.0],
-            state_upper=[1.0],
-            u_max=1.0,
-            initial_state=[0.0],
-            state_setpoint=[0.0],
-        )
+        _scalar_model(system, time_step=time_step)
     system.set_name("motor")
     with pytest.raises(ValueError, match="continuous system LinearSystem 'motor'"):
-        SystemModel(
-            system,
-            time_step=time_step,
-            state_lower=[-1.0],
-            state_upper=[1.0],
-            u_max=1.0,
-            initial_state=[0.0],
-            state_setpoint=[0.0],
-        )
+        _scalar_model(system, time_step=time_step)
 
 
 def test_a_negative_time_step_of_a_plant_names_it():
@@ -291,29 +289,13 @@ def test_system_model_refuses_input_that_is_not_affine():
         state=[x], input=[u], dynamics=[-x + u + 0.5 * u * u], time_period=0.0
     )
     with pytest.raises(ValueError, match="not affine"):
-        SystemModel(
-            system,
-            time_step=TS,
-            state_lower=[-1.0],
-            state_upper=[1.0],
-            u_max=1.0,
-            initial_state=[0.0],
-            state_setpoint=[0.0],
-            input_setpoint=[0.0],
-        )
+        _scalar_model(system, time_step=TS, input_setpoint=[0.0])
 
 
 def test_system_model_needs_a_time_step_for_a_continuous_system():
     system = LinearSystem(-np.eye(1), np.eye(1), np.eye(1), np.zeros((1, 1)))
     with pytest.raises(ValueError, match="time_step"):
-        SystemModel(
-            system,
-            state_lower=[-1.0],
-            state_upper=[1.0],
-            u_max=1.0,
-            initial_state=[0.0],
-            state_setpoint=[0.0],
-        )
+        _scalar_model(system)
 
 
 def _assert_same_derivatives(exact, compiled, X, U, rng):

@@ -36,15 +36,13 @@ def test_tracks_the_reference_exactly_when_started_on_it(robot, mpc, paper_plan)
     np.testing.assert_allclose(step.control, ur[0], atol=1e-5)
 
 
-@pytest.mark.parametrize("seed", range(6))
-def test_eq10_and_eq12_hold_for_adversarial_learning_control(
-    robot, mpc, paper_plan, seed
-):
+def _solve_with_adversarial_learning_control(robot, mpc, plan, seed):
+    """(step, x_t): ``mpc``'s step from a seeded x_t near the plan, u^a at
+    ±u^a_max pushing u^m towards the edge of U, checked to keep eq. (10)
+    (|u^m_0 + u^a| ≤ u_max) and eq. (12) (u^m_i ∈ Ū for i ≥ 1)."""
     rng = np.random.default_rng(seed)
-    t = int(rng.integers(0, 60))
-    xr, ur = reference_preview(paper_plan, t, 10)
+    xr, ur = reference_preview(plan, int(rng.integers(0, 60)), 10)
     x = xr[0] + rng.normal(scale=[0.05, 0.05, 0.1, 0.1, 0.3])
-    # Adversarial u^a: at ±u^a_max, pushing u^m towards the edge of U.
     ua = 0.6 * rng.choice([-1.0, 1.0], size=2)
     step = mpc.solve(x, ua, xr, ur)
     assert step.solved
@@ -52,6 +50,14 @@ def test_eq10_and_eq12_hold_for_adversarial_learning_control(
     lower, upper = mpc.u_bar
     assert np.all(step.inputs[1:] >= lower - 1e-6)
     assert np.all(step.inputs[1:] <= upper + 1e-6)
+    return step, x
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_eq10_and_eq12_hold_for_adversarial_learning_control(
+    robot, mpc, paper_plan, seed
+):
+    step, x = _solve_with_adversarial_learning_control(robot, mpc, paper_plan, seed)
     np.testing.assert_allclose(step.states[0], x, rtol=0, atol=1e-12)
     np.testing.assert_allclose(
         step.states[1:],
@@ -150,16 +156,9 @@ def real_time_mpc(robot, request):
 
 @pytest.mark.parametrize("seed", range(3))
 def test_real_time_mode_keeps_eq10_and_eq12(robot, real_time_mpc, paper_plan, seed):
-    rng = np.random.default_rng(seed)
-    xr, ur = reference_preview(paper_plan, int(rng.integers(0, 60)), 10)
-    x = xr[0] + rng.normal(scale=[0.05, 0.05, 0.1, 0.1, 0.3])
-    ua = 0.6 * rng.choice([-1.0, 1.0], size=2)
-    step = real_time_mpc.solve(x, ua, xr, ur)
-    assert step.solved
-    assert np.max(np.abs(step.inputs[0] + ua)) <= robot.u_max + 1e-6
-    lower, upper = real_time_mpc.u_bar
-    assert np.all(step.inputs[1:] >= lower - 1e-6)
-    assert np.all(step.inputs[1:] <= upper + 1e-6)
+    step, x = _solve_with_adversarial_learning_control(
+        robot, real_time_mpc, paper_plan, seed
+    )
     np.testing.assert_allclose(step.states[0], x, atol=1e-7)
 
 

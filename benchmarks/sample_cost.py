@@ -1,11 +1,13 @@
 """The cost of a closed-loop sample against the CasADi peer's MPC step, in
 paired rounds: each round runs the peer's tube MPC loop
 (:mod:`casadi_peer`), the plain loop of Deep MPC (the algorithm alone:
-adaptation + buffer + MPC) and the paper's Deep MPC run in the Drake
-diagram (``run --solver daqp``'s ``controller_step_ms_median``), so that a
-slow spell of a shared machine falls on all three alike. Prints each
-round's medians and ratios, then the medians over the rounds. A benchmark:
-nothing here asserts a time.
+adaptation + buffer + MPC), the paper's Deep MPC run in the Drake diagram
+(``run --solver daqp``'s ``controller_step_ms_median``) and the same
+diagram logging x, u and h alone (``build_closed_loop(...,
+logged_outputs=())``: no diagnostic computed for a logger), so that a slow
+spell of a shared machine falls on all four alike. Prints each round's
+medians and ratios, then the medians over the rounds. A benchmark: nothing
+here asserts a time.
 
     python benchmarks/sample_cost.py --rounds 5
 """
@@ -18,7 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_deepmpc.closed_loop import build_closed_loop, set_initial_state, simulate
 from drake_deepmpc.config import replace
+from drake_deepmpc.controllers import build_deep_mpc_controller
 from drake_deepmpc.experiments.config import load_config
 from drake_deepmpc.experiments.paper import run_experiment
 from drake_deepmpc.experiments.plain_loop import run_plain_loop
@@ -34,9 +38,19 @@ def _daqp(config):
     return replace(config, controller=replace(controller, mpc=mpc))
 
 
+def _unlogged_diagram(config, model, steps):
+    """Per-sample times [ms] of the paper's Deep MPC diagram logging x, u, h."""
+    controller = build_deep_mpc_controller(model, config.controller.resolved(model))
+    loop = build_closed_loop(model, controller, logged_outputs=())
+    context = loop.diagram.CreateDefaultContext()
+    set_initial_state(loop, context, model.initial_state)
+    return simulate(loop, steps, context).step_ms
+
+
 def paired_round(config, model, plan, steps):
     """One round: {name: per-sample times [ms]} of the peer's MPC step, the
-    plain loop's Deep MPC step and the diagram's Deep MPC sample."""
+    plain loop's Deep MPC step and the diagram's Deep MPC sample, with every
+    output logged and with x, u and h alone."""
     peer, _, _ = _peer_run(model, config, plan, steps)
     plain = run_plain_loop(model, config.controller, steps).controller_step_times()
     diagram = run_experiment(config, controllers=["deep"])["deep"].log.step_ms
@@ -44,6 +58,7 @@ def paired_round(config, model, plan, steps):
         "peer": 1e3 * np.asarray(peer),
         "plain": 1e3 * np.asarray(plain),
         "diagram": np.asarray(diagram),
+        "unlogged": np.asarray(_unlogged_diagram(config, model, steps)),
     }
 
 
@@ -57,9 +72,10 @@ def main():
     plan = ReferencePlanner(model, config.controller).plan(
         model.initial_state, model.state_setpoint
     )
-    ratios = {"plain": [], "diagram": []}
-    medians = {"peer": [], "plain": [], "diagram": []}
-    p99 = {"peer": [], "plain": [], "diagram": []}
+    names = ("peer", "plain", "diagram", "unlogged")
+    ratios = {name: [] for name in names[1:]}
+    medians = {name: [] for name in names}
+    p99 = {name: [] for name in names}
     for k in range(args.rounds):
         times = paired_round(config, model, plan, steps)
         for name, t in times.items():
@@ -70,7 +86,9 @@ def main():
         print(
             f"round {k}: peer {medians['peer'][-1]:.3f} ms, plain loop "
             f"{medians['plain'][-1]:.3f} ms ({ratios['plain'][-1]:.3f}x), diagram "
-            f"{medians['diagram'][-1]:.3f} ms ({ratios['diagram'][-1]:.3f}x)",
+            f"{medians['diagram'][-1]:.3f} ms ({ratios['diagram'][-1]:.3f}x), "
+            f"x, u, h logged {medians['unlogged'][-1]:.3f} ms "
+            f"({ratios['unlogged'][-1]:.3f}x)",
             flush=True,
         )
     print(f"medians over {args.rounds} rounds (ms; p99 the rounds' median p99):")

@@ -49,13 +49,16 @@ class ClosedLoop:
     time_step: float = 0.0
 
 
-def build_closed_loop(model, controller, plant=None, sensor=None, targets=None):
+def build_closed_loop(
+    model, controller, plant=None, sensor=None, targets=None, logged_outputs=None
+):
     """Wires ``controller`` (ports ``state`` → ``control``) to a plant and
     logs, once per sample, x (``state``), u (``control``: u_t in the model's
-    units, though the plant gets τ = S u_t), h (``disturbance``) and every
-    vector output of the controller (x^r, u^m, MPC, constraint and learning
-    diagnostics …) but the predicted trajectory and input preview. A
-    controller without a name is named "controller".
+    units, though the plant gets τ = S u_t), h (``disturbance``) and the
+    vector outputs of the controller ``logged_outputs`` names (by default
+    every one but the predicted trajectory and input preview: x^r, u^m, MPC,
+    constraint and learning diagnostics …). A controller without a name is
+    named "controller".
 
     Args:
         model: The model; the plant is ``ControlAffinePlant(model)`` unless
@@ -83,15 +86,24 @@ def build_closed_loop(model, controller, plant=None, sensor=None, targets=None):
             Its output is logged as ``target``. The governor reads a change at
             the first sample at or after its time and switches to the new
             plan ``governor.replan_delay`` + 1 samples later.
+        logged_outputs: The names of the controller's vector outputs to log
+            (``state``, ``control`` and ``disturbance`` are logged whatever
+            it names), or None for every one but the predicted trajectory
+            and input preview. An output that only its logger reads, a
+            diagnostic, is computed every sample for that logger: leave out
+            the ones a run does not read to make its samples cheaper.
 
     Raises:
         ValueError: for a ``targets`` entry with a bad time or size (see
-            :class:`~drake_deepmpc.world.setpoint_schedule.SetpointSchedule`).
+            :class:`~drake_deepmpc.world.setpoint_schedule.SetpointSchedule`),
+            or a ``logged_outputs`` name that is not a vector output of
+            ``controller``.
     """
-    builder = DiagramBuilder()
-    plant = builder.AddNamedSystem("plant", plant or ControlAffinePlant(model))
     if not controller.get_name():
         controller.set_name("controller")
+    logged = _logged_names(controller, logged_outputs)
+    builder = DiagramBuilder()
+    plant = builder.AddNamedSystem("plant", plant or ControlAffinePlant(model))
     controller = builder.AddSystem(controller)
     measured = plant.GetOutputPort("state")
     if sensor is not None:
@@ -126,19 +138,39 @@ def build_closed_loop(model, controller, plant=None, sensor=None, targets=None):
         loggers["target"] = LogVectorOutput(source, builder, Ts)
     if sensor is not None:
         loggers["measured_state"] = LogVectorOutput(measured, builder, Ts)
-    for i in range(controller.num_output_ports()):
-        port = controller.get_output_port(i)
-        name = port.get_name()
-        vector = port.get_data_type() == PortDataType.kVectorValued
-        if name == "control":
-            port = _logged_control(builder, model, controller)
-        if vector and name not in _NOT_LOGGED + ("control_sample",):
-            loggers[name] = LogVectorOutput(port, builder, Ts)
+    loggers["control"] = LogVectorOutput(
+        _logged_control(builder, model, controller), builder, Ts
+    )
+    for name in logged:
+        loggers[name] = LogVectorOutput(controller.GetOutputPort(name), builder, Ts)
     for name, logger in loggers.items():
         logger.set_name(f"log_{name}")
     diagram = builder.Build()
     diagram.set_name("closed_loop")
     return ClosedLoop(diagram, plant, controller, loggers, Ts)
+
+
+def _logged_names(controller, logged_outputs):
+    """The controller outputs logged besides ``control``, in port order;
+    ValueError for a name that is not one of its vector outputs."""
+    ports = map(controller.get_output_port, range(controller.num_output_ports()))
+    vectors = [
+        port.get_name()
+        for port in ports
+        if port.get_data_type() == PortDataType.kVectorValued
+    ]
+    others = [name for name in vectors if name not in ("control", "control_sample")]
+    if logged_outputs is None:
+        return [name for name in others if name not in _NOT_LOGGED]
+    if isinstance(logged_outputs, str):
+        logged_outputs = [logged_outputs]
+    unknown = [name for name in logged_outputs if name not in vectors]
+    if unknown:
+        raise ValueError(
+            f"logged_outputs={list(logged_outputs)!r} names {unknown!r}, which "
+            f"{controller.get_name()} does not output as a vector; allowed: {vectors}"
+        )
+    return [name for name in others if name in logged_outputs]
 
 
 def _in_actuator_units(builder, model, port):

@@ -70,6 +70,32 @@ def test_logs_hold_every_signal_per_sample(robot, tube_log):
     )
 
 
+def test_a_loop_logs_only_the_outputs_asked_for_and_runs_the_same(
+    robot, controller_config, tube_log
+):
+    controller = build_tube_mpc_controller(robot, controller_config)
+    loop = build_closed_loop(robot, controller, logged_outputs=["mpc_diagnostics"])
+    assert sorted(loop.loggers) == [
+        "control",
+        "disturbance",
+        "mpc_diagnostics",
+        "state",
+    ]
+    log = simulate(loop, STEPS)
+    np.testing.assert_array_equal(log.states, tube_log.states)
+    np.testing.assert_array_equal(log["control"], tube_log["control"])
+    status = MpcDiagnostics(log["mpc_diagnostics"].T).status
+    np.testing.assert_array_equal(
+        status, MpcDiagnostics(tube_log["mpc_diagnostics"].T).status
+    )
+
+
+def test_an_output_the_controller_lacks_is_refused_by_name(robot, controller_config):
+    controller = build_tube_mpc_controller(robot, controller_config)
+    with pytest.raises(ValueError, match="logged_outputs.*'learning_diagnostics'"):
+        build_closed_loop(robot, controller, logged_outputs=["learning_diagnostics"])
+
+
 def test_fresh_context_reproduces_the_run_bit_for_bit(tube_loop, tube_log):
     again = simulate(tube_loop, STEPS)
     np.testing.assert_array_equal(again.states, tube_log.states)

@@ -32,6 +32,8 @@ from drake_deepmpc.world.setpoint_schedule import SetpointSchedule
 # would store N+1 points per sample. (``state_reference`` is logged: its first
 # N-vector is x^r_t.)
 _NOT_LOGGED = ("predicted_states", "input_reference")
+# What build_closed_loop logs whatever ``logged_outputs`` names.
+_ALWAYS_LOGGED = ("state", "control", "disturbance", "target", "measured_state")
 
 
 class DeadlineWarning(UserWarning):
@@ -398,7 +400,7 @@ def deadline_warning(controller, log, deadline):
 
     It names the misses, the measured p99 and maximum, and what makes a
     sample faster for this controller (its MPC's solver and model
-    derivatives, its training worker).
+    derivatives, its training worker, the outputs logged).
 
     Args:
         controller: The run's controller (a built controller Diagram; its
@@ -430,6 +432,13 @@ def deadline_warning(controller, log, deadline):
         fixes.append(
             "learning.training_worker: process (a round then shares no "
             "interpreter with the loop)"
+        )
+    logged = [name for name in log.signals if name not in _ALWAYS_LOGGED]
+    if logged:
+        fixes.append(
+            f"build_closed_loop(..., logged_outputs=[...]) naming only the "
+            f"outputs the run reads (it logs {len(logged)}, each computed every "
+            "sample for its logger)"
         )
     fixes.append("a longer deadline")
     late = np.flatnonzero(step_ms > budget_ms)

@@ -111,9 +111,20 @@ def test_every_sample_is_timed(tube_log):
 def test_a_run_that_misses_its_deadline_ends_with_a_warning(tube_loop, tube_log):
     with pytest.warns(DeadlineWarning, match="3 of 3 samples of controller") as seen:
         log = simulate(tube_loop, 3, deadline=1e-9)
-    assert "p99" in str(seen[0].message) and "a longer deadline" in str(seen[0].message)
-    assert "at other samples [0, 1, 2])" in str(seen[0].message)
+    message = str(seen[0].message)
+    assert "p99" in message and "a longer deadline" in message
+    assert "at other samples [0, 1, 2])" in message
+    logged = len(tube_log.signals) - 2  # besides u and h (x is log.states)
+    assert f"only the outputs the run reads (it logs {logged}," in message
     np.testing.assert_array_equal(log.states, tube_log.states[:4])
+
+
+def test_a_loop_that_logs_no_output_is_not_told_to_log_fewer(robot, controller_config):
+    controller = build_tube_mpc_controller(robot, controller_config)
+    loop = build_closed_loop(robot, controller, logged_outputs=())
+    with pytest.warns(DeadlineWarning) as seen:
+        simulate(loop, 2, deadline=1e-9)
+    assert "logged_outputs" not in str(seen[0].message)
 
 
 def test_the_warning_says_what_the_late_samples_did():

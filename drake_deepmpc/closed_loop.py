@@ -89,11 +89,14 @@ def build_closed_loop(
             the first sample at or after its time and switches to the new
             plan ``governor.replan_delay`` + 1 samples later.
         logged_outputs: The names of the controller's vector outputs to log
-            (``state``, ``control`` and ``disturbance`` are logged whatever
-            it names), or None for every one but the predicted trajectory
-            and input preview. An output that only its logger reads, a
+            (``state``, ``control``, ``disturbance`` and, where the loop has
+            them, ``target`` and ``measured_state`` are logged whatever it
+            names), or None for every one but the predicted trajectory and
+            input preview. An output that only its logger reads, a
             diagnostic, is computed every sample for that logger: leave out
-            the ones a run does not read to make its samples cheaper.
+            the ones a run does not read to make its samples cheaper
+            (:func:`simulate` warns of features beyond ±1 only from a logged
+            ``learning_diagnostics``).
 
     Raises:
         ValueError: for a ``targets`` entry with a bad time or size (see

@@ -18,6 +18,7 @@ from drake_deepmpc.controllers import (
     DeepMpcController,
     TubeMpcController,
     build_deep_mpc_controller,
+    build_hybrid_mpc_controller,
     build_tube_mpc_controller,
 )
 from drake_deepmpc.systems.adaptive_output_layer import AdaptiveOutputLayer
@@ -133,16 +134,36 @@ def _skid_steer_loop(robot):
     return build_closed_loop(robot, controller), [robot.initial_state, shifted], 18
 
 
-def _estimated_loop(robot):
-    """Deep MPC behind an extended Kalman filter, on a noisy sensor."""
-    std = [0.02, 0.01, 0.02, 0.02, 0.05]
-    estimator = EstimatorConfig(kind="ekf", measurement_std=std, process_std=std)
+SENSOR_STD = [0.02, 0.01, 0.02, 0.02, 0.05]
+
+
+def _filtered_loop(robot, build, estimator):
+    """The controller ``build`` makes behind ``estimator``, on a noisy sensor."""
     config = replace(_config(), estimator=estimator)
-    controller = build_deep_mpc_controller(robot, config, name="deep")
-    sensor = NoisySensor(robot.time_step, std, seed=3)
+    controller = build(robot, config, name="controller")
+    sensor = NoisySensor(robot.time_step, SENSOR_STD, seed=3)
     shifted = robot.initial_state + [0.05, 0.05, -0.05, 0, 0.1]
     loop = build_closed_loop(robot, controller, sensor=sensor)
     return loop, [robot.initial_state, shifted], 18
+
+
+def _estimated_loop(robot):
+    """Deep MPC behind an extended Kalman filter."""
+    std = SENSOR_STD
+    estimator = EstimatorConfig(kind="ekf", measurement_std=std, process_std=std)
+    return _filtered_loop(robot, build_deep_mpc_controller, estimator)
+
+
+def _hybrid_disturbance_filter_loop(robot):
+    """The hybrid (the map and the observer) behind the filter with a
+    disturbance state: the observer and d̂ are in no other case here."""
+    estimator = EstimatorConfig(
+        kind="ekf_disturbance",
+        measurement_std=SENSOR_STD,
+        process_std=SENSOR_STD,
+        disturbance_std=[0.1, 0.1],
+    )
+    return _filtered_loop(robot, build_hybrid_mpc_controller, estimator)
 
 
 def _torch_network_loop(robot):
@@ -180,6 +201,7 @@ def _system_pendulum_loop(robot):
     [
         _skid_steer_loop,
         _estimated_loop,
+        _hybrid_disturbance_filter_loop,
         _torch_network_loop,
         _multibody_pendulum_loop,
         _system_pendulum_loop,
@@ -187,6 +209,7 @@ def _system_pendulum_loop(robot):
     ids=[
         "skid-steer",
         "skid-steer-ekf",
+        "skid-steer-hybrid-ekf-disturbance",
         "torch-network",
         "multibody-plant-model",
         "system-model",
@@ -231,8 +254,12 @@ def test_two_contexts_in_two_threads_equal_the_serial_runs(
     for context, alone in zip(contexts, serial):
         logged = {"state": alone.states[:-1]} | alone.signals
         names = ("state", "control", "learning_control", "mpc_diagnostics")
-        if "estimated_state" in loop.loggers:
-            names += ("estimated_state",)
+        # The estimator's and the hybrid's observer's, where the loop has them.
+        names += tuple(
+            name
+            for name in ("estimated_state", "disturbance_estimate", "observer_part")
+            if name in loop.loggers
+        )
         for name in names:
             data = loop.loggers[name].FindLog(context).data().T
             expected = logged[name]

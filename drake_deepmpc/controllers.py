@@ -479,7 +479,10 @@ class OracleMpcController(_Controller):
     with u^a_t from ``disturbance``, the plant's h(x_t) in the model's input
     units (:func:`~drake_deepmpc.closed_loop.build_closed_loop` connects it),
     negated and clipped to the learning authority, so eq. (10) bounds u^m_t
-    as in Deep MPC.
+    as in Deep MPC. ``disturbance`` reaches ``control``, ``learning_control``
+    and the MPC's and the monitor's outputs in its sample (direct
+    feedthrough); the plant's h(x_t) is of its state alone, so that closes
+    no algebraic loop.
 
     What it bounds: behind an actuator with a delay or a lag
     (:class:`~drake_deepmpc.world.actuator_dynamics.ActuatedPlant`)

@@ -15,10 +15,12 @@ from drake_deepmpc.config import (
     replace,
 )
 from drake_deepmpc.controllers import (
+    CONTROLLERS,
     DeepMpcController,
     TubeMpcController,
     build_deep_mpc_controller,
     build_hybrid_mpc_controller,
+    build_oracle_mpc_controller,
     build_tube_mpc_controller,
 )
 from drake_deepmpc.systems.adaptive_output_layer import AdaptiveOutputLayer
@@ -30,6 +32,7 @@ from drake_deepmpc.world.noisy_sensor import NoisySensor
 from drake_deepmpc.world.plant import ControlAffinePlant
 from tests.fixtures import (
     PendulumSystemModel,
+    feedthroughs,
     packaged_pendulum,
     paper_controller,
     paper_learning,
@@ -37,6 +40,14 @@ from tests.fixtures import (
 )
 
 LEARNING = paper_learning(training_period=8, sgd_iterations=20, buffer_capacity=20)
+SENSOR_STD = [0.02, 0.01, 0.02, 0.02, 0.05]
+#: The extended Kalman filter with a disturbance state d.
+DISTURBANCE_FILTER = EstimatorConfig(
+    kind="ekf_disturbance",
+    measurement_std=SENSOR_STD,
+    process_std=SENSOR_STD,
+    disturbance_std=[0.1, 0.1],
+)
 
 
 def _config(solver="clarabel"):
@@ -127,14 +138,44 @@ def test_two_controllers_in_one_builder(robot):
     assert not np.array_equal(tube, deep)
 
 
+#: The outputs of the memory alone: no input reaches them in its sample.
+_OF_THE_MEMORY = {
+    "state_reference",
+    "input_reference",
+    "governor_diagnostics",
+    "training_diagnostics",
+    "buffer_diagnostics",
+}
+
+
+@pytest.mark.parametrize("kind", ["none", "ekf_disturbance"])
+def test_only_the_state_reaches_the_outputs_in_its_sample(robot, kind):
+    """Every controller's direct feedthrough is from ``state`` (the
+    oracle's from ``disturbance`` too), never from ``target``: the governor
+    reads a target in its update only, so a target computed from the
+    plant's state closes no algebraic loop; the references and the
+    trainer's and the buffer's diagnostics depend on the memory alone."""
+    estimator = EstimatorConfig()
+    if kind != "none":
+        estimator = DISTURBANCE_FILTER
+    config = replace(_config(), estimator=estimator)
+    plan = build_tube_mpc_controller(robot, config).governor().default_plan
+    for build in (*CONTROLLERS.values(), build_oracle_mpc_controller):
+        controller = build(robot, config, reference_plan=plan)
+        pairs = feedthroughs(controller)
+        inputs = {"state"} | (
+            {"disturbance"} if build is build_oracle_mpc_controller else set()
+        )
+        assert {i for i, _ in pairs} == inputs, build.__name__
+        assert ("state", "control") in pairs, build.__name__
+        assert not {o for _, o in pairs} & _OF_THE_MEMORY, build.__name__
+
+
 def _skid_steer_loop(robot):
     controller = build_deep_mpc_controller(robot, _config("snopt"), name="deep")
     shifted = robot.initial_state + [0.05, 0.05, -0.05, 0, 0.1]
     # A training round at T_1 = 8, handed over at t_1 = 9.
     return build_closed_loop(robot, controller), [robot.initial_state, shifted], 18
-
-
-SENSOR_STD = [0.02, 0.01, 0.02, 0.02, 0.05]
 
 
 def _filtered_loop(robot, build, estimator):
@@ -157,13 +198,7 @@ def _estimated_loop(robot):
 def _hybrid_disturbance_filter_loop(robot):
     """The hybrid (the map and the observer) behind the filter with a
     disturbance state: the observer and d̂ are in no other case here."""
-    estimator = EstimatorConfig(
-        kind="ekf_disturbance",
-        measurement_std=SENSOR_STD,
-        process_std=SENSOR_STD,
-        disturbance_std=[0.1, 0.1],
-    )
-    return _filtered_loop(robot, build_hybrid_mpc_controller, estimator)
+    return _filtered_loop(robot, build_hybrid_mpc_controller, DISTURBANCE_FILTER)
 
 
 def _torch_network_loop(robot):

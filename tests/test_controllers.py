@@ -15,9 +15,12 @@ from drake_deepmpc.config import (
     replace,
 )
 from drake_deepmpc.controllers import (
+    CONTROLLERS,
     DeepMpcController,
     TubeMpcController,
     build_deep_mpc_controller,
+    build_hybrid_mpc_controller,
+    build_oracle_mpc_controller,
     build_tube_mpc_controller,
 )
 from drake_deepmpc.systems.adaptive_output_layer import AdaptiveOutputLayer
@@ -29,6 +32,7 @@ from drake_deepmpc.world.noisy_sensor import NoisySensor
 from drake_deepmpc.world.plant import ControlAffinePlant
 from tests.fixtures import (
     PendulumSystemModel,
+    feedthroughs,
     packaged_pendulum,
     paper_controller,
     paper_learning,
@@ -36,6 +40,14 @@ from tests.fixtures import (
 )
 
 LEARNING = paper_learning(training_period=8, sgd_iterations=20, buffer_capacity=20)
+SENSOR_STD = [0.02, 0.01, 0.02, 0.02, 0.05]
+#: The extended Kalman filter with a disturbance state d.
+DISTURBANCE_FILTER = EstimatorConfig(
+    kind="ekf_disturbance",
+    measurement_std=SENSOR_STD,
+    process_std=SENSOR_STD,
+    disturbance_std=[0.1, 0.1],
+)
 
 
 def _config(solver="clarabel"):
@@ -126,6 +138,39 @@ def test_two_controllers_in_one_builder(robot):
     assert not np.array_equal(tube, deep)
 
 
+#: The outputs of the memory alone: no input reaches them in its sample.
+_OF_THE_MEMORY = {
+    "state_reference",
+    "input_reference",
+    "governor_diagnostics",
+    "training_diagnostics",
+    "buffer_diagnostics",
+}
+
+
+@pytest.mark.parametrize("kind", ["none", "ekf_disturbance"])
+def test_only_the_state_reaches_the_outputs_in_its_sample(robot, kind):
+    """Every controller's direct feedthrough is from ``state`` (the
+    oracle's from ``disturbance`` too), never from ``target``: the governor
+    reads a target in its update only, so a target computed from the
+    plant's state closes no algebraic loop; the references and the
+    trainer's and the buffer's diagnostics depend on the memory alone."""
+    estimator = EstimatorConfig()
+    if kind != "none":
+        estimator = DISTURBANCE_FILTER
+    config = replace(_config(), estimator=estimator)
+    plan = build_tube_mpc_controller(robot, config).governor().default_plan
+    for build in (*CONTROLLERS.values(), build_oracle_mpc_controller):
+        controller = build(robot, config, reference_plan=plan)
+        pairs = feedthroughs(controller)
+        inputs = {"state"} | (
+            {"disturbance"} if build is build_oracle_mpc_controller else set()
+        )
+        assert {i for i, _ in pairs} == inputs, build.__name__
+        assert ("state", "control") in pairs, build.__name__
+        assert not {o for _, o in pairs} & _OF_THE_MEMORY, build.__name__
+
+
 def _skid_steer_loop(robot):
     controller = build_deep_mpc_controller(robot, _config("snopt"), name="deep")
     shifted = robot.initial_state + [0.05, 0.05, -0.05, 0, 0.1]
@@ -133,16 +178,27 @@ def _skid_steer_loop(robot):
     return build_closed_loop(robot, controller), [robot.initial_state, shifted], 18
 
 
-def _estimated_loop(robot):
-    """Deep MPC behind an extended Kalman filter, on a noisy sensor."""
-    std = [0.02, 0.01, 0.02, 0.02, 0.05]
-    estimator = EstimatorConfig(kind="ekf", measurement_std=std, process_std=std)
+def _filtered_loop(robot, build, estimator):
+    """The controller ``build`` makes behind ``estimator``, on a noisy sensor."""
     config = replace(_config(), estimator=estimator)
-    controller = build_deep_mpc_controller(robot, config, name="deep")
-    sensor = NoisySensor(robot.time_step, std, seed=3)
+    controller = build(robot, config, name="controller")
+    sensor = NoisySensor(robot.time_step, SENSOR_STD, seed=3)
     shifted = robot.initial_state + [0.05, 0.05, -0.05, 0, 0.1]
     loop = build_closed_loop(robot, controller, sensor=sensor)
     return loop, [robot.initial_state, shifted], 18
+
+
+def _estimated_loop(robot):
+    """Deep MPC behind an extended Kalman filter."""
+    std = SENSOR_STD
+    estimator = EstimatorConfig(kind="ekf", measurement_std=std, process_std=std)
+    return _filtered_loop(robot, build_deep_mpc_controller, estimator)
+
+
+def _hybrid_disturbance_filter_loop(robot):
+    """The hybrid (the map and the observer) behind the filter with a
+    disturbance state: the observer and d̂ are in no other case here."""
+    return _filtered_loop(robot, build_hybrid_mpc_controller, DISTURBANCE_FILTER)
 
 
 def _torch_network_loop(robot):
@@ -180,6 +236,7 @@ def _system_pendulum_loop(robot):
     [
         _skid_steer_loop,
         _estimated_loop,
+        _hybrid_disturbance_filter_loop,
         _torch_network_loop,
         _multibody_pendulum_loop,
         _system_pendulum_loop,
@@ -187,6 +244,7 @@ def _system_pendulum_loop(robot):
     ids=[
         "skid-steer",
         "skid-steer-ekf",
+        "skid-steer-hybrid-ekf-disturbance",
         "torch-network",
         "multibody-plant-model",
         "system-model",
@@ -231,8 +289,12 @@ def test_two_contexts_in_two_threads_equal_the_serial_runs(
     for context, alone in zip(contexts, serial):
         logged = {"state": alone.states[:-1]} | alone.signals
         names = ("state", "control", "learning_control", "mpc_diagnostics")
-        if "estimated_state" in loop.loggers:
-            names += ("estimated_state",)
+        # The estimator's and the hybrid's observer's, where the loop has them.
+        names += tuple(
+            name
+            for name in ("estimated_state", "disturbance_estimate", "observer_part")
+            if name in loop.loggers
+        )
         for name in names:
             data = loop.loggers[name].FindLog(context).data().T
             expected = logged[name]

@@ -32,7 +32,12 @@ class FaultySensor(LeafSystem):
         self._steps = frozenset(steps)
         n = model.num_states
         self._input = self.DeclareVectorInputPort("state", n)
-        self.DeclareVectorOutputPort("measured_state", n, self._calc)
+        self.DeclareVectorOutputPort(
+            "measured_state",
+            n,
+            self._calc,
+            prerequisites_of_calc={self._input.ticket(), self.time_ticket()},
+        )
 
     def _calc(self, context, output):
         step = int(round(context.get_time() / self._time_step))

@@ -6,10 +6,11 @@ adaptation + buffer + MPC), the paper's Deep MPC run in the Drake diagram
 diagram logging x, u and h alone (``build_closed_loop(...,
 logged_outputs=())``: no diagnostic computed for a logger), so that a slow
 spell of a shared machine falls on all four alike. Prints each round's
-medians and ratios, then the medians over the rounds. A benchmark: nothing
-here asserts a time.
+medians and ratios, then the medians over the rounds. ``--outputs`` instead
+prints what logging each controller output adds to the median sample of the
+diagram that logs x, u and h. A benchmark: nothing here asserts a time.
 
-    python benchmarks/sample_cost.py --rounds 5
+    python benchmarks/sample_cost.py --rounds 5 [--outputs]
 """
 
 from __future__ import annotations
@@ -38,13 +39,32 @@ def _daqp(config):
     return replace(config, controller=replace(controller, mpc=mpc))
 
 
-def _unlogged_diagram(config, model, steps):
-    """Per-sample times [ms] of the paper's Deep MPC diagram logging x, u, h."""
+def _diagram(config, model, steps, logged=()):
+    """Per-sample times [ms] of the paper's Deep MPC diagram logging x, u, h
+    and the controller outputs ``logged``."""
     controller = build_deep_mpc_controller(model, config.controller.resolved(model))
-    loop = build_closed_loop(model, controller, logged_outputs=())
+    loop = build_closed_loop(model, controller, logged_outputs=logged)
     context = loop.diagram.CreateDefaultContext()
     set_initial_state(loop, context, model.initial_state)
     return simulate(loop, steps, context).step_ms
+
+
+def output_costs(config, model, steps, rounds):
+    """Prints, per logged controller output, the median sample's growth [µs]
+    over the diagram that logs x, u and h (medians over ``rounds`` rounds,
+    each running every variant)."""
+    loop = build_closed_loop(model, build_deep_mpc_controller(model, config.controller))
+    names = [name for name in loop.loggers if name not in ("state", "disturbance")]
+    names.remove("control")
+    medians = {name: [] for name in [None, *names]}
+    for _ in range(rounds):
+        for name in medians:
+            logged = () if name is None else (name,)
+            medians[name].append(np.median(_diagram(config, model, steps, logged)))
+    base = np.median(medians[None])
+    print(f"x, u, h logged: median sample {1e3 * base:.1f} µs; each output adds:")
+    for name in names:
+        print(f"  {name}: {1e3 * (np.median(medians[name]) - base):+.1f} µs")
 
 
 def paired_round(config, model, plan, steps):
@@ -58,17 +78,21 @@ def paired_round(config, model, plan, steps):
         "peer": 1e3 * np.asarray(peer),
         "plain": 1e3 * np.asarray(plain),
         "diagram": np.asarray(diagram),
-        "unlogged": np.asarray(_unlogged_diagram(config, model, steps)),
+        "unlogged": np.asarray(_diagram(config, model, steps)),
     }
 
 
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--outputs", action="store_true")
     args = parser.parse_args()
     config = _daqp(load_config())
     steps = config.steps
     model = config.model.make_model()
+    if args.outputs:
+        output_costs(config, model, steps, args.rounds)
+        return
     plan = ReferencePlanner(model, config.controller).plan(
         model.initial_state, model.state_setpoint
     )

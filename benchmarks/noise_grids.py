@@ -38,7 +38,8 @@ def raw_candidates():
         episodes = 1 if family == "observer" else 3
         for learning, gain, q in study.candidates(family, False):
             rate = dict(learning).get("adaptation_rate")
-            yield family, f"θ = {rate}, γ = {gain}", (learning, gain, episodes, q)
+            name = f"γ = {gain}" if rate is None else f"θ = {rate}, γ = {gain}"
+            yield family, name, (learning, gain, episodes, q)
 
 
 def candidates():

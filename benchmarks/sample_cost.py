@@ -53,9 +53,9 @@ def output_costs(config, model, steps, rounds):
     """Prints, per logged controller output, the median sample's growth [µs]
     over the diagram that logs x, u and h (medians over ``rounds`` rounds,
     each running every variant)."""
-    loop = build_closed_loop(model, build_deep_mpc_controller(model, config.controller))
-    names = [name for name in loop.loggers if name not in ("state", "disturbance")]
-    names.remove("control")
+    controller = build_deep_mpc_controller(model, config.controller.resolved(model))
+    loop = build_closed_loop(model, controller)
+    names = [n for n in loop.loggers if n not in ("state", "disturbance", "control")]
     medians = {name: [] for name in [None, *names]}
     for _ in range(rounds):
         for name in medians:

@@ -32,8 +32,6 @@ from drake_deepmpc.world.setpoint_schedule import SetpointSchedule
 # would store N+1 points per sample. (``state_reference`` is logged: its first
 # N-vector is x^r_t.)
 _NOT_LOGGED = ("predicted_states", "input_reference")
-# What build_closed_loop logs whatever ``logged_outputs`` names.
-_ALWAYS_LOGGED = ("state", "control", "disturbance", "target", "measured_state")
 
 
 class DeadlineWarning(UserWarning):
@@ -436,7 +434,11 @@ def deadline_warning(controller, log, deadline):
             "learning.training_worker: process (a round then shares no "
             "interpreter with the loop)"
         )
-    logged = [name for name in log.signals if name not in _ALWAYS_LOGGED]
+    logged = [
+        name
+        for name in log.signals
+        if name != "control" and controller.HasOutputPort(name)
+    ]
     if logged:
         fixes.append(
             f"build_closed_loop(..., logged_outputs=[...]) naming only the "
